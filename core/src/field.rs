@@ -1,0 +1,1 @@
+//! Periodic cubic grids and their 3-D FFTs.

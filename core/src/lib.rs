@@ -1,0 +1,25 @@
+//! # ttt-core
+//!
+//! The pure science core of tidal-torque: everything needed to test linear tidal-torque theory
+//! (Porciani, Dekel & Hoffman 2002, MNRAS 332, 325) on an N-body simulation, with no I/O beyond
+//! `Read`/`Write` streams handed in by the caller, no async, no clock and no environment.
+//!
+//! # Layout
+//! - [`units`]: the internal unit system (Mpc/h, km/s, M☉/h) and physical constants.
+//! - [`numerics`]: quadrature, root finding and ODE integration used by the cosmology.
+//! - [`cosmology`]: Friedmann models, linear growth, spherical collapse.
+//! - [`spectrum`]: CDM power spectra (BBKS, Efstathiou–Bond–White), σ(R), ξ_M(r), J_n(r).
+//! - [`field`]: periodic 3-D grids and their FFTs.
+//! - [`snapshot`]: Gadget binary snapshots (format 1 and 2), readers and writers over streams,
+//!   and the conversion to internal units.
+//! - [`synth`]: the embedded demo universe: Gaussian random field, Zel'dovich initial
+//!   conditions and a particle-mesh N-body code.
+#![warn(missing_docs)]
+
+pub mod cosmology;
+pub mod field;
+pub mod numerics;
+pub mod snapshot;
+pub mod spectrum;
+pub mod synth;
+pub mod units;

@@ -1,0 +1,1 @@
+//! Small numerical building blocks: adaptive quadrature, root bracketing and ODE steps.

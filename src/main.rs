@@ -1,0 +1,3 @@
+//! `ttt`: the tidal-torque command line.
+
+fn main() {}
