@@ -1,3 +1,14 @@
-//! `ttt`: the tidal-torque command line.
+//! `ttt`: the tidal-torque command line. All the work is in the library; this is glue.
 
-fn main() {}
+use clap::Parser;
+
+fn main() -> std::process::ExitCode {
+    let cli = tidal_torque::cli::Cli::parse();
+    match tidal_torque::cli::run(cli) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}

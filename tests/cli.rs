@@ -1,0 +1,134 @@
+//! The `ttt` binary end to end: synth writes a reproducible universe that inspect reads, and
+//! inspect reads the real GADGET-4 files of both formats.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use serde_json::Value;
+
+fn ttt() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_ttt"))
+}
+
+fn fixture(rel: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/gadget4-tcdm-32").join(rel)
+}
+
+fn run_ok(cmd: &mut Command) -> String {
+    let out = cmd.output().expect("ttt runs");
+    assert!(
+        out.status.success(),
+        "ttt failed: {}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).expect("utf-8 output")
+}
+
+fn synth_small(dir: &Path, extra: &[&str]) {
+    run_ok(
+        ttt()
+            .args(["synth", "--grid", "16", "--box", "5.284375", "--dir"])
+            .arg(dir)
+            .args(extra),
+    );
+}
+
+#[test]
+fn synth_is_byte_reproducible_and_inspect_reads_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    synth_small(&a, &[]);
+    synth_small(&b, &[]);
+    let names: Vec<String> = (0..6).map(|i| format!("snapshot_{i:03}")).collect();
+    for name in names.iter().map(String::as_str).chain(["manifest.json"]) {
+        let x = std::fs::read(a.join(name)).unwrap();
+        let y = std::fs::read(b.join(name)).unwrap();
+        assert!(x == y, "{name} differs between two runs with the same seed");
+    }
+    let manifest: Value =
+        serde_json::from_str(&std::fs::read_to_string(a.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(manifest["outputs"].as_array().unwrap().len(), 6);
+    assert_eq!(manifest["ids"]["first_id"], 1);
+
+    let paths: Vec<PathBuf> = names.iter().map(|n| a.join(n)).collect();
+    let out = run_ok(ttt().arg("inspect").args(&paths));
+    let v: Value = serde_json::from_str(&out).unwrap();
+    let arr = v.as_array().expect("an array for several files");
+    assert_eq!(arr.len(), 6);
+    let expect_z = [50.0, 3.0, 1.2, 0.6, 0.2, 0.0];
+    for (s, z) in arr.iter().zip(expect_z) {
+        assert_eq!(s["format"], 1);
+        assert_eq!(s["endianness"], "little");
+        assert_eq!(s["npart"][1], 4096);
+        assert!((s["redshift"].as_f64().unwrap() - z).abs() < 1e-9);
+        assert!((s["box_mpc_h"].as_f64().unwrap() - 5.284375).abs() < 1e-6);
+        assert_eq!(s["id_min"], 1);
+        assert_eq!(s["id_max"], 4096);
+    }
+    assert!(arr[0]["lattice"].is_object(), "the IC snapshot is a displaced lattice");
+
+    // A different seed gives a different universe.
+    let c = tmp.path().join("c");
+    synth_small(&c, &["--seed", "7", "--outputs", "50"]);
+    assert!(std::fs::read(c.join("snapshot_000")).unwrap() != std::fs::read(a.join("snapshot_000")).unwrap());
+}
+
+#[test]
+fn inspect_reads_real_gadget4_files_of_both_formats() {
+    let out = run_ok(
+        ttt().arg("inspect").arg(fixture("format1/snapshot_000")).arg(fixture("format2/snapshot_005")),
+    );
+    let v: Value = serde_json::from_str(&out).unwrap();
+    let (ic, z0) = (&v[0], &v[1]);
+    assert_eq!(ic["format"], 1);
+    assert_eq!(z0["format"], 2);
+    for s in [ic, z0] {
+        for key in [
+            "format", "endianness", "id_bytes", "float_bytes", "files", "npart", "redshift",
+            "scale_factor", "box_mpc_h", "omega_m", "omega_lambda", "h", "id_min", "id_max",
+            "lattice",
+        ] {
+            assert!(s.get(key).is_some(), "missing key {key}");
+        }
+        assert_eq!(s["endianness"], "little");
+        assert_eq!(s["id_bytes"], 4);
+        assert_eq!(s["float_bytes"], 4);
+        assert_eq!(s["files"], 1);
+        assert_eq!(s["npart"][1], 32768);
+        assert!((s["box_mpc_h"].as_f64().unwrap() - 10.56875).abs() < 1e-9);
+        assert_eq!(s["omega_m"], 1.0);
+        assert_eq!(s["h"], 0.5);
+        assert_eq!(s["id_min"], 1);
+        assert_eq!(s["id_max"], 32768);
+    }
+    assert!((ic["redshift"].as_f64().unwrap() - 50.0).abs() < 1e-6);
+    assert!(z0["redshift"].as_f64().unwrap().abs() < 1e-9);
+}
+
+#[test]
+fn synth_writes_big_endian_format_2_that_inspect_detects() {
+    let tmp = tempfile::tempdir().unwrap();
+    synth_small(tmp.path(), &["--outputs", "50", "--format", "2", "--endian", "big"]);
+    let out = run_ok(ttt().arg("inspect").arg(tmp.path().join("snapshot_000")));
+    let v: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["format"], 2);
+    assert_eq!(v["endianness"], "big");
+    assert_eq!(v["npart"][1], 4096);
+}
+
+#[test]
+fn bad_input_gets_a_clear_error_not_a_panic() {
+    let tmp = tempfile::tempdir().unwrap();
+    let junk = tmp.path().join("not-a-snapshot");
+    std::fs::write(&junk, b"hello, this is not Gadget").unwrap();
+    let out = ttt().arg("inspect").arg(&junk).output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("not-a-snapshot"), "error names the file: {err}");
+    assert!(!err.contains("panicked"), "{err}");
+
+    let out = ttt().args(["synth", "--grid", "1"]).arg("--dir").arg(tmp.path()).output().unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("grid"));
+}
