@@ -4,7 +4,7 @@
 //! Values here are in the file's own units (Gadget: kpc/h, 1e10 M☉/h, u = v_pec/√a); see
 //! [`super::Snapshot`] for the conversion to internal units.
 
-use std::io::{Read, Seek, Write};
+use std::io::{Read, Seek, SeekFrom, Write};
 
 use super::SnapshotError;
 
@@ -90,4 +90,910 @@ pub struct GadgetFile {
     /// Per-particle masses of the types whose header mass is 0, in file order; empty when the
     /// mass table covers every type present.
     pub masses: Vec<f64>,
+}
+
+/// Size of the Gadget header record's payload.
+pub const HEADER_BYTES: usize = 256;
+
+/// Size of [`Header::tail`]: header bytes 160–255.
+pub const TAIL_BYTES: usize = HEADER_BYTES - TAIL_START;
+
+/// Where [`Header::tail`] starts in the header.
+const TAIL_START: usize = 160;
+
+/// Where the high words of the particle totals sit, relative to the tail.
+const HIGH_WORDS_IN_TAIL: usize = 168 - TAIL_START;
+
+/// Smallest number of bytes one particle can occupy (f32 POS and VEL, 32-bit ID), used to reject
+/// headers whose counts cannot fit in the stream before anything is allocated.
+const MIN_BYTES_PER_PARTICLE: u64 = 3 * 4 + 3 * 4 + 4;
+
+impl Endian {
+    fn u32(self, b: [u8; 4]) -> u32 {
+        match self {
+            Endian::Little => u32::from_le_bytes(b),
+            Endian::Big => u32::from_be_bytes(b),
+        }
+    }
+
+    fn u32_bytes(self, v: u32) -> [u8; 4] {
+        match self {
+            Endian::Little => v.to_le_bytes(),
+            Endian::Big => v.to_be_bytes(),
+        }
+    }
+
+    fn u64(self, b: [u8; 8]) -> u64 {
+        match self {
+            Endian::Little => u64::from_le_bytes(b),
+            Endian::Big => u64::from_be_bytes(b),
+        }
+    }
+
+    fn u64_bytes(self, v: u64) -> [u8; 8] {
+        match self {
+            Endian::Little => v.to_le_bytes(),
+            Endian::Big => v.to_be_bytes(),
+        }
+    }
+}
+
+fn arr4(b: &[u8], o: usize) -> [u8; 4] {
+    let mut a = [0; 4];
+    a.copy_from_slice(&b[o..o + 4]);
+    a
+}
+
+fn arr8(b: &[u8], o: usize) -> [u8; 8] {
+    let mut a = [0; 8];
+    a.copy_from_slice(&b[o..o + 8]);
+    a
+}
+
+impl Header {
+    /// Decodes the 256-byte header payload.
+    pub fn decode(bytes: &[u8; HEADER_BYTES], endian: Endian) -> Header {
+        let u32_at = |o: usize| endian.u32(arr4(bytes, o));
+        let i32_at = |o: usize| u32_at(o) as i32;
+        let f64_at = |o: usize| f64::from_bits(endian.u64(arr8(bytes, o)));
+        let npart = std::array::from_fn(|t| u32_at(4 * t));
+        let mass = std::array::from_fn(|t| f64_at(24 + 8 * t));
+        let npart_total = std::array::from_fn(|t| {
+            u64::from(u32_at(96 + 4 * t)) | (u64::from(u32_at(168 + 4 * t)) << 32)
+        });
+        Header {
+            npart,
+            mass,
+            time: f64_at(72),
+            redshift: f64_at(80),
+            flag_sfr: i32_at(88),
+            flag_feedback: i32_at(92),
+            npart_total,
+            flag_cooling: i32_at(120),
+            num_files: i32_at(124),
+            box_size: f64_at(128),
+            omega0: f64_at(136),
+            omega_lambda: f64_at(144),
+            hubble_param: f64_at(152),
+            tail: bytes[TAIL_START..].to_vec(),
+        }
+    }
+
+    /// Encodes the header as its 256-byte payload. The tail is written verbatim except for
+    /// bytes 168–191, which always hold the high words of `npart_total`; a tail shorter than
+    /// [`TAIL_BYTES`] is padded with zeros.
+    ///
+    /// # Errors
+    /// [`SnapshotError::Invalid`] when the tail is longer than [`TAIL_BYTES`].
+    pub fn encode(&self, endian: Endian) -> Result<[u8; HEADER_BYTES], SnapshotError> {
+        if self.tail.len() > TAIL_BYTES {
+            return Err(SnapshotError::Invalid(format!(
+                "header tail holds {} bytes, at most {TAIL_BYTES} fit",
+                self.tail.len()
+            )));
+        }
+        let mut b = [0u8; HEADER_BYTES];
+        let mut put = |o: usize, v: &[u8]| b[o..o + v.len()].copy_from_slice(v);
+        for t in 0..6 {
+            put(4 * t, &endian.u32_bytes(self.npart[t]));
+            put(24 + 8 * t, &endian.u64_bytes(self.mass[t].to_bits()));
+        }
+        put(72, &endian.u64_bytes(self.time.to_bits()));
+        put(80, &endian.u64_bytes(self.redshift.to_bits()));
+        put(88, &endian.u32_bytes(self.flag_sfr as u32));
+        put(92, &endian.u32_bytes(self.flag_feedback as u32));
+        put(120, &endian.u32_bytes(self.flag_cooling as u32));
+        put(124, &endian.u32_bytes(self.num_files as u32));
+        put(128, &endian.u64_bytes(self.box_size.to_bits()));
+        put(136, &endian.u64_bytes(self.omega0.to_bits()));
+        put(144, &endian.u64_bytes(self.omega_lambda.to_bits()));
+        put(152, &endian.u64_bytes(self.hubble_param.to_bits()));
+        put(TAIL_START, &self.tail);
+        for t in 0..6 {
+            let total = self.npart_total[t];
+            put(96 + 4 * t, &endian.u32_bytes(total as u32));
+            put(
+                TAIL_START + HIGH_WORDS_IN_TAIL + 4 * t,
+                &endian.u32_bytes((total >> 32) as u32),
+            );
+        }
+        Ok(b)
+    }
+
+    /// Particles (all types) in this file.
+    pub fn n_in_file(&self) -> u64 {
+        self.npart.iter().map(|&n| u64::from(n)).sum()
+    }
+
+    /// Entries in the MASS block: the particles of the types whose header mass is 0.
+    pub fn n_in_mass_block(&self) -> u64 {
+        (0..6)
+            .filter(|&t| self.mass[t] == 0.0)
+            .map(|t| u64::from(self.npart[t]))
+            .sum()
+    }
+
+    /// Index of the first particle of each type in this file's arrays, plus the end.
+    pub fn type_offsets(&self) -> [usize; 7] {
+        let mut off = [0usize; 7];
+        for t in 0..6 {
+            off[t + 1] = off[t] + self.npart[t] as usize;
+        }
+        off
+    }
+
+    /// Checks the values a cosmological snapshot must have: finite numbers, a > 0, z > −1,
+    /// box > 0, masses ≥ 0, Ω_m ≥ 0, h > 0, num_files ≥ 0.
+    ///
+    /// # Errors
+    /// [`SnapshotError::InvalidHeader`] naming the first bad field.
+    pub fn validate(&self) -> Result<(), SnapshotError> {
+        let bad = |field: &'static str, detail: String| {
+            Err(SnapshotError::InvalidHeader { field, detail })
+        };
+        for (t, &m) in self.mass.iter().enumerate() {
+            if !(m.is_finite() && m >= 0.0) {
+                return bad("mass", format!("type {t} has mass {m}"));
+            }
+        }
+        if !(self.time.is_finite() && self.time > 0.0) {
+            return bad("time", format!("scale factor {} is not > 0", self.time));
+        }
+        if !(self.redshift.is_finite() && self.redshift > -1.0) {
+            return bad("redshift", format!("{} is not > -1", self.redshift));
+        }
+        if !(self.box_size.is_finite() && self.box_size > 0.0) {
+            return bad("box_size", format!("{} is not > 0", self.box_size));
+        }
+        if !(self.omega0.is_finite() && self.omega0 >= 0.0) {
+            return bad("omega0", format!("{} is not >= 0", self.omega0));
+        }
+        if !self.omega_lambda.is_finite() {
+            return bad(
+                "omega_lambda",
+                format!("{} is not finite", self.omega_lambda),
+            );
+        }
+        if !(self.hubble_param.is_finite() && self.hubble_param > 0.0) {
+            return bad("hubble_param", format!("{} is not > 0", self.hubble_param));
+        }
+        if self.num_files < 0 {
+            return bad("num_files", format!("{} is negative", self.num_files));
+        }
+        for (t, &n) in self.npart.iter().enumerate() {
+            if n > i32::MAX as u32 {
+                return bad("npart", format!("type {t} count {} is negative", n as i32));
+            }
+        }
+        Ok(())
+    }
+}
+
+impl GadgetFile {
+    /// Checks that the arrays match the header counts.
+    ///
+    /// # Errors
+    /// [`SnapshotError::Invalid`] naming the array whose length is wrong.
+    pub fn check_lengths(&self) -> Result<(), SnapshotError> {
+        let n = self.header.n_in_file();
+        let nm = self.header.n_in_mass_block();
+        for (name, len, want) in [
+            ("pos", self.pos.len(), n),
+            ("vel", self.vel.len(), n),
+            ("ids", self.ids.len(), n),
+            ("masses", self.masses.len(), nm),
+        ] {
+            if len as u64 != want {
+                return Err(SnapshotError::Invalid(format!(
+                    "{name} has {len} entries, the header implies {want}"
+                )));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A record found in the stream: where its leading marker is and how long its payload is.
+#[derive(Debug, Clone, Copy)]
+struct Span {
+    offset: u64,
+    payload: u64,
+}
+
+impl Span {
+    fn data(&self) -> u64 {
+        self.offset + 4
+    }
+
+    fn end(&self) -> u64 {
+        self.offset + 8 + self.payload
+    }
+}
+
+/// The records a snapshot needs, located and size-checked.
+struct Blocks {
+    pos: Span,
+    vel: Span,
+    id: Span,
+    mass: Option<Span>,
+}
+
+/// A stream with its start and length, offsets relative to the start.
+struct Stream<'a, R> {
+    r: &'a mut R,
+    start: u64,
+    len: u64,
+    /// Current position relative to `start`, so sequential reads do not seek (a seek discards a
+    /// `BufReader`'s buffer).
+    at: u64,
+}
+
+impl<'a, R: Read + Seek> Stream<'a, R> {
+    fn new(r: &'a mut R) -> Result<Self, SnapshotError> {
+        let io = |source| SnapshotError::Io { offset: 0, source };
+        let start = r.stream_position().map_err(io)?;
+        let end = r.seek(SeekFrom::End(0)).map_err(io)?;
+        r.seek(SeekFrom::Start(start)).map_err(io)?;
+        Ok(Self {
+            r,
+            start,
+            len: end.saturating_sub(start),
+            at: 0,
+        })
+    }
+
+    /// Reads exactly `buf.len()` bytes at `offset`; `block` names what is being read.
+    fn read_at(&mut self, offset: u64, buf: &mut [u8], block: &str) -> Result<(), SnapshotError> {
+        let needed = buf.len() as u64;
+        if offset.checked_add(needed).is_none_or(|end| end > self.len) {
+            return Err(SnapshotError::Truncated {
+                block: block.to_string(),
+                offset,
+                needed,
+            });
+        }
+        if self.at != offset {
+            self.r
+                .seek(SeekFrom::Start(self.start + offset))
+                .map_err(|source| SnapshotError::Io { offset, source })?;
+            self.at = offset;
+        }
+        // Keep `at` unknown until the read succeeds, so a failed read forces a seek next time.
+        self.at = u64::MAX;
+        self.r.read_exact(buf).map_err(|source| {
+            if source.kind() == std::io::ErrorKind::UnexpectedEof {
+                SnapshotError::Truncated {
+                    block: block.to_string(),
+                    offset,
+                    needed,
+                }
+            } else {
+                SnapshotError::Io { offset, source }
+            }
+        })?;
+        self.at = offset + needed;
+        Ok(())
+    }
+
+    fn marker(&mut self, offset: u64, block: &str, endian: Endian) -> Result<u64, SnapshotError> {
+        let mut b = [0; 4];
+        self.read_at(offset, &mut b, block)?;
+        Ok(u64::from(endian.u32(b)))
+    }
+
+    /// Reads the leading marker of the record at `offset`, lets `check` reject a payload size
+    /// before the bounds are tested (a corrupt marker is reported as such, not as a truncation),
+    /// then checks that the record fits and that its trailing marker matches.
+    fn record(
+        &mut self,
+        offset: u64,
+        block: &str,
+        endian: Endian,
+        check: impl FnOnce(u64) -> Result<(), String>,
+    ) -> Result<Span, SnapshotError> {
+        let payload = self.marker(offset, block, endian)?;
+        check(payload).map_err(|detail| SnapshotError::Corrupt {
+            block: block.to_string(),
+            offset,
+            detail,
+        })?;
+        let span = Span { offset, payload };
+        if span.end() > self.len {
+            return Err(SnapshotError::Truncated {
+                block: block.to_string(),
+                offset,
+                needed: payload + 8,
+            });
+        }
+        let trailing = self.marker(span.end() - 4, block, endian)?;
+        if trailing != payload {
+            return Err(SnapshotError::Corrupt {
+                block: block.to_string(),
+                offset,
+                detail: format!(
+                    "leading record marker {payload} differs from trailing marker {trailing} at byte {}",
+                    span.end() - 4
+                ),
+            });
+        }
+        Ok(span)
+    }
+
+    fn payload(&mut self, span: Span, block: &str) -> Result<Vec<u8>, SnapshotError> {
+        // `record` has checked the span against the stream length, so this is bounded.
+        let mut buf = vec![0u8; span.payload as usize];
+        self.read_at(span.data(), &mut buf, block)?;
+        Ok(buf)
+    }
+}
+
+/// Detects format and byte order from the first marker.
+fn detect(first: [u8; 4]) -> Result<(Format, Endian), SnapshotError> {
+    match (u32::from_le_bytes(first), u32::from_be_bytes(first)) {
+        (256, _) => Ok((Format::One, Endian::Little)),
+        (_, 256) => Ok((Format::One, Endian::Big)),
+        (8, _) => Ok((Format::Two, Endian::Little)),
+        (_, 8) => Ok((Format::Two, Endian::Big)),
+        (le, _) => Err(SnapshotError::NotGadget(format!(
+            "first record marker is {le} (little-endian), expected 256 (format 1) or 8 (format 2)"
+        ))),
+    }
+}
+
+/// A block label with its padding (spaces or NULs) removed.
+fn label_name(raw: [u8; 4]) -> String {
+    String::from_utf8_lossy(&raw)
+        .trim_end_matches([' ', '\0'])
+        .to_string()
+}
+
+/// Size check for an array block of `n` entries of `k` values each, element size 4 or 8.
+fn element_size(payload: u64, n: u64, k: u64, what: &str) -> Result<u8, String> {
+    if n == 0 {
+        return if payload == 0 {
+            Ok(4)
+        } else {
+            Err(format!("holds {payload} bytes for 0 particles"))
+        };
+    }
+    match payload.checked_div(n * k) {
+        Some(s @ (4 | 8)) if s * n * k == payload => Ok(s as u8),
+        _ => Err(format!(
+            "holds {payload} bytes, expected {} or {} for {n} {what}",
+            4 * n * k,
+            8 * n * k
+        )),
+    }
+}
+
+/// Finds and size-checks every record needed; no particle data is read.
+fn scan<R: Read + Seek>(s: &mut Stream<'_, R>) -> Result<(Header, Layout, Blocks), SnapshotError> {
+    let mut first = [0; 4];
+    if s.len < 4 {
+        return Err(SnapshotError::NotGadget(format!(
+            "stream holds {} bytes, too short for a record marker",
+            s.len
+        )));
+    }
+    s.read_at(0, &mut first, "HEAD")?;
+    let (format, endian) = detect(first)?;
+    let (head, labelled) = match format {
+        Format::One => (s.record(0, "HEAD", endian, |_| Ok(()))?, Vec::new()),
+        Format::Two => {
+            let labelled = scan_labels(s, endian)?;
+            match labelled.first() {
+                Some((name, span)) if name == "HEAD" => (*span, labelled),
+                Some((name, _)) => {
+                    return Err(SnapshotError::NotGadget(format!(
+                        "first block label is {name:?}, expected \"HEAD\""
+                    )));
+                }
+                None => return Err(SnapshotError::NotGadget("no blocks".to_string())),
+            }
+        }
+    };
+    if head.payload != HEADER_BYTES as u64 {
+        return Err(SnapshotError::Corrupt {
+            block: "HEAD".to_string(),
+            offset: head.offset,
+            detail: format!("header record holds {} bytes, expected 256", head.payload),
+        });
+    }
+    let mut hb = [0u8; HEADER_BYTES];
+    s.read_at(head.data(), &mut hb, "HEAD")?;
+    let header = Header::decode(&hb, endian);
+    header.validate()?;
+    let n = header.n_in_file();
+    let room = s.len.saturating_sub(head.end());
+    if n.saturating_mul(MIN_BYTES_PER_PARTICLE) > room {
+        return Err(SnapshotError::InvalidHeader {
+            field: "npart",
+            detail: format!(
+                "{n} particles cannot fit in the {room} bytes after the header (npart {:?})",
+                header.npart
+            ),
+        });
+    }
+    let n_mass = header.n_in_mass_block();
+
+    let pos_check = |p| element_size(p, n, 3, "particles × 3").map(|_| ());
+    let (blocks, float_bytes, id_bytes) = match format {
+        Format::One => {
+            let pos = s.record(head.end(), "POS", endian, pos_check)?;
+            let float_bytes = element_size(pos.payload, n, 3, "").unwrap_or(4);
+            let want_vel = pos.payload;
+            let vel = s.record(pos.end(), "VEL", endian, |p| same_size(p, want_vel))?;
+            let id = s.record(vel.end(), "ID", endian, |p| {
+                element_size(p, n, 1, "particles").map(|_| ())
+            })?;
+            let id_bytes = element_size(id.payload, n, 1, "").unwrap_or(4);
+            let mass = if n_mass > 0 {
+                let want = n_mass * u64::from(float_bytes);
+                Some(s.record(id.end(), "MASS", endian, |p| same_size(p, want))?)
+            } else {
+                None
+            };
+            (Blocks { pos, vel, id, mass }, float_bytes, id_bytes)
+        }
+        Format::Two => {
+            let find = |name: &str| labelled.iter().find(|(l, _)| l == name).map(|(_, sp)| *sp);
+            let missing = |name: &str| SnapshotError::MissingBlock {
+                block: name.to_string(),
+                offset: s.len,
+            };
+            let pos = find("POS").ok_or_else(|| missing("POS"))?;
+            let corrupt = |name: &str, sp: Span, detail: String| SnapshotError::Corrupt {
+                block: name.to_string(),
+                offset: sp.offset,
+                detail,
+            };
+            let float_bytes = element_size(pos.payload, n, 3, "particles × 3")
+                .map_err(|d| corrupt("POS", pos, d))?;
+            let vel = find("VEL").ok_or_else(|| missing("VEL"))?;
+            same_size(vel.payload, pos.payload).map_err(|d| corrupt("VEL", vel, d))?;
+            let id = find("ID").ok_or_else(|| missing("ID"))?;
+            let id_bytes =
+                element_size(id.payload, n, 1, "particles").map_err(|d| corrupt("ID", id, d))?;
+            let mass = if n_mass > 0 {
+                let m = find("MASS").ok_or_else(|| missing("MASS"))?;
+                same_size(m.payload, n_mass * u64::from(float_bytes))
+                    .map_err(|d| corrupt("MASS", m, d))?;
+                Some(m)
+            } else {
+                None
+            };
+            (Blocks { pos, vel, id, mass }, float_bytes, id_bytes)
+        }
+    };
+    let layout = Layout {
+        format,
+        endian,
+        float_bytes,
+        id_bytes,
+    };
+    Ok((header, layout, blocks))
+}
+
+fn same_size(payload: u64, want: u64) -> Result<(), String> {
+    if payload == want {
+        Ok(())
+    } else {
+        Err(format!("holds {payload} bytes, expected {want}"))
+    }
+}
+
+/// Walks a format-2 stream: every block is a label record then a data record. Returns the
+/// data records by label, in file order; duplicate labels are corrupt.
+fn scan_labels<R: Read + Seek>(
+    s: &mut Stream<'_, R>,
+    endian: Endian,
+) -> Result<Vec<(String, Span)>, SnapshotError> {
+    let mut out: Vec<(String, Span)> = Vec::new();
+    let mut offset = 0;
+    while offset < s.len {
+        let prev = out.last().map_or("HEAD".to_string(), |(l, _)| l.clone());
+        let block = format!("label after {prev}");
+        let block = if out.is_empty() { "HEAD label" } else { &block };
+        let label = s.record(offset, block, endian, |p| same_size(p, 8))?;
+        let mut lb = [0u8; 8];
+        s.read_at(label.data(), &mut lb, block)?;
+        let name = label_name(arr4(&lb, 0));
+        let next = u64::from(endian.u32(arr4(&lb, 4)));
+        let data = s.record(label.end(), &name, endian, |p| {
+            if p + 8 == next {
+                Ok(())
+            } else {
+                Err(format!(
+                    "label says the record spans {next} bytes, its marker says {p} + 8"
+                ))
+            }
+        })?;
+        if out.iter().any(|(l, _)| *l == name) {
+            return Err(SnapshotError::Corrupt {
+                block: name,
+                offset: label.offset,
+                detail: "block appears twice".to_string(),
+            });
+        }
+        offset = data.end();
+        out.push((name, data));
+    }
+    Ok(out)
+}
+
+/// Reads the header and detects the layout, touching only record markers.
+///
+/// # Errors
+/// [`SnapshotError::NotGadget`] when the first marker is neither 256 nor 8 in either byte order;
+/// truncation, corrupt markers, wrongly sized blocks and impossible header values otherwise.
+pub fn read_header<R: Read + Seek>(r: &mut R) -> Result<(Header, Layout), SnapshotError> {
+    let mut s = Stream::new(r)?;
+    let (header, layout, _) = scan(&mut s)?;
+    Ok((header, layout))
+}
+
+/// Reads a whole file.
+///
+/// # Errors
+/// As [`read_header`]; every block is located and size-checked before its data is read.
+pub fn read_file<R: Read + Seek>(r: &mut R) -> Result<(GadgetFile, Layout), SnapshotError> {
+    let mut s = Stream::new(r)?;
+    let (header, layout, blocks) = scan(&mut s)?;
+    let e = layout.endian;
+    let fb = layout.float_bytes;
+    let floats = |bytes: &[u8]| -> Vec<f64> {
+        if fb == 4 {
+            bytes
+                .chunks_exact(4)
+                .map(|c| f64::from(f32::from_bits(e.u32(arr4(c, 0)))))
+                .collect()
+        } else {
+            bytes
+                .chunks_exact(8)
+                .map(|c| f64::from_bits(e.u64(arr8(c, 0))))
+                .collect()
+        }
+    };
+    let triples =
+        |v: Vec<f64>| -> Vec<[f64; 3]> { v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect() };
+    let pos = triples(floats(&s.payload(blocks.pos, "POS")?));
+    let vel = triples(floats(&s.payload(blocks.vel, "VEL")?));
+    let idb = s.payload(blocks.id, "ID")?;
+    let ids = if layout.id_bytes == 4 {
+        idb.chunks_exact(4)
+            .map(|c| u64::from(e.u32(arr4(c, 0))))
+            .collect()
+    } else {
+        idb.chunks_exact(8).map(|c| e.u64(arr8(c, 0))).collect()
+    };
+    let masses = match blocks.mass {
+        Some(span) => floats(&s.payload(span, "MASS")?),
+        None => Vec::new(),
+    };
+    Ok((
+        GadgetFile {
+            header,
+            pos,
+            vel,
+            ids,
+            masses,
+        },
+        layout,
+    ))
+}
+
+/// A writer that knows its offset, for error messages.
+struct Counting<'a, W> {
+    w: &'a mut W,
+    offset: u64,
+}
+
+impl<W: Write> Counting<'_, W> {
+    fn put(&mut self, bytes: &[u8]) -> Result<(), SnapshotError> {
+        self.w
+            .write_all(bytes)
+            .map_err(|source| SnapshotError::Io {
+                offset: self.offset,
+                source,
+            })?;
+        self.offset += bytes.len() as u64;
+        Ok(())
+    }
+
+    /// Writes one block: its label record (format 2), then the record, filling the payload
+    /// through `fill` in chunks so that no copy of the whole block is made.
+    fn block(
+        &mut self,
+        layout: Layout,
+        label: &[u8; 4],
+        payload: u64,
+        fill: impl FnOnce(
+            &mut dyn FnMut(&[u8]) -> Result<(), SnapshotError>,
+        ) -> Result<(), SnapshotError>,
+    ) -> Result<(), SnapshotError> {
+        let e = layout.endian;
+        let marker = u32::try_from(payload)
+            .ok()
+            .filter(|m| m.checked_add(8).is_some())
+            .ok_or_else(|| {
+                SnapshotError::Invalid(format!(
+                    "block {} of {payload} bytes is too large for 32-bit record markers",
+                    label_name(*label)
+                ))
+            })?;
+        if layout.format == Format::Two {
+            self.put(&e.u32_bytes(8))?;
+            self.put(label)?;
+            self.put(&e.u32_bytes(marker + 8))?;
+            self.put(&e.u32_bytes(8))?;
+        }
+        self.put(&e.u32_bytes(marker))?;
+        let mut buf: Vec<u8> = Vec::with_capacity(1 << 16);
+        let mut res = Ok(());
+        {
+            let mut sink = |bytes: &[u8]| -> Result<(), SnapshotError> {
+                buf.extend_from_slice(bytes);
+                if buf.len() >= 1 << 16 {
+                    self.w.write_all(&buf).map_err(|source| SnapshotError::Io {
+                        offset: self.offset,
+                        source,
+                    })?;
+                    self.offset += buf.len() as u64;
+                    buf.clear();
+                }
+                Ok(())
+            };
+            if let Err(err) = fill(&mut sink) {
+                res = Err(err);
+            }
+        }
+        res?;
+        self.put(&buf)?;
+        self.put(&e.u32_bytes(marker))
+    }
+}
+
+/// Writes a file in the given layout. For `float_bytes == 4` values are rounded to f32, so
+/// `read_file(write_file(x)) == x` exactly when they are f32-representable (as they are when
+/// read from a single-precision file).
+///
+/// # Errors
+/// [`SnapshotError::Invalid`] for a layout with other than 4 or 8 bytes per float or ID, arrays
+/// that disagree with the header, IDs too large for 32 bits, or a block too large for 32-bit
+/// record markers; [`SnapshotError::InvalidHeader`] for a header [`read_file`] would reject;
+/// [`SnapshotError::Io`] when the writer fails.
+pub fn write_file<W: Write>(
+    w: &mut W,
+    file: &GadgetFile,
+    layout: Layout,
+) -> Result<(), SnapshotError> {
+    if !matches!(layout.float_bytes, 4 | 8) || !matches!(layout.id_bytes, 4 | 8) {
+        return Err(SnapshotError::Invalid(format!(
+            "layout needs 4 or 8 bytes per float and per ID, not {} and {}",
+            layout.float_bytes, layout.id_bytes
+        )));
+    }
+    file.header.validate()?;
+    file.check_lengths()?;
+    if layout.id_bytes == 4 {
+        if let Some(id) = file.ids.iter().find(|&&id| id > u64::from(u32::MAX)) {
+            return Err(SnapshotError::Invalid(format!(
+                "ID {id} does not fit in 32 bits"
+            )));
+        }
+    }
+    let e = layout.endian;
+    let fb = u64::from(layout.float_bytes);
+    let n = file.ids.len() as u64;
+    let float = move |v: f64, out: &mut dyn FnMut(&[u8]) -> Result<(), SnapshotError>| {
+        if fb == 4 {
+            out(&e.u32_bytes((v as f32).to_bits()))
+        } else {
+            out(&e.u64_bytes(v.to_bits()))
+        }
+    };
+    let mut c = Counting { w, offset: 0 };
+    let hb = file.header.encode(e)?;
+    c.block(layout, b"HEAD", HEADER_BYTES as u64, |out| out(&hb))?;
+    for (label, data) in [(b"POS ", &file.pos), (b"VEL ", &file.vel)] {
+        c.block(layout, label, 3 * n * fb, |out| {
+            data.iter().flatten().try_for_each(|&v| float(v, &mut *out))
+        })?;
+    }
+    c.block(layout, b"ID  ", n * u64::from(layout.id_bytes), |out| {
+        file.ids.iter().try_for_each(|&id| {
+            if layout.id_bytes == 4 {
+                out(&e.u32_bytes(id as u32))
+            } else {
+                out(&e.u64_bytes(id))
+            }
+        })
+    })?;
+    if !file.masses.is_empty() {
+        c.block(layout, b"MASS", file.masses.len() as u64 * fb, |out| {
+            file.masses.iter().try_for_each(|&m| float(m, &mut *out))
+        })?;
+    }
+    Ok(())
+}
+
+fn inconsistent<T>(detail: String) -> Result<T, SnapshotError> {
+    Err(SnapshotError::Inconsistent(detail))
+}
+
+/// Joins the parts of a multi-file snapshot, in order, into one file with `num_files = 1`
+/// (particles grouped by type, each type in part order).
+///
+/// # Errors
+/// [`SnapshotError::Inconsistent`] when there are no parts, when a part's `num_files` is not the
+/// number of parts, when the parts disagree on time, redshift, box, cosmology, mass table or
+/// totals, when the per-file counts do not add up to the totals, or when a type's total does not
+/// fit one file's 32-bit count.
+pub fn combine(files: Vec<GadgetFile>) -> Result<GadgetFile, SnapshotError> {
+    let Some(first) = files.first() else {
+        return inconsistent("no parts".to_string());
+    };
+    let h0 = first.header.clone();
+    let parts = files.len();
+    for (i, f) in files.iter().enumerate() {
+        let h = &f.header;
+        let declared = h.num_files.max(1) as usize;
+        if declared != parts {
+            return inconsistent(format!(
+                "part {i} says num_files = {}, but {parts} parts were given",
+                h.num_files
+            ));
+        }
+        let fields: [(&str, f64, f64); 6] = [
+            ("time", h.time, h0.time),
+            ("redshift", h.redshift, h0.redshift),
+            ("box_size", h.box_size, h0.box_size),
+            ("omega0", h.omega0, h0.omega0),
+            ("omega_lambda", h.omega_lambda, h0.omega_lambda),
+            ("hubble_param", h.hubble_param, h0.hubble_param),
+        ];
+        for (name, v, v0) in fields {
+            if v.to_bits() != v0.to_bits() {
+                return inconsistent(format!("part {i} has {name} = {v}, part 0 has {v0}"));
+            }
+        }
+        if h.mass != h0.mass {
+            return inconsistent(format!(
+                "part {i} has mass table {:?}, part 0 has {:?}",
+                h.mass, h0.mass
+            ));
+        }
+        if h.npart_total != h0.npart_total {
+            return inconsistent(format!(
+                "part {i} has npart_total {:?}, part 0 has {:?}",
+                h.npart_total, h0.npart_total
+            ));
+        }
+        f.check_lengths()
+            .or_else(|err| inconsistent(format!("part {i}: {err}")))?;
+    }
+    let mut npart = [0u32; 6];
+    for t in 0..6 {
+        let sum: u64 = files.iter().map(|f| u64::from(f.header.npart[t])).sum();
+        if sum != h0.npart_total[t] {
+            return inconsistent(format!(
+                "type {t}: the parts hold {sum} particles, npart_total says {}",
+                h0.npart_total[t]
+            ));
+        }
+        npart[t] = u32::try_from(sum).or_else(|_| {
+            inconsistent(format!("type {t}: {sum} particles do not fit in one file"))
+        })?;
+    }
+    let n = h0.npart_total.iter().sum::<u64>() as usize;
+    let n_mass: usize = (0..6)
+        .filter(|&t| h0.mass[t] == 0.0)
+        .map(|t| npart[t] as usize)
+        .sum();
+    let mut out = GadgetFile {
+        header: Header {
+            npart,
+            num_files: 1,
+            ..h0
+        },
+        pos: Vec::with_capacity(n),
+        vel: Vec::with_capacity(n),
+        ids: Vec::with_capacity(n),
+        masses: Vec::with_capacity(n_mass),
+    };
+    for t in 0..6 {
+        for f in &files {
+            let r = f.header.type_offsets();
+            let range = r[t]..r[t + 1];
+            out.pos.extend_from_slice(&f.pos[range.clone()]);
+            out.vel.extend_from_slice(&f.vel[range.clone()]);
+            out.ids.extend_from_slice(&f.ids[range]);
+            if f.header.mass[t] == 0.0 {
+                let m = mass_block_range(&f.header, t);
+                out.masses.extend_from_slice(&f.masses[m]);
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// The slice of the MASS block that holds type `t` (empty when the mass table covers it).
+fn mass_block_range(h: &Header, t: usize) -> std::ops::Range<usize> {
+    let start: usize = (0..t)
+        .filter(|&u| h.mass[u] == 0.0)
+        .map(|u| h.npart[u] as usize)
+        .sum();
+    let len = if h.mass[t] == 0.0 {
+        h.npart[t] as usize
+    } else {
+        0
+    };
+    start..start + len
+}
+
+/// Splits a file into `num_files` parts (at least one), each type's particles shared out in
+/// order as evenly as possible, the first parts taking the remainder. Every part's header has
+/// `num_files` set and `npart_total` equal to this file's counts, so that
+/// `combine(split(x, k)) == x` for a file with `num_files = 1`.
+///
+/// # Panics
+/// When the arrays do not match the header counts (see [`GadgetFile::check_lengths`]).
+pub fn split(file: &GadgetFile, num_files: usize) -> Vec<GadgetFile> {
+    let k = num_files.max(1);
+    let h = &file.header;
+    let offsets = h.type_offsets();
+    let mut parts: Vec<GadgetFile> = (0..k)
+        .map(|_| GadgetFile {
+            header: Header {
+                num_files: i32::try_from(k).unwrap_or(i32::MAX),
+                npart: [0; 6],
+                npart_total: h.npart.map(u64::from),
+                ..h.clone()
+            },
+            pos: Vec::new(),
+            vel: Vec::new(),
+            ids: Vec::new(),
+            masses: Vec::new(),
+        })
+        .collect();
+    for t in 0..6 {
+        let total = h.npart[t] as usize;
+        let mut start = offsets[t];
+        let mut mstart = mass_block_range(h, t).start;
+        for (i, part) in parts.iter_mut().enumerate() {
+            let cnt = total / k + usize::from(i < total % k);
+            let r = start..start + cnt;
+            part.header.npart[t] = cnt as u32;
+            part.pos.extend_from_slice(&file.pos[r.clone()]);
+            part.vel.extend_from_slice(&file.vel[r.clone()]);
+            part.ids.extend_from_slice(&file.ids[r]);
+            if h.mass[t] == 0.0 {
+                part.masses
+                    .extend_from_slice(&file.masses[mstart..mstart + cnt]);
+                mstart += cnt;
+            }
+            start += cnt;
+        }
+    }
+    parts
 }

@@ -6,10 +6,12 @@
 //! converts once, here, to Mpc/h, km/s (peculiar) and M☉/h.
 
 pub mod gadget;
+pub mod lattice;
 
 use thiserror::Error;
 
 pub use gadget::{Endian, Format, GadgetFile, Header, Layout};
+pub use lattice::{LatticeCheck, LatticeConvention, LatticeOrder};
 
 /// Everything that can be wrong with a snapshot. Messages name the block and byte offset.
 #[derive(Debug, Error)]
@@ -23,7 +25,9 @@ pub enum SnapshotError {
         source: std::io::Error,
     },
     /// The file ends inside a record.
-    #[error("truncated file: block {block} needs {needed} bytes at byte {offset}, file ends earlier")]
+    #[error(
+        "truncated file: block {block} needs {needed} bytes at byte {offset}, file ends earlier"
+    )]
     Truncated {
         /// Block label (HEAD, POS, VEL, ID, MASS, …).
         block: String,
@@ -55,6 +59,26 @@ pub enum SnapshotError {
         field: &'static str,
         /// What is wrong.
         detail: String,
+    },
+    /// A format-2 file lacks a block it needs (it may have been cut at a block boundary).
+    #[error("block {block} not found (the file ends at byte {offset})")]
+    MissingBlock {
+        /// Block label.
+        block: String,
+        /// Length of the file, where the search ended.
+        offset: u64,
+    },
+    /// Data handed to a writer or converter cannot be represented (arrays that disagree with
+    /// the header, an ID too large for 32 bits, a particle type out of range …).
+    #[error("invalid snapshot data: {0}")]
+    Invalid(String),
+    /// The particle type asked for has no particles in the snapshot.
+    #[error("particle type {particle_type} has no particles (npart = {npart:?})")]
+    NoParticles {
+        /// The type asked for.
+        particle_type: usize,
+        /// The counts per type that were found.
+        npart: [u64; 6],
     },
 }
 
@@ -128,4 +152,187 @@ pub struct Snapshot {
     pub ids: Vec<u64>,
     /// Masses.
     pub mass: ParticleMass,
+}
+
+impl SnapshotUnits {
+    /// Checks that every factor is finite and positive.
+    ///
+    /// # Errors
+    /// [`SnapshotError::Invalid`] naming the bad factor.
+    pub fn validate(&self) -> Result<(), SnapshotError> {
+        for (name, v) in [
+            ("length_mpc_h", self.length_mpc_h),
+            ("mass_msun_h", self.mass_msun_h),
+            ("velocity_kms", self.velocity_kms),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(SnapshotError::Invalid(format!(
+                    "unit {name} = {v} is not a positive number"
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// Factor taking a stored velocity (file units) to peculiar km/s at scale factor `a`.
+    pub fn velocity_factor(&self, a: f64) -> f64 {
+        match self.velocity {
+            VelocityConvention::GadgetSqrtA => self.velocity_kms * a.sqrt(),
+            VelocityConvention::Peculiar => self.velocity_kms,
+        }
+    }
+}
+
+/// Wraps a coordinate into [0, box), guarding against `rem_euclid` rounding up to `box`.
+fn wrap(x: f64, box_size: f64) -> f64 {
+    let r = x.rem_euclid(box_size);
+    if r >= box_size { 0.0 } else { r }
+}
+
+impl Snapshot {
+    /// Converts one particle type of a (combined) Gadget file to internal units: positions in
+    /// comoving Mpc/h wrapped into [0, box), peculiar velocities in km/s, masses in M☉/h.
+    ///
+    /// # Errors
+    /// [`SnapshotError::Invalid`] for a type outside 0–5, bad units or arrays that disagree with
+    /// the header; [`SnapshotError::InvalidHeader`] for an impossible header;
+    /// [`SnapshotError::NoParticles`] when the type is absent.
+    pub fn from_gadget(
+        file: GadgetFile,
+        units: &SnapshotUnits,
+        particle_type: usize,
+    ) -> Result<Snapshot, SnapshotError> {
+        if particle_type >= 6 {
+            return Err(SnapshotError::Invalid(format!(
+                "particle type {particle_type} is not one of Gadget's 0–5"
+            )));
+        }
+        units.validate()?;
+        let h = &file.header;
+        h.validate()?;
+        file.check_lengths()?;
+        if h.npart[particle_type] == 0 {
+            return Err(SnapshotError::NoParticles {
+                particle_type,
+                npart: h.npart.map(u64::from),
+            });
+        }
+        let range = h.type_offsets()[particle_type]..h.type_offsets()[particle_type + 1];
+        let a = h.time;
+        let box_mpc_h = h.box_size * units.length_mpc_h;
+        let lf = units.length_mpc_h;
+        let vf = units.velocity_factor(a);
+        let pos = file.pos[range.clone()]
+            .iter()
+            .map(|p| p.map(|x| wrap(x * lf, box_mpc_h)))
+            .collect();
+        let vel = file.vel[range.clone()]
+            .iter()
+            .map(|v| v.map(|u| u * vf))
+            .collect();
+        let mass = if h.mass[particle_type] > 0.0 {
+            ParticleMass::Uniform(h.mass[particle_type] * units.mass_msun_h)
+        } else {
+            let start: usize = (0..particle_type)
+                .filter(|&t| h.mass[t] == 0.0)
+                .map(|t| h.npart[t] as usize)
+                .sum();
+            ParticleMass::PerParticle(
+                file.masses[start..start + range.len()]
+                    .iter()
+                    .map(|m| m * units.mass_msun_h)
+                    .collect(),
+            )
+        };
+        Ok(Snapshot {
+            redshift: h.redshift,
+            scale_factor: a,
+            box_mpc_h,
+            omega_m: h.omega0,
+            omega_lambda: h.omega_lambda,
+            h: h.hubble_param,
+            particle_type,
+            pos,
+            vel,
+            ids: file.ids[range].to_vec(),
+            mass,
+        })
+    }
+
+    /// The inverse of [`Snapshot::from_gadget`]: a single file (`num_files = 1`) holding these
+    /// particles in slot `particle_type` (clamped to 5), in the file units given. A uniform mass
+    /// goes to the header's mass table, per-particle masses to the MASS block. Flags and the
+    /// header tail are zero. Counts beyond 2³² − 1 are not representable and saturate.
+    pub fn to_gadget(&self, units: &SnapshotUnits) -> GadgetFile {
+        let t = self.particle_type.min(5);
+        let n = self.ids.len();
+        let mut npart = [0u32; 6];
+        npart[t] = u32::try_from(n).unwrap_or(u32::MAX);
+        let mut npart_total = [0u64; 6];
+        npart_total[t] = n as u64;
+        let mut mass = [0.0; 6];
+        let masses = match &self.mass {
+            // A zero table entry means "see the MASS block", so a uniform zero mass goes there.
+            ParticleMass::Uniform(m) if *m == 0.0 => vec![0.0; n],
+            ParticleMass::Uniform(m) => {
+                mass[t] = m / units.mass_msun_h;
+                Vec::new()
+            }
+            ParticleMass::PerParticle(v) => v.iter().map(|m| m / units.mass_msun_h).collect(),
+        };
+        let lf = units.length_mpc_h;
+        let vf = units.velocity_factor(self.scale_factor);
+        GadgetFile {
+            header: Header {
+                npart,
+                mass,
+                time: self.scale_factor,
+                redshift: self.redshift,
+                flag_sfr: 0,
+                flag_feedback: 0,
+                npart_total,
+                flag_cooling: 0,
+                num_files: 1,
+                box_size: self.box_mpc_h / lf,
+                omega0: self.omega_m,
+                omega_lambda: self.omega_lambda,
+                hubble_param: self.h,
+                tail: vec![0; gadget::TAIL_BYTES],
+            },
+            pos: self.pos.iter().map(|p| p.map(|x| x / lf)).collect(),
+            vel: self.vel.iter().map(|v| v.map(|u| u / vf)).collect(),
+            ids: self.ids.clone(),
+            masses,
+        }
+    }
+
+    /// Number of particles.
+    pub fn n_particles(&self) -> usize {
+        self.ids.len()
+    }
+
+    /// Mass of particle `i`, M☉/h.
+    ///
+    /// # Panics
+    /// When masses are per particle and `i` is out of range.
+    pub fn particle_mass(&self, i: usize) -> f64 {
+        match &self.mass {
+            ParticleMass::Uniform(m) => *m,
+            ParticleMass::PerParticle(v) => v[i],
+        }
+    }
+
+    /// Total mass of the particles, M☉/h.
+    pub fn total_mass(&self) -> f64 {
+        match &self.mass {
+            ParticleMass::Uniform(m) => m * self.ids.len() as f64,
+            ParticleMass::PerParticle(v) => v.iter().sum(),
+        }
+    }
+
+    /// Whether the IDs follow an N-GenIC-style lattice, and how far particles are from their
+    /// lattice sites (see [`lattice::check_lattice`]).
+    pub fn lattice(&self) -> Option<LatticeCheck> {
+        lattice::check_lattice(&self.pos, &self.ids, self.box_mpc_h)
+    }
 }
