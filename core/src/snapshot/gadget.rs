@@ -70,8 +70,10 @@ pub struct Header {
     pub omega_lambda: f64,
     /// h.
     pub hubble_param: f64,
-    /// The remaining 96 bytes (bytes 160–255), kept verbatim so that a rewrite is exact
-    /// (GADGET-4 stores extra fields there).
+    /// The remaining 96 bytes (bytes 160–255), raw in the file's byte order and kept verbatim so
+    /// that a rewrite is exact (GADGET-4 stores a double at 160–167 and int64 totals at 208–255).
+    /// Bytes 8–31 of the tail (header bytes 168–191, the high words of the totals) are decoded
+    /// into `npart_total` and read as zeros here; [`Header::encode`] writes them from there.
     #[serde(skip)]
     pub tail: Vec<u8>,
 }
@@ -161,6 +163,10 @@ impl Header {
         let npart_total = std::array::from_fn(|t| {
             u64::from(u32_at(96 + 4 * t)) | (u64::from(u32_at(168 + 4 * t)) << 32)
         });
+        // The high words live in `npart_total`; zeroing them in the tail keeps every header byte
+        // in exactly one field, so a header built with a zero tail survives a round trip.
+        let mut tail = bytes[TAIL_START..].to_vec();
+        tail[HIGH_WORDS_IN_TAIL..HIGH_WORDS_IN_TAIL + 24].fill(0);
         Header {
             npart,
             mass,
@@ -175,13 +181,13 @@ impl Header {
             omega0: f64_at(136),
             omega_lambda: f64_at(144),
             hubble_param: f64_at(152),
-            tail: bytes[TAIL_START..].to_vec(),
+            tail,
         }
     }
 
     /// Encodes the header as its 256-byte payload. The tail is written verbatim except for
-    /// bytes 168–191, which always hold the high words of `npart_total`; a tail shorter than
-    /// [`TAIL_BYTES`] is padded with zeros.
+    /// bytes 168–191, which always hold the high words of `npart_total` (whatever the tail has
+    /// there is ignored); a tail shorter than [`TAIL_BYTES`] is padded with zeros.
     ///
     /// # Errors
     /// [`SnapshotError::Invalid`] when the tail is longer than [`TAIL_BYTES`].
@@ -524,22 +530,29 @@ fn scan<R: Read + Seek>(s: &mut Stream<'_, R>) -> Result<(Header, Layout, Blocks
     let header = Header::decode(&hb, endian);
     header.validate()?;
     let n = header.n_in_file();
+    // Counts that cannot fit in the stream are blamed on the header, but only when the POS
+    // record disagrees with them too: a POS marker that matches means the file was cut short.
     let room = s.len.saturating_sub(head.end());
-    if n.saturating_mul(MIN_BYTES_PER_PARTICLE) > room {
-        return Err(SnapshotError::InvalidHeader {
-            field: "npart",
-            detail: format!(
-                "{n} particles cannot fit in the {room} bytes after the header (npart {:?})",
-                header.npart
-            ),
-        });
-    }
+    let blame_counts = |err: SnapshotError| match err {
+        SnapshotError::Corrupt { .. } if n.saturating_mul(MIN_BYTES_PER_PARTICLE) > room => {
+            SnapshotError::InvalidHeader {
+                field: "npart",
+                detail: format!(
+                    "{n} particles cannot fit in the {room} bytes after the header (npart {:?})",
+                    header.npart
+                ),
+            }
+        }
+        other => other,
+    };
     let n_mass = header.n_in_mass_block();
 
     let pos_check = |p| element_size(p, n, 3, "particles × 3").map(|_| ());
     let (blocks, float_bytes, id_bytes) = match format {
         Format::One => {
-            let pos = s.record(head.end(), "POS", endian, pos_check)?;
+            let pos = s
+                .record(head.end(), "POS", endian, pos_check)
+                .map_err(blame_counts)?;
             let float_bytes = element_size(pos.payload, n, 3, "").unwrap_or(4);
             let want_vel = pos.payload;
             let vel = s.record(pos.end(), "VEL", endian, |p| same_size(p, want_vel))?;
@@ -568,7 +581,7 @@ fn scan<R: Read + Seek>(s: &mut Stream<'_, R>) -> Result<(Header, Layout, Blocks
                 detail,
             };
             let float_bytes = element_size(pos.payload, n, 3, "particles × 3")
-                .map_err(|d| corrupt("POS", pos, d))?;
+                .map_err(|d| blame_counts(corrupt("POS", pos, d)))?;
             let vel = find("VEL").ok_or_else(|| missing("VEL"))?;
             same_size(vel.payload, pos.payload).map_err(|d| corrupt("VEL", vel, d))?;
             let id = find("ID").ok_or_else(|| missing("ID"))?;
