@@ -445,6 +445,56 @@ fn reads_from_the_current_stream_position() {
     assert_eq!(back, f);
 }
 
+#[test]
+fn format2_finds_blocks_by_label() {
+    let f = sample(true, 9);
+    for endian in [Endian::Little, Endian::Big] {
+        let layout = Layout {
+            format: Format::Two,
+            endian,
+            float_bytes: 8,
+            id_bytes: 4,
+        };
+        let bytes = write(&f, layout);
+        // Split into whole blocks: a 16-byte label record followed by its data record.
+        let cuts = record_boundaries(&bytes, endian);
+        let blocks: Vec<&[u8]> = cuts
+            .iter()
+            .step_by(2)
+            .zip(cuts.iter().skip(2).step_by(2))
+            .map(|(&a, &b)| &bytes[a..b])
+            .collect();
+        assert_eq!(blocks.len(), 5, "HEAD POS VEL ID MASS");
+        let u32b = |v: u32| match endian {
+            Endian::Little => v.to_le_bytes(),
+            Endian::Big => v.to_be_bytes(),
+        };
+        let mut unknown = Vec::new();
+        for v in [8, 0, 20, 8, 12] {
+            unknown.extend(u32b(v));
+        }
+        unknown[4..8].copy_from_slice(b"ACCE");
+        unknown.extend([7u8; 12]);
+        unknown.extend(u32b(12));
+        // HEAD first, then the rest shuffled, with an unknown block in between.
+        let mut shuffled = blocks[0].to_vec();
+        for part in [blocks[4], &unknown[..], blocks[3], blocks[1], blocks[2]] {
+            shuffled.extend_from_slice(part);
+        }
+        let (back, detected) = read(&shuffled).expect("shuffled format 2");
+        assert_eq!((back, detected), (f.clone(), layout));
+
+        // The same block twice is corrupt.
+        let mut twice = bytes.clone();
+        twice.extend_from_slice(blocks[3]);
+        let err = read(&twice).expect_err("duplicate");
+        assert!(
+            matches!(&err, SnapshotError::Corrupt { block, .. } if block == "ID"),
+            "{err:?}"
+        );
+    }
+}
+
 // ---------------------------------------------------------------------------------------------
 // Multi-file sets.
 

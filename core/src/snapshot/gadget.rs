@@ -106,8 +106,9 @@ const TAIL_START: usize = 160;
 /// Where the high words of the particle totals sit, relative to the tail.
 const HIGH_WORDS_IN_TAIL: usize = 168 - TAIL_START;
 
-/// Smallest number of bytes one particle can occupy (f32 POS and VEL, 32-bit ID), used to reject
-/// headers whose counts cannot fit in the stream before anything is allocated.
+/// Smallest number of bytes one particle can occupy (f32 POS and VEL, 32-bit ID), used to tell
+/// absurd header counts from a corrupt POS record. (Nothing is ever allocated from a count: only
+/// from record sizes already checked against the stream length.)
 const MIN_BYTES_PER_PARTICLE: u64 = 3 * 4 + 3 * 4 + 4;
 
 impl Endian {
@@ -624,9 +625,12 @@ fn scan_labels<R: Read + Seek>(
     let mut out: Vec<(String, Span)> = Vec::new();
     let mut offset = 0;
     while offset < s.len {
-        let prev = out.last().map_or("HEAD".to_string(), |(l, _)| l.clone());
-        let block = format!("label after {prev}");
-        let block = if out.is_empty() { "HEAD label" } else { &block };
+        // A label record is named after the block before it, the only thing known about it.
+        let block = match out.last() {
+            Some((prev, _)) => format!("label after {prev}"),
+            None => "HEAD label".to_string(),
+        };
+        let block = block.as_str();
         let label = s.record(offset, block, endian, |p| same_size(p, 8))?;
         let mut lb = [0u8; 8];
         s.read_at(label.data(), &mut lb, block)?;
@@ -654,7 +658,8 @@ fn scan_labels<R: Read + Seek>(
     Ok(out)
 }
 
-/// Reads the header and detects the layout, touching only record markers.
+/// Reads the header and detects the layout. Cheap: besides the header it reads only record
+/// markers (and, in format 2, the block labels), seeking over the particle data.
 ///
 /// # Errors
 /// [`SnapshotError::NotGadget`] when the first marker is neither 256 nor 8 in either byte order;
@@ -762,7 +767,6 @@ impl<W: Write> Counting<'_, W> {
         }
         self.put(&e.u32_bytes(marker))?;
         let mut buf: Vec<u8> = Vec::with_capacity(1 << 16);
-        let mut res = Ok(());
         {
             let mut sink = |bytes: &[u8]| -> Result<(), SnapshotError> {
                 buf.extend_from_slice(bytes);
@@ -776,11 +780,8 @@ impl<W: Write> Counting<'_, W> {
                 }
                 Ok(())
             };
-            if let Err(err) = fill(&mut sink) {
-                res = Err(err);
-            }
+            fill(&mut sink)?;
         }
-        res?;
         self.put(&buf)?;
         self.put(&e.u32_bytes(marker))
     }
@@ -906,7 +907,7 @@ pub fn combine(files: Vec<GadgetFile>) -> Result<GadgetFile, SnapshotError> {
             .or_else(|err| inconsistent(format!("part {i}: {err}")))?;
     }
     let mut npart = [0u32; 6];
-    for t in 0..6 {
+    for (t, count) in npart.iter_mut().enumerate() {
         let sum: u64 = files.iter().map(|f| u64::from(f.header.npart[t])).sum();
         if sum != h0.npart_total[t] {
             return inconsistent(format!(
@@ -914,7 +915,7 @@ pub fn combine(files: Vec<GadgetFile>) -> Result<GadgetFile, SnapshotError> {
                 h0.npart_total[t]
             ));
         }
-        npart[t] = u32::try_from(sum).or_else(|_| {
+        *count = u32::try_from(sum).or_else(|_| {
             inconsistent(format!("type {t}: {sum} particles do not fit in one file"))
         })?;
     }
@@ -989,9 +990,9 @@ pub fn split(file: &GadgetFile, num_files: usize) -> Vec<GadgetFile> {
             masses: Vec::new(),
         })
         .collect();
-    for t in 0..6 {
+    for (t, &type_start) in offsets.iter().take(6).enumerate() {
         let total = h.npart[t] as usize;
-        let mut start = offsets[t];
+        let mut start = type_start;
         let mut mstart = mass_block_range(h, t).start;
         for (i, part) in parts.iter_mut().enumerate() {
             let cnt = total / k + usize::from(i < total % k);

@@ -1,0 +1,211 @@
+//! `ttt inspect`: what a snapshot holds, as JSON — layout, header, ID range, the ID lattice and a
+//! summary of the dominant particle type in internal units.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use serde_json::{Value, json};
+use ttt_core::snapshot::{Endian, Format, ParticleMass, Snapshot, SnapshotUnits};
+
+use crate::snapfiles::open_snapshot;
+
+/// Inspects each path with Gadget's default units (kpc/h, 1e10 M☉/h, km/s, u = v/√a): one JSON
+/// object for one path, an array of them for several.
+///
+/// # Errors
+/// The first path that cannot be read, named in the message.
+pub fn run_inspect(paths: &[PathBuf]) -> Result<Value> {
+    run_inspect_with_units(paths, &SnapshotUnits::default())
+}
+
+/// As [`run_inspect`], with the file units given.
+///
+/// # Errors
+/// The first path that cannot be read, named in the message.
+pub fn run_inspect_with_units(paths: &[PathBuf], units: &SnapshotUnits) -> Result<Value> {
+    let mut out = paths
+        .iter()
+        .map(|p| inspect_one(p, units))
+        .collect::<Result<Vec<_>>>()?;
+    Ok(if out.len() == 1 {
+        out.remove(0)
+    } else {
+        Value::Array(out)
+    })
+}
+
+/// The JSON description of one snapshot (a single file or a multi-file set).
+///
+/// # Errors
+/// When the snapshot cannot be read or converted; the message names the path.
+pub fn inspect_one(path: &Path, units: &SnapshotUnits) -> Result<Value> {
+    let (file, layout, files) = open_snapshot(path)?;
+    let h = file.header.clone();
+    let id_min = file.ids.iter().min().copied();
+    let id_max = file.ids.iter().max().copied();
+    let box_file = h.box_size;
+    // Raw positions outside [0, box) are legal (Gadget wraps lazily) but worth knowing.
+    let outside = file
+        .pos
+        .iter()
+        .filter(|p| p.iter().any(|&x| !(0.0..box_file).contains(&x)))
+        .count();
+
+    let mut doc = json!({
+        "path": path.display().to_string(),
+        "format": match layout.format { Format::One => 1, Format::Two => 2 },
+        "endianness": match layout.endian { Endian::Little => "little", Endian::Big => "big" },
+        "id_bytes": layout.id_bytes,
+        "float_bytes": layout.float_bytes,
+        "files": files,
+        // What was read (all parts combined), and what the header claims.
+        "npart": h.npart,
+        "npart_total_header": h.npart_total,
+        "redshift": h.redshift,
+        "scale_factor": h.time,
+        "box_file_units": box_file,
+        "box_mpc_h": box_file * units.length_mpc_h,
+        "omega_m": h.omega0,
+        "omega_lambda": h.omega_lambda,
+        "h": h.hubble_param,
+        "id_min": id_min,
+        "id_max": id_max,
+        "mass_table": h.mass,
+        "mass_table_msun_h": h.mass.map(|m| m * units.mass_msun_h),
+        "flags": {
+            "sfr": h.flag_sfr,
+            "feedback": h.flag_feedback,
+            "cooling": h.flag_cooling,
+        },
+        "units": units,
+        "positions_outside_box": outside,
+        "lattice": Value::Null,
+        "particle_type": Value::Null,
+    });
+
+    // The summary and lattice are for the most populous type (dark matter in an N-body run).
+    let dominant = (0..6)
+        .filter(|&t| h.npart[t] > 0)
+        .max_by_key(|&t| (h.npart[t], std::cmp::Reverse(t)));
+    if let Some(t) = dominant {
+        let snap = Snapshot::from_gadget(file, units, t)
+            .with_context(|| format!("converting {}", path.display()))?;
+        summarise(&snap, &mut doc)?;
+    }
+    Ok(doc)
+}
+
+/// Adds the lattice check and the summary of one particle type to `doc`.
+fn summarise(s: &Snapshot, doc: &mut Value) -> Result<()> {
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for p in &s.pos {
+        for c in 0..3 {
+            lo[c] = lo[c].min(p[c]);
+            hi[c] = hi[c].max(p[c]);
+        }
+    }
+    let n = s.n_particles();
+    let v2: f64 = s.vel.iter().flatten().map(|v| v * v).sum();
+    let (uniform, m_lo, m_hi) = match &s.mass {
+        ParticleMass::Uniform(m) => (Some(*m), *m, *m),
+        ParticleMass::PerParticle(v) => (
+            None,
+            v.iter().copied().fold(f64::INFINITY, f64::min),
+            v.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        ),
+    };
+    let lattice = match s.lattice() {
+        Some(c) => {
+            let mut v = serde_json::to_value(c)?;
+            v["displaced_lattice"] = json!(c.looks_like_displaced_lattice());
+            v
+        }
+        None => Value::Null,
+    };
+    let extra = json!({
+        "particle_type": s.particle_type,
+        "n_particles": n,
+        "particle_mass_msun_h": uniform,
+        "particle_mass_range_msun_h": [m_lo, m_hi],
+        "total_mass_msun_h": s.total_mass(),
+        "pos_min_mpc_h": lo,
+        "pos_max_mpc_h": hi,
+        "vel_rms_kms": (v2 / n as f64).sqrt(),
+        "lattice": lattice,
+    });
+    if let (Some(d), Value::Object(e)) = (doc.as_object_mut(), extra) {
+        d.extend(e);
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const FIXTURE: &str = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/gadget4-tcdm-32/"
+    );
+
+    #[test]
+    fn describes_the_fixture() {
+        let v = run_inspect(&[PathBuf::from(format!("{FIXTURE}format1/snapshot_000"))])
+            .expect("inspect");
+        assert_eq!(v["format"], 1);
+        assert_eq!(v["endianness"], "little");
+        assert_eq!(
+            (v["id_bytes"].as_u64(), v["float_bytes"].as_u64()),
+            (Some(4), Some(4))
+        );
+        assert_eq!(v["files"], 1);
+        assert_eq!(v["npart"], json!([0, 32768, 0, 0, 0, 0]));
+        assert_eq!(v["redshift"], 50.0);
+        assert!((v["box_mpc_h"].as_f64().unwrap() - 10.56875).abs() < 1e-12);
+        assert_eq!(
+            (v["omega_m"].as_f64(), v["h"].as_f64()),
+            (Some(1.0), Some(0.5))
+        );
+        assert_eq!(
+            (v["id_min"].as_u64(), v["id_max"].as_u64()),
+            (Some(1), Some(32768))
+        );
+        let m = v["particle_mass_msun_h"].as_f64().unwrap();
+        assert!((m / 0.99964309e10 - 1.0).abs() < 1e-8);
+        assert_eq!(v["lattice"]["order"], "x_slowest");
+        assert_eq!(v["lattice"]["id_offset"], 1);
+        assert_eq!(v["lattice"]["half_cell"], false);
+        assert_eq!(v["lattice"]["displaced_lattice"], true);
+        for key in [
+            "scale_factor",
+            "omega_lambda",
+            "mass_table",
+            "pos_min_mpc_h",
+            "pos_max_mpc_h",
+        ] {
+            assert!(!v[key].is_null(), "{key}");
+        }
+    }
+
+    #[test]
+    fn several_paths_give_an_array_and_errors_name_the_path() {
+        let paths = [
+            PathBuf::from(format!("{FIXTURE}format2/snapshot_005")),
+            PathBuf::from(format!("{FIXTURE}format1/snapshot_005")),
+        ];
+        let v = run_inspect(&paths).expect("inspect");
+        let a = v.as_array().expect("array");
+        assert_eq!(a.len(), 2);
+        assert_eq!(
+            (a[0]["format"].as_u64(), a[1]["format"].as_u64()),
+            (Some(2), Some(1))
+        );
+        assert_eq!(a[0]["lattice"]["displaced_lattice"], false);
+        assert_eq!(a[0]["redshift"], 0.0);
+
+        let bad = PathBuf::from(format!("{FIXTURE}format1/fof_subhalo_tab_005"));
+        let msg = format!("{:#}", run_inspect(&[bad]).unwrap_err());
+        assert!(msg.contains("fof_subhalo_tab_005"), "{msg}");
+    }
+}
