@@ -37,11 +37,7 @@ impl Cosmology {
 
     /// Einstein–de Sitter: Ω_m = 1, Ω_Λ = 0.
     pub fn einstein_de_sitter(h: f64) -> Self {
-        Self {
-            omega_m: 1.0,
-            omega_lambda: 0.0,
-            h,
-        }
+        Self { omega_m: 1.0, omega_lambda: 0.0, h }
     }
 
     /// Curvature density parameter Ω_k = 1 − Ω_m − Ω_Λ.

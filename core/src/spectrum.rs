@@ -50,12 +50,7 @@ impl PowerSpectrum {
     ///
     /// # Errors
     /// When Γ ≤ 0, σ8 ≤ 0 or a parameter is not finite.
-    pub fn normalized(
-        transfer: Transfer,
-        gamma: f64,
-        n: f64,
-        sigma8: f64,
-    ) -> Result<Self, SpectrumError> {
+    pub fn normalized(transfer: Transfer, gamma: f64, n: f64, sigma8: f64) -> Result<Self, SpectrumError> {
         let _ = (transfer, gamma, n, sigma8);
         todo!()
     }
