@@ -46,14 +46,23 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Synth(args) => {
             let manifest = synth::run_synth(&args)?;
-            println!("{}", serde_json::to_string_pretty(&manifest)?);
-            Ok(())
+            print_json(&manifest)
         }
         Command::Demo { dir } => synth::run_demo(dir),
         Command::Inspect { files } => {
             let value = crate::inspect::run_inspect(&files)?;
-            println!("{}", serde_json::to_string_pretty(&value)?);
-            Ok(())
+            print_json(&value)
         }
+    }
+}
+
+/// Prints pretty JSON to stdout. A closed pipe (`ttt inspect … | head`) is not an error.
+fn print_json(value: &impl serde::Serialize) -> anyhow::Result<()> {
+    use std::io::Write;
+    let text = serde_json::to_string_pretty(value)?;
+    let mut out = std::io::stdout().lock();
+    match writeln!(out, "{text}").and_then(|()| out.flush()) {
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        other => Ok(other?),
     }
 }

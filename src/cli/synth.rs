@@ -201,7 +201,7 @@ fn write_atomically(
     body: impl FnOnce(&mut BufWriter<fs::File>) -> anyhow::Result<()>,
 ) -> anyhow::Result<()> {
     let tmp = path.with_extension("partial");
-    let result = (|| {
+    let result = (|| -> anyhow::Result<()> {
         let mut w = BufWriter::new(fs::File::create(&tmp)?);
         body(&mut w)?;
         let file = w.into_inner().map_err(|e| e.into_error())?;
