@@ -1,0 +1,513 @@
+//! Analytic checks of the cosmology (expansion, growth, spherical collapse) and of the linear
+//! power-spectrum statistics, against closed forms and independently coded integrations.
+
+use ttt_core::cosmology::{Cosmology, DELTA_COLLAPSE_EDS, DELTA_TURNAROUND_EDS};
+use ttt_core::numerics::{OdeOptions, integrate_ode};
+use ttt_core::units::HUBBLE_TIME_GYR_H;
+
+fn rel(a: f64, b: f64) -> f64 {
+    ((a - b) / b).abs()
+}
+
+fn lcdm() -> Cosmology {
+    Cosmology::new(0.3, 0.7, 0.7).unwrap()
+}
+
+// ---------------------------------------------------------------------------------------------
+// Validation
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn new_validates_parameters() {
+    assert!(Cosmology::new(0.3, 0.7, 0.7).is_ok());
+    assert!(Cosmology::new(1.0, 0.0, 0.5).is_ok());
+    assert!(Cosmology::new(0.3, 0.0, 0.7).is_ok()); // open
+    assert!(Cosmology::new(2.0, 0.0, 0.7).is_ok()); // closed, recollapses at a = 2
+    assert!(Cosmology::new(0.3, -0.2, 0.7).is_ok()); // negative Λ, recollapses later
+    assert!(Cosmology::new(0.0, 0.7, 0.7).is_err());
+    assert!(Cosmology::new(-0.1, 0.7, 0.7).is_err());
+    assert!(Cosmology::new(0.3, 0.7, 0.0).is_err());
+    assert!(Cosmology::new(f64::NAN, 0.7, 0.7).is_err());
+    assert!(Cosmology::new(0.3, f64::INFINITY, 0.7).is_err());
+    // Ω_m = 0.1, Ω_Λ = 2: E² < 0 near a = 0.43, a bouncing model.
+    assert!(Cosmology::new(0.1, 2.0, 0.7).is_err());
+    // Closed Ω_m = 0.3 with Ω_Λ = 1.70 still expands monotonically (min g ≈ 0.005 at a ≈ 0.44);
+    // Ω_Λ = 1.75 bounces there.
+    assert!(Cosmology::new(0.3, 1.70, 0.7).is_ok());
+    assert!(Cosmology::new(0.3, 1.75, 0.7).is_err());
+}
+
+#[test]
+fn out_of_domain_arguments_do_not_panic() {
+    for c in [
+        lcdm(),
+        Cosmology::einstein_de_sitter(0.7),
+        Cosmology::new(2.0, 0.0, 0.7).unwrap(),
+    ] {
+        assert!(c.time_gyr(-1.0).is_nan());
+        assert!(c.growth(f64::NAN).is_nan());
+        assert!(c.scale_factor_at_gyr(-1.0).is_nan());
+        assert!(c.scale_factor_at_growth(-0.5).is_nan());
+        assert_eq!(c.time_gyr(0.0), 0.0);
+        assert_eq!(c.growth(0.0), 0.0);
+        assert_eq!(c.scale_factor_at_gyr(0.0), 0.0);
+        assert!(c.delta_turnaround(0.0).is_nan());
+        assert_eq!(c.turnaround_scale_factor(0.0), None);
+        assert_eq!(c.turnaround_scale_factor(-1.0), None);
+        assert_eq!(c.turnaround_scale_factor(f64::NAN), None);
+    }
+    // Past maximum expansion of a closed model (a_max = 2).
+    let closed = Cosmology::new(2.0, 0.0, 0.7).unwrap();
+    assert!(closed.time_gyr(2.5).is_nan());
+    assert!(closed.growth(2.5).is_nan());
+    assert!(closed.scale_factor_at_gyr(1e3).is_nan());
+}
+
+// ---------------------------------------------------------------------------------------------
+// Einstein–de Sitter
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn eds_age_is_two_thirds_hubble_time() {
+    let c = Cosmology::einstein_de_sitter(0.5);
+    // 2/(3 H0) with 1/H0 = 9.7779 Gyr/h, h = 0.5.
+    assert!(
+        (c.t0_gyr() - 13.037_229_622).abs() < 1e-3,
+        "t0 = {}",
+        c.t0_gyr()
+    );
+    assert!(rel(c.t0_gyr(), 2.0 / 3.0 * HUBBLE_TIME_GYR_H / 0.5) < 1e-14);
+    for a in [1e-4, 0.02, 0.5, 1.0, 3.0] {
+        assert!(rel(c.time_over_t0(a), a.powf(1.5)) < 1e-14);
+        assert!(rel(c.scale_factor_at_gyr(c.time_gyr(a)), a) < 1e-14);
+        assert!(rel(c.scale_factor_at_t_over_t0(a.powf(1.5)), a) < 1e-14);
+    }
+}
+
+#[test]
+fn eds_growth_is_a_and_rate_is_one() {
+    let c = Cosmology::einstein_de_sitter(0.7);
+    for a in [1e-3, 0.1, 0.5, 1.0, 2.0] {
+        assert!(rel(c.growth(a), a) < 1e-15);
+        assert!((c.growth_rate(a) - 1.0).abs() < 1e-15);
+        assert!(rel(c.scale_factor_at_growth(a), a) < 1e-15);
+        assert!(rel(c.hubble(a), 100.0 * a.powf(-1.5)) < 1e-14);
+    }
+}
+
+#[test]
+fn eds_ttt_growth_is_proportional_to_time() {
+    let c = Cosmology::einstein_de_sitter(0.7);
+    let ratio1 = c.ttt_growth(1.0) / c.time_gyr(1.0);
+    for i in 0..=100 {
+        let a = 0.01 + 0.99 * i as f64 / 100.0;
+        assert!(
+            rel(c.ttt_growth(a) / c.time_gyr(a), ratio1) < 1e-10,
+            "a = {a}"
+        );
+    }
+    // a²Ḋ = a² (dD/da) (da/dt) = H0 a^{3/2}: 100 km/s per Mpc/h today.
+    assert!(rel(c.ttt_growth(1.0), 100.0) < 1e-14);
+}
+
+#[test]
+fn nearly_eds_general_route_matches_closed_forms() {
+    // Ω_m = 1 − 1e-10 (open by 1e-10) goes through the quadratures and root finders; every
+    // quantity differs from Einstein–de Sitter only at O(1e-10).
+    let c = Cosmology::new(1.0 - 1e-10, 0.0, 0.5).unwrap();
+    let eds = Cosmology::einstein_de_sitter(0.5);
+    assert!(!c.is_einstein_de_sitter());
+    assert!(rel(c.t0_gyr(), eds.t0_gyr()) < 1e-9);
+    for a in [1e-3, 0.1, 0.7, 1.0, 4.0] {
+        assert!(rel(c.time_gyr(a), eds.time_gyr(a)) < 1e-9, "t({a})");
+        assert!(rel(c.growth(a), a) < 1e-9, "D({a}) = {}", c.growth(a));
+        assert!((c.growth_rate(a) - 1.0).abs() < 1e-9, "f({a})");
+        assert!(rel(c.ttt_growth(a), eds.ttt_growth(a)) < 1e-9);
+        assert!(rel(c.scale_factor_at_growth(a), a) < 1e-9);
+        assert!(rel(c.scale_factor_at_gyr(eds.time_gyr(a)), a) < 1e-9);
+    }
+    for a in [0.02, 0.5, 1.0, 2.0] {
+        assert!(
+            rel(c.delta_turnaround(a), DELTA_TURNAROUND_EDS) < 1e-5,
+            "δ_ta({a})"
+        );
+        assert!(
+            rel(c.delta_collapse(a), DELTA_COLLAPSE_EDS) < 1e-5,
+            "δ_c({a})"
+        );
+    }
+    for d0 in [0.3, 1.0, 3.0] {
+        let a_ta = c.turnaround_scale_factor(d0).unwrap();
+        assert!(rel(a_ta, DELTA_TURNAROUND_EDS / d0) < 1e-8, "a_ta({d0})");
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Flat ΛCDM and open models
+// ---------------------------------------------------------------------------------------------
+
+/// D(a)/D(1) by integrating D'' + (3/a + E'/E) D' − (3/2) Ω_m/(a⁵E²) D = 0 with fixed-step
+/// RK4 in s = ln a (so y = (D, dD/da), dy/ds = a dy/da), from the growing mode D = a at
+/// a = 1e-5 where Λ and curvature are negligible.
+fn growth_by_ode(om: f64, ol: f64, a_out: &[f64]) -> Vec<f64> {
+    let ok = 1.0 - om - ol;
+    let e2 = |a: f64| om / a.powi(3) + ok / a.powi(2) + ol;
+    let dlne_da = |a: f64| (-3.0 * om / a.powi(4) - 2.0 * ok / a.powi(3)) / (2.0 * e2(a));
+    let rhs = |s: f64, y: [f64; 2]| {
+        let a = s.exp();
+        let dd = y[1];
+        let d2 = -(3.0 / a + dlne_da(a)) * dd + 1.5 * om / (a.powi(5) * e2(a)) * y[0];
+        [a * dd, a * d2]
+    };
+    let (s0, steps_per_unit) = (1e-5f64.ln(), 4000.0);
+    let mut targets: Vec<(usize, f64)> = a_out.iter().copied().enumerate().collect();
+    targets.push((usize::MAX, 1.0));
+    targets.sort_by(|x, y| x.1.total_cmp(&y.1));
+    let (mut s, mut y) = (s0, [1e-5, 1.0]);
+    let mut out = vec![0.0; a_out.len()];
+    let mut d1 = 0.0;
+    for (idx, a_t) in targets {
+        let s_t = a_t.ln();
+        let n = ((s_t - s) * steps_per_unit).ceil().max(1.0) as usize;
+        let h = (s_t - s) / n as f64;
+        for _ in 0..n {
+            let k1 = rhs(s, y);
+            let k2 = rhs(
+                s + h / 2.0,
+                [y[0] + h / 2.0 * k1[0], y[1] + h / 2.0 * k1[1]],
+            );
+            let k3 = rhs(
+                s + h / 2.0,
+                [y[0] + h / 2.0 * k2[0], y[1] + h / 2.0 * k2[1]],
+            );
+            let k4 = rhs(s + h, [y[0] + h * k3[0], y[1] + h * k3[1]]);
+            for i in 0..2 {
+                y[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+            }
+            s += h;
+        }
+        if idx == usize::MAX {
+            d1 = y[0];
+        } else {
+            out[idx] = y[0];
+        }
+    }
+    out.iter().map(|d| d / d1).collect()
+}
+
+#[test]
+fn lcdm_growth_matches_direct_ode_integration() {
+    let c = lcdm();
+    let zs = [0.5, 1.0, 2.0, 5.0];
+    let a_out: Vec<f64> = zs.iter().map(|z| 1.0 / (1.0 + z)).collect();
+    let ode = growth_by_ode(0.3, 0.7, &a_out);
+    for ((z, a), d) in zs.iter().zip(&a_out).zip(&ode) {
+        assert!(
+            rel(c.growth(*a), *d) < 1e-6,
+            "z = {z}: {} vs ODE {d}",
+            c.growth(*a)
+        );
+    }
+    // The same for an open model with Λ.
+    let c = Cosmology::new(0.3, 0.4, 0.7).unwrap();
+    let ode = growth_by_ode(0.3, 0.4, &a_out);
+    for (a, d) in a_out.iter().zip(&ode) {
+        assert!(rel(c.growth(*a), *d) < 1e-6);
+    }
+    // Growth suppression of flat Ω_m = 0.3 today, D(1)/a → 0.779 (e.g. Carroll, Press & Turner 1992).
+    assert!((lcdm().growth_unnormalized(1.0) - 0.779).abs() < 1e-3);
+}
+
+#[test]
+fn lcdm_age_matches_closed_form() {
+    let c = lcdm();
+    let (om, ol) = (0.3f64, 0.7f64);
+    let t_h = HUBBLE_TIME_GYR_H / 0.7;
+    let t_of_a = |a: f64| 2.0 / 3.0 * t_h / ol.sqrt() * ((ol / om).sqrt() * a.powf(1.5)).asinh();
+    assert!(rel(c.t0_gyr(), t_of_a(1.0)) < 1e-10, "t0 = {}", c.t0_gyr());
+    assert!((c.t0_gyr() - 13.47).abs() < 0.01);
+    for a in [1e-6, 1e-3, 0.1, 0.5, 2.0, 10.0, 1e3] {
+        assert!(rel(c.time_gyr(a), t_of_a(a)) < 1e-10, "t({a})");
+        assert!(
+            rel(c.scale_factor_at_gyr(t_of_a(a)), a) < 1e-10,
+            "a(t({a}))"
+        );
+    }
+    // t > t0 (a > 1) are reachable for ever.
+    let a100 = c.scale_factor_at_gyr(100.0);
+    assert!(rel(t_of_a(a100), 100.0) < 1e-10);
+}
+
+#[test]
+fn lcdm_growth_rate_close_to_omega_m_power() {
+    let c = lcdm();
+    // Linder's (2005) f ≈ Ω_m(a)^0.55 is good to ~1% until Λ dominates.
+    for a in [0.3, 0.6, 1.0] {
+        let approx = c.omega_m_at(a).powf(0.55);
+        assert!(
+            rel(c.growth_rate(a), approx) < 0.01,
+            "f({a}) = {} vs {approx}",
+            c.growth_rate(a)
+        );
+    }
+}
+
+#[test]
+fn growth_rate_consistent_with_growth_derivative_and_energy_identity() {
+    for (om, ol) in [(0.3, 0.7), (0.3, 0.0), (0.25, 0.5), (1.5, 0.0), (0.3, -0.2)] {
+        let c = Cosmology::new(om, ol, 0.7).unwrap();
+        let ok = c.omega_k();
+        for a in [0.05, 0.3, 1.0, 1.3] {
+            // Centred difference of ln D in ln a.
+            let hh = 1e-4f64;
+            let fd = (c.growth(a * hh.exp()).ln() - c.growth(a * (-hh).exp()).ln()) / (2.0 * hh);
+            assert!((c.growth_rate(a) - fd).abs() < 1e-7, "({om},{ol}) a = {a}");
+            // The growing mode conserves the linearised shell energy:
+            // Ω_m D̃/a + (2/3)Ω_k D̃ + (2/3) a² E² f D̃ = (5/3) Ω_m, D̃ → a early.
+            let d = c.growth_unnormalized(a);
+            let e2 = c.e_of_a(a).powi(2);
+            let energy =
+                om * d / a + 2.0 / 3.0 * ok * d + 2.0 / 3.0 * a * a * e2 * c.growth_rate(a) * d;
+            assert!(
+                rel(energy, 5.0 / 3.0 * om) < 1e-10,
+                "({om},{ol}) a = {a}: {energy}"
+            );
+        }
+    }
+}
+
+#[test]
+fn open_model_age_and_growth_match_closed_forms() {
+    let om = 0.3f64;
+    let c = Cosmology::new(om, 0.0, 0.7).unwrap();
+    let t_h = HUBBLE_TIME_GYR_H / 0.7;
+    let t0 =
+        t_h * (1.0 / (1.0 - om) - om / (2.0 * (1.0 - om).powf(1.5)) * (2.0 / om - 1.0).acosh());
+    assert!(rel(c.t0_gyr(), t0) < 1e-10, "{} vs {t0}", c.t0_gyr());
+    // Parametric solution a = Ω_m/(2(1−Ω_m)) (cosh η − 1), H0 t = Ω_m/(2(1−Ω_m)^{3/2}) (sinh η − η).
+    for eta in [0.01f64, 0.5, 1.0, 2.0, 4.0] {
+        let a = om / (2.0 * (1.0 - om)) * (eta.cosh() - 1.0);
+        let t = t_h * om / (2.0 * (1.0 - om).powf(1.5)) * (eta.sinh() - eta);
+        assert!(rel(c.time_gyr(a), t) < 1e-9, "η = {eta}");
+        assert!(rel(c.scale_factor_at_gyr(t), a) < 1e-9, "η = {eta}");
+    }
+    // Groth & Peebles (1975): D ∝ 1 + 3/x + 3√(1+x)/x^{3/2} ln(√(1+x) − √x), x = (1/Ω_m − 1)a.
+    let gp = |a: f64| {
+        let x = (1.0 / om - 1.0) * a;
+        1.0 + 3.0 / x + 3.0 * (1.0 + x).sqrt() / x.powf(1.5) * ((1.0 + x).sqrt() - x.sqrt()).ln()
+    };
+    for a in [0.3, 0.5, 2.0, 10.0] {
+        assert!(rel(c.growth(a), gp(a) / gp(1.0)) < 1e-9, "D({a})");
+        assert!(rel(c.scale_factor_at_growth(gp(a) / gp(1.0)), a) < 1e-9);
+    }
+    // Growth freezes: D(∞)/D(1) = 1/gp(1) (gp → 1 as x → ∞); beyond that it is never reached.
+    assert_eq!(c.scale_factor_at_growth(1.01 / gp(1.0)), f64::INFINITY);
+}
+
+#[test]
+fn closed_model_parametric_solution() {
+    let om = 2.0f64;
+    let c = Cosmology::new(om, 0.0, 0.7).unwrap();
+    assert_eq!(c.max_scale_factor(), Some(2.0));
+    assert_eq!(lcdm().max_scale_factor(), None);
+    let t_h = HUBBLE_TIME_GYR_H / 0.7;
+    // a = Ω_m/(2(Ω_m−1)) (1 − cos η), H0 t = Ω_m/(2(Ω_m−1)^{3/2}) (η − sin η).
+    for eta in [0.05f64, 1.0, 2.0, 3.0] {
+        let a = om / (2.0 * (om - 1.0)) * (1.0 - eta.cos());
+        let t = t_h * om / (2.0 * (om - 1.0).powf(1.5)) * (eta - eta.sin());
+        assert!(
+            rel(c.time_gyr(a), t) < 1e-9,
+            "η = {eta}: {} vs {t}",
+            c.time_gyr(a)
+        );
+        assert!(
+            rel(c.scale_factor_at_gyr(t), a) < 1e-8,
+            "η = {eta}: {} vs {a}",
+            c.scale_factor_at_gyr(t)
+        );
+    }
+}
+
+#[test]
+fn inverses_round_trip() {
+    for c in [
+        lcdm(),
+        Cosmology::new(0.3, 0.0, 0.7).unwrap(),
+        Cosmology::new(0.25, 0.5, 0.6).unwrap(),
+    ] {
+        for a in [1e-4, 0.01, 0.2, 1.0, 1.7, 5.0] {
+            assert!(rel(c.scale_factor_at_gyr(c.time_gyr(a)), a) < 1e-11);
+            assert!(rel(c.scale_factor_at_t_over_t0(c.time_over_t0(a)), a) < 1e-11);
+            assert!(rel(c.scale_factor_at_growth(c.growth(a)), a) < 1e-10);
+        }
+        assert!((c.growth(1.0) - 1.0).abs() < 1e-15);
+        assert!((c.time_over_t0(1.0) - 1.0).abs() < 1e-15);
+    }
+    // Λ freezes growth at D(∞)/D(1) ≈ 1.30 for Ω_m = 0.3: D = 2 is never reached.
+    assert_eq!(lcdm().scale_factor_at_growth(2.0), f64::INFINITY);
+}
+
+#[test]
+fn ttt_growth_is_a_squared_dd_dt() {
+    let c = lcdm();
+    for a in [0.02, 0.3, 1.0, 2.0] {
+        // dD/dt by finite differences in t (Gyr), converted to km/s per Mpc/h.
+        let (t, dt) = (c.time_gyr(a), 1e-4 * c.time_gyr(a));
+        let dd_dt = (c.growth(c.scale_factor_at_gyr(t + dt))
+            - c.growth(c.scale_factor_at_gyr(t - dt)))
+            / (2.0 * dt);
+        // H0 = h/(9.78 Gyr) corresponds to 100 km/s per Mpc/h.
+        let per_gyr_to_kms_per_mpch = 100.0 * HUBBLE_TIME_GYR_H / 0.7;
+        let expect = a * a * dd_dt * per_gyr_to_kms_per_mpch;
+        assert!(
+            rel(c.ttt_growth(a), expect) < 1e-7,
+            "a = {a}: {} vs {expect}",
+            c.ttt_growth(a)
+        );
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Spherical collapse
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn eds_spherical_collapse_values() {
+    use std::f64::consts::PI;
+    let c = Cosmology::einstein_de_sitter(0.7);
+    let dta = 3.0 / 20.0 * (6.0 * PI).powf(2.0 / 3.0);
+    let dc = 3.0 / 5.0 * (1.5 * PI).powf(2.0 / 3.0);
+    assert!((dta - 1.0624).abs() < 1e-4 && (dc - 1.6865).abs() < 1e-4);
+    for a in [0.02, 1.0, 3.0] {
+        assert!(rel(c.delta_turnaround(a), dta) < 1e-14);
+        assert!(rel(c.delta_collapse(a), dc) < 1e-14);
+    }
+}
+
+#[test]
+fn eds_turnaround_time_formula() {
+    let c = Cosmology::einstein_de_sitter(0.7);
+    for d0 in [0.2, 0.8, 1.0624, 2.0, 10.0] {
+        let a = c.turnaround_scale_factor(d0).unwrap();
+        assert!(
+            rel(c.time_over_t0(a), (DELTA_TURNAROUND_EDS / d0).powf(1.5)) < 1e-13,
+            "δ0 = {d0}"
+        );
+        assert!(rel(c.turnaround_time_gyr(d0).unwrap(), c.time_gyr(a)) < 1e-14);
+        // Collapse happens at twice the turnaround time.
+        let ac = c.collapse_scale_factor(d0).unwrap();
+        assert!(rel(c.time_gyr(ac), 2.0 * c.time_gyr(a)) < 1e-13);
+    }
+    assert_eq!(c.turnaround_scale_factor(0.0), None);
+    assert_eq!(c.turnaround_scale_factor(-0.3), None);
+}
+
+#[test]
+fn lcdm_collapse_threshold_matches_known_fit() {
+    let c = lcdm();
+    // δ_c ≈ (3/20)(12π)^{2/3} Ω_m(z)^{0.0055} (Mo & White 1996 fit to the exact Λ collapse).
+    for a in [0.25, 0.5, 1.0] {
+        let fit = DELTA_COLLAPSE_EDS * c.omega_m_at(a).powf(0.0055);
+        assert!(
+            rel(c.delta_collapse(a), fit) < 5e-4,
+            "a = {a}: {} vs {fit}",
+            c.delta_collapse(a)
+        );
+    }
+    // Matter dominated at early times: back to Einstein–de Sitter.
+    assert!(rel(c.delta_turnaround(1e-3), DELTA_TURNAROUND_EDS) < 1e-6);
+    assert!(rel(c.delta_collapse(1e-3), DELTA_COLLAPSE_EDS) < 1e-6);
+    // Open models: δ_c ≈ 1.686 Ω_m^{0.0185} (Lacey & Cole 1993).
+    let open = Cosmology::new(0.3, 0.0, 0.7).unwrap();
+    assert!(
+        rel(
+            open.delta_collapse(1.0),
+            DELTA_COLLAPSE_EDS * 0.3f64.powf(0.0185)
+        ) < 2e-3
+    );
+}
+
+#[test]
+fn lcdm_turnaround_is_consistent_and_can_fail() {
+    let c = lcdm();
+    for d0 in [1.3, 2.0, 5.0] {
+        let a = c.turnaround_scale_factor(d0).unwrap();
+        assert!(
+            rel(d0 * c.growth(a), c.delta_turnaround(a)) < 1e-9,
+            "δ0 = {d0}"
+        );
+        let ac = c.collapse_scale_factor(d0).unwrap();
+        assert!(
+            rel(d0 * c.growth(ac), c.delta_collapse(ac)) < 1e-9,
+            "δ0 = {d0}"
+        );
+        assert!(rel(c.time_gyr(ac), 2.0 * c.time_gyr(a)) < 1e-10);
+    }
+    // Λ halts small perturbations for ever: a shell needs K > (3/2) Ω_m^{2/3} (2Ω_Λ)^{1/3},
+    // i.e. δ0 > (3/5)(K/Ω_m) D̃(1) ≈ 1.17 today.
+    let k_min = 1.5 * 0.3f64.powf(2.0 / 3.0) * 1.4f64.cbrt();
+    let d0_min = 0.6 * k_min / 0.3 * c.growth_unnormalized(1.0);
+    assert_eq!(c.turnaround_scale_factor(0.99 * d0_min), None);
+    assert!(c.turnaround_scale_factor(1.01 * d0_min).is_some());
+    assert_eq!(c.turnaround_time_gyr(0.5), None);
+}
+
+/// Integrates the shell and the background, y'' = −Ω_m/(2y²) + Ω_Λ y (τ = H0 t, y = R/R₀),
+/// from linear growing-mode initial conditions at a_i, and checks that the shell turns around
+/// (y' = 0) at the time the quadrature route predicts. Linear initial conditions are wrong at
+/// O(δ_i) ∝ a_i, so the timing error from a_i = 1e-4 and 1e-5 is extrapolated to a_i → 0.
+#[test]
+fn spherical_turnaround_matches_shell_ode() {
+    for (om, ol, d0) in [
+        (0.3, 0.7, 2.0),
+        (0.3, 0.7, 1.3),
+        (0.3, 0.0, 1.0),
+        (1.0 - 1e-9, 0.0, 1.5),
+    ] {
+        let c = Cosmology::new(om, ol, 0.7).unwrap();
+        let t_h = HUBBLE_TIME_GYR_H / 0.7;
+        let tau_ta = c.turnaround_time_gyr(d0).unwrap() / t_h;
+        let a_ta = c.scale_factor_at_gyr(tau_ta * t_h);
+        let timing_error = |a_i: f64| {
+            let tau_i = c.time_gyr(a_i) / t_h;
+            let da_i = a_i * c.e_of_a(a_i);
+            let delta_i = d0 * c.growth(a_i);
+            let f_i = c.growth_rate(a_i);
+            let y = [
+                a_i,
+                da_i,
+                a_i * (1.0 - delta_i / 3.0),
+                da_i * (1.0 - (1.0 + f_i) * delta_i / 3.0),
+            ];
+            let rhs = |_t: f64, s: &[f64; 4]| {
+                [
+                    s[1],
+                    -om / (2.0 * s[0] * s[0]) + ol * s[0],
+                    s[3],
+                    -om / (2.0 * s[2] * s[2]) + ol * s[2],
+                ]
+            };
+            let opts = OdeOptions {
+                rtol: 1e-13,
+                atol: 1e-16,
+                max_steps: 200_000,
+            };
+            let s = integrate_ode(rhs, tau_i, y, tau_ta, &opts).unwrap();
+            // The background scale factor agrees with the t(a) inversion.
+            assert!(rel(s[0], a_ta) < 1e-8, "({om},{ol}): {} vs {a_ta}", s[0]);
+            // y' ≈ y''·(τ − τ_ta) near turnaround gives the implied timing error.
+            let ydd = -om / (2.0 * s[2] * s[2]) + ol * s[2];
+            s[3] / ydd / tau_ta
+        };
+        let (e4, e5) = (timing_error(1e-4), timing_error(1e-5));
+        assert!(
+            e4.abs() < 3e-4 && e5.abs() < 3e-5,
+            "({om},{ol},{d0}): {e4}, {e5}"
+        );
+        let extrapolated = (10.0 * e5 - e4) / 9.0;
+        assert!(
+            extrapolated.abs() < 2e-7,
+            "({om},{ol},{d0}): Δτ/τ → {extrapolated}"
+        );
+    }
+}
