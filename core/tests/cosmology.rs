@@ -3,6 +3,7 @@
 
 use ttt_core::cosmology::{Cosmology, DELTA_COLLAPSE_EDS, DELTA_TURNAROUND_EDS};
 use ttt_core::numerics::{OdeOptions, integrate_ode};
+use ttt_core::spectrum::{PowerSpectrum, Transfer, j_n_kernel, j_n_of, sinc, tophat_window};
 use ttt_core::units::HUBBLE_TIME_GYR_H;
 
 fn rel(a: f64, b: f64) -> f64 {
@@ -509,5 +510,278 @@ fn spherical_turnaround_matches_shell_ode() {
             extrapolated.abs() < 2e-7,
             "({om},{ol},{d0}): Δτ/τ → {extrapolated}"
         );
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Power spectrum
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn transfer_functions_match_hand_values() {
+    // Python, straight from the formulas with Γ = 0.21:
+    //   EBW:  a, b, c, ν = 6.4/Γ, 3.0/Γ, 1.7/Γ, 1.13
+    //         (1 + (a*k + (b*k)**1.5 + (c*k)**2)**ν)**(-1/ν)
+    //         k = 0.01 → 0.7819090077112539, 0.1 → 0.1635263244044978, 1 → 0.006646052807636538
+    //   BBKS: q = k/Γ; log(1+2.34q)/(2.34q) * (1+3.89q+(16.1q)**2+(5.46q)**3+(6.71q)**4)**-0.25
+    //         k = 0.01 → 0.8184231759461802, 0.1 → 0.18257741278818382, 1 → 0.0069735803612007334
+    let ebw = PowerSpectrum::normalized(Transfer::Ebw, 0.21, 1.0, 0.51).unwrap();
+    let bbks = PowerSpectrum::normalized(Transfer::Bbks, 0.21, 1.0, 0.51).unwrap();
+    for (k, t_ebw, t_bbks) in [
+        (0.01, 0.781_909_007_711_253_9, 0.818_423_175_946_180_2),
+        (0.1, 0.163_526_324_404_497_8, 0.182_577_412_788_183_82),
+        (1.0, 0.006_646_052_807_636_538, 0.006_973_580_361_200_733_4),
+    ] {
+        assert!(
+            rel(ebw.transfer_fn(k), t_ebw) < 1e-13,
+            "EBW T({k}) = {}",
+            ebw.transfer_fn(k)
+        );
+        assert!(
+            rel(bbks.transfer_fn(k), t_bbks) < 1e-13,
+            "BBKS T({k}) = {}",
+            bbks.transfer_fn(k)
+        );
+    }
+    for ps in [ebw, bbks] {
+        assert_eq!(ps.transfer_fn(0.0), 1.0);
+        assert!((ps.transfer_fn(1e-9) - 1.0).abs() < 1e-6);
+        assert_eq!(ps.power(0.0), 0.0);
+        assert_eq!(ps.power(-1.0), 0.0);
+        assert!(
+            rel(
+                ps.power(0.3),
+                ps.amplitude * 0.3 * ps.transfer_fn(0.3).powi(2)
+            ) < 1e-15
+        );
+    }
+}
+
+#[test]
+fn normalisation_reproduces_sigma8() {
+    for transfer in [Transfer::Ebw, Transfer::Bbks] {
+        for (gamma, n, s8) in [(0.21, 1.0, 0.51), (0.5, 0.96, 0.9), (0.1, 1.2, 1.3)] {
+            let ps = PowerSpectrum::normalized(transfer, gamma, n, s8).unwrap();
+            assert!(
+                rel(ps.sigma_tophat(8.0), s8) < 1e-8,
+                "{transfer:?} Γ = {gamma}"
+            );
+        }
+    }
+    let tau = PowerSpectrum::tau_cdm();
+    assert_eq!(
+        (tau.transfer, tau.gamma, tau.n, tau.sigma8),
+        (Transfer::Ebw, 0.21, 1.0, 0.51)
+    );
+    assert!(rel(tau.sigma_tophat(8.0), 0.51) < 1e-12);
+    for bad in [
+        (0.0, 1.0, 0.5),
+        (-0.2, 1.0, 0.5),
+        (0.2, 1.0, 0.0),
+        (0.2, f64::NAN, 0.5),
+        (0.2, 5.0, 0.5),
+    ] {
+        assert!(
+            PowerSpectrum::normalized(Transfer::Bbks, bad.0, bad.1, bad.2).is_err(),
+            "{bad:?}"
+        );
+    }
+}
+
+/// An independent σ²(R): composite Simpson in ln k over [1e-6, 1e4] h/Mpc with 2·10⁵
+/// intervals, using its own window and spectrum.
+#[test]
+fn sigma_matches_brute_force_and_decreases() {
+    let ps = PowerSpectrum::normalized(Transfer::Bbks, 0.25, 1.0, 0.8).unwrap();
+    let t = |k: f64| {
+        let q = k / 0.25;
+        (1.0 + 2.34 * q).ln() / (2.34 * q)
+            * (1.0 + 3.89 * q + (16.1 * q).powi(2) + (5.46 * q).powi(3) + (6.71 * q).powi(4))
+                .powf(-0.25)
+    };
+    let w = |x: f64| 3.0 * (x.sin() - x * x.cos()) / x.powi(3);
+    for r in [0.5, 2.0, 8.0, 30.0] {
+        let (lo, hi, n) = (1e-6f64.ln(), 1e4f64.ln(), 200_000usize);
+        let h = (hi - lo) / n as f64;
+        let mut s = 0.0;
+        for i in 0..=n {
+            let k = (lo + i as f64 * h).exp();
+            let x = k * r;
+            let wx = if x < 1e-2 { 1.0 - x * x / 10.0 } else { w(x) };
+            let f = k.powi(3) * ps.amplitude * k * t(k).powi(2) * wx * wx;
+            let c = if i == 0 || i == n {
+                1.0
+            } else if i % 2 == 1 {
+                4.0
+            } else {
+                2.0
+            };
+            s += c * f;
+        }
+        let brute = s * h / 3.0 / (2.0 * std::f64::consts::PI.powi(2));
+        assert!(
+            rel(ps.sigma_sq_tophat(r), brute) < 1e-8,
+            "R = {r}: {} vs {brute}",
+            ps.sigma_sq_tophat(r)
+        );
+    }
+    let tau = PowerSpectrum::tau_cdm();
+    let mut prev = f64::INFINITY;
+    for i in 0..40 {
+        let r = 0.1 * 1.2f64.powi(i);
+        let s = tau.sigma_tophat(r);
+        assert!(s < prev && s > 0.0, "σ({r}) = {s}");
+        prev = s;
+    }
+    assert!(tau.sigma_tophat(0.0).is_nan() && tau.sigma_tophat(-1.0).is_nan());
+}
+
+#[test]
+fn xi_at_zero_is_sigma_squared() {
+    let ps = PowerSpectrum::tau_cdm();
+    for big_r in [1.0, 2.0] {
+        let s2 = ps.sigma_sq_tophat(big_r);
+        assert!(rel(ps.xi_smoothed(0.0, big_r), s2) < 1e-14);
+        // Continuity: ξ_M(r) = σ²(1 − O(r²/R²)).
+        assert!(rel(ps.xi_smoothed(1e-5, big_r), s2) < 1e-9);
+        assert_eq!(ps.xi_smoothed(-0.7, big_r), ps.xi_smoothed(0.7, big_r));
+    }
+}
+
+/// ξ_M(r) against a separately coded composite Simpson rule in k with 10⁶ intervals on
+/// [0, 300/R] (the neglected tail is ~1e-10 σ²).
+#[test]
+fn xi_matches_brute_force_integral() {
+    let ps = PowerSpectrum::tau_cdm();
+    let gamma = 0.21;
+    let t = |k: f64| {
+        let (a, b, c, nu) = (6.4 / gamma, 3.0 / gamma, 1.7 / gamma, 1.13f64);
+        (1.0 + (a * k + (b * k).powf(1.5) + (c * k).powi(2)).powf(nu)).powf(-1.0 / nu)
+    };
+    let w = |x: f64| {
+        if x < 1e-2 {
+            1.0 - x * x / 10.0
+        } else {
+            3.0 * (x.sin() - x * x.cos()) / x.powi(3)
+        }
+    };
+    for (r, big_r) in [(0.8, 1.0), (6.0, 1.0), (20.0, 2.0)] {
+        let (k_max, n) = (300.0 / big_r, 1_000_000usize);
+        let h = k_max / n as f64;
+        let mut s = 0.0;
+        for i in 1..=n {
+            let k = i as f64 * h;
+            let f = k * k * ps.amplitude * k * t(k).powi(2) * w(k * big_r).powi(2) * (k * r).sin()
+                / (k * r);
+            let c = if i == n {
+                1.0
+            } else if i % 2 == 1 {
+                4.0
+            } else {
+                2.0
+            };
+            s += c * f;
+        }
+        let brute = s * h / 3.0 / (2.0 * std::f64::consts::PI.powi(2));
+        let xi = ps.xi_smoothed(r, big_r);
+        let s2 = ps.sigma_sq_tophat(big_r);
+        assert!(
+            (xi - brute).abs() < 1e-8 * s2,
+            "r = {r}, R = {big_r}: {xi} vs {brute}"
+        );
+    }
+}
+
+#[test]
+fn j_n_kernels_are_volume_averaged_sinc() {
+    // K_n(x) = n ∫₀¹ t^{n−1} j₀(xt) dt, the generic J_n applied to ξ = j₀.
+    for n in 1..=7u32 {
+        for x in [0.0, 0.3, 2.0, 3.7, 10.0, 40.0] {
+            let numeric = j_n_of(sinc, f64::from(n), x);
+            assert!(
+                (j_n_kernel(n, x) - numeric).abs() < 1e-10,
+                "K_{n}({x}): {} vs {numeric}",
+                j_n_kernel(n, x)
+            );
+        }
+    }
+    for x in [0.1, 1.0, 5.0] {
+        assert_eq!(j_n_kernel(3, x), tophat_window(x));
+    }
+}
+
+#[test]
+fn j_n_of_power_law_identity() {
+    // ξ = q^−γ gives J_n = n ξ(r)/(n − γ) for γ < n.
+    for (n, gamma, r) in [
+        (3.0, 1.5, 2.0),
+        (5.0, 1.8, 0.5),
+        (3.0, 0.5, 7.0),
+        (5.0, 4.2, 1.0),
+        (3.0, 2.7, 3.0),
+    ] {
+        let j = j_n_of(|q: f64| q.powf(-gamma), n, r);
+        let exact = n * r.powf(-gamma) / (n - gamma);
+        assert!(rel(j, exact) < 1e-9, "n = {n}, γ = {gamma}: {j} vs {exact}");
+    }
+    assert!(j_n_of(|q| q, 0.0, 1.0).is_nan());
+    assert!(j_n_of(|q| q, 3.0, -1.0).is_nan());
+    assert_eq!(j_n_of(|_| 2.0, 3.0, 0.0), 2.0);
+}
+
+#[test]
+fn j_n_limits_and_cross_check_with_numeric_q_integral() {
+    let ps = PowerSpectrum::tau_cdm();
+    let big_r = 1.5;
+    let s2 = ps.sigma_sq_tophat(big_r);
+    for n in [3, 5] {
+        assert!(rel(ps.j_n(n, 0.0, big_r), s2) < 1e-14);
+        assert!(rel(ps.j_n(n, 1e-5, big_r), s2) < 1e-9);
+        // Analytic q-integral inside the k-integral vs numeric q-integral of ξ_M.
+        for r in [2.0, 8.0] {
+            let analytic = ps.j_n(n, r, big_r);
+            let numeric = j_n_of(|q| ps.xi_smoothed(q, big_r), f64::from(n), r);
+            assert!(
+                (analytic - numeric).abs() < 1e-8 * s2,
+                "J_{n}({r}): {analytic} vs {numeric}"
+            );
+        }
+    }
+    // Other n through the general kernel, and n = 1 through the numeric route.
+    for n in [1, 2, 4] {
+        let analytic = ps.j_n(n, 3.0, big_r);
+        let numeric = j_n_of(|q| ps.xi_smoothed(q, big_r), f64::from(n), 3.0);
+        assert!(
+            (analytic - numeric).abs() < 1e-8 * s2,
+            "J_{n}: {analytic} vs {numeric}"
+        );
+    }
+    assert!(ps.j_n(0, 1.0, big_r).is_nan());
+    assert!(ps.j_n(3, -1.0, big_r).is_nan());
+    assert!(ps.j_n(3, 1.0, 0.0).is_nan());
+}
+
+/// Timing of the statistics used by the spin-correlation model (run with --ignored --release).
+#[test]
+#[ignore]
+fn timing_xi_and_j_n() {
+    let ps = PowerSpectrum::tau_cdm();
+    let _ = ps.sigma_tophat(1.0);
+    for big_r in [0.5, 1.0, 2.0] {
+        for r in [0.5, 3.0, 10.0, 30.0, 100.0] {
+            let t = std::time::Instant::now();
+            let reps = 20;
+            for _ in 0..reps {
+                std::hint::black_box(ps.xi_smoothed(r, big_r));
+            }
+            let t_xi = t.elapsed() / reps;
+            let t = std::time::Instant::now();
+            for _ in 0..reps {
+                std::hint::black_box(ps.j_n(3, r, big_r));
+                std::hint::black_box(ps.j_n(5, r, big_r));
+            }
+            let t_j = t.elapsed() / (2 * reps);
+            println!("R = {big_r:4} r = {r:5}: ξ_M {t_xi:?}, J_n {t_j:?}");
+        }
     }
 }
