@@ -84,7 +84,7 @@ fn solve_in_log<F: FnMut(f64) -> f64>(
         }
         lo = (lo * 0.5).max(lo_min);
         flo = f(lo);
-        if lo <= lo_min && flo > 0.0 {
+        if flo.is_nan() || (lo <= lo_min && flo > 0.0) {
             return None;
         }
     }
@@ -94,7 +94,7 @@ fn solve_in_log<F: FnMut(f64) -> f64>(
         }
         hi = (hi * 2.0).min(hi_max);
         fhi = f(hi);
-        if hi >= hi_max && fhi < 0.0 {
+        if fhi.is_nan() || (hi >= hi_max && fhi < 0.0) {
             return None;
         }
     }
@@ -349,8 +349,10 @@ impl Cosmology {
             return 0.0;
         }
         if a > 1.0 {
+            // At a_max, E = 0 times a divergent integral: the product is finite but this
+            // form cannot deliver it, so maximum expansion itself is outside the domain.
             match self.max_scale_factor() {
-                Some(am) if a > am => return f64::NAN,
+                Some(am) if a >= am => return f64::NAN,
                 _ => {}
             }
         }
@@ -367,8 +369,8 @@ impl Cosmology {
         self.growth_early_normalised(a)
     }
 
-    /// Linear growing mode D(a), normalised to D(1) = 1 (Heath 1977). NaN for a < 0 or past
-    /// maximum expansion.
+    /// Linear growing mode D(a), normalised to D(1) = 1 (Heath 1977). NaN for a < 0 or, in a
+    /// recollapsing model, for a ≥ a_max (accuracy degrades within ~1e-6 of a_max).
     pub fn growth(&self, a: f64) -> f64 {
         if self.is_einstein_de_sitter() {
             return if a >= 0.0 { a } else { f64::NAN };
@@ -422,7 +424,7 @@ impl Cosmology {
 
     /// The tidal-torque growth factor a² dD/dt in km/s per Mpc/h (D dimensionless): linear
     /// angular momentum grows as this (∝ t in Einstein–de Sitter). Computed as a² f H D
-    /// (Porciani, Dekel & Hoffman 2002, eq. 6).
+    /// (Porciani, Dekel & Hoffman 2002, §2: L ∝ a²Ḋ).
     pub fn ttt_growth(&self, a: f64) -> f64 {
         if a.is_nan() || a < 0.0 {
             return f64::NAN;

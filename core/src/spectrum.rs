@@ -122,9 +122,9 @@ pub fn sinc(x: f64) -> f64 {
     x.sin() / x
 }
 
-/// The kernel of J_n: K_n(x) = n x⁻ⁿ ∫₀ˣ u^{n−1} j₀(u) du, so that, for ξ(q) = (1/2π²)∫k²P j₀(kq)dk,
-/// J_n(r) = n r⁻ⁿ ∫₀ʳ q^{n−1} ξ(q) dq = (1/2π²)∫ k² P K_n(kr) dk. K_n(0) = 1, |K_n| ≤ 1;
-/// K_3 is the top-hat window [`tophat_window`], and
+/// The kernel of J_n: K_n(x) = n x⁻ⁿ ∫₀ˣ u^{n−1} j₀(u) du, so that, for
+/// ξ(q) = (1/2π²)∫k²P j₀(kq)dk, J_n(r) = n r⁻ⁿ ∫₀ʳ q^{n−1} ξ(q) dq = (1/2π²)∫ k² P K_n(kr) dk.
+/// K_n(0) = 1, |K_n| ≤ 1; K_3 is the top-hat window [`tophat_window`], and
 /// K_5(x) = 5 (−x³ cos x + 3x² sin x + 6x cos x − 6 sin x)/x⁵.
 ///
 /// For n ≥ 2 the closed form comes from the recursion S_m = −x^m cos x + m C_{m−1},
@@ -364,8 +364,8 @@ impl PowerSpectrum {
         )
     }
 
-    /// J_n(r) = n r⁻ⁿ ∫₀ʳ qⁿ⁻¹ ξ_M(q) dq for the top-hat smoothed field (n = 3, 5 in the
-    /// Catelan–Porciani model, Porciani, Dekel & Hoffman 2002 eq. 20).
+    /// J_n(r) = n r⁻ⁿ ∫₀ʳ qⁿ⁻¹ ξ_M(q) dq for the top-hat smoothed field (n = 3, 5 in the η₂(r)
+    /// model of Catelan & Porciani 2001, eq. 20, used in Porciani, Dekel & Hoffman 2002 §8).
     ///
     /// The q-integral is done analytically inside the k-integral, J_n = (1/2π²)∫k²PW²K_n(kr)dk
     /// with the kernel [`j_n_kernel`] (K_3 = W); n = 1 falls back to [`j_n_of`] on

@@ -215,7 +215,8 @@ fn lcdm_growth_matches_direct_ode_integration() {
     for (a, d) in a_out.iter().zip(&ode) {
         assert!(rel(c.growth(*a), *d) < 1e-6);
     }
-    // Growth suppression of flat Ω_m = 0.3 today, D(1)/a → 0.779 (e.g. Carroll, Press & Turner 1992).
+    // Growth suppression of flat Ω_m = 0.3 today relative to D = a: 0.779
+    // (e.g. Carroll, Press & Turner 1992).
     assert!((lcdm().growth_unnormalized(1.0) - 0.779).abs() < 1e-3);
 }
 
@@ -285,7 +286,8 @@ fn open_model_age_and_growth_match_closed_forms() {
     let t0 =
         t_h * (1.0 / (1.0 - om) - om / (2.0 * (1.0 - om).powf(1.5)) * (2.0 / om - 1.0).acosh());
     assert!(rel(c.t0_gyr(), t0) < 1e-10, "{} vs {t0}", c.t0_gyr());
-    // Parametric solution a = Ω_m/(2(1−Ω_m)) (cosh η − 1), H0 t = Ω_m/(2(1−Ω_m)^{3/2}) (sinh η − η).
+    // Parametric solution a = Ω_m/(2(1−Ω_m)) (cosh η − 1),
+    // H0 t = Ω_m/(2(1−Ω_m)^{3/2}) (sinh η − η).
     for eta in [0.01f64, 0.5, 1.0, 2.0, 4.0] {
         let a = om / (2.0 * (1.0 - om)) * (eta.cosh() - 1.0);
         let t = t_h * om / (2.0 * (1.0 - om).powf(1.5)) * (eta.sinh() - eta);
@@ -327,6 +329,22 @@ fn closed_model_parametric_solution() {
             c.scale_factor_at_gyr(t)
         );
     }
+    // The closed-model growing mode (the analytic continuation of Groth & Peebles 1975):
+    // D ∝ −1 + 3/x − 3√(1−x)/x^{3/2} arcsin √x, x = (1 − 1/Ω_m) a, finite at a_max (x = 1).
+    let dc = |a: f64| {
+        let x = (1.0 - 1.0 / om) * a;
+        -1.0 + 3.0 / x - 3.0 * (1.0 - x).sqrt() / x.powf(1.5) * x.sqrt().asin()
+    };
+    for a in [0.3, 0.5, 1.5, 1.999] {
+        assert!(
+            rel(c.growth(a), dc(a) / dc(1.0)) < 1e-9,
+            "D({a}) = {}",
+            c.growth(a)
+        );
+    }
+    assert!(c.growth(2.0).is_nan());
+    // D(a_max) is not reached while expanding.
+    assert!(c.scale_factor_at_growth(1.01 * dc(2.0) / dc(1.0)).is_nan());
 }
 
 #[test]
