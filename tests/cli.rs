@@ -11,7 +11,9 @@ fn ttt() -> Command {
 }
 
 fn fixture(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/gadget4-tcdm-32").join(rel)
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/gadget4-tcdm-32")
+        .join(rel)
 }
 
 fn run_ok(cmd: &mut Command) -> String {
@@ -66,18 +68,27 @@ fn synth_is_byte_reproducible_and_inspect_reads_it() {
         assert_eq!(s["id_min"], 1);
         assert_eq!(s["id_max"], 4096);
     }
-    assert!(arr[0]["lattice"].is_object(), "the IC snapshot is a displaced lattice");
+    assert!(
+        arr[0]["lattice"].is_object(),
+        "the IC snapshot is a displaced lattice"
+    );
 
     // A different seed gives a different universe.
     let c = tmp.path().join("c");
     synth_small(&c, &["--seed", "7", "--outputs", "50"]);
-    assert!(std::fs::read(c.join("snapshot_000")).unwrap() != std::fs::read(a.join("snapshot_000")).unwrap());
+    assert!(
+        std::fs::read(c.join("snapshot_000")).unwrap()
+            != std::fs::read(a.join("snapshot_000")).unwrap()
+    );
 }
 
 #[test]
 fn inspect_reads_real_gadget4_files_of_both_formats() {
     let out = run_ok(
-        ttt().arg("inspect").arg(fixture("format1/snapshot_000")).arg(fixture("format2/snapshot_005")),
+        ttt()
+            .arg("inspect")
+            .arg(fixture("format1/snapshot_000"))
+            .arg(fixture("format2/snapshot_005")),
     );
     let v: Value = serde_json::from_str(&out).unwrap();
     let (ic, z0) = (&v[0], &v[1]);
@@ -85,8 +96,20 @@ fn inspect_reads_real_gadget4_files_of_both_formats() {
     assert_eq!(z0["format"], 2);
     for s in [ic, z0] {
         for key in [
-            "format", "endianness", "id_bytes", "float_bytes", "files", "npart", "redshift",
-            "scale_factor", "box_mpc_h", "omega_m", "omega_lambda", "h", "id_min", "id_max",
+            "format",
+            "endianness",
+            "id_bytes",
+            "float_bytes",
+            "files",
+            "npart",
+            "redshift",
+            "scale_factor",
+            "box_mpc_h",
+            "omega_m",
+            "omega_lambda",
+            "h",
+            "id_min",
+            "id_max",
             "lattice",
         ] {
             assert!(s.get(key).is_some(), "missing key {key}");
@@ -109,7 +132,10 @@ fn inspect_reads_real_gadget4_files_of_both_formats() {
 #[test]
 fn synth_writes_big_endian_format_2_that_inspect_detects() {
     let tmp = tempfile::tempdir().unwrap();
-    synth_small(tmp.path(), &["--outputs", "50", "--format", "2", "--endian", "big"]);
+    synth_small(
+        tmp.path(),
+        &["--outputs", "50", "--format", "2", "--endian", "big"],
+    );
     let out = run_ok(ttt().arg("inspect").arg(tmp.path().join("snapshot_000")));
     let v: Value = serde_json::from_str(&out).unwrap();
     assert_eq!(v["format"], 2);
@@ -125,10 +151,18 @@ fn bad_input_gets_a_clear_error_not_a_panic() {
     let out = ttt().arg("inspect").arg(&junk).output().unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("not-a-snapshot"), "error names the file: {err}");
+    assert!(
+        err.contains("not-a-snapshot"),
+        "error names the file: {err}"
+    );
     assert!(!err.contains("panicked"), "{err}");
 
-    let out = ttt().args(["synth", "--grid", "1"]).arg("--dir").arg(tmp.path()).output().unwrap();
+    let out = ttt()
+        .args(["synth", "--grid", "1"])
+        .arg("--dir")
+        .arg(tmp.path())
+        .output()
+        .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("grid"));
 }

@@ -94,23 +94,28 @@ impl Fft3 {
         // Axis 0: gather lines along i into a buffer ordered (j, k, i), transform, scatter.
         let mut lines = vec![Complex64::default(); n * n * n];
         let src: &[Complex64] = data;
-        lines.par_chunks_mut(n * n).enumerate().for_each(|(j, block)| {
-            let mut scratch = vec![Complex64::default(); scratch_len];
-            for k in 0..n {
-                let line = &mut block[k * n..(k + 1) * n];
-                for (i, c) in line.iter_mut().enumerate() {
-                    *c = src[(i * n + j) * n + k];
-                }
-            }
-            fft.process_with_scratch(block, &mut scratch);
-        });
-        data.par_chunks_mut(n * n).enumerate().for_each(|(i, plane)| {
-            for j in 0..n {
+        lines
+            .par_chunks_mut(n * n)
+            .enumerate()
+            .for_each(|(j, block)| {
+                let mut scratch = vec![Complex64::default(); scratch_len];
                 for k in 0..n {
-                    plane[j * n + k] = lines[(j * n + k) * n + i];
+                    let line = &mut block[k * n..(k + 1) * n];
+                    for (i, c) in line.iter_mut().enumerate() {
+                        *c = src[(i * n + j) * n + k];
+                    }
                 }
-            }
-        });
+                fft.process_with_scratch(block, &mut scratch);
+            });
+        data.par_chunks_mut(n * n)
+            .enumerate()
+            .for_each(|(i, plane)| {
+                for j in 0..n {
+                    for k in 0..n {
+                        plane[j * n + k] = lines[(j * n + k) * n + i];
+                    }
+                }
+            });
     }
 
     /// Signed integer frequency of index `i` on this grid.
@@ -175,8 +180,10 @@ fn cic_stencil(x: &[f64; 3], box_size: f64, n: usize) -> ([usize; 3], [f64; 3]) 
 /// shared among the 8 surrounding nodes). Deterministic: particles are bucketed by their lower
 /// x-plane and each output plane sums its contributions in particle order.
 pub fn cic_assign(pos: &[[f64; 3]], box_size: f64, n: usize) -> Vec<f64> {
-    let stencils: Vec<([usize; 3], [f64; 3])> =
-        pos.par_iter().map(|x| cic_stencil(x, box_size, n)).collect();
+    let stencils: Vec<([usize; 3], [f64; 3])> = pos
+        .par_iter()
+        .map(|x| cic_stencil(x, box_size, n))
+        .collect();
     // Counting sort of particle indices by base x-plane.
     let mut start = vec![0usize; n + 1];
     for (b, _) in &stencils {
@@ -192,18 +199,20 @@ pub fn cic_assign(pos: &[[f64; 3]], box_size: f64, n: usize) -> Vec<f64> {
         fill[b[0]] += 1;
     }
     let mut grid = vec![0.0; n * n * n];
-    grid.par_chunks_mut(n * n).enumerate().for_each(|(plane_idx, plane)| {
-        // Particles whose lower plane is this one (weight 1 − fx) or the previous (weight fx);
-        // for n = 1 both passes land on the one plane, with weights summing to 1.
-        let prev = (plane_idx + n - 1) % n;
-        for (src_plane, upper) in [(plane_idx, false), (prev, true)] {
-            for &p in &order[start[src_plane]..start[src_plane + 1]] {
-                let (b, f) = stencils[p as usize];
-                let wx = if upper { f[0] } else { 1.0 - f[0] };
-                deposit_plane(plane, n, b, f, wx);
+    grid.par_chunks_mut(n * n)
+        .enumerate()
+        .for_each(|(plane_idx, plane)| {
+            // Particles whose lower plane is this one (weight 1 − fx) or the previous (weight fx);
+            // for n = 1 both passes land on the one plane, with weights summing to 1.
+            let prev = (plane_idx + n - 1) % n;
+            for (src_plane, upper) in [(plane_idx, false), (prev, true)] {
+                for &p in &order[start[src_plane]..start[src_plane + 1]] {
+                    let (b, f) = stencils[p as usize];
+                    let wx = if upper { f[0] } else { 1.0 - f[0] };
+                    deposit_plane(plane, n, b, f, wx);
+                }
             }
-        }
-    });
+        });
     grid
 }
 
@@ -276,7 +285,9 @@ mod tests {
     fn pseudo_random(len: usize, seed: u64) -> Vec<Complex64> {
         let mut s = seed;
         let mut next = || {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             ((s >> 11) as f64 / (1u64 << 53) as f64) - 0.5
         };
         (0..len).map(|_| Complex64::new(next(), next())).collect()
@@ -404,7 +415,13 @@ pub fn power_spectrum(
                     }
                     // Count each ±k pair once: keep the half-space with the first nonzero
                     // component positive.
-                    let first = if fi != 0 { fi } else if fj != 0 { fj } else { fk };
+                    let first = if fi != 0 {
+                        fi
+                    } else if fj != 0 {
+                        fj
+                    } else {
+                        fk
+                    };
                     if first <= 0 {
                         continue;
                     }
@@ -434,7 +451,11 @@ pub fn power_spectrum(
     total
         .into_iter()
         .filter(|t| t.2 > 0)
-        .map(|(k, p, m)| PowerBin { k: k / m as f64, power: p / m as f64, modes: m })
+        .map(|(k, p, m)| PowerBin {
+            k: k / m as f64,
+            power: p / m as f64,
+            modes: m,
+        })
         .collect()
 }
 

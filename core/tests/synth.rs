@@ -34,17 +34,31 @@ fn initial_power_spectrum_matches_input_within_cosmic_variance() {
     let bins = particle_power_spectrum(&ic.pos, params.box_mpc_h, 64);
     let mut chi2 = 0.0;
     let mut dof = 0;
-    for b in bins.iter().filter(|b| b.k < 0.5 * std::f64::consts::PI * 64.0 / params.box_mpc_h) {
+    for b in bins
+        .iter()
+        .filter(|b| b.k < 0.5 * std::f64::consts::PI * 64.0 / params.box_mpc_h)
+    {
         let expect = params.spectrum.power(b.k) * d2;
         // One mode's |δ|² is exponential: the bin mean has relative variance 1/modes.
         let sigma = expect / (b.modes as f64).sqrt();
         let pull = (b.power - expect) / sigma;
-        assert!(pull.abs() < 5.0, "k = {}: P = {} vs {} ({} modes)", b.k, b.power, expect, b.modes);
+        assert!(
+            pull.abs() < 5.0,
+            "k = {}: P = {} vs {} ({} modes)",
+            b.k,
+            b.power,
+            expect,
+            b.modes
+        );
         chi2 += pull * pull;
         dof += 1;
     }
     assert!(dof >= 10);
-    assert!(chi2 / (dof as f64) < 2.0, "chi2/dof = {}", chi2 / dof as f64);
+    assert!(
+        chi2 / (dof as f64) < 2.0,
+        "chi2/dof = {}",
+        chi2 / dof as f64
+    );
 }
 
 #[test]
@@ -59,7 +73,12 @@ fn large_scale_power_grows_as_growth_factor_squared() {
     // The three largest-scale bins: same modes in both, so cosmic variance cancels.
     for (b0, b1) in p0.iter().zip(&p1).take(3) {
         let ratio = b1.power / b0.power / expect;
-        assert!((ratio - 1.0).abs() < 0.04, "k = {}: growth ratio off by {}", b0.k, ratio - 1.0);
+        assert!(
+            (ratio - 1.0).abs() < 0.04,
+            "k = {}: growth ratio off by {}",
+            b0.k,
+            ratio - 1.0
+        );
     }
 }
 
@@ -67,8 +86,9 @@ fn large_scale_power_grows_as_growth_factor_squared() {
 fn unperturbed_lattice_stays_at_rest() {
     let params = small_params(16);
     let n = params.grid;
-    let pos: Vec<[f64; 3]> =
-        (0..n * n * n).map(|i| synth::ic::lattice_site(i, n, params.box_mpc_h)).collect();
+    let pos: Vec<[f64; 3]> = (0..n * n * n)
+        .map(|i| synth::ic::lattice_site(i, n, params.box_mpc_h))
+        .collect();
     let vel = vec![[0.0; 3]; pos.len()];
     let solver = PmSolver::new(2 * n, params.box_mpc_h, 1.0);
     let mut state = PmState::new(1.0 / 51.0, pos.clone(), &vel);
@@ -89,24 +109,51 @@ fn unperturbed_lattice_stays_at_rest() {
 fn total_momentum_stays_zero_and_runs_are_reproducible_across_thread_counts() {
     let mut params = small_params(16);
     params.outputs_z = vec![50.0, 1.2, 0.0];
-    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
-    let two = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+    let one = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
+    let two = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
     let a = one.install(|| run_collect(&params));
     let b = two.install(|| run_collect(&params));
     assert_eq!(a.len(), 3);
     for (x, y) in a.iter().zip(&b) {
         let bits = |o: &SynthOutput| -> Vec<u64> {
-            o.pos.iter().chain(&o.vel).flat_map(|v| v.map(f64::to_bits)).collect()
+            o.pos
+                .iter()
+                .chain(&o.vel)
+                .flat_map(|v| v.map(f64::to_bits))
+                .collect()
         };
-        assert!(bits(x) == bits(y), "output {} differs between 1 and 2 threads", x.index);
-        let sum: [f64; 3] = x.vel.iter().fold([0.0; 3], |s, v| [s[0] + v[0], s[1] + v[1], s[2] + v[2]]);
-        let scale: f64 = x.vel.iter().map(|v| v.iter().map(|c| c.abs()).sum::<f64>()).sum();
+        assert!(
+            bits(x) == bits(y),
+            "output {} differs between 1 and 2 threads",
+            x.index
+        );
+        let sum: [f64; 3] = x
+            .vel
+            .iter()
+            .fold([0.0; 3], |s, v| [s[0] + v[0], s[1] + v[1], s[2] + v[2]]);
+        let scale: f64 = x
+            .vel
+            .iter()
+            .map(|v| v.iter().map(|c| c.abs()).sum::<f64>())
+            .sum();
         for s in sum {
-            assert!(s.abs() < 1e-10 * scale, "net momentum {s} against {scale} at z = {}", x.redshift);
+            assert!(
+                s.abs() < 1e-10 * scale,
+                "net momentum {s} against {scale} at z = {}",
+                x.redshift
+            );
         }
     }
     // Structure formed: late velocities are much larger than early ones.
-    let rms = |o: &SynthOutput| (o.vel.iter().map(|v| v[0] * v[0]).sum::<f64>() / o.vel.len() as f64).sqrt();
+    let rms = |o: &SynthOutput| {
+        (o.vel.iter().map(|v| v[0] * v[0]).sum::<f64>() / o.vel.len() as f64).sqrt()
+    };
     assert!(rms(&a[2]) > 3.0 * rms(&a[0]));
 }
 

@@ -73,7 +73,9 @@ fn parse_endian(s: &str) -> Result<Endian, String> {
     match s {
         "little" => Ok(Endian::Little),
         "big" => Ok(Endian::Big),
-        other => Err(format!("unknown byte order {other:?} (expected little or big)")),
+        other => Err(format!(
+            "unknown byte order {other:?} (expected little or big)"
+        )),
     }
 }
 
@@ -81,7 +83,9 @@ fn parse_transfer(s: &str) -> Result<Transfer, String> {
     match s {
         "ebw" => Ok(Transfer::Ebw),
         "bbks" => Ok(Transfer::Bbks),
-        other => Err(format!("unknown transfer function {other:?} (expected ebw or bbks)")),
+        other => Err(format!(
+            "unknown transfer function {other:?} (expected ebw or bbks)"
+        )),
     }
 }
 
@@ -130,10 +134,18 @@ impl SynthArgs {
 pub fn run_synth(args: &SynthArgs) -> anyhow::Result<Manifest> {
     let params = args.params()?;
     let layout = Layout {
-        format: if args.format == 2 { Format::Two } else { Format::One },
+        format: if args.format == 2 {
+            Format::Two
+        } else {
+            Format::One
+        },
         endian: args.endian,
         float_bytes: 4,
-        id_bytes: if params.grid.pow(3) > u32::MAX as usize { 8 } else { 4 },
+        id_bytes: if params.grid.pow(3) > u32::MAX as usize {
+            8
+        } else {
+            4
+        },
     };
     write_universe(&params, layout, &args.dir)
 }
@@ -144,7 +156,11 @@ pub fn run_synth(args: &SynthArgs) -> anyhow::Result<Manifest> {
 ///
 /// # Errors
 /// Bad parameters or a file that cannot be written (named).
-pub fn write_universe(params: &SynthParams, layout: Layout, dir: &Path) -> anyhow::Result<Manifest> {
+pub fn write_universe(
+    params: &SynthParams,
+    layout: Layout,
+    dir: &Path,
+) -> anyhow::Result<Manifest> {
     fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let units = SnapshotUnits::default();
     let show_progress = std::io::stderr().is_terminal();
@@ -245,6 +261,9 @@ pub fn run_demo(dir: PathBuf) -> anyhow::Result<()> {
         println!("{:<14} {:>8} {:>10.6}", o.file, o.redshift, o.scale_factor);
     }
     println!("manifest: {}", dir.join("manifest.json").display());
-    println!("inspect them with: ttt inspect {}/snapshot_*", dir.display());
+    println!(
+        "inspect them with: ttt inspect {}/snapshot_*",
+        dir.display()
+    );
     Ok(())
 }

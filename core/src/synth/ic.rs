@@ -34,23 +34,26 @@ pub fn gaussian_field_k(
     let volume = box_size.powi(3);
     let nyquist = n / 2;
     let even = n.is_multiple_of(2);
-    field.par_chunks_mut(n * n).enumerate().for_each(|(i, plane)| {
-        let fi = frequency(i, n) as f64;
-        for j in 0..n {
-            let fj = frequency(j, n) as f64;
-            for k in 0..n {
-                let c = &mut plane[j * n + k];
-                let on_nyquist = even && (i == nyquist || j == nyquist || k == nyquist);
-                if (i == 0 && j == 0 && k == 0) || on_nyquist {
-                    *c = Complex64::default();
-                    continue;
+    field
+        .par_chunks_mut(n * n)
+        .enumerate()
+        .for_each(|(i, plane)| {
+            let fi = frequency(i, n) as f64;
+            for j in 0..n {
+                let fj = frequency(j, n) as f64;
+                for k in 0..n {
+                    let c = &mut plane[j * n + k];
+                    let on_nyquist = even && (i == nyquist || j == nyquist || k == nyquist);
+                    if (i == 0 && j == 0 && k == 0) || on_nyquist {
+                        *c = Complex64::default();
+                        continue;
+                    }
+                    let fk = frequency(k, n) as f64;
+                    let kmag = kf * (fi * fi + fj * fj + fk * fk).sqrt();
+                    *c *= (power(kmag) * cells / volume).sqrt();
                 }
-                let fk = frequency(k, n) as f64;
-                let kmag = kf * (fi * fi + fj * fj + fk * fk).sqrt();
-                *c *= (power(kmag) * cells / volume).sqrt();
             }
-        }
-    });
+        });
     field
 }
 
@@ -66,10 +69,16 @@ pub fn displacement_from_density(delta_k: &[Complex64], n: usize, box_size: f64)
             for j in 0..n {
                 for k in 0..n {
                     let c = &mut plane[j * n + k];
-                    let f = [fft.derivative_factor(i), fft.derivative_factor(j), fft.derivative_factor(k)];
-                    let k2 = kf * kf
-                        * ((frequency(i, n).pow(2) + frequency(j, n).pow(2) + frequency(k, n).pow(2))
-                            as f64);
+                    let f = [
+                        fft.derivative_factor(i),
+                        fft.derivative_factor(j),
+                        fft.derivative_factor(k),
+                    ];
+                    let k2 = kf
+                        * kf
+                        * ((frequency(i, n).pow(2)
+                            + frequency(j, n).pow(2)
+                            + frequency(k, n).pow(2)) as f64);
                     if k2 == 0.0 {
                         *c = Complex64::default();
                         continue;

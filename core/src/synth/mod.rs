@@ -77,7 +77,12 @@ impl SynthParams {
     /// # Errors
     /// Names the first parameter that is out of range.
     pub fn validate(&self) -> Result<(), SynthError> {
-        let bad = |field, detail: &str| Err(SynthError::Invalid { field, detail: detail.to_string() });
+        let bad = |field, detail: &str| {
+            Err(SynthError::Invalid {
+                field,
+                detail: detail.to_string(),
+            })
+        };
         if self.grid < 2 || self.grid > 2048 {
             return bad("grid", "must be between 2 and 2048");
         }
@@ -90,7 +95,11 @@ impl SynthParams {
         if self.outputs_z.is_empty() {
             return bad("outputs_z", "needs at least one output");
         }
-        if self.outputs_z.iter().any(|z| !z.is_finite() || *z < 0.0 || *z > self.z_init) {
+        if self
+            .outputs_z
+            .iter()
+            .any(|z| !z.is_finite() || *z < 0.0 || *z > self.z_init)
+        {
             return bad("outputs_z", "every output must lie in [0, z_init]");
         }
         if self.mesh < 2 || self.mesh > 4096 {
@@ -104,7 +113,9 @@ impl SynthParams {
 
     /// Mass of one particle, M☉/h: Ω_m ρ_crit (L/N)³.
     pub fn particle_mass_msun_h(&self) -> f64 {
-        self.cosmology.omega_m * RHO_CRIT_MSUN_H_PER_MPC_H3 * (self.box_mpc_h / self.grid as f64).powi(3)
+        self.cosmology.omega_m
+            * RHO_CRIT_MSUN_H_PER_MPC_H3
+            * (self.box_mpc_h / self.grid as f64).powi(3)
     }
 
     /// The PM force-resolution scale recorded as the run's softening: one mesh cell, L/mesh
@@ -145,13 +156,22 @@ impl SynthOutput {
         let n_part = self.pos.len();
         let inv_len = 1.0 / units.length_mpc_h;
         let vel_scale = match units.velocity {
-            VelocityConvention::GadgetSqrtA => 1.0 / (self.scale_factor.sqrt() * units.velocity_kms),
+            VelocityConvention::GadgetSqrtA => {
+                1.0 / (self.scale_factor.sqrt() * units.velocity_kms)
+            }
             VelocityConvention::Peculiar => 1.0 / units.velocity_kms,
         };
         let total = n_part as u64;
         let header = Header {
             npart: [0, n_part as u32, 0, 0, 0, 0],
-            mass: [0.0, params.particle_mass_msun_h() / units.mass_msun_h, 0.0, 0.0, 0.0, 0.0],
+            mass: [
+                0.0,
+                params.particle_mass_msun_h() / units.mass_msun_h,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+            ],
             time: self.scale_factor,
             redshift: self.redshift,
             flag_sfr: 0,

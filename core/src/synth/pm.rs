@@ -53,7 +53,13 @@ impl PmSolver {
                 prefactor / (k2 * w * w)
             })
             .collect();
-        Self { mesh, box_size, omega_m, fft, green }
+        Self {
+            mesh,
+            box_size,
+            omega_m,
+            fft,
+            green,
+        }
     }
 
     /// Ω_m the solver was built for.
@@ -67,10 +73,15 @@ impl PmSolver {
         let cells = (m * m * m) as f64;
         let rho = cic_assign(pos, self.box_size, m);
         let mean = pos.len() as f64 / cells;
-        let mut phi: Vec<Complex64> = rho.par_iter().map(|&r| Complex64::new(r / mean - 1.0, 0.0)).collect();
+        let mut phi: Vec<Complex64> = rho
+            .par_iter()
+            .map(|&r| Complex64::new(r / mean - 1.0, 0.0))
+            .collect();
         drop(rho);
         self.fft.forward(&mut phi);
-        phi.par_iter_mut().zip(self.green.par_iter()).for_each(|(c, g)| *c *= g);
+        phi.par_iter_mut()
+            .zip(self.green.par_iter())
+            .for_each(|(c, g)| *c *= g);
         let kf = 2.0 * std::f64::consts::PI / self.box_size;
         let mut acc = vec![[0.0; 3]; pos.len()];
         for axis in 0..3 {
@@ -79,7 +90,11 @@ impl PmSolver {
             g.par_chunks_mut(m * m).enumerate().for_each(|(i, plane)| {
                 for j in 0..m {
                     for k in 0..m {
-                        let f = [self.fft.derivative_factor(i), self.fft.derivative_factor(j), self.fft.derivative_factor(k)];
+                        let f = [
+                            self.fft.derivative_factor(i),
+                            self.fft.derivative_factor(j),
+                            self.fft.derivative_factor(k),
+                        ];
                         plane[j * m + k] *= Complex64::new(0.0, -kf * f[axis]);
                     }
                 }
@@ -87,7 +102,9 @@ impl PmSolver {
             self.fft.inverse(&mut g);
             let real: Vec<f64> = g.into_par_iter().map(|c| c.re / cells).collect();
             let at_particles = cic_interpolate(&real, m, self.box_size, pos);
-            acc.par_iter_mut().zip(at_particles).for_each(|(a, v)| a[axis] = v);
+            acc.par_iter_mut()
+                .zip(at_particles)
+                .for_each(|(a, v)| a[axis] = v);
         }
         acc
     }
@@ -154,33 +171,47 @@ impl PmState {
     /// A state at scale factor `a` with peculiar velocities `vel` (km/s).
     pub fn new(a: f64, pos: Vec<[f64; 3]>, vel: &[[f64; 3]]) -> Self {
         let mom = vel.iter().map(|v| [a * v[0], a * v[1], a * v[2]]).collect();
-        Self { a, pos, mom, acc: None }
+        Self {
+            a,
+            pos,
+            mom,
+            acc: None,
+        }
     }
 
     /// Peculiar velocities v = p/a, km/s.
     pub fn velocities(&self) -> Vec<[f64; 3]> {
         let inv = 1.0 / self.a;
-        self.mom.par_iter().map(|p| [p[0] * inv, p[1] * inv, p[2] * inv]).collect()
+        self.mom
+            .par_iter()
+            .map(|p| [p[0] * inv, p[1] * inv, p[2] * inv])
+            .collect()
     }
 
     /// One kick–drift–kick step from the current a to `a_next`.
     pub fn step(&mut self, solver: &PmSolver, cosmo: &Cosmology, a_next: f64) {
         let a0 = self.a;
         let a_half = (a0 * a_next).sqrt();
-        let acc = self.acc.take().unwrap_or_else(|| solver.accelerations(&self.pos));
+        let acc = self
+            .acc
+            .take()
+            .unwrap_or_else(|| solver.accelerations(&self.pos));
         let k1 = kick_factor(cosmo, a0, a_half);
         kick(&mut self.mom, &acc, k1);
         let d = drift_factor(cosmo, a0, a_next);
         let box_size = solver.box_size;
-        self.pos.par_iter_mut().zip(self.mom.par_iter()).for_each(|(x, p)| {
-            for dim in 0..3 {
-                x[dim] = (x[dim] + p[dim] * d).rem_euclid(box_size);
-                // rem_euclid can return box_size itself for tiny negative values.
-                if x[dim] >= box_size {
-                    x[dim] -= box_size;
+        self.pos
+            .par_iter_mut()
+            .zip(self.mom.par_iter())
+            .for_each(|(x, p)| {
+                for dim in 0..3 {
+                    x[dim] = (x[dim] + p[dim] * d).rem_euclid(box_size);
+                    // rem_euclid can return box_size itself for tiny negative values.
+                    if x[dim] >= box_size {
+                        x[dim] -= box_size;
+                    }
                 }
-            }
-        });
+            });
         let acc = solver.accelerations(&self.pos);
         let k2 = kick_factor(cosmo, a_half, a_next);
         kick(&mut self.mom, &acc, k2);
@@ -240,7 +271,10 @@ mod tests {
         for o in &outs[1..] {
             assert!(s.contains(o));
         }
-        assert!(s.windows(2).all(|w| w[1] > w[0] && (w[1] / w[0]).ln() <= 0.05 + 1e-12));
+        assert!(
+            s.windows(2)
+                .all(|w| w[1] > w[0] && (w[1] / w[0]).ln() <= 0.05 + 1e-12)
+        );
         assert_eq!(*s.last().unwrap(), 1.0);
     }
 
