@@ -55,7 +55,24 @@ impl Fft3 {
     /// # Panics
     /// If `data.len() != n³`.
     pub fn forward(&self, data: &mut [Complex64]) {
-        self.transform(data, &self.forward);
+        self.transform(data, &self.forward, &mut Vec::new());
+    }
+
+    /// [`Fft3::forward`] reusing `buffer` (resized to n³) for the strided axis, so repeated
+    /// transforms do not allocate.
+    ///
+    /// # Panics
+    /// If `data.len() != n³`.
+    pub fn forward_with_buffer(&self, data: &mut [Complex64], buffer: &mut Vec<Complex64>) {
+        self.transform(data, &self.forward, buffer);
+    }
+
+    /// [`Fft3::inverse`] reusing `buffer` (resized to n³).
+    ///
+    /// # Panics
+    /// If `data.len() != n³`.
+    pub fn inverse_with_buffer(&self, data: &mut [Complex64], buffer: &mut Vec<Complex64>) {
+        self.transform(data, &self.inverse, buffer);
     }
 
     /// In-place inverse transform (unnormalised: divide by n³ to invert [`Fft3::forward`]).
@@ -63,10 +80,15 @@ impl Fft3 {
     /// # Panics
     /// If `data.len() != n³`.
     pub fn inverse(&self, data: &mut [Complex64]) {
-        self.transform(data, &self.inverse);
+        self.transform(data, &self.inverse, &mut Vec::new());
     }
 
-    fn transform(&self, data: &mut [Complex64], fft: &Arc<dyn Fft<f64>>) {
+    fn transform(
+        &self,
+        data: &mut [Complex64],
+        fft: &Arc<dyn Fft<f64>>,
+        lines: &mut Vec<Complex64>,
+    ) {
         let n = self.n;
         assert_eq!(data.len(), n * n * n, "grid must hold n³ cells");
         let scratch_len = fft.get_inplace_scratch_len();
@@ -92,7 +114,7 @@ impl Fft3 {
             }
         });
         // Axis 0: gather lines along i into a buffer ordered (j, k, i), transform, scatter.
-        let mut lines = vec![Complex64::default(); n * n * n];
+        lines.resize(n * n * n, Complex64::default());
         let src: &[Complex64] = data;
         lines
             .par_chunks_mut(n * n)
@@ -180,6 +202,13 @@ fn cic_stencil(x: &[f64; 3], box_size: f64, n: usize) -> ([usize; 3], [f64; 3]) 
 /// shared among the 8 surrounding nodes). Deterministic: particles are bucketed by their lower
 /// x-plane and each output plane sums its contributions in particle order.
 pub fn cic_assign(pos: &[[f64; 3]], box_size: f64, n: usize) -> Vec<f64> {
+    let mut grid = Vec::new();
+    cic_assign_into(pos, box_size, n, &mut grid);
+    grid
+}
+
+/// [`cic_assign`] into an existing grid (resized to n³ and overwritten).
+pub fn cic_assign_into(pos: &[[f64; 3]], box_size: f64, n: usize, grid: &mut Vec<f64>) {
     let stencils: Vec<([usize; 3], [f64; 3])> = pos
         .par_iter()
         .map(|x| cic_stencil(x, box_size, n))
@@ -198,7 +227,8 @@ pub fn cic_assign(pos: &[[f64; 3]], box_size: f64, n: usize) -> Vec<f64> {
         order[fill[b[0]]] = p as u32;
         fill[b[0]] += 1;
     }
-    let mut grid = vec![0.0; n * n * n];
+    grid.clear();
+    grid.resize(n * n * n, 0.0);
     grid.par_chunks_mut(n * n)
         .enumerate()
         .for_each(|(plane_idx, plane)| {
@@ -213,7 +243,6 @@ pub fn cic_assign(pos: &[[f64; 3]], box_size: f64, n: usize) -> Vec<f64> {
                 }
             }
         });
-    grid
 }
 
 #[inline]

@@ -10,6 +10,10 @@ fn small_params(grid: usize) -> SynthParams {
     SynthParams::tau_cdm(grid, 21.1375 * grid as f64 / 64.0)
 }
 
+fn periodic_delta(dx: f64, l: f64) -> f64 {
+    dx - l * (dx / l).round()
+}
+
 fn run_collect(params: &SynthParams) -> Vec<SynthOutput> {
     let mut outs = Vec::new();
     synth::run::<SynthError>(
@@ -31,7 +35,9 @@ fn initial_power_spectrum_matches_input_within_cosmic_variance() {
     let outs = run_collect(&params);
     let ic = &outs[0];
     let d2 = params.cosmology.growth(ic.scale_factor).powi(2);
-    let bins = particle_power_spectrum(&ic.pos, params.box_mpc_h, 64);
+    // Measured on a mesh twice as fine as the lattice, below half the particle Nyquist
+    // frequency, where neither CIC aliasing nor the lattice's discreteness matters.
+    let bins = particle_power_spectrum(&ic.pos, params.box_mpc_h, 128);
     let mut chi2 = 0.0;
     let mut dof = 0;
     for b in bins
@@ -63,11 +69,12 @@ fn initial_power_spectrum_matches_input_within_cosmic_variance() {
 
 #[test]
 fn large_scale_power_grows_as_growth_factor_squared() {
-    let mut params = small_params(32);
+    // A 50 Mpc/h box keeps its largest modes linear at z = 3.
+    let mut params = SynthParams::tau_cdm(32, 50.0);
     params.outputs_z = vec![50.0, 3.0];
     let outs = run_collect(&params);
-    let p0 = particle_power_spectrum(&outs[0].pos, params.box_mpc_h, 32);
-    let p1 = particle_power_spectrum(&outs[1].pos, params.box_mpc_h, 32);
+    let p0 = particle_power_spectrum(&outs[0].pos, params.box_mpc_h, 64);
+    let p1 = particle_power_spectrum(&outs[1].pos, params.box_mpc_h, 64);
     let c = &params.cosmology;
     let expect = (c.growth(outs[1].scale_factor) / c.growth(outs[0].scale_factor)).powi(2);
     // The three largest-scale bins: same modes in both, so cosmic variance cancels.
@@ -90,17 +97,18 @@ fn unperturbed_lattice_stays_at_rest() {
         .map(|i| synth::ic::lattice_site(i, n, params.box_mpc_h))
         .collect();
     let vel = vec![[0.0; 3]; pos.len()];
-    let solver = PmSolver::new(2 * n, params.box_mpc_h, 1.0);
+    let mut solver = PmSolver::new(2 * n, params.box_mpc_h, 1.0);
     let mut state = PmState::new(1.0 / 51.0, pos.clone(), &vel);
     for a in step_schedule(1.0 / 51.0, &[1.0], 0.1) {
-        state.step(&solver, &params.cosmology, a);
+        state.step(&mut solver, &params.cosmology, a);
     }
     let spacing = params.box_mpc_h / n as f64;
+    let l = params.box_mpc_h;
     let max_shift = state
         .pos
         .iter()
         .zip(&pos)
-        .flat_map(|(x, q)| (0..3).map(move |d| (x[d] - q[d]).abs()))
+        .flat_map(|(x, q)| (0..3).map(move |d| periodic_delta(x[d] - q[d], l).abs()))
         .fold(0.0, f64::max);
     assert!(max_shift < 1e-9 * spacing, "lattice moved by {max_shift}");
 }
@@ -170,8 +178,7 @@ fn initial_velocities_are_the_growing_mode() {
     for (i, (x, v)) in outs[0].pos.iter().zip(&outs[0].vel).enumerate() {
         let q = synth::ic::lattice_site(i, params.grid, l);
         for d in 0..3 {
-            let mut dx = x[d] - q[d];
-            dx -= l * (dx / l).round();
+            let dx = periodic_delta(x[d] - q[d], l);
             assert!((v[d] - factor * dx).abs() < 1e-9 * (1.0 + v[d].abs()));
         }
     }
@@ -186,4 +193,54 @@ fn invalid_parameters_name_the_field() {
     let mut p = small_params(16);
     p.box_mpc_h = -1.0;
     assert!(p.validate().unwrap_err().to_string().contains("box_mpc_h"));
+}
+
+#[test]
+fn axial_plane_wave_grows_as_the_linear_growth_factor() {
+    // A displacement along x that depends on x alone moves whole lattice planes: the sheet
+    // model, whose exact evolution before shell crossing is the Zel'dovich one, x = q + D S.
+    let (n, l) = (32, 100.0);
+    let params = SynthParams::tau_cdm(n, l);
+    let c = &params.cosmology;
+    let (a0, a1) = (1.0 / 51.0, 0.25);
+    let mut solver = PmSolver::new(2 * n, l, 1.0);
+    for (mode, tol) in [(1, 0.002), (2, 0.003), (4, 0.012)] {
+        let k = 2.0 * std::f64::consts::PI * mode as f64 / l;
+        let amp = 0.01 * l / mode as f64;
+        let d0 = c.growth(a0);
+        let vfac = a0 * c.hubble(a0) * c.growth_rate(a0) * d0;
+        let sites: Vec<[f64; 3]> = (0..n * n * n)
+            .map(|i| synth::ic::lattice_site(i, n, l))
+            .collect();
+        let pos: Vec<[f64; 3]> = sites
+            .iter()
+            .map(|q| {
+                [
+                    (q[0] + d0 * amp * (k * q[0]).sin()).rem_euclid(l),
+                    q[1],
+                    q[2],
+                ]
+            })
+            .collect();
+        let vel: Vec<[f64; 3]> = sites
+            .iter()
+            .map(|q| [vfac * amp * (k * q[0]).sin(), 0.0, 0.0])
+            .collect();
+        let mut state = PmState::new(a0, pos, &vel);
+        for a in step_schedule(a0, &[a1], 0.03) {
+            state.step(&mut solver, c, a);
+        }
+        // Least-squares amplitude of the displacement's sine component.
+        let (mut num, mut den) = (0.0, 0.0);
+        for (x, q) in state.pos.iter().zip(&sites) {
+            let s = (k * q[0]).sin();
+            num += periodic_delta(x[0] - q[0], l) * s;
+            den += s * s * amp;
+        }
+        let growth = num / den / c.growth(a1);
+        assert!(
+            (growth - 1.0).abs() < tol,
+            "mode {mode}: grew {growth} times the linear D"
+        );
+    }
 }

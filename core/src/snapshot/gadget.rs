@@ -809,12 +809,12 @@ pub fn write_file<W: Write>(
     }
     file.header.validate()?;
     file.check_lengths()?;
-    if layout.id_bytes == 4 {
-        if let Some(id) = file.ids.iter().find(|&&id| id > u64::from(u32::MAX)) {
-            return Err(SnapshotError::Invalid(format!(
-                "ID {id} does not fit in 32 bits"
-            )));
-        }
+    if layout.id_bytes == 4
+        && let Some(id) = file.ids.iter().find(|&&id| id > u64::from(u32::MAX))
+    {
+        return Err(SnapshotError::Invalid(format!(
+            "ID {id} does not fit in 32 bits"
+        )));
     }
     let e = layout.endian;
     let fb = u64::from(layout.float_bytes);

@@ -138,10 +138,10 @@ mod tests {
         Fft3::new(n).forward(&mut delta);
         let s = displacement_from_density(&delta, n, box_size);
         let k = 2.0 * std::f64::consts::PI / box_size;
-        for idx in 0..n * n * n {
+        for (idx, ((sx, sy), sz)) in s[0].iter().zip(&s[1]).zip(&s[2]).enumerate() {
             let x = lattice_site(idx, n, box_size)[0];
-            assert!((s[0][idx] + (k * x).sin() / k).abs() < 1e-12);
-            assert!(s[1][idx].abs() < 1e-12 && s[2][idx].abs() < 1e-12);
+            assert!((sx + (k * x).sin() / k).abs() < 1e-12);
+            assert!(sy.abs() < 1e-12 && sz.abs() < 1e-12);
         }
     }
 }

@@ -230,20 +230,24 @@ pub fn run<E: From<SynthError>>(
     let d = cosmo.growth(a_init);
     let vfac = a_init * cosmo.hubble(a_init) * cosmo.growth_rate(a_init) * d;
     let n_part = n * n * n;
-    let mut pos = Vec::with_capacity(n_part);
-    let mut vel = Vec::with_capacity(n_part);
-    for idx in 0..n_part {
-        let q = ic::lattice_site(idx, n, l);
-        let s = [disp[0][idx], disp[1][idx], disp[2][idx]];
-        pos.push([0, 1, 2].map(|c| wrap(q[c] + d * s[c], l)));
-        vel.push(s.map(|c| vfac * c));
-    }
-    drop(disp);
+    let [sx, sy, sz] = disp;
+    let displacement: Vec<[f64; 3]> = (0..n_part).map(|i| [sx[i], sy[i], sz[i]]).collect();
+    drop((sx, sy, sz));
+    let pos: Vec<[f64; 3]> = displacement
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            let q = ic::lattice_site(i, n, l);
+            [0, 1, 2].map(|c| wrap(q[c] + d * s[c], l))
+        })
+        .collect();
+    let vel: Vec<[f64; 3]> = displacement.iter().map(|s| s.map(|c| vfac * c)).collect();
+    drop(displacement);
 
     let outputs_z = params.sorted_outputs();
     let outputs_a: Vec<f64> = outputs_z.iter().map(|z| 1.0 / (1.0 + z)).collect();
     let schedule = pm::step_schedule(a_init, &outputs_a, params.max_dlna);
-    let solver = pm::PmSolver::new(params.mesh, l, cosmo.omega_m);
+    let mut solver = pm::PmSolver::new(params.mesh, l, cosmo.omega_m);
     let mut state = pm::PmState::new(a_init, pos, &vel);
     drop(vel);
 
@@ -263,7 +267,7 @@ pub fn run<E: From<SynthError>>(
     };
     emit(&state, &mut next_output)?;
     for (s, &a_next) in schedule.iter().enumerate() {
-        state.step(&solver, cosmo, a_next);
+        state.step(&mut solver, cosmo, a_next);
         emit(&state, &mut next_output)?;
         on_step(s + 1, schedule.len());
     }

@@ -7,28 +7,44 @@
 //!
 //! where ϕ = a φ is the peculiar potential times a. The leapfrog is kick–drift–kick with the
 //! kick and drift factors ∫ da/(a²H) and ∫ da/(a³H) integrated exactly over each step (Quinn
-//! et al. 1997), so it stays symplectic for any step spacing. Densities are assigned and forces
-//! interpolated with the same cloud-in-cell kernel, and the gradient is taken spectrally with
-//! the Nyquist components zeroed, which makes the total momentum exactly conserved (up to
-//! rounding): the force operator is antisymmetric.
+//! et al. 1997), so it stays symplectic for any step spacing.
+//!
+//! Forces: cloud-in-cell assignment, the continuum Green's function −(3/2)H0²Ω_m/k² with every
+//! mode that has a Nyquist component removed, a fourth-order finite-difference gradient of the
+//! mesh potential, and cloud-in-cell interpolation. Assignment and interpolation use the same
+//! kernel and the gradient operator is antisymmetric, so the total momentum is conserved to
+//! rounding.
+//!
+//! The CIC window is deliberately *not* deconvolved. On the default mesh, twice as fine as the
+//! particle lattice, the lattice itself is a density pattern at the mesh Nyquist frequency;
+//! a displacement modulates it into side bands just below Nyquist, and dividing by W²(k) there
+//! (≈ 1/230 at the corner) turns them into forces far larger than the physical ones. Without
+//! deconvolution a plane wave along an axis — whose exact evolution on a lattice is the
+//! sheet model's, growing as D — grows within 1 % of D up to a quarter of the particle Nyquist
+//! frequency and 4 % at half of it (tested); the cost is a softer force near the mesh scale,
+//! which is the PM resolution limit anyway.
 
 use rayon::prelude::*;
 use rustfft::num_complex::Complex64;
 
 use crate::cosmology::Cosmology;
-use crate::field::{Fft3, cic_assign, cic_interpolate, cic_window, frequency};
+use crate::field::{Fft3, cic_assign_into, cic_interpolate_one, frequency};
+use crate::numerics::integrate;
 use crate::units::H0_KMS_PER_MPC_H;
 
-/// The PM force solver on an `m³` mesh.
+/// The PM force solver on an `m³` mesh. It owns its grids, so a step allocates nothing large.
 #[derive(Debug)]
 pub struct PmSolver {
     mesh: usize,
     box_size: f64,
     omega_m: f64,
     fft: Fft3,
-    /// Per mesh mode, −(3/2)H0²Ω_m / (k² W²_CIC(k)): the potential from δ_k, deconvolved
-    /// for assignment and interpolation.
+    /// Per mesh mode, −(3/2)H0²Ω_m / k²: the potential from δ_k.
     green: Vec<f64>,
+    density: Vec<f64>,
+    potential: Vec<Complex64>,
+    fft_buffer: Vec<Complex64>,
+    gradient: [Vec<f64>; 3],
 }
 
 impl PmSolver {
@@ -49,8 +65,11 @@ impl PmSolver {
                 if k2 == 0.0 {
                     return 0.0;
                 }
-                let w: f64 = f.iter().map(|&x| cic_window(x, mesh)).product();
-                prefactor / (k2 * w * w)
+                // Modes with a Nyquist component are their own mirror: drop them (see above).
+                if mesh.is_multiple_of(2) && f.iter().any(|&x| x == -(mesh as i64 / 2)) {
+                    return 0.0;
+                }
+                prefactor / k2
             })
             .collect();
         Self {
@@ -59,6 +78,10 @@ impl PmSolver {
             omega_m,
             fft,
             green,
+            density: Vec::new(),
+            potential: Vec::new(),
+            fft_buffer: Vec::new(),
+            gradient: [Vec::new(), Vec::new(), Vec::new()],
         }
     }
 
@@ -67,92 +90,77 @@ impl PmSolver {
         self.omega_m
     }
 
-    /// The acceleration term −∇ϕ at each particle, in (km/s)² per Mpc/h.
-    pub fn accelerations(&self, pos: &[[f64; 3]]) -> Vec<[f64; 3]> {
+    /// The acceleration term −∇ϕ at each particle, in (km/s)² per Mpc/h, written into `acc`.
+    ///
+    /// The gradient of the mesh potential is the fourth-order central difference
+    /// [8(ϕ₊₁ − ϕ₋₁) − (ϕ₊₂ − ϕ₋₂)]/12h (as in GADGET-2's PM): an antisymmetric operator, so
+    /// with the same CIC kernel for assignment and interpolation the forces conserve momentum.
+    pub fn accelerations(&mut self, pos: &[[f64; 3]], acc: &mut Vec<[f64; 3]>) {
         let m = self.mesh;
         let cells = (m * m * m) as f64;
-        let rho = cic_assign(pos, self.box_size, m);
+        cic_assign_into(pos, self.box_size, m, &mut self.density);
         let mean = pos.len() as f64 / cells;
-        let mut phi: Vec<Complex64> = rho
-            .par_iter()
-            .map(|&r| Complex64::new(r / mean - 1.0, 0.0))
-            .collect();
-        drop(rho);
-        self.fft.forward(&mut phi);
-        phi.par_iter_mut()
+        self.potential.clear();
+        self.potential.par_extend(
+            self.density
+                .par_iter()
+                .map(|&r| Complex64::new(r / mean - 1.0, 0.0)),
+        );
+        self.fft
+            .forward_with_buffer(&mut self.potential, &mut self.fft_buffer);
+        self.potential
+            .par_iter_mut()
             .zip(self.green.par_iter())
-            .for_each(|(c, g)| *c *= g);
-        let kf = 2.0 * std::f64::consts::PI / self.box_size;
-        let mut acc = vec![[0.0; 3]; pos.len()];
-        for axis in 0..3 {
-            // g_k = −i k ϕ_k.
-            let mut g = phi.clone();
-            g.par_chunks_mut(m * m).enumerate().for_each(|(i, plane)| {
-                for j in 0..m {
-                    for k in 0..m {
-                        let f = [
-                            self.fft.derivative_factor(i),
-                            self.fft.derivative_factor(j),
-                            self.fft.derivative_factor(k),
-                        ];
-                        plane[j * m + k] *= Complex64::new(0.0, -kf * f[axis]);
+            .for_each(|(c, g)| *c *= g / cells);
+        self.fft
+            .inverse_with_buffer(&mut self.potential, &mut self.fft_buffer);
+        // Reuse the density grid for the real potential.
+        let phi = &mut self.density;
+        phi.par_iter_mut()
+            .zip(self.potential.par_iter())
+            .for_each(|(p, c)| *p = c.re);
+        let phi = &self.density;
+        let inv_12h = m as f64 / (12.0 * self.box_size);
+        for (axis, grad) in self.gradient.iter_mut().enumerate() {
+            grad.resize(m * m * m, 0.0);
+            grad.par_chunks_mut(m * m)
+                .enumerate()
+                .for_each(|(i, plane)| {
+                    for j in 0..m {
+                        for k in 0..m {
+                            let at = |d: isize| -> f64 {
+                                let mut idx = [i, j, k];
+                                idx[axis] =
+                                    (idx[axis] as isize + d).rem_euclid(m as isize) as usize;
+                                phi[(idx[0] * m + idx[1]) * m + idx[2]]
+                            };
+                            // −∂ϕ/∂x_axis.
+                            plane[j * m + k] =
+                                -(8.0 * (at(1) - at(-1)) - (at(2) - at(-2))) * inv_12h;
+                        }
                     }
-                }
-            });
-            self.fft.inverse(&mut g);
-            let real: Vec<f64> = g.into_par_iter().map(|c| c.re / cells).collect();
-            let at_particles = cic_interpolate(&real, m, self.box_size, pos);
-            acc.par_iter_mut()
-                .zip(at_particles)
-                .for_each(|(a, v)| a[axis] = v);
+                });
         }
-        acc
+        acc.resize(pos.len(), [0.0; 3]);
+        let (gx, gy, gz) = (&self.gradient[0], &self.gradient[1], &self.gradient[2]);
+        acc.par_iter_mut().zip(pos.par_iter()).for_each(|(a, x)| {
+            *a = [
+                cic_interpolate_one(gx, m, self.box_size, x),
+                cic_interpolate_one(gy, m, self.box_size, x),
+                cic_interpolate_one(gz, m, self.box_size, x),
+            ];
+        });
     }
 }
 
 /// ∫_{a1}^{a2} da / (a² H(a)): the kick factor, in (Mpc/h)/(km/s).
 pub fn kick_factor(cosmo: &Cosmology, a1: f64, a2: f64) -> f64 {
-    gauss_legendre(|a| 1.0 / (a * a * cosmo.hubble(a)), a1, a2)
+    integrate(|a| 1.0 / (a * a * cosmo.hubble(a)), a1, a2, 1e-13).value
 }
 
 /// ∫_{a1}^{a2} da / (a³ H(a)): the drift factor, in (Mpc/h)/(km/s).
 pub fn drift_factor(cosmo: &Cosmology, a1: f64, a2: f64) -> f64 {
-    gauss_legendre(|a| 1.0 / (a * a * a * cosmo.hubble(a)), a1, a2)
-}
-
-/// 10-point Gauss–Legendre on four sub-intervals in ln a: the integrands are smooth power laws
-/// over one step, so this is exact to rounding for any step the integrator takes.
-fn gauss_legendre(f: impl Fn(f64) -> f64, a1: f64, a2: f64) -> f64 {
-    const X: [f64; 5] = [
-        0.148_874_338_981_631_2,
-        0.433_395_394_129_247_2,
-        0.679_409_568_299_024_4,
-        0.865_063_366_688_984_5,
-        0.973_906_528_517_171_7,
-    ];
-    const W: [f64; 5] = [
-        0.295_524_224_714_752_9,
-        0.269_266_719_309_996_4,
-        0.219_086_362_515_982_0,
-        0.149_451_349_150_580_6,
-        0.066_671_344_308_688_1,
-    ];
-    let (l1, l2) = (a1.ln(), a2.ln());
-    let parts = 4;
-    let width = (l2 - l1) / parts as f64;
-    let mut sum = 0.0;
-    for p in 0..parts {
-        let mid = l1 + (p as f64 + 0.5) * width;
-        let half = 0.5 * width;
-        for (x, w) in X.iter().zip(W) {
-            for s in [-1.0, 1.0] {
-                let a = (mid + s * half * x).exp();
-                // da = a dln a.
-                sum += w * half * f(a) * a;
-            }
-        }
-    }
-    sum
+    integrate(|a| 1.0 / (a * a * a * cosmo.hubble(a)), a1, a2, 1e-13).value
 }
 
 /// Particle state of the integrator.
@@ -164,7 +172,8 @@ pub struct PmState {
     pub pos: Vec<[f64; 3]>,
     /// Canonical momenta p = a v_pec, km/s.
     pub mom: Vec<[f64; 3]>,
-    acc: Option<Vec<[f64; 3]>>,
+    acc: Vec<[f64; 3]>,
+    acc_valid: bool,
 }
 
 impl PmState {
@@ -175,7 +184,8 @@ impl PmState {
             a,
             pos,
             mom,
-            acc: None,
+            acc: Vec::new(),
+            acc_valid: false,
         }
     }
 
@@ -189,15 +199,14 @@ impl PmState {
     }
 
     /// One kick–drift–kick step from the current a to `a_next`.
-    pub fn step(&mut self, solver: &PmSolver, cosmo: &Cosmology, a_next: f64) {
+    pub fn step(&mut self, solver: &mut PmSolver, cosmo: &Cosmology, a_next: f64) {
         let a0 = self.a;
         let a_half = (a0 * a_next).sqrt();
-        let acc = self
-            .acc
-            .take()
-            .unwrap_or_else(|| solver.accelerations(&self.pos));
+        if !self.acc_valid {
+            solver.accelerations(&self.pos, &mut self.acc);
+        }
         let k1 = kick_factor(cosmo, a0, a_half);
-        kick(&mut self.mom, &acc, k1);
+        kick(&mut self.mom, &self.acc, k1);
         let d = drift_factor(cosmo, a0, a_next);
         let box_size = solver.box_size;
         self.pos
@@ -212,10 +221,10 @@ impl PmState {
                     }
                 }
             });
-        let acc = solver.accelerations(&self.pos);
+        solver.accelerations(&self.pos, &mut self.acc);
+        self.acc_valid = true;
         let k2 = kick_factor(cosmo, a_half, a_next);
-        kick(&mut self.mom, &acc, k2);
-        self.acc = Some(acc);
+        kick(&mut self.mom, &self.acc, k2);
         self.a = a_next;
     }
 }
@@ -256,7 +265,7 @@ mod tests {
     fn time_factors_match_einstein_de_sitter_closed_forms() {
         // With H = H0 a^{-3/2}: ∫ da/(a²H) = 2(√a2 − √a1)/H0, ∫ da/(a³H) = 2(1/√a1 − 1/√a2)/H0.
         let c = Cosmology::einstein_de_sitter(0.5);
-        let (a1, a2) = (0.02, 0.3);
+        let (a1, a2): (f64, f64) = (0.02, 0.3);
         let h0 = H0_KMS_PER_MPC_H;
         let k = 2.0 * (a2.sqrt() - a1.sqrt()) / h0;
         let d = 2.0 * (1.0 / a1.sqrt() - 1.0 / a2.sqrt()) / h0;
@@ -280,9 +289,10 @@ mod tests {
 
     #[test]
     fn two_particles_attract_along_their_separation() {
-        let solver = PmSolver::new(16, 10.0, 1.0);
+        let mut solver = PmSolver::new(16, 10.0, 1.0);
         let pos = vec![[4.0, 5.0, 5.0], [6.0, 5.0, 5.0]];
-        let acc = solver.accelerations(&pos);
+        let mut acc = Vec::new();
+        solver.accelerations(&pos, &mut acc);
         assert!(acc[0][0] > 0.0 && acc[1][0] < 0.0);
         assert!((acc[0][0] + acc[1][0]).abs() < 1e-9 * acc[0][0].abs());
         assert!(acc[0][1].abs() < 1e-9 * acc[0][0].abs());
