@@ -15,17 +15,23 @@ use crate::snapfiles::open_snapshot;
 /// # Errors
 /// The first path that cannot be read, named in the message.
 pub fn run_inspect(paths: &[PathBuf]) -> Result<Value> {
-    run_inspect_with_units(paths, &SnapshotUnits::default())
+    run_inspect_with_units(paths, &SnapshotUnits::default(), None)
 }
 
-/// As [`run_inspect`], with the file units given.
+/// As [`run_inspect`], with the file units given, summarising `particle_type` (by default type
+/// 1, dark matter, or the most populous type when a file has no type-1 particles).
 ///
 /// # Errors
-/// The first path that cannot be read, named in the message.
-pub fn run_inspect_with_units(paths: &[PathBuf], units: &SnapshotUnits) -> Result<Value> {
+/// The first path that cannot be read, named in the message, or a requested particle type the
+/// file does not hold.
+pub fn run_inspect_with_units(
+    paths: &[PathBuf],
+    units: &SnapshotUnits,
+    particle_type: Option<usize>,
+) -> Result<Value> {
     let mut out = paths
         .iter()
-        .map(|p| inspect_one(p, units))
+        .map(|p| inspect_one(p, units, particle_type))
         .collect::<Result<Vec<_>>>()?;
     Ok(if out.len() == 1 {
         out.remove(0)
@@ -38,7 +44,11 @@ pub fn run_inspect_with_units(paths: &[PathBuf], units: &SnapshotUnits) -> Resul
 ///
 /// # Errors
 /// When the snapshot cannot be read or converted; the message names the path.
-pub fn inspect_one(path: &Path, units: &SnapshotUnits) -> Result<Value> {
+pub fn inspect_one(
+    path: &Path,
+    units: &SnapshotUnits,
+    particle_type: Option<usize>,
+) -> Result<Value> {
     let (file, layout, files) = open_snapshot(path)?;
     let h = file.header.clone();
     let id_min = file.ids.iter().min().copied();
@@ -51,6 +61,10 @@ pub fn inspect_one(path: &Path, units: &SnapshotUnits) -> Result<Value> {
         .filter(|p| p.iter().any(|&x| !(0.0..box_file).contains(&x)))
         .count();
 
+    // Particles actually read per type, as 64-bit counts (a multi-file total can pass 2³²).
+    let offsets = h.type_offsets();
+    let counts: [u64; 6] = std::array::from_fn(|t| (offsets[t + 1] - offsets[t]) as u64);
+
     let mut doc = json!({
         "path": path.display().to_string(),
         "format": match layout.format { Format::One => 1, Format::Two => 2 },
@@ -59,7 +73,7 @@ pub fn inspect_one(path: &Path, units: &SnapshotUnits) -> Result<Value> {
         "float_bytes": layout.float_bytes,
         "files": files,
         // What was read (all parts combined), and what the header claims.
-        "npart": h.npart,
+        "npart": counts,
         "npart_total_header": h.npart_total,
         "redshift": h.redshift,
         "scale_factor": h.time,
@@ -83,11 +97,20 @@ pub fn inspect_one(path: &Path, units: &SnapshotUnits) -> Result<Value> {
         "particle_type": Value::Null,
     });
 
-    // The summary and lattice are for the most populous type (dark matter in an N-body run).
-    let dominant = (0..6)
-        .filter(|&t| h.npart[t] > 0)
-        .max_by_key(|&t| (h.npart[t], std::cmp::Reverse(t)));
-    if let Some(t) = dominant {
+    // The summary and lattice are for dark matter (type 1) unless another type is asked for;
+    // a file without type-1 particles is summarised by its most populous type.
+    let chosen = match particle_type {
+        Some(t) if t < 6 && counts[t] > 0 => Some(t),
+        Some(t) => anyhow::bail!(
+            "{}: no particles of type {t} (counts per type: {counts:?})",
+            path.display()
+        ),
+        None if counts[1] > 0 => Some(1),
+        None => (0..6)
+            .filter(|&t| counts[t] > 0)
+            .max_by_key(|&t| (counts[t], std::cmp::Reverse(t))),
+    };
+    if let Some(t) = chosen {
         let snap = Snapshot::from_gadget(file, units, t)
             .with_context(|| format!("converting {}", path.display()))?;
         summarise(&snap, &mut doc)?;

@@ -166,3 +166,36 @@ fn bad_input_gets_a_clear_error_not_a_panic() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("grid"));
 }
+
+#[test]
+fn inspect_units_and_particle_type_are_selectable() {
+    let ic = fixture("format1/snapshot_000");
+    let out = run_ok(
+        ttt()
+            .arg("inspect")
+            .arg(&ic)
+            .args(["--length-unit", "mpc/h"]),
+    );
+    let v: Value = serde_json::from_str(&out).unwrap();
+    // The same numbers read as Mpc/h make a box a thousand times larger.
+    assert!((v["box_mpc_h"].as_f64().unwrap() - 10568.75).abs() < 1e-6);
+    assert_eq!(v["particle_type"], 1);
+
+    let out = ttt()
+        .arg("inspect")
+        .arg(&ic)
+        .args(["--particle-type", "0"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no particles of type 0"));
+
+    let out = ttt()
+        .arg("inspect")
+        .arg(&ic)
+        .args(["--length-unit", "0"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("length unit"));
+}

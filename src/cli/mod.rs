@@ -4,7 +4,8 @@ mod synth;
 
 use std::path::PathBuf;
 
-use clap::{Parser, Subcommand};
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use ttt_core::snapshot::{SnapshotUnits, VelocityConvention};
 
 pub use synth::{SynthArgs, write_universe};
 
@@ -35,6 +36,11 @@ pub enum Command {
         /// `snap_005.0`, `snap_005.1`, …).
         #[arg(required = true)]
         files: Vec<PathBuf>,
+        /// The particle type to summarise (Gadget types 0–5; dark matter is 1).
+        #[arg(long)]
+        particle_type: Option<usize>,
+        #[command(flatten)]
+        units: UnitArgs,
     },
 }
 
@@ -49,8 +55,13 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             print_json(&manifest)
         }
         Command::Demo { dir } => synth::run_demo(dir),
-        Command::Inspect { files } => {
-            let value = crate::inspect::run_inspect(&files)?;
+        Command::Inspect {
+            files,
+            particle_type,
+            units,
+        } => {
+            let value =
+                crate::inspect::run_inspect_with_units(&files, &units.to_units()?, particle_type)?;
             print_json(&value)
         }
     }
@@ -64,5 +75,64 @@ fn print_json(value: &impl serde::Serialize) -> anyhow::Result<()> {
     match writeln!(out, "{text}").and_then(|()| out.flush()) {
         Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
         other => Ok(other?),
+    }
+}
+
+/// The units of a snapshot's numbers: simulation metadata that a Gadget header does not record.
+#[derive(Debug, Clone, Args)]
+pub struct UnitArgs {
+    /// Length unit of the file: `kpc/h` (Gadget's default), `mpc/h`, or a number of Mpc/h.
+    #[arg(long, default_value = "kpc/h", value_parser = parse_length_unit)]
+    pub length_unit: f64,
+    /// Mass unit of the file in M☉/h.
+    #[arg(long, default_value_t = 1e10)]
+    pub mass_unit: f64,
+    /// Velocity unit of the file in km/s.
+    #[arg(long, default_value_t = 1.0)]
+    pub velocity_unit: f64,
+    /// What the velocity block holds: Gadget's u = v_pec/√a, or the peculiar velocity.
+    #[arg(long, value_enum, default_value_t = VelocityArg::Gadget)]
+    pub velocity: VelocityArg,
+}
+
+/// The velocity conventions a file can use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum VelocityArg {
+    /// u = v_pec/√a (Gadget's cosmological convention).
+    Gadget,
+    /// The peculiar velocity itself.
+    Peculiar,
+}
+
+impl UnitArgs {
+    /// The core's unit description.
+    ///
+    /// # Errors
+    /// When a unit is not a positive finite number.
+    pub fn to_units(&self) -> anyhow::Result<SnapshotUnits> {
+        let units = SnapshotUnits {
+            length_mpc_h: self.length_unit,
+            mass_msun_h: self.mass_unit,
+            velocity_kms: self.velocity_unit,
+            velocity: match self.velocity {
+                VelocityArg::Gadget => VelocityConvention::GadgetSqrtA,
+                VelocityArg::Peculiar => VelocityConvention::Peculiar,
+            },
+        };
+        units.validate()?;
+        Ok(units)
+    }
+}
+
+fn parse_length_unit(s: &str) -> Result<f64, String> {
+    match s.to_ascii_lowercase().as_str() {
+        "kpc/h" => Ok(1e-3),
+        "mpc/h" => Ok(1.0),
+        other => match other.parse::<f64>() {
+            Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+            _ => Err(format!(
+                "length unit must be kpc/h, mpc/h or a positive number of Mpc/h, not {s:?}"
+            )),
+        },
     }
 }
