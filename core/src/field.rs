@@ -282,6 +282,27 @@ pub fn cic_interpolate_one(grid: &[f64], n: usize, box_size: f64, x: &[f64; 3]) 
     sum
 }
 
+/// [`cic_interpolate_one`] of a vector field stored as one `[f64; 3]` per cell.
+pub fn cic_interpolate_vec3(grid: &[[f64; 3]], n: usize, box_size: f64, x: &[f64; 3]) -> [f64; 3] {
+    let (b, f) = cic_stencil(x, box_size, n);
+    let mut sum = [0.0; 3];
+    for (di, wx) in [(0, 1.0 - f[0]), (1, f[0])] {
+        let i = (b[0] + di) % n;
+        for (dj, wy) in [(0, 1.0 - f[1]), (1, f[1])] {
+            let j = (b[1] + dj) % n;
+            for (dk, wz) in [(0, 1.0 - f[2]), (1, f[2])] {
+                let k = (b[2] + dk) % n;
+                let w = wx * wy * wz;
+                let g = &grid[(i * n + j) * n + k];
+                for d in 0..3 {
+                    sum[d] += w * g[d];
+                }
+            }
+        }
+    }
+    sum
+}
+
 /// The CIC window in Fourier space along one axis, sinc²(πm/n) for integer frequency m; the
 /// assignment multiplies each mode by the product over the three axes.
 pub fn cic_window(m: i64, n: usize) -> f64 {

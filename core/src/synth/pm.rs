@@ -28,7 +28,7 @@ use rayon::prelude::*;
 use rustfft::num_complex::Complex64;
 
 use crate::cosmology::Cosmology;
-use crate::field::{Fft3, cic_assign_into, cic_interpolate_one, frequency};
+use crate::field::{Fft3, cic_assign_into, cic_interpolate_vec3, frequency};
 use crate::numerics::integrate;
 use crate::units::H0_KMS_PER_MPC_H;
 
@@ -44,7 +44,7 @@ pub struct PmSolver {
     density: Vec<f64>,
     potential: Vec<Complex64>,
     fft_buffer: Vec<Complex64>,
-    gradient: [Vec<f64>; 3],
+    gradient: Vec<[f64; 3]>,
 }
 
 impl PmSolver {
@@ -81,7 +81,7 @@ impl PmSolver {
             density: Vec::new(),
             potential: Vec::new(),
             fft_buffer: Vec::new(),
-            gradient: [Vec::new(), Vec::new(), Vec::new()],
+            gradient: Vec::new(),
         }
     }
 
@@ -121,35 +121,46 @@ impl PmSolver {
             .for_each(|(p, c)| *p = c.re);
         let phi = &self.density;
         let inv_12h = m as f64 / (12.0 * self.box_size);
-        for (axis, grad) in self.gradient.iter_mut().enumerate() {
-            grad.resize(m * m * m, 0.0);
-            grad.par_chunks_mut(m * m)
-                .enumerate()
-                .for_each(|(i, plane)| {
-                    for j in 0..m {
-                        for k in 0..m {
-                            let at = |d: isize| -> f64 {
-                                let mut idx = [i, j, k];
-                                idx[axis] =
-                                    (idx[axis] as isize + d).rem_euclid(m as isize) as usize;
-                                phi[(idx[0] * m + idx[1]) * m + idx[2]]
-                            };
-                            // −∂ϕ/∂x_axis.
-                            plane[j * m + k] =
-                                -(8.0 * (at(1) - at(-1)) - (at(2) - at(-2))) * inv_12h;
-                        }
+        // Neighbour indices at offsets −2, −1, +1, +2, wrapped once here instead of per access.
+        let wrap: Vec<[usize; 4]> = (0..m)
+            .map(|i| {
+                [
+                    (i + 2 * m - 2) % m,
+                    (i + m - 1) % m,
+                    (i + 1) % m,
+                    (i + 2) % m,
+                ]
+            })
+            .collect();
+        let fd =
+            |lo2: f64, lo1: f64, hi1: f64, hi2: f64| -(8.0 * (hi1 - lo1) - (hi2 - lo2)) * inv_12h;
+        self.gradient.resize(m * m * m, [0.0; 3]);
+        self.gradient
+            .par_chunks_mut(m * m)
+            .enumerate()
+            .for_each(|(i, plane)| {
+                let planes = wrap[i].map(|p| &phi[p * m * m..(p + 1) * m * m]);
+                let here = &phi[i * m * m..(i + 1) * m * m];
+                for j in 0..m {
+                    let rows = wrap[j].map(|r| &here[r * m..(r + 1) * m]);
+                    let row = &here[j * m..(j + 1) * m];
+                    for k in 0..m {
+                        let c = j * m + k;
+                        let w = &wrap[k];
+                        // −∂ϕ/∂x along each axis.
+                        plane[c] = [
+                            fd(planes[0][c], planes[1][c], planes[2][c], planes[3][c]),
+                            fd(rows[0][k], rows[1][k], rows[2][k], rows[3][k]),
+                            fd(row[w[0]], row[w[1]], row[w[2]], row[w[3]]),
+                        ];
                     }
-                });
-        }
+                }
+            });
         acc.resize(pos.len(), [0.0; 3]);
-        let (gx, gy, gz) = (&self.gradient[0], &self.gradient[1], &self.gradient[2]);
-        acc.par_iter_mut().zip(pos.par_iter()).for_each(|(a, x)| {
-            *a = [
-                cic_interpolate_one(gx, m, self.box_size, x),
-                cic_interpolate_one(gy, m, self.box_size, x),
-                cic_interpolate_one(gz, m, self.box_size, x),
-            ];
-        });
+        let grad = &self.gradient;
+        acc.par_iter_mut()
+            .zip(pos.par_iter())
+            .for_each(|(a, x)| *a = cic_interpolate_vec3(grad, m, self.box_size, x));
     }
 }
 
