@@ -19,7 +19,7 @@ fn run_collect(params: &SynthParams) -> Vec<SynthOutput> {
     synth::run::<SynthError>(
         params,
         |o| {
-            outs.push(o.clone());
+            outs.push(o);
             Ok(())
         },
         |_, _| {},

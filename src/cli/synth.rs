@@ -169,21 +169,22 @@ pub fn write_universe(
     let summary = synth::run::<anyhow::Error>(
         params,
         |out| {
+            let (redshift, scale_factor) = (out.redshift, out.scale_factor);
             let name = format!("snapshot_{:03}", out.index);
             let path = dir.join(&name);
-            let file = out.to_gadget(params, &units);
+            let file = out.into_snapshot(params).to_gadget(&units);
             write_atomically(&path, |w| Ok(write_file(w, &file, layout)?))?;
             eprintln!(
                 "{}wrote {} (z = {}) after {:.1} s",
                 if show_progress { "\r" } else { "" },
                 path.display(),
-                out.redshift,
+                redshift,
                 started.elapsed().as_secs_f64()
             );
             outputs.push(ManifestOutput {
                 file: name,
-                redshift: out.redshift,
-                scale_factor: out.scale_factor,
+                redshift,
+                scale_factor,
             });
             Ok(())
         },

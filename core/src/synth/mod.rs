@@ -16,7 +16,7 @@ pub mod pm;
 use thiserror::Error;
 
 use crate::cosmology::Cosmology;
-use crate::snapshot::{GadgetFile, Header, SnapshotUnits, VelocityConvention};
+use crate::snapshot::{ParticleMass, Snapshot, SnapshotUnits};
 use crate::spectrum::PowerSpectrum;
 use crate::units::RHO_CRIT_MSUN_H_PER_MPC_H3;
 
@@ -150,47 +150,22 @@ pub struct SynthOutput {
 }
 
 impl SynthOutput {
-    /// This output as a single-file Gadget snapshot of type-1 particles in the given units,
-    /// IDs 1..=N³ in lattice order.
-    pub fn to_gadget(&self, params: &SynthParams, units: &SnapshotUnits) -> GadgetFile {
-        let n_part = self.pos.len();
-        let inv_len = 1.0 / units.length_mpc_h;
-        let vel_scale = match units.velocity {
-            VelocityConvention::GadgetSqrtA => {
-                1.0 / (self.scale_factor.sqrt() * units.velocity_kms)
-            }
-            VelocityConvention::Peculiar => 1.0 / units.velocity_kms,
-        };
-        let total = n_part as u64;
-        let header = Header {
-            npart: [0, n_part as u32, 0, 0, 0, 0],
-            mass: [
-                0.0,
-                params.particle_mass_msun_h() / units.mass_msun_h,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-            ],
-            time: self.scale_factor,
+    /// This output as a snapshot of type-1 particles in internal units, IDs 1..=N³ in lattice
+    /// order ([`Snapshot::to_gadget`] writes it in any file units).
+    pub fn into_snapshot(self, params: &SynthParams) -> Snapshot {
+        let n_part = self.pos.len() as u64;
+        Snapshot {
             redshift: self.redshift,
-            flag_sfr: 0,
-            flag_feedback: 0,
-            npart_total: [0, total, 0, 0, 0, 0],
-            flag_cooling: 0,
-            num_files: 1,
-            box_size: params.box_mpc_h * inv_len,
-            omega0: params.cosmology.omega_m,
+            scale_factor: self.scale_factor,
+            box_mpc_h: params.box_mpc_h,
+            omega_m: params.cosmology.omega_m,
             omega_lambda: params.cosmology.omega_lambda,
-            hubble_param: params.cosmology.h,
-            tail: vec![0; 96],
-        };
-        GadgetFile {
-            header,
-            pos: self.pos.iter().map(|x| x.map(|c| c * inv_len)).collect(),
-            vel: self.vel.iter().map(|v| v.map(|c| c * vel_scale)).collect(),
-            ids: (1..=total).collect(),
-            masses: Vec::new(),
+            h: params.cosmology.h,
+            particle_type: 1,
+            pos: self.pos,
+            vel: self.vel,
+            ids: (1..=n_part).collect(),
+            mass: ParticleMass::Uniform(params.particle_mass_msun_h()),
         }
     }
 }
@@ -213,7 +188,7 @@ pub struct RunSummary {
 /// Invalid parameters, or the first error `on_output` returns.
 pub fn run<E: From<SynthError>>(
     params: &SynthParams,
-    mut on_output: impl FnMut(&SynthOutput) -> Result<(), E>,
+    mut on_output: impl FnMut(SynthOutput) -> Result<(), E>,
     mut on_step: impl FnMut(usize, usize),
 ) -> Result<RunSummary, E> {
     params.validate()?;
@@ -254,7 +229,7 @@ pub fn run<E: From<SynthError>>(
     let mut next_output = 0;
     let mut emit = |state: &pm::PmState, next_output: &mut usize| -> Result<(), E> {
         while *next_output < outputs_a.len() && outputs_a[*next_output] <= state.a {
-            on_output(&SynthOutput {
+            on_output(SynthOutput {
                 index: *next_output,
                 redshift: outputs_z[*next_output],
                 scale_factor: outputs_a[*next_output],
