@@ -265,41 +265,36 @@ pub fn cic_interpolate(grid: &[f64], n: usize, box_size: f64, pos: &[[f64; 3]]) 
         .collect()
 }
 
-/// [`cic_interpolate`] at one position.
-pub fn cic_interpolate_one(grid: &[f64], n: usize, box_size: f64, x: &[f64; 3]) -> f64 {
+/// Calls `visit(cell, weight)` for the 8 CIC nodes of position `x`.
+#[inline]
+fn for_each_cic_node(x: &[f64; 3], box_size: f64, n: usize, mut visit: impl FnMut(usize, f64)) {
     let (b, f) = cic_stencil(x, box_size, n);
-    let mut sum = 0.0;
     for (di, wx) in [(0, 1.0 - f[0]), (1, f[0])] {
         let i = (b[0] + di) % n;
         for (dj, wy) in [(0, 1.0 - f[1]), (1, f[1])] {
             let j = (b[1] + dj) % n;
             for (dk, wz) in [(0, 1.0 - f[2]), (1, f[2])] {
-                let k = (b[2] + dk) % n;
-                sum += wx * wy * wz * grid[(i * n + j) * n + k];
+                visit((i * n + j) * n + (b[2] + dk) % n, wx * wy * wz);
             }
         }
     }
+}
+
+/// [`cic_interpolate`] at one position.
+pub fn cic_interpolate_one(grid: &[f64], n: usize, box_size: f64, x: &[f64; 3]) -> f64 {
+    let mut sum = 0.0;
+    for_each_cic_node(x, box_size, n, |cell, w| sum += w * grid[cell]);
     sum
 }
 
 /// [`cic_interpolate_one`] of a vector field stored as one `[f64; 3]` per cell.
 pub fn cic_interpolate_vec3(grid: &[[f64; 3]], n: usize, box_size: f64, x: &[f64; 3]) -> [f64; 3] {
-    let (b, f) = cic_stencil(x, box_size, n);
     let mut sum = [0.0; 3];
-    for (di, wx) in [(0, 1.0 - f[0]), (1, f[0])] {
-        let i = (b[0] + di) % n;
-        for (dj, wy) in [(0, 1.0 - f[1]), (1, f[1])] {
-            let j = (b[1] + dj) % n;
-            for (dk, wz) in [(0, 1.0 - f[2]), (1, f[2])] {
-                let k = (b[2] + dk) % n;
-                let w = wx * wy * wz;
-                let g = &grid[(i * n + j) * n + k];
-                for d in 0..3 {
-                    sum[d] += w * g[d];
-                }
-            }
+    for_each_cic_node(x, box_size, n, |cell, w| {
+        for (s, g) in sum.iter_mut().zip(&grid[cell]) {
+            *s += w * g;
         }
-    }
+    });
     sum
 }
 
