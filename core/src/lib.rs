@@ -14,11 +14,17 @@
 //!   and the conversion to internal units.
 //! - [`synth`]: the embedded demo universe: Gaussian random field, Zel'dovich initial
 //!   conditions and a particle-mesh N-body code.
+//! - [`periodic`]: minimum images and unwrapping in a periodic box.
+//! - [`halo`]: friends-of-friends groups, iterative unbinding and the halo catalogue (§3).
+//! - [`progress`]: progress reports and cancellation for long computations.
 #![warn(missing_docs)]
 
 pub mod cosmology;
 pub mod field;
+pub mod halo;
 pub mod numerics;
+pub mod periodic;
+pub mod progress;
 pub mod snapshot;
 pub mod spectrum;
 pub mod synth;
