@@ -19,7 +19,11 @@ pub fn unwrap_around(pos: &[[f64; 3]], reference: &[f64; 3], box_size: f64) -> V
     pos.iter()
         .map(|p| {
             let s = separation(reference, p, box_size);
-            [reference[0] + s[0], reference[1] + s[1], reference[2] + s[2]]
+            [
+                reference[0] + s[0],
+                reference[1] + s[1],
+                reference[2] + s[2],
+            ]
         })
         .collect()
 }

@@ -21,7 +21,11 @@ pub trait Progress: Sync {
     /// # Errors
     /// [`Cancelled`] when [`Progress::is_cancelled`] is true.
     fn check(&self) -> Result<(), Cancelled> {
-        if self.is_cancelled() { Err(Cancelled) } else { Ok(()) }
+        if self.is_cancelled() {
+            Err(Cancelled)
+        } else {
+            Ok(())
+        }
     }
 }
 

@@ -1,5 +1,7 @@
 //! The `ttt` command line: one clap definition, one function per subcommand.
 
+mod bench;
+mod haloes;
 mod synth;
 
 use std::path::PathBuf;
@@ -7,6 +9,8 @@ use std::path::PathBuf;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use ttt_core::snapshot::{SnapshotUnits, VelocityConvention};
 
+pub use bench::BenchArgs;
+pub use haloes::HaloArgs;
 pub use synth::{SynthArgs, write_universe};
 
 /// Tidal-torque theory, tested on N-body simulations (Porciani, Dekel & Hoffman 2002).
@@ -30,6 +34,10 @@ pub enum Command {
         #[arg(long, default_value = "demo-universe")]
         dir: PathBuf,
     },
+    /// Find haloes: periodic friends-of-friends, iterative unbinding, and the size cut (§3).
+    Haloes(HaloArgs),
+    /// Time the halo finder on a snapshot (FoF alone, and with --unbind the whole catalogue).
+    Bench(BenchArgs),
     /// Print the header and a summary of Gadget snapshots as JSON (an array for several).
     Inspect {
         /// Snapshot files, or the base name of a multi-file snapshot (`snap_005` for
@@ -55,13 +63,15 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             print_json(&manifest)
         }
         Command::Demo { dir } => synth::run_demo(dir),
+        Command::Haloes(args) => haloes::run_haloes(&args),
+        Command::Bench(args) => print_json(&bench::run_bench(&args)?),
         Command::Inspect {
             files,
             particle_type,
             units,
         } => {
-            let value =
-                crate::inspect::run_inspect_with_units(&files, &units.to_units()?, particle_type)?;
+            let units = units.to_units(SnapshotUnits::default())?;
+            let value = crate::inspect::run_inspect_with_units(&files, &units, particle_type)?;
             print_json(&value)
         }
     }
@@ -79,20 +89,22 @@ fn print_json(value: &impl serde::Serialize) -> anyhow::Result<()> {
 }
 
 /// The units of a snapshot's numbers: simulation metadata that a Gadget header does not record.
+/// Each flag overrides the metadata (a `manifest.json` beside the snapshot), which overrides
+/// Gadget's defaults (kpc/h, 1e10 M☉/h, km/s, u = v_pec/√a).
 #[derive(Debug, Clone, Args)]
 pub struct UnitArgs {
-    /// Length unit of the file: `kpc/h` (Gadget's default), `mpc/h`, or a number of Mpc/h.
-    #[arg(long, default_value = "kpc/h", value_parser = parse_length_unit)]
-    pub length_unit: f64,
+    /// Length unit of the file: `kpc/h`, `mpc/h`, or a number of Mpc/h.
+    #[arg(long, value_parser = parse_length_unit)]
+    pub length_unit: Option<f64>,
     /// Mass unit of the file in M☉/h.
-    #[arg(long, default_value_t = 1e10)]
-    pub mass_unit: f64,
+    #[arg(long)]
+    pub mass_unit: Option<f64>,
     /// Velocity unit of the file in km/s.
-    #[arg(long, default_value_t = 1.0)]
-    pub velocity_unit: f64,
+    #[arg(long)]
+    pub velocity_unit: Option<f64>,
     /// What the velocity block holds: Gadget's u = v_pec/√a, or the peculiar velocity.
-    #[arg(long, value_enum, default_value_t = VelocityArg::Gadget)]
-    pub velocity: VelocityArg,
+    #[arg(long, value_enum)]
+    pub velocity: Option<VelocityArg>,
 }
 
 /// The velocity conventions a file can use.
@@ -105,18 +117,19 @@ pub enum VelocityArg {
 }
 
 impl UnitArgs {
-    /// The core's unit description.
+    /// The units: these flags over `base` (the metadata's units, or Gadget's defaults).
     ///
     /// # Errors
     /// When a unit is not a positive finite number.
-    pub fn to_units(&self) -> anyhow::Result<SnapshotUnits> {
+    pub fn to_units(&self, base: SnapshotUnits) -> anyhow::Result<SnapshotUnits> {
         let units = SnapshotUnits {
-            length_mpc_h: self.length_unit,
-            mass_msun_h: self.mass_unit,
-            velocity_kms: self.velocity_unit,
+            length_mpc_h: self.length_unit.unwrap_or(base.length_mpc_h),
+            mass_msun_h: self.mass_unit.unwrap_or(base.mass_msun_h),
+            velocity_kms: self.velocity_unit.unwrap_or(base.velocity_kms),
             velocity: match self.velocity {
-                VelocityArg::Gadget => VelocityConvention::GadgetSqrtA,
-                VelocityArg::Peculiar => VelocityConvention::Peculiar,
+                Some(VelocityArg::Gadget) => VelocityConvention::GadgetSqrtA,
+                Some(VelocityArg::Peculiar) => VelocityConvention::Peculiar,
+                None => base.velocity,
             },
         };
         units.validate()?;

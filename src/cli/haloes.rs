@@ -1,0 +1,268 @@
+//! `ttt haloes`: friends-of-friends, unbinding and the size cut on snapshot files.
+
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use clap::{Args, ValueEnum};
+use serde_json::{Value, json};
+use ttt_core::cosmology::Cosmology;
+use ttt_core::halo::fof::{FofParams, LinkingLength};
+use ttt_core::halo::unbind::UnbindParams;
+use ttt_core::halo::{HaloCatalogue, HaloParams, SizeCut, default_softening, find_haloes};
+use ttt_core::progress::Progress;
+use ttt_core::snapshot::{Snapshot, SnapshotUnits};
+
+use super::UnitArgs;
+use crate::snapfiles::{open_snapshot, sidecar_manifest};
+
+/// Parameters of `ttt haloes`; the defaults are the paper's.
+#[derive(Debug, Clone, Args)]
+pub struct HaloArgs {
+    /// Snapshot files (or multi-file base names); each gets its own catalogue.
+    #[arg(required = true)]
+    pub snapshots: Vec<PathBuf>,
+    /// Linking length in units of the mean inter-particle spacing.
+    #[arg(long, default_value_t = 0.2, conflicts_with = "linking_length")]
+    pub b: f64,
+    /// Absolute comoving linking length in Mpc/h (instead of --b).
+    #[arg(long)]
+    pub linking_length: Option<f64>,
+    /// Keep haloes with more bound particles than this (0 and --max 0: no cut).
+    #[arg(long, default_value_t = 100)]
+    pub min: usize,
+    /// Keep haloes with at most this many bound particles (0: no upper limit).
+    #[arg(long, default_value_t = 3000)]
+    pub max: usize,
+    /// Keep every FoF member (n_bound = n_fof).
+    #[arg(long)]
+    pub no_unbind: bool,
+    /// Leave the Hubble flow out of the unbinding kinetic energy.
+    #[arg(long)]
+    pub no_hubble_flow: bool,
+    /// FoF groups with fewer members are never records.
+    #[arg(long, default_value_t = 20)]
+    pub min_group: usize,
+    /// Comoving Plummer-equivalent softening in Mpc/h, overriding the simulation's metadata and
+    /// the default (a tenth of the mean spacing).
+    #[arg(long)]
+    pub softening: Option<f64>,
+    /// Groups larger than this get their initial potentials from a Barnes–Hut tree.
+    #[arg(long, default_value_t = 4000)]
+    pub direct_max: usize,
+    /// Barnes–Hut opening angle.
+    #[arg(long, default_value_t = 0.4)]
+    pub opening_angle: f64,
+    /// The Gadget particle type to use (dark matter is 1).
+    #[arg(long, default_value_t = 1)]
+    pub particle_type: usize,
+    #[command(flatten)]
+    pub units: UnitArgs,
+    /// Include each halo's bound particle IDs.
+    #[arg(long)]
+    pub members: bool,
+    /// Output format.
+    #[arg(long, value_enum, default_value_t = OutputFormat::Json)]
+    pub format: OutputFormat,
+    /// Where to write (default: standard output).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// How `ttt haloes` writes its catalogue.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum OutputFormat {
+    /// `{"snapshot": …, "parameters": …, "haloes": […], "summary": {…}}` (an array of them for
+    /// several snapshots).
+    Json,
+    /// One row per halo, with a `snapshot` column.
+    Csv,
+}
+
+/// Progress on standard error, only when it is a terminal.
+struct TerminalProgress {
+    enabled: bool,
+}
+
+impl Progress for TerminalProgress {
+    fn report(&self, stage: &str, fraction: f64) {
+        if self.enabled {
+            eprint!("\r{stage}: {:5.1} %   ", 100.0 * fraction);
+            if fraction >= 1.0 {
+                eprintln!();
+            }
+        }
+    }
+}
+
+/// One snapshot's catalogue with what it was computed from.
+pub struct SnapshotHaloes {
+    /// The path given.
+    pub path: PathBuf,
+    /// Header redshift.
+    pub redshift: f64,
+    /// The parameters used, as JSON.
+    pub parameters: Value,
+    /// The catalogue.
+    pub catalogue: HaloCatalogue,
+}
+
+/// Runs `ttt haloes`.
+///
+/// # Errors
+/// Unreadable snapshots, bad parameters (named), or an unwritable output.
+pub fn run_haloes(args: &HaloArgs) -> anyhow::Result<()> {
+    let results = args
+        .snapshots
+        .iter()
+        .map(|p| haloes_of(p, args))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let text = match args.format {
+        OutputFormat::Json => {
+            let mut docs: Vec<Value> = results.iter().map(|r| to_json(r, args.members)).collect();
+            let doc = if docs.len() == 1 {
+                docs.remove(0)
+            } else {
+                Value::Array(docs)
+            };
+            serde_json::to_string_pretty(&doc)? + "\n"
+        }
+        OutputFormat::Csv => to_csv(&results),
+    };
+    match &args.out {
+        Some(path) => {
+            std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))
+        }
+        None => {
+            let mut out = std::io::stdout().lock();
+            match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
+                Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+                other => Ok(other?),
+            }
+        }
+    }
+}
+
+fn haloes_of(path: &Path, args: &HaloArgs) -> anyhow::Result<SnapshotHaloes> {
+    let manifest = sidecar_manifest(path)?;
+    let base_units = manifest
+        .as_ref()
+        .map_or_else(SnapshotUnits::default, |m| m.units);
+    let units = args.units.to_units(base_units)?;
+    let (file, _, _) = open_snapshot(path)?;
+    let snap = Snapshot::from_gadget(file, &units, args.particle_type).with_context(|| {
+        format!(
+            "{}: reading particle type {}",
+            path.display(),
+            args.particle_type
+        )
+    })?;
+    let cosmo = match &manifest {
+        Some(m) => m.params.cosmology,
+        None => Cosmology::new(snap.omega_m, snap.omega_lambda, snap.h)
+            .with_context(|| format!("{}: the header's cosmology", path.display()))?,
+    };
+    let (softening, softening_source) = match (args.softening, &manifest) {
+        (Some(s), _) => (s, "command line"),
+        (None, Some(m)) => (m.softening_mpc_h, "manifest.json"),
+        (None, None) => (
+            default_softening(snap.box_mpc_h, snap.n_particles()),
+            "0.1 of the mean spacing",
+        ),
+    };
+    let linking = match args.linking_length {
+        Some(l) => LinkingLength::Absolute(l),
+        None => LinkingLength::Relative(args.b),
+    };
+    let fof = FofParams::new(linking, args.min_group)?;
+    let unbind = (!args.no_unbind).then_some(UnbindParams {
+        softening_mpc_h: softening,
+        hubble_flow: !args.no_hubble_flow,
+        direct_max: args.direct_max,
+        opening_angle: args.opening_angle,
+    });
+    let cut = SizeCut {
+        min_exclusive: args.min,
+        max_inclusive: (args.max > 0).then_some(args.max),
+    };
+    if let Some(max) = cut.max_inclusive
+        && max <= cut.min_exclusive
+    {
+        bail!(
+            "--max {max} must exceed --min {} (or be 0 for no upper limit)",
+            cut.min_exclusive
+        );
+    }
+    let params = HaloParams { fof, unbind, cut };
+    let progress = TerminalProgress {
+        enabled: std::io::stderr().is_terminal(),
+    };
+    let catalogue = find_haloes(&snap, &cosmo, &params, &progress)
+        .with_context(|| format!("{}: finding haloes", path.display()))?;
+    let parameters = json!({
+        "linking_length": match linking {
+            LinkingLength::Relative(b) => json!({"b": b}),
+            LinkingLength::Absolute(l) => json!({"mpc_h": l}),
+        },
+        "linking_length_mpc_h": fof.absolute_length(snap.n_particles(), snap.box_mpc_h),
+        "min_group": fof.min_group(),
+        "unbind": unbind.is_some(),
+        "hubble_flow": unbind.map(|u| u.hubble_flow),
+        "softening_mpc_h": unbind.map(|u| u.softening_mpc_h),
+        "softening_source": unbind.map(|_| softening_source),
+        "cut": {"min_exclusive": cut.min_exclusive, "max_inclusive": cut.max_inclusive},
+        "particle_type": args.particle_type,
+        "units": units,
+        "cosmology": cosmo,
+    });
+    Ok(SnapshotHaloes {
+        path: path.to_path_buf(),
+        redshift: snap.redshift,
+        parameters,
+        catalogue,
+    })
+}
+
+fn to_json(r: &SnapshotHaloes, members: bool) -> Value {
+    let mut haloes = serde_json::to_value(&r.catalogue.haloes).unwrap_or(Value::Null);
+    if !members && let Value::Array(list) = &mut haloes {
+        for h in list {
+            if let Value::Object(o) = h {
+                o.remove("members");
+            }
+        }
+    }
+    json!({
+        "snapshot": {"path": r.path.display().to_string(), "redshift": r.redshift},
+        "parameters": r.parameters,
+        "haloes": haloes,
+        "summary": r.catalogue.summary,
+    })
+}
+
+fn to_csv(results: &[SnapshotHaloes]) -> String {
+    let mut out = String::from(
+        "snapshot,id,n_fof,n_bound,mass,cm_x,cm_y,cm_z,vel_x,vel_y,vel_z,L_x,L_y,L_z,lambda_prime,removed_fraction\n",
+    );
+    for r in results {
+        let name = r.path.display().to_string().replace(',', "_");
+        for h in &r.catalogue.haloes {
+            let cols: Vec<String> = [h.mass]
+                .iter()
+                .chain(&h.cm)
+                .chain(&h.vel)
+                .chain(&h.angular_momentum)
+                .chain(&[h.lambda_prime, h.removed_fraction])
+                .map(|v| v.to_string())
+                .collect();
+            out.push_str(&format!(
+                "{name},{},{},{},{}\n",
+                h.id,
+                h.n_fof,
+                h.n_bound,
+                cols.join(",")
+            ));
+        }
+    }
+    out
+}
