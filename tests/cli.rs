@@ -199,3 +199,89 @@ fn inspect_units_and_particle_type_are_selectable() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("length unit"));
 }
+
+#[test]
+fn haloes_writes_the_paper_catalogue_of_the_gadget4_run() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("haloes.json");
+    run_ok(
+        ttt()
+            .arg("haloes")
+            .arg(fixture("format1/snapshot_005"))
+            .args(["--softening", "0.011", "--members", "--out"])
+            .arg(&out),
+    );
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let haloes = v["haloes"].as_array().unwrap();
+    // The reference selection: 22 haloes with 100 < n_bound ≤ 3000, the largest 1088 → 1079.
+    assert_eq!(haloes.len(), 22);
+    assert_eq!(haloes[0]["n_fof"], 1088);
+    assert_eq!(haloes[0]["n_bound"], 1079);
+    for h in haloes {
+        for key in [
+            "id",
+            "n_fof",
+            "n_bound",
+            "mass",
+            "cm",
+            "vel",
+            "L",
+            "lambda_prime",
+            "members",
+        ] {
+            assert!(h.get(key).is_some(), "missing {key}");
+        }
+        assert_eq!(
+            h["members"].as_array().unwrap().len() as u64,
+            h["n_bound"].as_u64().unwrap()
+        );
+    }
+    assert_eq!(v["summary"]["n_fof_groups"], 80);
+    assert_eq!(v["parameters"]["softening_source"], "command line");
+
+    // No unbinding and no cut: every FoF group of ≥ 20, n_bound = n_fof, as GADGET-4 lists them.
+    let text = run_ok(
+        ttt()
+            .arg("haloes")
+            .arg(fixture("format1/snapshot_005"))
+            .args(["--no-unbind", "--min", "0", "--max", "0"]),
+    );
+    let v: Value = serde_json::from_str(&text).unwrap();
+    let sizes: Vec<u64> = v["haloes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|h| h["n_fof"].as_u64().unwrap())
+        .collect();
+    let gadget: Vec<u64> = std::fs::read_to_string(fixture("fof_grouplen_z0.txt"))
+        .unwrap()
+        .lines()
+        .map(|l| l.trim().parse().unwrap())
+        .collect();
+    assert_eq!(sizes, gadget);
+    assert!(
+        v["haloes"][0].get("members").is_none(),
+        "members only with --members"
+    );
+
+    // CSV: a header and one row per halo.
+    let csv = run_ok(
+        ttt()
+            .arg("haloes")
+            .arg(fixture("format1/snapshot_005"))
+            .args(["--format", "csv", "--softening", "0.011"]),
+    );
+    let lines: Vec<&str> = csv.lines().collect();
+    assert!(lines[0].starts_with("snapshot,id,n_fof,n_bound,mass"));
+    assert_eq!(lines.len(), 1 + 22);
+
+    // A bad cut is named.
+    let bad = ttt()
+        .arg("haloes")
+        .arg(fixture("format1/snapshot_005"))
+        .args(["--min", "500", "--max", "100"])
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--max"));
+}
