@@ -1,8 +1,54 @@
-//! Periodic friends-of-friends (Davis et al. 1985): two particles closer than or equal to the
-//! linking length (minimum image) are friends; groups are the connected components.
+//! Periodic friends-of-friends (Davis, Efstathiou, Frenk & White 1985, ApJ 292, 371): two
+//! particles closer than or equal to the linking length (minimum image) are friends; groups are
+//! the connected components of the friendship graph.
+//!
+//! # The friendship rule, exactly
+//! Positions are first wrapped into [0, L) with [`crate::periodic::wrap`]. For particles i and j
+//! and each axis, δ = x_j − x_i is computed in f64 and replaced by its minimum image: δ − L if
+//! δ > L/2, δ + L if δ < −L/2, δ otherwise. The particles are friends iff
+//! `(δx·δx + δy·δy) + δz·δz <= ℓ·ℓ`, every operation in f64 in that order. The rule is symmetric
+//! in i and j (negating δ negates every intermediate exactly), so the partition is a function of
+//! the set of wrapped positions alone: the particle order, the thread count and the order in
+//! which pairs are examined cannot change it.
+//!
+//! A rigid translation by t changes the wrapped coordinates by rounding unless the arithmetic is
+//! exact. It is exact on a dyadic grid: if L, t and every coordinate are multiples of 2^−k and
+//! smaller than 2^(52−k), then x + t, the wrap, δ and its minimum image are all exact, the same
+//! δ values (up to sign) come out for every pair, and so do the groups.
+//!
+//! # Algorithm
+//! - The box is cut into n³ cubic cells of side s = L/n, stored as n² columns (x, y) whose
+//!   particles are sorted by z; a cell is a run of one column. A counting sort puts the
+//!   particles into columns, then each column is sorted by z. Only the n² column offsets and the
+//!   occupied cells are stored, so fine cells cost no memory where the box is empty.
+//! - Normally s ≤ ℓ/√3 (with a safety margin for rounding): every pair inside one cell is within
+//!   ℓ, so a cell starts as one set, and two cells need at most one pair test to be joined —
+//!   none once they are already in the same set. This keeps dense halo cores, with hundreds of
+//!   particles inside ℓ of each other, cheap. Cells up to two apart on each axis can hold
+//!   friends; each unordered pair of cells is visited once (a half stencil of 62 offsets), the
+//!   nearest offsets for the whole box first, so that by the time the far ones are visited most
+//!   pairs of cells in dense regions are already joined and skipped.
+//! - When ℓ is so small that cells of side ℓ/√3 would need too many columns, cells are made at
+//!   least ℓ wide instead and every candidate pair is tested.
+//! - The sets form a lock-free disjoint-set forest over the sorted particles (atomic parent
+//!   indices; a root is always linked under the smaller root, with path halving), so slabs of
+//!   constant x are processed in parallel. Whatever the interleaving, the forest ends up with
+//!   the same connected components.
+//! - Output groups (at least `min_group` members) are sorted by size, largest first, ties by the
+//!   smallest member ID; members by ID. All of that is defined in ID terms, so the output in IDs
+//!   does not depend on the input order.
+//!
+//! Memory beyond the input: about 44 bytes per particle at the peak (a 32-byte sorted copy of
+//! the wrapped positions with the input index, a 4-byte parent, and up to 8 bytes per occupied
+//! cell), plus the output.
 
+use std::ops::Range;
+use std::sync::atomic::{AtomicU32, AtomicU64, AtomicUsize, Ordering::Relaxed};
+
+use rayon::prelude::*;
 use thiserror::Error;
 
+use crate::periodic;
 use crate::progress::{Cancelled, Progress};
 
 /// Invalid FoF input.
@@ -19,6 +65,13 @@ pub enum FofError {
     /// Cancelled through the progress handle.
     #[error(transparent)]
     Cancelled(#[from] Cancelled),
+}
+
+fn invalid(field: &'static str, detail: impl Into<String>) -> FofError {
+    FofError::Invalid {
+        field,
+        detail: detail.into(),
+    }
 }
 
 /// The linking length.
@@ -45,8 +98,20 @@ impl FofParams {
     /// # Errors
     /// A linking length that is not positive and finite, or `min_group` = 0.
     pub fn new(linking_length: LinkingLength, min_group: usize) -> Result<Self, FofError> {
-        let _ = (linking_length, min_group);
-        todo!()
+        let (LinkingLength::Relative(v) | LinkingLength::Absolute(v)) = linking_length;
+        if !(v.is_finite() && v > 0.0) {
+            return Err(invalid(
+                "linking_length",
+                format!("{linking_length:?} is not a positive finite number"),
+            ));
+        }
+        if min_group == 0 {
+            return Err(invalid("min_group", "must be at least 1"));
+        }
+        Ok(Self {
+            linking_length,
+            min_group,
+        })
     }
 
     /// The linking length asked for.
@@ -60,10 +125,24 @@ impl FofParams {
     }
 
     /// The absolute linking length in Mpc/h for `n_particles` in a box of side `box_size`.
+    ///
+    /// `Relative(b)` gives `b * (box_size / c)` with c = N^(1/3), taken as the exact integer
+    /// when N is a perfect cube (so 32³ particles give exactly L/32) and `f64::cbrt` otherwise.
+    /// N = 0 gives infinity.
     pub fn absolute_length(&self, n_particles: usize, box_size: f64) -> f64 {
-        let _ = (n_particles, box_size);
-        todo!()
+        match self.linking_length {
+            LinkingLength::Absolute(l) => l,
+            LinkingLength::Relative(b) => b * (box_size / cube_root(n_particles)),
+        }
     }
+}
+
+/// N^(1/3), exact for perfect cubes.
+fn cube_root(n: usize) -> f64 {
+    let c = (n as f64).cbrt();
+    let r = c.round();
+    let ri = r as u128;
+    if ri * ri * ri == n as u128 { r } else { c }
 }
 
 /// FoF groups in compressed form: group g's members are `members[offsets[g]..offsets[g + 1]]`,
@@ -100,11 +179,15 @@ impl FofGroups {
 /// in a periodic box of side `box_size`. Groups of at least `params.min_group()` members are
 /// returned sorted by size, largest first, ties broken by the smallest member ID; members of a
 /// group sorted by ID. The result depends only on the set of (ID, position) pairs: not on their
-/// order, the thread count, or a rigid periodic translation.
+/// order, the thread count, or a rigid periodic translation (exactly so when the translated
+/// coordinates are exact, see the module documentation for the friendship rule). No particles
+/// give no groups.
+///
+/// Reports stage `"fof"` to `progress` and stops with [`FofError::Cancelled`] when asked to.
 ///
 /// # Errors
 /// Mismatched `pos`/`ids` lengths, duplicate IDs, a non-positive box, non-finite positions, a
-/// linking length of half the box or more, or cancellation.
+/// linking length of half the box or more, 2³² − 1 particles or more, or cancellation.
 pub fn find_groups(
     pos: &[[f64; 3]],
     ids: &[u64],
@@ -112,6 +195,613 @@ pub fn find_groups(
     params: &FofParams,
     progress: &dyn Progress,
 ) -> Result<FofGroups, FofError> {
-    let _ = (pos, ids, box_size, params, progress);
-    todo!()
+    if pos.len() != ids.len() {
+        return Err(invalid(
+            "ids",
+            format!("{} IDs for {} positions", ids.len(), pos.len()),
+        ));
+    }
+    if !(box_size.is_finite() && box_size > 0.0) {
+        return Err(invalid(
+            "box_size",
+            format!("{box_size} is not a positive finite length"),
+        ));
+    }
+    let n_part = pos.len();
+    if n_part >= u32::MAX as usize {
+        return Err(invalid(
+            "pos",
+            format!("{n_part} particles; at most 2^32 - 2 are supported"),
+        ));
+    }
+    if let Some(i) = pos
+        .par_iter()
+        .position_first(|p| !p.iter().all(|x| x.is_finite()))
+    {
+        return Err(invalid(
+            "pos",
+            format!("particle {i} has a non-finite position {:?}", pos[i]),
+        ));
+    }
+    if n_part == 0 {
+        return Ok(FofGroups {
+            offsets: vec![0],
+            members: Vec::new(),
+        });
+    }
+    let ell = params.absolute_length(n_part, box_size);
+    if !(ell.is_finite() && ell > 0.0 && ell < 0.5 * box_size) {
+        return Err(invalid(
+            "linking_length",
+            format!("{ell} Mpc/h is not between 0 and half the box ({box_size} Mpc/h)"),
+        ));
+    }
+    check_unique(ids)?;
+    progress.report("fof", 0.0);
+    progress.check()?;
+
+    let grid = Grid::new(n_part, box_size, ell);
+    let (parts, col_start) = sort_into_columns(pos, &grid);
+    let cells = Cells::build(&parts, &col_start, &grid);
+    drop(col_start);
+    progress.report("fof", 0.1);
+    progress.check()?;
+
+    let forest = Forest::new(n_part, &cells, grid.one_set_per_cell);
+    link_all(&parts, &cells, &grid, &forest, progress)?;
+    drop(cells);
+    let order: Vec<u32> = parts.par_iter().map(|p| p.index).collect();
+    drop(parts);
+    progress.check()?;
+
+    let groups = collect_groups(forest, &order, ids, params.min_group());
+    progress.report("fof", 1.0);
+    Ok(groups)
+}
+
+/// Duplicate IDs would make the tie rule ambiguous. Dense ID ranges (the usual lattice IDs) are
+/// checked with a bitmap of at most 8 bytes per particle; others by sorting a copy.
+fn check_unique(ids: &[u64]) -> Result<(), FofError> {
+    let (lo, hi) = ids
+        .par_iter()
+        .fold(|| (u64::MAX, 0), |(lo, hi), &v| (lo.min(v), hi.max(v)))
+        .reduce(|| (u64::MAX, 0), |a, b| (a.0.min(b.0), a.1.max(b.1)));
+    let range = u128::from(hi - lo) + 1;
+    let duplicate = if range <= 64 * ids.len() as u128 {
+        let bits: Vec<AtomicU64> = (0..range.div_ceil(64)).map(|_| AtomicU64::new(0)).collect();
+        // Exactly one occurrence of a repeated ID sees its bit already set, so the set of IDs
+        // reported (and its minimum) does not depend on the scheduling.
+        ids.par_iter()
+            .filter(|&&v| {
+                let k = v - lo;
+                let bit = 1u64 << (k % 64);
+                bits[(k / 64) as usize].fetch_or(bit, Relaxed) & bit != 0
+            })
+            .min()
+            .copied()
+    } else {
+        let mut sorted = ids.to_vec();
+        sorted.par_sort_unstable();
+        sorted.windows(2).find(|w| w[0] == w[1]).map(|w| w[0])
+    };
+    match duplicate {
+        Some(id) => Err(invalid(
+            "ids",
+            format!("particle ID {id} appears more than once"),
+        )),
+        None => Ok(()),
+    }
+}
+
+/// A particle in the sorted working copy: wrapped position and index into the input.
+#[derive(Debug, Clone, Copy, Default)]
+struct Particle {
+    p: [f64; 3],
+    index: u32,
+}
+
+/// One stencil entry: the column offset (dx, dy) and the range of z offsets.
+#[derive(Debug, Clone, Copy)]
+struct Offset {
+    dx: i64,
+    dy: i64,
+    dz: (i64, i64),
+}
+
+/// The cell grid and the friendship rule.
+#[derive(Debug)]
+struct Grid {
+    /// Cells per side.
+    n: usize,
+    /// n / L: a coordinate times this, floored, is its cell index.
+    scale: f64,
+    box_size: f64,
+    half_box: f64,
+    ell2: f64,
+    /// Every pair inside one cell is within ℓ.
+    one_set_per_cell: bool,
+    /// Half stencils: near cells first (all offsets ≤ 1), then the rest.
+    phases: [Vec<Offset>; 2],
+}
+
+impl Grid {
+    fn new(n_part: usize, box_size: f64, ell: f64) -> Self {
+        // Cell assignment and distances carry rounding errors of a few ulps of L; this margin
+        // (far larger) keeps both cell-level shortcuts below on the safe side of ℓ.
+        let margin = 1e-6 * ell + 16.0 * f64::EPSILON * box_size;
+        // The column offsets cost 4 bytes per column: keep them within a few bytes per particle.
+        let max_n = ((4.0 * n_part as f64 + 65536.0).sqrt() as usize).clamp(1, 65535);
+        let fine = if ell > margin {
+            (3f64.sqrt() * box_size / (ell - margin)).ceil()
+        } else {
+            f64::INFINITY
+        };
+        let (n, one_set_per_cell) = if fine <= max_n as f64 {
+            (fine as usize, true)
+        } else {
+            (
+                ((box_size / (ell + margin)) as usize).clamp(1, max_n),
+                false,
+            )
+        };
+        let side = box_size / n as f64;
+        // Cells whose gap (in cells, per axis, max(|d| − 1, 0)) is too wide cannot hold friends.
+        let reach = (ell + margin) / side;
+        let bound = reach * reach;
+        let r = 1 + reach.floor() as i64;
+        let gap = |d: i64| (d.abs() - 1).max(0) as f64;
+        let mut phases = [Vec::new(), Vec::new()];
+        for dx in 0..=r {
+            for dy in -r..=r {
+                if dx == 0 && dy < 0 {
+                    continue;
+                }
+                let g2 = gap(dx).powi(2) + gap(dy).powi(2);
+                if g2 > bound {
+                    continue;
+                }
+                let m = (0..=r)
+                    .rev()
+                    .find(|&k| g2 + gap(k).powi(2) <= bound)
+                    .unwrap_or(0);
+                let near_column = dx <= 1 && dy.abs() <= 1;
+                // The self column (0, 0) only looks upwards in z: each unordered pair once.
+                let lo = if dx == 0 && dy == 0 { 1 } else { -m };
+                let near = (lo.max(-1), m.min(1));
+                if near_column && near.0 <= near.1 {
+                    phases[0].push(Offset { dx, dy, dz: near });
+                }
+                if near_column {
+                    if m >= 2 {
+                        if lo < 0 {
+                            phases[1].push(Offset {
+                                dx,
+                                dy,
+                                dz: (-m, -2),
+                            });
+                        }
+                        phases[1].push(Offset { dx, dy, dz: (2, m) });
+                    }
+                } else if lo <= m {
+                    phases[1].push(Offset {
+                        dx,
+                        dy,
+                        dz: (lo, m),
+                    });
+                }
+            }
+        }
+        Self {
+            n,
+            scale: n as f64 / box_size,
+            box_size,
+            half_box: 0.5 * box_size,
+            ell2: ell * ell,
+            one_set_per_cell,
+            phases,
+        }
+    }
+
+    #[inline]
+    fn cell(&self, x: f64) -> usize {
+        // x ≥ 0, so the cast floors; x·scale can round up to n just below L.
+        ((x * self.scale) as usize).min(self.n - 1)
+    }
+
+    #[inline]
+    fn wrap(&self, x: f64) -> f64 {
+        if (0.0..self.box_size).contains(&x) {
+            x
+        } else {
+            periodic::wrap(x, self.box_size)
+        }
+    }
+
+    #[inline]
+    fn column(&self, p: &[f64; 3]) -> usize {
+        self.cell(self.wrap(p[0])) * self.n + self.cell(self.wrap(p[1]))
+    }
+
+    /// The friendship rule of the module documentation.
+    #[inline]
+    fn friends(&self, a: &[f64; 3], b: &[f64; 3]) -> bool {
+        let image = |d: f64| {
+            if d > self.half_box {
+                d - self.box_size
+            } else if d < -self.half_box {
+                d + self.box_size
+            } else {
+                d
+            }
+        };
+        let dx = image(b[0] - a[0]);
+        let dy = image(b[1] - a[1]);
+        let dz = image(b[2] - a[2]);
+        (dx * dx + dy * dy) + dz * dz <= self.ell2
+    }
+}
+
+/// Splits `s` into consecutive pieces of the given lengths.
+fn split_lengths<'a, T>(
+    mut s: &'a mut [T],
+    lengths: impl Iterator<Item = usize>,
+) -> Vec<&'a mut [T]> {
+    let mut out = Vec::new();
+    for len in lengths {
+        let (head, tail) = s.split_at_mut(len);
+        out.push(head);
+        s = tail;
+    }
+    out
+}
+
+/// Counting sort into columns (x slowest), then each column by z. Returns the particles and the
+/// n² + 1 column starts.
+fn sort_into_columns(pos: &[[f64; 3]], grid: &Grid) -> (Vec<Particle>, Vec<u32>) {
+    let n = grid.n;
+    let column: Vec<u32> = pos.par_iter().map(|p| grid.column(p) as u32).collect();
+    let mut start = vec![0u32; n * n + 1];
+    for &c in &column {
+        start[c as usize + 1] += 1;
+    }
+    for c in 0..n * n {
+        start[c + 1] += start[c];
+    }
+    let mut next = start.clone();
+    let mut parts = vec![Particle::default(); pos.len()];
+    for (i, (&c, p)) in column.iter().zip(pos).enumerate() {
+        let slot = &mut next[c as usize];
+        parts[*slot as usize] = Particle {
+            p: p.map(|x| grid.wrap(x)),
+            index: i as u32,
+        };
+        *slot += 1;
+    }
+    drop((column, next));
+    let slabs = split_lengths(
+        &mut parts,
+        (0..n).map(|ix| (start[(ix + 1) * n] - start[ix * n]) as usize),
+    );
+    slabs.into_par_iter().enumerate().for_each(|(ix, slab)| {
+        let base = start[ix * n];
+        for iy in 0..n {
+            let c = ix * n + iy;
+            let col = &mut slab[(start[c] - base) as usize..(start[c + 1] - base) as usize];
+            col.sort_unstable_by(|a, b| a.p[2].total_cmp(&b.p[2]));
+        }
+    });
+    (parts, start)
+}
+
+/// The occupied cells: runs of equal z cell within each column.
+#[derive(Debug)]
+struct Cells {
+    /// First particle of each cell, plus a final entry equal to the number of particles.
+    start: Vec<u32>,
+    /// z cell index of each cell.
+    iz: Vec<u32>,
+    /// First cell of each column, plus a final entry equal to the number of cells.
+    column: Vec<u32>,
+}
+
+impl Cells {
+    fn build(parts: &[Particle], col_start: &[u32], grid: &Grid) -> Self {
+        let n = grid.n;
+        // Calls f(first particle, z cell) for each cell of column c, in z order.
+        let runs = |c: usize, f: &mut dyn FnMut(u32, u32)| {
+            let mut last = u32::MAX;
+            for k in col_start[c]..col_start[c + 1] {
+                let iz = grid.cell(parts[k as usize].p[2]) as u32;
+                if iz != last {
+                    f(k, iz);
+                    last = iz;
+                }
+            }
+        };
+        let mut column = vec![0u32; n * n + 1];
+        column[1..]
+            .par_chunks_mut(n)
+            .enumerate()
+            .for_each(|(ix, counts)| {
+                for (iy, count) in counts.iter_mut().enumerate() {
+                    runs(ix * n + iy, &mut |_, _| *count += 1);
+                }
+            });
+        for c in 0..n * n {
+            column[c + 1] += column[c];
+        }
+        let n_cells = column[n * n] as usize;
+        let mut start = vec![0u32; n_cells + 1];
+        let mut iz = vec![0u32; n_cells];
+        let slab_cells = |ix: usize| (column[(ix + 1) * n] - column[ix * n]) as usize;
+        let starts = split_lengths(&mut start[..n_cells], (0..n).map(slab_cells));
+        let izs = split_lengths(&mut iz, (0..n).map(slab_cells));
+        starts
+            .into_par_iter()
+            .zip(izs)
+            .enumerate()
+            .for_each(|(ix, (s, z))| {
+                let mut k = 0;
+                for iy in 0..n {
+                    runs(ix * n + iy, &mut |first, cell_z| {
+                        s[k] = first;
+                        z[k] = cell_z;
+                        k += 1;
+                    });
+                }
+            });
+        start[n_cells] = parts.len() as u32;
+        Self { start, iz, column }
+    }
+
+    #[inline]
+    fn particles(&self, k: usize) -> Range<usize> {
+        self.start[k] as usize..self.start[k + 1] as usize
+    }
+
+    #[inline]
+    fn of_column(&self, c: usize) -> Range<usize> {
+        self.column[c] as usize..self.column[c + 1] as usize
+    }
+}
+
+/// A lock-free disjoint-set forest over the sorted particles.
+///
+/// Relaxed atomics suffice: a parent is only ever replaced by an ancestor (path halving) or, for
+/// a root, by a smaller root (compare-and-swap), so every value any thread reads is a valid
+/// ancestor, ancestry is permanent, and indices strictly decrease along a path (no cycles). A
+/// union returns only once both sets share a root. The join at the end of the parallel loop
+/// makes the final forest visible to the caller.
+struct Forest {
+    parent: Vec<AtomicU32>,
+}
+
+impl Forest {
+    fn new(n: usize, cells: &Cells, one_set_per_cell: bool) -> Self {
+        let parent: Vec<AtomicU32> = (0..n as u32).map(AtomicU32::new).collect();
+        if one_set_per_cell {
+            // Every pair in a cell is friends: start each cell as one set, rooted at its first
+            // particle.
+            (0..cells.iz.len()).into_par_iter().for_each(|k| {
+                let r = cells.particles(k);
+                for i in r.start + 1..r.end {
+                    parent[i].store(r.start as u32, Relaxed);
+                }
+            });
+        }
+        Self { parent }
+    }
+
+    #[inline]
+    fn find(&self, mut x: u32) -> u32 {
+        loop {
+            let p = self.parent[x as usize].load(Relaxed);
+            if p == x {
+                return x;
+            }
+            let g = self.parent[p as usize].load(Relaxed);
+            if g == p {
+                return p;
+            }
+            self.parent[x as usize].store(g, Relaxed);
+            x = g;
+        }
+    }
+
+    #[inline]
+    fn union(&self, a: u32, b: u32) {
+        let (mut a, mut b) = (a, b);
+        loop {
+            a = self.find(a);
+            b = self.find(b);
+            if a == b {
+                return;
+            }
+            let (hi, lo) = if a > b { (a, b) } else { (b, a) };
+            if self.parent[hi as usize]
+                .compare_exchange(hi, lo, Relaxed, Relaxed)
+                .is_ok()
+            {
+                return;
+            }
+        }
+    }
+
+    /// Every particle's root: the smallest sorted index in its group.
+    fn into_roots(self) -> Vec<u32> {
+        (0..self.parent.len()).into_par_iter().for_each(|i| {
+            let r = self.find(i as u32);
+            self.parent[i].store(r, Relaxed);
+        });
+        self.parent.into_iter().map(AtomicU32::into_inner).collect()
+    }
+}
+
+/// Cell indices of `column` cells whose z index lies in [lo, hi] modulo n: at most two runs.
+#[inline]
+fn window(iz: &[u32], lo: i64, hi: i64, n: i64) -> [Range<usize>; 2] {
+    if hi - lo + 1 >= n {
+        return [0..iz.len(), 0..0];
+    }
+    let (lo, hi) = (lo.rem_euclid(n) as u32, hi.rem_euclid(n) as u32);
+    let at = |v: u32| iz.partition_point(|&z| z < v);
+    if lo <= hi {
+        [at(lo)..at(hi + 1), 0..0]
+    } else {
+        [at(lo)..iz.len(), 0..at(hi + 1)]
+    }
+}
+
+fn link_all(
+    parts: &[Particle],
+    cells: &Cells,
+    grid: &Grid,
+    forest: &Forest,
+    progress: &dyn Progress,
+) -> Result<(), FofError> {
+    let n = grid.n;
+    let done = AtomicUsize::new(0);
+    for phase in &grid.phases {
+        if phase.is_empty() {
+            continue;
+        }
+        (0..n).into_par_iter().try_for_each(|ix| {
+            progress.check()?;
+            link_slab(ix, phase, parts, cells, grid, forest);
+            let d = done.fetch_add(1, Relaxed) + 1;
+            progress.report("fof", 0.1 + 0.8 * d as f64 / (2 * n) as f64);
+            Ok::<(), Cancelled>(())
+        })?;
+    }
+    Ok(())
+}
+
+/// Links every cell of slab `ix` with its neighbours at the given offsets.
+fn link_slab(
+    ix: usize,
+    offsets: &[Offset],
+    parts: &[Particle],
+    cells: &Cells,
+    grid: &Grid,
+    forest: &Forest,
+) {
+    let n = grid.n as i64;
+    let pair = |a: Range<usize>, b: Range<usize>| {
+        if grid.one_set_per_cell {
+            // Each cell is one set: one friendly pair joins them, and none is needed once they
+            // share a root. The root test costs two finds, so skip it for tiny cells.
+            if a.len() * b.len() > 4 && forest.find(a.start as u32) == forest.find(b.start as u32) {
+                return;
+            }
+            for i in a {
+                for j in b.clone() {
+                    if grid.friends(&parts[i].p, &parts[j].p) {
+                        forest.union(i as u32, j as u32);
+                        return;
+                    }
+                }
+            }
+        } else {
+            for i in a {
+                for j in b.clone() {
+                    if grid.friends(&parts[i].p, &parts[j].p) {
+                        forest.union(i as u32, j as u32);
+                    }
+                }
+            }
+        }
+    };
+    for iy in 0..grid.n {
+        let own = cells.of_column(ix * grid.n + iy);
+        if own.is_empty() {
+            continue;
+        }
+        if !grid.one_set_per_cell {
+            for ka in own.clone() {
+                let r = cells.particles(ka);
+                for i in r.clone() {
+                    for j in i + 1..r.end {
+                        if grid.friends(&parts[i].p, &parts[j].p) {
+                            forest.union(i as u32, j as u32);
+                        }
+                    }
+                }
+            }
+        }
+        for o in offsets {
+            let jx = (ix as i64 + o.dx).rem_euclid(n) as usize;
+            let jy = (iy as i64 + o.dy).rem_euclid(n) as usize;
+            let other = cells.of_column(jx * grid.n + jy);
+            if other.is_empty() {
+                continue;
+            }
+            let other_iz = &cells.iz[other.clone()];
+            for ka in own.clone() {
+                let z = i64::from(cells.iz[ka]);
+                for run in window(other_iz, z + o.dz.0, z + o.dz.1, n) {
+                    for kb in run {
+                        pair(cells.particles(ka), cells.particles(other.start + kb));
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Groups of at least `min_group` in output order, members as input indices sorted by ID.
+fn collect_groups(forest: Forest, order: &[u32], ids: &[u64], min_group: usize) -> FofGroups {
+    const NONE: u32 = u32::MAX;
+    let root = forest.into_roots();
+    let n = root.len();
+    // size[r] for each root r, then reused as the group slot of r.
+    let mut slot = vec![0u32; n];
+    for &r in &root {
+        slot[r as usize] += 1;
+    }
+    let mut sizes = Vec::new();
+    for (r, s) in slot.iter_mut().enumerate() {
+        if root[r] as usize == r && *s as usize >= min_group {
+            let size = *s;
+            *s = sizes.len() as u32;
+            sizes.push(size);
+        } else {
+            *s = NONE;
+        }
+    }
+    let mut min_id = vec![u64::MAX; sizes.len()];
+    for (i, &r) in root.iter().enumerate() {
+        let g = slot[r as usize];
+        if g != NONE {
+            let m = &mut min_id[g as usize];
+            *m = (*m).min(ids[order[i] as usize]);
+        }
+    }
+    let mut rank: Vec<u32> = (0..sizes.len() as u32).collect();
+    rank.par_sort_unstable_by_key(|&g| (std::cmp::Reverse(sizes[g as usize]), min_id[g as usize]));
+    let mut offsets = Vec::with_capacity(sizes.len() + 1);
+    offsets.push(0usize);
+    for &g in &rank {
+        offsets.push(offsets.last().copied().unwrap_or(0) + sizes[g as usize] as usize);
+    }
+    // Group slot → output position.
+    let mut position = vec![0u32; sizes.len()];
+    for (k, &g) in rank.iter().enumerate() {
+        position[g as usize] = k as u32;
+    }
+    drop((rank, sizes, min_id));
+    let mut cursor = offsets[..offsets.len() - 1].to_vec();
+    let mut members = vec![0usize; offsets[offsets.len() - 1]];
+    for (i, &r) in root.iter().enumerate() {
+        let g = slot[r as usize];
+        if g != NONE {
+            let c = &mut cursor[position[g as usize] as usize];
+            members[*c] = order[i] as usize;
+            *c += 1;
+        }
+    }
+    drop((root, slot, cursor));
+    split_lengths(&mut members, offsets.windows(2).map(|w| w[1] - w[0]))
+        .into_par_iter()
+        .for_each(|g| g.sort_unstable_by_key(|&m| ids[m]));
+    FofGroups { offsets, members }
 }
