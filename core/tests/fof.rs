@@ -321,21 +321,21 @@ fn uniform_lattice_gives_singletons_or_one_group() {
 
 #[test]
 fn sizes_descending_ties_by_smallest_id_and_min_group() {
-    // Chains along x (spacing 0.5, ℓ = 0.6) of lengths 3, 5, 3, 1, 2 placed far apart; IDs
+    // Chains along x (spacing 0.5, ℓ = 0.6) of 3, 5, 3, 1 and 2 particles placed far apart; IDs
     // chosen so the two chains of three tie and the second has the smaller minimum ID.
-    let chains: [(usize, [f64; 3], &[u64]); 5] = [
-        (3, [1.0, 1.0, 1.0], &[50, 40, 60]),
-        (5, [1.0, 5.0, 1.0], &[9, 8, 7, 100, 6]),
-        (3, [1.0, 1.0, 5.0], &[30, 45, 70]),
-        (1, [5.0, 5.0, 5.0], &[1]),
-        (2, [9.9, 9.0, 9.0], &[200, 2]),
+    let chains: [([f64; 3], &[u64]); 5] = [
+        ([1.0, 1.0, 1.0], &[50, 40, 60]),
+        ([1.0, 5.0, 1.0], &[9, 8, 7, 100, 6]),
+        ([1.0, 1.0, 5.0], &[30, 45, 70]),
+        ([5.0, 5.0, 5.0], &[1]),
+        ([9.9, 9.0, 9.0], &[200, 2]),
     ];
     let mut pos = Vec::new();
     let mut ids = Vec::new();
-    for (len, start, chain_ids) in chains {
-        for k in 0..len {
+    for (start, chain_ids) in chains {
+        for (k, &id) in chain_ids.iter().enumerate() {
             pos.push([start[0] + 0.5 * k as f64, start[1], start[2]]);
-            ids.push(chain_ids[k]);
+            ids.push(id);
         }
     }
     let p = |m| params(LinkingLength::Absolute(0.6), m);

@@ -442,10 +442,7 @@ impl Grid {
 }
 
 /// Splits `s` into consecutive pieces of the given lengths.
-fn split_lengths<'a, T>(
-    mut s: &'a mut [T],
-    lengths: impl Iterator<Item = usize>,
-) -> Vec<&'a mut [T]> {
+fn split_lengths<T>(mut s: &mut [T], lengths: impl Iterator<Item = usize>) -> Vec<&mut [T]> {
     let mut out = Vec::new();
     for len in lengths {
         let (head, tail) = s.split_at_mut(len);
@@ -455,29 +452,80 @@ fn split_lengths<'a, T>(
     out
 }
 
-/// Counting sort into columns (x slowest), then each column by z. Returns the particles and the
-/// n² + 1 column starts.
+/// How many ways to split the sequential-looking passes below: each task owns a contiguous range
+/// of the destination and scans the whole (cheap, sequential) index array, writing only its own
+/// range. That needs no locks and no unsafe code, and the result is the same for any split.
+fn n_tasks() -> usize {
+    rayon::current_num_threads().clamp(1, 16)
+}
+
+/// `k` of `parts` equal ranges of 0..len.
+fn even_range(len: usize, k: usize, parts: usize) -> Range<usize> {
+    len * k / parts..len * (k + 1) / parts
+}
+
+/// Counting sort into columns (x slowest), stable, then each column by z. Returns the particles
+/// and the n² + 1 column starts.
 fn sort_into_columns(pos: &[[f64; 3]], grid: &Grid) -> (Vec<Particle>, Vec<u32>) {
     let n = grid.n;
+    let n_col = n * n;
     let column: Vec<u32> = pos.par_iter().map(|p| grid.column(p) as u32).collect();
-    let mut start = vec![0u32; n * n + 1];
-    for &c in &column {
-        start[c as usize + 1] += 1;
-    }
-    for c in 0..n * n {
+    let tasks = n_tasks();
+    let mut start = vec![0u32; n_col + 1];
+    split_lengths(
+        &mut start[1..],
+        (0..tasks).map(|k| even_range(n_col, k, tasks).len()),
+    )
+    .into_par_iter()
+    .enumerate()
+    .for_each(|(k, counts)| {
+        let r = even_range(n_col, k, tasks);
+        for &c in &column {
+            if r.contains(&(c as usize)) {
+                counts[c as usize - r.start] += 1;
+            }
+        }
+    });
+    for c in 0..n_col {
         start[c + 1] += start[c];
     }
-    let mut next = start.clone();
+    // Column ranges holding about equal numbers of particles.
+    let bounds: Vec<usize> = (0..=tasks)
+        .map(|k| {
+            let target = (pos.len() * k / tasks) as u32;
+            if k == tasks {
+                n_col
+            } else {
+                start.partition_point(|&s| s < target).min(n_col)
+            }
+        })
+        .collect();
     let mut parts = vec![Particle::default(); pos.len()];
-    for (i, (&c, p)) in column.iter().zip(pos).enumerate() {
-        let slot = &mut next[c as usize];
-        parts[*slot as usize] = Particle {
-            p: p.map(|x| grid.wrap(x)),
-            index: i as u32,
-        };
-        *slot += 1;
-    }
-    drop((column, next));
+    split_lengths(
+        &mut parts,
+        bounds
+            .windows(2)
+            .map(|w| (start[w[1]] - start[w[0]]) as usize),
+    )
+    .into_par_iter()
+    .zip(bounds.par_windows(2))
+    .for_each(|(dest, w)| {
+        let (c0, c1) = (w[0], w[1]);
+        let base = start[c0];
+        let mut next: Vec<u32> = start[c0..c1].iter().map(|&s| s - base).collect();
+        for (i, (&c, p)) in column.iter().zip(pos).enumerate() {
+            let c = c as usize;
+            if (c0..c1).contains(&c) {
+                let slot = &mut next[c - c0];
+                dest[*slot as usize] = Particle {
+                    p: p.map(|x| grid.wrap(x)),
+                    index: i as u32,
+                };
+                *slot += 1;
+            }
+        }
+    });
+    drop(column);
     let slabs = split_lengths(
         &mut parts,
         (0..n).map(|ix| (start[(ix + 1) * n] - start[ix * n]) as usize),
@@ -584,8 +632,8 @@ impl Forest {
             // particle.
             (0..cells.iz.len()).into_par_iter().for_each(|k| {
                 let r = cells.particles(k);
-                for i in r.start + 1..r.end {
-                    parent[i].store(r.start as u32, Relaxed);
+                for p in &parent[r.start + 1..r.end] {
+                    p.store(r.start as u32, Relaxed);
                 }
             });
         }
@@ -634,21 +682,6 @@ impl Forest {
             self.parent[i].store(r, Relaxed);
         });
         self.parent.into_iter().map(AtomicU32::into_inner).collect()
-    }
-}
-
-/// Cell indices of `column` cells whose z index lies in [lo, hi] modulo n: at most two runs.
-#[inline]
-fn window(iz: &[u32], lo: i64, hi: i64, n: i64) -> [Range<usize>; 2] {
-    if hi - lo + 1 >= n {
-        return [0..iz.len(), 0..0];
-    }
-    let (lo, hi) = (lo.rem_euclid(n) as u32, hi.rem_euclid(n) as u32);
-    let at = |v: u32| iz.partition_point(|&z| z < v);
-    if lo <= hi {
-        [at(lo)..at(hi + 1), 0..0]
-    } else {
-        [at(lo)..iz.len(), 0..at(hi + 1)]
     }
 }
 
@@ -711,6 +744,15 @@ fn link_slab(
             }
         }
     };
+    // (i + d) mod n for |d| ≤ 2 without a division, but correct for any n ≥ 1.
+    let shift = |i: usize, d: i64| {
+        let j = i as i64 + d;
+        if (0..n).contains(&j) {
+            j as usize
+        } else {
+            j.rem_euclid(n) as usize
+        }
+    };
     for iy in 0..grid.n {
         let own = cells.of_column(ix * grid.n + iy);
         if own.is_empty() {
@@ -729,18 +771,48 @@ fn link_slab(
             }
         }
         for o in offsets {
-            let jx = (ix as i64 + o.dx).rem_euclid(n) as usize;
-            let jy = (iy as i64 + o.dy).rem_euclid(n) as usize;
+            let jx = shift(ix, o.dx);
+            let jy = shift(iy, o.dy);
             let other = cells.of_column(jx * grid.n + jy);
             if other.is_empty() {
                 continue;
             }
             let other_iz = &cells.iz[other.clone()];
+            let len = other_iz.len();
+            let visit = |ka: usize, kb: usize| {
+                pair(cells.particles(ka), cells.particles(other.start + kb));
+            };
+            // Cells of `own` come in increasing z, so the start of the window in `other` only
+            // moves forward; the parts that wrap through z = 0 or z = L are scanned from the
+            // column's ends, and only for the few cells within reach of them.
+            let mut first = 0;
             for ka in own.clone() {
                 let z = i64::from(cells.iz[ka]);
-                for run in window(other_iz, z + o.dz.0, z + o.dz.1, n) {
-                    for kb in run {
-                        pair(cells.particles(ka), cells.particles(other.start + kb));
+                let (lo, hi) = (z + o.dz.0, z + o.dz.1);
+                if hi - lo + 1 >= n {
+                    (0..len).for_each(|kb| visit(ka, kb));
+                    continue;
+                }
+                while first < len && i64::from(other_iz[first]) < lo {
+                    first += 1;
+                }
+                let mut kb = first;
+                while kb < len && i64::from(other_iz[kb]) <= hi {
+                    visit(ka, kb);
+                    kb += 1;
+                }
+                if lo < 0 {
+                    let mut kb = len;
+                    while kb > 0 && i64::from(other_iz[kb - 1]) >= lo + n {
+                        kb -= 1;
+                        visit(ka, kb);
+                    }
+                }
+                if hi >= n {
+                    let mut kb = 0;
+                    while kb < len && i64::from(other_iz[kb]) <= hi - n {
+                        visit(ka, kb);
+                        kb += 1;
                     }
                 }
             }
@@ -748,60 +820,132 @@ fn link_slab(
     }
 }
 
+/// Consecutive ranges of groups (given by their `offsets`) holding about equal numbers of
+/// members, so that per-group work can be spread without a slice per group.
+fn group_chunks(offsets: &[usize], pieces: usize) -> Vec<Range<usize>> {
+    let n_groups = offsets.len() - 1;
+    let total = offsets[n_groups];
+    let mut bounds: Vec<usize> = (0..=pieces)
+        .map(|k| {
+            offsets
+                .partition_point(|&o| o < total * k / pieces)
+                .min(n_groups)
+        })
+        .collect();
+    bounds[pieces] = n_groups;
+    bounds.dedup();
+    bounds.windows(2).map(|w| w[0]..w[1]).collect()
+}
+
 /// Groups of at least `min_group` in output order, members as input indices sorted by ID.
 fn collect_groups(forest: Forest, order: &[u32], ids: &[u64], min_group: usize) -> FofGroups {
     const NONE: u32 = u32::MAX;
     let root = forest.into_roots();
     let n = root.len();
-    // size[r] for each root r, then reused as the group slot of r.
+    let tasks = n_tasks();
+    let ranges: Vec<Range<usize>> = (0..tasks).map(|k| even_range(n, k, tasks)).collect();
+    // Per root range: size of each root's group, then (in place) the group's slot within the
+    // range, or NONE; and the sizes of the range's selected groups, in root order.
     let mut slot = vec![0u32; n];
-    for &r in &root {
-        slot[r as usize] += 1;
+    let sizes: Vec<Vec<u32>> = split_lengths(&mut slot, ranges.iter().map(|r| r.len()))
+        .into_par_iter()
+        .zip(&ranges)
+        .map(|(slot, range)| {
+            for &r in &root {
+                if range.contains(&(r as usize)) {
+                    slot[r as usize - range.start] += 1;
+                }
+            }
+            let mut sizes = Vec::new();
+            for (k, s) in slot.iter_mut().enumerate() {
+                if root[range.start + k] as usize == range.start + k && *s as usize >= min_group {
+                    let size = *s;
+                    *s = sizes.len() as u32;
+                    sizes.push(size);
+                } else {
+                    *s = NONE;
+                }
+            }
+            sizes
+        })
+        .collect();
+    // Members in root order, each group's sorted by ID.
+    let mut start = vec![0usize];
+    for &s in sizes.iter().flatten() {
+        start.push(start[start.len() - 1] + s as usize);
     }
-    let mut sizes = Vec::new();
-    for (r, s) in slot.iter_mut().enumerate() {
-        if root[r] as usize == r && *s as usize >= min_group {
-            let size = *s;
-            *s = sizes.len() as u32;
-            sizes.push(size);
-        } else {
-            *s = NONE;
+    let first_group: Vec<usize> = sizes
+        .iter()
+        .scan(0, |g, s| {
+            let first = *g;
+            *g += s.len();
+            Some(first)
+        })
+        .collect();
+    let mut by_root = vec![0usize; start[start.len() - 1]];
+    let range_len = |k: usize| start[first_group[k] + sizes[k].len()] - start[first_group[k]];
+    split_lengths(&mut by_root, (0..tasks).map(range_len))
+        .into_par_iter()
+        .enumerate()
+        .for_each(|(k, dest)| {
+            let (range, g0) = (&ranges[k], first_group[k]);
+            let mut next: Vec<usize> = (0..sizes[k].len())
+                .map(|g| start[g0 + g] - start[g0])
+                .collect();
+            for (i, &r) in root.iter().enumerate() {
+                if range.contains(&(r as usize)) {
+                    let g = slot[r as usize];
+                    if g != NONE {
+                        let c = &mut next[g as usize];
+                        dest[*c] = order[i] as usize;
+                        *c += 1;
+                    }
+                }
+            }
+        });
+    drop((root, slot));
+    let chunks = group_chunks(&start, 4 * tasks);
+    split_lengths(
+        &mut by_root,
+        chunks.iter().map(|c| start[c.end] - start[c.start]),
+    )
+    .into_par_iter()
+    .zip(&chunks)
+    .for_each(|(dest, c)| {
+        let base = start[c.start];
+        for g in c.clone() {
+            dest[start[g] - base..start[g + 1] - base].sort_unstable_by_key(|&m| ids[m]);
         }
-    }
-    let mut min_id = vec![u64::MAX; sizes.len()];
-    for (i, &r) in root.iter().enumerate() {
-        let g = slot[r as usize];
-        if g != NONE {
-            let m = &mut min_id[g as usize];
-            *m = (*m).min(ids[order[i] as usize]);
-        }
-    }
-    let mut rank: Vec<u32> = (0..sizes.len() as u32).collect();
-    rank.par_sort_unstable_by_key(|&g| (std::cmp::Reverse(sizes[g as usize]), min_id[g as usize]));
-    let mut offsets = Vec::with_capacity(sizes.len() + 1);
+    });
+    // Output order: size descending, then smallest ID (each group's first member).
+    let n_groups = start.len() - 1;
+    let mut rank: Vec<usize> = (0..n_groups).collect();
+    rank.par_sort_unstable_by_key(|&g| {
+        (
+            std::cmp::Reverse(start[g + 1] - start[g]),
+            ids[by_root[start[g]]],
+        )
+    });
+    let mut offsets = Vec::with_capacity(n_groups + 1);
     offsets.push(0usize);
     for &g in &rank {
-        offsets.push(offsets.last().copied().unwrap_or(0) + sizes[g as usize] as usize);
+        offsets.push(offsets[offsets.len() - 1] + start[g + 1] - start[g]);
     }
-    // Group slot → output position.
-    let mut position = vec![0u32; sizes.len()];
-    for (k, &g) in rank.iter().enumerate() {
-        position[g as usize] = k as u32;
-    }
-    drop((rank, sizes, min_id));
-    let mut cursor = offsets[..offsets.len() - 1].to_vec();
-    let mut members = vec![0usize; offsets[offsets.len() - 1]];
-    for (i, &r) in root.iter().enumerate() {
-        let g = slot[r as usize];
-        if g != NONE {
-            let c = &mut cursor[position[g as usize] as usize];
-            members[*c] = order[i] as usize;
-            *c += 1;
+    let mut members = vec![0usize; by_root.len()];
+    let chunks = group_chunks(&offsets, 4 * tasks);
+    split_lengths(
+        &mut members,
+        chunks.iter().map(|c| offsets[c.end] - offsets[c.start]),
+    )
+    .into_par_iter()
+    .zip(&chunks)
+    .for_each(|(dest, c)| {
+        let base = offsets[c.start];
+        for k in c.clone() {
+            let g = rank[k];
+            dest[offsets[k] - base..offsets[k + 1] - base]
+                .copy_from_slice(&by_root[start[g]..start[g + 1]]);
         }
-    }
-    drop((root, slot, cursor));
-    split_lengths(&mut members, offsets.windows(2).map(|w| w[1] - w[0]))
-        .into_par_iter()
-        .for_each(|g| g.sort_unstable_by_key(|&m| ids[m]));
+    });
     FofGroups { offsets, members }
 }
