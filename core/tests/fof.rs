@@ -16,7 +16,7 @@ use ttt_core::halo::fof::{FofError, FofGroups, FofParams, LinkingLength, find_gr
 use ttt_core::periodic::wrap;
 use ttt_core::progress::{NoProgress, Progress};
 use ttt_core::snapshot::gadget;
-use ttt_core::snapshot::{Snapshot, SnapshotUnits};
+use ttt_core::snapshot::{ParticleMass, Snapshot, SnapshotUnits};
 
 const FIXTURE: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
@@ -603,6 +603,31 @@ fn gadget4_fixture_groups_match_gadget4() {
         .collect();
     let ours: BTreeSet<Vec<u64>> = id_groups(&groups, &snap.ids).into_iter().collect();
     assert_eq!(ours, theirs);
+
+    // GADGET-4's own linking length is b (m/ρ̄)^(1/3) with ρ̄ = Ω_m 3H²/(8πG) in its internal
+    // units (kpc/h, 1e10 M☉/h, km/s) and its cgs constants G = 6.6738e-8, H = 3.2407789e-18 h/s:
+    // 1.03e-8 shorter than 0.2 L/32 for this run. No pair separation lies in between (the
+    // nearest is 1.8e-6 ℓ away), so it gives the same groups.
+    let (g_cgs, h_cgs, unit_len, unit_mass, unit_vel) =
+        (6.6738e-8, 3.2407789e-18, 3.085678e21, 1.989e43, 1e5);
+    let unit_time: f64 = unit_len / unit_vel;
+    let g_int = g_cgs / unit_len.powi(3) * unit_mass * unit_time * unit_time;
+    let h_int = h_cgs * unit_time;
+    let rho_mean = snap.omega_m * 3.0 * h_int * h_int / (8.0 * std::f64::consts::PI * g_int);
+    let ParticleMass::Uniform(m) = snap.mass else {
+        panic!("the fixture has one mass")
+    };
+    let ell_gadget = 0.2 * (m / 1e10 / rho_mean).cbrt() * 1e-3;
+    let ell_ours = p.absolute_length(snap.pos.len(), snap.box_mpc_h);
+    let rel = ell_gadget / ell_ours - 1.0;
+    assert!((-1.1e-8..-0.9e-8).contains(&rel), "{rel:e}");
+    let theirs_ell = fof(
+        &snap.pos,
+        &snap.ids,
+        snap.box_mpc_h,
+        &params(LinkingLength::Absolute(ell_gadget), 20),
+    );
+    assert_eq!(theirs_ell, groups);
 
     // The independent reference's halo sizes (groups above 100 particles) agree too.
     let csv = std::fs::read_to_string(format!("{FIXTURE}reference/fof-only/haloes.csv"))

@@ -16,6 +16,13 @@
 //! smaller than 2^(52−k), then x + t, the wrap, δ and its minimum image are all exact, the same
 //! δ values (up to sign) come out for every pair, and so do the groups.
 //!
+//! # The linking length
+//! `Relative(b)` means b·L/N^(1/3). GADGET-4 instead takes the mean spacing from the particle
+//! mass and the mean matter density, b·(m/ρ̄)^(1/3) with ρ̄ = Ω_m·3H0²/(8πG) in its internal
+//! units and its own values of G and H0; that differs in the last digits (1.03e-8 shorter for
+//! the 32³ test run, whose groups are the same either way). Pass `Absolute` to reproduce
+//! another code's length to the bit.
+//!
 //! # Algorithm
 //! - The box is cut into n³ cubic cells of side s = L/n, stored as n² columns (x, y) whose
 //!   particles are sorted by z; a cell is a run of one column. A counting sort puts the
