@@ -786,6 +786,18 @@ fn link_slab(
             }
             let other_iz = &cells.iz[other.clone()];
             let len = other_iz.len();
+            // Nothing to do when no window can reach the other column's z extent (the usual case
+            // in sparse regions); windows that wrap through z = 0 or L are left to the scan.
+            let (lo, hi) = (
+                i64::from(cells.iz[own.start]) + o.dz.0,
+                i64::from(cells.iz[own.end - 1]) + o.dz.1,
+            );
+            if lo >= 0
+                && hi < n
+                && (i64::from(other_iz[len - 1]) < lo || i64::from(other_iz[0]) > hi)
+            {
+                continue;
+            }
             let visit = |ka: usize, kb: usize| {
                 pair(cells.particles(ka), cells.particles(other.start + kb));
             };
