@@ -1,10 +1,44 @@
 //! Iterative removal of unbound particles (Porciani, Dekel & Hoffman 2002, §3): in the current
 //! centre-of-mass frame compute every particle's energy, remove the most unbound one, recompute,
 //! and repeat until none is unbound; a removed particle re-enters when it is bound again.
+//!
+//! # Energies
+//! B is the current bound set (initially every member). With x_cm, v_cm the mass-weighted mean
+//! position and velocity of B, the specific energy of member i — in B or removed — is
+//!
+//! E_i = ½ |v_i − v_cm + [a H (x_i − x_cm)]|² + Φ_i,
+//! Φ_i = −G Σ_{j∈B, j≠i} m_j / sqrt(a² |x_i − x_j|² + a² ε²),
+//!
+//! physical, in (km/s)²: x comoving Mpc/h, v peculiar km/s, m M☉/h, ε the comoving Plummer
+//! softening, H = H(a) in km/s per Mpc/h and G = [`crate::units::G`] (the h cancels). The
+//! bracketed Hubble-flow term is included when [`UnbindParams::hubble_flow`] is set.
+//!
+//! # Iteration
+//! Each pass computes x_cm, v_cm and every E_i from the same state, then
+//! 1. every removed particle with E_i < 0 re-enters B (ascending index), and
+//! 2. of the particles that were in B when the pass began, the one with the largest E_i > 0
+//!    leaves (ties: the lowest index).
+//!
+//! A pass that does neither ends the iteration ([`Unbound::converged`]). So does B falling
+//! below two members: a single particle is not a bound system, and such a group is reported
+//! with an empty bound set. A pass cap of 4N + 100 guards against cycling; reaching it leaves
+//! `converged` false and reports B as it stands.
+//!
+//! # Cost
+//! The potentials Φ_i of all members are kept and updated by one particle's contribution, O(N),
+//! when it leaves or re-enters; only the initial ones need the full sum: direct summation for
+//! N ≤ [`UnbindParams::direct_max`], otherwise the Barnes–Hut tree of [`super::tree`]. Each
+//! pass is O(N). Work is split into fixed chunks whose partial sums are combined in order, so the
+//! result does not depend on the number of threads.
 
+use std::ops::Range;
+
+use rayon::prelude::*;
 use thiserror::Error;
 
+use super::tree::{self, TreeError};
 use crate::progress::{Cancelled, Progress};
+use crate::units::G;
 
 /// Invalid unbinding input.
 #[derive(Debug, Error, Clone, PartialEq)]
@@ -22,6 +56,19 @@ pub enum UnbindError {
     Cancelled(#[from] Cancelled),
 }
 
+impl From<TreeError> for UnbindError {
+    fn from(e: TreeError) -> Self {
+        match e {
+            TreeError::Invalid { field, detail } => UnbindError::Invalid { field, detail },
+            TreeError::Cancelled(c) => UnbindError::Cancelled(c),
+        }
+    }
+}
+
+fn invalid(field: &'static str, detail: String) -> UnbindError {
+    UnbindError::Invalid { field, detail }
+}
+
 /// How energies are computed.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct UnbindParams {
@@ -36,6 +83,47 @@ pub struct UnbindParams {
     pub opening_angle: f64,
 }
 
+impl UnbindParams {
+    /// Default for [`UnbindParams::direct_max`]: below this direct summation is about as fast
+    /// as building and walking the tree, and exact.
+    pub const DEFAULT_DIRECT_MAX: usize = 5000;
+
+    /// Default for [`UnbindParams::opening_angle`]: relative RMS potential error of a few 1e-5.
+    pub const DEFAULT_OPENING_ANGLE: f64 = 0.5;
+
+    /// The paper's choices for softening `softening_mpc_h` (comoving Mpc/h): Hubble flow on,
+    /// direct summation up to [`Self::DEFAULT_DIRECT_MAX`] particles, θ =
+    /// [`Self::DEFAULT_OPENING_ANGLE`].
+    pub fn new(softening_mpc_h: f64) -> Self {
+        UnbindParams {
+            softening_mpc_h,
+            hubble_flow: true,
+            direct_max: Self::DEFAULT_DIRECT_MAX,
+            opening_angle: Self::DEFAULT_OPENING_ANGLE,
+        }
+    }
+
+    /// Checks that the softening and the opening angle are positive and finite.
+    ///
+    /// # Errors
+    /// [`UnbindError::Invalid`] naming the bad parameter.
+    pub fn validate(&self) -> Result<(), UnbindError> {
+        if !(self.softening_mpc_h.is_finite() && self.softening_mpc_h > 0.0) {
+            return Err(invalid(
+                "softening_mpc_h",
+                format!("{} is not a positive number", self.softening_mpc_h),
+            ));
+        }
+        if !(self.opening_angle.is_finite() && self.opening_angle > 0.0) {
+            return Err(invalid(
+                "opening_angle",
+                format!("{} is not a positive number", self.opening_angle),
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// The epoch at which energies are evaluated.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Epoch {
@@ -45,23 +133,111 @@ pub struct Epoch {
     pub hubble: f64,
 }
 
+/// One change of the bound set.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Change {
+    /// Member `index` left B in pass `pass` (counted from 0).
+    Left {
+        /// The pass.
+        pass: usize,
+        /// The member's index into the group's arrays.
+        index: usize,
+    },
+    /// Member `index` re-entered B in pass `pass`.
+    Reentered {
+        /// The pass.
+        pass: usize,
+        /// The member's index into the group's arrays.
+        index: usize,
+    },
+}
+
 /// The outcome of unbinding one group.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Unbound {
-    /// Indices (into the group's arrays) of the bound particles, ascending.
+    /// Indices (into the group's arrays) of the bound particles, ascending. Empty when fewer than
+    /// two remained.
     pub bound: Vec<usize>,
-    /// Removal and re-entry steps taken.
+    /// Passes that changed the bound set (each removes at most one particle and re-admits any
+    /// number); the final pass that changes nothing is not counted.
     pub iterations: usize,
+    /// Whether the iteration ended by its own rule (no change, or fewer than two bound) rather
+    /// than by the pass cap of 4N + 100.
+    pub converged: bool,
+    /// Every removal and re-entry, in the order applied.
+    pub changes: Vec<Change>,
+}
+
+impl Unbound {
+    /// Number of removals.
+    pub fn removals(&self) -> usize {
+        self.changes
+            .iter()
+            .filter(|c| matches!(c, Change::Left { .. }))
+            .count()
+    }
+
+    /// Number of re-entries.
+    pub fn reentries(&self) -> usize {
+        self.changes.len() - self.removals()
+    }
+}
+
+/// Elements per chunk of the O(N) passes. Fixed, so partial sums and hence results do not
+/// depend on the number of threads.
+const CHUNK: usize = 4096;
+
+/// Below this many members the O(N) passes run on the calling thread: the work per pass is
+/// smaller than the cost of waking the pool.
+const PARALLEL_MIN: usize = 4 * CHUNK;
+
+/// `f` over the fixed chunks of `0..n`, in order; in parallel for large `n`.
+fn over_chunks<T: Send>(n: usize, f: impl Fn(Range<usize>) -> T + Sync + Send) -> Vec<T> {
+    let ranges = (0..n.div_ceil(CHUNK)).map(|c| c * CHUNK..((c + 1) * CHUNK).min(n));
+    if n >= PARALLEL_MIN {
+        ranges.collect::<Vec<_>>().into_par_iter().map(f).collect()
+    } else {
+        ranges.map(f).collect()
+    }
+}
+
+/// ψ_k += s / sqrt(|x_k − x_i|² + ε²) for every k ≠ i: particle i's (comoving) contribution with
+/// `s` = ±G m_i.
+fn add_contribution(psi: &mut [f64], pos: &[[f64; 3]], i: usize, s: f64, eps2: f64) {
+    let xi = pos[i];
+    let update = |(k, (p, x)): (usize, (&mut f64, &[f64; 3]))| {
+        if k != i {
+            let r2 = (x[0] - xi[0]).powi(2) + (x[1] - xi[1]).powi(2) + (x[2] - xi[2]).powi(2);
+            *p += s / (r2 + eps2).sqrt();
+        }
+    };
+    if psi.len() >= PARALLEL_MIN {
+        psi.par_iter_mut()
+            .zip(pos.par_iter())
+            .enumerate()
+            .with_min_len(CHUNK)
+            .for_each(update);
+    } else {
+        psi.iter_mut().zip(pos).enumerate().for_each(update);
+    }
+}
+
+/// What one chunk of a pass found: removed members to re-admit, and the most unbound member
+/// of B (energy, index).
+struct ChunkScan {
+    reenter: Vec<usize>,
+    worst: Option<(f64, usize)>,
 }
 
 /// Unbinds one group. `pos` are the members' comoving positions already unwrapped around the
 /// group (contiguous, no periodic images needed), `vel` their peculiar velocities (km/s) and
 /// `mass` their masses (M☉/h). Energies are physical: separations a·Δx, softening a·ε,
-/// G = [`crate::units::G`].
+/// G = [`crate::units::G`]; the module documentation gives the exact rules. Groups of fewer than
+/// two members are returned with an empty bound set.
 ///
 /// # Errors
-/// Mismatched lengths, non-finite values, a non-positive softening, scale factor or opening
-/// angle, or cancellation.
+/// Mismatched lengths, non-finite values, non-positive masses, a non-positive softening, scale
+/// factor or opening angle, a non-finite H, or cancellation.
 pub fn unbind_group(
     pos: &[[f64; 3]],
     vel: &[[f64; 3]],
@@ -70,6 +246,186 @@ pub fn unbind_group(
     params: &UnbindParams,
     progress: &dyn Progress,
 ) -> Result<Unbound, UnbindError> {
-    let _ = (pos, vel, mass, epoch, params, progress);
-    todo!()
+    params.validate()?;
+    let n = pos.len();
+    if vel.len() != n {
+        return Err(invalid(
+            "vel",
+            format!("{} velocities for {n} positions", vel.len()),
+        ));
+    }
+    tree::validate_particles(pos, mass, params.softening_mpc_h)?;
+    if let Some(i) = vel.iter().position(|v| !v.iter().all(|x| x.is_finite())) {
+        return Err(invalid(
+            "vel",
+            format!("velocity {i} = {:?} is not finite", vel[i]),
+        ));
+    }
+    if let Some(i) = mass.iter().position(|&m| m <= 0.0) {
+        return Err(invalid(
+            "mass",
+            format!("mass {i} = {} is not positive", mass[i]),
+        ));
+    }
+    let a = epoch.scale_factor;
+    if !(a.is_finite() && a > 0.0) {
+        return Err(invalid(
+            "scale_factor",
+            format!("{a} is not a positive number"),
+        ));
+    }
+    if !epoch.hubble.is_finite() {
+        return Err(invalid("hubble", format!("{} is not finite", epoch.hubble)));
+    }
+    if n < 2 {
+        return Ok(Unbound {
+            bound: Vec::new(),
+            iterations: 0,
+            converged: true,
+            changes: Vec::new(),
+        });
+    }
+
+    let eps = params.softening_mpc_h;
+    let eps2 = eps * eps;
+    // Comoving potentials ψ = a Φ of every member due to the current B.
+    let mut psi = if n <= params.direct_max {
+        tree::direct_potentials(pos, mass, eps, progress)?
+    } else {
+        tree::PotentialTree::new(pos, mass, eps)?
+            .potentials_with_progress(params.opening_angle, progress)?
+    };
+    let inv_a = 1.0 / a;
+    let hubble = if params.hubble_flow {
+        a * epoch.hubble
+    } else {
+        0.0
+    };
+    // Positions relative to one member keep the centre-of-mass sums well conditioned.
+    let origin = pos[0];
+
+    let mut in_b = vec![true; n];
+    let mut n_b = n;
+    let mut energy = vec![0.0; n];
+    let mut changes = Vec::new();
+    let cap = 4 * n + 100;
+    let mut iterations = 0;
+    let mut converged = false;
+    loop {
+        if iterations % 64 == 0 {
+            progress.check()?;
+            progress.report("unbinding", n_b as f64 / n as f64);
+        }
+        if n_b < 2 {
+            converged = true;
+            break;
+        }
+        if iterations >= cap {
+            break;
+        }
+
+        // Centre of mass and bulk velocity of B.
+        let partial = over_chunks(n, |r| {
+            let mut s = [0.0; 7];
+            for i in r {
+                if in_b[i] {
+                    let m = mass[i];
+                    s[0] += m;
+                    for d in 0..3 {
+                        s[1 + d] += m * (pos[i][d] - origin[d]);
+                        s[4 + d] += m * vel[i][d];
+                    }
+                }
+            }
+            s
+        });
+        let mut s = [0.0; 7];
+        for p in &partial {
+            for k in 0..7 {
+                s[k] += p[k];
+            }
+        }
+        let x_cm = [0, 1, 2].map(|d| origin[d] + s[1 + d] / s[0]);
+        let v_cm = [0, 1, 2].map(|d| s[4 + d] / s[0]);
+
+        // Energies of every member, and what this pass changes.
+        let scans = {
+            let energy_chunks: Vec<&mut [f64]> = energy.chunks_mut(CHUNK).collect();
+            let work = |(c, e): (usize, &mut [f64])| {
+                let mut scan = ChunkScan {
+                    reenter: Vec::new(),
+                    worst: None,
+                };
+                for (k, e) in e.iter_mut().enumerate() {
+                    let i = c * CHUNK + k;
+                    let w = [0, 1, 2].map(|d| vel[i][d] - v_cm[d] + hubble * (pos[i][d] - x_cm[d]));
+                    *e = 0.5 * (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]) + psi[i] * inv_a;
+                    if in_b[i] {
+                        // Strictly larger, so the lowest index wins a tie.
+                        if *e > 0.0 && scan.worst.is_none_or(|(ew, _)| *e > ew) {
+                            scan.worst = Some((*e, i));
+                        }
+                    } else if *e < 0.0 {
+                        scan.reenter.push(i);
+                    }
+                }
+                scan
+            };
+            if n >= PARALLEL_MIN {
+                energy_chunks
+                    .into_par_iter()
+                    .enumerate()
+                    .map(work)
+                    .collect::<Vec<_>>()
+            } else {
+                energy_chunks.into_iter().enumerate().map(work).collect()
+            }
+        };
+        let mut worst: Option<(f64, usize)> = None;
+        for scan in &scans {
+            if let Some((e, i)) = scan.worst
+                && worst.is_none_or(|(ew, _)| e > ew)
+            {
+                worst = Some((e, i));
+            }
+        }
+        let reenter: Vec<usize> = scans.into_iter().flat_map(|s| s.reenter).collect();
+        if reenter.is_empty() && worst.is_none() {
+            converged = true;
+            break;
+        }
+
+        for &i in &reenter {
+            add_contribution(&mut psi, pos, i, -G * mass[i], eps2);
+            in_b[i] = true;
+            n_b += 1;
+            changes.push(Change::Reentered {
+                pass: iterations,
+                index: i,
+            });
+        }
+        if let Some((_, i)) = worst {
+            add_contribution(&mut psi, pos, i, G * mass[i], eps2);
+            in_b[i] = false;
+            n_b -= 1;
+            changes.push(Change::Left {
+                pass: iterations,
+                index: i,
+            });
+        }
+        iterations += 1;
+    }
+
+    let bound = if n_b < 2 {
+        Vec::new()
+    } else {
+        (0..n).filter(|&i| in_b[i]).collect()
+    };
+    progress.report("unbinding", 1.0);
+    Ok(Unbound {
+        bound,
+        iterations,
+        converged,
+        changes,
+    })
 }
