@@ -158,7 +158,7 @@ fn tree_potentials_match_direct_summation() {
         assert!(max_relative(&t.potentials(0.0).unwrap(), &exact) < 1e-12);
         let mut last = f64::INFINITY;
         for (theta, rms_bound, max_bound) in
-            [(0.7, 1e-3, 1e-2), (0.5, 2e-4, 2e-3), (0.3, 3e-5, 5e-4)]
+            [(0.7, 3e-4, 1.5e-3), (0.5, 1e-4, 5e-4), (0.3, 2e-5, 1e-4)]
         {
             let psi = t.potentials(theta).unwrap();
             let rms = relative_rms(&psi, &exact);

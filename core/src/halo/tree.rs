@@ -14,24 +14,26 @@
 //! The tree is a cubic octree over the particles' bounding cube; a cell with more than
 //! [`LEAF_SIZE`] particles is split into its non-empty octants (down to a depth of
 //! [`MAX_DEPTH`], so coincident particles end in one leaf). Each cell stores its mass M, centre
-//! of mass c and second moment S = Σ m (x − c)(x − c)ᵀ. A cell of side s whose centre of mass is
-//! at distance d from the target is used whole when
+//! of mass c and second moment S = Σ m (x − c)(x − c)ᵀ. The walk is done once per leaf for all
+//! of its particles (Barnes 1990): a cell of side s is used whole when
 //!
-//! s < θ·d  and the cell does not contain the target,
+//! s < θ·d,  d = the distance from its centre of mass to the leaf's bounding box,
 //!
-//! and then contributes the Plummer kernel expanded to second order about c,
+//! (so the criterion holds for every target in the leaf, with d no larger than each target's
+//! own distance), and the cell is not the leaf or one of its ancestors. It then contributes the
+//! Plummer kernel expanded to second order about c, at offset r = x − c,
 //!
-//! −G [M/D + ½ (3 dᵀS d / D⁵ − tr S / D³)],  D² = d² + ε²,
+//! −G [M/D + ½ (3 rᵀS r / D⁵ − tr S / D³)],  D² = |r|² + ε²,
 //!
-//! which is the exact Taylor expansion of the *softened* kernel (so tr S does not drop out as it
-//! would for a Newtonian quadrupole); the dipole vanishes about the centre of mass. Otherwise the
-//! cell is opened; leaves are summed directly. θ = 0 sums everything directly. With θ = 0.5 the
-//! relative RMS error of ψ is a few 1e-5 on random and clustered sets (see `core/tests/unbind.rs`).
+//! the exact Taylor expansion of the *softened* kernel (so tr S does not drop out as it would for
+//! a Newtonian quadrupole); the dipole vanishes about the centre of mass. Otherwise the cell is
+//! opened; leaves are summed directly. θ = 0 sums everything directly. Measured against direct
+//! summation (`core/tests/unbind.rs`) on uniform and clustered sets, the relative RMS error of ψ
+//! is ≈ 1.5e-4 at θ = 0.7, ≈ 4e-5 at θ = 0.5 (largest single error 2e-4) and ≈ 6e-6 at θ = 0.3.
 //!
-//! Every target is evaluated independently, in a fixed order, so the result does not depend on
-//! the number of threads.
+//! Each target's terms are added in an order fixed by the tree alone, so the result does not
+//! depend on the number of threads.
 
-use std::ops::Range;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use rayon::prelude::*;
@@ -41,13 +43,13 @@ use crate::progress::{Cancelled, NoProgress, Progress};
 use crate::units::G;
 
 /// Cells with at most this many particles are leaves.
-pub const LEAF_SIZE: usize = 8;
+pub const LEAF_SIZE: usize = 16;
 
 /// Cells at this depth are leaves whatever their population (coincident particles).
 pub const MAX_DEPTH: usize = 64;
 
-/// Targets evaluated per parallel task; also the granularity of progress reports.
-const TARGET_CHUNK: usize = 512;
+/// Leaves evaluated per parallel task; also the granularity of progress reports.
+const LEAF_CHUNK: usize = 64;
 
 /// Invalid tree input.
 #[derive(Debug, Error, Clone, PartialEq)]
@@ -80,6 +82,9 @@ struct Node {
     second: [f64; 6],
     /// Side length of the cell.
     side: f64,
+    /// Bounding box of the cell's particles.
+    lo: [f64; 3],
+    hi: [f64; 3],
     /// The cell's particles are tree positions `start..end`.
     start: u32,
     end: u32,
@@ -98,6 +103,8 @@ pub struct PotentialTree {
     /// `order[t]` is the input index of tree position t.
     order: Vec<usize>,
     nodes: Vec<Node>,
+    /// Leaf nodes in depth-first order: their particle ranges tile `0..N` in order.
+    leaves: Vec<u32>,
     softening: f64,
 }
 
@@ -167,6 +174,7 @@ impl PotentialTree {
             mass: Vec::new(),
             order: (0..pos.len()).collect(),
             nodes: Vec::new(),
+            leaves: Vec::new(),
             softening,
         };
         if pos.is_empty() {
@@ -194,6 +202,8 @@ impl PotentialTree {
             mass: 0.0,
             second: [0.0; 6],
             side,
+            lo: centre,
+            hi: centre,
             start: 0,
             end: pos.len() as u32,
             first_child: 0,
@@ -218,14 +228,26 @@ impl PotentialTree {
         order: &mut [usize],
     ) {
         let range = self.nodes[n].start as usize..self.nodes[n].end as usize;
-        let (m, com, second) = moments(&order[range.clone()], pos, mass, centre);
+        let items = &order[range.clone()];
+        let (m, com, second) = moments(items, pos, mass, centre);
+        let mut lo = pos[items[0]];
+        let mut hi = lo;
+        for &i in items {
+            for d in 0..3 {
+                lo[d] = lo[d].min(pos[i][d]);
+                hi[d] = hi[d].max(pos[i][d]);
+            }
+        }
         {
             let node = &mut self.nodes[n];
             node.mass = m;
             node.com = com;
             node.second = second;
+            node.lo = lo;
+            node.hi = hi;
         }
         if range.len() <= LEAF_SIZE || depth >= MAX_DEPTH {
+            self.leaves.push(n as u32);
             return;
         }
         let octant = |i: usize| {
@@ -259,6 +281,8 @@ impl PotentialTree {
                     mass: 0.0,
                     second: [0.0; 6],
                     side: 0.5 * side,
+                    lo: child_centre,
+                    hi: child_centre,
                     start: (range.start + bounds[k]) as u32,
                     end: (range.start + bounds[k + 1]) as u32,
                     first_child: 0,
@@ -311,18 +335,19 @@ impl PotentialTree {
         let n = self.len();
         let theta2 = opening_angle * opening_angle;
         let eps2 = self.softening * self.softening;
-        let n_chunks = n.div_ceil(TARGET_CHUNK);
+        let n_chunks = self.leaves.len().div_ceil(LEAF_CHUNK);
         let done = AtomicUsize::new(0);
-        // Targets in tree order: neighbours walk nearly the same cells.
-        let chunks: Vec<Vec<f64>> = (0..n_chunks)
-            .into_par_iter()
-            .map(|c| {
+        // Leaves tile the tree order, so the chunks' outputs concatenate to it.
+        let chunks: Vec<Vec<f64>> = self
+            .leaves
+            .par_chunks(LEAF_CHUNK)
+            .map(|leaves| {
                 progress.check()?;
-                let range = c * TARGET_CHUNK..((c + 1) * TARGET_CHUNK).min(n);
-                let mut stack = Vec::with_capacity(8 * MAX_DEPTH);
-                let out = range
-                    .map(|t| -G * self.sum_at(t, theta2, eps2, &mut stack))
-                    .collect();
+                let mut walk = Walk::default();
+                let mut out = Vec::new();
+                for &b in leaves {
+                    self.leaf_potentials(b as usize, theta2, eps2, &mut walk, &mut out);
+                }
                 let k = done.fetch_add(1, Ordering::Relaxed) + 1;
                 progress.report("tree potentials", k as f64 / n_chunks as f64);
                 Ok(out)
@@ -335,50 +360,154 @@ impl PotentialTree {
         Ok(psi)
     }
 
-    /// Σ_{j≠t} m_j / sqrt(r² + ε²) at tree position `t`, by the tree walk.
-    fn sum_at(&self, t: usize, theta2: f64, eps2: f64, stack: &mut Vec<u32>) -> f64 {
-        let x = self.pos[t];
-        let t32 = t as u32;
-        let mut sum = 0.0;
-        stack.clear();
-        stack.push(0);
-        while let Some(n) = stack.pop() {
+    /// Appends −G Σ_{j≠t} m_j / sqrt(r² + ε²) for every particle t of leaf `b` to `out`. One
+    /// walk serves the whole leaf: a cell is used whole when the criterion holds at the point of
+    /// the leaf's bounding box nearest to the cell's centre of mass, hence for every target in
+    /// it.
+    fn leaf_potentials(
+        &self,
+        b: usize,
+        theta2: f64,
+        eps2: f64,
+        walk: &mut Walk,
+        out: &mut Vec<f64>,
+    ) {
+        let leaf = &self.nodes[b];
+        walk.clear();
+        walk.stack.push(0);
+        while let Some(n) = walk.stack.pop() {
             let node = &self.nodes[n as usize];
             if node.mass == 0.0 {
                 continue;
             }
-            let contains = node.start <= t32 && t32 < node.end;
-            if !contains {
-                let d = [0, 1, 2].map(|k| x[k] - node.com[k]);
-                let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
-                if node.side * node.side < theta2 * r2 {
-                    sum += multipole(node, d, r2 + eps2);
+            if n as usize == b {
+                continue;
+            }
+            let holds_leaf = node.start <= leaf.start && leaf.end <= node.end;
+            if !holds_leaf {
+                let dmin2: f64 = (0..3)
+                    .map(|k| {
+                        let gap = (leaf.lo[k] - node.com[k]).max(node.com[k] - leaf.hi[k]);
+                        gap.max(0.0).powi(2)
+                    })
+                    .sum();
+                if node.side * node.side < theta2 * dmin2 {
+                    walk.push_cell(node);
                     continue;
                 }
             }
             if node.n_children == 0 {
-                sum += self.leaf_sum(node.start as usize..node.end as usize, t, &x, eps2);
+                for j in node.start as usize..node.end as usize {
+                    walk.push_particle(self.pos[j], self.mass[j]);
+                }
             } else {
                 // Pushed in reverse so that children are visited in octant order.
                 for c in (0..u32::from(node.n_children)).rev() {
-                    stack.push(node.first_child + c);
+                    walk.stack.push(node.first_child + c);
                 }
             }
         }
-        sum
+        walk.pad();
+        let own = leaf.start as usize..leaf.end as usize;
+        for t in own.clone() {
+            let x = self.pos[t];
+            let mut sum = walk.cell_sum(&x, eps2) + walk.particle_sum(&x, eps2);
+            for j in own.clone() {
+                if j != t {
+                    let p = self.pos[j];
+                    let r2 = (x[0] - p[0]).powi(2) + (x[1] - p[1]).powi(2) + (x[2] - p[2]).powi(2);
+                    sum += self.mass[j] / (r2 + eps2).sqrt();
+                }
+            }
+            out.push(-G * sum);
+        }
+    }
+}
+
+/// Lanes of the interaction sums: independent partial sums in a fixed pattern, which lets the
+/// compiler use vector instructions without making the result depend on anything but the input.
+const LANES: usize = 4;
+
+/// Scratch space of one leaf's walk: the interaction lists, each entry packed for the loops.
+#[derive(Default)]
+struct Walk {
+    stack: Vec<u32>,
+    /// Cells used whole: centre of mass x, y, z; mass; ½S_xx, ½S_yy, ½S_zz, S_xy, S_xz, S_yz;
+    /// ½ tr S.
+    cells: Vec<[f64; 11]>,
+    /// Particles of opened leaves other than the target's: x, y, z, mass.
+    particles: Vec<[f64; 4]>,
+}
+
+impl Walk {
+    fn clear(&mut self) {
+        self.stack.clear();
+        self.cells.clear();
+        self.particles.clear();
     }
 
-    fn leaf_sum(&self, range: Range<usize>, t: usize, x: &[f64; 3], eps2: f64) -> f64 {
-        let mut sum = 0.0;
-        for j in range {
-            if j == t {
-                continue;
-            }
-            let p = self.pos[j];
-            let r2 = (x[0] - p[0]).powi(2) + (x[1] - p[1]).powi(2) + (x[2] - p[2]).powi(2);
-            sum += self.mass[j] / (r2 + eps2).sqrt();
+    fn push_cell(&mut self, node: &Node) {
+        let q = &node.second;
+        self.cells.push([
+            node.com[0],
+            node.com[1],
+            node.com[2],
+            node.mass,
+            0.5 * q[0],
+            0.5 * q[1],
+            0.5 * q[2],
+            q[3],
+            q[4],
+            q[5],
+            0.5 * (q[0] + q[1] + q[2]),
+        ]);
+    }
+
+    fn push_particle(&mut self, x: [f64; 3], m: f64) {
+        self.particles.push([x[0], x[1], x[2], m]);
+    }
+
+    /// Pads both lists with massless entries to a whole number of lanes; they add exact zeros.
+    fn pad(&mut self) {
+        while !self.cells.len().is_multiple_of(LANES) {
+            self.cells.push([0.0; 11]);
         }
-        sum
+        while !self.particles.len().is_multiple_of(LANES) {
+            self.particles.push([0.0; 4]);
+        }
+    }
+
+    /// Σ over the cells of the softened kernel expanded to second order about each centre of
+    /// mass: M/D + ½(3 dᵀS d/D⁵ − tr S/D³), D² = |x − c|² + ε².
+    fn cell_sum(&self, x: &[f64; 3], eps2: f64) -> f64 {
+        let mut acc = [0.0; LANES];
+        for group in self.cells.chunks_exact(LANES) {
+            for (a, c) in acc.iter_mut().zip(group) {
+                let (dx, dy, dz) = (x[0] - c[0], x[1] - c[1], x[2] - c[2]);
+                let inv = 1.0 / (dx * dx + dy * dy + dz * dz + eps2).sqrt();
+                let inv2 = inv * inv;
+                let dsd = c[4] * dx * dx
+                    + c[5] * dy * dy
+                    + c[6] * dz * dz
+                    + c[7] * dx * dy
+                    + c[8] * dx * dz
+                    + c[9] * dy * dz;
+                *a += c[3] * inv + inv * inv2 * (3.0 * dsd * inv2 - c[10]);
+            }
+        }
+        (acc[0] + acc[1]) + (acc[2] + acc[3])
+    }
+
+    /// Σ m_j / sqrt(|x − x_j|² + ε²) over the particles.
+    fn particle_sum(&self, x: &[f64; 3], eps2: f64) -> f64 {
+        let mut acc = [0.0; LANES];
+        for group in self.particles.chunks_exact(LANES) {
+            for (a, p) in acc.iter_mut().zip(group) {
+                let (dx, dy, dz) = (x[0] - p[0], x[1] - p[1], x[2] - p[2]);
+                *a += p[3] / (dx * dx + dy * dy + dz * dz + eps2).sqrt();
+            }
+        }
+        (acc[0] + acc[1]) + (acc[2] + acc[3])
     }
 }
 
@@ -414,22 +543,6 @@ fn moments(
         q[5] += w * y[1] * y[2];
     }
     (m, com, q)
-}
-
-/// The second-order expansion of Σ m_j / sqrt(|x − x_j|² + ε²) about the centre of mass, at
-/// offset `d` = x − c with `big_d2` = |d|² + ε².
-#[inline]
-fn multipole(node: &Node, d: [f64; 3], big_d2: f64) -> f64 {
-    let inv_d = 1.0 / big_d2.sqrt();
-    let inv_d2 = inv_d * inv_d;
-    let inv_d3 = inv_d * inv_d2;
-    let q = &node.second;
-    let dsd = q[0] * d[0] * d[0]
-        + q[1] * d[1] * d[1]
-        + q[2] * d[2] * d[2]
-        + 2.0 * (q[3] * d[0] * d[1] + q[4] * d[0] * d[2] + q[5] * d[1] * d[2]);
-    let trace = q[0] + q[1] + q[2];
-    node.mass * inv_d + 0.5 * inv_d3 * (3.0 * dsd * inv_d2 - trace)
 }
 
 /// The softened potential sums ψ_i = −G Σ_{j≠i} m_j / sqrt(r_ij² + ε²) at every particle by a
