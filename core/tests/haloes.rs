@@ -194,21 +194,32 @@ fn rigid_rotation_gives_l_equal_i_omega_across_the_periodic_boundary() {
     assert_eq!(across.haloes.len(), 1);
     let (h, g) = (&inside.haloes[0], &across.haloes[0]);
     let snap = rotating_ring([5.0, 5.0, 5.0], omega, box_size);
-    // I_zz ω about the centre of mass (the ring's mean is its centre up to the z offsets).
+    // L = I·ω about the centre of mass with ω = ω ẑ: L_x = −ω Σ m x z, L_y = −ω Σ m y z,
+    // L_z = ω Σ m (x² + y²) (the ring is not quite planar).
     let m = 1e10;
     let cm: [f64; 3] = [0, 1, 2].map(|d| snap.pos.iter().map(|p| p[d]).sum::<f64>() / 200.0);
-    let izz: f64 = snap
+    let rel: Vec<[f64; 3]> = snap
         .pos
         .iter()
-        .map(|p| m * ((p[0] - cm[0]).powi(2) + (p[1] - cm[1]).powi(2)))
-        .sum();
-    assert!(
-        (h.angular_momentum[2] / (izz * omega) - 1.0).abs() < 1e-9,
-        "{:?}",
-        h.angular_momentum
-    );
-    assert!(h.angular_momentum[0].abs() < 1e-9 * h.angular_momentum[2]);
-    assert!((h.vel[0] - 30.0).abs() < 1e-9 && (h.vel[1] + 20.0).abs() < 1e-9);
+        .map(|p| [0, 1, 2].map(|d| p[d] - cm[d]))
+        .collect();
+    let expect = [
+        -omega * m * rel.iter().map(|r| r[0] * r[2]).sum::<f64>(),
+        -omega * m * rel.iter().map(|r| r[1] * r[2]).sum::<f64>(),
+        omega * m * rel.iter().map(|r| r[0] * r[0] + r[1] * r[1]).sum::<f64>(),
+    ];
+    for d in 0..3 {
+        assert!(
+            (h.angular_momentum[d] - expect[d]).abs() < 1e-9 * expect[2],
+            "{:?} vs {expect:?}",
+            h.angular_momentum
+        );
+    }
+    // The bulk velocity is the imposed one plus ω ẑ × (centre of mass − ring centre).
+    let (dx, dy) = (cm[0] - 5.0, cm[1] - 5.0);
+    assert!((h.vel[0] - (30.0 - omega * dy)).abs() < 1e-9);
+    assert!((h.vel[1] - (-20.0 + omega * dx)).abs() < 1e-9);
+    assert!((h.vel[2] - 5.0).abs() < 1e-9);
     for d in 0..3 {
         assert!(
             (g.angular_momentum[d] - h.angular_momentum[d]).abs() < 1e-6 * h.angular_momentum[2]

@@ -252,7 +252,7 @@ fn build_halo(
     let (bound, converged) = match &params.unbind {
         Some(u) => {
             let r = unbind_group(&pos, &vel, &mass, epoch, u, progress)?;
-            (r.bound, true)
+            (r.bound, r.converged)
         }
         None => ((0..members.len()).collect(), true),
     };
