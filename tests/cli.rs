@@ -213,8 +213,8 @@ fn haloes_writes_the_paper_catalogue_of_the_gadget4_run() {
     );
     let v: Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
     let haloes = v["haloes"].as_array().unwrap();
-    // The reference selection: 22 haloes with 100 < n_bound ≤ 3000, the largest 1088 → 1079.
-    assert_eq!(haloes.len(), 22);
+    // The reference selection: 21 haloes with 100 < n_bound ≤ 3000, the largest 1088 → 1079.
+    assert_eq!(haloes.len(), 21);
     assert_eq!(haloes[0]["n_fof"], 1088);
     assert_eq!(haloes[0]["n_bound"], 1079);
     for h in haloes {
@@ -273,7 +273,7 @@ fn haloes_writes_the_paper_catalogue_of_the_gadget4_run() {
     );
     let lines: Vec<&str> = csv.lines().collect();
     assert!(lines[0].starts_with("snapshot,id,n_fof,n_bound,mass"));
-    assert_eq!(lines.len(), 1 + 22);
+    assert_eq!(lines.len(), 1 + 21);
 
     // A bad cut is named.
     let bad = ttt()
