@@ -222,14 +222,19 @@ impl Snapshot {
         let box_mpc_h = h.box_size * units.length_mpc_h;
         let lf = units.length_mpc_h;
         let vf = units.velocity_factor(a);
-        let pos = file.pos[range.clone()]
-            .iter()
+        // Take the selected type's slice out of the file's arrays; when it is the whole file
+        // (a pure N-body snapshot) the conversion reuses the allocations, so reading a large
+        // snapshot does not need its particle data twice.
+        let whole = range.start == 0 && range.end == file.ids.len();
+        let GadgetFile { header, pos, vel, ids, masses } = file;
+        let h = &header;
+        let take = |v: Vec<[f64; 3]>| if whole { v } else { v[range.clone()].to_vec() };
+        let pos: Vec<[f64; 3]> = take(pos)
+            .into_iter()
             .map(|p| p.map(|x| wrap(x * lf, box_mpc_h)))
             .collect();
-        let vel = file.vel[range.clone()]
-            .iter()
-            .map(|v| v.map(|u| u * vf))
-            .collect();
+        let vel: Vec<[f64; 3]> = take(vel).into_iter().map(|v| v.map(|u| u * vf)).collect();
+        let ids = if whole { ids } else { ids[range.clone()].to_vec() };
         let mass = if h.mass[particle_type] > 0.0 {
             ParticleMass::Uniform(h.mass[particle_type] * units.mass_msun_h)
         } else {
@@ -238,7 +243,7 @@ impl Snapshot {
                 .map(|t| h.npart[t] as usize)
                 .sum();
             ParticleMass::PerParticle(
-                file.masses[start..start + range.len()]
+                masses[start..start + range.len()]
                     .iter()
                     .map(|m| m * units.mass_msun_h)
                     .collect(),
@@ -254,7 +259,7 @@ impl Snapshot {
             particle_type,
             pos,
             vel,
-            ids: file.ids[range].to_vec(),
+            ids,
             mass,
         })
     }
