@@ -25,7 +25,8 @@ fn unit_vector(rng: &mut ChaCha8Rng) -> [f64; 3] {
 }
 
 /// A Plummer sphere of `n` particles (1e10 M☉/h each, b = 0.1 Mpc/h, cut at 1 Mpc/h) with
-/// velocities at 0.7 of its distribution function's, plus 2 % interlopers at 5000 km/s.
+/// velocities at 0.7 of its distribution function's, plus 2 % interlopers at three times the
+/// central escape speed.
 fn group(n: usize) -> Group {
     let mut rng = ChaCha8Rng::seed_from_u64(n as u64);
     let (m, b, r_max) = (1e10, 0.1, 1.0);
@@ -53,10 +54,12 @@ fn group(n: usize) -> Group {
         g.vel
             .push(unit_vector(&mut rng).map(|c| 0.7 * q * v_esc * c));
     }
+    // Three times the escape speed from the centre.
+    let v_fast = 3.0 * (2.0 * G * m_tot / b).sqrt();
     while g.pos.len() < n {
         let r = rng.random_range(0.0..0.5);
         g.pos.push(unit_vector(&mut rng).map(|c| r * c));
-        g.vel.push(unit_vector(&mut rng).map(|c| 5000.0 * c));
+        g.vel.push(unit_vector(&mut rng).map(|c| v_fast * c));
     }
     g
 }
@@ -97,13 +100,20 @@ fn unbinding(c: &mut Criterion) {
     };
     for n in [10_000, 50_000, 200_000] {
         let g = group(n);
-        let params = UnbindParams {
-            direct_max: 0,
-            ..UnbindParams::new(EPS)
-        };
-        bench.bench_with_input(BenchmarkId::new("tree", n), &g, |b, g| {
-            b.iter(|| unbind_group(&g.pos, &g.vel, &g.mass, epoch, &params, &NoProgress).unwrap())
-        });
+        for (name, direct_max) in [("direct", usize::MAX), ("tree", 0)] {
+            if name == "direct" && n > 50_000 {
+                continue;
+            }
+            let params = UnbindParams {
+                direct_max,
+                ..UnbindParams::new(EPS)
+            };
+            bench.bench_with_input(BenchmarkId::new(name, n), &g, |b, g| {
+                b.iter(|| {
+                    unbind_group(&g.pos, &g.vel, &g.mass, epoch, &params, &NoProgress).unwrap()
+                })
+            });
+        }
     }
     bench.finish();
 }

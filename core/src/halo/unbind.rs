@@ -21,15 +21,20 @@
 //!
 //! A pass that does neither ends the iteration ([`Unbound::converged`]). So does B falling
 //! below two members: a single particle is not a bound system, and such a group is reported
-//! with an empty bound set. A pass cap of 4N + 100 guards against cycling; reaching it leaves
+//! with an empty bound set. A particle cannot come straight back after leaving: removing mass m
+//! from B stretches its velocity and offset relative to the centre of mass by M/(M − m) while
+//! its own Φ is unchanged, so its E only rises. Longer cycles through other particles' frame
+//! shifts are not ruled out, so a pass cap of 4N + 100 guards against them; reaching it leaves
 //! `converged` false and reports B as it stands.
 //!
 //! # Cost
 //! The potentials Φ_i of all members are kept and updated by one particle's contribution, O(N),
-//! when it leaves or re-enters; only the initial ones need the full sum: direct summation for
+//! when it leaves or re-enters (applied in the next pass's sweep over the members, in the order
+//! of the changes); only the initial ones need the full sum: direct summation for
 //! N ≤ [`UnbindParams::direct_max`], otherwise the Barnes–Hut tree of [`super::tree`]. Each
-//! pass is O(N). Work is split into fixed chunks whose partial sums are combined in order, so the
-//! result does not depend on the number of threads.
+//! pass is O(N), so K removals cost O(K·N) after the initial sums. Work is split into fixed
+//! chunks whose partial sums are combined in order, so the result does not depend on the number
+//! of threads.
 
 use std::ops::Range;
 
@@ -79,21 +84,24 @@ pub struct UnbindParams {
     /// Groups larger than this get their initial potentials from a Barnes–Hut tree instead of
     /// direct summation.
     pub direct_max: usize,
-    /// Barnes–Hut opening angle θ (a node of size s at distance d is used whole when s/d < θ).
+    /// Barnes–Hut opening angle θ: a cell of side s is used whole when s < θ·d, d the distance
+    /// from its centre of mass to the bounding box of the target's leaf ([`super::tree`]).
     pub opening_angle: f64,
 }
 
 impl UnbindParams {
-    /// Default for [`UnbindParams::direct_max`]: below this direct summation is about as fast
-    /// as building and walking the tree, and exact.
+    /// Default for [`UnbindParams::direct_max`]: direct summation is exact, and up to this size
+    /// it takes well under 0.1 s on two cores; it covers the paper's haloes (N ≤ 3000 bound)
+    /// with their FoF interlopers.
     pub const DEFAULT_DIRECT_MAX: usize = 5000;
 
-    /// Default for [`UnbindParams::opening_angle`]: relative RMS potential error of a few 1e-5.
+    /// Default for [`UnbindParams::opening_angle`]: relative RMS potential error ≈ 4e-5, largest
+    /// ≈ 2e-4.
     pub const DEFAULT_OPENING_ANGLE: f64 = 0.5;
 
-    /// The paper's choices for softening `softening_mpc_h` (comoving Mpc/h): Hubble flow on,
-    /// direct summation up to [`Self::DEFAULT_DIRECT_MAX`] particles, θ =
-    /// [`Self::DEFAULT_OPENING_ANGLE`].
+    /// Parameters for comoving softening `softening_mpc_h` (Mpc/h) with the Hubble flow
+    /// included, direct summation up to [`Self::DEFAULT_DIRECT_MAX`] members and θ =
+    /// [`Self::DEFAULT_OPENING_ANGLE`] above. Not validated here: see [`Self::validate`].
     pub fn new(softening_mpc_h: f64) -> Self {
         UnbindParams {
             softening_mpc_h,
@@ -201,27 +209,6 @@ fn over_chunks<T: Send>(n: usize, f: impl Fn(Range<usize>) -> T + Sync + Send) -
     }
 }
 
-/// ψ_k += s / sqrt(|x_k − x_i|² + ε²) for every k ≠ i: particle i's (comoving) contribution with
-/// `s` = ±G m_i.
-fn add_contribution(psi: &mut [f64], pos: &[[f64; 3]], i: usize, s: f64, eps2: f64) {
-    let xi = pos[i];
-    let update = |(k, (p, x)): (usize, (&mut f64, &[f64; 3]))| {
-        if k != i {
-            let r2 = (x[0] - xi[0]).powi(2) + (x[1] - xi[1]).powi(2) + (x[2] - xi[2]).powi(2);
-            *p += s / (r2 + eps2).sqrt();
-        }
-    };
-    if psi.len() >= PARALLEL_MIN {
-        psi.par_iter_mut()
-            .zip(pos.par_iter())
-            .enumerate()
-            .with_min_len(CHUNK)
-            .for_each(update);
-    } else {
-        psi.iter_mut().zip(pos).enumerate().for_each(update);
-    }
-}
-
 /// What one chunk of a pass found: removed members to re-admit, and the most unbound member
 /// of B (energy, index).
 struct ChunkScan {
@@ -306,7 +293,8 @@ pub fn unbind_group(
 
     let mut in_b = vec![true; n];
     let mut n_b = n;
-    let mut energy = vec![0.0; n];
+    // Contributions ±G m_j of the previous pass's changes, not yet in `psi`.
+    let mut pending: Vec<(usize, f64)> = Vec::new();
     let mut changes = Vec::new();
     let cap = 4 * n + 100;
     let mut iterations = 0;
@@ -348,37 +336,60 @@ pub fn unbind_group(
         let x_cm = [0, 1, 2].map(|d| origin[d] + s[1 + d] / s[0]);
         let v_cm = [0, 1, 2].map(|d| s[4 + d] / s[0]);
 
-        // Energies of every member, and what this pass changes.
+        // One sweep: bring every ψ_k up to date with the previous pass's changes, then compute
+        // E_k and note what this pass changes. The contributions are added in the order the
+        // changes were made, as if applied one at a time.
         let scans = {
-            let energy_chunks: Vec<&mut [f64]> = energy.chunks_mut(CHUNK).collect();
-            let work = |(c, e): (usize, &mut [f64])| {
+            let chunks: Vec<&mut [f64]> = psi.chunks_mut(CHUNK).collect();
+            let pending = &pending;
+            let work = |(c, psi): (usize, &mut [f64])| {
                 let mut scan = ChunkScan {
                     reenter: Vec::new(),
                     worst: None,
                 };
-                for (k, e) in e.iter_mut().enumerate() {
-                    let i = c * CHUNK + k;
-                    let w = [0, 1, 2].map(|d| vel[i][d] - v_cm[d] + hubble * (pos[i][d] - x_cm[d]));
-                    *e = 0.5 * (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]) + psi[i] * inv_a;
+                let first = c * CHUNK;
+                let xs = &pos[first..first + psi.len()];
+                let vs = &vel[first..first + psi.len()];
+                for &(j, sign_gm) in pending {
+                    let y = pos[j];
+                    // j gets no term of its own: keep its value aside rather than branch in
+                    // the loop.
+                    let own = j.checked_sub(first).filter(|&k| k < psi.len());
+                    let kept = own.map(|k| psi[k]);
+                    for (x, p) in xs.iter().zip(psi.iter_mut()) {
+                        let r2 =
+                            (x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2) + (x[2] - y[2]).powi(2);
+                        *p += sign_gm / (r2 + eps2).sqrt();
+                    }
+                    if let (Some(k), Some(v)) = (own, kept) {
+                        psi[k] = v;
+                    }
+                }
+                for (k, ((x, v), &p)) in xs.iter().zip(vs).zip(psi.iter()).enumerate() {
+                    let i = first + k;
+                    let w0 = v[0] - v_cm[0] + hubble * (x[0] - x_cm[0]);
+                    let w1 = v[1] - v_cm[1] + hubble * (x[1] - x_cm[1]);
+                    let w2 = v[2] - v_cm[2] + hubble * (x[2] - x_cm[2]);
+                    let e = 0.5 * (w0 * w0 + w1 * w1 + w2 * w2) + p * inv_a;
                     if in_b[i] {
                         // Strictly larger, so the lowest index wins a tie.
-                        if *e > 0.0 && scan.worst.is_none_or(|(ew, _)| *e > ew) {
-                            scan.worst = Some((*e, i));
+                        if e > 0.0 && scan.worst.is_none_or(|(ew, _)| e > ew) {
+                            scan.worst = Some((e, i));
                         }
-                    } else if *e < 0.0 {
+                    } else if e < 0.0 {
                         scan.reenter.push(i);
                     }
                 }
                 scan
             };
             if n >= PARALLEL_MIN {
-                energy_chunks
+                chunks
                     .into_par_iter()
                     .enumerate()
                     .map(work)
                     .collect::<Vec<_>>()
             } else {
-                energy_chunks.into_iter().enumerate().map(work).collect()
+                chunks.into_iter().enumerate().map(work).collect()
             }
         };
         let mut worst: Option<(f64, usize)> = None;
@@ -395,8 +406,10 @@ pub fn unbind_group(
             break;
         }
 
+        // A re-entering particle deepens everyone else's potential, a leaving one lifts it.
+        pending.clear();
         for &i in &reenter {
-            add_contribution(&mut psi, pos, i, -G * mass[i], eps2);
+            pending.push((i, -G * mass[i]));
             in_b[i] = true;
             n_b += 1;
             changes.push(Change::Reentered {
@@ -405,7 +418,7 @@ pub fn unbind_group(
             });
         }
         if let Some((_, i)) = worst {
-            add_contribution(&mut psi, pos, i, G * mass[i], eps2);
+            pending.push((i, G * mass[i]));
             in_b[i] = false;
             n_b -= 1;
             changes.push(Change::Left {
