@@ -29,12 +29,7 @@ fn z0_snapshot() -> Snapshot {
 fn paper_params(unbind: bool) -> HaloParams {
     HaloParams {
         fof: FofParams::new(LinkingLength::Relative(0.2), 20).unwrap(),
-        unbind: unbind.then_some(UnbindParams {
-            softening_mpc_h: 0.011,
-            hubble_flow: true,
-            direct_max: 5000,
-            opening_angle: 0.4,
-        }),
+        unbind: unbind.then_some(UnbindParams::new(0.011)),
         cut: SizeCut::PAPER,
     }
 }

@@ -73,12 +73,7 @@ pub fn run_bench(args: &BenchArgs) -> anyhow::Result<serde_json::Value> {
         );
         let params = HaloParams {
             fof,
-            unbind: Some(UnbindParams {
-                softening_mpc_h: softening,
-                hubble_flow: true,
-                direct_max: 4000,
-                opening_angle: 0.4,
-            }),
+            unbind: Some(UnbindParams::new(softening)),
             cut: SizeCut::PAPER,
         };
         let t = Instant::now();

@@ -48,10 +48,10 @@ pub struct HaloArgs {
     #[arg(long)]
     pub softening: Option<f64>,
     /// Groups larger than this get their initial potentials from a Barnes–Hut tree.
-    #[arg(long, default_value_t = 4000)]
+    #[arg(long, default_value_t = UnbindParams::DEFAULT_DIRECT_MAX)]
     pub direct_max: usize,
-    /// Barnes–Hut opening angle.
-    #[arg(long, default_value_t = 0.4)]
+    /// Barnes–Hut opening angle (0.5: relative RMS potential error 4e-5).
+    #[arg(long, default_value_t = UnbindParams::DEFAULT_OPENING_ANGLE)]
     pub opening_angle: f64,
     /// The Gadget particle type to use (dark matter is 1).
     #[arg(long, default_value_t = 1)]

@@ -226,7 +226,13 @@ impl Snapshot {
         // (a pure N-body snapshot) the conversion reuses the allocations, so reading a large
         // snapshot does not need its particle data twice.
         let whole = range.start == 0 && range.end == file.ids.len();
-        let GadgetFile { header, pos, vel, ids, masses } = file;
+        let GadgetFile {
+            header,
+            pos,
+            vel,
+            ids,
+            masses,
+        } = file;
         let h = &header;
         let take = |v: Vec<[f64; 3]>| if whole { v } else { v[range.clone()].to_vec() };
         let pos: Vec<[f64; 3]> = take(pos)
@@ -234,7 +240,11 @@ impl Snapshot {
             .map(|p| p.map(|x| wrap(x * lf, box_mpc_h)))
             .collect();
         let vel: Vec<[f64; 3]> = take(vel).into_iter().map(|v| v.map(|u| u * vf)).collect();
-        let ids = if whole { ids } else { ids[range.clone()].to_vec() };
+        let ids = if whole {
+            ids
+        } else {
+            ids[range.clone()].to_vec()
+        };
         let mass = if h.mass[particle_type] > 0.0 {
             ParticleMass::Uniform(h.mass[particle_type] * units.mass_msun_h)
         } else {
