@@ -98,6 +98,28 @@ fn open_parts(base: &Path) -> Result<(GadgetFile, Layout, usize)> {
     Ok((combined, layout, n))
 }
 
+/// The `manifest.json` of a demo universe beside `path`, if there is one that lists this file
+/// (so a stray manifest never applies to someone else's snapshot).
+///
+/// # Errors
+/// A manifest that lists the file but cannot be read or parsed.
+pub fn sidecar_manifest(path: &Path) -> anyhow::Result<Option<ttt_core::synth::Manifest>> {
+    let Some(name) = path.file_name().and_then(|n| n.to_str()) else {
+        return Ok(None);
+    };
+    let manifest_path = path.with_file_name("manifest.json");
+    let Ok(text) = std::fs::read_to_string(&manifest_path) else {
+        return Ok(None);
+    };
+    let manifest: ttt_core::synth::Manifest = serde_json::from_str(&text)
+        .with_context(|| format!("cannot parse {}", manifest_path.display()))?;
+    Ok(manifest
+        .outputs
+        .iter()
+        .any(|o| o.file == name)
+        .then_some(manifest))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -167,26 +189,4 @@ mod tests {
             "{msg}"
         );
     }
-}
-
-/// The `manifest.json` of a demo universe beside `path`, if there is one that lists this file
-/// (so a stray manifest never applies to someone else's snapshot).
-///
-/// # Errors
-/// A manifest that lists the file but cannot be read or parsed.
-pub fn sidecar_manifest(path: &Path) -> anyhow::Result<Option<ttt_core::synth::Manifest>> {
-    let Some(name) = path.file_name().and_then(|n| n.to_str()) else {
-        return Ok(None);
-    };
-    let manifest_path = path.with_file_name("manifest.json");
-    let Ok(text) = std::fs::read_to_string(&manifest_path) else {
-        return Ok(None);
-    };
-    let manifest: ttt_core::synth::Manifest = serde_json::from_str(&text)
-        .with_context(|| format!("cannot parse {}", manifest_path.display()))?;
-    Ok(manifest
-        .outputs
-        .iter()
-        .any(|o| o.file == name)
-        .then_some(manifest))
 }

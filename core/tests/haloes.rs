@@ -11,7 +11,7 @@ use ttt_core::halo::unbind::UnbindParams;
 use ttt_core::halo::{Halo, HaloCatalogue, HaloParams, SizeCut, find_haloes, virial_radius};
 use ttt_core::progress::NoProgress;
 use ttt_core::snapshot::{ParticleMass, Snapshot, SnapshotUnits, gadget};
-use ttt_core::units::{G, RHO_CRIT_MSUN_H_PER_MPC_H3};
+use ttt_core::units::RHO_CRIT_MSUN_H_PER_MPC_H3;
 
 const FIXTURE: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
@@ -252,6 +252,5 @@ fn virial_radius_encloses_178_times_the_mean_density_in_eds() {
             (contrast / eighteen_pi2 - 1.0).abs() < 1e-9,
             "Δ = {contrast}"
         );
-        assert!(G > 0.0);
     }
 }

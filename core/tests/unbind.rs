@@ -119,9 +119,12 @@ fn max_relative(approx: &[f64], exact: &[f64]) -> f64 {
         .fold(0.0, f64::max)
 }
 
+/// A named particle set: positions and masses.
+type NamedSet = (&'static str, Vec<[f64; 3]>, Vec<f64>);
+
 /// Uniform in a cube, a Plummer sphere with a dense satellite, and a clump of coincident
 /// particles: the three regimes of the tree (shallow, deep and degenerate cells).
-fn test_sets() -> Vec<(&'static str, Vec<[f64; 3]>, Vec<f64>)> {
+fn test_sets() -> Vec<NamedSet> {
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     let uniform: Vec<[f64; 3]> = (0..3000)
         .map(|_| [0, 1, 2].map(|_| rng.random_range(0.0..1.0)))

@@ -15,7 +15,7 @@ use thiserror::Error;
 use crate::cosmology::Cosmology;
 use crate::periodic::{unwrap_around, wrap};
 use crate::progress::{Cancelled, Progress};
-use crate::snapshot::{ParticleMass, Snapshot};
+use crate::snapshot::Snapshot;
 use crate::units::G;
 use fof::{FofError, FofParams, find_groups};
 use unbind::{Epoch, UnbindError, UnbindParams, unbind_group};
@@ -189,10 +189,6 @@ pub fn find_haloes(
             detail: format!("{a} is not positive"),
         });
     }
-    let masses: Vec<f64> = match &snap.mass {
-        ParticleMass::Uniform(m) => vec![*m; snap.n_particles()],
-        ParticleMass::PerParticle(v) => v.clone(),
-    };
     progress.report("fof", 0.0);
     let groups = find_groups(&snap.pos, &snap.ids, snap.box_mpc_h, &params.fof, progress)?;
     progress.report("fof", 1.0);
@@ -206,18 +202,9 @@ pub fn find_haloes(
         .into_par_iter()
         .map(|g| {
             progress.check()?;
-            let halo = build_halo(
-                snap,
-                &masses,
-                groups.group(g),
-                g,
-                cosmo,
-                epoch,
-                params,
-                progress,
-            )?;
+            let halo = build_halo(snap, groups.group(g), g, cosmo, epoch, params, progress)?;
             let finished = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
-            if finished % 256 == 0 {
+            if finished.is_multiple_of(256) {
                 progress.report("unbind", finished as f64 / n_groups as f64);
             }
             Ok(halo)
@@ -235,7 +222,6 @@ pub fn find_haloes(
 #[allow(clippy::too_many_arguments)]
 fn build_halo(
     snap: &Snapshot,
-    masses: &[f64],
     members: &[usize],
     id: usize,
     cosmo: &Cosmology,
@@ -248,7 +234,7 @@ fn build_halo(
     let raw: Vec<[f64; 3]> = members.iter().map(|&i| snap.pos[i]).collect();
     let pos = unwrap_around(&raw, &raw[0], l);
     let vel: Vec<[f64; 3]> = members.iter().map(|&i| snap.vel[i]).collect();
-    let mass: Vec<f64> = members.iter().map(|&i| masses[i]).collect();
+    let mass: Vec<f64> = members.iter().map(|&i| snap.particle_mass(i)).collect();
     let (bound, converged) = match &params.unbind {
         Some(u) => {
             let r = unbind_group(&pos, &vel, &mass, epoch, u, progress)?;
