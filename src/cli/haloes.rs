@@ -69,6 +69,22 @@ pub struct HaloArgs {
     pub out: Option<PathBuf>,
 }
 
+impl HaloArgs {
+    /// The paper's parameters for one snapshot.
+    ///
+    /// # Errors
+    /// Never for a path that is valid UTF-8 or not; kept fallible for clap.
+    pub fn defaults_for(snapshot: &Path) -> anyhow::Result<Self> {
+        use clap::Parser;
+        #[derive(Parser)]
+        struct Wrapper {
+            #[command(flatten)]
+            args: HaloArgs,
+        }
+        Ok(Wrapper::try_parse_from(["haloes".as_ref(), snapshot.as_os_str()])?.args)
+    }
+}
+
 /// How `ttt haloes` writes its catalogue.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum OutputFormat {
@@ -143,7 +159,7 @@ pub fn run_haloes(args: &HaloArgs) -> anyhow::Result<()> {
     }
 }
 
-fn haloes_of(path: &Path, args: &HaloArgs) -> anyhow::Result<SnapshotHaloes> {
+pub(crate) fn haloes_of(path: &Path, args: &HaloArgs) -> anyhow::Result<SnapshotHaloes> {
     let manifest = sidecar_manifest(path)?;
     let base_units = manifest
         .as_ref()
@@ -223,7 +239,7 @@ fn haloes_of(path: &Path, args: &HaloArgs) -> anyhow::Result<SnapshotHaloes> {
     })
 }
 
-fn to_json(r: &SnapshotHaloes, members: bool) -> Value {
+pub(crate) fn to_json(r: &SnapshotHaloes, members: bool) -> Value {
     let mut haloes = serde_json::to_value(&r.catalogue.haloes).unwrap_or(Value::Null);
     if !members && let Value::Array(list) = &mut haloes {
         for h in list {

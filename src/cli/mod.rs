@@ -1,6 +1,7 @@
 //! The `ttt` command line: one clap definition, one function per subcommand.
 
 mod bench;
+mod demo;
 mod haloes;
 mod synth;
 
@@ -62,7 +63,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             let manifest = synth::run_synth(&args)?;
             print_json(&manifest)
         }
-        Command::Demo { dir } => synth::run_demo(dir),
+        Command::Demo { dir } => demo::run_demo(dir),
         Command::Haloes(args) => haloes::run_haloes(&args),
         Command::Bench(args) => print_json(&bench::run_bench(&args)?),
         Command::Inspect {
