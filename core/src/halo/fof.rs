@@ -901,7 +901,9 @@ fn collect_groups(forest: Forest, order: &[u32], ids: &[u64], min_group: usize) 
             Some(first)
         })
         .collect();
-    let mut by_root = vec![0usize; start[start.len() - 1]];
+    // (ID, input index) pairs: looking each ID up once here is much cheaper than in every
+    // comparison of the sort below.
+    let mut by_root = vec![(0u64, 0u32); start[start.len() - 1]];
     let range_len = |k: usize| start[first_group[k] + sizes[k].len()] - start[first_group[k]];
     split_lengths(&mut by_root, (0..tasks).map(range_len))
         .into_par_iter()
@@ -916,7 +918,8 @@ fn collect_groups(forest: Forest, order: &[u32], ids: &[u64], min_group: usize) 
                     let g = slot[r as usize];
                     if g != NONE {
                         let c = &mut next[g as usize];
-                        dest[*c] = order[i] as usize;
+                        let m = order[i];
+                        dest[*c] = (ids[m as usize], m);
                         *c += 1;
                     }
                 }
@@ -933,7 +936,8 @@ fn collect_groups(forest: Forest, order: &[u32], ids: &[u64], min_group: usize) 
     .for_each(|(dest, c)| {
         let base = start[c.start];
         for g in c.clone() {
-            dest[start[g] - base..start[g + 1] - base].sort_unstable_by_key(|&m| ids[m]);
+            // IDs are unique, so this order is total.
+            dest[start[g] - base..start[g + 1] - base].sort_unstable();
         }
     });
     // Output order: size descending, then smallest ID (each group's first member).
@@ -942,7 +946,7 @@ fn collect_groups(forest: Forest, order: &[u32], ids: &[u64], min_group: usize) 
     rank.par_sort_unstable_by_key(|&g| {
         (
             std::cmp::Reverse(start[g + 1] - start[g]),
-            ids[by_root[start[g]]],
+            by_root[start[g]].0,
         )
     });
     let mut offsets = Vec::with_capacity(n_groups + 1);
@@ -962,8 +966,12 @@ fn collect_groups(forest: Forest, order: &[u32], ids: &[u64], min_group: usize) 
         let base = offsets[c.start];
         for k in c.clone() {
             let g = rank[k];
-            dest[offsets[k] - base..offsets[k + 1] - base]
-                .copy_from_slice(&by_root[start[g]..start[g + 1]]);
+            for (d, &(_, m)) in dest[offsets[k] - base..offsets[k + 1] - base]
+                .iter_mut()
+                .zip(&by_root[start[g]..start[g + 1]])
+            {
+                *d = m as usize;
+            }
         }
     });
     FofGroups { offsets, members }
