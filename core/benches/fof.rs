@@ -70,7 +70,7 @@ fn bench(c: &mut Criterion) {
     for side in [64usize, 128] {
         let (pos, ids) = clustered(side, 42);
         group.throughput(Throughput::Elements(pos.len() as u64));
-        group.measurement_time(Duration::from_secs(if side > 64 { 12 } else { 4 }));
+        group.measurement_time(Duration::from_secs(if side > 64 { 12 } else { 6 }));
         let run = || find_groups(black_box(&pos), &ids, BOX, &params, &NoProgress).expect("fof");
         let threads = rayon::current_num_threads();
         group.bench_function(BenchmarkId::new(format!("{threads}_threads"), side), |b| {
