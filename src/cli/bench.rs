@@ -42,8 +42,13 @@ pub fn run_bench(args: &BenchArgs) -> anyhow::Result<serde_json::Value> {
         .as_ref()
         .map_or_else(SnapshotUnits::default, |m| m.units);
     let (file, _, _) = open_snapshot(&args.snapshot)?;
-    let snap = Snapshot::from_gadget(file, &units, 1)
+    let mut snap = Snapshot::from_gadget(file, &units, 1)
         .with_context(|| format!("{}: particle type 1", args.snapshot.display()))?;
+    if !args.unbind {
+        // FoF needs positions and IDs only: free the velocities so that the process's peak
+        // memory measures the group finder, not the rest of the snapshot.
+        snap.vel = Vec::new();
+    }
     let read_s = started.elapsed().as_secs_f64();
     let fof = FofParams::new(LinkingLength::Relative(args.b), 20)?;
     let mut fof_s = Vec::new();
