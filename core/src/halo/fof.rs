@@ -25,9 +25,10 @@
 //!
 //! # Algorithm
 //! - The box is cut into n³ cubic cells of side s = L/n, stored as n² columns (x, y) whose
-//!   particles are sorted by z; a cell is a run of one column. A counting sort puts the
-//!   particles into columns, then each column is sorted by z. Only the n² column offsets and the
-//!   occupied cells are stored, so fine cells cost no memory where the box is empty.
+//!   particles are sorted by z; a cell is a run of one column. Two stable counting passes put
+//!   the particles into x slabs, then each slab into its columns, then each column is sorted
+//!   by z. Only the n² column offsets and the occupied cells are stored, so fine cells cost no
+//!   memory where the box is empty.
 //! - Normally s ≤ ℓ/√3 (with a safety margin for rounding): every pair inside one cell is within
 //!   ℓ, so a cell starts as one set, and two cells need at most one pair test to be joined —
 //!   none once they are already in the same set. This keeps dense halo cores, with hundreds of
@@ -424,11 +425,6 @@ impl Grid {
         }
     }
 
-    #[inline]
-    fn column(&self, p: &[f64; 3]) -> usize {
-        self.cell(self.wrap(p[0])) * self.n + self.cell(self.wrap(p[1]))
-    }
-
     /// The friendship rule of the module documentation.
     #[inline]
     fn friends(&self, a: &[f64; 3], b: &[f64; 3]) -> bool {
@@ -471,39 +467,54 @@ fn even_range(len: usize, k: usize, parts: usize) -> Range<usize> {
     len * k / parts..len * (k + 1) / parts
 }
 
-/// Counting sort into columns (x slowest), stable, then each column by z. Returns the particles
+/// Sorts the particles into columns (x slowest), then each column by z. Returns the particles
 /// and the n² + 1 column starts.
+///
+/// Two stable counting passes: first into x slabs (n destinations, so the scattered writes stay
+/// within a few cache lines per slab and mostly hit the cache), then each slab on its own into
+/// its columns, through a slab-sized scratch buffer that fits in the cache. A single pass
+/// straight into the n² columns scatters over the whole working copy and was the cost of the
+/// sort.
 fn sort_into_columns(pos: &[[f64; 3]], grid: &Grid) -> (Vec<Particle>, Vec<u32>) {
     let n = grid.n;
     let n_col = n * n;
-    let column: Vec<u32> = pos.par_iter().map(|p| grid.column(p) as u32).collect();
-    let tasks = n_tasks();
-    let mut start = vec![0u32; n_col + 1];
-    split_lengths(
-        &mut start[1..],
-        (0..tasks).map(|k| even_range(n_col, k, tasks).len()),
-    )
-    .into_par_iter()
-    .enumerate()
-    .for_each(|(k, counts)| {
-        let r = even_range(n_col, k, tasks);
-        for &c in &column {
-            if r.contains(&(c as usize)) {
-                counts[c as usize - r.start] += 1;
-            }
-        }
-    });
-    for c in 0..n_col {
-        start[c + 1] += start[c];
+    // n ≤ 65535 (see `Grid::new`), so a slab index fits in 16 bits.
+    let slab: Vec<u16> = pos
+        .par_iter()
+        .map(|p| grid.cell(grid.wrap(p[0])) as u16)
+        .collect();
+    let counts = slab
+        .par_chunks(1 << 16)
+        .fold(
+            || vec![0u32; n],
+            |mut c, chunk| {
+                for &s in chunk {
+                    c[s as usize] += 1;
+                }
+                c
+            },
+        )
+        .reduce(
+            || vec![0u32; n],
+            |mut a, b| {
+                a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
+                a
+            },
+        );
+    let mut slab_start = vec![0u32; n + 1];
+    for ix in 0..n {
+        slab_start[ix + 1] = slab_start[ix] + counts[ix];
     }
-    // Column ranges holding about equal numbers of particles.
+    drop(counts);
+    // Slab ranges holding about equal numbers of particles.
+    let tasks = n_tasks();
     let bounds: Vec<usize> = (0..=tasks)
         .map(|k| {
             let target = (pos.len() * k / tasks) as u32;
             if k == tasks {
-                n_col
+                n
             } else {
-                start.partition_point(|&s| s < target).min(n_col)
+                slab_start.partition_point(|&s| s < target).min(n)
             }
         })
         .collect();
@@ -512,18 +523,18 @@ fn sort_into_columns(pos: &[[f64; 3]], grid: &Grid) -> (Vec<Particle>, Vec<u32>)
         &mut parts,
         bounds
             .windows(2)
-            .map(|w| (start[w[1]] - start[w[0]]) as usize),
+            .map(|w| (slab_start[w[1]] - slab_start[w[0]]) as usize),
     )
     .into_par_iter()
     .zip(bounds.par_windows(2))
     .for_each(|(dest, w)| {
-        let (c0, c1) = (w[0], w[1]);
-        let base = start[c0];
-        let mut next: Vec<u32> = start[c0..c1].iter().map(|&s| s - base).collect();
-        for (i, (&c, p)) in column.iter().zip(pos).enumerate() {
-            let c = c as usize;
-            if (c0..c1).contains(&c) {
-                let slot = &mut next[c - c0];
+        let (s0, s1) = (w[0], w[1]);
+        let base = slab_start[s0];
+        let mut next: Vec<u32> = slab_start[s0..s1].iter().map(|&s| s - base).collect();
+        for (i, (&s, p)) in slab.iter().zip(pos).enumerate() {
+            let s = s as usize;
+            if (s0..s1).contains(&s) {
+                let slot = &mut next[s - s0];
                 dest[*slot as usize] = Particle {
                     p: p.map(|x| grid.wrap(x)),
                     index: i as u32,
@@ -532,19 +543,45 @@ fn sort_into_columns(pos: &[[f64; 3]], grid: &Grid) -> (Vec<Particle>, Vec<u32>)
             }
         }
     });
-    drop(column);
+    drop(slab);
+    // Within each slab: column counts (into `start`, made cumulative below), a stable counting
+    // pass through the scratch buffer, then each column by z.
+    let mut start = vec![0u32; n_col + 1];
     let slabs = split_lengths(
         &mut parts,
-        (0..n).map(|ix| (start[(ix + 1) * n] - start[ix * n]) as usize),
+        (0..n).map(|ix| (slab_start[ix + 1] - slab_start[ix]) as usize),
     );
-    slabs.into_par_iter().enumerate().for_each(|(ix, slab)| {
-        let base = start[ix * n];
-        for iy in 0..n {
-            let c = ix * n + iy;
-            let col = &mut slab[(start[c] - base) as usize..(start[c + 1] - base) as usize];
-            col.sort_unstable_by(|a, b| a.p[2].total_cmp(&b.p[2]));
-        }
-    });
+    slabs
+        .into_par_iter()
+        .zip(start[1..].par_chunks_mut(n))
+        .for_each_init(Vec::new, |scratch: &mut Vec<Particle>, (slab, counts)| {
+            for q in slab.iter() {
+                counts[grid.cell(q.p[1])] += 1;
+            }
+            let mut next = Vec::with_capacity(n);
+            let mut acc = 0u32;
+            for &c in counts.iter() {
+                next.push(acc);
+                acc += c;
+            }
+            scratch.clear();
+            scratch.resize(slab.len(), Particle::default());
+            for q in slab.iter() {
+                let slot = &mut next[grid.cell(q.p[1])];
+                scratch[*slot as usize] = *q;
+                *slot += 1;
+            }
+            slab.copy_from_slice(scratch);
+            let mut lo = 0usize;
+            for &c in counts.iter() {
+                let hi = lo + c as usize;
+                slab[lo..hi].sort_unstable_by(|a, b| a.p[2].total_cmp(&b.p[2]));
+                lo = hi;
+            }
+        });
+    for c in 0..n_col {
+        start[c + 1] += start[c];
+    }
     (parts, start)
 }
 
@@ -798,39 +835,46 @@ fn link_slab(
             {
                 continue;
             }
-            let visit = |ka: usize, kb: usize| {
-                pair(cells.particles(ka), cells.particles(other.start + kb));
+            let visit = |a: &Range<usize>, kb: usize| {
+                pair(a.clone(), cells.particles(other.start + kb));
             };
             // Cells of `own` come in increasing z, so the start of the window in `other` only
             // moves forward; the parts that wrap through z = 0 or z = L are scanned from the
-            // column's ends, and only for the few cells within reach of them.
+            // column's ends, and only for the few cells within reach of them. Once the window
+            // has passed the other column's last cell, only a wrap through z = L can still
+            // find cells, and only if the own column reaches that far.
+            let wraps_high = i64::from(cells.iz[own.end - 1]) + o.dz.1 >= n;
             let mut first = 0;
             for ka in own.clone() {
                 let z = i64::from(cells.iz[ka]);
                 let (lo, hi) = (z + o.dz.0, z + o.dz.1);
+                let a = cells.particles(ka);
                 if hi - lo + 1 >= n {
-                    (0..len).for_each(|kb| visit(ka, kb));
+                    (0..len).for_each(|kb| visit(&a, kb));
                     continue;
                 }
                 while first < len && i64::from(other_iz[first]) < lo {
                     first += 1;
                 }
+                if first == len && lo >= 0 && !wraps_high {
+                    break;
+                }
                 let mut kb = first;
                 while kb < len && i64::from(other_iz[kb]) <= hi {
-                    visit(ka, kb);
+                    visit(&a, kb);
                     kb += 1;
                 }
                 if lo < 0 {
                     let mut kb = len;
                     while kb > 0 && i64::from(other_iz[kb - 1]) >= lo + n {
                         kb -= 1;
-                        visit(ka, kb);
+                        visit(&a, kb);
                     }
                 }
                 if hi >= n {
                     let mut kb = 0;
                     while kb < len && i64::from(other_iz[kb]) <= hi - n {
-                        visit(ka, kb);
+                        visit(&a, kb);
                         kb += 1;
                     }
                 }
