@@ -35,7 +35,9 @@
 //!   particles inside ℓ of each other, cheap. Cells up to two apart on each axis can hold
 //!   friends; each unordered pair of cells is visited once (a half stencil of 62 offsets), the
 //!   nearest offsets for the whole box first, so that by the time the far ones are visited most
-//!   pairs of cells in dense regions are already joined and skipped.
+//!   pairs of cells in dense regions are already joined and skipped. Columns averaging at most
+//!   two particles per cell (the bulk of them) instead visit all their offsets in the first
+//!   phase, one walk per neighbour column.
 //! - When ℓ is so small that cells of side ℓ/√3 would need too many columns, cells are made at
 //!   least ℓ wide instead and every candidate pair is tested.
 //! - The sets form a lock-free disjoint-set forest over the sorted particles (atomic parent
@@ -330,6 +332,8 @@ struct Grid {
     one_set_per_cell: bool,
     /// Half stencils: near cells first (all offsets ≤ 1), then the rest.
     phases: [Vec<Offset>; 2],
+    /// The same half stencil in one phase, one entry per column offset.
+    merged: Vec<Offset>,
 }
 
 impl Grid {
@@ -359,6 +363,7 @@ impl Grid {
         let r = 1 + reach.floor() as i64;
         let gap = |d: i64| (d.abs() - 1).max(0) as f64;
         let mut phases = [Vec::new(), Vec::new()];
+        let mut merged = Vec::new();
         for dx in 0..=r {
             for dy in -r..=r {
                 if dx == 0 && dy < 0 {
@@ -375,6 +380,13 @@ impl Grid {
                 let near_column = dx <= 1 && dy.abs() <= 1;
                 // The self column (0, 0) only looks upwards in z: each unordered pair once.
                 let lo = if dx == 0 && dy == 0 { 1 } else { -m };
+                if lo <= m {
+                    merged.push(Offset {
+                        dx,
+                        dy,
+                        dz: (lo, m),
+                    });
+                }
                 let near = (lo.max(-1), m.min(1));
                 if near_column && near.0 <= near.1 {
                     phases[0].push(Offset { dx, dy, dz: near });
@@ -407,6 +419,7 @@ impl Grid {
             ell2: ell * ell,
             one_set_per_cell,
             phases,
+            merged,
         }
     }
 
@@ -738,13 +751,19 @@ fn link_all(
 ) -> Result<(), FofError> {
     let n = grid.n;
     let done = AtomicUsize::new(0);
-    for phase in &grid.phases {
-        if phase.is_empty() {
+    // Columns of cells with about one or two particles (most columns: cells are far smaller
+    // than the mean spacing) gain little from the near-first order, which saves tests between
+    // populous cells, so they walk each neighbour column once, in the first phase, instead of
+    // paying the walk twice.
+    let passes: [(&[Offset], &[Offset]); 2] =
+        [(&grid.merged, &grid.phases[0]), (&[], &grid.phases[1])];
+    for (sparse, dense) in passes {
+        if sparse.is_empty() && dense.is_empty() {
             continue;
         }
         (0..n).into_par_iter().try_for_each(|ix| {
             progress.check()?;
-            link_slab(ix, phase, parts, cells, grid, forest);
+            link_slab(ix, sparse, dense, parts, cells, grid, forest);
             let d = done.fetch_add(1, Relaxed) + 1;
             progress.report("fof", 0.1 + 0.8 * d as f64 / (2 * n) as f64);
             Ok::<(), Cancelled>(())
@@ -753,10 +772,12 @@ fn link_all(
     Ok(())
 }
 
-/// Links every cell of slab `ix` with its neighbours at the given offsets.
+/// Links every cell of slab `ix` with its neighbours at the given offsets: `sparse` for columns
+/// whose cells all hold one particle, `dense` for the others.
 fn link_slab(
     ix: usize,
-    offsets: &[Offset],
+    sparse: &[Offset],
+    dense: &[Offset],
     parts: &[Particle],
     cells: &Cells,
     grid: &Grid,
@@ -814,6 +835,8 @@ fn link_slab(
                 }
             }
         }
+        let singles = (cells.start[own.end] - cells.start[own.start]) as usize <= 2 * own.len();
+        let offsets = if singles { sparse } else { dense };
         for o in offsets {
             let jx = shift(ix, o.dx);
             let jy = shift(iy, o.dy);
