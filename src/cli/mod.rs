@@ -29,7 +29,7 @@ pub enum Command {
     /// Build a τCDM demo universe: Zel'dovich ICs evolved by a particle-mesh code, written as
     /// Gadget snapshots with a manifest.json.
     Synth(SynthArgs),
-    /// Build the default demo universe and show what was made.
+    /// Build the default demo universe, find its z = 0 haloes and print the results.
     Demo {
         /// Where to write it.
         #[arg(long, default_value = "demo-universe")]
