@@ -17,6 +17,7 @@
 //! - [`periodic`]: minimum images and unwrapping in a periodic box.
 //! - [`halo`]: friends-of-friends groups, iterative unbinding and the halo catalogue (§3).
 //! - [`progress`]: progress reports and cancellation for long computations.
+//! - [`torque`]: Lagrangian tensors, the deformation-tensor fit and the tidal-torque spin.
 #![warn(missing_docs)]
 
 pub mod cosmology;
@@ -28,4 +29,5 @@ pub mod progress;
 pub mod snapshot;
 pub mod spectrum;
 pub mod synth;
+pub mod torque;
 pub mod units;
