@@ -6,6 +6,7 @@
 //! converts once, here, to Mpc/h, km/s (peculiar) and M☉/h.
 
 pub mod gadget;
+pub mod ids;
 pub mod lattice;
 
 use thiserror::Error;

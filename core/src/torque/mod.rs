@@ -12,4 +12,5 @@
 //! indices of 𝒟 and I the other way round, which flips the sign; the tests pin the form above
 //! against the direct sum for an exactly linear flow.
 
+pub mod protohalo;
 pub mod tensors;

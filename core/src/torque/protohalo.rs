@@ -1,0 +1,79 @@
+//! Proto-haloes (§4): a halo's particles traced back to their Lagrangian positions and to any
+//! snapshot, with the Lagrangian tensors and the true spin.
+
+use crate::periodic::{unwrap_around, wrap};
+
+use super::tensors::{Mat3, Tensor3, inertia, third_moment};
+
+/// The Lagrangian description of one proto-halo.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ProtoHalo {
+    /// Mass-weighted mean Lagrangian position q̄, wrapped into the box (Mpc/h).
+    pub q_bar: [f64; 3],
+    /// q′ = q − q̄ per member, with the periodic images chosen around the first member.
+    pub q_rel: Vec<[f64; 3]>,
+    /// Inertia tensor I_ij = Σ m q′_i q′_j, M☉/h (Mpc/h)².
+    pub inertia: Mat3,
+    /// Third moment I⁽³⁾_ijk = Σ m q′_i q′_j q′_k, M☉/h (Mpc/h)³.
+    pub third_moment: Tensor3,
+}
+
+/// Positions relative to their mass-weighted mean after unwrapping around the first one, and
+/// that mean (unwrapped). Put the member with the lowest ID first for a reproducible choice of
+/// periodic images; any choice gives the same result for a group smaller than half the box.
+pub fn centred(pos: &[[f64; 3]], mass: &[f64], box_size: f64) -> ([f64; 3], Vec<[f64; 3]>) {
+    let Some(first) = pos.first() else {
+        return ([0.0; 3], Vec::new());
+    };
+    let unwrapped = unwrap_around(pos, first, box_size);
+    let total: f64 = mass.iter().sum();
+    let mean: [f64; 3] = [0, 1, 2].map(|d| {
+        unwrapped
+            .iter()
+            .zip(mass)
+            .map(|(p, m)| m * p[d])
+            .sum::<f64>()
+            / total
+    });
+    let rel = unwrapped
+        .iter()
+        .map(|p| [0, 1, 2].map(|d| p[d] - mean[d]))
+        .collect();
+    (mean, rel)
+}
+
+impl ProtoHalo {
+    /// The proto-halo of members at Lagrangian positions `q` with masses `mass`.
+    pub fn new(q: &[[f64; 3]], mass: &[f64], box_size: f64) -> Self {
+        let (mean, q_rel) = centred(q, mass, box_size);
+        Self {
+            q_bar: mean.map(|c| wrap(c, box_size)),
+            inertia: inertia(&q_rel, mass),
+            third_moment: third_moment(&q_rel, mass),
+            q_rel,
+        }
+    }
+}
+
+/// The true angular momentum L = a Σ m x′ × v′ (x′ comoving about the centre of mass, v′ peculiar
+/// about the mean), M☉/h · Mpc/h · km/s, of members at positions `pos` with velocities `vel`.
+pub fn true_spin(
+    pos: &[[f64; 3]],
+    vel: &[[f64; 3]],
+    mass: &[f64],
+    scale_factor: f64,
+    box_size: f64,
+) -> [f64; 3] {
+    let (_, rel) = centred(pos, mass, box_size);
+    let total: f64 = mass.iter().sum();
+    let v_mean: [f64; 3] =
+        [0, 1, 2].map(|d| vel.iter().zip(mass).map(|(v, m)| m * v[d]).sum::<f64>() / total);
+    let mut l = [0.0; 3];
+    for ((x, v), m) in rel.iter().zip(vel).zip(mass) {
+        let u = [0, 1, 2].map(|d| v[d] - v_mean[d]);
+        l[0] += m * (x[1] * u[2] - x[2] * u[1]);
+        l[1] += m * (x[2] * u[0] - x[0] * u[2]);
+        l[2] += m * (x[0] * u[1] - x[1] * u[0]);
+    }
+    l.map(|c| scale_factor * c)
+}

@@ -1,0 +1,139 @@
+//! Proto-haloes of the real GADGET-4 run against the independent reference, halo by halo:
+//! Lagrangian centres, the true spin at z = 50, and the fit-total TTT spin.
+
+use std::fs::File;
+use std::io::BufReader;
+
+use ttt_core::cosmology::Cosmology;
+use ttt_core::halo::fof::{FofParams, LinkingLength};
+use ttt_core::halo::unbind::UnbindParams;
+use ttt_core::halo::{HaloParams, SizeCut, find_haloes};
+use ttt_core::progress::NoProgress;
+use ttt_core::snapshot::ids::IdIndex;
+use ttt_core::snapshot::{Snapshot, SnapshotUnits, gadget};
+use ttt_core::torque::protohalo::{ProtoHalo, centred, true_spin};
+use ttt_core::torque::tensors::{fit_symmetric_deformation, spin_second_order};
+
+const FIXTURE: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../tests/fixtures/gadget4-tcdm-32"
+);
+
+fn snapshot(name: &str) -> Snapshot {
+    let path = format!("{FIXTURE}/format1/{name}");
+    let (file, _) = gadget::read_file(&mut BufReader::new(File::open(path).unwrap())).unwrap();
+    Snapshot::from_gadget(file, &SnapshotUnits::default(), 1).unwrap()
+}
+
+struct Row {
+    n_fof: usize,
+    q_bar: [f64; 3],
+    l_ic: [f64; 3],
+    l_fit: [f64; 3],
+    l_z0: [f64; 3],
+}
+
+fn reference() -> Vec<Row> {
+    let text = std::fs::read_to_string(format!("{FIXTURE}/reference/unbound/haloes.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let vec3 = |f: &[&str], prefix: &str| -> [f64; 3] {
+        ["x", "y", "z"].map(|c| f[col(&format!("{prefix}_{c}"))].parse().unwrap())
+    };
+    lines
+        .map(|line| {
+            let f: Vec<&str> = line.split(',').collect();
+            Row {
+                n_fof: f[col("n_fof")].parse().unwrap(),
+                q_bar: vec3(&f, "qbar"),
+                l_ic: vec3(&f, "Ltrue_z50"),
+                l_fit: vec3(&f, "Lm2"),
+                l_z0: vec3(&f, "Ltrue_z0"),
+            }
+        })
+        .collect()
+}
+
+fn rel_diff(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    let d: f64 = (0..3).map(|i| (a[i] - b[i]).powi(2)).sum::<f64>().sqrt();
+    d / b.iter().map(|c| c * c).sum::<f64>().sqrt()
+}
+
+#[test]
+fn proto_haloes_match_the_reference_halo_by_halo() {
+    let (ic, z0) = (snapshot("snapshot_000"), snapshot("snapshot_005"));
+    let l = ic.box_mpc_h;
+    let params = HaloParams {
+        fof: FofParams::new(LinkingLength::Relative(0.2), 20).unwrap(),
+        unbind: Some(UnbindParams::new(0.011)),
+        cut: SizeCut::PAPER,
+    };
+    let cat = find_haloes(
+        &z0,
+        &Cosmology::einstein_de_sitter(0.5),
+        &params,
+        &NoProgress,
+    )
+    .unwrap();
+    let lattice = ic.lattice().expect("the ICs are a displaced lattice");
+    assert!(lattice.looks_like_displaced_lattice());
+    let index = IdIndex::new(&ic.ids).unwrap();
+    let refs = reference();
+    assert_eq!(refs.len(), cat.haloes.len());
+    for r in &refs {
+        let h = cat
+            .haloes
+            .iter()
+            .filter(|h| h.n_fof == r.n_fof)
+            .min_by(|a, b| {
+                rel_diff(&a.angular_momentum, &r.l_z0)
+                    .total_cmp(&rel_diff(&b.angular_momentum, &r.l_z0))
+            })
+            .unwrap();
+        let at_ic = index.indices_of(&h.members, "the IC snapshot").unwrap();
+        let mass: Vec<f64> = at_ic.iter().map(|&i| ic.particle_mass(i)).collect();
+        let q: Vec<[f64; 3]> = h
+            .members
+            .iter()
+            .map(|&id| lattice.lagrangian_position(id, l))
+            .collect();
+        let proto = ProtoHalo::new(&q, &mass, l);
+        for d in 0..3 {
+            assert!(
+                (proto.q_bar[d] - r.q_bar[d]).abs() < 1e-9,
+                "q̄ {:?} vs {:?}",
+                proto.q_bar,
+                r.q_bar
+            );
+        }
+        let pos: Vec<[f64; 3]> = at_ic.iter().map(|&i| ic.pos[i]).collect();
+        let vel: Vec<[f64; 3]> = at_ic.iter().map(|&i| ic.vel[i]).collect();
+        let l_ic = true_spin(&pos, &vel, &mass, ic.scale_factor, l);
+        assert!(
+            rel_diff(&l_ic, &r.l_ic) < 1e-5,
+            "L(z=50) {l_ic:?} vs {:?}",
+            r.l_ic
+        );
+
+        // Fit-total: the symmetric 𝒟 of the IC velocities against the IC positions x′ (eq. 13;
+        // fitting against q′ instead misses the reference by 5 %), then L = a ε_ijk 𝒟_kl I_lj
+        // with the Lagrangian inertia.
+        let (_, x_rel) = centred(&pos, &mass, l);
+        let total: f64 = mass.iter().sum();
+        let v_mean: [f64; 3] =
+            [0, 1, 2].map(|d| vel.iter().zip(&mass).map(|(v, m)| m * v[d]).sum::<f64>() / total);
+        let v_rel: Vec<[f64; 3]> = vel
+            .iter()
+            .map(|v| [0, 1, 2].map(|d| v[d] - v_mean[d]))
+            .collect();
+        let fit = fit_symmetric_deformation(&x_rel, &v_rel, &mass).unwrap();
+        let l_fit = spin_second_order(ic.scale_factor, &fit, &proto.inertia);
+        assert!(
+            rel_diff(&l_fit, &r.l_fit) < 1e-5,
+            "n_fof {}: Lm2 {l_fit:?} vs {:?}",
+            r.n_fof,
+            r.l_fit
+        );
+    }
+}
