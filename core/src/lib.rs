@@ -18,6 +18,7 @@
 //! - [`halo`]: friends-of-friends groups, iterative unbinding and the halo catalogue (§3).
 //! - [`progress`]: progress reports and cancellation for long computations.
 //! - [`torque`]: Lagrangian tensors, the deformation-tensor fit and the tidal-torque spin.
+//! - [`stats`]: percentiles, table-row summaries, angles.
 #![warn(missing_docs)]
 
 pub mod cosmology;
@@ -28,6 +29,7 @@ pub mod periodic;
 pub mod progress;
 pub mod snapshot;
 pub mod spectrum;
+pub mod stats;
 pub mod synth;
 pub mod torque;
 pub mod units;

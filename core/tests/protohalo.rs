@@ -11,6 +11,7 @@ use ttt_core::halo::{HaloParams, SizeCut, find_haloes};
 use ttt_core::progress::NoProgress;
 use ttt_core::snapshot::ids::IdIndex;
 use ttt_core::snapshot::{Snapshot, SnapshotUnits, gadget};
+use ttt_core::stats::{angle_deg, norm_ratio, summarize};
 use ttt_core::torque::protohalo::{ProtoHalo, centred, true_spin};
 use ttt_core::torque::tensors::{fit_symmetric_deformation, spin_second_order};
 
@@ -81,6 +82,7 @@ fn proto_haloes_match_the_reference_halo_by_halo() {
     let index = IdIndex::new(&ic.ids).unwrap();
     let refs = reference();
     assert_eq!(refs.len(), cat.haloes.len());
+    let (mut ratios, mut angles): (Vec<f64>, Vec<f64>) = (Vec::new(), Vec::new());
     for r in &refs {
         let h = cat
             .haloes
@@ -135,5 +137,25 @@ fn proto_haloes_match_the_reference_halo_by_halo() {
             r.n_fof,
             r.l_fit
         );
+        ratios.push(norm_ratio(&l_fit, &l_ic));
+        angles.push(angle_deg(&l_fit, &l_ic));
+    }
+    // Table rows TTT/NB at z = 50 for fit-total: the reference's summary.json.
+    let text =
+        std::fs::read_to_string(format!("{FIXTURE}/reference/unbound/summary.json")).unwrap();
+    let summary: serde_json::Value = serde_json::from_str(&text).unwrap();
+    for (table, values) in [("amplitude", &ratios), ("angle_deg", &angles)] {
+        let row = summary[table]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|r| r["comparison"] == "TTT/NB" && r["method"] == "fit_total" && r["z"] == 50.0)
+            .unwrap();
+        let ours = serde_json::to_value(summarize(values).unwrap()).unwrap();
+        assert_eq!(ours["n"], row["n"]);
+        for key in ["mean", "p2_5", "p15_9", "p50", "p84_1", "p97_5", "scatter"] {
+            let (a, b) = (ours[key].as_f64().unwrap(), row[key].as_f64().unwrap());
+            assert!((a - b).abs() < 1e-5 * b.abs(), "{table} {key}: {a} vs {b}");
+        }
     }
 }
