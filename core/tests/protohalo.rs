@@ -12,7 +12,7 @@ use ttt_core::progress::NoProgress;
 use ttt_core::snapshot::ids::IdIndex;
 use ttt_core::snapshot::{Snapshot, SnapshotUnits, gadget};
 use ttt_core::stats::{angle_deg, norm_ratio, summarize};
-use ttt_core::torque::protohalo::{ProtoHalo, centred, true_spin};
+use ttt_core::torque::protohalo::{ProtoHalo, centred, self_gravity_velocity, true_spin};
 use ttt_core::torque::tensors::{fit_symmetric_deformation, spin_second_order};
 
 const FIXTURE: &str = concat!(
@@ -31,6 +31,7 @@ struct Row {
     q_bar: [f64; 3],
     l_ic: [f64; 3],
     l_fit: [f64; 3],
+    l_ext: [f64; 3],
     l_z0: [f64; 3],
 }
 
@@ -50,6 +51,7 @@ fn reference() -> Vec<Row> {
                 q_bar: vec3(&f, "qbar"),
                 l_ic: vec3(&f, "Ltrue_z50"),
                 l_fit: vec3(&f, "Lm2"),
+                l_ext: vec3(&f, "Lm3"),
                 l_z0: vec3(&f, "Ltrue_z0"),
             }
         })
@@ -83,6 +85,7 @@ fn proto_haloes_match_the_reference_halo_by_halo() {
     let refs = reference();
     assert_eq!(refs.len(), cat.haloes.len());
     let (mut ratios, mut angles): (Vec<f64>, Vec<f64>) = (Vec::new(), Vec::new());
+    let (mut ratios_ext, mut angles_ext): (Vec<f64>, Vec<f64>) = (Vec::new(), Vec::new());
     for r in &refs {
         let h = cat
             .haloes
@@ -137,25 +140,55 @@ fn proto_haloes_match_the_reference_halo_by_halo() {
             r.n_fof,
             r.l_fit
         );
+        // Fit-external: remove the velocity induced by the proto-halo's own gravity at x minus
+        // the same particles' attraction at q (the paper's recipe), then fit again.
+        let cosmo = Cosmology::einstein_de_sitter(0.5);
+        let a = ic.scale_factor;
+        let per_g = 2.0 * cosmo.growth_rate(a) / (3.0 * cosmo.omega_m_at(a) * cosmo.hubble(a));
+        let v_x = self_gravity_velocity(&x_rel, &mass, a, 0.011, per_g);
+        let v_q = self_gravity_velocity(&proto.q_rel, &mass, a, 0.011, per_g);
+        let v_ext: Vec<[f64; 3]> = v_rel
+            .iter()
+            .zip(v_x.iter().zip(&v_q))
+            .map(|(v, (sx, sq))| [0, 1, 2].map(|d| v[d] - (sx[d] - sq[d])))
+            .collect();
+        let fit_ext = fit_symmetric_deformation(&x_rel, &v_ext, &mass).unwrap();
+        let l_ext = spin_second_order(a, &fit_ext, &proto.inertia);
+        assert!(
+            rel_diff(&l_ext, &r.l_ext) < 1e-9,
+            "n_fof {}: Lm3 {l_ext:?} vs {:?}",
+            r.n_fof,
+            r.l_ext
+        );
         ratios.push(norm_ratio(&l_fit, &l_ic));
         angles.push(angle_deg(&l_fit, &l_ic));
+        ratios_ext.push(norm_ratio(&l_ext, &l_ic));
+        angles_ext.push(angle_deg(&l_ext, &l_ic));
     }
-    // Table rows TTT/NB at z = 50 for fit-total: the reference's summary.json.
+    // Table rows TTT/NB at z = 50 for fit-total and fit-external: the reference's summary.json.
     let text =
         std::fs::read_to_string(format!("{FIXTURE}/reference/unbound/summary.json")).unwrap();
     let summary: serde_json::Value = serde_json::from_str(&text).unwrap();
-    for (table, values) in [("amplitude", &ratios), ("angle_deg", &angles)] {
+    for (table, method, values) in [
+        ("amplitude", "fit_total", &ratios),
+        ("angle_deg", "fit_total", &angles),
+        ("amplitude", "fit_external", &ratios_ext),
+        ("angle_deg", "fit_external", &angles_ext),
+    ] {
         let row = summary[table]
             .as_array()
             .unwrap()
             .iter()
-            .find(|r| r["comparison"] == "TTT/NB" && r["method"] == "fit_total" && r["z"] == 50.0)
+            .find(|r| r["comparison"] == "TTT/NB" && r["method"] == method && r["z"] == 50.0)
             .unwrap();
         let ours = serde_json::to_value(summarize(values).unwrap()).unwrap();
         assert_eq!(ours["n"], row["n"]);
         for key in ["mean", "p2_5", "p15_9", "p50", "p84_1", "p97_5", "scatter"] {
             let (a, b) = (ours[key].as_f64().unwrap(), row[key].as_f64().unwrap());
-            assert!((a - b).abs() < 1e-5 * b.abs(), "{table} {key}: {a} vs {b}");
+            assert!(
+                (a - b).abs() < 1e-5 * b.abs(),
+                "{table} {method} {key}: {a} vs {b}"
+            );
         }
     }
 }

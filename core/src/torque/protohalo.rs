@@ -77,3 +77,43 @@ pub fn true_spin(
     }
     l.map(|c| scale_factor * c)
 }
+
+/// The linear growing-mode velocity induced at each member by the softened self-gravity of the
+/// others, v = 2f/(3Ω_m(a)H(a)) g with g the peculiar acceleration G Σ m_j a·Δx/|a·Δx|² …
+/// (physical separations a·Δx, Plummer softening a·ε; 2g/(3H) in Einstein–de Sitter), in km/s.
+/// `pos` are comoving positions already centred (no periodic images needed); `velocity_per_g` is
+/// 2f/(3Ω_m H) in (km/s)/((km/s)² per Mpc/h), i.e. Mpc/h per km/s.
+///
+/// The fit-external method subtracts this at the particles' positions x minus the same at their
+/// Lagrangian positions q, as the paper does. On a lattice that difference leaves out the
+/// on-site background term (4π/3)Gρ̄aS — one third of the self-induced velocity — exactly as
+/// the paper's recipe does; the recipe is kept so that results compare with the paper's.
+pub fn self_gravity_velocity(
+    pos: &[[f64; 3]],
+    mass: &[f64],
+    scale_factor: f64,
+    softening: f64,
+    velocity_per_g: f64,
+) -> Vec<[f64; 3]> {
+    use rayon::prelude::*;
+    let a = scale_factor;
+    let eps2 = (a * softening).powi(2);
+    pos.par_iter()
+        .enumerate()
+        .map(|(i, xi)| {
+            let mut g = [0.0; 3];
+            for (j, (xj, &m)) in pos.iter().zip(mass).enumerate() {
+                if i == j {
+                    continue;
+                }
+                let d = [0, 1, 2].map(|k| a * (xj[k] - xi[k]));
+                let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2] + eps2;
+                let w = crate::units::G * m / (r2 * r2.sqrt());
+                for k in 0..3 {
+                    g[k] += w * d[k];
+                }
+            }
+            g.map(|c| velocity_per_g * c)
+        })
+        .collect()
+}
