@@ -8,12 +8,14 @@ use ttt_core::cosmology::Cosmology;
 use ttt_core::halo::fof::{FofParams, LinkingLength};
 use ttt_core::halo::unbind::UnbindParams;
 use ttt_core::halo::{HaloParams, SizeCut, find_haloes};
+use ttt_core::periodic::min_image;
 use ttt_core::progress::NoProgress;
 use ttt_core::snapshot::ids::IdIndex;
 use ttt_core::snapshot::{Snapshot, SnapshotUnits, gadget};
 use ttt_core::stats::{angle_deg, norm_ratio, summarize};
 use ttt_core::torque::protohalo::{ProtoHalo, centred, self_gravity_velocity, true_spin};
-use ttt_core::torque::tensors::{fit_symmetric_deformation, spin_second_order};
+use ttt_core::torque::tensors::{fit_symmetric_deformation, spin_second_order, spin_third_order};
+use ttt_core::torque::tophat::{DisplacementField, symmetric_eigenvalues};
 
 const FIXTURE: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
@@ -32,6 +34,10 @@ struct Row {
     l_ic: [f64; 3],
     l_fit: [f64; 3],
     l_ext: [f64; 3],
+    l_tophat: [f64; 3],
+    l_tophat_3rd: [f64; 3],
+    delta0: f64,
+    lambda1: f64,
     l_z0: [f64; 3],
 }
 
@@ -52,6 +58,10 @@ fn reference() -> Vec<Row> {
                 l_ic: vec3(&f, "Ltrue_z50"),
                 l_fit: vec3(&f, "Lm2"),
                 l_ext: vec3(&f, "Lm3"),
+                l_tophat: vec3(&f, "Lm1"),
+                l_tophat_3rd: vec3(&f, "Lm1_3rd"),
+                delta0: f[col("delta0")].parse().unwrap(),
+                lambda1: f[col("lambda1")].parse().unwrap(),
                 l_z0: vec3(&f, "Ltrue_z0"),
             }
         })
@@ -82,10 +92,22 @@ fn proto_haloes_match_the_reference_halo_by_halo() {
     let lattice = ic.lattice().expect("the ICs are a displaced lattice");
     assert!(lattice.looks_like_displaced_lattice());
     let index = IdIndex::new(&ic.ids).unwrap();
+    // The displacement field on the lattice, S = x − q (minimum image), for the top-hat method.
+    let n_side = lattice.convention.n_side as usize;
+    let mut disp = vec![[0.0; 3]; ic.ids.len()];
+    for (p, &id) in ic.ids.iter().enumerate() {
+        let g = lattice.convention.grid_index(id).unwrap();
+        let site = ((g[0] as usize) * n_side + g[1] as usize) * n_side + g[2] as usize;
+        let q = lattice.lagrangian_position(id, l);
+        disp[site] = [0, 1, 2].map(|d| min_image(ic.pos[p][d] - q[d], l));
+    }
+    let field = DisplacementField::new(&disp, n_side, l);
     let refs = reference();
     assert_eq!(refs.len(), cat.haloes.len());
     let (mut ratios, mut angles): (Vec<f64>, Vec<f64>) = (Vec::new(), Vec::new());
     let (mut ratios_ext, mut angles_ext): (Vec<f64>, Vec<f64>) = (Vec::new(), Vec::new());
+    let (mut ratios_th, mut angles_th): (Vec<f64>, Vec<f64>) = (Vec::new(), Vec::new());
+    let (mut ratios_th3, mut angles_th3): (Vec<f64>, Vec<f64>) = (Vec::new(), Vec::new());
     for r in &refs {
         let h = cat
             .haloes
@@ -160,12 +182,57 @@ fn proto_haloes_match_the_reference_halo_by_halo() {
             r.n_fof,
             r.l_ext
         );
+        // Top-hat: the smoothed displacement gradient at q̄ times a H f, at the radius that holds
+        // the bound mass at the mean density.
+        let radius = l
+            * (3.0 * h.n_bound as f64 / (4.0 * std::f64::consts::PI * ic.ids.len() as f64)).cbrt();
+        let smoothed = field.smoothed_at(&proto.q_bar, radius);
+        let vel_per_disp = a * cosmo.hubble(a) * cosmo.growth_rate(a);
+        let d_tophat = smoothed.gradient.map(|row| row.map(|v| vel_per_disp * v));
+        let d3_tophat = smoothed
+            .hessian
+            .map(|m| m.map(|row| row.map(|v| vel_per_disp * v)));
+        let l1 = spin_second_order(a, &d_tophat, &proto.inertia);
+        let l3 = spin_third_order(a, &d3_tophat, &proto.third_moment);
+        assert!(
+            rel_diff(&l1, &r.l_tophat) < 1e-6,
+            "n_fof {}: Lm1 {l1:?} vs {:?}",
+            r.n_fof,
+            r.l_tophat
+        );
+        assert!(
+            rel_diff(&l3, &r.l_tophat_3rd) < 1e-6,
+            "n_fof {}: Lm1_3rd {l3:?} vs {:?}",
+            r.n_fof,
+            r.l_tophat_3rd
+        );
+        // δ0 = −tr ∂S/∂q and λ1 = the largest eigenvalue of −∂S/∂q, extrapolated with D = a.
+        let growth = cosmo.growth(a);
+        let trace = smoothed.gradient[0][0] + smoothed.gradient[1][1] + smoothed.gradient[2][2];
+        let minus = smoothed.gradient.map(|row| row.map(|v| -v));
+        let delta0 = -trace / growth;
+        let lambda1 = symmetric_eigenvalues(&minus)[0] / growth;
+        assert!(
+            (delta0 - r.delta0).abs() < 1e-6 * r.delta0.abs(),
+            "δ0 {delta0} vs {}",
+            r.delta0
+        );
+        assert!(
+            (lambda1 - r.lambda1).abs() < 1e-6 * r.lambda1.abs(),
+            "λ1 {lambda1} vs {}",
+            r.lambda1
+        );
+        let l13 = [l1[0] + l3[0], l1[1] + l3[1], l1[2] + l3[2]];
+        ratios_th.push(norm_ratio(&l1, &l_ic));
+        angles_th.push(angle_deg(&l1, &l_ic));
+        ratios_th3.push(norm_ratio(&l13, &l_ic));
+        angles_th3.push(angle_deg(&l13, &l_ic));
         ratios.push(norm_ratio(&l_fit, &l_ic));
         angles.push(angle_deg(&l_fit, &l_ic));
         ratios_ext.push(norm_ratio(&l_ext, &l_ic));
         angles_ext.push(angle_deg(&l_ext, &l_ic));
     }
-    // Table rows TTT/NB at z = 50 for fit-total and fit-external: the reference's summary.json.
+    // Table rows TTT/NB at z = 50 for every method: the reference's summary.json.
     let text =
         std::fs::read_to_string(format!("{FIXTURE}/reference/unbound/summary.json")).unwrap();
     let summary: serde_json::Value = serde_json::from_str(&text).unwrap();
@@ -173,6 +240,10 @@ fn proto_haloes_match_the_reference_halo_by_halo() {
         ("amplitude", "fit_total", &ratios),
         ("angle_deg", "fit_total", &angles),
         ("amplitude", "fit_external", &ratios_ext),
+        ("amplitude", "tophat", &ratios_th),
+        ("angle_deg", "tophat", &angles_th),
+        ("amplitude", "tophat+3rd", &ratios_th3),
+        ("angle_deg", "tophat+3rd", &angles_th3),
         ("angle_deg", "fit_external", &angles_ext),
     ] {
         let row = summary[table]

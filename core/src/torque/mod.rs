@@ -14,3 +14,4 @@
 
 pub mod protohalo;
 pub mod tensors;
+pub mod tophat;
