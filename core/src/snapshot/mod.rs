@@ -11,6 +11,8 @@ pub mod lattice;
 
 use thiserror::Error;
 
+use crate::periodic::wrap;
+
 pub use gadget::{Endian, Format, GadgetFile, Header, Layout};
 pub use lattice::{LatticeCheck, LatticeConvention, LatticeOrder};
 
@@ -182,12 +184,6 @@ impl SnapshotUnits {
             VelocityConvention::Peculiar => self.velocity_kms,
         }
     }
-}
-
-/// Wraps a coordinate into [0, box), guarding against `rem_euclid` rounding up to `box`.
-fn wrap(x: f64, box_size: f64) -> f64 {
-    let r = x.rem_euclid(box_size);
-    if r >= box_size { 0.0 } else { r }
 }
 
 impl Snapshot {

@@ -16,6 +16,7 @@ pub mod pm;
 use thiserror::Error;
 
 use crate::cosmology::Cosmology;
+use crate::periodic::wrap;
 use crate::snapshot::{ParticleMass, Snapshot, SnapshotUnits};
 use crate::spectrum::PowerSpectrum;
 use crate::units::RHO_CRIT_MSUN_H_PER_MPC_H3;
@@ -251,11 +252,6 @@ pub fn run<E: From<SynthError>>(
         particle_mass_msun_h: params.particle_mass_msun_h(),
         softening_mpc_h: params.softening_mpc_h(),
     })
-}
-
-fn wrap(x: f64, l: f64) -> f64 {
-    let w = x.rem_euclid(l);
-    if w >= l { w - l } else { w }
 }
 
 /// The description written beside a demo universe's snapshots (`manifest.json`): everything a

@@ -30,6 +30,7 @@ use rustfft::num_complex::Complex64;
 use crate::cosmology::Cosmology;
 use crate::field::{Fft3, cic_assign_into, cic_interpolate_vec3, frequency};
 use crate::numerics::integrate;
+use crate::periodic::wrap;
 use crate::units::H0_KMS_PER_MPC_H;
 
 /// The PM force solver on an `m³` mesh. It owns its grids, so a step allocates nothing large.
@@ -225,11 +226,7 @@ impl PmState {
             .zip(self.mom.par_iter())
             .for_each(|(x, p)| {
                 for dim in 0..3 {
-                    x[dim] = (x[dim] + p[dim] * d).rem_euclid(box_size);
-                    // rem_euclid can return box_size itself for tiny negative values.
-                    if x[dim] >= box_size {
-                        x[dim] -= box_size;
-                    }
+                    x[dim] = wrap(x[dim] + p[dim] * d, box_size);
                 }
             });
         solver.accelerations(&self.pos, &mut self.acc);
