@@ -13,7 +13,9 @@ use ttt_core::progress::NoProgress;
 use ttt_core::snapshot::ids::IdIndex;
 use ttt_core::snapshot::{Snapshot, SnapshotUnits, gadget};
 use ttt_core::stats::{angle_deg, norm_ratio, summarize};
-use ttt_core::torque::protohalo::{ProtoHalo, centred, self_gravity_velocity, true_spin};
+use ttt_core::torque::protohalo::{
+    ProtoHalo, centred, mass_weighted_mean, self_gravity_velocity, true_spin,
+};
 use ttt_core::torque::tensors::{fit_symmetric_deformation, spin_second_order, spin_third_order};
 use ttt_core::torque::tophat::{DisplacementField, symmetric_eigenvalues};
 
@@ -147,9 +149,7 @@ fn proto_haloes_match_the_reference_halo_by_halo() {
         // fitting against q′ instead misses the reference by 5 %), then L = a ε_ijk 𝒟_kl I_lj
         // with the Lagrangian inertia.
         let (_, x_rel) = centred(&pos, &mass, l);
-        let total: f64 = mass.iter().sum();
-        let v_mean: [f64; 3] =
-            [0, 1, 2].map(|d| vel.iter().zip(&mass).map(|(v, m)| m * v[d]).sum::<f64>() / total);
+        let v_mean = mass_weighted_mean(&vel, &mass);
         let v_rel: Vec<[f64; 3]> = vel
             .iter()
             .map(|v| [0, 1, 2].map(|d| v[d] - v_mean[d]))

@@ -16,6 +16,7 @@ use crate::cosmology::Cosmology;
 use crate::periodic::{unwrap_around, wrap};
 use crate::progress::{Cancelled, Progress};
 use crate::snapshot::Snapshot;
+use crate::torque::protohalo::{mass_weighted_mean, spin_about_mean};
 use crate::units::G;
 use fof::{FofError, FofParams, find_groups};
 use unbind::{Epoch, UnbindError, UnbindParams, unbind_group};
@@ -245,27 +246,18 @@ fn build_halo(
     let n_fof = members.len();
     let n_bound = bound.len();
     let total: f64 = bound.iter().map(|&i| mass[i]).sum();
-    let mut cm = [0.0; 3];
-    let mut vcm = [0.0; 3];
-    for &i in &bound {
-        for d in 0..3 {
-            cm[d] += mass[i] * pos[i][d];
-            vcm[d] += mass[i] * vel[i][d];
-        }
-    }
-    let mut spin = [0.0; 3];
-    if total > 0.0 {
-        cm = cm.map(|c| c / total);
-        vcm = vcm.map(|v| v / total);
-        for &i in &bound {
-            let x = [0, 1, 2].map(|d| pos[i][d] - cm[d]);
-            let v = [0, 1, 2].map(|d| vel[i][d] - vcm[d]);
-            let m = mass[i] * epoch.scale_factor;
-            spin[0] += m * (x[1] * v[2] - x[2] * v[1]);
-            spin[1] += m * (x[2] * v[0] - x[0] * v[2]);
-            spin[2] += m * (x[0] * v[1] - x[1] * v[0]);
-        }
-    }
+    let (cm, vcm, spin) = if total > 0.0 {
+        let bound_pos: Vec<[f64; 3]> = bound.iter().map(|&i| pos[i]).collect();
+        let bound_vel: Vec<[f64; 3]> = bound.iter().map(|&i| vel[i]).collect();
+        let bound_mass: Vec<f64> = bound.iter().map(|&i| mass[i]).collect();
+        (
+            mass_weighted_mean(&bound_pos, &bound_mass),
+            mass_weighted_mean(&bound_vel, &bound_mass),
+            spin_about_mean(&bound_pos, &bound_vel, &bound_mass, epoch.scale_factor),
+        )
+    } else {
+        ([0.0; 3], [0.0; 3], [0.0; 3])
+    };
     let lambda_prime = if total > 0.0 {
         let r = virial_radius(cosmo, epoch.scale_factor, total);
         let v = (G * total / r).sqrt();

@@ -18,6 +18,12 @@ pub struct ProtoHalo {
     pub third_moment: Tensor3,
 }
 
+/// The mass-weighted mean of `v`; `NaN` components for zero total mass.
+pub fn mass_weighted_mean(v: &[[f64; 3]], mass: &[f64]) -> [f64; 3] {
+    let total: f64 = mass.iter().sum();
+    [0, 1, 2].map(|d| v.iter().zip(mass).map(|(p, m)| m * p[d]).sum::<f64>() / total)
+}
+
 /// Positions relative to their mass-weighted mean after unwrapping around the first one, and
 /// that mean (unwrapped). Put the member with the lowest ID first for a reproducible choice of
 /// periodic images; any choice gives the same result for a group smaller than half the box.
@@ -26,20 +32,33 @@ pub fn centred(pos: &[[f64; 3]], mass: &[f64], box_size: f64) -> ([f64; 3], Vec<
         return ([0.0; 3], Vec::new());
     };
     let unwrapped = unwrap_around(pos, first, box_size);
-    let total: f64 = mass.iter().sum();
-    let mean: [f64; 3] = [0, 1, 2].map(|d| {
-        unwrapped
-            .iter()
-            .zip(mass)
-            .map(|(p, m)| m * p[d])
-            .sum::<f64>()
-            / total
-    });
+    let mean = mass_weighted_mean(&unwrapped, mass);
     let rel = unwrapped
         .iter()
         .map(|p| [0, 1, 2].map(|d| p[d] - mean[d]))
         .collect();
     (mean, rel)
+}
+
+/// L = a Σ m x′ × v′ of contiguous comoving positions `pos` (no periodic images) and peculiar
+/// velocities `vel`, with x′ and v′ relative to the mass-weighted means: M☉/h · Mpc/h · km/s.
+pub fn spin_about_mean(
+    pos: &[[f64; 3]],
+    vel: &[[f64; 3]],
+    mass: &[f64],
+    scale_factor: f64,
+) -> [f64; 3] {
+    let x_mean = mass_weighted_mean(pos, mass);
+    let v_mean = mass_weighted_mean(vel, mass);
+    let mut l = [0.0; 3];
+    for ((p, v), m) in pos.iter().zip(vel).zip(mass) {
+        let x = [0, 1, 2].map(|d| p[d] - x_mean[d]);
+        let u = [0, 1, 2].map(|d| v[d] - v_mean[d]);
+        l[0] += m * (x[1] * u[2] - x[2] * u[1]);
+        l[1] += m * (x[2] * u[0] - x[0] * u[2]);
+        l[2] += m * (x[0] * u[1] - x[1] * u[0]);
+    }
+    l.map(|c| scale_factor * c)
 }
 
 impl ProtoHalo {
@@ -56,7 +75,8 @@ impl ProtoHalo {
 }
 
 /// The true angular momentum L = a Σ m x′ × v′ (x′ comoving about the centre of mass, v′ peculiar
-/// about the mean), M☉/h · Mpc/h · km/s, of members at positions `pos` with velocities `vel`.
+/// about the mean), M☉/h · Mpc/h · km/s, of members at positions `pos` with velocities `vel`;
+/// periodic images are chosen around the first member.
 pub fn true_spin(
     pos: &[[f64; 3]],
     vel: &[[f64; 3]],
@@ -64,18 +84,15 @@ pub fn true_spin(
     scale_factor: f64,
     box_size: f64,
 ) -> [f64; 3] {
-    let (_, rel) = centred(pos, mass, box_size);
-    let total: f64 = mass.iter().sum();
-    let v_mean: [f64; 3] =
-        [0, 1, 2].map(|d| vel.iter().zip(mass).map(|(v, m)| m * v[d]).sum::<f64>() / total);
-    let mut l = [0.0; 3];
-    for ((x, v), m) in rel.iter().zip(vel).zip(mass) {
-        let u = [0, 1, 2].map(|d| v[d] - v_mean[d]);
-        l[0] += m * (x[1] * u[2] - x[2] * u[1]);
-        l[1] += m * (x[2] * u[0] - x[0] * u[2]);
-        l[2] += m * (x[0] * u[1] - x[1] * u[0]);
-    }
-    l.map(|c| scale_factor * c)
+    let Some(first) = pos.first() else {
+        return [0.0; 3];
+    };
+    spin_about_mean(
+        &unwrap_around(pos, first, box_size),
+        vel,
+        mass,
+        scale_factor,
+    )
 }
 
 /// The linear growing-mode velocity induced at each member by the softened self-gravity of the
