@@ -3,17 +3,15 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use anyhow::Context;
 use clap::Args;
 use serde_json::json;
-use ttt_core::cosmology::Cosmology;
 use ttt_core::halo::fof::{FofParams, LinkingLength, find_groups};
 use ttt_core::halo::unbind::UnbindParams;
-use ttt_core::halo::{HaloParams, SizeCut, default_softening, find_haloes};
+use ttt_core::halo::{HaloParams, SizeCut, find_haloes};
 use ttt_core::progress::NoProgress;
-use ttt_core::snapshot::{Snapshot, SnapshotUnits};
 
-use crate::snapfiles::{open_snapshot, sidecar_manifest};
+use super::UnitArgs;
+use super::haloes::{LoadedSnapshot, load_snapshot};
 
 /// Parameters of `ttt bench`.
 #[derive(Debug, Clone, Args)]
@@ -37,13 +35,12 @@ pub struct BenchArgs {
 /// An unreadable snapshot or bad parameters.
 pub fn run_bench(args: &BenchArgs) -> anyhow::Result<serde_json::Value> {
     let started = Instant::now();
-    let manifest = sidecar_manifest(&args.snapshot)?;
-    let units = manifest
-        .as_ref()
-        .map_or_else(SnapshotUnits::default, |m| m.units);
-    let (file, _, _) = open_snapshot(&args.snapshot)?;
-    let mut snap = Snapshot::from_gadget(file, &units, 1)
-        .with_context(|| format!("{}: particle type 1", args.snapshot.display()))?;
+    let LoadedSnapshot {
+        mut snap,
+        cosmo,
+        softening,
+        ..
+    } = load_snapshot(&args.snapshot, &UnitArgs::default(), 1, None)?;
     if !args.unbind {
         // FoF needs positions and IDs only: free the velocities so that the process's peak
         // memory measures the group finder, not the rest of the snapshot.
@@ -68,14 +65,6 @@ pub fn run_bench(args: &BenchArgs) -> anyhow::Result<serde_json::Value> {
         "fof_groups_min_20": n_groups,
     });
     if args.unbind {
-        let cosmo = match &manifest {
-            Some(m) => m.params.cosmology,
-            None => Cosmology::new(snap.omega_m, snap.omega_lambda, snap.h)?,
-        };
-        let softening = manifest.as_ref().map_or_else(
-            || default_softening(snap.box_mpc_h, snap.n_particles()),
-            |m| m.softening_mpc_h,
-        );
         let params = HaloParams {
             fof,
             unbind: Some(UnbindParams::new(softening)),

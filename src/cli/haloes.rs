@@ -1,6 +1,6 @@
 //! `ttt haloes`: friends-of-friends, unbinding and the size cut on snapshot files.
 
-use std::io::{IsTerminal, Write};
+use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
@@ -149,36 +149,41 @@ pub fn run_haloes(args: &HaloArgs) -> anyhow::Result<()> {
         Some(path) => {
             std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))
         }
-        None => {
-            let mut out = std::io::stdout().lock();
-            match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
-                Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
-                other => Ok(other?),
-            }
-        }
+        None => super::print_text(&text),
     }
 }
 
-pub(crate) fn haloes_of(path: &Path, args: &HaloArgs) -> anyhow::Result<SnapshotHaloes> {
+/// A snapshot in internal units with the metadata an analysis needs: units and cosmology from
+/// a `manifest.json` beside it when there is one (else Gadget's defaults and the header), and
+/// the softening from the command line, else the manifest, else a tenth of the mean spacing.
+pub(crate) struct LoadedSnapshot {
+    pub snap: Snapshot,
+    pub units: SnapshotUnits,
+    pub cosmo: Cosmology,
+    pub softening: f64,
+    pub softening_source: &'static str,
+}
+
+pub(crate) fn load_snapshot(
+    path: &Path,
+    unit_args: &UnitArgs,
+    particle_type: usize,
+    softening: Option<f64>,
+) -> anyhow::Result<LoadedSnapshot> {
     let manifest = sidecar_manifest(path)?;
     let base_units = manifest
         .as_ref()
         .map_or_else(SnapshotUnits::default, |m| m.units);
-    let units = args.units.to_units(base_units)?;
+    let units = unit_args.to_units(base_units)?;
     let (file, _, _) = open_snapshot(path)?;
-    let snap = Snapshot::from_gadget(file, &units, args.particle_type).with_context(|| {
-        format!(
-            "{}: reading particle type {}",
-            path.display(),
-            args.particle_type
-        )
-    })?;
+    let snap = Snapshot::from_gadget(file, &units, particle_type)
+        .with_context(|| format!("{}: reading particle type {particle_type}", path.display()))?;
     let cosmo = match &manifest {
         Some(m) => m.params.cosmology,
         None => Cosmology::new(snap.omega_m, snap.omega_lambda, snap.h)
             .with_context(|| format!("{}: the header's cosmology", path.display()))?,
     };
-    let (softening, softening_source) = match (args.softening, &manifest) {
+    let (softening, softening_source) = match (softening, &manifest) {
         (Some(s), _) => (s, "command line"),
         (None, Some(m)) => (m.softening_mpc_h, "manifest.json"),
         (None, None) => (
@@ -186,6 +191,23 @@ pub(crate) fn haloes_of(path: &Path, args: &HaloArgs) -> anyhow::Result<Snapshot
             "0.1 of the mean spacing",
         ),
     };
+    Ok(LoadedSnapshot {
+        snap,
+        units,
+        cosmo,
+        softening,
+        softening_source,
+    })
+}
+
+pub(crate) fn haloes_of(path: &Path, args: &HaloArgs) -> anyhow::Result<SnapshotHaloes> {
+    let LoadedSnapshot {
+        snap,
+        units,
+        cosmo,
+        softening,
+        softening_source,
+    } = load_snapshot(path, &args.units, args.particle_type, args.softening)?;
     let linking = match args.linking_length {
         Some(l) => LinkingLength::Absolute(l),
         None => LinkingLength::Relative(args.b),

@@ -80,10 +80,14 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
 
 /// Prints pretty JSON to stdout. A closed pipe (`ttt inspect … | head`) is not an error.
 fn print_json(value: &impl serde::Serialize) -> anyhow::Result<()> {
+    print_text(&(serde_json::to_string_pretty(value)? + "\n"))
+}
+
+/// Writes `text` to stdout; a closed pipe is not an error.
+fn print_text(text: &str) -> anyhow::Result<()> {
     use std::io::Write;
-    let text = serde_json::to_string_pretty(value)?;
     let mut out = std::io::stdout().lock();
-    match writeln!(out, "{text}").and_then(|()| out.flush()) {
+    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
         Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
         other => Ok(other?),
     }
@@ -92,7 +96,7 @@ fn print_json(value: &impl serde::Serialize) -> anyhow::Result<()> {
 /// The units of a snapshot's numbers: simulation metadata that a Gadget header does not record.
 /// Each flag overrides the metadata (a `manifest.json` beside the snapshot), which overrides
 /// Gadget's defaults (kpc/h, 1e10 M☉/h, km/s, u = v_pec/√a).
-#[derive(Debug, Clone, Args)]
+#[derive(Debug, Clone, Default, Args)]
 pub struct UnitArgs {
     /// Length unit of the file: `kpc/h`, `mpc/h`, or a number of Mpc/h.
     #[arg(long, value_parser = parse_length_unit)]
