@@ -19,8 +19,11 @@
 //! - [`progress`]: progress reports and cancellation for long computations.
 //! - [`torque`]: Lagrangian tensors, the deformation-tensor fit and the tidal-torque spin.
 //! - [`stats`]: percentiles, table-row summaries, angles.
+//! - [`analysis`]: the whole job: spec, pipeline, Tables 1 and 2, histograms, evolution,
+//!   subsamples, and the result document.
 #![warn(missing_docs)]
 
+pub mod analysis;
 pub mod cosmology;
 pub mod field;
 pub mod halo;

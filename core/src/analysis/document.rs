@@ -1,0 +1,404 @@
+//! The result document of one analysis: what the CLI writes and the service stores and serves.
+//! Every map is a `BTreeMap` and every list has a fixed order, so the same inputs serialise to
+//! the same bytes.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+
+use crate::halo::UnbindingSummary;
+use crate::snapshot::LatticeConvention;
+use crate::stats::Summary;
+
+use super::spec::JobSpec;
+
+/// Version of the document layout; bumped on any incompatible change.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// Everything one job measures.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AnalysisResult {
+    /// [`FORMAT_VERSION`].
+    pub format_version: u32,
+    /// The snapshots used, in time order.
+    pub snapshots: Vec<SnapshotInfo>,
+    /// The cosmology used for growth factors, times and the self-gravity velocity.
+    pub cosmology: CosmologyInfo,
+    /// How the Lagrangian positions were obtained.
+    pub lagrangian: LagrangianInfo,
+    /// One record per selected halo, largest FoF group first.
+    pub haloes: Vec<HaloRecord>,
+    /// The stopping fractions used, given or calibrated, per method and rule.
+    pub stopping: Vec<StoppingResult>,
+    /// The rows of the paper's Tables 1 and 2.
+    pub tables: Tables,
+    /// The distributions behind the paper's histograms, one per table row.
+    pub histograms: Vec<Histogram>,
+    /// The evolution of the true spin (Figs 5 and 9).
+    pub evolution: Evolution,
+    /// The subsamples quoted in the paper's text.
+    pub subsamples: Subsamples,
+    /// The §3 unbinding statistics.
+    pub unbinding: UnbindingSummary,
+    /// Anything a user should know about this run (a fraction that could not be calibrated,
+    /// haloes left out of a method …).
+    pub warnings: Vec<String>,
+    /// What produced this document.
+    pub provenance: Provenance,
+}
+
+/// One snapshot's role and time.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SnapshotInfo {
+    /// The user's label.
+    pub label: String,
+    /// `ic`, `select`, `other` or `lagrangian`.
+    pub role: String,
+    /// The redshift rows quote: parsed from a label of the form `z<number>` (the paper's
+    /// nominal redshifts), else the header's rounded to two decimals.
+    pub z: f64,
+    /// The header's redshift (the truth for every growth factor and time).
+    pub z_header: f64,
+    /// The header's scale factor.
+    pub scale_factor: f64,
+    /// Cosmic time over the present age t0 (a = 1).
+    pub t_over_t0: f64,
+    /// Particles.
+    pub n_particles: usize,
+}
+
+/// The cosmology used.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CosmologyInfo {
+    /// Ω_m today.
+    pub omega_m: f64,
+    /// Ω_Λ today.
+    pub omega_lambda: f64,
+    /// H0 / (100 km/s/Mpc).
+    pub h: f64,
+    /// Where it came from: `header` or `spec`.
+    pub source: String,
+    /// The present age, Gyr.
+    pub t0_gyr: f64,
+}
+
+/// How q was obtained, with the check that justified it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LagrangianInfo {
+    /// `lattice` or `snapshot`.
+    pub kind: String,
+    /// The snapshot whose positions are q (`snapshot` kind).
+    pub label: Option<String>,
+    /// The ID → site mapping, when the Lagrangian positions form a lattice.
+    pub convention: Option<LatticeConvention>,
+    /// RMS |x_ic − q| in units of the mean spacing.
+    pub rms_displacement_over_spacing: f64,
+    /// Largest |x_ic − q| in units of the mean spacing.
+    pub max_displacement_over_spacing: f64,
+    /// Fraction of particles with |x_ic − q| below half a spacing.
+    pub fraction_within_half_spacing: f64,
+    /// Side of the grid the top-hat displacement field lives on.
+    pub grid: usize,
+    /// Whether the top-hat field was CIC-averaged from an irregular (glass) q onto the grid.
+    pub cic_averaged: bool,
+}
+
+/// One halo and its proto-halo.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HaloRecord {
+    /// Rank of the FoF group at the selection snapshot (0 = largest).
+    pub id: usize,
+    /// FoF members.
+    pub n_fof: usize,
+    /// Bound members (the proto-halo's particles).
+    pub n_bound: usize,
+    /// Bound mass, M☉/h.
+    pub mass: f64,
+    /// Top-hat radius R with (4π/3) ρ̄ R³ = mass, comoving Mpc/h.
+    pub tophat_radius: f64,
+    /// Lagrangian centre of mass q̄ (wrapped into the box), Mpc/h.
+    pub q_bar: [f64; 3],
+    /// Centre of mass at every snapshot, by label, Mpc/h.
+    pub x: BTreeMap<String, [f64; 3]>,
+    /// True spin L = a Σ m x′ × v′ at every snapshot, by label, M☉/h · Mpc/h · km/s.
+    pub l_true: BTreeMap<String, [f64; 3]>,
+    /// TTT spin at the IC time, by method (second order).
+    pub l_model: BTreeMap<String, [f64; 3]>,
+    /// The third-order top-hat term alone, at the IC time.
+    pub l_third: Option<[f64; 3]>,
+    /// Top-hat smoothed linear overdensity, extrapolated to a = 1.
+    pub delta0: Option<f64>,
+    /// Largest eigenvalue of the smoothed −∂S/∂q, extrapolated to a = 1.
+    pub lambda1: Option<f64>,
+    /// Turn-around time over t0; `null` if the halo never turns around (δ0 too small).
+    pub t_ta_over_t0: Option<f64>,
+    /// First-axis collapse time over t0; `null` if λ1 ≤ 0.
+    pub t_1d_over_t0: Option<f64>,
+    /// |L_model| / |L_true| at the IC time, by method (and `tophat+3rd`).
+    pub ratio_ic: BTreeMap<String, f64>,
+    /// Angle between L_model and L_true at the IC time, degrees, by method (and `tophat+3rd`).
+    pub angle_ic_deg: BTreeMap<String, f64>,
+    /// |L_model(t_stop)| / |L_true| at the selection snapshot, by method, then by rule.
+    pub ratio_select: BTreeMap<String, BTreeMap<String, f64>>,
+}
+
+/// The stopping fraction of one method and rule.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StoppingResult {
+    /// `t_ta`, `t_1D` or `t0`.
+    pub rule: String,
+    /// The method whose median it calibrates.
+    pub method: String,
+    /// f in t_TTT = f · t_x; `null` when no f brings the median to 1 (see the warnings).
+    pub fraction: Option<f64>,
+    /// Whether f was calibrated (median of L_model/L_true at selection = 1) or given.
+    pub calibrated: bool,
+    /// For the fixed rule, the redshift of f · t0.
+    pub z_stop: Option<f64>,
+    /// Haloes whose stopping time f · t_x is after the selection time (grown until then).
+    pub n_until_selection: usize,
+}
+
+/// Tables 1 and 2.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Tables {
+    /// Table 1: ratios of spin amplitudes.
+    pub amplitude: Vec<Row>,
+    /// Table 2: angles between spins, degrees.
+    pub angle: Vec<Row>,
+}
+
+/// One table row: a comparison and the summary of its distribution over haloes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Row {
+    /// `TTT/NB`, `ZA/NB`, `NB/NB` or `TTT/TTT`.
+    pub comparison: String,
+    /// The method (`tophat`, `tophat+3rd`, `fit_total`, `fit_external`, `ZA`, `NB`, or a pair).
+    pub method: String,
+    /// The redshift of the compared spin (the first of a pair).
+    pub z: f64,
+    /// For NB/NB: `numerator/denominator` redshifts.
+    pub z_pair: Option<String>,
+    /// `none` (grown until the snapshot), `t_ta`, `t_1D`, `t0`; `null` where growth does not
+    /// apply.
+    pub stopping: Option<String>,
+    /// Haloes with a finite value.
+    pub n: usize,
+    /// Mean.
+    pub mean: f64,
+    /// 2.5th percentile.
+    pub p2_5: f64,
+    /// 15.9th percentile.
+    pub p15_9: f64,
+    /// Median.
+    pub p50: f64,
+    /// 84.1st percentile.
+    pub p84_1: f64,
+    /// 97.5th percentile.
+    pub p97_5: f64,
+    /// (p84.1 − p15.9)/2.
+    pub scatter: f64,
+}
+
+impl Row {
+    /// A row from its key and summary.
+    pub fn new(key: &RowKey, s: &Summary) -> Self {
+        Self {
+            comparison: key.comparison.clone(),
+            method: key.method.clone(),
+            z: key.z,
+            z_pair: key.z_pair.clone(),
+            stopping: key.stopping.clone(),
+            n: s.n,
+            mean: s.mean,
+            p2_5: s.p2_5,
+            p15_9: s.p15_9,
+            p50: s.p50,
+            p84_1: s.p84_1,
+            p97_5: s.p97_5,
+            scatter: s.scatter,
+        }
+    }
+}
+
+/// What identifies a row (and its histogram).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RowKey {
+    /// See [`Row::comparison`].
+    pub comparison: String,
+    /// See [`Row::method`].
+    pub method: String,
+    /// See [`Row::z`].
+    pub z: f64,
+    /// See [`Row::z_pair`].
+    pub z_pair: Option<String>,
+    /// See [`Row::stopping`].
+    pub stopping: Option<String>,
+}
+
+/// The histogram of one row's distribution.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Histogram {
+    /// `amplitude` or `angle`.
+    pub table: String,
+    /// The row it belongs to.
+    #[serde(flatten)]
+    pub key: RowKey,
+    /// The paper's figure showing this distribution, if any.
+    pub figure: Option<String>,
+    /// Bin edges (ratios: log-spaced, 0.1 dex; angles: degrees, 5° wide).
+    pub edges: Vec<f64>,
+    /// Haloes per bin.
+    pub counts: Vec<usize>,
+    /// Values below the first edge.
+    pub below: usize,
+    /// Values above the last edge.
+    pub above: usize,
+    /// For angles: the expected count per bin for random orientations, n (cos θ_a − cos θ_b)/2.
+    pub random: Option<Vec<f64>>,
+}
+
+/// Mean and 68.3 % interval of a quantity over haloes.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Band {
+    /// Haloes with a finite value.
+    pub n: usize,
+    /// Mean.
+    pub mean: f64,
+    /// Median.
+    pub p50: f64,
+    /// 15.9th percentile.
+    pub p15_9: f64,
+    /// 84.1st percentile.
+    pub p84_1: f64,
+}
+
+/// The true spin at one snapshot relative to the selection and IC spins.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvolutionPoint {
+    /// Snapshot label.
+    pub label: String,
+    /// Nominal redshift.
+    pub z: f64,
+    /// t / t_sel (t_sel: the selection snapshot's time; t0 of the paper).
+    pub t_over_t_select: f64,
+    /// |L(t)| / |L(t_sel)|.
+    pub ratio_to_select: Option<Band>,
+    /// |L(t)| / |L(t_ic)|.
+    pub ratio_to_ic: Option<Band>,
+    /// Angle between L(t) and L(t_sel), degrees.
+    pub angle_to_select_deg: Option<Band>,
+    /// Angle between L(t) and L(t_ic), degrees.
+    pub angle_to_ic_deg: Option<Band>,
+    /// The linear (ZA) growth a²Ḋ relative to the IC time, for comparison with ratio_to_ic.
+    pub linear_growth_from_ic: f64,
+}
+
+/// A power-law fit y = A · x^p by least squares in log y against log x.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PowerLawFit {
+    /// A.
+    pub amplitude: f64,
+    /// p.
+    pub exponent: f64,
+    /// Points used.
+    pub n_points: usize,
+    /// RMS residual in ln y.
+    pub rms_log_residual: f64,
+}
+
+/// How spins change between the last three snapshots.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LateEvolution {
+    /// The three labels, in time order.
+    pub labels: [String; 3],
+    /// Haloes whose |L| falls at both steps.
+    pub fraction_falling: f64,
+    /// Their mean fractional loss 1 − L_last/L_first.
+    pub mean_loss: Option<f64>,
+    /// Haloes whose |L| rises at both steps.
+    pub fraction_rising: f64,
+    /// Their mean fractional gain L_last/L_first − 1.
+    pub mean_gain: Option<f64>,
+    /// Haloes with |L_last/L_first − 1| below the spec's weak-evolution threshold.
+    pub fraction_weak: f64,
+    /// That threshold.
+    pub weak_threshold: f64,
+}
+
+/// Figs 5 and 9.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Evolution {
+    /// One point per snapshot, in time order.
+    pub points: Vec<EvolutionPoint>,
+    /// Mean angle to L(t_sel) fitted as A (1 − t/t_sel)^α (paper: 41°, α = 0.75).
+    pub angle_to_select_fit: Option<PowerLawFit>,
+    /// Mean angle to L(t_ic) fitted as A (t/t_sel)^β (paper: 41°, β = 0.55).
+    pub angle_to_ic_fit: Option<PowerLawFit>,
+    /// Falling, rising and weakly evolving spins between the last three snapshots.
+    pub late: Option<LateEvolution>,
+}
+
+/// A subsample's amplitude and angle rows.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SubsampleRows {
+    /// What selects it.
+    pub selection: String,
+    /// Haloes in it.
+    pub n_haloes: usize,
+    /// Its fraction of all haloes.
+    pub fraction: f64,
+    /// Amplitude rows on it.
+    pub amplitude: Vec<Row>,
+    /// Angle rows on it.
+    pub angle: Vec<Row>,
+}
+
+/// The subsamples quoted in the paper's text (§§5–6).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Subsamples {
+    /// N_bound ≥ the spec's threshold: the IC-time rows.
+    pub large: SubsampleRows,
+    /// Top-hat direction within the spec's angle of the true one at the IC time: good / bad.
+    pub direction_good: SubsampleRows,
+    /// The complement of `direction_good`.
+    pub direction_bad: SubsampleRows,
+    /// Fraction within the angle and within the amplitude tolerance at once (paper: 31 %).
+    pub fraction_good_direction_and_amplitude: f64,
+    /// Deciles of the specific angular momentum |L_true(t_ic)|/M, lowest first: IC-time rows.
+    pub specific_angular_momentum_deciles: Vec<SubsampleRows>,
+    /// Second-order top-hat over-predicts by more than the severe factor: rows for the
+    /// second order and with the third-order term (`null` without both).
+    pub severe_over: Option<SubsampleRows>,
+    /// Under-predicts by more than the severe factor.
+    pub severe_under: Option<SubsampleRows>,
+    /// Within the amplitude tolerance.
+    pub amplitude_good: Option<SubsampleRows>,
+    /// Of the severe cases, the fraction the third-order term brings closer (paper: ~75 %).
+    pub severe_improved_by_third_order: Option<f64>,
+    /// Top-hat direction off by more than the misaligned angle: fraction the third-order term
+    /// improves (paper: 70 % for > 60°).
+    pub misaligned_improved_by_third_order: Option<f64>,
+    /// The rest: fraction improved (paper: 54 %).
+    pub aligned_improved_by_third_order: Option<f64>,
+}
+
+/// Where the document came from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Provenance {
+    /// The spec as run (defaults filled in).
+    pub spec: JobSpec,
+    /// Version of the code.
+    pub code_version: String,
+    /// The input files, by label.
+    pub inputs: Vec<InputInfo>,
+}
+
+/// One input snapshot's identity.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct InputInfo {
+    /// Label.
+    pub label: String,
+    /// SHA-256 of the file's bytes (all parts of a multi-file snapshot, in order), hex.
+    pub sha256: Option<String>,
+}

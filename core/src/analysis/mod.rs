@@ -1,0 +1,767 @@
+//! The whole analysis of one simulation (§§3–6 of the paper): haloes at the selection snapshot,
+//! their proto-haloes, the TTT spin by every shear method, its growth and stopping, and every
+//! row of Tables 1 and 2 with the histograms, evolution curves and subsamples behind them.
+//!
+//! [`run`] takes snapshots already in memory and a [`JobSpec`], and returns the
+//! [`AnalysisResult`] document; it reads no files and keeps no clock.
+//!
+//! # Growth and stopping
+//! The TTT spin predicted at the IC time grows as a²Ḋ (∝ t in Einstein–de Sitter); so does the
+//! "ZA" spin, the true IC spin grown linearly. At a later snapshot s it is compared with the
+//! true spin there after growth to s (`stopping = "none"`). At the selection snapshot it is
+//! also compared after growth until t_stop = min(f · t_x, t_sel) and no longer, with t_x the
+//! halo's turn-around time (`t_ta`), its first-axis collapse time (`t_1D`), or the present age
+//! t0 for all (`t0`); a halo whose t_x is undefined (δ0 or λ1 too small to ever collapse) grows
+//! until t_sel. A fraction given as `"calibrate"` is the one for which the median over haloes of
+//! L_model/L_true at selection is exactly 1; it is calibrated per method, and the ZA rows with a
+//! stopping rule use the fraction of the first method of the spec (the paper's standard TTT).
+
+pub mod document;
+mod growth;
+mod lagrangian;
+mod report;
+pub mod spec;
+mod tables;
+
+use std::collections::BTreeMap;
+
+use rayon::prelude::*;
+
+use crate::cosmology::{Cosmology, CosmologyError};
+use crate::halo::fof::{FofParams, LinkingLength};
+use crate::halo::unbind::UnbindParams;
+use crate::halo::{HaloCatalogue, HaloError, HaloParams, SizeCut, default_softening, find_haloes};
+use crate::progress::{Cancelled, Progress};
+use crate::snapshot::ids::IdIndex;
+use crate::snapshot::{Snapshot, SnapshotError};
+use crate::stats::{angle_deg, norm_ratio};
+use crate::torque::protohalo::{
+    ProtoHalo, centred, mass_weighted_mean, self_gravity_velocity, true_spin,
+};
+use crate::torque::tensors::{fit_symmetric_deformation, spin_second_order, spin_third_order};
+use crate::torque::tophat::{SmoothedDerivatives, symmetric_eigenvalues};
+
+pub use document::AnalysisResult;
+use document::{
+    CosmologyInfo, HaloRecord, InputInfo, Provenance, SnapshotInfo, StoppingResult,
+};
+use growth::GrowthClock;
+use spec::{Fraction, JobSpec, LagrangianSpec, ShearMethod, StoppingRule};
+
+/// A snapshot and the user's label for it.
+#[derive(Debug, Clone)]
+pub struct LabelledSnapshot {
+    /// Label (e.g. `z50`); labels of the form `z<number>` also give the rows' nominal redshift.
+    pub label: String,
+    /// The particles, in internal units.
+    pub snapshot: Snapshot,
+}
+
+/// What the caller knows beyond the snapshots.
+#[derive(Debug, Clone, Default)]
+pub struct RunContext {
+    /// The simulation's softening from its metadata (comoving Mpc/h), used when the spec has none.
+    pub softening: Option<f64>,
+    /// Version string recorded in the provenance.
+    pub code_version: String,
+    /// Identity of the input files, by label.
+    pub inputs: Vec<InputInfo>,
+}
+
+/// Why an analysis could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum AnalysisError {
+    /// The spec is invalid.
+    #[error(transparent)]
+    Spec(#[from] spec::SpecError),
+    /// The snapshots do not fit the spec or each other; the message says which and why.
+    #[error("{0}")]
+    Input(String),
+    /// A snapshot is inconsistent in itself.
+    #[error(transparent)]
+    Snapshot(#[from] SnapshotError),
+    /// Halo finding failed.
+    #[error(transparent)]
+    Halo(#[from] HaloError),
+    /// The cosmology is invalid.
+    #[error(transparent)]
+    Cosmology(#[from] CosmologyError),
+    /// Cancelled through the progress handle.
+    #[error(transparent)]
+    Cancelled(#[from] Cancelled),
+}
+
+fn input_error(msg: impl Into<String>) -> AnalysisError {
+    AnalysisError::Input(msg.into())
+}
+
+/// Indices of the snapshots by role.
+struct Roles {
+    ic: usize,
+    select: usize,
+    /// Intermediate snapshots in time order.
+    others: Vec<usize>,
+    lagrangian: Option<usize>,
+}
+
+/// The nominal redshift of a snapshot: from a `z<number>` label, else the header's to 2 decimals.
+fn nominal_redshift(label: &str, snap: &Snapshot) -> f64 {
+    label
+        .strip_prefix('z')
+        .and_then(|s| s.parse::<f64>().ok())
+        .filter(|z| z.is_finite() && *z > -1.0)
+        .unwrap_or((snap.redshift * 100.0).round() / 100.0)
+}
+
+fn resolve_roles(snaps: &[LabelledSnapshot], spec: &JobSpec) -> Result<Roles, AnalysisError> {
+    if snaps.is_empty() {
+        return Err(input_error("no snapshots given"));
+    }
+    for (i, s) in snaps.iter().enumerate() {
+        if s.label.is_empty() {
+            return Err(input_error(format!("snapshot {i} has an empty label")));
+        }
+        if snaps[..i].iter().any(|o| o.label == s.label) {
+            return Err(input_error(format!("label {:?} is used twice", s.label)));
+        }
+    }
+    let find = |label: &str, field: &str| -> Result<usize, AnalysisError> {
+        snaps.iter().position(|s| s.label == label).ok_or_else(|| {
+            let known: Vec<&str> = snaps.iter().map(|s| s.label.as_str()).collect();
+            input_error(format!(
+                "job spec: {field}: no snapshot labelled {label:?} (have {known:?})"
+            ))
+        })
+    };
+    let lagrangian = match &spec.lagrangian {
+        LagrangianSpec::Lattice => None,
+        LagrangianSpec::Snapshot { label } => Some(find(label, "lagrangian.label")?),
+    };
+    let by_time = |a: &usize, b: &usize| {
+        snaps[*a]
+            .snapshot
+            .scale_factor
+            .total_cmp(&snaps[*b].snapshot.scale_factor)
+    };
+    let mut candidates: Vec<usize> = (0..snaps.len()).filter(|&i| Some(i) != lagrangian).collect();
+    candidates.sort_by(by_time);
+    let ic = match &spec.snapshots.ic {
+        Some(l) => find(l, "snapshots.ic")?,
+        None => *candidates
+            .first()
+            .ok_or_else(|| input_error("no snapshot besides the Lagrangian one"))?,
+    };
+    let select = match &spec.snapshots.select {
+        Some(l) => find(l, "snapshots.select")?,
+        None => *candidates.last().unwrap_or(&ic),
+    };
+    if ic == select {
+        return Err(input_error(format!(
+            "the IC and selection snapshots are the same ({:?}); give at least two snapshots",
+            snaps[ic].label
+        )));
+    }
+    let (a_ic, a_sel) = (
+        snaps[ic].snapshot.scale_factor,
+        snaps[select].snapshot.scale_factor,
+    );
+    if a_ic >= a_sel {
+        return Err(input_error(format!(
+            "the IC snapshot {:?} (a = {a_ic}) is not earlier than the selection snapshot {:?} \
+             (a = {a_sel})",
+            snaps[ic].label, snaps[select].label
+        )));
+    }
+    let mut others = match &spec.snapshots.others {
+        Some(labels) => labels
+            .iter()
+            .enumerate()
+            .map(|(i, l)| find(l, &format!("snapshots.others[{i}]")))
+            .collect::<Result<Vec<_>, _>>()?,
+        None => candidates
+            .iter()
+            .copied()
+            .filter(|&i| i != ic && i != select)
+            .collect(),
+    };
+    for (k, &o) in others.iter().enumerate() {
+        if o == ic || o == select || Some(o) == lagrangian || others[..k].contains(&o) {
+            return Err(input_error(format!(
+                "job spec: snapshots.others[{k}]: {:?} already has another role",
+                snaps[o].label
+            )));
+        }
+        if snaps[o].snapshot.scale_factor <= a_ic {
+            return Err(input_error(format!(
+                "job spec: snapshots.others[{k}]: {:?} (a = {}) is not after the IC snapshot",
+                snaps[o].label, snaps[o].snapshot.scale_factor
+            )));
+        }
+    }
+    others.sort_by(by_time);
+    if let Some(l) = lagrangian
+        && (l == ic || l == select)
+    {
+        return Err(input_error(
+            "job spec: lagrangian.label: the Lagrangian snapshot must be a separate one",
+        ));
+    }
+    Ok(Roles {
+        ic,
+        select,
+        others,
+        lagrangian,
+    })
+}
+
+/// Checks that every snapshot holds the same particles in the same box.
+fn check_consistent(snaps: &[LabelledSnapshot], roles: &Roles) -> Result<(), AnalysisError> {
+    let reference = &snaps[roles.select];
+    for s in snaps {
+        let t = &s.snapshot;
+        let n_mass = match &t.mass {
+            crate::snapshot::ParticleMass::Uniform(_) => t.ids.len(),
+            crate::snapshot::ParticleMass::PerParticle(m) => m.len(),
+        };
+        if t.pos.len() != t.ids.len() || t.vel.len() != t.ids.len() || n_mass != t.ids.len() {
+            return Err(input_error(format!(
+                "snapshot {:?} has {} positions, {} velocities, {} masses and {} IDs",
+                s.label,
+                t.pos.len(),
+                t.vel.len(),
+                n_mass,
+                t.ids.len()
+            )));
+        }
+        if !(t.scale_factor.is_finite() && t.scale_factor > 0.0) {
+            return Err(input_error(format!(
+                "snapshot {:?} has scale factor {}",
+                s.label, t.scale_factor
+            )));
+        }
+        let (l0, l1) = (reference.snapshot.box_mpc_h, s.snapshot.box_mpc_h);
+        if (l0 - l1).abs() > 1e-6 * l0 {
+            return Err(input_error(format!(
+                "snapshot {:?} has box {l1} Mpc/h but {:?} has {l0} Mpc/h",
+                s.label, reference.label
+            )));
+        }
+        if s.snapshot.n_particles() != reference.snapshot.n_particles() {
+            return Err(input_error(format!(
+                "snapshot {:?} has {} particles but {:?} has {}: the snapshots must hold the \
+                 same particles (matched by ID)",
+                s.label,
+                s.snapshot.n_particles(),
+                reference.label,
+                reference.snapshot.n_particles()
+            )));
+        }
+    }
+    Ok(())
+}
+
+fn cosmology_of(
+    snaps: &[LabelledSnapshot],
+    roles: &Roles,
+    spec: &JobSpec,
+) -> Result<(Cosmology, &'static str), AnalysisError> {
+    if let Some(c) = &spec.cosmology {
+        return Ok((Cosmology::new(c.omega_m, c.omega_lambda, c.h)?, "spec"));
+    }
+    let ic = &snaps[roles.ic].snapshot;
+    for s in snaps {
+        let t = &s.snapshot;
+        if (t.omega_m - ic.omega_m).abs() > 1e-6
+            || (t.omega_lambda - ic.omega_lambda).abs() > 1e-6
+            || (t.h - ic.h).abs() > 1e-6
+        {
+            return Err(input_error(format!(
+                "the headers disagree on the cosmology ({:?}: Ω_m {}, Ω_Λ {}, h {}; {:?}: \
+                 Ω_m {}, Ω_Λ {}, h {}); give it in the spec's \"cosmology\"",
+                snaps[roles.ic].label,
+                ic.omega_m,
+                ic.omega_lambda,
+                ic.h,
+                s.label,
+                t.omega_m,
+                t.omega_lambda,
+                t.h
+            )));
+        }
+    }
+    let h = if ic.h > 0.0 { ic.h } else { 1.0 };
+    Ok((Cosmology::new(ic.omega_m, ic.omega_lambda, h)?, "header"))
+}
+
+/// Per-halo quantities that do not need the top-hat field.
+struct ProtoRecord {
+    proto: ProtoHalo,
+    mass: f64,
+    /// Centre of mass and true spin per snapshot index.
+    x: Vec<[f64; 3]>,
+    l_true: Vec<[f64; 3]>,
+    l_fit_total: Option<[f64; 3]>,
+    l_fit_external: Option<[f64; 3]>,
+}
+
+/// The IC-time model spins of one halo by method, and the top-hat extras.
+#[derive(Default, Clone)]
+struct ModelSpins {
+    by_method: Vec<Option<[f64; 3]>>,
+    third: Option<[f64; 3]>,
+    delta0: Option<f64>,
+    lambda1: Option<f64>,
+    t_ta: Option<f64>,
+    t_1d: Option<f64>,
+}
+
+fn add(a: &[f64; 3], b: &[f64; 3]) -> [f64; 3] {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+
+/// Runs the analysis. `snaps` must hold every snapshot the spec names (labels unique); roles
+/// left out of the spec are inferred from the scale factors.
+///
+/// # Errors
+/// An invalid spec, snapshots that do not match (labels, particles, IDs, box), ICs whose IDs
+/// do not give Lagrangian positions, halo-finding errors, or cancellation.
+pub fn run(
+    snaps: &[LabelledSnapshot],
+    spec: &JobSpec,
+    context: &RunContext,
+    progress: &dyn Progress,
+) -> Result<AnalysisResult, AnalysisError> {
+    spec.validate()?;
+    let roles = resolve_roles(snaps, spec)?;
+    check_consistent(snaps, &roles)?;
+    let (cosmo, cosmo_source) = cosmology_of(snaps, &roles, spec)?;
+    let mut warnings = Vec::new();
+    let ic = &snaps[roles.ic].snapshot;
+    let sel = &snaps[roles.select].snapshot;
+    let box_size = sel.box_mpc_h;
+    let n_part = sel.n_particles();
+
+    // Every snapshot in time order, the IC first and the selection last among those up to it.
+    let mut timeline: Vec<usize> = vec![roles.ic];
+    timeline.extend(&roles.others);
+    timeline.push(roles.select);
+    timeline.sort_by(|a, b| {
+        snaps[*a]
+            .snapshot
+            .scale_factor
+            .total_cmp(&snaps[*b].snapshot.scale_factor)
+    });
+
+    // Halo finding at the selection snapshot.
+    let softening = spec
+        .haloes
+        .softening
+        .or(context.softening)
+        .unwrap_or_else(|| default_softening(box_size, n_part));
+    let halo_params = HaloParams {
+        fof: FofParams::new(
+            LinkingLength::Relative(spec.haloes.linking_length),
+            spec.haloes.min_group,
+        )
+        .map_err(HaloError::from)?,
+        unbind: spec.haloes.unbind.then(|| UnbindParams {
+            hubble_flow: spec.haloes.hubble_flow,
+            ..UnbindParams::new(softening)
+        }),
+        cut: SizeCut {
+            min_exclusive: spec.haloes.min_particles,
+            max_inclusive: spec.haloes.max_particles,
+        },
+    };
+    let catalogue: HaloCatalogue = find_haloes(sel, &cosmo, &halo_params, progress)?;
+    progress.check()?;
+    if catalogue.haloes.is_empty() {
+        return Err(input_error(format!(
+            "no halo passes the size cut {} < N ≤ {:?} at {:?} ({} FoF groups)",
+            spec.haloes.min_particles,
+            spec.haloes.max_particles,
+            snaps[roles.select].label,
+            catalogue.summary.n_fof_groups
+        )));
+    }
+
+    // Particle matching: every snapshot must hold every ID of the selection snapshot.
+    progress.report("match", 0.0);
+    let indices: Vec<IdIndex> = snaps
+        .par_iter()
+        .map(|s| IdIndex::new(&s.snapshot.ids))
+        .collect::<Result<_, _>>()?;
+    for (s, index) in snaps.iter().zip(&indices) {
+        if let Some(missing) = sel.ids.iter().find(|&&id| index.get(id).is_none()) {
+            return Err(input_error(format!(
+                "particle ID {missing} of {:?} is not in {:?}: the snapshots must hold the \
+                 same particle IDs",
+                snaps[roles.select].label, s.label
+            )));
+        }
+    }
+    progress.report("match", 1.0);
+
+    // Lagrangian positions and the top-hat displacement field.
+    let lag = lagrangian::LagrangianPositions::new(
+        ic,
+        roles.lagrangian.map(|l| (&snaps[l].snapshot, &indices[l], snaps[l].label.as_str())),
+        &snaps[roles.ic].label,
+    )?;
+    progress.check()?;
+
+    let a_ic = ic.scale_factor;
+    let per_g = 2.0 * cosmo.growth_rate(a_ic) / (3.0 * cosmo.omega_m_at(a_ic) * cosmo.hubble(a_ic));
+    let methods = &spec.shear_methods;
+    let want_fit_total = methods.contains(&ShearMethod::FitTotal);
+    let want_fit_external = methods.contains(&ShearMethod::FitExternal);
+
+    // Proto-haloes: tensors, true spins at every snapshot, the fits.
+    let n_haloes = catalogue.haloes.len();
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let protos: Vec<ProtoRecord> = catalogue
+        .haloes
+        .par_iter()
+        .map(|h| -> Result<ProtoRecord, AnalysisError> {
+            progress.check()?;
+            let at: Vec<Vec<usize>> = snaps
+                .iter()
+                .zip(&indices)
+                .map(|(s, index)| index.indices_of(&h.members, &s.label))
+                .collect::<Result<_, _>>()?;
+            let ic_idx = &at[roles.ic];
+            let mass: Vec<f64> = ic_idx.iter().map(|&i| ic.particle_mass(i)).collect();
+            let q = lag.positions_of(&h.members);
+            let proto = ProtoHalo::new(&q, &mass, box_size);
+            let mut x = vec![[0.0; 3]; snaps.len()];
+            let mut l_true = vec![[0.0; 3]; snaps.len()];
+            for &s in &timeline {
+                let snap = &snaps[s].snapshot;
+                let pos: Vec<[f64; 3]> = at[s].iter().map(|&i| snap.pos[i]).collect();
+                let vel: Vec<[f64; 3]> = at[s].iter().map(|&i| snap.vel[i]).collect();
+                let (mean, _) = centred(&pos, &mass, box_size);
+                x[s] = mean.map(|c| crate::periodic::wrap(c, box_size));
+                l_true[s] = true_spin(&pos, &vel, &mass, snap.scale_factor, box_size);
+            }
+            let (mut l_fit_total, mut l_fit_external) = (None, None);
+            if want_fit_total || want_fit_external {
+                let pos: Vec<[f64; 3]> = ic_idx.iter().map(|&i| ic.pos[i]).collect();
+                let vel: Vec<[f64; 3]> = ic_idx.iter().map(|&i| ic.vel[i]).collect();
+                // Eq. 13 relates the velocities to the particles' actual IC offsets x′.
+                let (_, x_rel) = centred(&pos, &mass, box_size);
+                let v_mean = mass_weighted_mean(&vel, &mass);
+                let v_rel: Vec<[f64; 3]> = vel
+                    .iter()
+                    .map(|v| [0, 1, 2].map(|d| v[d] - v_mean[d]))
+                    .collect();
+                if want_fit_total {
+                    l_fit_total = fit_symmetric_deformation(&x_rel, &v_rel, &mass)
+                        .map(|d| spin_second_order(a_ic, &d, &proto.inertia));
+                }
+                if want_fit_external {
+                    // The paper's recipe: the self-induced velocity at x minus at q.
+                    let v_x = self_gravity_velocity(&x_rel, &mass, a_ic, softening, per_g);
+                    let v_q = self_gravity_velocity(&proto.q_rel, &mass, a_ic, softening, per_g);
+                    let v_ext: Vec<[f64; 3]> = v_rel
+                        .iter()
+                        .zip(v_x.iter().zip(&v_q))
+                        .map(|(v, (sx, sq))| [0, 1, 2].map(|d| v[d] - (sx[d] - sq[d])))
+                        .collect();
+                    l_fit_external = fit_symmetric_deformation(&x_rel, &v_ext, &mass)
+                        .map(|d| spin_second_order(a_ic, &d, &proto.inertia));
+                }
+            }
+            let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+            if k % 64 == 0 || k == n_haloes {
+                progress.report("proto_haloes", k as f64 / n_haloes as f64);
+            }
+            Ok(ProtoRecord {
+                proto,
+                mass: mass.iter().sum(),
+                x,
+                l_true,
+                l_fit_total,
+                l_fit_external,
+            })
+        })
+        .collect::<Result<_, _>>()?;
+
+    // Top-hat: one transform of the displacement field, derivatives at every q̄ and R.
+    let rho_mean = sel.total_mass() / box_size.powi(3);
+    let radii: Vec<f64> = protos
+        .iter()
+        .map(|p| (3.0 * p.mass / (4.0 * std::f64::consts::PI * rho_mean)).cbrt())
+        .collect();
+    let want_tophat = methods.contains(&ShearMethod::Tophat);
+    let needs_smoothing = want_tophat
+        || spec
+            .stopping
+            .iter()
+            .any(|s| s.rule != StoppingRule::Fixed);
+    let smoothed: Option<Vec<SmoothedDerivatives>> = if needs_smoothing {
+        let points: Vec<([f64; 3], f64)> = protos
+            .iter()
+            .zip(&radii)
+            .map(|(p, &r)| (p.proto.q_bar, r))
+            .collect();
+        Some(lag.smoothed_derivatives(&points, spec.tophat.evaluation, progress)?)
+    } else {
+        None
+    };
+
+    let vel_per_disp = a_ic * cosmo.hubble(a_ic) * cosmo.growth_rate(a_ic);
+    let d_ic = cosmo.growth(a_ic);
+    let models: Vec<ModelSpins> = protos
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let mut m = ModelSpins::default();
+            if let Some(sm) = smoothed.as_ref().map(|v| &v[i]) {
+                let grad = &sm.gradient;
+                let trace = grad[0][0] + grad[1][1] + grad[2][2];
+                let minus = grad.map(|row| row.map(|v| -v));
+                let delta0 = -trace / d_ic;
+                let lambda1 = symmetric_eigenvalues(&minus)[0] / d_ic;
+                m.delta0 = Some(delta0);
+                m.lambda1 = Some(lambda1);
+                m.t_ta = cosmo
+                    .turnaround_scale_factor(delta0)
+                    .map(|a| cosmo.time_over_t0(a))
+                    .filter(|t| t.is_finite());
+                m.t_1d = (lambda1 > 0.0)
+                    .then(|| cosmo.scale_factor_at_growth(1.0 / lambda1))
+                    .filter(|a| a.is_finite() && *a > 0.0)
+                    .map(|a| cosmo.time_over_t0(a))
+                    .filter(|t| t.is_finite());
+                if want_tophat {
+                    let d = grad.map(|row| row.map(|v| vel_per_disp * v));
+                    let d3 = sm
+                        .hessian
+                        .map(|t| t.map(|row| row.map(|v| vel_per_disp * v)));
+                    m.third = spec
+                        .third_order
+                        .then(|| spin_third_order(a_ic, &d3, &p.proto.third_moment));
+                    m.by_method
+                        .push(Some(spin_second_order(a_ic, &d, &p.proto.inertia)));
+                }
+            }
+            m.by_method = methods
+                .iter()
+                .map(|method| match method {
+                    ShearMethod::Tophat => m.by_method.first().copied().flatten(),
+                    ShearMethod::FitTotal => p.l_fit_total,
+                    ShearMethod::FitExternal => p.l_fit_external,
+                })
+                .collect();
+            m
+        })
+        .collect();
+    for (k, method) in methods.iter().enumerate() {
+        let missing = models.iter().filter(|m| m.by_method[k].is_none()).count();
+        if missing > 0 {
+            warnings.push(format!(
+                "{}: {missing} haloes have no prediction (their particles do not span three \
+                 dimensions) and are left out of its rows",
+                method.name()
+            ));
+        }
+    }
+
+    // Times and growth.
+    let clock = GrowthClock::new(&cosmo, a_ic, sel.scale_factor);
+    let t_sel = clock.t_over_t0(sel.scale_factor);
+
+    // Stopping fractions: given, or calibrated per method and rule.
+    progress.report("stopping", 0.0);
+    let l_sel: Vec<[f64; 3]> = protos.iter().map(|p| p.l_true[roles.select]).collect();
+    let mut stopping = Vec::new();
+    for rule in &spec.stopping {
+        for (k, method) in methods.iter().enumerate() {
+            let t_x: Vec<Option<f64>> = models
+                .iter()
+                .map(|m| match rule.rule {
+                    StoppingRule::Turnaround => m.t_ta,
+                    StoppingRule::FirstAxis => m.t_1d,
+                    StoppingRule::Fixed => Some(1.0),
+                })
+                .collect();
+            let amp: Vec<Option<f64>> = models
+                .iter()
+                .zip(&l_sel)
+                .map(|(m, ls)| m.by_method[k].map(|l| norm_ratio(&l, ls)))
+                .collect();
+            let (fraction, calibrated) = match rule.fraction {
+                Fraction::Value(f) => (Some(f), false),
+                Fraction::Calibrate => (
+                    growth::calibrate(&clock, &amp, &t_x, t_sel),
+                    true,
+                ),
+            };
+            if fraction.is_none() {
+                warnings.push(format!(
+                    "{} with {}: no stopping fraction brings the median of L_model/L_true at \
+                     {:?} to 1 (growth until then stays below it); its rows are left out",
+                    method.name(),
+                    rule.rule.row_name(),
+                    snaps[roles.select].label
+                ));
+            }
+            let n_until_selection = match fraction {
+                Some(f) => t_x
+                    .iter()
+                    .filter(|t| t.is_none_or(|t| f * t >= t_sel))
+                    .count(),
+                None => 0,
+            };
+            stopping.push(StoppingResult {
+                rule: rule.rule.row_name().into(),
+                method: method.name().into(),
+                fraction,
+                calibrated,
+                z_stop: match (rule.rule, fraction) {
+                    (StoppingRule::Fixed, Some(f)) => Some(clock.redshift_at(f)),
+                    _ => None,
+                },
+                n_until_selection,
+            });
+        }
+    }
+    progress.report("stopping", 1.0);
+
+    // Tables, histograms, evolution, subsamples.
+    let info: Vec<SnapshotInfo> = timeline
+        .iter()
+        .copied()
+        .chain(roles.lagrangian)
+        .map(|s| {
+            let snap = &snaps[s].snapshot;
+            SnapshotInfo {
+                label: snaps[s].label.clone(),
+                role: if s == roles.ic {
+                    "ic"
+                } else if s == roles.select {
+                    "select"
+                } else if Some(s) == roles.lagrangian {
+                    "lagrangian"
+                } else {
+                    "other"
+                }
+                .into(),
+                z: nominal_redshift(&snaps[s].label, snap),
+                z_header: snap.redshift,
+                scale_factor: snap.scale_factor,
+                t_over_t0: cosmo.time_over_t0(snap.scale_factor),
+                n_particles: snap.n_particles(),
+            }
+        })
+        .collect();
+    let inputs = tables::Inputs {
+        snaps,
+        roles: &roles,
+        timeline: &timeline,
+        spec,
+        protos: &protos,
+        models: &models,
+        stopping: &stopping,
+        clock: &clock,
+        t_sel,
+    };
+    let series = tables::series(&inputs);
+    let tables = tables::tables(&series);
+    let histograms = report::histograms(&series);
+    let evolution = report::evolution(&inputs);
+    let subsamples = report::subsamples(&inputs, &series);
+    progress.report("statistics", 1.0);
+
+    // Per-halo records.
+    let method_names: Vec<&str> = methods.iter().map(|m| m.name()).collect();
+    let haloes: Vec<HaloRecord> = catalogue
+        .haloes
+        .iter()
+        .zip(protos.iter().zip(&models))
+        .enumerate()
+        .map(|(i, (h, (p, m)))| {
+            let by_label = |v: &[[f64; 3]]| -> BTreeMap<String, [f64; 3]> {
+                timeline
+                    .iter()
+                    .map(|&s| (snaps[s].label.clone(), v[s]))
+                    .collect()
+            };
+            let l_ic = p.l_true[roles.ic];
+            let mut l_model = BTreeMap::new();
+            let mut ratio_ic = BTreeMap::new();
+            let mut angle_ic = BTreeMap::new();
+            for (k, name) in method_names.iter().enumerate() {
+                if let Some(l) = m.by_method[k] {
+                    l_model.insert((*name).to_string(), l);
+                    ratio_ic.insert((*name).to_string(), norm_ratio(&l, &l_ic));
+                    angle_ic.insert((*name).to_string(), angle_deg(&l, &l_ic));
+                    if *name == "tophat"
+                        && let Some(l3) = m.third
+                    {
+                        let l23 = add(&l, &l3);
+                        ratio_ic.insert("tophat+3rd".into(), norm_ratio(&l23, &l_ic));
+                        angle_ic.insert("tophat+3rd".into(), angle_deg(&l23, &l_ic));
+                    }
+                }
+            }
+            let mut ratio_select: BTreeMap<String, BTreeMap<String, f64>> = BTreeMap::new();
+            for s in &stopping {
+                let Some(f) = s.fraction else { continue };
+                let k = method_names.iter().position(|n| *n == s.method).unwrap_or(0);
+                let Some(l) = m.by_method[k] else { continue };
+                let t_x = tables::rule_time(&s.rule, m);
+                let g = clock.growth_until(tables::stop_time(f, t_x, t_sel));
+                ratio_select
+                    .entry(s.method.clone())
+                    .or_default()
+                    .insert(s.rule.clone(), g * norm_ratio(&l, &l_sel[i]));
+            }
+            HaloRecord {
+                id: h.id,
+                n_fof: h.n_fof,
+                n_bound: h.n_bound,
+                mass: p.mass,
+                tophat_radius: radii[i],
+                q_bar: p.proto.q_bar,
+                x: by_label(&p.x),
+                l_true: by_label(&p.l_true),
+                l_model,
+                l_third: m.third,
+                delta0: m.delta0,
+                lambda1: m.lambda1,
+                t_ta_over_t0: m.t_ta,
+                t_1d_over_t0: m.t_1d,
+                ratio_ic,
+                angle_ic_deg: angle_ic,
+                ratio_select,
+            }
+        })
+        .collect();
+
+    Ok(AnalysisResult {
+        format_version: document::FORMAT_VERSION,
+        snapshots: info,
+        cosmology: CosmologyInfo {
+            omega_m: cosmo.omega_m,
+            omega_lambda: cosmo.omega_lambda,
+            h: cosmo.h,
+            source: cosmo_source.into(),
+            t0_gyr: cosmo.t0_gyr(),
+        },
+        lagrangian: lag.info(),
+        haloes,
+        stopping,
+        tables,
+        histograms,
+        evolution,
+        subsamples,
+        unbinding: catalogue.summary,
+        warnings,
+        provenance: Provenance {
+            spec: spec.clone(),
+            code_version: context.code_version.clone(),
+            inputs: context.inputs.clone(),
+        },
+    })
+}

@@ -1,0 +1,514 @@
+//! The job spec: what one analysis run does. One JSON document, shared by `ttt analyze` and
+//! the HTTP API, with the paper's choice as the default of every field, so `{}` is a valid
+//! spec. Unknown fields are rejected (a misspelt option must not silently fall back to a
+//! default) and every value is range-checked by [`JobSpec::validate`], with errors that name
+//! the field by its JSON path. `openapi/job-spec.schema.json` is the same contract as a JSON
+//! Schema; a test keeps the two in step.
+
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+/// A complete job spec.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct JobSpec {
+    /// Which uploaded snapshot plays which role.
+    pub snapshots: SnapshotRoles,
+    /// Halo finding at the selection snapshot (§3).
+    pub haloes: HaloSpec,
+    /// Where the Lagrangian positions q come from.
+    pub lagrangian: LagrangianSpec,
+    /// The shear-tensor methods to run (§4), in this order.
+    pub shear_methods: Vec<ShearMethod>,
+    /// Whether to add the third-order term to the top-hat prediction.
+    pub third_order: bool,
+    /// The stopping-time rules for the growth of the TTT spin (§5).
+    pub stopping: Vec<StoppingSpec>,
+    /// How the top-hat smoothed derivatives are evaluated.
+    pub tophat: TophatSpec,
+    /// The cosmology; `null` takes it from the IC snapshot's header.
+    pub cosmology: Option<CosmologySpec>,
+    /// Thresholds of the subsamples the paper's text quotes.
+    pub subsamples: SubsampleSpec,
+}
+
+impl Default for JobSpec {
+    fn default() -> Self {
+        Self {
+            snapshots: SnapshotRoles::default(),
+            haloes: HaloSpec::default(),
+            lagrangian: LagrangianSpec::Lattice,
+            shear_methods: vec![
+                ShearMethod::Tophat,
+                ShearMethod::FitTotal,
+                ShearMethod::FitExternal,
+            ],
+            third_order: true,
+            stopping: vec![
+                StoppingSpec {
+                    rule: StoppingRule::Turnaround,
+                    fraction: Fraction::Calibrate,
+                },
+                StoppingSpec {
+                    rule: StoppingRule::FirstAxis,
+                    fraction: Fraction::Calibrate,
+                },
+                StoppingSpec {
+                    rule: StoppingRule::Fixed,
+                    fraction: Fraction::Calibrate,
+                },
+            ],
+            tophat: TophatSpec::default(),
+            cosmology: None,
+            subsamples: SubsampleSpec::default(),
+        }
+    }
+}
+
+/// Snapshot roles by label. Unset roles are inferred from the snapshots' scale factors: the
+/// earliest is the IC snapshot, the latest the selection one, and the rest (except a
+/// Lagrangian-positions snapshot) are the intermediate ones.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SnapshotRoles {
+    /// The initial conditions (paper: z = 50).
+    pub ic: Option<String>,
+    /// Where haloes are selected (paper: z = 0).
+    pub select: Option<String>,
+    /// Intermediate snapshots (paper: z = 3, 1.2, 0.6, 0.2).
+    pub others: Option<Vec<String>>,
+}
+
+/// Halo finding (§3); the defaults are the paper's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HaloSpec {
+    /// FoF linking length in units of the mean inter-particle spacing.
+    pub linking_length: f64,
+    /// Keep haloes with more bound particles than this.
+    pub min_particles: usize,
+    /// Keep haloes with at most this many bound particles; `null` for no upper limit.
+    pub max_particles: Option<usize>,
+    /// Iterative unbinding; `false` keeps every FoF member.
+    pub unbind: bool,
+    /// Include the Hubble flow in the unbinding kinetic energy.
+    pub hubble_flow: bool,
+    /// FoF groups with fewer members are dropped before unbinding.
+    pub min_group: usize,
+    /// Comoving Plummer softening in Mpc/h for the unbinding potential and the fit-external
+    /// self-gravity; `null` takes the snapshot's metadata or a tenth of the mean spacing.
+    pub softening: Option<f64>,
+}
+
+impl Default for HaloSpec {
+    fn default() -> Self {
+        Self {
+            linking_length: 0.2,
+            min_particles: 100,
+            max_particles: Some(3000),
+            unbind: true,
+            hubble_flow: true,
+            min_group: 20,
+            softening: None,
+        }
+    }
+}
+
+/// The source of the Lagrangian positions q.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum LagrangianSpec {
+    /// From the particle IDs (N-GenIC lattice), verified against the IC positions.
+    #[default]
+    Lattice,
+    /// From a pre-initial (grid or glass) snapshot with the same IDs.
+    Snapshot {
+        /// Its label.
+        label: String,
+    },
+}
+
+/// A shear-tensor method (§4).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ShearMethod {
+    /// 1: the top-hat smoothed deformation tensor of the linear displacement field.
+    Tophat,
+    /// 2: the symmetric least-squares fit to the IC velocities (eq. 13).
+    FitTotal,
+    /// 3: the same after removing the proto-halo's own self-gravity.
+    FitExternal,
+}
+
+impl ShearMethod {
+    /// The name used in result documents.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Tophat => "tophat",
+            Self::FitTotal => "fit_total",
+            Self::FitExternal => "fit_external",
+        }
+    }
+}
+
+/// One stopping-time rule and its fraction f: t_TTT = f·t_x.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StoppingSpec {
+    /// Which time t_x.
+    pub rule: StoppingRule,
+    /// f, or calibration so that the median of L_model/L_true at selection is 1.
+    #[serde(default)]
+    pub fraction: Fraction,
+}
+
+/// The time t_x a stopping rule scales.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StoppingRule {
+    /// Spherical-collapse turn-around of the top-hat smoothed linear overdensity, t_ta.
+    Turnaround,
+    /// Zel'dovich collapse along the first principal axis of the smoothed deformation, t_1D.
+    FirstAxis,
+    /// One epoch for all haloes: the present time t0 (a = 1).
+    Fixed,
+}
+
+impl StoppingRule {
+    /// The name used in table rows: `t_ta`, `t_1D`, `t0`.
+    pub fn row_name(self) -> &'static str {
+        match self {
+            Self::Turnaround => "t_ta",
+            Self::FirstAxis => "t_1D",
+            Self::Fixed => "t0",
+        }
+    }
+}
+
+/// A given stopping fraction, or the string `"calibrate"`.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub enum Fraction {
+    /// Find f such that the median of L_model/L_true at the selection snapshot is 1.
+    #[default]
+    Calibrate,
+    /// A fixed f > 0.
+    Value(f64),
+}
+
+impl Serialize for Fraction {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            Self::Calibrate => s.serialize_str("calibrate"),
+            Self::Value(v) => s.serialize_f64(*v),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for Fraction {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Visitor;
+        impl serde::de::Visitor<'_> for Visitor {
+            type Value = Fraction;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a positive number or \"calibrate\"")
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<Fraction, E> {
+                if v == "calibrate" {
+                    Ok(Fraction::Calibrate)
+                } else {
+                    Err(E::invalid_value(serde::de::Unexpected::Str(v), &self))
+                }
+            }
+            fn visit_f64<E: serde::de::Error>(self, v: f64) -> Result<Fraction, E> {
+                Ok(Fraction::Value(v))
+            }
+            fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<Fraction, E> {
+                Ok(Fraction::Value(v as f64))
+            }
+            fn visit_i64<E: serde::de::Error>(self, v: i64) -> Result<Fraction, E> {
+                Ok(Fraction::Value(v as f64))
+            }
+        }
+        d.deserialize_any(Visitor)
+    }
+}
+
+/// Evaluation of the top-hat smoothed derivatives at the proto-halo centres.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TophatEvaluationSpec {
+    /// Exact Fourier sums for small jobs, interpolation on smoothed grids otherwise.
+    #[default]
+    Auto,
+    /// An exact Fourier sum per halo: O(N³) each.
+    Exact,
+    /// Smoothed grids at log-spaced radii, interpolated in space and radius.
+    Grid,
+}
+
+/// Top-hat options.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TophatSpec {
+    /// How the smoothed derivatives are evaluated.
+    pub evaluation: TophatEvaluationSpec,
+}
+
+/// A Friedmann model with matter and Λ.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CosmologySpec {
+    /// Ω_m today.
+    pub omega_m: f64,
+    /// Ω_Λ today.
+    pub omega_lambda: f64,
+    /// H0 / (100 km/s/Mpc).
+    pub h: f64,
+}
+
+/// Thresholds of the subsamples quoted in the paper's text.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SubsampleSpec {
+    /// The well-resolved subsample: N_bound ≥ this (paper: 1000).
+    pub large_min_particles: usize,
+    /// "Good" direction predictions are within this angle, degrees (paper: 30).
+    pub good_angle_deg: f64,
+    /// "Severe" mispredictions are off by more than this factor (paper: 3).
+    pub severe_factor: f64,
+    /// "Reasonably good" predictions are within this relative error (paper: 0.3).
+    pub good_amplitude: f64,
+    /// Spin growth between the last snapshots counts as "weak" within this fraction (paper: 0.2).
+    pub weak_evolution: f64,
+    /// Top-hat directions off by more than this are "misaligned", degrees (paper: 60).
+    pub misaligned_angle_deg: f64,
+}
+
+impl Default for SubsampleSpec {
+    fn default() -> Self {
+        Self {
+            large_min_particles: 1000,
+            good_angle_deg: 30.0,
+            severe_factor: 3.0,
+            good_amplitude: 0.3,
+            weak_evolution: 0.2,
+            misaligned_angle_deg: 60.0,
+        }
+    }
+}
+
+/// An invalid spec: the JSON path of the field and what is wrong with it.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("job spec: {field}: {detail}")]
+pub struct SpecError {
+    /// JSON path, e.g. `haloes.linking_length` or `stopping[1].fraction`.
+    pub field: String,
+    /// What is wrong.
+    pub detail: String,
+}
+
+fn invalid(field: impl Into<String>, detail: impl Into<String>) -> SpecError {
+    SpecError {
+        field: field.into(),
+        detail: detail.into(),
+    }
+}
+
+impl JobSpec {
+    /// Parses and validates a spec from JSON text.
+    ///
+    /// # Errors
+    /// Malformed JSON, unknown fields, wrong types or impossible values, naming the field.
+    pub fn from_json(text: &str) -> Result<Self, SpecError> {
+        let de = &mut serde_json::Deserializer::from_str(text);
+        let spec: Self = serde_path_to_error::deserialize(de).map_err(|e| {
+            let path = e.path().to_string();
+            let field = if path == "." { "(spec)".into() } else { path };
+            invalid(field, e.into_inner().to_string())
+        })?;
+        spec.validate()?;
+        Ok(spec)
+    }
+
+    /// Checks every value's range and the consistency of the lists.
+    ///
+    /// # Errors
+    /// The first invalid field.
+    pub fn validate(&self) -> Result<(), SpecError> {
+        let h = &self.haloes;
+        if !(h.linking_length > 0.0 && h.linking_length < 1.0) {
+            return Err(invalid(
+                "haloes.linking_length",
+                format!(
+                    "{} is not in (0, 1) (units of the mean inter-particle spacing)",
+                    h.linking_length
+                ),
+            ));
+        }
+        if let Some(max) = h.max_particles
+            && max <= h.min_particles
+        {
+            return Err(invalid(
+                "haloes.max_particles",
+                format!(
+                    "{max} must exceed min_particles = {} (haloes have min < N ≤ max)",
+                    h.min_particles
+                ),
+            ));
+        }
+        if h.min_group < 2 {
+            return Err(invalid(
+                "haloes.min_group",
+                format!("{} must be at least 2", h.min_group),
+            ));
+        }
+        if h.min_particles < 3 {
+            return Err(invalid(
+                "haloes.min_particles",
+                format!(
+                    "{} is too small: a deformation-tensor fit needs at least 4 particles",
+                    h.min_particles
+                ),
+            ));
+        }
+        if let Some(eps) = h.softening
+            && !(eps.is_finite() && eps > 0.0)
+        {
+            return Err(invalid(
+                "haloes.softening",
+                format!("{eps} is not a positive length (Mpc/h)"),
+            ));
+        }
+        if let LagrangianSpec::Snapshot { label } = &self.lagrangian
+            && label.is_empty()
+        {
+            return Err(invalid("lagrangian.label", "is empty"));
+        }
+        if self.shear_methods.is_empty() {
+            return Err(invalid("shear_methods", "needs at least one method"));
+        }
+        for (i, m) in self.shear_methods.iter().enumerate() {
+            if self.shear_methods[..i].contains(m) {
+                return Err(invalid(
+                    format!("shear_methods[{i}]"),
+                    format!("{} is listed twice", m.name()),
+                ));
+            }
+        }
+        for (i, s) in self.stopping.iter().enumerate() {
+            if self.stopping[..i].iter().any(|o| o.rule == s.rule) {
+                return Err(invalid(
+                    format!("stopping[{i}].rule"),
+                    format!("{} is listed twice", s.rule.row_name()),
+                ));
+            }
+            if let Fraction::Value(f) = s.fraction
+                && !(f.is_finite() && f > 0.0)
+            {
+                return Err(invalid(
+                    format!("stopping[{i}].fraction"),
+                    format!("{f} is not a positive number"),
+                ));
+            }
+        }
+        if let Some(c) = &self.cosmology {
+            if !(c.omega_m.is_finite() && c.omega_m > 0.0) {
+                return Err(invalid(
+                    "cosmology.omega_m",
+                    format!("{} is not positive", c.omega_m),
+                ));
+            }
+            if !c.omega_lambda.is_finite() {
+                return Err(invalid(
+                    "cosmology.omega_lambda",
+                    format!("{} is not finite", c.omega_lambda),
+                ));
+            }
+            if !(c.h.is_finite() && c.h > 0.0) {
+                return Err(invalid("cosmology.h", format!("{} is not positive", c.h)));
+            }
+        }
+        let s = &self.subsamples;
+        if !(s.good_angle_deg > 0.0 && s.good_angle_deg < 180.0) {
+            return Err(invalid(
+                "subsamples.good_angle_deg",
+                format!("{} is not in (0, 180)", s.good_angle_deg),
+            ));
+        }
+        if !(s.misaligned_angle_deg > 0.0 && s.misaligned_angle_deg < 180.0) {
+            return Err(invalid(
+                "subsamples.misaligned_angle_deg",
+                format!("{} is not in (0, 180)", s.misaligned_angle_deg),
+            ));
+        }
+        if !(s.severe_factor.is_finite() && s.severe_factor > 1.0) {
+            return Err(invalid(
+                "subsamples.severe_factor",
+                format!("{} must exceed 1", s.severe_factor),
+            ));
+        }
+        for (name, v) in [
+            ("subsamples.good_amplitude", s.good_amplitude),
+            ("subsamples.weak_evolution", s.weak_evolution),
+        ] {
+            if !(v.is_finite() && v > 0.0 && v < 1.0) {
+                return Err(invalid(name, format!("{v} is not in (0, 1)")));
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_empty_spec_is_the_paper() {
+        let spec = JobSpec::from_json("{}").unwrap();
+        assert_eq!(spec, JobSpec::default());
+        assert_eq!(spec.haloes.max_particles, Some(3000));
+        assert_eq!(spec.stopping.len(), 3);
+        // Serialising and parsing again gives the same spec.
+        let text = serde_json::to_string(&spec).unwrap();
+        assert_eq!(JobSpec::from_json(&text).unwrap(), spec);
+    }
+
+    #[test]
+    fn errors_name_the_field() {
+        let cases = [
+            (r#"{"haloes": {"linking_lenght": 0.2}}"#, "haloes"),
+            (r#"{"haloes": {"linking_length": -1}}"#, "haloes.linking_length"),
+            (r#"{"stopping": [{"rule": "turnaround", "fraction": "x"}]}"#, "stopping[0].fraction"),
+            (r#"{"stopping": [{"rule": "fixed", "fraction": 0}]}"#, "stopping[0].fraction"),
+            (r#"{"lagrangian": {"kind": "glass"}}"#, "lagrangian"),
+            (r#"{"shear_methods": ["tophat", "tophat"]}"#, "shear_methods[1]"),
+            (r#"{"bogus": 1}"#, "(spec)"),
+            (r#"{"haloes": {"min_particles": 100, "max_particles": 50}}"#, "haloes.max_particles"),
+        ];
+        for (text, field) in cases {
+            let err = JobSpec::from_json(text).unwrap_err();
+            assert_eq!(err.field, field, "{text}: {err}");
+        }
+        let err = JobSpec::from_json(r#"{"haloes": {"linking_lenght": 0.2}}"#).unwrap_err();
+        assert!(err.detail.contains("linking_lenght"), "{err}");
+    }
+
+    #[test]
+    fn the_issue_example_parses() {
+        let text = r#"{
+          "snapshots": {"ic": "z50", "select": "z0", "others": ["z3", "z1.2", "z0.6", "z0.2"]},
+          "haloes": {"linking_length": 0.2, "min_particles": 100, "max_particles": 3000, "unbind": true},
+          "lagrangian": {"kind": "lattice"},
+          "shear_methods": ["tophat", "fit_total", "fit_external"],
+          "third_order": true,
+          "stopping": [
+            {"rule": "turnaround", "fraction": "calibrate"},
+            {"rule": "first_axis", "fraction": "calibrate"},
+            {"rule": "fixed", "fraction": 0.35}
+          ]
+        }"#;
+        let spec = JobSpec::from_json(text).unwrap();
+        assert_eq!(spec.stopping[2].fraction, Fraction::Value(0.35));
+        assert_eq!(spec.snapshots.others.as_ref().unwrap().len(), 4);
+    }
+}

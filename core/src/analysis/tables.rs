@@ -1,0 +1,313 @@
+//! The comparisons of Tables 1 and 2: one per-halo series of amplitude ratios and angles per
+//! row, in the paper's order, and their summaries.
+
+use crate::stats::{angle_deg, norm_ratio, summarize};
+
+use super::document::{Row, RowKey, StoppingResult, Tables};
+use super::growth::GrowthClock;
+pub(super) use super::growth::stop_time;
+use super::spec::JobSpec;
+use super::{LabelledSnapshot, ModelSpins, ProtoRecord, Roles, add, nominal_redshift};
+
+/// Everything the statistics need.
+pub(super) struct Inputs<'a> {
+    pub snaps: &'a [LabelledSnapshot],
+    pub roles: &'a Roles,
+    /// The IC, intermediate and selection snapshots in time order.
+    pub timeline: &'a [usize],
+    pub spec: &'a JobSpec,
+    pub protos: &'a [ProtoRecord],
+    pub models: &'a [ModelSpins],
+    pub stopping: &'a [StoppingResult],
+    pub clock: &'a GrowthClock,
+    pub t_sel: f64,
+}
+
+impl Inputs<'_> {
+    pub(super) fn z(&self, s: usize) -> f64 {
+        nominal_redshift(&self.snaps[s].label, &self.snaps[s].snapshot)
+    }
+
+    /// Linear growth a²Ḋ from the IC time to snapshot s.
+    pub(super) fn growth_to(&self, s: usize) -> f64 {
+        let a = self.snaps[s].snapshot.scale_factor;
+        self.clock.growth_until(self.clock.t_over_t0(a))
+    }
+
+    /// The IC-time spin of method `name` (`tophat+3rd` included) for halo i.
+    pub(super) fn model(&self, name: &str, i: usize) -> Option<[f64; 3]> {
+        let m = &self.models[i];
+        if name == "tophat+3rd" {
+            let k = self.method_index("tophat")?;
+            return Some(add(&m.by_method[k]?, &m.third?));
+        }
+        m.by_method[self.method_index(name)?]
+    }
+
+    fn method_index(&self, name: &str) -> Option<usize> {
+        self.spec.shear_methods.iter().position(|m| m.name() == name)
+    }
+
+    /// The IC-time methods in row order: each method, with `tophat+3rd` after `tophat`.
+    pub(super) fn ic_methods(&self) -> Vec<&'static str> {
+        let mut out = Vec::new();
+        for m in &self.spec.shear_methods {
+            out.push(m.name());
+            if m.name() == "tophat" && self.spec.third_order {
+                out.push("tophat+3rd");
+            }
+        }
+        out
+    }
+}
+
+/// The halo's t_x of a rule (`t_ta`, `t_1D`, `t0`) over t0.
+pub(super) fn rule_time(rule: &str, m: &ModelSpins) -> Option<f64> {
+    match rule {
+        "t_ta" => m.t_ta,
+        "t_1D" => m.t_1d,
+        _ => Some(1.0),
+    }
+}
+
+/// One comparison: its key, the figures of the paper that show it, and the per-halo values
+/// (NaN where undefined).
+pub(super) struct Series {
+    pub key: RowKey,
+    pub figure_amplitude: Option<&'static str>,
+    pub figure_angle: Option<&'static str>,
+    pub amplitude: Vec<f64>,
+    pub angle: Vec<f64>,
+    /// Whether this is one of the IC-time TTT/NB rows (the ones subsamples repeat).
+    pub at_ic: bool,
+}
+
+fn fmt_z(z: f64) -> String {
+    format!("{z}")
+}
+
+fn key(comparison: &str, method: &str, z: f64, z_pair: Option<String>, stopping: Option<&str>) -> RowKey {
+    RowKey {
+        comparison: comparison.into(),
+        method: method.into(),
+        z,
+        z_pair,
+        stopping: stopping.map(Into::into),
+    }
+}
+
+/// Ratio and angle of `a` against `b`, per halo, NaN where either is missing.
+fn compare(
+    n: usize,
+    scale: impl Fn(usize) -> f64,
+    a: impl Fn(usize) -> Option<[f64; 3]>,
+    b: impl Fn(usize) -> Option<[f64; 3]>,
+) -> (Vec<f64>, Vec<f64>) {
+    (0..n)
+        .map(|i| match (a(i), b(i)) {
+            (Some(x), Some(y)) => (scale(i) * norm_ratio(&x, &y), angle_deg(&x, &y)),
+            _ => (f64::NAN, f64::NAN),
+        })
+        .unzip()
+}
+
+/// Every comparison the snapshots and the spec allow, in the order of the paper's tables.
+pub(super) fn series(inp: &Inputs) -> Vec<Series> {
+    let n = inp.protos.len();
+    let (ic, sel) = (inp.roles.ic, inp.roles.select);
+    let l_true = |s: usize| move |i: usize| Some(inp.protos[i].l_true[s]);
+    let mut out = Vec::new();
+    let mut push = |key: RowKey,
+                    figs: (Option<&'static str>, Option<&'static str>),
+                    (amplitude, angle): (Vec<f64>, Vec<f64>),
+                    at_ic: bool| {
+        out.push(Series {
+            key,
+            figure_amplitude: figs.0,
+            figure_angle: figs.1,
+            amplitude,
+            angle,
+            at_ic,
+        });
+    };
+    let ic_methods = inp.ic_methods();
+
+    // TTT/NB at the IC time (Figs 1 and 7).
+    for &m in &ic_methods {
+        push(
+            key("TTT/NB", m, inp.z(ic), None, None),
+            (Some("1"), Some("7")),
+            compare(n, |_| 1.0, |i| inp.model(m, i), l_true(ic)),
+            true,
+        );
+    }
+    // ZA/NB and TTT/NB at each intermediate snapshot, then at the selection one, grown until
+    // the snapshot (the first intermediate is the paper's z = 3: Figs 3 and 8).
+    let second_order: Vec<&'static str> =
+        inp.spec.shear_methods.iter().map(|m| m.name()).collect();
+    for (k, &s) in inp.roles.others.iter().chain([&sel]).enumerate() {
+        let g = inp.growth_to(s);
+        let figs = if k == 0 && s != sel {
+            (Some("3"), Some("8"))
+        } else {
+            (None, None)
+        };
+        push(
+            key("ZA/NB", "ZA", inp.z(s), None, None),
+            figs,
+            compare(n, |_| g, l_true(ic), l_true(s)),
+            false,
+        );
+        for &m in &second_order {
+            push(
+                key("TTT/NB", m, inp.z(s), None, Some("none")),
+                figs,
+                compare(n, |_| g, |i| inp.model(m, i), l_true(s)),
+                false,
+            );
+        }
+    }
+    // At selection with each stopping rule (Fig. 6 a–c; angles Fig. 10).
+    for (r, rule) in inp.spec.stopping.iter().enumerate() {
+        let name = rule.rule.row_name();
+        let fig = match rule.rule {
+            super::spec::StoppingRule::Turnaround => "6a",
+            super::spec::StoppingRule::FirstAxis => "6b",
+            super::spec::StoppingRule::Fixed => "6c",
+        };
+        let results: Vec<&StoppingResult> =
+            inp.stopping.iter().filter(|s| s.rule == name).collect();
+        let _ = r;
+        for &m in &second_order {
+            let Some(f) = results.iter().find(|s| s.method == m).and_then(|s| s.fraction)
+            else {
+                continue;
+            };
+            let grow = |i: usize| {
+                inp.clock
+                    .growth_until(stop_time(f, rule_time(name, &inp.models[i]), inp.t_sel))
+            };
+            push(
+                key("TTT/NB", m, inp.z(sel), None, Some(name)),
+                (Some(fig), Some("10")),
+                compare(n, grow, |i| inp.model(m, i), l_true(sel)),
+                false,
+            );
+        }
+        // The ZA spin stopped at the first method's stopping time.
+        if let Some(f) = results.first().and_then(|s| s.fraction) {
+            let grow = |i: usize| {
+                inp.clock
+                    .growth_until(stop_time(f, rule_time(name, &inp.models[i]), inp.t_sel))
+            };
+            push(
+                key("ZA/NB", "ZA", inp.z(sel), None, Some(name)),
+                (Some(fig), Some("10")),
+                compare(n, grow, l_true(ic), l_true(sel)),
+                false,
+            );
+        }
+    }
+    // NB/NB: each snapshot against the selection one, and the selection one against the first
+    // intermediate (the paper's 0/3, Fig. 4).
+    for &s in std::iter::once(&ic).chain(&inp.roles.others) {
+        push(
+            key(
+                "NB/NB",
+                "NB",
+                inp.z(s),
+                Some(format!("{}/{}", fmt_z(inp.z(s)), fmt_z(inp.z(sel)))),
+                None,
+            ),
+            (None, None),
+            compare(n, |_| 1.0, l_true(s), l_true(sel)),
+            false,
+        );
+    }
+    if let Some(&first) = inp.roles.others.first() {
+        push(
+            key(
+                "NB/NB",
+                "NB",
+                inp.z(sel),
+                Some(format!("{}/{}", fmt_z(inp.z(sel)), fmt_z(inp.z(first)))),
+                None,
+            ),
+            (Some("4"), None),
+            compare(n, |_| 1.0, l_true(sel), l_true(first)),
+            false,
+        );
+    }
+    // TTT/TTT at the IC time: methods against each other, and the third-order term alone
+    // against the second order (Fig. 2).
+    let has = |m: &str| second_order.contains(&m);
+    if has("tophat") && has("fit_total") {
+        push(
+            key("TTT/TTT", "tophat/fit_total", inp.z(ic), None, None),
+            (None, None),
+            compare(n, |_| 1.0, |i| inp.model("tophat", i), |i| inp.model("fit_total", i)),
+            false,
+        );
+    }
+    if has("tophat") && inp.spec.third_order {
+        push(
+            key("TTT/TTT", "3rd/2nd", inp.z(ic), None, None),
+            (Some("2"), Some("2")),
+            compare(n, |_| 1.0, |i| inp.models[i].third, |i| inp.model("tophat", i)),
+            false,
+        );
+    }
+    if has("fit_external") && has("fit_total") {
+        push(
+            key("TTT/TTT", "fit_external/fit_total", inp.z(ic), None, None),
+            (None, None),
+            compare(
+                n,
+                |_| 1.0,
+                |i| inp.model("fit_external", i),
+                |i| inp.model("fit_total", i),
+            ),
+            false,
+        );
+    }
+    out
+}
+
+/// The summaries of every series; rows without a finite value are left out.
+pub(super) fn tables(series: &[Series]) -> Tables {
+    let rows = |pick: fn(&Series) -> &[f64]| -> Vec<Row> {
+        series
+            .iter()
+            .filter_map(|s| summarize(pick(s)).map(|sum| Row::new(&s.key, &sum)))
+            .collect()
+    };
+    Tables {
+        amplitude: rows(|s| &s.amplitude),
+        angle: rows(|s| &s.angle),
+    }
+}
+
+/// Rows of the IC-time series restricted to the haloes with `mask[i]`.
+pub(super) fn ic_rows(series: &[Series], mask: &[bool], methods: &[&str]) -> (Vec<Row>, Vec<Row>) {
+    let pick = |v: &[f64]| -> Vec<f64> {
+        v.iter()
+            .zip(mask)
+            .filter(|(_, m)| **m)
+            .map(|(x, _)| *x)
+            .collect()
+    };
+    let chosen = series
+        .iter()
+        .filter(|s| s.at_ic && methods.contains(&s.key.method.as_str()));
+    let mut amplitude = Vec::new();
+    let mut angle = Vec::new();
+    for s in chosen {
+        if let Some(sum) = summarize(&pick(&s.amplitude)) {
+            amplitude.push(Row::new(&s.key, &sum));
+        }
+        if let Some(sum) = summarize(&pick(&s.angle)) {
+            angle.push(Row::new(&s.key, &sum));
+        }
+    }
+    (amplitude, angle)
+}
