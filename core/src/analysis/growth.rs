@@ -62,7 +62,10 @@ impl GrowthClock {
         if x >= last.0 {
             return last.1.exp();
         }
-        let k = self.table.partition_point(|p| p.0 <= x).clamp(1, self.table.len() - 1);
+        let k = self
+            .table
+            .partition_point(|p| p.0 <= x)
+            .clamp(1, self.table.len() - 1);
         let (p, q) = (self.table[k - 1], self.table[k]);
         (p.1 + (q.1 - p.1) * (x - p.0) / (q.0 - p.0)).exp()
     }
@@ -79,7 +82,13 @@ pub(super) fn stop_time(f: f64, t_x: Option<f64>, t_sel: f64) -> f64 {
 }
 
 /// The median over haloes of `amp · growth(t_stop)` for fraction f.
-fn median_ratio(clock: &GrowthClock, amp: &[Option<f64>], t_x: &[Option<f64>], t_sel: f64, f: f64) -> f64 {
+fn median_ratio(
+    clock: &GrowthClock,
+    amp: &[Option<f64>],
+    t_x: &[Option<f64>],
+    t_sel: f64,
+    f: f64,
+) -> f64 {
     let mut v: Vec<f64> = amp
         .iter()
         .zip(t_x)

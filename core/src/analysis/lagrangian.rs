@@ -7,9 +7,9 @@ use crate::snapshot::ids::IdIndex;
 use crate::snapshot::{LatticeCheck, Snapshot};
 use crate::torque::tophat::{DisplacementField, SmoothedDerivatives};
 
+use super::AnalysisError;
 use super::document::LagrangianInfo;
 use super::spec::TophatEvaluationSpec;
-use super::AnalysisError;
 
 /// Below this fraction of IC particles within half a spacing of their q, the Lagrangian
 /// positions are refused: the IDs (or the file) do not belong to these initial conditions.
@@ -21,8 +21,8 @@ enum Source<'a> {
         snap: &'a Snapshot,
         index: &'a IdIndex,
         label: String,
-        /// The pre-initial snapshot's own lattice, when it is an undisplaced grid.
-        grid: Option<LatticeCheck>,
+        /// (n, half_cell) when the positions are exactly the nodes of an n³ grid.
+        grid: Option<(usize, bool)>,
     },
 }
 
@@ -45,7 +45,47 @@ fn displacement_stats(d2: impl Iterator<Item = f64>, spacing: f64) -> (f64, f64,
         n += 1;
     }
     let n = n.max(1) as f64;
-    ((sum / n).sqrt() / spacing, max.sqrt() / spacing, near as f64 / n)
+    (
+        (sum / n).sqrt() / spacing,
+        max.sqrt() / spacing,
+        near as f64 / n,
+    )
+}
+
+/// The grid index of coordinate `c` on nodes (i + shift)·h.
+fn node(c: f64, h: f64, shift: f64, n: usize) -> usize {
+    ((c / h - shift).round() as i64).rem_euclid(n as i64) as usize
+}
+
+/// (n, half_cell) if `pos` are exactly (to 1e-6 of a spacing) the distinct nodes of an n³ grid
+/// at (i + s)·L/n, s = 0 or ½: a pre-initial grid, whatever the order of its IDs.
+fn grid_of(pos: &[[f64; 3]], box_size: f64) -> Option<(usize, bool)> {
+    let n = (pos.len() as f64).cbrt().round() as usize;
+    if n < 2 || n * n * n != pos.len() {
+        return None;
+    }
+    let h = box_size / n as f64;
+    [false, true]
+        .into_iter()
+        .find(|&half| {
+            let shift = if half { 0.5 } else { 0.0 };
+            let on_nodes = pos.iter().all(|q| {
+                q.iter().all(|&c| {
+                    let u = c / h - shift;
+                    (u - u.round()).abs() < 1e-6
+                })
+            });
+            if !on_nodes {
+                return false;
+            }
+            let mut seen = vec![false; pos.len()];
+            pos.iter().all(|q| {
+                let g = q.map(|c| node(c, h, shift, n));
+                let site = (g[0] * n + g[1]) * n + g[2];
+                !std::mem::replace(&mut seen[site], true)
+            })
+        })
+        .map(|half| (n, half))
 }
 
 impl<'a> LagrangianPositions<'a> {
@@ -108,9 +148,7 @@ impl<'a> LagrangianPositions<'a> {
                         100.0 * MIN_FRACTION_NEAR
                     )));
                 }
-                let grid = snap
-                    .lattice()
-                    .filter(|c| c.max_displacement_over_spacing < 1e-3);
+                let grid = grid_of(&snap.pos, box_size);
                 Ok(Self {
                     source: Source::Snapshot {
                         snap,
@@ -145,8 +183,12 @@ impl<'a> LagrangianPositions<'a> {
     fn grid_side(&self) -> usize {
         match &self.source {
             Source::Lattice(c) => c.convention.n_side as usize,
-            Source::Snapshot { grid: Some(c), .. } => c.convention.n_side as usize,
-            Source::Snapshot { snap, .. } => ((snap.n_particles() as f64).cbrt().round() as usize).max(2),
+            Source::Snapshot {
+                grid: Some((n, _)), ..
+            } => *n,
+            Source::Snapshot { snap, .. } => {
+                ((snap.n_particles() as f64).cbrt().round() as usize).max(2)
+            }
         }
     }
 
@@ -157,29 +199,39 @@ impl<'a> LagrangianPositions<'a> {
         let ic = self.ic;
         let n = self.grid_side();
         let h = l / n as f64;
-        let lattice = match &self.source {
-            Source::Lattice(c) => Some(c),
-            Source::Snapshot { grid, .. } => grid.as_ref(),
-        };
-        if let Some(check) = lattice {
-            let conv = &check.convention;
-            let mut disp = vec![[0.0; 3]; n * n * n];
-            let q_of = |id: u64| -> Option<[f64; 3]> {
-                match &self.source {
-                    Source::Lattice(_) => Some(conv.lagrangian_position(id, l)),
-                    Source::Snapshot { snap, index, .. } => index.get(id).map(|j| snap.pos[j]),
+        match &self.source {
+            Source::Lattice(check) => {
+                let conv = &check.convention;
+                let mut disp = vec![[0.0; 3]; n * n * n];
+                for (p, &id) in ic.ids.iter().enumerate() {
+                    let Some(g) = conv.grid_index(id) else {
+                        continue;
+                    };
+                    let q = conv.lagrangian_position(id, l);
+                    let site = ((g[0] as usize) * n + g[1] as usize) * n + g[2] as usize;
+                    disp[site] = [0, 1, 2].map(|d| min_image(ic.pos[p][d] - q[d], l));
                 }
-            };
-            for (p, &id) in ic.ids.iter().enumerate() {
-                let (Some(g), Some(q)) = (conv.grid_index(id), q_of(id))
-                else {
-                    continue;
-                };
-                let site = ((g[0] as usize) * n + g[1] as usize) * n + g[2] as usize;
-                disp[site] = [0, 1, 2].map(|d| min_image(ic.pos[p][d] - q[d], l));
+                let offset = if conv.half_cell { 0.5 * h } else { 0.0 };
+                return (disp, n, offset);
             }
-            let offset = if conv.half_cell { 0.5 * h } else { 0.0 };
-            return (disp, n, offset);
+            Source::Snapshot {
+                snap,
+                index,
+                grid: Some((_, half_cell)),
+                ..
+            } => {
+                let shift = if *half_cell { 0.5 } else { 0.0 };
+                let mut disp = vec![[0.0; 3]; n * n * n];
+                for (p, &id) in ic.ids.iter().enumerate() {
+                    let Some(j) = index.get(id) else { continue };
+                    let q = snap.pos[j];
+                    let g = q.map(|c| node(c, h, shift, n));
+                    disp[(g[0] * n + g[1]) * n + g[2]] =
+                        [0, 1, 2].map(|d| min_image(ic.pos[p][d] - q[d], l));
+                }
+                return (disp, n, shift * h);
+            }
+            Source::Snapshot { grid: None, .. } => {}
         }
         // An irregular q (glass): the mass-weighted CIC average of S on an n³ grid.
         let Source::Snapshot { snap, index, .. } = &self.source else {
@@ -246,12 +298,9 @@ impl<'a> LagrangianPositions<'a> {
     pub(super) fn info(&self) -> LagrangianInfo {
         let (kind, label, convention, cic) = match &self.source {
             Source::Lattice(c) => ("lattice", None, Some(c.convention), false),
-            Source::Snapshot { label, grid, .. } => (
-                "snapshot",
-                Some(label.clone()),
-                grid.as_ref().map(|c| c.convention),
-                grid.is_none(),
-            ),
+            Source::Snapshot { label, grid, .. } => {
+                ("snapshot", Some(label.clone()), None, grid.is_none())
+            }
         };
         LagrangianInfo {
             kind: kind.into(),

@@ -42,9 +42,7 @@ use crate::torque::tensors::{fit_symmetric_deformation, spin_second_order, spin_
 use crate::torque::tophat::{SmoothedDerivatives, symmetric_eigenvalues};
 
 pub use document::AnalysisResult;
-use document::{
-    CosmologyInfo, HaloRecord, InputInfo, Provenance, SnapshotInfo, StoppingResult,
-};
+use document::{CosmologyInfo, HaloRecord, InputInfo, Provenance, SnapshotInfo, StoppingResult};
 use growth::GrowthClock;
 use spec::{Fraction, JobSpec, LagrangianSpec, ShearMethod, StoppingRule};
 
@@ -143,7 +141,9 @@ fn resolve_roles(snaps: &[LabelledSnapshot], spec: &JobSpec) -> Result<Roles, An
             .scale_factor
             .total_cmp(&snaps[*b].snapshot.scale_factor)
     };
-    let mut candidates: Vec<usize> = (0..snaps.len()).filter(|&i| Some(i) != lagrangian).collect();
+    let mut candidates: Vec<usize> = (0..snaps.len())
+        .filter(|&i| Some(i) != lagrangian)
+        .collect();
     candidates.sort_by(by_time);
     let ic = match &spec.snapshots.ic {
         Some(l) => find(l, "snapshots.ic")?,
@@ -181,7 +181,7 @@ fn resolve_roles(snaps: &[LabelledSnapshot], spec: &JobSpec) -> Result<Roles, An
         None => candidates
             .iter()
             .copied()
-            .filter(|&i| i != ic && i != select)
+            .filter(|&i| i != ic && i != select && snaps[i].snapshot.scale_factor > a_ic)
             .collect(),
     };
     for (k, &o) in others.iter().enumerate() {
@@ -405,7 +405,9 @@ pub fn run(
     // Lagrangian positions and the top-hat displacement field.
     let lag = lagrangian::LagrangianPositions::new(
         ic,
-        roles.lagrangian.map(|l| (&snaps[l].snapshot, &indices[l], snaps[l].label.as_str())),
+        roles
+            .lagrangian
+            .map(|l| (&snaps[l].snapshot, &indices[l], snaps[l].label.as_str())),
         &snaps[roles.ic].label,
     )?;
     progress.check()?;
@@ -472,7 +474,7 @@ pub fn run(
                 }
             }
             let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
-            if k % 64 == 0 || k == n_haloes {
+            if k.is_multiple_of(64) || k == n_haloes {
                 progress.report("proto_haloes", k as f64 / n_haloes as f64);
             }
             Ok(ProtoRecord {
@@ -493,11 +495,8 @@ pub fn run(
         .map(|p| (3.0 * p.mass / (4.0 * std::f64::consts::PI * rho_mean)).cbrt())
         .collect();
     let want_tophat = methods.contains(&ShearMethod::Tophat);
-    let needs_smoothing = want_tophat
-        || spec
-            .stopping
-            .iter()
-            .any(|s| s.rule != StoppingRule::Fixed);
+    let needs_smoothing =
+        want_tophat || spec.stopping.iter().any(|s| s.rule != StoppingRule::Fixed);
     let smoothed: Option<Vec<SmoothedDerivatives>> = if needs_smoothing {
         let points: Vec<([f64; 3], f64)> = protos
             .iter()
@@ -592,10 +591,7 @@ pub fn run(
                 .collect();
             let (fraction, calibrated) = match rule.fraction {
                 Fraction::Value(f) => (Some(f), false),
-                Fraction::Calibrate => (
-                    growth::calibrate(&clock, &amp, &t_x, t_sel),
-                    true,
-                ),
+                Fraction::Calibrate => (growth::calibrate(&clock, &amp, &t_x, t_sel), true),
             };
             if fraction.is_none() {
                 warnings.push(format!(
@@ -708,7 +704,10 @@ pub fn run(
             let mut ratio_select: BTreeMap<String, BTreeMap<String, f64>> = BTreeMap::new();
             for s in &stopping {
                 let Some(f) = s.fraction else { continue };
-                let k = method_names.iter().position(|n| *n == s.method).unwrap_or(0);
+                let k = method_names
+                    .iter()
+                    .position(|n| *n == s.method)
+                    .unwrap_or(0);
                 let Some(l) = m.by_method[k] else { continue };
                 let t_x = tables::rule_time(&s.rule, m);
                 let g = clock.growth_until(tables::stop_time(f, t_x, t_sel));

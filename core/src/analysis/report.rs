@@ -105,9 +105,7 @@ fn power_law_fit(points: &[(f64, f64)]) -> Option<PowerLawFit> {
         return None;
     }
     let n = pts.len() as f64;
-    let (sx, sy) = pts
-        .iter()
-        .fold((0.0, 0.0), |(a, b), (x, y)| (a + x, b + y));
+    let (sx, sy) = pts.iter().fold((0.0, 0.0), |(a, b), (x, y)| (a + x, b + y));
     let (mx, my) = (sx / n, sy / n);
     let sxx: f64 = pts.iter().map(|(x, _)| (x - mx).powi(2)).sum();
     if sxx == 0.0 {
@@ -175,7 +173,11 @@ pub(super) fn evolution(inp: &Inputs) -> Evolution {
         .chain([sel])
         .collect();
     let late = (upto.len() >= 3).then(|| {
-        let last3 = [upto[upto.len() - 3], upto[upto.len() - 2], upto[upto.len() - 1]];
+        let last3 = [
+            upto[upto.len() - 3],
+            upto[upto.len() - 2],
+            upto[upto.len() - 1],
+        ];
         let weak = inp.spec.subsamples.weak_evolution;
         let mag = |p: &super::ProtoRecord, s: usize| {
             let l = p.l_true[s];
@@ -266,7 +268,8 @@ pub(super) fn subsamples(inp: &Inputs, series: &[Series]) -> Subsamples {
     let both = (0..n)
         .filter(|&i| {
             primary.is_some_and(|s| {
-                s.angle[i] <= cfg.good_angle_deg && (s.amplitude[i] - 1.0).abs() < cfg.good_amplitude
+                s.angle[i] <= cfg.good_angle_deg
+                    && (s.amplitude[i] - 1.0).abs() < cfg.good_amplitude
             })
         })
         .count() as f64
@@ -369,13 +372,19 @@ pub(super) fn subsamples(inp: &Inputs, series: &[Series]) -> Subsamples {
             series,
             &good,
             &all,
-            format!("{primary_name} direction within {}° at t_ic", cfg.good_angle_deg),
+            format!(
+                "{primary_name} direction within {}° at t_ic",
+                cfg.good_angle_deg
+            ),
         ),
         direction_bad: subsample(
             series,
             &bad,
             &all,
-            format!("{primary_name} direction off by more than {}° at t_ic", cfg.good_angle_deg),
+            format!(
+                "{primary_name} direction off by more than {}° at t_ic",
+                cfg.good_angle_deg
+            ),
         ),
         fraction_good_direction_and_amplitude: both,
         specific_angular_momentum_deciles: deciles,

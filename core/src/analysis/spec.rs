@@ -477,13 +477,28 @@ mod tests {
     fn errors_name_the_field() {
         let cases = [
             (r#"{"haloes": {"linking_lenght": 0.2}}"#, "haloes"),
-            (r#"{"haloes": {"linking_length": -1}}"#, "haloes.linking_length"),
-            (r#"{"stopping": [{"rule": "turnaround", "fraction": "x"}]}"#, "stopping[0].fraction"),
-            (r#"{"stopping": [{"rule": "fixed", "fraction": 0}]}"#, "stopping[0].fraction"),
+            (
+                r#"{"haloes": {"linking_length": -1}}"#,
+                "haloes.linking_length",
+            ),
+            (
+                r#"{"stopping": [{"rule": "turnaround", "fraction": "x"}]}"#,
+                "stopping[0].fraction",
+            ),
+            (
+                r#"{"stopping": [{"rule": "fixed", "fraction": 0}]}"#,
+                "stopping[0].fraction",
+            ),
             (r#"{"lagrangian": {"kind": "glass"}}"#, "lagrangian"),
-            (r#"{"shear_methods": ["tophat", "tophat"]}"#, "shear_methods[1]"),
+            (
+                r#"{"shear_methods": ["tophat", "tophat"]}"#,
+                "shear_methods[1]",
+            ),
             (r#"{"bogus": 1}"#, "(spec)"),
-            (r#"{"haloes": {"min_particles": 100, "max_particles": 50}}"#, "haloes.max_particles"),
+            (
+                r#"{"haloes": {"min_particles": 100, "max_particles": 50}}"#,
+                "haloes.max_particles",
+            ),
         ];
         for (text, field) in cases {
             let err = JobSpec::from_json(text).unwrap_err();

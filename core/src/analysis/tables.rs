@@ -45,7 +45,10 @@ impl Inputs<'_> {
     }
 
     fn method_index(&self, name: &str) -> Option<usize> {
-        self.spec.shear_methods.iter().position(|m| m.name() == name)
+        self.spec
+            .shear_methods
+            .iter()
+            .position(|m| m.name() == name)
     }
 
     /// The IC-time methods in row order: each method, with `tophat+3rd` after `tophat`.
@@ -86,7 +89,13 @@ fn fmt_z(z: f64) -> String {
     format!("{z}")
 }
 
-fn key(comparison: &str, method: &str, z: f64, z_pair: Option<String>, stopping: Option<&str>) -> RowKey {
+fn key(
+    comparison: &str,
+    method: &str,
+    z: f64,
+    z_pair: Option<String>,
+    stopping: Option<&str>,
+) -> RowKey {
     RowKey {
         comparison: comparison.into(),
         method: method.into(),
@@ -143,8 +152,7 @@ pub(super) fn series(inp: &Inputs) -> Vec<Series> {
     }
     // ZA/NB and TTT/NB at each intermediate snapshot, then at the selection one, grown until
     // the snapshot (the first intermediate is the paper's z = 3: Figs 3 and 8).
-    let second_order: Vec<&'static str> =
-        inp.spec.shear_methods.iter().map(|m| m.name()).collect();
+    let second_order: Vec<&'static str> = inp.spec.shear_methods.iter().map(|m| m.name()).collect();
     for (k, &s) in inp.roles.others.iter().chain([&sel]).enumerate() {
         let g = inp.growth_to(s);
         let figs = if k == 0 && s != sel {
@@ -179,7 +187,10 @@ pub(super) fn series(inp: &Inputs) -> Vec<Series> {
             inp.stopping.iter().filter(|s| s.rule == name).collect();
         let _ = r;
         for &m in &second_order {
-            let Some(f) = results.iter().find(|s| s.method == m).and_then(|s| s.fraction)
+            let Some(f) = results
+                .iter()
+                .find(|s| s.method == m)
+                .and_then(|s| s.fraction)
             else {
                 continue;
             };
@@ -245,7 +256,12 @@ pub(super) fn series(inp: &Inputs) -> Vec<Series> {
         push(
             key("TTT/TTT", "tophat/fit_total", inp.z(ic), None, None),
             (None, None),
-            compare(n, |_| 1.0, |i| inp.model("tophat", i), |i| inp.model("fit_total", i)),
+            compare(
+                n,
+                |_| 1.0,
+                |i| inp.model("tophat", i),
+                |i| inp.model("fit_total", i),
+            ),
             false,
         );
     }
@@ -253,7 +269,12 @@ pub(super) fn series(inp: &Inputs) -> Vec<Series> {
         push(
             key("TTT/TTT", "3rd/2nd", inp.z(ic), None, None),
             (Some("2"), Some("2")),
-            compare(n, |_| 1.0, |i| inp.models[i].third, |i| inp.model("tophat", i)),
+            compare(
+                n,
+                |_| 1.0,
+                |i| inp.models[i].third,
+                |i| inp.model("tophat", i),
+            ),
             false,
         );
     }
