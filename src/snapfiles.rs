@@ -46,6 +46,48 @@ pub fn open_snapshot(path: &Path) -> Result<(GadgetFile, Layout, usize)> {
     )
 }
 
+/// The files that make up the snapshot at `path`, in part order (as [`open_snapshot`] reads
+/// them): the file itself, or every part `base.0`, `base.1`, … of a multi-file set.
+pub fn snapshot_parts(path: &Path) -> Vec<PathBuf> {
+    let base = match (path.is_file(), part_base(path)) {
+        (true, Some(base)) if part_path(&base, 1).is_file() => base,
+        (true, _) => return vec![path.to_path_buf()],
+        (false, _) => path.to_path_buf(),
+    };
+    (0..)
+        .map(|i| part_path(&base, i))
+        .take_while(|p| p.is_file())
+        .collect()
+}
+
+/// SHA-256 (hex) of the bytes of `files`, concatenated in order.
+///
+/// # Errors
+/// A file that cannot be read, named.
+pub fn sha256_of(files: &[PathBuf]) -> Result<String> {
+    use sha2::{Digest, Sha256};
+    use std::io::Read;
+    let mut hasher = Sha256::new();
+    let mut buf = vec![0u8; BUF_BYTES];
+    for path in files {
+        let mut f = File::open(path).with_context(|| format!("opening {}", path.display()))?;
+        loop {
+            let k = f
+                .read(&mut buf)
+                .with_context(|| format!("reading {}", path.display()))?;
+            if k == 0 {
+                break;
+            }
+            hasher.update(&buf[..k]);
+        }
+    }
+    Ok(hasher
+        .finalize()
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect())
+}
+
 /// `base.i`.
 fn part_path(base: &Path, i: usize) -> PathBuf {
     let mut s = OsString::from(base.as_os_str());

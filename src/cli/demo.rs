@@ -1,15 +1,18 @@
-//! `ttt demo`: the embedded default universe, then the analysis on it.
+//! `ttt demo`: the embedded default universe, then the whole analysis on it.
 
 use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::Context;
 
-use super::haloes::{HaloArgs, haloes_of, to_json};
+use ttt_core::analysis::spec::JobSpec;
+
+use super::UnitArgs;
+use super::analyze::{AnalyzeArgs, analyze, format_tables};
 use super::synth::{SynthArgs, run_synth};
 
-/// Builds the default demo universe in `dir`, finds the haloes of its z = 0 snapshot as the
-/// paper does (`haloes_z0.json`), and prints what was made.
+/// Builds the default demo universe in `dir`, runs the paper's whole analysis on its six
+/// snapshots (`result.json`), and prints Tables 1 and 2.
 ///
 /// # Errors
 /// As `ttt synth` and `ttt haloes`.
@@ -38,22 +41,30 @@ pub fn run_demo(dir: PathBuf) -> anyhow::Result<()> {
         println!("{:<14} {:>8} {:>10.6}", o.file, o.redshift, o.scale_factor);
     }
 
-    let last = manifest
+    // Every output, labelled by its nominal redshift, through the whole analysis.
+    let snapshots: Vec<(String, PathBuf)> = manifest
         .outputs
-        .last()
-        .context("the demo universe has no outputs")?;
-    let z0 = dir.join(&last.file);
-    let halo_args = HaloArgs::defaults_for(&z0)?;
+        .iter()
+        .map(|o| (format!("z{}", o.redshift), dir.join(&o.file)))
+        .collect();
+    let out = dir.join("result.json");
+    let args = AnalyzeArgs {
+        snapshots: snapshots.clone(),
+        spec: None,
+        softening: None,
+        particle_type: 1,
+        units: UnitArgs::default(),
+        out: Some(out.clone()),
+        tables: true,
+    };
     let started = Instant::now();
-    let result = haloes_of(&z0, &halo_args)?;
-    let out = dir.join("haloes_z0.json");
-    let text = serde_json::to_string_pretty(&to_json(&result, true))? + "\n";
+    let result = analyze(&snapshots, JobSpec::default(), &args)?;
+    let text = serde_json::to_string_pretty(&result)? + "\n";
     std::fs::write(&out, text).with_context(|| format!("cannot write {}", out.display()))?;
-    let s = &result.catalogue.summary;
+    let s = &result.unbinding;
     println!(
-        "\nHaloes at z = {} ({:.1} s): {} FoF groups of ≥ 20 (b = 0.2), {} with 100 < N_bound ≤ 3000 \
-         after unbinding; {} groups above 100 end with ≤ 10 bound particles.",
-        result.redshift,
+        "\nAnalysis ({:.1} s): {} FoF groups of ≥ 20 (b = 0.2) at z = 0, {} haloes with \
+         100 < N_bound ≤ 3000 after unbinding; {} groups above 100 end with ≤ 10 bound particles.",
         started.elapsed().as_secs_f64(),
         s.n_fof_groups,
         s.n_selected,
@@ -71,7 +82,8 @@ pub fn run_demo(dir: PathBuf) -> anyhow::Result<()> {
             None => println!("  {:>4} < N_bound ≤ {:<4}: no haloes", b.n_min, b.n_max),
         }
     }
-    println!("catalogue: {}", out.display());
+    print!("{}", format_tables(&result));
+    println!("\nresult document: {}", out.display());
     println!("manifest: {}", dir.join("manifest.json").display());
     Ok(())
 }

@@ -96,8 +96,17 @@ pub enum OutputFormat {
 }
 
 /// Progress on standard error, only when it is a terminal.
-struct TerminalProgress {
+pub(crate) struct TerminalProgress {
     enabled: bool,
+}
+
+impl TerminalProgress {
+    /// Reports to standard error if it is a terminal.
+    pub(crate) fn new() -> Self {
+        Self {
+            enabled: std::io::stderr().is_terminal(),
+        }
+    }
 }
 
 impl Progress for TerminalProgress {

@@ -1,5 +1,6 @@
 //! The `ttt` command line: one clap definition, one function per subcommand.
 
+mod analyze;
 mod bench;
 mod demo;
 mod haloes;
@@ -10,6 +11,7 @@ use std::path::PathBuf;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use ttt_core::snapshot::{SnapshotUnits, VelocityConvention};
 
+pub use analyze::{AnalyzeArgs, format_tables};
 pub use bench::BenchArgs;
 pub use haloes::HaloArgs;
 pub use synth::{SynthArgs, write_universe};
@@ -29,7 +31,7 @@ pub enum Command {
     /// Build a τCDM demo universe: Zel'dovich ICs evolved by a particle-mesh code, written as
     /// Gadget snapshots with a manifest.json.
     Synth(SynthArgs),
-    /// Build the default demo universe, find its z = 0 haloes and print the results.
+    /// Build the default demo universe, run the whole analysis on it and print Tables 1 and 2.
     Demo {
         /// Where to write it.
         #[arg(long, default_value = "demo-universe")]
@@ -37,6 +39,9 @@ pub enum Command {
     },
     /// Find haloes: periodic friends-of-friends, iterative unbinding, and the size cut (§3).
     Haloes(HaloArgs),
+    /// Run the whole tidal-torque analysis (haloes, proto-haloes, the three shear methods,
+    /// stopping rules, Tables 1 and 2, histograms, evolution, subsamples) on labelled snapshots.
+    Analyze(AnalyzeArgs),
     /// Time the halo finder on a snapshot (FoF alone, and with --unbind the whole catalogue).
     Bench(BenchArgs),
     /// Print the header and a summary of Gadget snapshots as JSON (an array for several).
@@ -65,6 +70,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Demo { dir } => demo::run_demo(dir),
         Command::Haloes(args) => haloes::run_haloes(&args),
+        Command::Analyze(args) => analyze::run_analyze(&args),
         Command::Bench(args) => print_json(&bench::run_bench(&args)?),
         Command::Inspect {
             files,

@@ -1,0 +1,258 @@
+//! `ttt analyze`: the whole tidal-torque analysis of labelled snapshots, as one result document,
+//! and Tables 1 and 2 in the paper's layout.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use clap::Args;
+use rayon::prelude::*;
+use ttt_core::analysis::document::{InputInfo, Row};
+use ttt_core::analysis::spec::JobSpec;
+use ttt_core::analysis::{AnalysisResult, LabelledSnapshot, RunContext, run};
+
+use super::UnitArgs;
+use super::haloes::{TerminalProgress, load_snapshot};
+use crate::snapfiles::{sha256_of, snapshot_parts};
+
+/// Parameters of `ttt analyze`.
+#[derive(Debug, Clone, Args)]
+pub struct AnalyzeArgs {
+    /// A labelled snapshot, `LABEL=PATH` (e.g. `z50=snap_000`); repeat for every snapshot.
+    /// Labels of the form `z<number>` give the tables their nominal redshifts.
+    #[arg(long = "snapshot", value_name = "LABEL=PATH", required = true, value_parser = parse_labelled)]
+    pub snapshots: Vec<(String, PathBuf)>,
+    /// The job spec (JSON; `openapi/job-spec.schema.json`); the paper's analysis without it.
+    #[arg(long)]
+    pub spec: Option<PathBuf>,
+    /// Comoving Plummer softening in Mpc/h (overrides the spec and the metadata).
+    #[arg(long)]
+    pub softening: Option<f64>,
+    /// The Gadget particle type to use (dark matter is 1).
+    #[arg(long, default_value_t = 1)]
+    pub particle_type: usize,
+    #[command(flatten)]
+    pub units: UnitArgs,
+    /// Where to write the result document (JSON); standard output without it, unless
+    /// `--tables` is given.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print Tables 1 and 2 in the paper's layout.
+    #[arg(long)]
+    pub tables: bool,
+}
+
+fn parse_labelled(s: &str) -> Result<(String, PathBuf), String> {
+    match s.split_once('=') {
+        Some((label, path)) if !label.is_empty() && !path.is_empty() => {
+            Ok((label.to_string(), PathBuf::from(path)))
+        }
+        _ => Err(format!("expected LABEL=PATH, not {s:?}")),
+    }
+}
+
+/// Reads the spec file, with errors that name the field.
+///
+/// # Errors
+/// An unreadable file or an invalid spec.
+pub fn read_spec(path: &Path) -> anyhow::Result<JobSpec> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    JobSpec::from_json(&text).with_context(|| format!("{}", path.display()))
+}
+
+/// Loads the snapshots, runs the analysis, and returns the document.
+///
+/// # Errors
+/// Unreadable snapshots, an invalid spec, or an analysis error (all named).
+pub fn analyze(
+    snapshots: &[(String, PathBuf)],
+    mut spec: JobSpec,
+    args: &AnalyzeArgs,
+) -> anyhow::Result<AnalysisResult> {
+    if let Some(eps) = args.softening {
+        spec.haloes.softening = Some(eps);
+    }
+    spec.validate()?;
+    let progress = TerminalProgress::new();
+    let mut loaded = Vec::with_capacity(snapshots.len());
+    let mut softening = None;
+    for (label, path) in snapshots {
+        let snap = load_snapshot(path, &args.units, args.particle_type, None)
+            .with_context(|| format!("snapshot {label:?}"))?;
+        if snap.softening_source == "manifest.json" {
+            softening = Some(snap.softening);
+        }
+        loaded.push(LabelledSnapshot {
+            label: label.clone(),
+            snapshot: snap.snap,
+        });
+    }
+    let inputs: Vec<InputInfo> = snapshots
+        .par_iter()
+        .map(|(label, path)| {
+            Ok(InputInfo {
+                label: label.clone(),
+                sha256: Some(sha256_of(&snapshot_parts(path))?),
+            })
+        })
+        .collect::<anyhow::Result<_>>()?;
+    let context = RunContext {
+        softening,
+        code_version: env!("CARGO_PKG_VERSION").into(),
+        inputs,
+    };
+    Ok(run(&loaded, &spec, &context, &progress)?)
+}
+
+/// Runs `ttt analyze`.
+///
+/// # Errors
+/// As [`analyze`], or an unwritable output.
+pub fn run_analyze(args: &AnalyzeArgs) -> anyhow::Result<()> {
+    let spec = match &args.spec {
+        Some(path) => read_spec(path)?,
+        None => JobSpec::default(),
+    };
+    let mut seen = std::collections::BTreeSet::new();
+    for (label, _) in &args.snapshots {
+        if !seen.insert(label) {
+            bail!("--snapshot {label}=…: the label is given twice");
+        }
+    }
+    let result = analyze(&args.snapshots, spec, args)?;
+    let text = serde_json::to_string_pretty(&result)? + "\n";
+    match &args.out {
+        Some(path) => std::fs::write(path, &text)
+            .with_context(|| format!("cannot write {}", path.display()))?,
+        None if !args.tables => super::print_text(&text)?,
+        None => {}
+    }
+    if args.tables {
+        super::print_text(&format_tables(&result))?;
+    }
+    Ok(())
+}
+
+fn fmt_z(z: f64) -> String {
+    format!("{z}")
+}
+
+/// The paper's figure for a row, from the histograms' tags.
+fn figure(result: &AnalysisResult, table: &str, row: &Row) -> String {
+    result
+        .histograms
+        .iter()
+        .find(|h| {
+            h.table == table
+                && h.key.comparison == row.comparison
+                && h.key.method == row.method
+                && h.key.z == row.z
+                && h.key.z_pair == row.z_pair
+                && h.key.stopping == row.stopping
+        })
+        .and_then(|h| h.figure.clone())
+        .unwrap_or_else(|| "-".into())
+}
+
+/// Tables 1 and 2 in the paper's layout (with the method and stopping rule spelt out, and the
+/// NB/NB row between the ICs and the selection snapshot ×100 as in the paper).
+pub fn format_tables(result: &AnalysisResult) -> String {
+    let ic_z = result
+        .snapshots
+        .iter()
+        .find(|s| s.role == "ic")
+        .map_or(f64::NAN, |s| s.z);
+    let mut out = String::new();
+    for (title, table, rows, digits) in [
+        (
+            "Table 1: spin amplitude ratios",
+            "amplitude",
+            &result.tables.amplitude,
+            2,
+        ),
+        (
+            "Table 2: angles between spins (degrees)",
+            "angle",
+            &result.tables.angle,
+            1,
+        ),
+    ] {
+        let _ = writeln!(out, "\n{title} ({} haloes)", result.haloes.len());
+        let _ = writeln!(
+            out,
+            "{:<12} {:<22} {:>7} {:>5} {:>5} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}",
+            "Comparison",
+            "method",
+            "z",
+            "stop",
+            "Fig.",
+            "Mean",
+            "2.5%",
+            "15.9%",
+            "50%",
+            "84.1%",
+            "97.5%",
+            "Scatter"
+        );
+        let mut last_group = String::new();
+        for row in rows {
+            // The paper's blocks: one per redshift, then NB/NB, then the method comparisons.
+            let group = match row.comparison.as_str() {
+                "NB/NB" | "TTT/TTT" => row.comparison.clone(),
+                _ => fmt_z(row.z),
+            };
+            if !last_group.is_empty() && group != last_group {
+                out.push('\n');
+            }
+            last_group = group;
+            let times100 = table == "amplitude" && row.comparison == "NB/NB" && row.z == ic_z;
+            let scale = if times100 { 100.0 } else { 1.0 };
+            let comparison = if times100 {
+                format!("{} ×100", row.comparison)
+            } else {
+                row.comparison.clone()
+            };
+            let z = row.z_pair.clone().unwrap_or_else(|| fmt_z(row.z));
+            let stop = row.stopping.clone().unwrap_or_else(|| "-".into());
+            let v = |x: f64| format!("{:>8.*}", digits, x * scale);
+            let _ = writeln!(
+                out,
+                "{:<12} {:<22} {:>7} {:>5} {:>5} {} {} {} {} {} {} {}",
+                comparison,
+                row.method,
+                z,
+                stop,
+                figure(result, table, row),
+                v(row.mean),
+                v(row.p2_5),
+                v(row.p15_9),
+                v(row.p50),
+                v(row.p84_1),
+                v(row.p97_5),
+                v(row.scatter)
+            );
+        }
+    }
+    if !result.stopping.is_empty() {
+        let _ = writeln!(out, "\nStopping fractions (t_TTT = f · t_x)");
+        for s in &result.stopping {
+            let f = s
+                .fraction
+                .map_or_else(|| "not reachable".into(), |f| format!("{f:.3}"));
+            let how = if s.calibrated { "calibrated" } else { "given" };
+            let z = s
+                .z_stop
+                .map_or_else(String::new, |z| format!(", i.e. z = {z:.2}"));
+            let _ = writeln!(
+                out,
+                "  {:<13} {:<5} f = {f} ({how}{z}); {} haloes grow until selection",
+                s.method, s.rule, s.n_until_selection
+            );
+        }
+    }
+    for w in &result.warnings {
+        let _ = writeln!(out, "warning: {w}");
+    }
+    out
+}
