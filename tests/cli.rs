@@ -285,3 +285,113 @@ fn haloes_writes_the_paper_catalogue_of_the_gadget4_run() {
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("--max"));
 }
+
+fn fixture_snapshots() -> Vec<String> {
+    [
+        ("z50", "snapshot_000"),
+        ("z3", "snapshot_001"),
+        ("z1.2", "snapshot_002"),
+        ("z0.6", "snapshot_003"),
+        ("z0.2", "snapshot_004"),
+        ("z0", "snapshot_005"),
+    ]
+    .iter()
+    .flat_map(|(label, file)| {
+        [
+            "--snapshot".to_string(),
+            format!("{label}={}", fixture(&format!("format1/{file}")).display()),
+        ]
+    })
+    .collect()
+}
+
+#[test]
+fn analyze_writes_the_result_document_and_prints_both_tables() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("result.json");
+    let spec = dir.path().join("spec.json");
+    std::fs::write(&spec, r#"{"haloes": {"softening": 0.011}}"#).unwrap();
+    let printed = run_ok(
+        ttt()
+            .arg("analyze")
+            .args(fixture_snapshots())
+            .arg("--spec")
+            .arg(&spec)
+            .arg("--out")
+            .arg(&out)
+            .arg("--tables"),
+    );
+    assert!(
+        printed.contains("Table 1: spin amplitude ratios (21 haloes)"),
+        "{printed}"
+    );
+    assert!(
+        printed.contains("Table 2: angles between spins"),
+        "{printed}"
+    );
+    assert!(printed.contains("NB/NB ×100"), "{printed}");
+    let doc: Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(doc["haloes"].as_array().unwrap().len(), 21);
+    assert_eq!(doc["provenance"]["inputs"].as_array().unwrap().len(), 6);
+    let sha = doc["provenance"]["inputs"][0]["sha256"].as_str().unwrap();
+    assert_eq!(sha.len(), 64);
+    assert_eq!(doc["provenance"]["spec"]["haloes"]["softening"], 0.011);
+    // The same inputs give the same bytes.
+    let again = dir.path().join("again.json");
+    run_ok(
+        ttt()
+            .arg("analyze")
+            .args(fixture_snapshots())
+            .arg("--spec")
+            .arg(&spec)
+            .arg("--out")
+            .arg(&again),
+    );
+    assert_eq!(std::fs::read(&out).unwrap(), std::fs::read(&again).unwrap());
+}
+
+#[test]
+fn analyze_rejects_a_bad_spec_naming_the_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = dir.path().join("spec.json");
+    for (text, needle) in [
+        (r#"{"haloes": {"linkin_length": 0.2}}"#, "linkin_length"),
+        (
+            r#"{"stopping": [{"rule": "turnaround", "fraction": -1}]}"#,
+            "stopping[0].fraction",
+        ),
+        (r#"{"snapshots": {"ic": "z99"}}"#, "z99"),
+    ] {
+        std::fs::write(&spec, text).unwrap();
+        let out = ttt()
+            .arg("analyze")
+            .args(fixture_snapshots())
+            .arg("--spec")
+            .arg(&spec)
+            .output()
+            .unwrap();
+        assert!(!out.status.success());
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(needle), "{text}: {err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+}
+
+#[test]
+fn demo_runs_the_whole_analysis_and_prints_both_tables() {
+    let dir = tempfile::tempdir().unwrap();
+    let printed = run_ok(ttt().arg("demo").arg("--dir").arg(dir.path()));
+    for needle in [
+        "Table 1: spin amplitude ratios",
+        "Table 2: angles between spins",
+        "TTT/NB       tophat                      50",
+        "Stopping fractions",
+    ] {
+        assert!(printed.contains(needle), "{needle}: {printed}");
+    }
+    let doc: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("result.json")).unwrap())
+            .unwrap();
+    assert!(doc["haloes"].as_array().unwrap().len() > 50);
+    assert_eq!(doc["snapshots"].as_array().unwrap().len(), 6);
+}

@@ -40,6 +40,9 @@ pub struct AnalyzeArgs {
     /// Print Tables 1 and 2 in the paper's layout.
     #[arg(long)]
     pub tables: bool,
+    /// Print seconds per stage (reading, halo finding, proto-haloes, top-hat …) to stderr.
+    #[arg(long)]
+    pub timings: bool,
 }
 
 fn parse_labelled(s: &str) -> Result<(String, PathBuf), String> {
@@ -75,6 +78,7 @@ pub fn analyze(
     }
     spec.validate()?;
     let progress = TerminalProgress::new();
+    let started = std::time::Instant::now();
     let mut loaded = Vec::with_capacity(snapshots.len());
     let mut softening = None;
     for (label, path) in snapshots {
@@ -88,6 +92,8 @@ pub fn analyze(
             snapshot: snap.snap,
         });
     }
+    let read_s = started.elapsed().as_secs_f64();
+    let hashing = std::time::Instant::now();
     let inputs: Vec<InputInfo> = snapshots
         .par_iter()
         .map(|(label, path)| {
@@ -97,12 +103,27 @@ pub fn analyze(
             })
         })
         .collect::<anyhow::Result<_>>()?;
+    let hash_s = hashing.elapsed().as_secs_f64();
     let context = RunContext {
         softening,
         code_version: env!("CARGO_PKG_VERSION").into(),
         inputs,
     };
-    Ok(run(&loaded, &spec, &context, &progress)?)
+    let analysing = std::time::Instant::now();
+    let result = run(&loaded, &spec, &context, &progress)?;
+    if args.timings {
+        eprintln!("read {read_s:.2} s");
+        eprintln!("sha256 {hash_s:.2} s");
+        for (stage, s) in progress.timings() {
+            eprintln!("{stage} {s:.2} s");
+        }
+        eprintln!(
+            "analysis {:.2} s, total {:.2} s",
+            analysing.elapsed().as_secs_f64(),
+            started.elapsed().as_secs_f64()
+        );
+    }
+    Ok(result)
 }
 
 /// Runs `ttt analyze`.

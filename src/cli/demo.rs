@@ -56,6 +56,7 @@ pub fn run_demo(dir: PathBuf) -> anyhow::Result<()> {
         units: UnitArgs::default(),
         out: Some(out.clone()),
         tables: true,
+        timings: false,
     };
     let started = Instant::now();
     let result = analyze(&snapshots, JobSpec::default(), &args)?;

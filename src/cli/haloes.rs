@@ -95,9 +95,13 @@ pub enum OutputFormat {
     Csv,
 }
 
-/// Progress on standard error, only when it is a terminal.
+/// Progress on standard error, only when it is a terminal; it also notes when each stage is
+/// first and last reported, for `--timings`.
 pub(crate) struct TerminalProgress {
     enabled: bool,
+    started: std::time::Instant,
+    /// (stage, first report, last report) in seconds since `started`, in order of appearance.
+    stages: std::sync::Mutex<Vec<(String, f64, f64)>>,
 }
 
 impl TerminalProgress {
@@ -105,12 +109,28 @@ impl TerminalProgress {
     pub(crate) fn new() -> Self {
         Self {
             enabled: std::io::stderr().is_terminal(),
+            started: std::time::Instant::now(),
+            stages: std::sync::Mutex::new(Vec::new()),
         }
+    }
+
+    /// Seconds from each stage's first to its last report, and from the start to the end of
+    /// the last stage.
+    pub(crate) fn timings(&self) -> Vec<(String, f64)> {
+        let stages = self.stages.lock().map(|s| s.clone()).unwrap_or_default();
+        stages.into_iter().map(|(s, a, b)| (s, b - a)).collect()
     }
 }
 
 impl Progress for TerminalProgress {
     fn report(&self, stage: &str, fraction: f64) {
+        let now = self.started.elapsed().as_secs_f64();
+        if let Ok(mut stages) = self.stages.lock() {
+            match stages.iter_mut().find(|(s, _, _)| s == stage) {
+                Some(entry) => entry.2 = now,
+                None => stages.push((stage.to_string(), now, now)),
+            }
+        }
         if self.enabled {
             eprint!("\r{stage}: {:5.1} %   ", 100.0 * fraction);
             if fraction >= 1.0 {
@@ -241,9 +261,7 @@ pub(crate) fn haloes_of(path: &Path, args: &HaloArgs) -> anyhow::Result<Snapshot
         );
     }
     let params = HaloParams { fof, unbind, cut };
-    let progress = TerminalProgress {
-        enabled: std::io::stderr().is_terminal(),
-    };
+    let progress = TerminalProgress::new();
     let catalogue = find_haloes(&snap, &cosmo, &params, &progress)
         .with_context(|| format!("{}: finding haloes", path.display()))?;
     let parameters = json!({

@@ -420,6 +420,7 @@ pub fn run(
 
     // Proto-haloes: tensors, true spins at every snapshot, the fits.
     let n_haloes = catalogue.haloes.len();
+    progress.report("proto_haloes", 0.0);
     let done = std::sync::atomic::AtomicUsize::new(0);
     let protos: Vec<ProtoRecord> = catalogue
         .haloes
@@ -625,6 +626,7 @@ pub fn run(
     progress.report("stopping", 1.0);
 
     // Tables, histograms, evolution, subsamples.
+    progress.report("statistics", 0.0);
     let info: Vec<SnapshotInfo> = timeline
         .iter()
         .copied()
