@@ -132,7 +132,7 @@ fn resolve_roles(snaps: &[LabelledSnapshot], spec: &JobSpec) -> Result<Roles, An
         })
     };
     let lagrangian = match &spec.lagrangian {
-        LagrangianSpec::Lattice => None,
+        LagrangianSpec::Lattice {} => None,
         LagrangianSpec::Snapshot { label } => Some(find(label, "lagrangian.label")?),
     };
     let by_time = |a: &usize, b: &usize| {

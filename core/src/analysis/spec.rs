@@ -36,7 +36,7 @@ impl Default for JobSpec {
         Self {
             snapshots: SnapshotRoles::default(),
             haloes: HaloSpec::default(),
-            lagrangian: LagrangianSpec::Lattice,
+            lagrangian: LagrangianSpec::Lattice {},
             shear_methods: vec![
                 ShearMethod::Tophat,
                 ShearMethod::FitTotal,
@@ -114,17 +114,23 @@ impl Default for HaloSpec {
 }
 
 /// The source of the Lagrangian positions q.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum LagrangianSpec {
-    /// From the particle IDs (N-GenIC lattice), verified against the IC positions.
-    #[default]
-    Lattice,
+    /// From the particle IDs (N-GenIC lattice), verified against the IC positions. (A struct
+    /// variant, so that a stray field such as `label` is refused rather than ignored.)
+    Lattice {},
     /// From a pre-initial (grid or glass) snapshot with the same IDs.
     Snapshot {
         /// Its label.
         label: String,
     },
+}
+
+impl Default for LagrangianSpec {
+    fn default() -> Self {
+        Self::Lattice {}
+    }
 }
 
 /// A shear-tensor method (§4).
@@ -313,12 +319,60 @@ fn invalid(field: impl Into<String>, detail: impl Into<String>) -> SpecError {
     }
 }
 
+/// Serde would also read a struct from a JSON array, field by field in order, so
+/// `{"haloes": [0.25]}` would silently set the linking length; every object of the spec must
+/// be a JSON object.
+fn objects_are_objects(v: &serde_json::Value) -> Result<(), SpecError> {
+    use serde_json::Value;
+    let must_be_object = |v: &Value, path: &str, nullable: bool| match v {
+        Value::Object(_) => Ok(()),
+        Value::Null if nullable => Ok(()),
+        other => Err(invalid(
+            path,
+            format!("expected an object, not {}", kind_of(other)),
+        )),
+    };
+    must_be_object(v, "(spec)", false)?;
+    for (key, nullable) in [
+        ("snapshots", false),
+        ("haloes", false),
+        ("lagrangian", false),
+        ("tophat", false),
+        ("subsamples", false),
+        ("cosmology", true),
+    ] {
+        if let Some(field) = v.get(key) {
+            must_be_object(field, key, nullable)?;
+        }
+    }
+    if let Some(Value::Array(rules)) = v.get("stopping") {
+        for (i, r) in rules.iter().enumerate() {
+            must_be_object(r, &format!("stopping[{i}]"), false)?;
+        }
+    }
+    Ok(())
+}
+
+fn kind_of(v: &serde_json::Value) -> &'static str {
+    match v {
+        serde_json::Value::Null => "null",
+        serde_json::Value::Bool(_) => "a boolean",
+        serde_json::Value::Number(_) => "a number",
+        serde_json::Value::String(_) => "a string",
+        serde_json::Value::Array(_) => "an array",
+        serde_json::Value::Object(_) => "an object",
+    }
+}
+
 impl JobSpec {
     /// Parses and validates a spec from JSON text.
     ///
     /// # Errors
     /// Malformed JSON, unknown fields, wrong types or impossible values, naming the field.
     pub fn from_json(text: &str) -> Result<Self, SpecError> {
+        let value: serde_json::Value =
+            serde_json::from_str(text).map_err(|e| invalid("(spec)", e.to_string()))?;
+        objects_are_objects(&value)?;
         let de = &mut serde_json::Deserializer::from_str(text);
         let spec: Self = serde_path_to_error::deserialize(de).map_err(|e| {
             let path = e.path().to_string();
@@ -383,6 +437,17 @@ impl JobSpec {
         {
             return Err(invalid("lagrangian.label", "is empty"));
         }
+        let roles = &self.snapshots;
+        for (field, label) in [("snapshots.ic", &roles.ic), ("snapshots.select", &roles.select)] {
+            if label.as_ref().is_some_and(String::is_empty) {
+                return Err(invalid(field, "is empty"));
+            }
+        }
+        for (i, label) in roles.others.iter().flatten().enumerate() {
+            if label.is_empty() {
+                return Err(invalid(format!("snapshots.others[{i}]"), "is empty"));
+            }
+        }
         if self.shear_methods.is_empty() {
             return Err(invalid("shear_methods", "needs at least one method"));
         }
@@ -425,6 +490,9 @@ impl JobSpec {
             }
             if !(c.h.is_finite() && c.h > 0.0) {
                 return Err(invalid("cosmology.h", format!("{} is not positive", c.h)));
+            }
+            if let Err(e) = crate::cosmology::Cosmology::new(c.omega_m, c.omega_lambda, c.h) {
+                return Err(invalid("cosmology", e.to_string()));
             }
         }
         let s = &self.subsamples;
@@ -476,7 +544,7 @@ mod tests {
     #[test]
     fn errors_name_the_field() {
         let cases = [
-            (r#"{"haloes": {"linking_lenght": 0.2}}"#, "haloes"),
+            (r#"{"haloes": {"linking_lenght": 0.2}}"#, "haloes.linking_lenght"),
             (
                 r#"{"haloes": {"linking_length": -1}}"#,
                 "haloes.linking_length",
@@ -494,7 +562,11 @@ mod tests {
                 r#"{"shear_methods": ["tophat", "tophat"]}"#,
                 "shear_methods[1]",
             ),
-            (r#"{"bogus": 1}"#, "(spec)"),
+            (r#"{"bogus": 1}"#, "bogus"),
+            (r#"{"haloes": [0.25]}"#, "haloes"),
+            (r#"[]"#, "(spec)"),
+            (r#"{"lagrangian": {"kind": "lattice", "label": "ic"}}"#, "lagrangian"),
+            (r#"{"snapshots": {"ic": ""}}"#, "snapshots.ic"),
             (
                 r#"{"haloes": {"min_particles": 100, "max_particles": 50}}"#,
                 "haloes.max_particles",
@@ -502,7 +574,7 @@ mod tests {
         ];
         for (text, field) in cases {
             let err = JobSpec::from_json(text).unwrap_err();
-            assert_eq!(err.field, field, "{text}: {err}");
+            assert!(err.field.starts_with(field), "{text}: {err}");
         }
         let err = JobSpec::from_json(r#"{"haloes": {"linking_lenght": 0.2}}"#).unwrap_err();
         assert!(err.detail.contains("linking_lenght"), "{err}");
