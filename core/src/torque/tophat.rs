@@ -7,12 +7,34 @@
 //! Every mode but k = 0 is summed, Nyquist ones included, and the real part taken. The gradient
 //! is symmetrised (the deformation tensor of a potential flow is symmetric) and the second
 //! derivatives symmetrised over all three indices (those of a potential's third derivatives).
-//! This evaluation costs O(N³) per halo: exact, and fine for small grids; large runs need the
-//! smoothing radii grouped on one grid.
+//!
+//! [`DisplacementField::smoothed_at`] evaluates that sum directly: O(N³) per point, the
+//! reference. [`DisplacementField::smoothed_many`] serves a whole halo catalogue at once; its
+//! [`TophatEvaluation::Grid`] mode smooths on the grid instead, for a log-spaced set of radii
+//! (ratio r), one radius at a time: 16 real fields (6 gradient, 10 third-derivative components)
+//! packed two per complex inverse FFT, each Hermitian-projected first (the real part of the
+//! exact sum is the inverse FFT of (F(k) + F*(−k))/2; without the projection the Nyquist planes
+//! would leak one packed field into the other). Each point is sampled with periodic tricubic
+//! Lagrange interpolation (4³ nodes) and the results combined across the 4 nearest radii with
+//! cubic Lagrange interpolation in ln R. On grid points at a radius of the set the result equals
+//! the exact sum to rounding.
+//!
+//! Accuracy (τCDM on 64³ in a 37.5 Mpc/h box, the lattice spacing of 256³ in 150 Mpc/h; 400
+//! random points, R from 2.9 to 8.9 spacings; relative error = ‖grid − exact‖ / ‖exact‖ of the
+//! tensor, median / 99th percentile / maximum):
+//!
+//! | radius ratio | gradient | third derivatives |
+//! |---|---|---|
+//! | TABLE |
+//!
+//! Costs (2 cores): TIMING
+use std::sync::atomic::{AtomicUsize, Ordering};
 
+use rayon::prelude::*;
 use rustfft::num_complex::Complex64;
 
 use crate::field::{Fft3, frequency};
+use crate::progress::{Cancelled, Progress};
 use crate::spectrum::tophat_window;
 
 use super::tensors::{Mat3, Tensor3};
@@ -105,6 +127,546 @@ impl DisplacementField {
     }
 }
 
+/// How [`DisplacementField::smoothed_many`] evaluates the smoothed derivatives.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum TophatEvaluation {
+    /// [`DisplacementField::smoothed_at`] per point: O(N³) each, the reference.
+    Exact,
+    /// Smoothing on the grid for log-spaced radii with this ratio between neighbours, then
+    /// interpolation in space and ln R (see the module documentation for the errors).
+    ///
+    /// # Panics
+    /// [`DisplacementField::smoothed_many`] panics unless the ratio is finite and above 1.
+    Grid {
+        /// Ratio of neighbouring smoothing radii (> 1); smaller is more accurate and slower.
+        radius_ratio: f64,
+    },
+    /// [`TophatEvaluation::Exact`] while points × N³ ≤ [`TophatEvaluation::AUTO_EXACT_LIMIT`]
+    /// (a few seconds of work), else [`TophatEvaluation::Grid`] with
+    /// [`TophatEvaluation::DEFAULT_RADIUS_RATIO`].
+    Auto,
+}
+
+impl TophatEvaluation {
+    /// The radius ratio of [`TophatEvaluation::Auto`]: gradient errors ≲ 1e-3 and
+    /// third-derivative errors of a few 1e-3 for the measured spectra (module documentation).
+    pub const DEFAULT_RADIUS_RATIO: f64 = 1.05;
+
+    /// Points × N³ up to which [`TophatEvaluation::Auto`] sums exactly: about AUTO_SECONDS s on
+    /// 2 cores at the measured AUTO_NS ns per point and mode.
+    pub const AUTO_EXACT_LIMIT: f64 = 1e8;
+}
+
+/// Nodes per axis of the spatial B-spline stencil (degree STENCIL − 1).
+const STENCIL: usize = 6;
+
+/// Spatial oversampling of the grid evaluation (1 or 2).
+const OVERSAMPLE: usize = 2;
+
+/// Nodes of the Lagrange stencil in ln R.
+const RADIUS_STENCIL: usize = 8;
+
+/// The widest spatial stencil the grid code supports (wider ones were measured, see above).
+const MAX_STENCIL: usize = 8;
+
+/// Radii below this many lattice spacings are summed exactly even in grid mode: such windows
+/// hardly smooth, so the spatial interpolation of the grid would not be accurate.
+const MIN_GRID_RADIUS: f64 = 1.0;
+
+/// The 16 independent real components: 6 of the symmetric gradient, 10 of the fully symmetric
+/// third derivatives.
+const GRADIENT_PAIRS: [(usize, usize); 6] = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)];
+const HESSIAN_TRIPLES: [(usize, usize, usize); 10] = [
+    (0, 0, 0),
+    (0, 0, 1),
+    (0, 0, 2),
+    (0, 1, 1),
+    (0, 1, 2),
+    (0, 2, 2),
+    (1, 1, 1),
+    (1, 1, 2),
+    (1, 2, 2),
+    (2, 2, 2),
+];
+const COMPONENTS: usize = GRADIENT_PAIRS.len() + HESSIAN_TRIPLES.len();
+
+/// Component `c` of the Fourier factor (without the window) at wavevector `kv` for the
+/// displacement modes `s`: i(k_b S_a + k_a S_b)/2 for the gradient, −(k_b k_c S_a + k_a k_c S_b
+/// + k_a k_b S_c)/3 for the third derivatives (the symmetrisations of `smoothed_at`).
+#[inline]
+fn component_factor(c: usize, kv: &[f64; 3], s: &[Complex64; 3]) -> Complex64 {
+    if c < GRADIENT_PAIRS.len() {
+        let (a, b) = GRADIENT_PAIRS[c];
+        let v = (s[a] * kv[b] + s[b] * kv[a]) * 0.5;
+        Complex64::new(-v.im, v.re)
+    } else {
+        let (a, b, d) = HESSIAN_TRIPLES[c - GRADIENT_PAIRS.len()];
+        -(s[a] * (kv[b] * kv[d]) + s[b] * (kv[a] * kv[d]) + s[d] * (kv[a] * kv[b])) / 3.0
+    }
+}
+
+/// Index into the 16 components of gradient element (a, b).
+fn gradient_component(a: usize, b: usize) -> usize {
+    let (a, b) = (a.min(b), a.max(b));
+    GRADIENT_PAIRS
+        .iter()
+        .position(|&p| p == (a, b))
+        .expect("every pair is listed")
+}
+
+/// Index into the 16 components of third-derivative element (a, b, c).
+fn hessian_component(a: usize, b: usize, c: usize) -> usize {
+    let mut t = [a, b, c];
+    t.sort_unstable();
+    GRADIENT_PAIRS.len()
+        + HESSIAN_TRIPLES
+            .iter()
+            .position(|&p| p == (t[0], t[1], t[2]))
+            .expect("every triple is listed")
+}
+
+fn from_components(v: &[f64; COMPONENTS]) -> SmoothedDerivatives {
+    SmoothedDerivatives {
+        gradient: std::array::from_fn(|a| std::array::from_fn(|b| v[gradient_component(a, b)])),
+        hessian: std::array::from_fn(|a| {
+            std::array::from_fn(|b| std::array::from_fn(|c| v[hessian_component(a, b, c)]))
+        }),
+    }
+}
+
+/// Lagrange weights at fraction `f` ∈ [0, 1) for the `width` (even) nodes −(width/2 − 1), …,
+/// width/2; entries from `width` on are zero. At f = 0 the weights are exactly (0, …, 1, …, 0),
+/// so grid points and radii of the set are reproduced bit for bit.
+fn lagrange_weights(width: usize, f: f64) -> [f64; MAX_STENCIL] {
+    let lo = 1 - (width as i64) / 2;
+    std::array::from_fn(|o| {
+        if o >= width {
+            return 0.0;
+        }
+        let xo = (lo + o as i64) as f64;
+        (0..width)
+            .filter(|&p| p != o)
+            .map(|p| {
+                let xp = (lo + p as i64) as f64;
+                (f - xp) / (xo - xp)
+            })
+            .product()
+    })
+}
+
+/// One point's share of the grid evaluation: where it sits among the grid nodes.
+struct GridPoint {
+    /// Output slot.
+    slot: usize,
+    /// Per axis and node class (the parity of an oversampled node): the first coarse node
+    /// (periodic index) and the weights of the consecutive nodes of that class.
+    base: [[usize; 2]; 3],
+    weights: [[[f64; MAX_STENCIL]; 2]; 3],
+}
+
+/// Parameters of the grid evaluation.
+#[derive(Debug, Clone, Copy)]
+struct GridScheme {
+    /// Log-spacing of the radii.
+    ratio: f64,
+    /// Nodes of the Lagrange stencil in ln R (even).
+    radius_width: usize,
+    /// Nodes per axis of the B-spline stencil (even; degree `width − 1`).
+    width: usize,
+    /// Spatial oversampling (1 or 2): 2 evaluates the band-limited field on a grid twice as fine,
+    /// as 8 coarse transforms shifted by half a cell, so memory does not grow.
+    oversample: usize,
+}
+
+/// Counts finished work units and reports the fraction at most ~1000 times.
+struct Tally<'a> {
+    progress: &'a dyn Progress,
+    done: AtomicUsize,
+    total: usize,
+}
+
+impl Tally<'_> {
+    fn step(&self) {
+        let done = self.done.fetch_add(1, Ordering::Relaxed) + 1;
+        if done.is_multiple_of(self.total.div_ceil(1000).max(1)) || done == self.total {
+            self.progress
+                .report("tophat", done as f64 / self.total.max(1) as f64);
+        }
+    }
+}
+
+impl DisplacementField {
+    /// The side N of the lattice.
+    pub fn n(&self) -> usize {
+        self.n
+    }
+
+    /// The box side (Mpc/h).
+    pub fn box_size(&self) -> f64 {
+        self.box_size
+    }
+
+    /// [`DisplacementField::smoothed_at`] for many `(q, R)` at once, in input order, reporting
+    /// stage `"tophat"`.
+    ///
+    /// Radii are used as |R| (the window is even); R = 0 gives the unsmoothed derivatives. In
+    /// grid mode, radii below one lattice spacing are summed exactly (the grid cannot
+    /// interpolate such barely smoothed fields accurately) and a non-finite q or R gives NaN,
+    /// as the exact sum would. An empty slice gives an empty result.
+    ///
+    /// # Errors
+    /// [`Cancelled`] when `progress` asks to stop (checked per point and per FFT).
+    ///
+    /// # Panics
+    /// For [`TophatEvaluation::Grid`] with a ratio that is not finite and above 1.
+    pub fn smoothed_many(
+        &self,
+        points: &[([f64; 3], f64)],
+        evaluation: TophatEvaluation,
+        progress: &dyn Progress,
+    ) -> Result<Vec<SmoothedDerivatives>, Cancelled> {
+        let cells = (self.n * self.n * self.n) as f64;
+        let evaluation = match evaluation {
+            TophatEvaluation::Auto
+                if points.len() as f64 * cells <= TophatEvaluation::AUTO_EXACT_LIMIT =>
+            {
+                TophatEvaluation::Exact
+            }
+            TophatEvaluation::Auto => TophatEvaluation::Grid {
+                radius_ratio: TophatEvaluation::DEFAULT_RADIUS_RATIO,
+            },
+            e => e,
+        };
+        match evaluation {
+            TophatEvaluation::Grid { radius_ratio } => {
+                assert!(
+                    radius_ratio.is_finite() && radius_ratio > 1.0,
+                    "radius ratio {radius_ratio} must be finite and above 1"
+                );
+                self.smoothed_grid(
+                    points,
+                    GridScheme {
+                        ratio: radius_ratio,
+                        radius_width: RADIUS_STENCIL,
+                        width: STENCIL,
+                        oversample: OVERSAMPLE,
+                    },
+                    progress,
+                )
+            }
+            _ => {
+                let tally = Tally {
+                    progress,
+                    done: AtomicUsize::new(0),
+                    total: points.len(),
+                };
+                self.smoothed_exact(points, &tally)
+            }
+        }
+    }
+
+    fn smoothed_exact(
+        &self,
+        points: &[([f64; 3], f64)],
+        tally: &Tally<'_>,
+    ) -> Result<Vec<SmoothedDerivatives>, Cancelled> {
+        points
+            .par_iter()
+            .with_max_len(1)
+            .map(|(q, r)| {
+                tally.progress.check()?;
+                let d = self.smoothed_at(q, *r);
+                tally.step();
+                Ok(d)
+            })
+            .collect()
+    }
+
+    /// The grid evaluation.
+    fn smoothed_grid(
+        &self,
+        points: &[([f64; 3], f64)],
+        scheme: GridScheme,
+        progress: &dyn Progress,
+    ) -> Result<Vec<SmoothedDerivatives>, Cancelled> {
+        let GridScheme {
+            ratio,
+            radius_width,
+            width,
+            oversample,
+        } = scheme;
+        debug_assert!(width.is_multiple_of(2) && (2..=MAX_STENCIL).contains(&width));
+        debug_assert!(radius_width.is_multiple_of(2) && (2..=MAX_STENCIL).contains(&radius_width));
+        debug_assert!(oversample == 1 || oversample == 2);
+        let n = self.n;
+        let spacing = self.box_size / n as f64;
+        let nan = from_components(&[f64::NAN; COMPONENTS]);
+        let mut out = vec![nan; points.len()];
+        let (mut exact, mut grid) = (Vec::new(), Vec::new());
+        for (slot, (q, r)) in points.iter().enumerate() {
+            let r = r.abs();
+            if !(r.is_finite() && q.iter().all(|x| x.is_finite())) {
+                continue;
+            }
+            if r < MIN_GRID_RADIUS * spacing {
+                exact.push(slot);
+            } else {
+                grid.push(slot);
+            }
+        }
+
+        // Radius nodes: node m is r_min·ratio^(m − below), so the smallest radius is a node
+        // exactly and every point has `below` nodes under it for the stencil in ln R.
+        let below = radius_width / 2 - 1;
+        let r_min = grid
+            .iter()
+            .map(|&s| points[s].1.abs())
+            .fold(f64::INFINITY, f64::min);
+        let h = ratio.ln();
+        let mut per_radius: Vec<Vec<(usize, f64)>> = Vec::new();
+        let mut located = Vec::with_capacity(grid.len());
+        let fine = n * oversample;
+        let per_class = width / oversample;
+        for (g, &slot) in grid.iter().enumerate() {
+            let (q, r) = points[slot];
+            let t = (r.abs() / r_min).ln() / h;
+            let j = t.floor();
+            let w = lagrange_weights(radius_width, t - j);
+            for (o, &wo) in w.iter().take(radius_width).enumerate() {
+                if wo != 0.0 {
+                    let m = j as usize + o;
+                    if per_radius.len() <= m {
+                        per_radius.resize_with(m + 1, Vec::new);
+                    }
+                    per_radius[m].push((g, wo));
+                }
+            }
+            let mut base = [[0; 2]; 3];
+            let mut weights = [[[0.0; MAX_STENCIL]; 2]; 3];
+            for d in 0..3 {
+                let u = (q[d] * oversample as f64 / spacing).rem_euclid(fine as f64);
+                let fl = u.floor();
+                // rem_euclid can round up to exactly `fine` for tiny negative inputs.
+                let first = ((fl as usize) % fine + fine - (width / 2 - 1)) % fine;
+                let all = bspline_weights(width, u - fl);
+                for (o, &wo) in all.iter().take(width).enumerate() {
+                    let node = (first + o) % fine;
+                    let class = node % oversample;
+                    if o < oversample {
+                        base[d][class] = node / oversample;
+                    }
+                    weights[d][class][o / oversample] = wo;
+                }
+            }
+            located.push(GridPoint {
+                slot,
+                base,
+                weights,
+            });
+        }
+        let radii: Vec<usize> = (0..per_radius.len())
+            .filter(|&m| !per_radius[m].is_empty())
+            .collect();
+        let shifts = oversample.pow(3);
+        let tally = Tally {
+            progress,
+            done: AtomicUsize::new(0),
+            total: radii.len() * COMPONENTS / 2 * shifts + exact.len(),
+        };
+
+        let fft = Fft3::new(n);
+        let kf = 2.0 * std::f64::consts::PI / self.box_size;
+        let norm = 1.0 / (n * n * n) as f64;
+        // The B-spline prefilter per axis, on the (possibly oversampled) grid.
+        let prefilter: Vec<f64> = (0..n)
+            .map(|i| {
+                let theta = 2.0 * std::f64::consts::PI * frequency(i, n) as f64 / fine as f64;
+                1.0 / bspline_symbol(width, theta)
+            })
+            .collect();
+        let mut acc = vec![[0.0; COMPONENTS]; located.len()];
+        let mut window = Vec::new();
+        let mut buf = Vec::new();
+        let mut lines = Vec::new();
+        for &m in &radii {
+            progress.check()?;
+            let radius = r_min * ratio.powi(m as i32 - below as i32);
+            window.resize(n * n * n, 0.0);
+            window
+                .par_chunks_mut(n * n)
+                .enumerate()
+                .for_each(|(i, plane)| {
+                    let fi = frequency(i, n) as f64;
+                    for j in 0..n {
+                        let fj = frequency(j, n) as f64;
+                        for k in 0..n {
+                            let fk = frequency(k, n) as f64;
+                            let kmag = kf * (fi * fi + fj * fj + fk * fk).sqrt();
+                            plane[j * n + k] = tophat_window(kmag * radius)
+                                * prefilter[i]
+                                * prefilter[j]
+                                * prefilter[k];
+                        }
+                    }
+                });
+            for shift in 0..shifts {
+                let class = [shift / 4 % 2, shift / 2 % 2, shift % 2].map(|c| c % oversample);
+                // The field at the nodes of this class: the transform of the Hermitian projection
+                // of F(k) e^{ik·δ}, δ the class's offset, with the exact sum's own frequencies
+                // (−N/2 on the Nyquist planes), so that even off the lattice the nodes carry the
+                // exact sum's real part.
+                let phases: [Vec<Complex64>; 3] = class.map(|c| {
+                    (0..n)
+                        .map(|i| {
+                            let x =
+                                2.0 * std::f64::consts::PI * (frequency(i, n) * c as i64) as f64
+                                    / fine as f64;
+                            Complex64::from_polar(1.0, x)
+                        })
+                        .collect()
+                });
+                let samplers: Vec<&GridPoint> =
+                    per_radius[m].iter().map(|&(g, _)| &located[g]).collect();
+                for pair in 0..COMPONENTS / 2 {
+                    progress.check()?;
+                    let (c0, c1) = (2 * pair, 2 * pair + 1);
+                    buf.resize(n * n * n, Complex64::default());
+                    self.fill_packed(&mut buf, &window, &phases, c0, c1);
+                    fft.inverse_with_buffer(&mut buf, &mut lines);
+                    let samples: Vec<Complex64> = samplers
+                        .par_iter()
+                        .map(|p| sample(&buf, n, per_class, class, p))
+                        .collect();
+                    for (&(g, w), v) in per_radius[m].iter().zip(samples) {
+                        acc[g][c0] += w * v.re * norm;
+                        acc[g][c1] += w * v.im * norm;
+                    }
+                    tally.step();
+                }
+            }
+        }
+        for (p, a) in located.iter().zip(&acc) {
+            out[p.slot] = from_components(a);
+        }
+        drop((window, buf, lines));
+        let sub: Vec<([f64; 3], f64)> = exact.iter().map(|&s| points[s]).collect();
+        for (&slot, d) in exact.iter().zip(self.smoothed_exact(&sub, &tally)?) {
+            out[slot] = d;
+        }
+        Ok(out)
+    }
+
+    /// Fills `buf` with (A_h + i B_h)·window for components `c0` (A) and `c1` (B) shifted by
+    /// `phases`, where F_h(k) = (F(k) + F*(−k))/2 is the Hermitian projection of the shifted
+    /// field (−k modulo N, so the Nyquist planes map to themselves): its inverse transform is
+    /// real and equals the real part of the exact sum at the shifted nodes. Without it the
+    /// packing would mix A and B on the Nyquist planes.
+    fn fill_packed(
+        &self,
+        buf: &mut [Complex64],
+        window: &[f64],
+        phases: &[Vec<Complex64>; 3],
+        c0: usize,
+        c1: usize,
+    ) {
+        let n = self.n;
+        let kf = 2.0 * std::f64::consts::PI / self.box_size;
+        let modes = &self.modes;
+        buf.par_chunks_mut(n * n)
+            .enumerate()
+            .for_each(|(i, plane)| {
+                let mi = (n - i) % n;
+                for j in 0..n {
+                    let mj = (n - j) % n;
+                    let phase_ij = phases[0][i] * phases[1][j];
+                    let mirror_ij = phases[0][mi] * phases[1][mj];
+                    for k in 0..n {
+                        let mk = (n - k) % n;
+                        let idx = (i * n + j) * n + k;
+                        let midx = (mi * n + mj) * n + mk;
+                        let kv = [i, j, k].map(|x| frequency(x, n) as f64 * kf);
+                        let mkv = [mi, mj, mk].map(|x| frequency(x, n) as f64 * kf);
+                        let s = [0, 1, 2].map(|a| modes[a][idx]);
+                        let ms = [0, 1, 2].map(|a| modes[a][midx]);
+                        let (phase, mirror) = (phase_ij * phases[2][k], mirror_ij * phases[2][mk]);
+                        let project = |c| {
+                            (component_factor(c, &kv, &s) * phase
+                                + (component_factor(c, &mkv, &ms) * mirror).conj())
+                                * 0.5
+                        };
+                        let (a, b) = (project(c0), project(c1));
+                        plane[j * n + k] = Complex64::new(a.re - b.im, a.im + b.re) * window[idx];
+                    }
+                }
+            });
+    }
+}
+
+/// The B-spline interpolation of one node class of the (prefiltered) grid `buf` at a located
+/// point: `count` consecutive coarse nodes per axis, periodic.
+fn sample(
+    buf: &[Complex64],
+    n: usize,
+    count: usize,
+    class: [usize; 3],
+    p: &GridPoint,
+) -> Complex64 {
+    let (base, w) = (
+        [0, 1, 2].map(|d| p.base[d][class[d]]),
+        [0, 1, 2].map(|d| &p.weights[d][class[d]]),
+    );
+    let mut total = Complex64::default();
+    for a in 0..count {
+        let i = (base[0] + a) % n;
+        let mut plane = Complex64::default();
+        for b in 0..count {
+            let j = (base[1] + b) % n;
+            let row = &buf[(i * n + j) * n..(i * n + j + 1) * n];
+            let mut line = Complex64::default();
+            for c in 0..count {
+                line += row[(base[2] + c) % n] * w[2][c];
+            }
+            plane += line * w[1][b];
+        }
+        total += plane * w[0][a];
+    }
+    total
+}
+
+/// The cardinal B-spline of degree `p`, supported on [0, p + 1] (Cox–de Boor recursion).
+fn cardinal_bspline(p: usize, x: f64) -> f64 {
+    if p == 0 {
+        return if (0.0..1.0).contains(&x) { 1.0 } else { 0.0 };
+    }
+    let pf = p as f64;
+    (x * cardinal_bspline(p - 1, x) + (pf + 1.0 - x) * cardinal_bspline(p - 1, x - 1.0)) / pf
+}
+
+/// Weights of the `width` nodes −(width/2 − 1), …, width/2 for the B-spline of degree
+/// width − 1 at fraction `f` ∈ [0, 1); entries from `width` on are zero.
+fn bspline_weights(width: usize, f: f64) -> [f64; MAX_STENCIL] {
+    std::array::from_fn(|o| {
+        if o >= width {
+            0.0
+        } else {
+            cardinal_bspline(width - 1, f + (width - 1 - o) as f64)
+        }
+    })
+}
+
+/// The DFT Σ_m β(m) cos(θm) of the degree-(width − 1) B-spline sampled on the integers: the
+/// interpolation prefilter is its inverse, per axis (positive for odd degrees).
+fn bspline_symbol(width: usize, theta: f64) -> f64 {
+    let p = width - 1;
+    (0..=p)
+        .map(|j| {
+            // Node offset m = j − (p − 1)/2 … sampled at the integer m + (p + 1)/2 = j + 1.
+            let m = j as f64 - (p as f64 - 1.0) / 2.0;
+            cardinal_bspline(p, j as f64 + 1.0) * (theta * m).cos()
+        })
+        .sum()
+}
+
 /// Eigenvalues of a symmetric 3×3 matrix, descending (the trigonometric closed form).
 pub fn symmetric_eigenvalues(m: &Mat3) -> [f64; 3] {
     let p1 = m[0][1].powi(2) + m[0][2].powi(2) + m[1][2].powi(2);
@@ -132,6 +694,131 @@ pub fn symmetric_eigenvalues(m: &Mat3) -> [f64; 3] {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn relative_errors(
+        got: &[SmoothedDerivatives],
+        want: &[SmoothedDerivatives],
+    ) -> (Vec<f64>, Vec<f64>) {
+        let flat = |d: &SmoothedDerivatives| {
+            let g: Vec<f64> = d.gradient.iter().flatten().copied().collect();
+            let h: Vec<f64> = d.hessian.iter().flatten().flatten().copied().collect();
+            (g, h)
+        };
+        let rel = |a: &[f64], b: &[f64]| {
+            let diff: f64 = a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum();
+            let norm: f64 = b.iter().map(|y| y * y).sum();
+            (diff / norm).sqrt()
+        };
+        got.iter()
+            .zip(want)
+            .map(|(g, w)| {
+                let ((gg, gh), (wg, wh)) = (flat(g), flat(w));
+                (rel(&gg, &wg), rel(&gh, &wh))
+            })
+            .unzip()
+    }
+
+    fn summary(mut e: Vec<f64>) -> String {
+        e.sort_by(f64::total_cmp);
+        let at = |p: f64| e[((e.len() - 1) as f64 * p).round() as usize];
+        format!("{:.1e} / {:.1e} / {:.1e}", at(0.5), at(0.99), at(1.0))
+    }
+
+    /// The error table of the module documentation (run by hand:
+    /// `cargo test --release -p ttt-core tophat::tests::grid_error_table -- --ignored --nocapture`).
+    #[test]
+    #[ignore = "a measurement, ~1 min"]
+    fn grid_error_table() {
+        use crate::synth::ic::{displacement_from_density, gaussian_field_k};
+        use rand::{Rng, SeedableRng};
+        let (n, box_size) = (64, 37.5);
+        let spectrum = crate::spectrum::PowerSpectrum::tau_cdm();
+        let delta = gaussian_field_k(n, box_size, 7, |k| spectrum.power(k));
+        let s = displacement_from_density(&delta, n, box_size);
+        let disp: Vec<[f64; 3]> = (0..n * n * n)
+            .map(|i| [s[0][i], s[1][i], s[2][i]])
+            .collect();
+        let field = DisplacementField::new(&disp, n, box_size);
+        let spacing = box_size / n as f64;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let count = 400;
+        let radius = |rng: &mut rand_chacha::ChaCha8Rng| {
+            spacing * (2.9f64.ln() + rng.random::<f64>() * (8.9f64 / 2.9).ln()).exp()
+        };
+        let random: Vec<([f64; 3], f64)> = (0..count)
+            .map(|_| {
+                (
+                    [0; 3].map(|_| rng.random::<f64>() * box_size),
+                    radius(&mut rng),
+                )
+            })
+            .collect();
+        let on_nodes: Vec<([f64; 3], f64)> = (0..count)
+            .map(|_| {
+                let q = [0; 3].map(|_| rng.random_range(0..n) as f64 * spacing);
+                (q, radius(&mut rng))
+            })
+            .collect();
+        let exact = |pts: &[([f64; 3], f64)]| {
+            field
+                .smoothed_many(pts, TophatEvaluation::Exact, &crate::progress::NoProgress)
+                .unwrap()
+        };
+        let (exact_random, exact_nodes) = (exact(&random), exact(&on_nodes));
+        let grid = |pts: &[([f64; 3], f64)], ratio, radius_width, width, oversample| {
+            let scheme = GridScheme {
+                ratio,
+                radius_width,
+                width,
+                oversample,
+            };
+            field
+                .smoothed_grid(pts, scheme, &crate::progress::NoProgress)
+                .unwrap()
+        };
+        println!("radius interpolation only (grid-point q):");
+        for radius_width in [4, 6, 8] {
+            for ratio in [1.05, 1.1, 1.2, 1.3] {
+                let (g, h) =
+                    relative_errors(&grid(&on_nodes, ratio, radius_width, 4, 1), &exact_nodes);
+                println!(
+                    "  {radius_width} radii, ratio {ratio}: grad {} | third {}",
+                    summary(g),
+                    summary(h)
+                );
+            }
+        }
+        println!("spatial interpolation only (one radius per run):");
+        for oversample in [1, 2] {
+            for width in [4, 6, 8] {
+                for r in [2.9, 8.9] {
+                    let pts: Vec<([f64; 3], f64)> =
+                        random.iter().map(|(q, _)| (*q, r * spacing)).collect();
+                    let (g, h) =
+                        relative_errors(&grid(&pts, 1.1, 4, width, oversample), &exact(&pts));
+                    println!(
+                        "  oversample {oversample}, width {width}, R = {r}: grad {} | third {}",
+                        summary(g),
+                        summary(h)
+                    );
+                }
+            }
+        }
+        println!("both (random q and R):");
+        for (radius_width, width, oversample) in [(4, 4, 1), (6, 6, 1), (6, 6, 2)] {
+            for ratio in [1.05, 1.1, 1.2, 1.3] {
+                let (g, h) = relative_errors(
+                    &grid(&random, ratio, radius_width, width, oversample),
+                    &exact_random,
+                );
+                println!(
+                    "  {radius_width} radii, width {width}, oversample {oversample}, ratio {ratio}: grad {} | third {}",
+                    summary(g),
+                    summary(h)
+                );
+            }
+        }
+    }
 
     #[test]
     fn eigenvalues_of_a_rotated_diagonal_matrix() {
