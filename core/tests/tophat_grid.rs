@@ -273,3 +273,42 @@ fn progress_reaches_one_and_cancellation_stops() {
         );
     }
 }
+
+/// The cost of the grid evaluation on 128³ with 2000 haloes, and of the exact sum per point and
+/// mode (run by hand: `/usr/bin/time -v cargo test --release -p ttt-core --test tophat_grid
+/// timing_128 -- --ignored --nocapture`).
+#[test]
+#[ignore = "a timing, about a minute"]
+fn timing_128() {
+    let (n, box_size) = (128, 75.0);
+    let spacing = box_size / n as f64;
+    let field = DisplacementField::new(&gaussian_displacement(n, box_size, 1), n, box_size);
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    // Haloes of 100 to 3000 particles: R = (3M/4π)^(1/3) spacings, M ∝ M⁻² (log-uniform in M·M).
+    let points: Vec<([f64; 3], f64)> = (0..2000)
+        .map(|_| {
+            let m = 100.0 / (1.0 - rng.random::<f64>() * (1.0 - 100.0 / 3000.0));
+            let q = [0; 3].map(|_| rng.random::<f64>() * box_size);
+            (q, spacing * (3.0 * m / (4.0 * PI)).cbrt())
+        })
+        .collect();
+    let start = std::time::Instant::now();
+    let exact = field
+        .smoothed_many(&points[..8], TophatEvaluation::Exact, &NoProgress)
+        .unwrap();
+    let t_exact = start.elapsed().as_secs_f64();
+    println!(
+        "exact: {t_exact:.2} s for 8 points, {:.1} ns per point and mode",
+        t_exact / 8.0 / (n * n * n) as f64 * 1e9
+    );
+    let start = std::time::Instant::now();
+    let approx = field.smoothed_many(&points, grid(), &NoProgress).unwrap();
+    println!(
+        "grid: {:.1} s for 2000 points",
+        start.elapsed().as_secs_f64()
+    );
+    for (a, b) in approx.iter().zip(&exact) {
+        let (g, h) = relative_errors(a, b);
+        println!("  relative errors {g:.1e} {h:.1e}");
+    }
+}

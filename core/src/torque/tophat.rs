@@ -10,24 +10,44 @@
 //!
 //! [`DisplacementField::smoothed_at`] evaluates that sum directly: O(N³) per point, the
 //! reference. [`DisplacementField::smoothed_many`] serves a whole halo catalogue at once; its
-//! [`TophatEvaluation::Grid`] mode smooths on the grid instead, for a log-spaced set of radii
-//! (ratio r), one radius at a time: 16 real fields (6 gradient, 10 third-derivative components)
-//! packed two per complex inverse FFT, each Hermitian-projected first (the real part of the
-//! exact sum is the inverse FFT of (F(k) + F*(−k))/2; without the projection the Nyquist planes
-//! would leak one packed field into the other). Each point is sampled with periodic tricubic
-//! Lagrange interpolation (4³ nodes) and the results combined across the 4 nearest radii with
-//! cubic Lagrange interpolation in ln R. On grid points at a radius of the set the result equals
-//! the exact sum to rounding.
+//! [`TophatEvaluation::Grid`] mode smooths on the grid instead, one radius of a log-spaced set
+//! at a time: the 16 real fields (6 gradient, 10 third-derivative components) are packed two per
+//! complex inverse FFT, each Hermitian-projected first (the real part of the exact sum is the
+//! inverse FFT of (F(k) + F*(−k))/2; without the projection the Nyquist planes would leak one
+//! packed field into the other). Points are sampled with quintic B-splines (the prefilter is a
+//! division in Fourier space, so free) on a grid twice as fine, built as 8 coarse transforms
+//! shifted by half a cell — memory stays at the stored field plus 2.5 complex N³ buffers — and
+//! combined across the 8 nearest radii by Lagrange interpolation in ln R. On grid points at a
+//! radius of the set the result equals the exact sum to rounding.
 //!
-//! Accuracy (τCDM on 64³ in a 37.5 Mpc/h box, the lattice spacing of 256³ in 150 Mpc/h; 400
-//! random points, R from 2.9 to 8.9 spacings; relative error = ‖grid − exact‖ / ‖exact‖ of the
-//! tensor, median / 99th percentile / maximum):
+//! Why not tricubic Lagrange on the lattice: the top-hat window falls off only as (kR)⁻², so
+//! much of the third derivatives' signal sits near Nyquist, where no local stencil on the
+//! lattice works (4³ Lagrange: errors 6e-3 on the gradient, 6e-2 on the third derivatives,
+//! median; 8³ B-splines without oversampling are barely better). With oversampling the spatial
+//! error drops to ≲1e-4 and the radius spacing dominates.
 //!
-//! | radius ratio | gradient | third derivatives |
+//! Errors of the default scheme versus the ratio (τCDM on 64³ in a 37.5 Mpc/h box, the lattice
+//! spacing of 256³ in 150 Mpc/h; 400 random points with R log-uniform in 2.9–8.9 spacings;
+//! ‖grid − exact‖ / ‖exact‖ per tensor, median / 99th percentile / maximum; the
+//! `grid_error_table` test prints them):
+//!
+//! | ratio | gradient | third derivatives |
 //! |---|---|---|
-//! | TABLE |
+//! | 1.03 | 7e-6 / 3e-5 / 6e-5 | 7e-5 / 2e-4 / 3e-4 |
+//! | 1.05 | 1e-5 / 9e-5 / 1.4e-4 | 1e-4 / 1.3e-3 / 2.1e-3 |
+//! | 1.1 | 2e-4 / 3.5e-3 / 5e-3 | 2e-3 / 4e-2 / 8e-2 |
+//! | 1.2 | 4e-3 / 3e-2 / 4e-2 | 4e-2 / 0.25 / 0.3 |
+//! | 1.3 | 1.2e-2 / 6e-2 / 0.1 | 0.1 / 0.4 / 0.6 |
 //!
-//! Costs (2 cores): TIMING
+//! The ln R interpolation fails fast above 1.05 because W(kR) oscillates with period 2π/k in R:
+//! near Nyquist that is two lattice spacings, so the radius step must stay below about half a
+//! spacing at the largest radius.
+//!
+//! Costs on 2 cores: the exact sum takes 80 ns per point and mode. The grid mode costs 64
+//! FFTs per radius (8 pairs × 8 shifts), whatever the number of points: 151 s and 187 MB peak
+//! for 2000 haloes of 100–3000 particles on 128³ (31 radii; exact: 340 s); for 256³ about
+//! 25 min and 1.5 GB, against about 2 h exact for 5000 haloes.
+
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use rayon::prelude::*;
@@ -148,16 +168,16 @@ pub enum TophatEvaluation {
 }
 
 impl TophatEvaluation {
-    /// The radius ratio of [`TophatEvaluation::Auto`]: gradient errors ≲ 1e-3 and
-    /// third-derivative errors of a few 1e-3 for the measured spectra (module documentation).
+    /// The radius ratio of [`TophatEvaluation::Auto`]: relative errors below 2e-4 on the
+    /// gradient and 3e-3 on the third derivatives for a τCDM field (module documentation).
     pub const DEFAULT_RADIUS_RATIO: f64 = 1.05;
 
-    /// Points × N³ up to which [`TophatEvaluation::Auto`] sums exactly: about AUTO_SECONDS s on
-    /// 2 cores at the measured AUTO_NS ns per point and mode.
-    pub const AUTO_EXACT_LIMIT: f64 = 1e8;
+    /// Points × N³ up to which [`TophatEvaluation::Auto`] sums exactly: about 3 s on 2 cores
+    /// at the measured 80 ns per point and mode.
+    pub const AUTO_EXACT_LIMIT: f64 = 4e7;
 }
 
-/// Nodes per axis of the spatial B-spline stencil (degree STENCIL − 1).
+/// Nodes per axis of the spatial B-spline stencil (degree STENCIL − 1) on the oversampled grid.
 const STENCIL: usize = 6;
 
 /// Spatial oversampling of the grid evaluation (1 or 2).
@@ -776,47 +796,36 @@ mod tests {
                 .smoothed_grid(pts, scheme, &crate::progress::NoProgress)
                 .unwrap()
         };
-        println!("radius interpolation only (grid-point q):");
-        for radius_width in [4, 6, 8] {
-            for ratio in [1.05, 1.1, 1.2, 1.3] {
-                let (g, h) =
-                    relative_errors(&grid(&on_nodes, ratio, radius_width, 4, 1), &exact_nodes);
-                println!(
-                    "  {radius_width} radii, ratio {ratio}: grad {} | third {}",
-                    summary(g),
-                    summary(h)
-                );
-            }
+        println!("radius interpolation only (grid-point q), 8-node Lagrange in ln R:");
+        for ratio in [1.03, 1.05, 1.1, 1.2, 1.3] {
+            let (g, h) = relative_errors(&grid(&on_nodes, ratio, 8, 6, 1), &exact_nodes);
+            println!(
+                "  ratio {ratio}: grad {} | third {}",
+                summary(g),
+                summary(h)
+            );
         }
         println!("spatial interpolation only (one radius per run):");
-        for oversample in [1, 2] {
-            for width in [4, 6, 8] {
-                for r in [2.9, 8.9] {
-                    let pts: Vec<([f64; 3], f64)> =
-                        random.iter().map(|(q, _)| (*q, r * spacing)).collect();
-                    let (g, h) =
-                        relative_errors(&grid(&pts, 1.1, 4, width, oversample), &exact(&pts));
-                    println!(
-                        "  oversample {oversample}, width {width}, R = {r}: grad {} | third {}",
-                        summary(g),
-                        summary(h)
-                    );
-                }
-            }
-        }
-        println!("both (random q and R):");
-        for (radius_width, width, oversample) in [(4, 4, 1), (6, 6, 1), (6, 6, 2)] {
-            for ratio in [1.05, 1.1, 1.2, 1.3] {
-                let (g, h) = relative_errors(
-                    &grid(&random, ratio, radius_width, width, oversample),
-                    &exact_random,
-                );
+        for (oversample, width) in [(1, 4), (1, 8), (2, 4), (2, 6), (2, 8)] {
+            for r in [2.9, 8.9] {
+                let pts: Vec<([f64; 3], f64)> =
+                    random.iter().map(|(q, _)| (*q, r * spacing)).collect();
+                let (g, h) = relative_errors(&grid(&pts, 1.1, 8, width, oversample), &exact(&pts));
                 println!(
-                    "  {radius_width} radii, width {width}, oversample {oversample}, ratio {ratio}: grad {} | third {}",
+                    "  oversample {oversample}, width {width}, R = {r}: grad {} | third {}",
                     summary(g),
                     summary(h)
                 );
             }
+        }
+        println!("the default scheme (random q and R):");
+        for ratio in [1.03, 1.05, 1.1, 1.2, 1.3] {
+            let (g, h) = relative_errors(&grid(&random, ratio, 8, 6, 2), &exact_random);
+            println!(
+                "  ratio {ratio}: grad {} | third {}",
+                summary(g),
+                summary(h)
+            );
         }
     }
 
