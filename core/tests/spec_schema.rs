@@ -164,6 +164,22 @@ fn valid_specs() -> Vec<(&'static str, Value)> {
 /// Specs both sides reject.
 fn invalid_specs() -> Vec<(&'static str, Value)> {
     vec![
+        // Serde's derived structs would also read arrays field by field, and an internally
+        // tagged unit variant would ignore stray fields; from_json refuses both.
+        (
+            "an unknown field of the lattice",
+            json!({"lagrangian": {"kind": "lattice", "label": "ic"}}),
+        ),
+        ("a list for the spec", json!([])),
+        (
+            "a list for the cosmology",
+            json!({"cosmology": [0.3, 0.7, 0.7]}),
+        ),
+        ("a list for the halo options", json!({"haloes": [0.25]})),
+        (
+            "a radius ratio of 1",
+            json!({"tophat": {"radius_ratio": 1.0}}),
+        ),
         // Unknown fields, at every level.
         ("unknown top-level field", json!({"bogus": 1})),
         ("unknown role", json!({"snapshots": {"initial": "z50"}})),
@@ -381,35 +397,6 @@ fn known_differences() -> Vec<(&'static str, Value, bool, bool, &'static str)> {
             false,
             "JSON Schema's `integer` is any number with zero fractional part; serde wants 100",
         ),
-        // serde is laxer than the Rust types say; the schema states the intended contract.
-        (
-            "an unknown field of the lattice",
-            json!({"lagrangian": {"kind": "lattice", "label": "ic"}}),
-            false,
-            true,
-            "serde ignores extra fields of an internally tagged unit variant",
-        ),
-        (
-            "a list for the spec",
-            json!([]),
-            false,
-            true,
-            "serde's derived structs also take a JSON array, field by field in order",
-        ),
-        (
-            "a list for the cosmology",
-            json!({"cosmology": [0.3, 0.7, 0.7]}),
-            false,
-            true,
-            "the same: [omega_m, omega_lambda, h]",
-        ),
-        (
-            "a list for the halo options",
-            json!({"haloes": [0.25]}),
-            false,
-            true,
-            "the same: sets linking_length, the rest default",
-        ),
     ]
 }
 
@@ -447,6 +434,7 @@ fn rich_spec() -> JobSpec {
         ],
         tophat: TophatSpec {
             evaluation: TophatEvaluationSpec::Grid,
+            radius_ratio: 1.1,
         },
         cosmology: Some(CosmologySpec {
             omega_m: 0.3,
@@ -616,8 +604,8 @@ fn the_schema_defaults_are_the_rust_defaults() {
     let default = serde_json::to_value(JobSpec::default()).unwrap();
     let mut checked = 0;
     check_defaults(&schema, &default, "spec", &mut checked);
-    // 9 top-level fields, 3 roles, 7 halo fields, 1 top-hat field, 6 thresholds.
-    assert_eq!(checked, 26);
+    // 9 top-level fields, 3 roles, 7 halo fields, 2 top-hat fields, 6 thresholds.
+    assert_eq!(checked, 27);
     assert_eq!(
         schema["properties"]["haloes"]["properties"]["linking_length"]["default"],
         0.2
@@ -754,14 +742,14 @@ fn the_schema_names_exactly_the_rust_enum_values() {
         }
     }
     let kinds = [
-        LagrangianSpec::Lattice,
+        LagrangianSpec::Lattice {},
         LagrangianSpec::Snapshot {
             label: "glass".into(),
         },
     ];
     for k in &kinds {
         match k {
-            LagrangianSpec::Lattice | LagrangianSpec::Snapshot { .. } => {}
+            LagrangianSpec::Lattice {} | LagrangianSpec::Snapshot { .. } => {}
         }
     }
     let schema = schema();

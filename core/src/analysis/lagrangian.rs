@@ -5,11 +5,11 @@ use crate::periodic::min_image;
 use crate::progress::Progress;
 use crate::snapshot::ids::IdIndex;
 use crate::snapshot::{LatticeCheck, Snapshot};
-use crate::torque::tophat::{DisplacementField, SmoothedDerivatives};
+use crate::torque::tophat::{DisplacementField, SmoothedDerivatives, TophatEvaluation};
 
 use super::AnalysisError;
 use super::document::LagrangianInfo;
-use super::spec::TophatEvaluationSpec;
+use super::spec::{TophatEvaluationSpec, TophatSpec};
 
 /// Below this fraction of IC particles within half a spacing of their q, the Lagrangian
 /// positions are refused: the IDs (or the file) do not belong to these initial conditions.
@@ -274,7 +274,7 @@ impl<'a> LagrangianPositions<'a> {
     pub(super) fn smoothed_derivatives(
         &self,
         points: &[([f64; 3], f64)],
-        evaluation: TophatEvaluationSpec,
+        tophat: &TophatSpec,
         progress: &dyn Progress,
     ) -> Result<Vec<SmoothedDerivatives>, AnalysisError> {
         progress.report("tophat_field", 0.0);
@@ -287,12 +287,14 @@ impl<'a> LagrangianPositions<'a> {
             .iter()
             .map(|(q, r)| (q.map(|c| c - offset), *r))
             .collect();
-        let _ = evaluation;
-        use rayon::prelude::*;
-        Ok(shifted
-            .par_iter()
-            .map(|(q, r)| field.smoothed_at(q, *r))
-            .collect())
+        let evaluation = match tophat.evaluation {
+            TophatEvaluationSpec::Auto => TophatEvaluation::Auto,
+            TophatEvaluationSpec::Exact => TophatEvaluation::Exact,
+            TophatEvaluationSpec::Grid => TophatEvaluation::Grid {
+                radius_ratio: tophat.radius_ratio,
+            },
+        };
+        Ok(field.smoothed_many(&shifted, evaluation, progress)?)
     }
 
     pub(super) fn info(&self) -> LagrangianInfo {

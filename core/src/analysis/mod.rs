@@ -504,7 +504,7 @@ pub fn run(
             .zip(&radii)
             .map(|(p, &r)| (p.proto.q_bar, r))
             .collect();
-        Some(lag.smoothed_derivatives(&points, spec.tophat.evaluation, progress)?)
+        Some(lag.smoothed_derivatives(&points, &spec.tophat, progress)?)
     } else {
         None
     };

@@ -252,11 +252,23 @@ pub enum TophatEvaluationSpec {
 }
 
 /// Top-hat options.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TophatSpec {
     /// How the smoothed derivatives are evaluated.
     pub evaluation: TophatEvaluationSpec,
+    /// Ratio of neighbouring smoothing radii on the grid (1.05: relative errors below 2e-4 on
+    /// the deformation tensor and 3e-3 on the third derivatives).
+    pub radius_ratio: f64,
+}
+
+impl Default for TophatSpec {
+    fn default() -> Self {
+        Self {
+            evaluation: TophatEvaluationSpec::Auto,
+            radius_ratio: crate::torque::tophat::TophatEvaluation::DEFAULT_RADIUS_RATIO,
+        }
+    }
 }
 
 /// A Friedmann model with matter and Λ.
@@ -438,7 +450,10 @@ impl JobSpec {
             return Err(invalid("lagrangian.label", "is empty"));
         }
         let roles = &self.snapshots;
-        for (field, label) in [("snapshots.ic", &roles.ic), ("snapshots.select", &roles.select)] {
+        for (field, label) in [
+            ("snapshots.ic", &roles.ic),
+            ("snapshots.select", &roles.select),
+        ] {
             if label.as_ref().is_some_and(String::is_empty) {
                 return Err(invalid(field, "is empty"));
             }
@@ -447,6 +462,13 @@ impl JobSpec {
             if label.is_empty() {
                 return Err(invalid(format!("snapshots.others[{i}]"), "is empty"));
             }
+        }
+        let ratio = self.tophat.radius_ratio;
+        if !(ratio > 1.0 && ratio <= 2.0) {
+            return Err(invalid(
+                "tophat.radius_ratio",
+                format!("{ratio} is not in (1, 2]"),
+            ));
         }
         if self.shear_methods.is_empty() {
             return Err(invalid("shear_methods", "needs at least one method"));
@@ -544,7 +566,10 @@ mod tests {
     #[test]
     fn errors_name_the_field() {
         let cases = [
-            (r#"{"haloes": {"linking_lenght": 0.2}}"#, "haloes.linking_lenght"),
+            (
+                r#"{"haloes": {"linking_lenght": 0.2}}"#,
+                "haloes.linking_lenght",
+            ),
             (
                 r#"{"haloes": {"linking_length": -1}}"#,
                 "haloes.linking_length",
@@ -565,7 +590,10 @@ mod tests {
             (r#"{"bogus": 1}"#, "bogus"),
             (r#"{"haloes": [0.25]}"#, "haloes"),
             (r#"[]"#, "(spec)"),
-            (r#"{"lagrangian": {"kind": "lattice", "label": "ic"}}"#, "lagrangian"),
+            (
+                r#"{"lagrangian": {"kind": "lattice", "label": "ic"}}"#,
+                "lagrangian",
+            ),
             (r#"{"snapshots": {"ic": ""}}"#, "snapshots.ic"),
             (
                 r#"{"haloes": {"min_particles": 100, "max_particles": 50}}"#,
