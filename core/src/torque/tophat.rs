@@ -161,9 +161,9 @@ pub enum TophatEvaluation {
         /// Ratio of neighbouring smoothing radii (> 1); smaller is more accurate and slower.
         radius_ratio: f64,
     },
-    /// [`TophatEvaluation::Exact`] while points × N³ ≤ [`TophatEvaluation::AUTO_EXACT_LIMIT`]
-    /// (a few seconds of work), else [`TophatEvaluation::Grid`] with
-    /// [`TophatEvaluation::DEFAULT_RADIUS_RATIO`].
+    /// [`TophatEvaluation::Exact`] for at most [`TophatEvaluation::AUTO_EXACT_MAX_POINTS`]
+    /// points, else [`TophatEvaluation::Grid`] with [`TophatEvaluation::DEFAULT_RADIUS_RATIO`]:
+    /// whichever is cheaper, preferring the exact sum.
     Auto,
 }
 
@@ -172,9 +172,11 @@ impl TophatEvaluation {
     /// gradient and 3e-3 on the third derivatives for a τCDM field (module documentation).
     pub const DEFAULT_RADIUS_RATIO: f64 = 1.05;
 
-    /// Points × N³ up to which [`TophatEvaluation::Auto`] sums exactly: about 3 s on 2 cores
-    /// at the measured 80 ns per point and mode.
-    pub const AUTO_EXACT_LIMIT: f64 = 4e7;
+    /// Points up to which [`TophatEvaluation::Auto`] sums exactly. Both costs scale as N³ (the
+    /// grid's with a log): on 2 cores the exact sum took 25 ns per point and mode (734 haloes on
+    /// 128³ in 38 s) and the grid 95–151 s on 128³ (depending on the range of radii, not on the
+    /// number of points), so they cross near 2000–3000 points.
+    pub const AUTO_EXACT_MAX_POINTS: usize = 2500;
 }
 
 /// Nodes per axis of the spatial B-spline stencil (degree STENCIL − 1) on the oversampled grid.
@@ -345,11 +347,8 @@ impl DisplacementField {
         evaluation: TophatEvaluation,
         progress: &dyn Progress,
     ) -> Result<Vec<SmoothedDerivatives>, Cancelled> {
-        let cells = (self.n * self.n * self.n) as f64;
         let evaluation = match evaluation {
-            TophatEvaluation::Auto
-                if points.len() as f64 * cells <= TophatEvaluation::AUTO_EXACT_LIMIT =>
-            {
+            TophatEvaluation::Auto if points.len() <= TophatEvaluation::AUTO_EXACT_MAX_POINTS => {
                 TophatEvaluation::Exact
             }
             TophatEvaluation::Auto => TophatEvaluation::Grid {
