@@ -19,11 +19,13 @@
 //! - [`progress`]: progress reports and cancellation for long computations.
 //! - [`torque`]: Lagrangian tensors, the deformation-tensor fit and the tidal-torque spin.
 //! - [`stats`]: percentiles, table-row summaries, angles.
+//! - [`correlation`]: spin–spin correlations η(r), η₂(r) over halo pairs, with jackknife errors.
 //! - [`analysis`]: the whole job: spec, pipeline, Tables 1 and 2, histograms, evolution,
 //!   subsamples, and the result document.
 #![warn(missing_docs)]
 
 pub mod analysis;
+pub mod correlation;
 pub mod cosmology;
 pub mod field;
 pub mod halo;
