@@ -193,10 +193,9 @@ fn assert_tables_close(a: &AnalysisResult, b: &AnalysisResult, tol: f64) {
     ] {
         assert_eq!(ta.len(), tb.len());
         for (ra, rb) in ta.iter().zip(tb) {
-            assert_eq!(
-                (&ra.comparison, &ra.method, ra.z, &ra.stopping, ra.n),
-                (&rb.comparison, &rb.method, rb.z, &rb.stopping, rb.n)
-            );
+            assert_eq!(ra.key, rb.key);
+            let (ra, rb, key) = (&ra.summary, &rb.summary, &ra.key);
+            assert_eq!(ra.n, rb.n);
             for (x, y) in [
                 (ra.mean, rb.mean),
                 (ra.p2_5, rb.p2_5),
@@ -208,10 +207,10 @@ fn assert_tables_close(a: &AnalysisResult, b: &AnalysisResult, tol: f64) {
                 assert!(
                     (x - y).abs() <= tol * y.abs().max(1e-3),
                     "{} {} z={} {:?}: {x} vs {y}",
-                    ra.comparison,
-                    ra.method,
-                    ra.z,
-                    ra.stopping
+                    key.comparison,
+                    key.method,
+                    key.z,
+                    key.stopping
                 );
             }
         }

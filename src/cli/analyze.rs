@@ -64,15 +64,12 @@ pub fn read_spec(path: &Path) -> anyhow::Result<JobSpec> {
     JobSpec::from_json(&text).with_context(|| format!("{}", path.display()))
 }
 
-/// Loads the snapshots, runs the analysis, and returns the document.
+/// Loads the snapshots of `args`, runs the analysis, and returns the document.
 ///
 /// # Errors
 /// Unreadable snapshots, an invalid spec, or an analysis error (all named).
-pub fn analyze(
-    snapshots: &[(String, PathBuf)],
-    mut spec: JobSpec,
-    args: &AnalyzeArgs,
-) -> anyhow::Result<AnalysisResult> {
+pub fn analyze(mut spec: JobSpec, args: &AnalyzeArgs) -> anyhow::Result<AnalysisResult> {
+    let snapshots = &args.snapshots;
     if let Some(eps) = args.softening {
         spec.haloes.softening = Some(eps);
     }
@@ -135,13 +132,14 @@ pub fn run_analyze(args: &AnalyzeArgs) -> anyhow::Result<()> {
         Some(path) => read_spec(path)?,
         None => JobSpec::default(),
     };
+    // Refused again by the core, but only after every snapshot is read: fail fast here.
     let mut seen = std::collections::BTreeSet::new();
     for (label, _) in &args.snapshots {
         if !seen.insert(label) {
             bail!("--snapshot {label}=…: the label is given twice");
         }
     }
-    let result = analyze(&args.snapshots, spec, args)?;
+    let result = analyze(spec, args)?;
     let text = serde_json::to_string_pretty(&result)? + "\n";
     match &args.out {
         Some(path) => std::fs::write(path, &text)
@@ -155,23 +153,12 @@ pub fn run_analyze(args: &AnalyzeArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn fmt_z(z: f64) -> String {
-    format!("{z}")
-}
-
 /// The paper's figure for a row, from the histograms' tags.
 fn figure(result: &AnalysisResult, table: &str, row: &Row) -> String {
     result
         .histograms
         .iter()
-        .find(|h| {
-            h.table == table
-                && h.key.comparison == row.comparison
-                && h.key.method == row.method
-                && h.key.z == row.z
-                && h.key.z_pair == row.z_pair
-                && h.key.stopping == row.stopping
-        })
+        .find(|h| h.table == table && h.key == row.key)
         .and_then(|h| h.figure.clone())
         .unwrap_or_else(|| "-".into())
 }
@@ -218,40 +205,41 @@ pub fn format_tables(result: &AnalysisResult) -> String {
         );
         let mut last_group = String::new();
         for row in rows {
+            let (key, sum) = (&row.key, &row.summary);
             // The paper's blocks: one per redshift, then NB/NB, then the method comparisons.
-            let group = match row.comparison.as_str() {
-                "NB/NB" | "TTT/TTT" => row.comparison.clone(),
-                _ => fmt_z(row.z),
+            let group = match key.comparison.as_str() {
+                "NB/NB" | "TTT/TTT" => key.comparison.clone(),
+                _ => key.z.to_string(),
             };
             if !last_group.is_empty() && group != last_group {
                 out.push('\n');
             }
             last_group = group;
-            let times100 = table == "amplitude" && row.comparison == "NB/NB" && row.z == ic_z;
+            let times100 = table == "amplitude" && key.comparison == "NB/NB" && key.z == ic_z;
             let scale = if times100 { 100.0 } else { 1.0 };
             let comparison = if times100 {
-                format!("{} ×100", row.comparison)
+                format!("{} ×100", key.comparison)
             } else {
-                row.comparison.clone()
+                key.comparison.clone()
             };
-            let z = row.z_pair.clone().unwrap_or_else(|| fmt_z(row.z));
-            let stop = row.stopping.clone().unwrap_or_else(|| "-".into());
+            let z = key.z_pair.clone().unwrap_or_else(|| key.z.to_string());
+            let stop = key.stopping.clone().unwrap_or_else(|| "-".into());
             let v = |x: f64| format!("{:>8.*}", digits, x * scale);
             let _ = writeln!(
                 out,
                 "{:<12} {:<22} {:>7} {:>5} {:>5} {} {} {} {} {} {} {}",
                 comparison,
-                row.method,
+                key.method,
                 z,
                 stop,
                 figure(result, table, row),
-                v(row.mean),
-                v(row.p2_5),
-                v(row.p15_9),
-                v(row.p50),
-                v(row.p84_1),
-                v(row.p97_5),
-                v(row.scatter)
+                v(sum.mean),
+                v(sum.p2_5),
+                v(sum.p15_9),
+                v(sum.p50),
+                v(sum.p84_1),
+                v(sum.p97_5),
+                v(sum.scatter)
             );
         }
     }

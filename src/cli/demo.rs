@@ -49,7 +49,7 @@ pub fn run_demo(dir: PathBuf) -> anyhow::Result<()> {
         .collect();
     let out = dir.join("result.json");
     let args = AnalyzeArgs {
-        snapshots: snapshots.clone(),
+        snapshots,
         spec: None,
         softening: None,
         particle_type: 1,
@@ -59,7 +59,7 @@ pub fn run_demo(dir: PathBuf) -> anyhow::Result<()> {
         timings: false,
     };
     let started = Instant::now();
-    let result = analyze(&snapshots, JobSpec::default(), &args)?;
+    let result = analyze(JobSpec::default(), &args)?;
     let text = serde_json::to_string_pretty(&result)? + "\n";
     std::fs::write(&out, text).with_context(|| format!("cannot write {}", out.display()))?;
     let s = &result.unbinding;

@@ -168,9 +168,22 @@ pub struct Tables {
     pub angle: Vec<Row>,
 }
 
-/// One table row: a comparison and the summary of its distribution over haloes.
+/// One table row: a comparison and the summary of its distribution over haloes, serialised
+/// flat as `{comparison, method, z, z_pair, stopping, n, mean, p2_5, p15_9, p50, p84_1, p97_5,
+/// scatter}`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Row {
+    /// Which comparison.
+    #[serde(flatten)]
+    pub key: RowKey,
+    /// Its distribution over the haloes with a finite value.
+    #[serde(flatten)]
+    pub summary: Summary,
+}
+
+/// What identifies a row (and its histogram).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RowKey {
     /// `TTT/NB`, `ZA/NB`, `NB/NB` or `TTT/TTT`.
     pub comparison: String,
     /// The method (`tophat`, `tophat+3rd`, `fit_total`, `fit_external`, `ZA`, `NB`, or a pair).
@@ -181,58 +194,6 @@ pub struct Row {
     pub z_pair: Option<String>,
     /// `none` (grown until the snapshot), `t_ta`, `t_1D`, `t0`; `null` where growth does not
     /// apply.
-    pub stopping: Option<String>,
-    /// Haloes with a finite value.
-    pub n: usize,
-    /// Mean.
-    pub mean: f64,
-    /// 2.5th percentile.
-    pub p2_5: f64,
-    /// 15.9th percentile.
-    pub p15_9: f64,
-    /// Median.
-    pub p50: f64,
-    /// 84.1st percentile.
-    pub p84_1: f64,
-    /// 97.5th percentile.
-    pub p97_5: f64,
-    /// (p84.1 − p15.9)/2.
-    pub scatter: f64,
-}
-
-impl Row {
-    /// A row from its key and summary.
-    pub fn new(key: &RowKey, s: &Summary) -> Self {
-        Self {
-            comparison: key.comparison.clone(),
-            method: key.method.clone(),
-            z: key.z,
-            z_pair: key.z_pair.clone(),
-            stopping: key.stopping.clone(),
-            n: s.n,
-            mean: s.mean,
-            p2_5: s.p2_5,
-            p15_9: s.p15_9,
-            p50: s.p50,
-            p84_1: s.p84_1,
-            p97_5: s.p97_5,
-            scatter: s.scatter,
-        }
-    }
-}
-
-/// What identifies a row (and its histogram).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RowKey {
-    /// See [`Row::comparison`].
-    pub comparison: String,
-    /// See [`Row::method`].
-    pub method: String,
-    /// See [`Row::z`].
-    pub z: f64,
-    /// See [`Row::z_pair`].
-    pub z_pair: Option<String>,
-    /// See [`Row::stopping`].
     pub stopping: Option<String>,
 }
 

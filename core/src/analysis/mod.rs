@@ -34,7 +34,7 @@ use crate::halo::{HaloCatalogue, HaloError, HaloParams, SizeCut, default_softeni
 use crate::progress::{Cancelled, Progress};
 use crate::snapshot::ids::IdIndex;
 use crate::snapshot::{Snapshot, SnapshotError};
-use crate::stats::{angle_deg, norm_ratio};
+use crate::stats::norm_ratio;
 use crate::torque::protohalo::{
     ProtoHalo, centred, mass_weighted_mean, self_gravity_velocity, true_spin,
 };
@@ -315,6 +315,17 @@ struct ModelSpins {
     t_1d: Option<f64>,
 }
 
+impl ModelSpins {
+    /// The halo's t_x of a stopping rule, over t0; `None` if it never collapses.
+    fn stopping_time(&self, rule: StoppingRule) -> Option<f64> {
+        match rule {
+            StoppingRule::Turnaround => self.t_ta,
+            StoppingRule::FirstAxis => self.t_1d,
+            StoppingRule::Fixed => Some(1.0),
+        }
+    }
+}
+
 fn add(a: &[f64; 3], b: &[f64; 3]) -> [f64; 3] {
     [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
 }
@@ -516,6 +527,7 @@ pub fn run(
         .enumerate()
         .map(|(i, p)| {
             let mut m = ModelSpins::default();
+            let mut l_tophat = None;
             if let Some(sm) = smoothed.as_ref().map(|v| &v[i]) {
                 let grad = &sm.gradient;
                 let trace = grad[0][0] + grad[1][1] + grad[2][2];
@@ -541,14 +553,13 @@ pub fn run(
                     m.third = spec
                         .third_order
                         .then(|| spin_third_order(a_ic, &d3, &p.proto.third_moment));
-                    m.by_method
-                        .push(Some(spin_second_order(a_ic, &d, &p.proto.inertia)));
+                    l_tophat = Some(spin_second_order(a_ic, &d, &p.proto.inertia));
                 }
             }
             m.by_method = methods
                 .iter()
                 .map(|method| match method {
-                    ShearMethod::Tophat => m.by_method.first().copied().flatten(),
+                    ShearMethod::Tophat => l_tophat,
                     ShearMethod::FitTotal => p.l_fit_total,
                     ShearMethod::FitExternal => p.l_fit_external,
                 })
@@ -576,15 +587,8 @@ pub fn run(
     let l_sel: Vec<[f64; 3]> = protos.iter().map(|p| p.l_true[roles.select]).collect();
     let mut stopping = Vec::new();
     for rule in &spec.stopping {
+        let t_x: Vec<Option<f64>> = models.iter().map(|m| m.stopping_time(rule.rule)).collect();
         for (k, method) in methods.iter().enumerate() {
-            let t_x: Vec<Option<f64>> = models
-                .iter()
-                .map(|m| match rule.rule {
-                    StoppingRule::Turnaround => m.t_ta,
-                    StoppingRule::FirstAxis => m.t_1d,
-                    StoppingRule::Fixed => Some(1.0),
-                })
-                .collect();
             let amp: Vec<Option<f64>> = models
                 .iter()
                 .zip(&l_sel)
@@ -685,38 +689,35 @@ pub fn run(
                     .map(|&s| (snaps[s].label.clone(), v[s]))
                     .collect()
             };
-            let l_ic = p.l_true[roles.ic];
-            let mut l_model = BTreeMap::new();
+            let l_model: BTreeMap<String, [f64; 3]> = method_names
+                .iter()
+                .zip(&m.by_method)
+                .filter_map(|(name, l)| Some(((*name).to_string(), (*l)?)))
+                .collect();
+            // The per-halo ratios and angles are the table series' own values.
             let mut ratio_ic = BTreeMap::new();
             let mut angle_ic = BTreeMap::new();
-            for (k, name) in method_names.iter().enumerate() {
-                if let Some(l) = m.by_method[k] {
-                    l_model.insert((*name).to_string(), l);
-                    ratio_ic.insert((*name).to_string(), norm_ratio(&l, &l_ic));
-                    angle_ic.insert((*name).to_string(), angle_deg(&l, &l_ic));
-                    if *name == "tophat"
-                        && let Some(l3) = m.third
-                    {
-                        let l23 = add(&l, &l3);
-                        ratio_ic.insert("tophat+3rd".into(), norm_ratio(&l23, &l_ic));
-                        angle_ic.insert("tophat+3rd".into(), angle_deg(&l23, &l_ic));
-                    }
-                }
-            }
             let mut ratio_select: BTreeMap<String, BTreeMap<String, f64>> = BTreeMap::new();
-            for s in &stopping {
-                let Some(f) = s.fraction else { continue };
-                let k = method_names
-                    .iter()
-                    .position(|n| *n == s.method)
-                    .unwrap_or(0);
-                let Some(l) = m.by_method[k] else { continue };
-                let t_x = tables::rule_time(&s.rule, m);
-                let g = clock.growth_until(tables::stop_time(f, t_x, t_sel));
-                ratio_select
-                    .entry(s.method.clone())
-                    .or_default()
-                    .insert(s.rule.clone(), g * norm_ratio(&l, &l_sel[i]));
+            for s in &series {
+                let k = &s.key;
+                let (ratio, angle) = (s.amplitude[i], s.angle[i]);
+                if s.at_ic {
+                    if ratio.is_finite() {
+                        ratio_ic.insert(k.method.clone(), ratio);
+                    }
+                    if angle.is_finite() {
+                        angle_ic.insert(k.method.clone(), angle);
+                    }
+                } else if let Some(rule) = &k.stopping
+                    && k.comparison == "TTT/NB"
+                    && rule != "none"
+                    && ratio.is_finite()
+                {
+                    ratio_select
+                        .entry(k.method.clone())
+                        .or_default()
+                        .insert(rule.clone(), ratio);
+                }
             }
             HaloRecord {
                 id: h.id,

@@ -256,8 +256,7 @@ pub(super) fn subsamples(inp: &Inputs, series: &[Series]) -> Subsamples {
     let large: Vec<bool> = inp
         .protos
         .iter()
-        .zip(inp.models)
-        .map(|(p, _)| (p.proto.q_rel.len()) >= cfg.large_min_particles)
+        .map(|p| p.proto.q_rel.len() >= cfg.large_min_particles)
         .collect();
     let good: Vec<bool> = (0..n)
         .map(|i| primary.is_some_and(|s| s.angle[i] <= cfg.good_angle_deg))

@@ -5,7 +5,7 @@ use crate::stats::{angle_deg, norm_ratio, summarize};
 
 use super::document::{Row, RowKey, StoppingResult, Tables};
 use super::growth::GrowthClock;
-pub(super) use super::growth::stop_time;
+use super::growth::stop_time;
 use super::spec::JobSpec;
 use super::{LabelledSnapshot, ModelSpins, ProtoRecord, Roles, add, nominal_redshift};
 
@@ -64,15 +64,6 @@ impl Inputs<'_> {
     }
 }
 
-/// The halo's t_x of a rule (`t_ta`, `t_1D`, `t0`) over t0.
-pub(super) fn rule_time(rule: &str, m: &ModelSpins) -> Option<f64> {
-    match rule {
-        "t_ta" => m.t_ta,
-        "t_1D" => m.t_1d,
-        _ => Some(1.0),
-    }
-}
-
 /// One comparison: its key, the figures of the paper that show it, and the per-halo values
 /// (NaN where undefined).
 pub(super) struct Series {
@@ -83,10 +74,6 @@ pub(super) struct Series {
     pub angle: Vec<f64>,
     /// Whether this is one of the IC-time TTT/NB rows (the ones subsamples repeat).
     pub at_ic: bool,
-}
-
-fn fmt_z(z: f64) -> String {
-    format!("{z}")
 }
 
 fn key(
@@ -176,7 +163,7 @@ pub(super) fn series(inp: &Inputs) -> Vec<Series> {
         }
     }
     // At selection with each stopping rule (Fig. 6 a–c; angles Fig. 10).
-    for (r, rule) in inp.spec.stopping.iter().enumerate() {
+    for rule in &inp.spec.stopping {
         let name = rule.rule.row_name();
         let fig = match rule.rule {
             super::spec::StoppingRule::Turnaround => "6a",
@@ -185,7 +172,6 @@ pub(super) fn series(inp: &Inputs) -> Vec<Series> {
         };
         let results: Vec<&StoppingResult> =
             inp.stopping.iter().filter(|s| s.rule == name).collect();
-        let _ = r;
         for &m in &second_order {
             let Some(f) = results
                 .iter()
@@ -195,8 +181,11 @@ pub(super) fn series(inp: &Inputs) -> Vec<Series> {
                 continue;
             };
             let grow = |i: usize| {
-                inp.clock
-                    .growth_until(stop_time(f, rule_time(name, &inp.models[i]), inp.t_sel))
+                inp.clock.growth_until(stop_time(
+                    f,
+                    inp.models[i].stopping_time(rule.rule),
+                    inp.t_sel,
+                ))
             };
             push(
                 key("TTT/NB", m, inp.z(sel), None, Some(name)),
@@ -208,8 +197,11 @@ pub(super) fn series(inp: &Inputs) -> Vec<Series> {
         // The ZA spin stopped at the first method's stopping time.
         if let Some(f) = results.first().and_then(|s| s.fraction) {
             let grow = |i: usize| {
-                inp.clock
-                    .growth_until(stop_time(f, rule_time(name, &inp.models[i]), inp.t_sel))
+                inp.clock.growth_until(stop_time(
+                    f,
+                    inp.models[i].stopping_time(rule.rule),
+                    inp.t_sel,
+                ))
             };
             push(
                 key("ZA/NB", "ZA", inp.z(sel), None, Some(name)),
@@ -227,7 +219,7 @@ pub(super) fn series(inp: &Inputs) -> Vec<Series> {
                 "NB/NB",
                 "NB",
                 inp.z(s),
-                Some(format!("{}/{}", fmt_z(inp.z(s)), fmt_z(inp.z(sel)))),
+                Some(format!("{}/{}", inp.z(s), inp.z(sel))),
                 None,
             ),
             (None, None),
@@ -241,7 +233,7 @@ pub(super) fn series(inp: &Inputs) -> Vec<Series> {
                 "NB/NB",
                 "NB",
                 inp.z(sel),
-                Some(format!("{}/{}", fmt_z(inp.z(sel)), fmt_z(inp.z(first)))),
+                Some(format!("{}/{}", inp.z(sel), inp.z(first))),
                 None,
             ),
             (Some("4"), None),
@@ -299,7 +291,12 @@ pub(super) fn tables(series: &[Series]) -> Tables {
     let rows = |pick: fn(&Series) -> &[f64]| -> Vec<Row> {
         series
             .iter()
-            .filter_map(|s| summarize(pick(s)).map(|sum| Row::new(&s.key, &sum)))
+            .filter_map(|s| {
+                summarize(pick(s)).map(|summary| Row {
+                    key: s.key.clone(),
+                    summary,
+                })
+            })
             .collect()
     };
     Tables {
@@ -323,11 +320,13 @@ pub(super) fn ic_rows(series: &[Series], mask: &[bool], methods: &[&str]) -> (Ve
     let mut amplitude = Vec::new();
     let mut angle = Vec::new();
     for s in chosen {
-        if let Some(sum) = summarize(&pick(&s.amplitude)) {
-            amplitude.push(Row::new(&s.key, &sum));
-        }
-        if let Some(sum) = summarize(&pick(&s.angle)) {
-            angle.push(Row::new(&s.key, &sum));
+        for (values, rows) in [(&s.amplitude, &mut amplitude), (&s.angle, &mut angle)] {
+            if let Some(summary) = summarize(&pick(values)) {
+                rows.push(Row {
+                    key: s.key.clone(),
+                    summary,
+                });
+            }
         }
     }
     (amplitude, angle)
