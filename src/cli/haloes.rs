@@ -114,8 +114,7 @@ impl TerminalProgress {
         }
     }
 
-    /// Seconds from each stage's first to its last report, and from the start to the end of
-    /// the last stage.
+    /// Seconds from each stage's first to its last report, in order of appearance.
     pub(crate) fn timings(&self) -> Vec<(String, f64)> {
         let stages = self.stages.lock().map(|s| s.clone()).unwrap_or_default();
         stages.into_iter().map(|(s, a, b)| (s, b - a)).collect()
