@@ -6,6 +6,31 @@
 //! one-sigma errors come from deleting each of n³ cubic sub-volumes in turn (a pair goes with
 //! the sub-volumes of both its haloes): σ² = (n³ − 1)/n³ Σ_k (θ_k − θ̄)².
 
+/// How the one-sigma errors of η and η₂ are estimated.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(tag = "method", rename_all = "snake_case", deny_unknown_fields)]
+pub enum ErrorEstimate {
+    /// Delete-one jackknife over side³ cubic sub-volumes (default side 4).
+    Jackknife {
+        /// Sub-volumes per side.
+        side: usize,
+    },
+    /// Bootstrap over haloes: `samples` resamplings with replacement, seeded, a pair weighted
+    /// by the product of its haloes' multiplicities.
+    Bootstrap {
+        /// Resamplings.
+        samples: usize,
+        /// Seed of the resampling.
+        seed: u64,
+    },
+}
+
+impl Default for ErrorEstimate {
+    fn default() -> Self {
+        Self::Jackknife { side: 4 }
+    }
+}
+
 /// Logarithmic separation bins.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Bins {

@@ -8,9 +8,12 @@ use std::collections::BTreeSet;
 
 use serde_json::{Value, json};
 use ttt_core::analysis::spec::{
-    CosmologySpec, Fraction, HaloSpec, JobSpec, LagrangianSpec, ShearMethod, SnapshotRoles,
-    StoppingRule, StoppingSpec, SubsampleSpec, TophatEvaluationSpec, TophatSpec,
+    BinSpec, CorrelationSpec, CosmologySpec, Fraction, HaloSpec, JobSpec, LagrangianSpec,
+    SelectionSpec, ShearMethod, SnapshotRoles, SpectrumSpec, StoppingRule, StoppingSpec,
+    SubsampleSpec, TophatEvaluationSpec, TophatSpec,
 };
+use ttt_core::correlation::ErrorEstimate;
+use ttt_core::spectrum::Transfer;
 
 const SCHEMA: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
@@ -157,6 +160,48 @@ fn valid_specs() -> Vec<(&'static str, Value)> {
             "misaligned angle",
             json!({"subsamples": {"misaligned_angle_deg": 90.5}}),
         ),
+        ("no correlations", json!({"correlations": null})),
+        ("empty correlations", json!({"correlations": {}})),
+        (
+            "correlation bins",
+            json!({"correlations": {"bins": {"r_min": 0.1, "r_max": 30, "count": 20}}}),
+        ),
+        (
+            "one bin",
+            json!({"correlations": {"bins": {"count": 1}, "fit_radius": 0.3}}),
+        ),
+        (
+            "bootstrap",
+            json!({"correlations": {"errors": {"method": "bootstrap", "samples": 200, "seed": 7}}}),
+        ),
+        (
+            "jackknife side",
+            json!({"correlations": {"errors": {"method": "jackknife", "side": 2}}}),
+        ),
+        (
+            "fit-total TTT spins",
+            json!({"correlations": {"ttt_method": "fit_total"}}),
+        ),
+        ("fit radius", json!({"correlations": {"fit_radius": 5}})),
+        (
+            "smoothing mass",
+            json!({"correlations": {"smoothing_mass": 1.5e11}}),
+        ),
+        (
+            "analytic spectrum",
+            json!({"correlations": {"spectrum": {"transfer": "ebw", "gamma": 0.21, "sigma8": 0.51}}}),
+        ),
+        (
+            "tilted BBKS spectrum",
+            json!({"correlations": {"spectrum": {"transfer": "bbks", "gamma": 0.25, "n": 0.96, "sigma8": 0.8}}}),
+        ),
+        (
+            "Fig. 12 selections",
+            json!({"correlations": {"selections": [
+                {"snapshot": "z1.2", "min_particles": 99},
+                {"snapshot": "z1.2", "min_particles": 9, "max_particles": null}
+            ]}}),
+        ),
         ("everything", serde_json::to_value(rich_spec()).unwrap()),
     ]
 }
@@ -180,8 +225,105 @@ fn invalid_specs() -> Vec<(&'static str, Value)> {
             "a radius ratio of 1",
             json!({"tophat": {"radius_ratio": 1.0}}),
         ),
+        (
+            "a list for the correlations",
+            json!({"correlations": [0.3, 20, 12]}),
+        ),
+        (
+            "a list for the bins",
+            json!({"correlations": {"bins": [0.3, 20, 12]}}),
+        ),
+        (
+            "a list for a selection",
+            json!({"correlations": {"selections": [["z1", 10]]}}),
+        ),
         // Unknown fields, at every level.
         ("unknown top-level field", json!({"bogus": 1})),
+        (
+            "unknown correlation field",
+            json!({"correlations": {"bins_count": 12}}),
+        ),
+        (
+            "unknown bin field",
+            json!({"correlations": {"bins": {"n": 12}}}),
+        ),
+        (
+            "unknown jackknife field",
+            json!({"correlations": {"errors": {"method": "jackknife", "side": 4, "seed": 1}}}),
+        ),
+        (
+            "unknown error method",
+            json!({"correlations": {"errors": {"method": "bootstrapped", "samples": 10, "seed": 1}}}),
+        ),
+        (
+            "jackknife without side",
+            json!({"correlations": {"errors": {"method": "jackknife"}}}),
+        ),
+        (
+            "unknown spectrum field",
+            json!({"correlations": {"spectrum": {"transfer": "ebw", "gamma": 0.21, "sigma8": 0.5, "h": 0.5}}}),
+        ),
+        (
+            "unknown transfer function",
+            json!({"correlations": {"spectrum": {"transfer": "eh98", "gamma": 0.21, "sigma8": 0.5}}}),
+        ),
+        (
+            "spectrum without sigma8",
+            json!({"correlations": {"spectrum": {"transfer": "ebw", "gamma": 0.21}}}),
+        ),
+        (
+            "unknown selection field",
+            json!({"correlations": {"selections": [{"snapshot": "z1", "min_particles": 9, "min": 1}]}}),
+        ),
+        (
+            "selection without cut",
+            json!({"correlations": {"selections": [{"snapshot": "z1"}]}}),
+        ),
+        (
+            "empty selection label",
+            json!({"correlations": {"selections": [{"snapshot": "", "min_particles": 9}]}}),
+        ),
+        (
+            "selection cut too small",
+            json!({"correlations": {"selections": [{"snapshot": "z1", "min_particles": 2}]}}),
+        ),
+        ("zero bins", json!({"correlations": {"bins": {"count": 0}}})),
+        (
+            "negative r_min",
+            json!({"correlations": {"bins": {"r_min": -1}}}),
+        ),
+        (
+            "jackknife of one sub-volume",
+            json!({"correlations": {"errors": {"method": "jackknife", "side": 1}}}),
+        ),
+        (
+            "one bootstrap sample",
+            json!({"correlations": {"errors": {"method": "bootstrap", "samples": 1, "seed": 1}}}),
+        ),
+        (
+            "negative seed",
+            json!({"correlations": {"errors": {"method": "bootstrap", "samples": 10, "seed": -1}}}),
+        ),
+        (
+            "unknown TTT method",
+            json!({"correlations": {"ttt_method": "tidal"}}),
+        ),
+        (
+            "zero smoothing mass",
+            json!({"correlations": {"smoothing_mass": 0}}),
+        ),
+        (
+            "negative fit radius",
+            json!({"correlations": {"fit_radius": -3}}),
+        ),
+        (
+            "spectral index out of range",
+            json!({"correlations": {"spectrum": {"transfer": "ebw", "gamma": 0.21, "n": 5, "sigma8": 0.5}}}),
+        ),
+        (
+            "zero sigma8",
+            json!({"correlations": {"spectrum": {"transfer": "ebw", "gamma": 0.21, "sigma8": 0}}}),
+        ),
         ("unknown role", json!({"snapshots": {"initial": "z50"}})),
         (
             "misspelt halo field",
@@ -397,6 +539,34 @@ fn known_differences() -> Vec<(&'static str, Value, bool, bool, &'static str)> {
             false,
             "JSON Schema's `integer` is any number with zero fractional part; serde wants 100",
         ),
+        (
+            "r_max not above r_min",
+            json!({"correlations": {"bins": {"r_min": 5, "r_max": 5}, "fit_radius": 5}}),
+            true,
+            false,
+            "cross-field rule r_max > r_min: only in the description",
+        ),
+        (
+            "fit radius outside the bins",
+            json!({"correlations": {"fit_radius": 25}}),
+            true,
+            false,
+            "cross-field rule r_min ≤ fit_radius < r_max: only in the description",
+        ),
+        (
+            "TTT spins of a method not run",
+            json!({"shear_methods": ["fit_total"], "correlations": {"ttt_method": "tophat"}}),
+            true,
+            false,
+            "cross-field rule ttt_method ∈ shear_methods: only in the description",
+        ),
+        (
+            "selection max_particles not above min_particles",
+            json!({"correlations": {"selections": [{"snapshot": "z1", "min_particles": 9, "max_particles": 9}]}}),
+            true,
+            false,
+            "cross-field rule max_particles > min_particles: only in the description",
+        ),
     ]
 }
 
@@ -449,6 +619,31 @@ fn rich_spec() -> JobSpec {
             weak_evolution: 0.1,
             misaligned_angle_deg: 45.0,
         },
+        correlations: Some(CorrelationSpec {
+            bins: BinSpec {
+                r_min: 0.5,
+                r_max: 15.0,
+                count: 8,
+            },
+            errors: ErrorEstimate::Bootstrap {
+                samples: 50,
+                seed: 3,
+            },
+            ttt_method: Some(ShearMethod::FitTotal),
+            fit_radius: 2.0,
+            smoothing_mass: Some(1e11),
+            spectrum: Some(SpectrumSpec {
+                transfer: Transfer::Bbks,
+                gamma: 0.25,
+                n: 0.97,
+                sigma8: 0.8,
+            }),
+            selections: vec![SelectionSpec {
+                snapshot: "z1.2".into(),
+                min_particles: 9,
+                max_particles: Some(1000),
+            }],
+        }),
     }
 }
 
@@ -604,8 +799,9 @@ fn the_schema_defaults_are_the_rust_defaults() {
     let default = serde_json::to_value(JobSpec::default()).unwrap();
     let mut checked = 0;
     check_defaults(&schema, &default, "spec", &mut checked);
-    // 9 top-level fields, 3 roles, 7 halo fields, 2 top-hat fields, 6 thresholds.
-    assert_eq!(checked, 27);
+    // 10 top-level fields, 3 roles, 7 halo fields, 2 top-hat fields, 6 thresholds, 7
+    // correlation fields and 3 bin fields.
+    assert_eq!(checked, 38);
     assert_eq!(
         schema["properties"]["haloes"]["properties"]["linking_length"]["default"],
         0.2
@@ -627,12 +823,29 @@ fn branch<'a>(schema: &'a Value, value: &Value) -> &'a Value {
     let Some(branches) = schema.get("oneOf").and_then(Value::as_array) else {
         return schema;
     };
+    let tag = tag_of(branches);
     let matching: Vec<&Value> = branches
         .iter()
-        .filter(|b| b["properties"]["kind"]["const"] == value["kind"])
+        .filter(|b| b["properties"][tag]["const"] == value[tag])
         .collect();
-    assert_eq!(matching.len(), 1, "kind {} in {branches:?}", value["kind"]);
+    assert_eq!(matching.len(), 1, "{tag} {} in {branches:?}", value[tag]);
     matching[0]
+}
+
+/// The tag field of a `oneOf` of tagged objects: the property every branch fixes by `const`.
+fn tag_of(branches: &[Value]) -> &str {
+    let props = branches[0]["properties"].as_object().unwrap();
+    let tag = props
+        .iter()
+        .find(|(_, p)| p.get("const").is_some())
+        .map(|(k, _)| k.as_str())
+        .expect("a const tag");
+    assert!(
+        branches
+            .iter()
+            .all(|b| b["properties"][tag]["const"].is_string())
+    );
+    tag
 }
 
 /// Walks `value` and the schema together: at every object the schema's property names are
@@ -667,13 +880,15 @@ fn the_schema_names_exactly_the_rust_fields() {
     let mut checked = 0;
     let default = serde_json::to_value(JobSpec::default()).unwrap();
     check_keys(&schema, &default, "spec", &mut checked);
-    // spec, snapshots, haloes, lagrangian, 3 stopping items, tophat, subsamples.
-    assert_eq!(checked, 9);
-    // The parts the default leaves out: a cosmology, a Lagrangian snapshot.
+    // spec, snapshots, haloes, lagrangian, 3 stopping items, tophat, subsamples, correlations,
+    // bins, errors.
+    assert_eq!(checked, 12);
+    // The parts the default leaves out: a cosmology, a Lagrangian snapshot, a spectrum, a
+    // selection, bootstrap errors.
     let rich = serde_json::to_value(rich_spec()).unwrap();
     checked = 0;
     check_keys(&schema, &rich, "spec", &mut checked);
-    assert_eq!(checked, 9);
+    assert_eq!(checked, 14);
     assert!(validator().is_valid(&rich));
 }
 
@@ -682,12 +897,14 @@ fn enum_at(schema: &Value, pointer: &str) -> BTreeSet<String> {
     let node = schema.pointer(pointer).unwrap();
     let values: Vec<&Value> = match node.get("enum") {
         Some(e) => e.as_array().unwrap().iter().collect(),
-        None => node["oneOf"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|b| &b["properties"]["kind"]["const"])
-            .collect(),
+        None => {
+            let branches = node["oneOf"].as_array().unwrap();
+            let tag = tag_of(branches);
+            branches
+                .iter()
+                .map(|b| &b["properties"][tag]["const"])
+                .collect()
+        }
     };
     values
         .iter()

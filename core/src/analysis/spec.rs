@@ -29,6 +29,8 @@ pub struct JobSpec {
     pub cosmology: Option<CosmologySpec>,
     /// Thresholds of the subsamples the paper's text quotes.
     pub subsamples: SubsampleSpec,
+    /// Spin–spin correlations and the alignment models (§§7–8); `null` skips them.
+    pub correlations: Option<CorrelationSpec>,
 }
 
 impl Default for JobSpec {
@@ -60,6 +62,7 @@ impl Default for JobSpec {
             tophat: TophatSpec::default(),
             cosmology: None,
             subsamples: SubsampleSpec::default(),
+            correlations: Some(CorrelationSpec::default()),
         }
     }
 }
@@ -314,6 +317,99 @@ impl Default for SubsampleSpec {
     }
 }
 
+/// Spin–spin correlations η(r), η₂(r) (§7) and the alignment models (§8).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CorrelationSpec {
+    /// Logarithmic bins of comoving separation.
+    pub bins: BinSpec,
+    /// How the one-sigma errors are estimated.
+    pub errors: crate::correlation::ErrorEstimate,
+    /// The shear method whose TTT spins are correlated (one of `shear_methods`); `null` takes
+    /// the first of them.
+    pub ttt_method: Option<ShearMethod>,
+    /// The amplitude a of the models is fitted in the bin holding this separation, Mpc/h
+    /// (paper: r ≈ 3).
+    pub fit_radius: f64,
+    /// Mass of the top-hat smoothing of ξ_M and σ_M, M☉/h; `null` takes the smallest halo of
+    /// each selection (the paper's choice).
+    pub smoothing_mass: Option<f64>,
+    /// The analytic linear spectrum; `null` takes the simulation's metadata when it has one.
+    /// The spectrum measured from the IC displacements is always used as well.
+    pub spectrum: Option<SpectrumSpec>,
+    /// Further selections: haloes found at another snapshot with their own size cut (the
+    /// paper's Fig. 12: z = 1 with at least 100 and at least 10 particles).
+    pub selections: Vec<SelectionSpec>,
+}
+
+impl Default for CorrelationSpec {
+    fn default() -> Self {
+        Self {
+            bins: BinSpec::default(),
+            errors: crate::correlation::ErrorEstimate::default(),
+            ttt_method: None,
+            fit_radius: 3.0,
+            smoothing_mass: None,
+            spectrum: None,
+            selections: Vec::new(),
+        }
+    }
+}
+
+/// Logarithmic separation bins.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BinSpec {
+    /// Lower edge of the first bin, comoving Mpc/h.
+    pub r_min: f64,
+    /// Upper edge of the last bin, comoving Mpc/h.
+    pub r_max: f64,
+    /// Number of bins.
+    pub count: usize,
+}
+
+impl Default for BinSpec {
+    fn default() -> Self {
+        Self {
+            r_min: 0.3,
+            r_max: 20.0,
+            count: 12,
+        }
+    }
+}
+
+/// A linear CDM spectrum at z = 0.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SpectrumSpec {
+    /// Transfer-function fit: `ebw` or `bbks`.
+    pub transfer: crate::spectrum::Transfer,
+    /// Shape parameter Γ.
+    pub gamma: f64,
+    /// Primordial index.
+    #[serde(default = "one")]
+    pub n: f64,
+    /// σ(8 Mpc/h) at z = 0.
+    pub sigma8: f64,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+/// Haloes selected at one snapshot with their own size cut.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SelectionSpec {
+    /// The snapshot's label.
+    pub snapshot: String,
+    /// Keep haloes with more bound particles than this.
+    pub min_particles: usize,
+    /// Keep haloes with at most this many; `null` (the default) for no upper limit.
+    #[serde(default)]
+    pub max_particles: Option<usize>,
+}
+
 /// An invalid spec: the JSON path of the field and what is wrong with it.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("job spec: {field}: {detail}")]
@@ -352,9 +448,22 @@ fn objects_are_objects(v: &serde_json::Value) -> Result<(), SpecError> {
         ("tophat", false),
         ("subsamples", false),
         ("cosmology", true),
+        ("correlations", true),
     ] {
         if let Some(field) = v.get(key) {
             must_be_object(field, key, nullable)?;
+        }
+    }
+    if let Some(c) = v.get("correlations") {
+        for (key, nullable) in [("bins", false), ("errors", false), ("spectrum", true)] {
+            if let Some(field) = c.get(key) {
+                must_be_object(field, &format!("correlations.{key}"), nullable)?;
+            }
+        }
+        if let Some(Value::Array(sel)) = c.get("selections") {
+            for (i, s) in sel.iter().enumerate() {
+                must_be_object(s, &format!("correlations.selections[{i}]"), false)?;
+            }
         }
     }
     if let Some(Value::Array(rules)) = v.get("stopping") {
@@ -377,6 +486,12 @@ fn kind_of(v: &serde_json::Value) -> &'static str {
 }
 
 impl JobSpec {
+    /// The shear method whose TTT spins the correlations use.
+    pub fn correlation_method(&self) -> Option<ShearMethod> {
+        let c = self.correlations.as_ref()?;
+        c.ttt_method.or_else(|| self.shear_methods.first().copied())
+    }
+
     /// Parses and validates a spec from JSON text.
     ///
     /// # Errors
@@ -542,6 +657,102 @@ impl JobSpec {
         ] {
             if !(v.is_finite() && v > 0.0 && v < 1.0) {
                 return Err(invalid(name, format!("{v} is not in (0, 1)")));
+            }
+        }
+        if let Some(c) = &self.correlations {
+            self.validate_correlations(c)?;
+        }
+        Ok(())
+    }
+
+    fn validate_correlations(&self, c: &CorrelationSpec) -> Result<(), SpecError> {
+        use crate::correlation::ErrorEstimate;
+        let b = &c.bins;
+        if !(b.r_min.is_finite() && b.r_min > 0.0) {
+            return Err(invalid(
+                "correlations.bins.r_min",
+                format!("{} is not a positive length (Mpc/h)", b.r_min),
+            ));
+        }
+        if !(b.r_max.is_finite() && b.r_max > b.r_min) {
+            return Err(invalid(
+                "correlations.bins.r_max",
+                format!("{} must exceed r_min = {}", b.r_max, b.r_min),
+            ));
+        }
+        if !(1..=200).contains(&b.count) {
+            return Err(invalid(
+                "correlations.bins.count",
+                format!("{} is not in [1, 200]", b.count),
+            ));
+        }
+        match c.errors {
+            ErrorEstimate::Jackknife { side } if !(2..=16).contains(&side) => {
+                return Err(invalid(
+                    "correlations.errors.side",
+                    format!("{side} is not in [2, 16] (sub-volumes per side)"),
+                ));
+            }
+            ErrorEstimate::Bootstrap { samples, .. } if !(2..=10_000).contains(&samples) => {
+                return Err(invalid(
+                    "correlations.errors.samples",
+                    format!("{samples} is not in [2, 10000]"),
+                ));
+            }
+            _ => {}
+        }
+        if let Some(m) = c.ttt_method
+            && !self.shear_methods.contains(&m)
+        {
+            return Err(invalid(
+                "correlations.ttt_method",
+                format!("{} is not one of shear_methods", m.name()),
+            ));
+        }
+        if !(c.fit_radius >= b.r_min && c.fit_radius < b.r_max) {
+            return Err(invalid(
+                "correlations.fit_radius",
+                format!(
+                    "{} is outside the bins [{}, {}) Mpc/h",
+                    c.fit_radius, b.r_min, b.r_max
+                ),
+            ));
+        }
+        if let Some(m) = c.smoothing_mass
+            && !(m.is_finite() && m > 0.0)
+        {
+            return Err(invalid(
+                "correlations.smoothing_mass",
+                format!("{m} is not a positive mass (M☉/h)"),
+            ));
+        }
+        if let Some(p) = &c.spectrum
+            && let Err(e) =
+                crate::spectrum::PowerSpectrum::normalized(p.transfer, p.gamma, p.n, p.sigma8)
+        {
+            return Err(invalid("correlations.spectrum", e.to_string()));
+        }
+        for (i, s) in c.selections.iter().enumerate() {
+            let at = |f: &str| format!("correlations.selections[{i}].{f}");
+            if s.snapshot.is_empty() {
+                return Err(invalid(at("snapshot"), "is empty"));
+            }
+            if s.min_particles < 3 {
+                return Err(invalid(
+                    at("min_particles"),
+                    format!(
+                        "{} is too small: a spin needs at least 4 particles",
+                        s.min_particles
+                    ),
+                ));
+            }
+            if let Some(max) = s.max_particles
+                && max <= s.min_particles
+            {
+                return Err(invalid(
+                    at("max_particles"),
+                    format!("{max} must exceed min_particles = {}", s.min_particles),
+                ));
             }
         }
         Ok(())
