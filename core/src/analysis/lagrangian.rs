@@ -270,6 +270,25 @@ impl<'a> LagrangianPositions<'a> {
         (disp, n, 0.0)
     }
 
+    /// The IC displacement field S = x − q, transformed once for the top-hat derivatives and
+    /// the measured spectrum.
+    pub(super) fn displacement_field(&self, progress: &dyn Progress) -> IcField {
+        progress.report("tophat_field", 0.0);
+        let (disp, n, offset) = self.displacement_grid();
+        let field = DisplacementField::new(&disp, n, self.box_size);
+        progress.report("tophat_field", 1.0);
+        IcField { field, offset }
+    }
+}
+
+/// The transformed IC displacement field and the offset of its grid's first site from the
+/// origin (half a cell for cell-centred lattices).
+pub(super) struct IcField {
+    pub(super) field: DisplacementField,
+    offset: f64,
+}
+
+impl IcField {
     /// Top-hat smoothed derivatives of S at each (q̄, R).
     pub(super) fn smoothed_derivatives(
         &self,
@@ -277,15 +296,10 @@ impl<'a> LagrangianPositions<'a> {
         tophat: &TophatSpec,
         progress: &dyn Progress,
     ) -> Result<Vec<SmoothedDerivatives>, AnalysisError> {
-        progress.report("tophat_field", 0.0);
-        let (disp, n, offset) = self.displacement_grid();
-        let field = DisplacementField::new(&disp, n, self.box_size);
-        drop(disp);
-        progress.report("tophat_field", 1.0);
         progress.check()?;
         let shifted: Vec<([f64; 3], f64)> = points
             .iter()
-            .map(|(q, r)| (q.map(|c| c - offset), *r))
+            .map(|(q, r)| (q.map(|c| c - self.offset), *r))
             .collect();
         let evaluation = match tophat.evaluation {
             TophatEvaluationSpec::Auto => TophatEvaluation::Auto,
@@ -294,9 +308,11 @@ impl<'a> LagrangianPositions<'a> {
                 radius_ratio: tophat.radius_ratio,
             },
         };
-        Ok(field.smoothed_many(&shifted, evaluation, progress)?)
+        Ok(self.field.smoothed_many(&shifted, evaluation, progress)?)
     }
+}
 
+impl LagrangianPositions<'_> {
     pub(super) fn info(&self) -> LagrangianInfo {
         let (kind, label, convention, cic) = match &self.source {
             Source::Lattice(c) => ("lattice", None, Some(c.convention), false),

@@ -38,7 +38,9 @@ use crate::stats::norm_ratio;
 use crate::torque::protohalo::{
     ProtoHalo, centred, mass_weighted_mean, self_gravity_velocity, true_spin,
 };
-use crate::torque::tensors::{fit_symmetric_deformation, spin_second_order, spin_third_order};
+use crate::torque::tensors::{
+    Mat3, fit_symmetric_deformation, spin_second_order, spin_third_order,
+};
 use crate::torque::tophat::{SmoothedDerivatives, symmetric_eigenvalues};
 
 pub use document::AnalysisResult;
@@ -300,14 +302,17 @@ struct ProtoRecord {
     /// Centre of mass and true spin per snapshot index.
     x: Vec<[f64; 3]>,
     l_true: Vec<[f64; 3]>,
-    l_fit_total: Option<[f64; 3]>,
-    l_fit_external: Option<[f64; 3]>,
+    /// The fitted deformation tensors (eq. 13), total and external.
+    d_fit_total: Option<Mat3>,
+    d_fit_external: Option<Mat3>,
 }
 
 /// The IC-time model spins of one halo by method, and the top-hat extras.
 #[derive(Default, Clone)]
 struct ModelSpins {
     by_method: Vec<Option<[f64; 3]>>,
+    /// The deformation (shear) tensor each method used, for the spin–shear alignment.
+    shear: Vec<Option<Mat3>>,
     third: Option<[f64; 3]>,
     delta0: Option<f64>,
     lambda1: Option<f64>,
@@ -323,6 +328,173 @@ impl ModelSpins {
             StoppingRule::FirstAxis => self.t_1d,
             StoppingRule::Fixed => Some(1.0),
         }
+    }
+}
+
+/// What the per-halo computations share.
+struct HaloContext<'a> {
+    snaps: &'a [LabelledSnapshot],
+    indices: &'a [IdIndex],
+    lag: &'a lagrangian::LagrangianPositions<'a>,
+    ic: usize,
+    box_size: f64,
+    a_ic: f64,
+    softening: f64,
+    per_g: f64,
+    want_fit_total: bool,
+    want_fit_external: bool,
+}
+
+impl HaloContext<'_> {
+    /// One [`ProtoRecord`] per halo (given by its member IDs), with centres and true spins at
+    /// the snapshots `at_snaps` (which must include the IC one), in parallel.
+    fn proto_records(
+        &self,
+        haloes: &[&[u64]],
+        at_snaps: &[usize],
+        stage: &str,
+        progress: &dyn Progress,
+    ) -> Result<Vec<ProtoRecord>, AnalysisError> {
+        progress.report(stage, 0.0);
+        let done = std::sync::atomic::AtomicUsize::new(0);
+        let n = haloes.len();
+        haloes
+            .par_iter()
+            .map(|members| {
+                progress.check()?;
+                let record = self.proto_record(members, at_snaps)?;
+                let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+                if k.is_multiple_of(64) || k == n {
+                    progress.report(stage, k as f64 / n as f64);
+                }
+                Ok(record)
+            })
+            .collect()
+    }
+
+    fn proto_record(
+        &self,
+        members: &[u64],
+        at_snaps: &[usize],
+    ) -> Result<ProtoRecord, AnalysisError> {
+        let (snaps, box_size, a_ic) = (self.snaps, self.box_size, self.a_ic);
+        let ic = &snaps[self.ic].snapshot;
+        let index_at = |s: usize| self.indices[s].indices_of(members, &snaps[s].label);
+        let ic_idx = index_at(self.ic)?;
+        let mass: Vec<f64> = ic_idx.iter().map(|&i| ic.particle_mass(i)).collect();
+        let q = self.lag.positions_of(members);
+        let proto = ProtoHalo::new(&q, &mass, box_size);
+        let mut x = vec![[0.0; 3]; snaps.len()];
+        let mut l_true = vec![[0.0; 3]; snaps.len()];
+        for &s in at_snaps {
+            let snap = &snaps[s].snapshot;
+            let idx = if s == self.ic {
+                ic_idx.clone()
+            } else {
+                index_at(s)?
+            };
+            let pos: Vec<[f64; 3]> = idx.iter().map(|&i| snap.pos[i]).collect();
+            let vel: Vec<[f64; 3]> = idx.iter().map(|&i| snap.vel[i]).collect();
+            let (mean, _) = centred(&pos, &mass, box_size);
+            x[s] = mean.map(|c| crate::periodic::wrap(c, box_size));
+            l_true[s] = true_spin(&pos, &vel, &mass, snap.scale_factor, box_size);
+        }
+        let (mut d_fit_total, mut d_fit_external) = (None, None);
+        if self.want_fit_total || self.want_fit_external {
+            let pos: Vec<[f64; 3]> = ic_idx.iter().map(|&i| ic.pos[i]).collect();
+            let vel: Vec<[f64; 3]> = ic_idx.iter().map(|&i| ic.vel[i]).collect();
+            // Eq. 13 relates the velocities to the particles' actual IC offsets x′.
+            let (_, x_rel) = centred(&pos, &mass, box_size);
+            let v_mean = mass_weighted_mean(&vel, &mass);
+            let v_rel: Vec<[f64; 3]> = vel
+                .iter()
+                .map(|v| [0, 1, 2].map(|d| v[d] - v_mean[d]))
+                .collect();
+            if self.want_fit_total {
+                d_fit_total = fit_symmetric_deformation(&x_rel, &v_rel, &mass);
+            }
+            if self.want_fit_external {
+                // The paper's recipe: the self-induced velocity at x minus at q.
+                let v_x = self_gravity_velocity(&x_rel, &mass, a_ic, self.softening, self.per_g);
+                let v_q =
+                    self_gravity_velocity(&proto.q_rel, &mass, a_ic, self.softening, self.per_g);
+                let v_ext: Vec<[f64; 3]> = v_rel
+                    .iter()
+                    .zip(v_x.iter().zip(&v_q))
+                    .map(|(v, (sx, sq))| [0, 1, 2].map(|d| v[d] - (sx[d] - sq[d])))
+                    .collect();
+                d_fit_external = fit_symmetric_deformation(&x_rel, &v_ext, &mass);
+            }
+        }
+        Ok(ProtoRecord {
+            proto,
+            mass: mass.iter().sum(),
+            x,
+            l_true,
+            d_fit_total,
+            d_fit_external,
+        })
+    }
+}
+
+/// What turns a proto-halo and its smoothed derivatives into model spins.
+struct ModelContext<'a> {
+    cosmo: &'a Cosmology,
+    a_ic: f64,
+    methods: &'a [ShearMethod],
+    third_order: bool,
+}
+
+impl ModelContext<'_> {
+    fn spins(&self, p: &ProtoRecord, smoothed: Option<&SmoothedDerivatives>) -> ModelSpins {
+        let (cosmo, a_ic) = (self.cosmo, self.a_ic);
+        let vel_per_disp = a_ic * cosmo.hubble(a_ic) * cosmo.growth_rate(a_ic);
+        let d_ic = cosmo.growth(a_ic);
+        let mut m = ModelSpins::default();
+        let mut d_tophat = None;
+        if let Some(sm) = smoothed {
+            let grad = &sm.gradient;
+            let trace = grad[0][0] + grad[1][1] + grad[2][2];
+            let minus = grad.map(|row| row.map(|v| -v));
+            let delta0 = -trace / d_ic;
+            let lambda1 = symmetric_eigenvalues(&minus)[0] / d_ic;
+            m.delta0 = Some(delta0);
+            m.lambda1 = Some(lambda1);
+            m.t_ta = cosmo
+                .turnaround_scale_factor(delta0)
+                .map(|a| cosmo.time_over_t0(a))
+                .filter(|t| t.is_finite());
+            m.t_1d = (lambda1 > 0.0)
+                .then(|| cosmo.scale_factor_at_growth(1.0 / lambda1))
+                .filter(|a| a.is_finite() && *a > 0.0)
+                .map(|a| cosmo.time_over_t0(a))
+                .filter(|t| t.is_finite());
+            if self.methods.contains(&ShearMethod::Tophat) {
+                let d = grad.map(|row| row.map(|v| vel_per_disp * v));
+                let d3 = sm
+                    .hessian
+                    .map(|t| t.map(|row| row.map(|v| vel_per_disp * v)));
+                m.third = self
+                    .third_order
+                    .then(|| spin_third_order(a_ic, &d3, &p.proto.third_moment));
+                d_tophat = Some(d);
+            }
+        }
+        m.shear = self
+            .methods
+            .iter()
+            .map(|method| match method {
+                ShearMethod::Tophat => d_tophat,
+                ShearMethod::FitTotal => p.d_fit_total,
+                ShearMethod::FitExternal => p.d_fit_external,
+            })
+            .collect();
+        m.by_method = m
+            .shear
+            .iter()
+            .map(|d| d.map(|d| spin_second_order(a_ic, &d, &p.proto.inertia)))
+            .collect();
+        m
     }
 }
 
@@ -430,76 +602,20 @@ pub fn run(
     let want_fit_external = methods.contains(&ShearMethod::FitExternal);
 
     // Proto-haloes: tensors, true spins at every snapshot, the fits.
-    let n_haloes = catalogue.haloes.len();
-    progress.report("proto_haloes", 0.0);
-    let done = std::sync::atomic::AtomicUsize::new(0);
-    let protos: Vec<ProtoRecord> = catalogue
-        .haloes
-        .par_iter()
-        .map(|h| -> Result<ProtoRecord, AnalysisError> {
-            progress.check()?;
-            let at: Vec<Vec<usize>> = snaps
-                .iter()
-                .zip(&indices)
-                .map(|(s, index)| index.indices_of(&h.members, &s.label))
-                .collect::<Result<_, _>>()?;
-            let ic_idx = &at[roles.ic];
-            let mass: Vec<f64> = ic_idx.iter().map(|&i| ic.particle_mass(i)).collect();
-            let q = lag.positions_of(&h.members);
-            let proto = ProtoHalo::new(&q, &mass, box_size);
-            let mut x = vec![[0.0; 3]; snaps.len()];
-            let mut l_true = vec![[0.0; 3]; snaps.len()];
-            for &s in &timeline {
-                let snap = &snaps[s].snapshot;
-                let pos: Vec<[f64; 3]> = at[s].iter().map(|&i| snap.pos[i]).collect();
-                let vel: Vec<[f64; 3]> = at[s].iter().map(|&i| snap.vel[i]).collect();
-                let (mean, _) = centred(&pos, &mass, box_size);
-                x[s] = mean.map(|c| crate::periodic::wrap(c, box_size));
-                l_true[s] = true_spin(&pos, &vel, &mass, snap.scale_factor, box_size);
-            }
-            let (mut l_fit_total, mut l_fit_external) = (None, None);
-            if want_fit_total || want_fit_external {
-                let pos: Vec<[f64; 3]> = ic_idx.iter().map(|&i| ic.pos[i]).collect();
-                let vel: Vec<[f64; 3]> = ic_idx.iter().map(|&i| ic.vel[i]).collect();
-                // Eq. 13 relates the velocities to the particles' actual IC offsets x′.
-                let (_, x_rel) = centred(&pos, &mass, box_size);
-                let v_mean = mass_weighted_mean(&vel, &mass);
-                let v_rel: Vec<[f64; 3]> = vel
-                    .iter()
-                    .map(|v| [0, 1, 2].map(|d| v[d] - v_mean[d]))
-                    .collect();
-                if want_fit_total {
-                    l_fit_total = fit_symmetric_deformation(&x_rel, &v_rel, &mass)
-                        .map(|d| spin_second_order(a_ic, &d, &proto.inertia));
-                }
-                if want_fit_external {
-                    // The paper's recipe: the self-induced velocity at x minus at q.
-                    let v_x = self_gravity_velocity(&x_rel, &mass, a_ic, softening, per_g);
-                    let v_q = self_gravity_velocity(&proto.q_rel, &mass, a_ic, softening, per_g);
-                    let v_ext: Vec<[f64; 3]> = v_rel
-                        .iter()
-                        .zip(v_x.iter().zip(&v_q))
-                        .map(|(v, (sx, sq))| [0, 1, 2].map(|d| v[d] - (sx[d] - sq[d])))
-                        .collect();
-                    l_fit_external = fit_symmetric_deformation(&x_rel, &v_ext, &mass)
-                        .map(|d| spin_second_order(a_ic, &d, &proto.inertia));
-                }
-            }
-            let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
-            if k.is_multiple_of(64) || k == n_haloes {
-                progress.report("proto_haloes", k as f64 / n_haloes as f64);
-            }
-            Ok(ProtoRecord {
-                proto,
-                mass: mass.iter().sum(),
-                x,
-                l_true,
-                l_fit_total,
-                l_fit_external,
-            })
-        })
-        .collect::<Result<_, _>>()?;
-
+    let context_h = HaloContext {
+        snaps,
+        indices: &indices,
+        lag: &lag,
+        ic: roles.ic,
+        box_size,
+        a_ic,
+        softening,
+        per_g,
+        want_fit_total,
+        want_fit_external,
+    };
+    let members: Vec<&[u64]> = catalogue.haloes.iter().map(|h| &h.members[..]).collect();
+    let protos = context_h.proto_records(&members, &timeline, "proto_haloes", progress)?;
     // Top-hat: one transform of the displacement field, derivatives at every q̄ and R.
     let rho_mean = sel.total_mass() / box_size.powi(3);
     let radii: Vec<f64> = protos
@@ -509,63 +625,32 @@ pub fn run(
     let want_tophat = methods.contains(&ShearMethod::Tophat);
     let needs_smoothing =
         want_tophat || spec.stopping.iter().any(|s| s.rule != StoppingRule::Fixed);
-    let smoothed: Option<Vec<SmoothedDerivatives>> = if needs_smoothing {
-        let points: Vec<([f64; 3], f64)> = protos
-            .iter()
-            .zip(&radii)
-            .map(|(p, &r)| (p.proto.q_bar, r))
-            .collect();
-        Some(lag.smoothed_derivatives(&points, &spec.tophat, progress)?)
-    } else {
-        None
+    // The correlations' measured spectrum needs the field even without top-hat smoothing.
+    let needs_field = needs_smoothing || spec.correlations.is_some();
+    let ic_field = needs_field.then(|| lag.displacement_field(progress));
+    progress.check()?;
+    let smoothed: Option<Vec<SmoothedDerivatives>> = match (&ic_field, needs_smoothing) {
+        (Some(f), true) => {
+            let points: Vec<([f64; 3], f64)> = protos
+                .iter()
+                .zip(&radii)
+                .map(|(p, &r)| (p.proto.q_bar, r))
+                .collect();
+            Some(f.smoothed_derivatives(&points, &spec.tophat, progress)?)
+        }
+        _ => None,
     };
 
-    let vel_per_disp = a_ic * cosmo.hubble(a_ic) * cosmo.growth_rate(a_ic);
-    let d_ic = cosmo.growth(a_ic);
+    let model_context = ModelContext {
+        cosmo: &cosmo,
+        a_ic,
+        methods,
+        third_order: spec.third_order,
+    };
     let models: Vec<ModelSpins> = protos
         .iter()
         .enumerate()
-        .map(|(i, p)| {
-            let mut m = ModelSpins::default();
-            let mut l_tophat = None;
-            if let Some(sm) = smoothed.as_ref().map(|v| &v[i]) {
-                let grad = &sm.gradient;
-                let trace = grad[0][0] + grad[1][1] + grad[2][2];
-                let minus = grad.map(|row| row.map(|v| -v));
-                let delta0 = -trace / d_ic;
-                let lambda1 = symmetric_eigenvalues(&minus)[0] / d_ic;
-                m.delta0 = Some(delta0);
-                m.lambda1 = Some(lambda1);
-                m.t_ta = cosmo
-                    .turnaround_scale_factor(delta0)
-                    .map(|a| cosmo.time_over_t0(a))
-                    .filter(|t| t.is_finite());
-                m.t_1d = (lambda1 > 0.0)
-                    .then(|| cosmo.scale_factor_at_growth(1.0 / lambda1))
-                    .filter(|a| a.is_finite() && *a > 0.0)
-                    .map(|a| cosmo.time_over_t0(a))
-                    .filter(|t| t.is_finite());
-                if want_tophat {
-                    let d = grad.map(|row| row.map(|v| vel_per_disp * v));
-                    let d3 = sm
-                        .hessian
-                        .map(|t| t.map(|row| row.map(|v| vel_per_disp * v)));
-                    m.third = spec
-                        .third_order
-                        .then(|| spin_third_order(a_ic, &d3, &p.proto.third_moment));
-                    l_tophat = Some(spin_second_order(a_ic, &d, &p.proto.inertia));
-                }
-            }
-            m.by_method = methods
-                .iter()
-                .map(|method| match method {
-                    ShearMethod::Tophat => l_tophat,
-                    ShearMethod::FitTotal => p.l_fit_total,
-                    ShearMethod::FitExternal => p.l_fit_external,
-                })
-                .collect();
-            m
-        })
+        .map(|(i, p)| model_context.spins(p, smoothed.as_ref().map(|v| &v[i])))
         .collect();
     for (k, method) in methods.iter().enumerate() {
         let missing = models.iter().filter(|m| m.by_method[k].is_none()).count();
