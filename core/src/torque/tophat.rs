@@ -328,6 +328,12 @@ impl DisplacementField {
         self.box_size
     }
 
+    /// The unnormalised forward transforms of the three displacement components (Mpc/h),
+    /// index (i·N + j)·N + k as in [`crate::field`].
+    pub fn modes(&self) -> &[Vec<Complex64>; 3] {
+        &self.modes
+    }
+
     /// [`DisplacementField::smoothed_at`] for many `(q, R)` at once, in input order, reporting
     /// stage `"tophat"`.
     ///
