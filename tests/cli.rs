@@ -336,6 +336,14 @@ fn analyze_writes_the_result_document_and_prints_both_tables() {
     let sha = doc["provenance"]["inputs"][0]["sha256"].as_str().unwrap();
     assert_eq!(sha.len(), 64);
     assert_eq!(doc["provenance"]["spec"]["haloes"]["softening"], 0.011);
+    // Gadget files carry no spectrum: the models use the measured one alone.
+    assert!(
+        printed.contains("Spin–spin correlations, Fig. 11: 21 haloes"),
+        "{printed}"
+    );
+    let models = doc["correlations"]["sets"][0]["models"].as_array().unwrap();
+    assert_eq!(models.len(), 1);
+    assert_eq!(models[0]["source"], "measured");
     // The same inputs give the same bytes.
     let again = dir.path().join("again.json");
     run_ok(
@@ -386,6 +394,9 @@ fn demo_runs_the_whole_analysis_and_prints_both_tables() {
         "Table 2: angles between spins",
         "TTT/NB       tophat                      50",
         "Stopping fractions",
+        "Spin–spin correlations, Fig. 11",
+        "Spin–spin correlations, Fig. 12",
+        "Direct a = 2 − 6⟨L̂ᵀT̂²L̂⟩",
     ] {
         assert!(printed.contains(needle), "{needle}: {printed}");
     }
@@ -394,4 +405,32 @@ fn demo_runs_the_whole_analysis_and_prints_both_tables() {
             .unwrap();
     assert!(doc["haloes"].as_array().unwrap().len() > 50);
     assert_eq!(doc["snapshots"].as_array().unwrap().len(), 6);
+    // §§7–8: the main selection and the two Fig. 12 ones, four variants and both spectra
+    // each; the analytic one is the manifest's.
+    let c = &doc["correlations"];
+    assert_eq!(c["spectrum"]["analytic_source"], "metadata");
+    assert_eq!(c["spectrum"]["analytic"]["gamma"], 0.21);
+    let sets = c["sets"].as_array().unwrap();
+    assert_eq!(sets.len(), 3);
+    for set in sets {
+        let variants: Vec<&str> = set["variants"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v["name"].as_str().unwrap())
+            .collect();
+        assert_eq!(
+            variants,
+            ["true_ic", "true_select", "ttt_lagrangian", "ttt_select"]
+        );
+        let sources: Vec<&str> = set["models"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|m| m["source"].as_str().unwrap())
+            .collect();
+        assert_eq!(sources, ["analytic", "measured"]);
+    }
+    assert_eq!(sets[1]["selection"], "z1.2");
+    assert!(sets[2]["haloes"].as_u64() > sets[1]["haloes"].as_u64());
 }

@@ -14,15 +14,16 @@
 //! Both estimates are one-sigma errors on each bin's η and η₂ (θ below):
 //! - **Jackknife** over m = n³ cubic sub-volumes: θ_k is the estimate with sub-volume k deleted
 //!   (a pair goes with the sub-volumes of both its haloes), and
-//!   σ² = (m − 1)/m Σ_k (θ_k − θ̄)², θ̄ the mean of the θ_k. Sub-volumes whose deletion empties
-//!   the bin are skipped, and m counts the rest.
+//!   σ² = (m − 1)/m Σ_k (θ_k − θ̄)², θ̄ the mean of the θ_k.
 //! - **Bootstrap** over haloes: each of B resamples draws N haloes (those with a spin) with
 //!   replacement, giving halo i a multiplicity w_i, and weights a pair by w_i w_j. θ_b is
 //!   resample b's weighted estimate, Σ w_i w_j c_ij / Σ w_i w_j with c = L̂·L̂′ for η and
 //!   (L̂·L̂′)² − 1/3 for η₂, and σ² = 1/(B − 1) Σ_b (θ_b − θ̄)², θ̄ the mean of the θ_b.
-//!   Resamples with no weight in the bin are skipped, and B counts the rest.
 //!
-//! With fewer than two usable sub-volumes or resamples a bin has no error.
+//! A bin has no error when one deletion or resample leaves it without pairs (its θ is then
+//! undefined: a bin whose pairs all touch one sub-volume, such as a single pair, would
+//! otherwise get the zero spread of the deletions that keep it), or with fewer than two
+//! sub-volumes or resamples.
 //!
 //! Bootstrapping haloes overestimates the scatter of a pair statistic. The multiplicities are
 //! nearly independent Poisson(1) variables, so ⟨w²⟩ = 2 and a pair's weight w_i w_j scatters
@@ -47,31 +48,6 @@
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-
-/// How the one-sigma errors of η and η₂ are estimated.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(tag = "method", rename_all = "snake_case", deny_unknown_fields)]
-pub enum ErrorEstimate {
-    /// Delete-one jackknife over side³ cubic sub-volumes (default side 4).
-    Jackknife {
-        /// Sub-volumes per side.
-        side: usize,
-    },
-    /// Bootstrap over haloes: `samples` resamplings with replacement, seeded, a pair weighted
-    /// by the product of its haloes' multiplicities.
-    Bootstrap {
-        /// Resamplings.
-        samples: usize,
-        /// Seed of the resampling.
-        seed: u64,
-    },
-}
-
-impl Default for ErrorEstimate {
-    fn default() -> Self {
-        Self::Jackknife { side: 4 }
-    }
-}
 
 /// Logarithmic separation bins.
 #[derive(Debug, Clone, PartialEq)]
@@ -732,12 +708,12 @@ fn scatter(values: &[(f64, f64)], norm: impl Fn(f64) -> f64) -> Option<(f64, f64
 
 /// The jackknife errors of a bin from its sums and those over the pairs touching each
 /// sub-volume.
+/// A deletion that empties the bin leaves its estimate undefined, and so the error: a bin
+/// whose pairs all touch one sub-volume (a single pair, say) has none, rather than a zero
+/// spread of the deletions that keep it.
 fn jackknife_error(total: &Sums, per_sub: &[Sums]) -> Option<(f64, f64)> {
-    let deleted: Vec<(f64, f64)> = per_sub
-        .iter()
-        .filter_map(|s| total.minus(s).stats())
-        .collect();
-    scatter(&deleted, |m| (m - 1.0) / m)
+    let deleted: Option<Vec<(f64, f64)>> = per_sub.iter().map(|s| total.minus(s).stats()).collect();
+    scatter(&deleted?, |m| (m - 1.0) / m)
 }
 
 impl PairSums {
@@ -745,17 +721,18 @@ impl PairSums {
     fn bootstrap_error(&self, b: usize, samples: usize) -> Option<(f64, f64)> {
         let at = |q: usize| &self.weighted[(b * 3 + q) * samples..(b * 3 + q + 1) * samples];
         let (n, c1, c2) = (at(0), at(1), at(2));
-        let resampled: Vec<(f64, f64)> = (0..samples)
-            .filter(|&s| n[s] > 0.0)
-            .map(|s| (c1[s] / n[s], c2[s] / n[s] - 1.0 / 3.0))
+        // As for the jackknife, a resample without pairs in the bin leaves it undefined.
+        let resampled: Option<Vec<(f64, f64)>> = (0..samples)
+            .map(|s| (n[s] > 0.0).then(|| (c1[s] / n[s], c2[s] / n[s] - 1.0 / 3.0)))
             .collect();
-        scatter(&resampled, |m| 1.0 / (m - 1.0))
+        scatter(&resampled?, |m| 1.0 / (m - 1.0))
     }
 }
 
 /// η and η₂ of spins `spins` at comoving positions `pos` (periodic box `box_size`) in `bins`,
 /// with one-sigma errors estimated by `errors` (`None` in an empty bin, and with fewer than 2
-/// sub-volumes, resamples, or usable ones). Haloes with a zero spin are left out.
+/// sub-volumes or resamples, or when one of them empties the bin). Haloes with a zero spin are
+/// left out.
 ///
 /// The result does not depend on the order of the haloes, and is the same to the bit on any
 /// number of threads.
@@ -901,11 +878,10 @@ mod tests {
         // One bin holding all three pairs (c = 0, 1/√2, 1/√2), and three resamples:
         // (2, 1, 0): weights 2, 0, 0, so η = 0 and η₂ = −1/3;
         // (1, 3, 2): weights 3, 2, 6, so η = 8/(11√2) and η₂ = 4/11 − 1/3;
-        // (1, 1, 1): η = 2/(3√2) and η₂ = 0;
-        // (0, 0, 1): no pair, so skipped.
+        // (1, 1, 1): η = 2/(3√2) and η₂ = 0.
         let bins = Bins::log(0.9, 3.5, 1).unwrap();
         let cat = Catalogue::new(&POS, &SPINS, 10.0, 3.5);
-        let w = given(&cat, &[[2, 1, 0], [1, 3, 2], [1, 1, 1], [0, 0, 1]]);
+        let w = given(&cat, &[[2, 1, 0], [1, 3, 2], [1, 1, 1]]);
         let sums = pair_sums(&cat, &bins, None, Some(&w));
         let sd = |v: [f64; 3]| {
             let mean = v.iter().sum::<f64>() / 3.0;
@@ -913,15 +889,15 @@ mod tests {
         };
         let eta = sd([0.0, 8.0 * H / 11.0, 2.0 * H / 3.0]);
         let eta2 = sd([-1.0 / 3.0, 4.0 / 11.0 - 1.0 / 3.0, 0.0]);
-        let (e, e2) = sums.bootstrap_error(0, 4).unwrap();
+        let (e, e2) = sums.bootstrap_error(0, 3).unwrap();
         assert!(
             (e - eta).abs() < 1e-15 && (e2 - eta2).abs() < 1e-15,
             "{e} {e2}"
         );
-        // Two resamples of which one has no pair leave no error.
-        let w = given(&cat, &[[1, 3, 2], [0, 0, 1]]);
+        // A resample without a pair, (0, 0, 1), leaves the bin's error undefined.
+        let w = given(&cat, &[[2, 1, 0], [1, 3, 2], [1, 1, 1], [0, 0, 1]]);
         assert_eq!(
-            pair_sums(&cat, &bins, None, Some(&w)).bootstrap_error(0, 2),
+            pair_sums(&cat, &bins, None, Some(&w)).bootstrap_error(0, 4),
             None
         );
     }
@@ -1002,6 +978,34 @@ mod tests {
         for (x, y) in a.weighted.iter().zip(&b.weighted) {
             assert!((x - y).abs() < 1e-10 * (1.0 + y.abs()), "{x} vs {y}");
         }
+    }
+
+    #[test]
+    fn a_bin_whose_pairs_one_deletion_removes_has_no_error() {
+        // One pair, or pairs all touching one sub-volume: deleting it empties the bin.
+        let pos = [
+            [1.0, 1.0, 1.0],
+            [2.0, 1.0, 1.0],
+            [1.0, 2.5, 1.0],
+            [8.0, 8.0, 8.0],
+        ];
+        let spins = [
+            [1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [1.0, 1.0, 0.0],
+            [0.0, 0.0, 1.0],
+        ];
+        let bins = Bins::log(0.5, 3.0, 1).unwrap();
+        let r = spin_correlation(
+            &pos,
+            &spins,
+            10.0,
+            &bins,
+            &ErrorEstimate::Jackknife { side: 2 },
+        );
+        assert_eq!(r[0].pairs, 3);
+        assert!(r[0].eta.is_some());
+        assert_eq!((r[0].eta_error, r[0].eta2_error), (None, None));
     }
 
     #[test]

@@ -19,7 +19,8 @@
 //! - [`progress`]: progress reports and cancellation for long computations.
 //! - [`torque`]: Lagrangian tensors, the deformation-tensor fit and the tidal-torque spin.
 //! - [`stats`]: percentiles, table-row summaries, angles.
-//! - [`correlation`]: spin–spin correlations η(r), η₂(r) over halo pairs, with jackknife errors.
+//! - [`correlation`]: spin–spin correlations η(r), η₂(r) over halo pairs, with jackknife
+//!   or bootstrap errors.
 //! - [`alignment`]: the analytic alignment models of §8 (Lee–Pen ansatz, η₂(r) of eqs. 18 and
 //!   19 from an analytic or a measured spectrum, fitted and direct amplitudes a).
 //! - [`analysis`]: the whole job: spec, pipeline, Tables 1 and 2, histograms, evolution,

@@ -186,6 +186,62 @@ fn grid_spec() -> JobSpec {
     spec
 }
 
+/// The correlation bins, models and amplitudes of two runs agree to `tol` (relative, or
+/// absolute for values below 1e-3).
+/// (`errors`: the one-sigma errors too; a shift of the box moves haloes between jackknife
+/// sub-volumes, so it changes them.)
+fn assert_correlations_close(a: &AnalysisResult, b: &AnalysisResult, tol: f64, errors: bool) {
+    let close = |x: f64, y: f64, what: &str| {
+        assert!(
+            (x - y).abs() <= tol * y.abs().max(1e-3),
+            "{what}: {x} vs {y}"
+        );
+    };
+    let opt = |x: Option<f64>, y: Option<f64>, what: &str| match (x, y) {
+        (Some(x), Some(y)) => close(x, y, what),
+        (x, y) => assert_eq!(x.is_some(), y.is_some(), "{what}"),
+    };
+    let (ca, cb) = (
+        a.correlations.as_ref().unwrap(),
+        b.correlations.as_ref().unwrap(),
+    );
+    assert_eq!(ca.sets.len(), cb.sets.len());
+    for (sa, sb) in ca.sets.iter().zip(&cb.sets) {
+        assert_eq!(sa.haloes, sb.haloes);
+        close(sa.smoothing_radius, sb.smoothing_radius, "smoothing radius");
+        for (va, vb) in sa.variants.iter().zip(&sb.variants) {
+            assert_eq!(va.name, vb.name);
+            for (ba, bb) in va.bins.iter().zip(&vb.bins) {
+                let what = format!("{} r = {:.2}", va.name, ba.r);
+                assert_eq!(ba.pairs, bb.pairs, "{what}");
+                opt(ba.eta, bb.eta, &what);
+                opt(ba.eta2, bb.eta2, &what);
+                if errors {
+                    opt(ba.eta_error, bb.eta_error, &what);
+                    opt(ba.eta2_error, bb.eta2_error, &what);
+                }
+            }
+        }
+        for (ma, mb) in sa.models.iter().zip(&sb.models) {
+            close(ma.sigma_m, mb.sigma_m, &format!("σ_M {}", ma.source));
+            for (pa, pb) in ma.at_bins.iter().zip(&mb.at_bins) {
+                close(pa.catelan_porciani, pb.catelan_porciani, "CP model");
+            }
+            for (fa, fb) in ma.fits.iter().zip(&mb.fits) {
+                opt(
+                    fa.amplitude.a,
+                    fb.amplitude.a,
+                    &format!("a of {}", fa.variant),
+                );
+            }
+        }
+        for (da, db) in sa.direct.iter().zip(&sb.direct) {
+            let what = format!("direct a {} {}", da.spins, da.shear);
+            opt(da.amplitude.map(|d| d.a), db.amplitude.map(|d| d.a), &what);
+        }
+    }
+}
+
 fn assert_tables_close(a: &AnalysisResult, b: &AnalysisResult, tol: f64) {
     for (ta, tb) in [
         (&a.tables.amplitude, &b.tables.amplitude),
@@ -224,6 +280,7 @@ fn a_pre_initial_grid_gives_the_lattice_result() {
     assert_eq!(grid.lagrangian.kind, "snapshot");
     assert!(!grid.lagrangian.cic_averaged);
     assert_tables_close(&lattice, &grid, 1e-12);
+    assert_correlations_close(&lattice, &grid, 1e-12, true);
 }
 
 /// Applies `f` to every position (wrapped into the box) and `g` to every velocity.
@@ -257,6 +314,7 @@ fn rotating_the_box_rotates_every_spin_and_leaves_the_tables() {
     let a = analyse(&base, &grid_spec());
     let b = analyse(&rotated, &grid_spec());
     assert_tables_close(&a, &b, 1e-9);
+    assert_correlations_close(&a, &b, 1e-9, true);
     assert_eq!(a.haloes.len(), b.haloes.len());
     for (ha, hb) in a.haloes.iter().zip(&b.haloes) {
         assert_eq!(ha.n_bound, hb.n_bound);
@@ -295,6 +353,7 @@ fn shifting_across_the_periodic_boundary_changes_nothing() {
     let a = analyse(&base, &grid_spec());
     let b = analyse(&moved, &grid_spec());
     assert_tables_close(&a, &b, 1e-9);
+    assert_correlations_close(&a, &b, 1e-9, false);
     for (ha, hb) in a.haloes.iter().zip(&b.haloes) {
         for d in 0..3 {
             let l = base[0].snapshot.box_mpc_h;
@@ -327,6 +386,7 @@ fn particle_order_does_not_matter() {
     let a = analyse(&base, &reference_spec());
     let b = analyse(&shuffled, &reference_spec());
     assert_tables_close(&a, &b, 1e-9);
+    assert_correlations_close(&a, &b, 1e-9, true);
 }
 
 #[test]

@@ -7,13 +7,14 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, bail};
 use clap::Args;
 use rayon::prelude::*;
-use ttt_core::analysis::document::{InputInfo, Row};
+use ttt_core::analysis::document::{Correlations, InputInfo, Row};
 use ttt_core::analysis::spec::JobSpec;
 use ttt_core::analysis::{AnalysisResult, LabelledSnapshot, RunContext, run};
+use ttt_core::correlation::ErrorEstimate;
 
 use super::UnitArgs;
 use super::haloes::{TerminalProgress, load_snapshot};
-use crate::snapfiles::{sha256_of, snapshot_parts};
+use crate::snapfiles::{sha256_of, sidecar_manifest, snapshot_parts};
 
 /// Parameters of `ttt analyze`.
 #[derive(Debug, Clone, Args)]
@@ -78,7 +79,11 @@ pub fn analyze(mut spec: JobSpec, args: &AnalyzeArgs) -> anyhow::Result<Analysis
     let started = std::time::Instant::now();
     let mut loaded = Vec::with_capacity(snapshots.len());
     let mut softening = None;
+    let mut spectrum = None;
     for (label, path) in snapshots {
+        if spectrum.is_none() {
+            spectrum = sidecar_manifest(path)?.map(|m| m.params.spectrum);
+        }
         let snap = load_snapshot(path, &args.units, args.particle_type, None)
             .with_context(|| format!("snapshot {label:?}"))?;
         if snap.softening_source == "manifest.json" {
@@ -105,6 +110,7 @@ pub fn analyze(mut spec: JobSpec, args: &AnalyzeArgs) -> anyhow::Result<Analysis
         softening,
         code_version: env!("CARGO_PKG_VERSION").into(),
         inputs,
+        spectrum,
     };
     let analysing = std::time::Instant::now();
     let result = run(&loaded, &spec, &context, &progress)?;
@@ -260,8 +266,101 @@ pub fn format_tables(result: &AnalysisResult) -> String {
             );
         }
     }
+    if let Some(c) = &result.correlations {
+        format_correlations(&mut out, c);
+    }
     for w in &result.warnings {
         let _ = writeln!(out, "warning: {w}");
     }
     out
+}
+
+/// `value ± error`, or `-` without pairs.
+fn with_error(v: Option<f64>, e: Option<f64>) -> String {
+    match (v, e) {
+        (Some(v), Some(e)) => format!("{v:+.3} ± {e:.3}"),
+        (Some(v), None) => format!("{v:+.3}"),
+        _ => "-".into(),
+    }
+}
+
+/// §§7–8: η, η₂ per selection and variant, the fitted and direct amplitudes a.
+fn format_correlations(out: &mut String, c: &Correlations) {
+    let errors = match c.errors {
+        ErrorEstimate::Jackknife { side } => format!("jackknife over {side}³ sub-volumes"),
+        ErrorEstimate::Bootstrap { samples, .. } => format!("bootstrap of {samples} resamplings"),
+    };
+    for set in &c.sets {
+        let cut = match set.max_particles {
+            Some(max) => format!("{} < N ≤ {max}", set.min_particles),
+            None => format!("N > {}", set.min_particles),
+        };
+        let _ = writeln!(
+            out,
+            "\nSpin–spin correlations, Fig. {}: {} haloes selected at {} ({cut}); {errors}; \
+             TTT spins by {}",
+            set.figure, set.haloes, set.selection, c.ttt_method
+        );
+        for (name, eta2) in [("η(r) = ⟨L̂·L̂′⟩", false), ("η₂(r) = ⟨(L̂·L̂′)²⟩ − 1/3", true)]
+        {
+            let _ = writeln!(out, "{name}");
+            let _ = write!(out, "{:>7}", "r");
+            for v in &set.variants {
+                let _ = write!(out, " {:>24}", v.name);
+            }
+            out.push('\n');
+            for (b, _) in set.variants[0].bins.iter().enumerate() {
+                let _ = write!(out, "{:>7.2}", set.variants[0].bins[b].r);
+                for v in &set.variants {
+                    let bin = &v.bins[b];
+                    let cell = if eta2 {
+                        with_error(bin.eta2, bin.eta2_error)
+                    } else {
+                        with_error(bin.eta, bin.eta_error)
+                    };
+                    let _ = write!(out, " {:>16} [{:>5}]", cell, bin.pairs);
+                }
+                out.push('\n');
+            }
+        }
+        let _ = writeln!(
+            out,
+            "Models: top-hat smoothing at M = {:.3e} M☉/h (R = {:.2} Mpc/h); a fitted to η₂ at \
+             r = {} Mpc/h (68 % range)",
+            set.smoothing_mass, set.smoothing_radius, c.fit_radius
+        );
+        for m in &set.models {
+            for model in ["catelan_porciani", "catelan_porciani_printed", "lee_pen"] {
+                let _ = write!(
+                    out,
+                    "  {:<9} σ_M = {:.3}  {:<24}",
+                    m.source, m.sigma_m, model
+                );
+                for f in m.fits.iter().filter(|f| f.model == model) {
+                    let a = &f.amplitude;
+                    let cell = match (a.a, a.a_low, a.a_high) {
+                        (Some(a), Some(lo), Some(hi)) => {
+                            format!("{a:.2} (+{:.2} −{:.2})", hi - a, a - lo)
+                        }
+                        (Some(a), _, _) => format!("{a:.2}"),
+                        (None, _, Some(hi)) => format!("< {hi:.2}"),
+                        _ => "-".into(),
+                    };
+                    let _ = write!(out, " {}: {cell}", f.variant);
+                }
+                out.push('\n');
+            }
+        }
+        let _ = writeln!(
+            out,
+            "Direct a = 2 − 6⟨L̂ᵀT̂²L̂⟩ (eq. 15), by spins and shear method"
+        );
+        for d in &set.direct {
+            let cell = d.amplitude.map_or_else(
+                || "-".into(),
+                |a| format!("{:+.3} ± {:.3} ({} haloes)", a.a, a.error, a.haloes),
+            );
+            let _ = writeln!(out, "  {:<12} {:<13} {cell}", d.spins, d.shear);
+        }
+    }
 }

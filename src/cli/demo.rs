@@ -5,11 +5,27 @@ use std::time::Instant;
 
 use anyhow::Context;
 
-use ttt_core::analysis::spec::JobSpec;
+use ttt_core::analysis::spec::{JobSpec, SelectionSpec};
 
 use super::UnitArgs;
 use super::analyze::{AnalyzeArgs, analyze, format_tables};
 use super::synth::{SynthArgs, run_synth};
+
+/// The paper's spec, plus the Fig. 12 selections: haloes at z = 1.2 (the demo's output
+/// nearest the paper's z = 1) with more than 99 and more than 9 particles.
+fn demo_spec() -> JobSpec {
+    let mut spec = JobSpec::default();
+    if let Some(c) = spec.correlations.as_mut() {
+        c.selections = [99, 9]
+            .map(|min_particles| SelectionSpec {
+                snapshot: "z1.2".into(),
+                min_particles,
+                max_particles: None,
+            })
+            .into();
+    }
+    spec
+}
 
 /// Builds the default demo universe in `dir`, runs the paper's whole analysis on its six
 /// snapshots (`result.json`), and prints Tables 1 and 2.
@@ -59,7 +75,7 @@ pub fn run_demo(dir: PathBuf) -> anyhow::Result<()> {
         timings: false,
     };
     let started = Instant::now();
-    let result = analyze(JobSpec::default(), &args)?;
+    let result = analyze(demo_spec(), &args)?;
     let text = serde_json::to_string_pretty(&result)? + "\n";
     std::fs::write(&out, text).with_context(|| format!("cannot write {}", out.display()))?;
     let s = &result.unbinding;

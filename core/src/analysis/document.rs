@@ -6,8 +6,11 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
+use crate::alignment::{DirectAmplitude, FittedAmplitude, ModelPoint};
+use crate::correlation::{CorrelationBin, ErrorEstimate};
 use crate::halo::UnbindingSummary;
 use crate::snapshot::LatticeConvention;
+use crate::spectrum::PowerSpectrum;
 use crate::stats::Summary;
 
 use super::spec::JobSpec;
@@ -40,6 +43,9 @@ pub struct AnalysisResult {
     pub subsamples: Subsamples,
     /// The §3 unbinding statistics.
     pub unbinding: UnbindingSummary,
+    /// Spin–spin correlations and the alignment models (§§7–8); `null` when the spec skips
+    /// them.
+    pub correlations: Option<Correlations>,
     /// Anything a user should know about this run (a fraction that could not be calibrated,
     /// haloes left out of a method …).
     pub warnings: Vec<String>,
@@ -362,4 +368,132 @@ pub struct InputInfo {
     pub label: String,
     /// SHA-256 of the file's bytes (all parts of a multi-file snapshot, in order), hex.
     pub sha256: Option<String>,
+}
+
+/// Spin–spin correlations η(r), η₂(r) (§7) and the alignment models (§8).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Correlations {
+    /// How the one-sigma errors were estimated.
+    pub errors: ErrorEstimate,
+    /// The shear method of the TTT spins.
+    pub ttt_method: String,
+    /// The separation (Mpc/h) whose bin fixes the models' amplitude a.
+    pub fit_radius: f64,
+    /// The linear spectra behind the models.
+    pub spectrum: SpectrumReport,
+    /// The main selection first (Fig. 11), then the spec's further selections (Fig. 12).
+    pub sets: Vec<CorrelationSet>,
+}
+
+/// The analytic spectrum (if any) and the one measured from the IC displacements, both as
+/// linear z = 0 spectra.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SpectrumReport {
+    /// The analytic spectrum; `null` when neither the spec nor the metadata give one.
+    pub analytic: Option<PowerSpectrum>,
+    /// Where it came from: `spec` or `metadata`.
+    pub analytic_source: Option<String>,
+    /// The snapshot whose displacements S = x − q were measured.
+    pub measured_from: String,
+    /// The grid the displacements were measured on, per side.
+    pub grid: usize,
+    /// The measured δ = −∇·S spectrum in bins of 0.1 dex in k, grown to z = 0.
+    pub bins: Vec<SpectrumBin>,
+}
+
+/// One bin of the measured spectrum.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SpectrumBin {
+    /// Mode-weighted mean |k|, h/Mpc.
+    pub k: f64,
+    /// Modes (wave vectors k ≠ 0 of the grid) in the bin.
+    pub modes: usize,
+    /// Mean measured P(k), (Mpc/h)³ at z = 0.
+    pub measured: f64,
+    /// The analytic P at the bin's k, when there is an analytic spectrum.
+    pub analytic: Option<f64>,
+}
+
+/// The correlations of one halo selection.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CorrelationSet {
+    /// The snapshot where the haloes were selected.
+    pub selection: String,
+    /// The paper's figure: `11` for the main selection, `12` for further ones.
+    pub figure: String,
+    /// The size cut, min < N_bound ≤ max.
+    pub min_particles: usize,
+    /// Its upper end; `null` for none.
+    pub max_particles: Option<usize>,
+    /// Haloes selected.
+    pub haloes: usize,
+    /// Mass of the top-hat smoothing of ξ_M, σ_M (M☉/h).
+    pub smoothing_mass: f64,
+    /// Its Lagrangian radius, Mpc/h.
+    pub smoothing_radius: f64,
+    /// `true_ic`, `true_select`, `ttt_lagrangian`, `ttt_select`, in that order.
+    pub variants: Vec<CorrelationVariant>,
+    /// One per spectrum source: `analytic` (when there is one), then `measured`.
+    pub models: Vec<AlignmentModel>,
+    /// a = 2 − 6⟨L̂ᵀT̂²L̂⟩ for each kind of spin and each shear method.
+    pub direct: Vec<DirectEstimate>,
+}
+
+/// η and η₂ of one choice of spins and positions.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CorrelationVariant {
+    /// `true_ic`, `true_select`, `ttt_lagrangian` or `ttt_select`.
+    pub name: String,
+    /// Which spins: `true` at a snapshot label, or `ttt`.
+    pub spins: String,
+    /// Which positions: a snapshot label, or `lagrangian` (q̄).
+    pub positions: String,
+    /// Haloes with a spin.
+    pub haloes: usize,
+    /// The separation bins.
+    pub bins: Vec<CorrelationBin>,
+}
+
+/// The models of §8 for one spectrum source.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AlignmentModel {
+    /// `analytic` or `measured`.
+    pub source: String,
+    /// σ_M: rms of the smoothed linear density at z = 0.
+    pub sigma_m: f64,
+    /// ξ_M, J₃, J₅ (z = 0) and η₂/a² of each model at the bin centres.
+    pub at_bins: Vec<ModelPoint>,
+    /// The same on 48 log-spaced separations across the bins, for plotting.
+    pub curve: Vec<ModelPoint>,
+    /// a fitted to each variant's η₂ in the bin of `fit_radius`, for each model.
+    pub fits: Vec<AmplitudeFit>,
+}
+
+/// a fitted so that a² × model = measured η₂ in one bin.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AmplitudeFit {
+    /// The variant fitted.
+    pub variant: String,
+    /// `catelan_porciani` (eq. 19 as derived by Wick's theorem), `catelan_porciani_printed`
+    /// (eq. 19 as the paper prints it, two coefficients off) or `lee_pen` (eq. 18).
+    pub model: String,
+    /// The bin centre, Mpc/h.
+    pub r: f64,
+    /// The measured η₂ there and its error.
+    pub eta2: Option<f64>,
+    /// Its one-sigma error.
+    pub eta2_error: Option<f64>,
+    /// a and its one-sigma range.
+    pub amplitude: FittedAmplitude,
+}
+
+/// a estimated directly from the spin–shear alignment (eq. 15).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DirectEstimate {
+    /// `true_ic`, `true_select` or `ttt`.
+    pub spins: String,
+    /// The shear method of T.
+    pub shear: String,
+    /// a, its standard error, the haloes used; `null` without haloes.
+    pub amplitude: Option<DirectAmplitude>,
 }

@@ -16,6 +16,7 @@
 //! L_model/L_true at selection is exactly 1; it is calibrated per method, and the ZA rows with a
 //! stopping rule use the fraction of the first method of the spec (the paper's standard TTT).
 
+mod correlate;
 pub mod document;
 mod growth;
 mod lagrangian;
@@ -27,6 +28,7 @@ use std::collections::BTreeMap;
 
 use rayon::prelude::*;
 
+use crate::alignment::MeasuredSpectrum;
 use crate::cosmology::{Cosmology, CosmologyError};
 use crate::halo::fof::{FofParams, LinkingLength};
 use crate::halo::unbind::UnbindParams;
@@ -34,6 +36,7 @@ use crate::halo::{HaloCatalogue, HaloError, HaloParams, SizeCut, default_softeni
 use crate::progress::{Cancelled, Progress};
 use crate::snapshot::ids::IdIndex;
 use crate::snapshot::{Snapshot, SnapshotError};
+use crate::spectrum::PowerSpectrum;
 use crate::stats::norm_ratio;
 use crate::torque::protohalo::{
     ProtoHalo, centred, mass_weighted_mean, self_gravity_velocity, true_spin,
@@ -44,9 +47,12 @@ use crate::torque::tensors::{
 use crate::torque::tophat::{SmoothedDerivatives, symmetric_eigenvalues};
 
 pub use document::AnalysisResult;
-use document::{CosmologyInfo, HaloRecord, InputInfo, Provenance, SnapshotInfo, StoppingResult};
+use document::{
+    CorrelationSet, Correlations, CosmologyInfo, HaloRecord, InputInfo, Provenance, SnapshotInfo,
+    StoppingResult,
+};
 use growth::GrowthClock;
-use spec::{Fraction, JobSpec, LagrangianSpec, ShearMethod, StoppingRule};
+use spec::{Fraction, JobSpec, LagrangianSpec, SelectionSpec, ShearMethod, StoppingRule};
 
 /// A snapshot and the user's label for it.
 #[derive(Debug, Clone)]
@@ -66,6 +72,9 @@ pub struct RunContext {
     pub code_version: String,
     /// Identity of the input files, by label.
     pub inputs: Vec<InputInfo>,
+    /// The simulation's linear spectrum at z = 0 from its metadata, for the correlation
+    /// models when the spec gives none.
+    pub spectrum: Option<crate::spectrum::PowerSpectrum>,
 }
 
 /// Why an analysis could not run.
@@ -498,6 +507,122 @@ impl ModelContext<'_> {
     }
 }
 
+/// A further halo selection for the correlations (Fig. 12): haloes found at its own snapshot
+/// with its own size cut, with the TTT spins of one method.
+struct ExtraSelection<'a> {
+    spec: &'a JobSpec,
+    selection: &'a SelectionSpec,
+    index: usize,
+    roles: &'a Roles,
+    halo_params: &'a HaloParams,
+    cosmo: &'a Cosmology,
+    haloes: &'a HaloContext<'a>,
+    models: &'a ModelContext<'a>,
+    ic_field: &'a lagrangian::IcField,
+    ttt_method: ShearMethod,
+    rho_mean: f64,
+}
+
+impl ExtraSelection<'_> {
+    /// The set, or `None` (with a warning) when no halo passes the cut.
+    fn run(
+        &self,
+        common: &correlate::Common,
+        warnings: &mut Vec<String>,
+        progress: &dyn Progress,
+    ) -> Result<Option<CorrelationSet>, AnalysisError> {
+        let sel = self.selection;
+        let snaps = self.haloes.snaps;
+        let field = format!("correlations.selections[{}]", self.index);
+        let at = snaps
+            .iter()
+            .position(|s| s.label == sel.snapshot)
+            .ok_or_else(|| {
+                let labels: Vec<&str> = snaps.iter().map(|s| s.label.as_str()).collect();
+                input_error(format!(
+                    "{field}.snapshot: no snapshot is labelled {:?} (there are {labels:?})",
+                    sel.snapshot
+                ))
+            })?;
+        if Some(at) == self.roles.lagrangian {
+            return Err(input_error(format!(
+                "{field}.snapshot: {:?} holds the Lagrangian positions, not haloes",
+                sel.snapshot
+            )));
+        }
+        let min_group = self.spec.haloes.min_group.min(sel.min_particles + 1).max(2);
+        let params = HaloParams {
+            fof: FofParams::new(
+                LinkingLength::Relative(self.spec.haloes.linking_length),
+                min_group,
+            )
+            .map_err(HaloError::from)?,
+            unbind: self.halo_params.unbind,
+            cut: SizeCut {
+                min_exclusive: sel.min_particles,
+                max_inclusive: sel.max_particles,
+            },
+        };
+        let catalogue = find_haloes(&snaps[at].snapshot, self.cosmo, &params, progress)?;
+        progress.check()?;
+        if catalogue.haloes.is_empty() {
+            warnings.push(format!(
+                "{field}: no halo at {:?} has {} < N ≤ {:?}; the selection is left out",
+                sel.snapshot, sel.min_particles, sel.max_particles
+            ));
+            return Ok(None);
+        }
+        let method = self.ttt_method;
+        let context = HaloContext {
+            want_fit_total: method == ShearMethod::FitTotal,
+            want_fit_external: method == ShearMethod::FitExternal,
+            ..*self.haloes
+        };
+        let members: Vec<&[u64]> = catalogue.haloes.iter().map(|h| &h.members[..]).collect();
+        let mut at_snaps = vec![self.roles.ic];
+        if at != self.roles.ic {
+            at_snaps.push(at);
+        }
+        let protos = context.proto_records(&members, &at_snaps, "selection_haloes", progress)?;
+        let smoothed = if method == ShearMethod::Tophat {
+            let points: Vec<([f64; 3], f64)> = protos
+                .iter()
+                .map(|p| {
+                    let r = (3.0 * p.mass / (4.0 * std::f64::consts::PI * self.rho_mean)).cbrt();
+                    (p.proto.q_bar, r)
+                })
+                .collect();
+            Some(
+                self.ic_field
+                    .smoothed_derivatives(&points, &self.spec.tophat, progress)?,
+            )
+        } else {
+            None
+        };
+        let only = [method];
+        let model_context = ModelContext {
+            methods: &only,
+            third_order: false,
+            ..*self.models
+        };
+        let models: Vec<ModelSpins> = protos
+            .iter()
+            .enumerate()
+            .map(|(i, p)| model_context.spins(p, smoothed.as_ref().map(|v| &v[i])))
+            .collect();
+        Ok(Some(common.set(&correlate::Selection {
+            label: &snaps[at].label,
+            figure: "12",
+            min_particles: sel.min_particles,
+            max_particles: sel.max_particles,
+            at,
+            protos: &protos,
+            models: &models,
+            methods: vec![(method, 0)],
+        })))
+    }
+}
+
 fn add(a: &[f64; 3], b: &[f64; 3]) -> [f64; 3] {
     [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
 }
@@ -826,6 +951,84 @@ pub fn run(
         })
         .collect();
 
+    // Spin–spin correlations and the alignment models (§§7–8).
+    let correlations = match &spec.correlations {
+        None => None,
+        Some(cspec) => {
+            progress.report("correlations", 0.0);
+            if cspec.bins.r_max > 0.5 * box_size {
+                warnings.push(format!(
+                    "correlations: bins beyond half the box ({:.2} Mpc/h) hold only the pairs \
+                     of the nearest periodic image, an incomplete shell",
+                    0.5 * box_size
+                ));
+            }
+            let ic_field = ic_field.as_ref().expect("built when correlations are on");
+            let analytic = match cspec.spectrum {
+                Some(p) => Some((
+                    PowerSpectrum::normalized(p.transfer, p.gamma, p.n, p.sigma8)
+                        .map_err(|e| input_error(format!("correlations.spectrum: {e}")))?,
+                    "spec",
+                )),
+                None => context.spectrum.map(|p| (p, "metadata")),
+            };
+            let d_ic = cosmo.growth(a_ic);
+            let spectra = correlate::Spectra {
+                analytic,
+                measured: MeasuredSpectrum::from_displacement(&ic_field.field)
+                    .scaled(1.0 / (d_ic * d_ic)),
+            };
+            let ttt_method = spec
+                .correlation_method()
+                .expect("a method when correlations are on");
+            let common = correlate::Common {
+                spec: cspec,
+                ttt_method,
+                ic: roles.ic,
+                ic_label: &snaps[roles.ic].label,
+                box_size,
+                rho_mean,
+                spectra: &spectra,
+            };
+            let mut sets = vec![common.set(&correlate::Selection {
+                label: &snaps[roles.select].label,
+                figure: "11",
+                min_particles: spec.haloes.min_particles,
+                max_particles: spec.haloes.max_particles,
+                at: roles.select,
+                protos: &protos,
+                models: &models,
+                methods: methods.iter().copied().zip(0..).collect(),
+            })];
+            for (i, selection) in cspec.selections.iter().enumerate() {
+                let extra = ExtraSelection {
+                    spec,
+                    selection,
+                    index: i,
+                    roles: &roles,
+                    halo_params: &halo_params,
+                    cosmo: &cosmo,
+                    haloes: &context_h,
+                    models: &model_context,
+                    ic_field,
+                    ttt_method,
+                    rho_mean,
+                };
+                if let Some(set) = extra.run(&common, &mut warnings, progress)? {
+                    sets.push(set);
+                }
+            }
+            progress.report("correlations", 1.0);
+            Some(Correlations {
+                errors: cspec.errors,
+                ttt_method: ttt_method.name().into(),
+                fit_radius: cspec.fit_radius,
+                spectrum: spectra.report(&snaps[roles.ic].label, lag.info().grid),
+                sets,
+            })
+        }
+    };
+
     Ok(AnalysisResult {
         format_version: document::FORMAT_VERSION,
         snapshots: info,
@@ -844,6 +1047,7 @@ pub fn run(
         evolution,
         subsamples,
         unbinding: catalogue.summary,
+        correlations,
         warnings,
         provenance: Provenance {
             spec: spec.clone(),
