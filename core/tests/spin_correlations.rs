@@ -156,7 +156,12 @@ fn the_variants_are_the_pairs_of_the_halo_records() {
                 let (eta, eta2) = (s1 / n as f64, s2 / n as f64 - 1.0 / 3.0);
                 assert!((b.eta.unwrap() - eta).abs() < 1e-12, "{}", v.name);
                 assert!((b.eta2.unwrap() - eta2).abs() < 1e-12, "{}", v.name);
-                assert!(b.eta_error.unwrap() >= 0.0);
+                // A bin a single jackknife deletion empties has no error.
+                assert_eq!(b.eta_error.is_some(), b.eta2_error.is_some());
+                assert!(b.eta_error.is_none_or(|e| e >= 0.0));
+                if n >= 10 {
+                    assert!(b.eta_error.unwrap() > 0.0, "{} r = {}", v.name, b.r);
+                }
             } else {
                 assert!(b.eta.is_none() && b.eta2.is_none());
             }
