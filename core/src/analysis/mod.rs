@@ -1,6 +1,7 @@
-//! The whole analysis of one simulation (§§3–6 of the paper): haloes at the selection snapshot,
-//! their proto-haloes, the TTT spin by every shear method, its growth and stopping, and every
-//! row of Tables 1 and 2 with the histograms, evolution curves and subsamples behind them.
+//! The whole analysis of one simulation (§§3–8 of the paper): haloes at the selection snapshot,
+//! their proto-haloes, the TTT spin by every shear method, its growth and stopping, every row of
+//! Tables 1 and 2 with the histograms, evolution curves and subsamples behind them, and the
+//! spin–spin correlations with their alignment models (`correlate.rs`).
 //!
 //! [`run`] takes snapshots already in memory and a [`JobSpec`], and returns the
 //! [`AnalysisResult`] document; it reads no files and keeps no clock.
