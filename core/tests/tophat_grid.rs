@@ -312,3 +312,32 @@ fn timing_128() {
         println!("  relative errors {g:.1e} {h:.1e}");
     }
 }
+
+#[test]
+fn gradients_alone_are_the_same_gradients() {
+    // Leaving out the third derivatives skips transforms and sums, never changes a gradient.
+    let (n, box_size) = (16, 20.0);
+    let spacing = box_size / n as f64;
+    let field = DisplacementField::new(&gaussian_displacement(n, box_size, 3), n, box_size);
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    // Radii on both sides of the grid's exact-sum threshold of one spacing.
+    let points: Vec<([f64; 3], f64)> = (0..20)
+        .map(|_| {
+            let q = [0; 3].map(|_| rng.random_range(0.0..box_size));
+            (q, spacing * rng.random_range(0.5..4.0))
+        })
+        .collect();
+    for evaluation in [TophatEvaluation::Exact, grid()] {
+        let full = field
+            .smoothed_many(&points, evaluation, &NoProgress)
+            .unwrap();
+        let alone = field
+            .smoothed_many_with(&points, evaluation, false, &NoProgress)
+            .unwrap();
+        for (a, f) in alone.iter().zip(&full) {
+            assert_eq!(a.gradient, f.gradient, "{evaluation:?}");
+            assert!(a.hessian.iter().flatten().flatten().all(|v| v.is_nan()));
+            assert!(f.hessian.iter().flatten().flatten().all(|v| v.is_finite()));
+        }
+    }
+}

@@ -289,11 +289,13 @@ pub(super) struct IcField {
 }
 
 impl IcField {
-    /// Top-hat smoothed derivatives of S at each (q̄, R).
+    /// Top-hat smoothed derivatives of S at each (q̄, R); the third derivatives only when
+    /// `third` (NaN otherwise).
     pub(super) fn smoothed_derivatives(
         &self,
         points: &[([f64; 3], f64)],
         tophat: &TophatSpec,
+        third: bool,
         progress: &dyn Progress,
     ) -> Result<Vec<SmoothedDerivatives>, AnalysisError> {
         progress.check()?;
@@ -308,7 +310,9 @@ impl IcField {
                 radius_ratio: tophat.radius_ratio,
             },
         };
-        Ok(self.field.smoothed_many(&shifted, evaluation, progress)?)
+        Ok(self
+            .field
+            .smoothed_many_with(&shifted, evaluation, third, progress)?)
     }
 }
 

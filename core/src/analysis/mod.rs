@@ -595,7 +595,7 @@ impl ExtraSelection<'_> {
                 .collect();
             Some(
                 self.ic_field
-                    .smoothed_derivatives(&points, &self.spec.tophat, progress)?,
+                    .smoothed_derivatives(&points, &self.spec.tophat, false, progress)?,
             )
         } else {
             None
@@ -762,7 +762,8 @@ pub fn run(
                 .zip(&radii)
                 .map(|(p, &r)| (p.proto.q_bar, r))
                 .collect();
-            Some(f.smoothed_derivatives(&points, &spec.tophat, progress)?)
+            let third = want_tophat && spec.third_order;
+            Some(f.smoothed_derivatives(&points, &spec.tophat, third, progress)?)
         }
         _ => None,
     };

@@ -95,6 +95,12 @@ impl DisplacementField {
 
     /// The derivatives at `q` after top-hat smoothing with radius `radius` (Mpc/h).
     pub fn smoothed_at(&self, q: &[f64; 3], radius: f64) -> SmoothedDerivatives {
+        self.smoothed_at_with(q, radius, true)
+    }
+
+    /// [`DisplacementField::smoothed_at`], with the third derivatives only when `third` (else
+    /// they are NaN, and the sum costs about a third).
+    pub fn smoothed_at_with(&self, q: &[f64; 3], radius: f64, third: bool) -> SmoothedDerivatives {
         let n = self.n;
         let kf = 2.0 * std::f64::consts::PI / self.box_size;
         let mut grad = [[0.0; 3]; 3];
@@ -119,9 +125,11 @@ impl DisplacementField {
                         for b in 0..3 {
                             // (i k_b) S_a, real part.
                             grad[a][b] += -kv[b] * s.im;
-                            for c in 0..3 {
-                                // (i k_b)(i k_c) S_a = −k_b k_c S_a.
-                                hess[a][b][c] += -kv[b] * kv[c] * s.re;
+                            if third {
+                                for c in 0..3 {
+                                    // (i k_b)(i k_c) S_a = −k_b k_c S_a.
+                                    hess[a][b][c] += -kv[b] * kv[c] * s.re;
+                                }
                             }
                         }
                     }
@@ -134,7 +142,8 @@ impl DisplacementField {
         });
         // A potential flow's third derivatives are symmetric in all three indices; the measured
         // ∂_b∂_c S_a is only symmetric in (b, c), so symmetrise over the other pairings too.
-        let h = hess.map(|m| m.map(|r| r.map(|v| v * norm)));
+        let scale = if third { norm } else { f64::NAN };
+        let h = hess.map(|m| m.map(|r| r.map(|v| v * scale)));
         let hessian: Tensor3 = std::array::from_fn(|a| {
             std::array::from_fn(|b| {
                 std::array::from_fn(|c| {
@@ -353,6 +362,26 @@ impl DisplacementField {
         evaluation: TophatEvaluation,
         progress: &dyn Progress,
     ) -> Result<Vec<SmoothedDerivatives>, Cancelled> {
+        self.smoothed_many_with(points, evaluation, true, progress)
+    }
+
+    /// [`DisplacementField::smoothed_many`], with the third derivatives only when `third`
+    /// (else they are NaN): the gradients alone take 3 of the 8 transforms per radius and node
+    /// class on the grid, and about a third of each exact sum. The gradients are the same to
+    /// the bit either way.
+    ///
+    /// # Errors
+    /// As [`DisplacementField::smoothed_many`].
+    ///
+    /// # Panics
+    /// As [`DisplacementField::smoothed_many`].
+    pub fn smoothed_many_with(
+        &self,
+        points: &[([f64; 3], f64)],
+        evaluation: TophatEvaluation,
+        third: bool,
+        progress: &dyn Progress,
+    ) -> Result<Vec<SmoothedDerivatives>, Cancelled> {
         let evaluation = match evaluation {
             TophatEvaluation::Auto if points.len() <= TophatEvaluation::AUTO_EXACT_MAX_POINTS => {
                 TophatEvaluation::Exact
@@ -376,6 +405,7 @@ impl DisplacementField {
                         width: STENCIL,
                         oversample: OVERSAMPLE,
                     },
+                    third,
                     progress,
                 )
             }
@@ -385,7 +415,7 @@ impl DisplacementField {
                     done: AtomicUsize::new(0),
                     total: points.len(),
                 };
-                self.smoothed_exact(points, &tally)
+                self.smoothed_exact(points, third, &tally)
             }
         }
     }
@@ -393,6 +423,7 @@ impl DisplacementField {
     fn smoothed_exact(
         &self,
         points: &[([f64; 3], f64)],
+        third: bool,
         tally: &Tally<'_>,
     ) -> Result<Vec<SmoothedDerivatives>, Cancelled> {
         points
@@ -400,7 +431,7 @@ impl DisplacementField {
             .with_max_len(1)
             .map(|(q, r)| {
                 tally.progress.check()?;
-                let d = self.smoothed_at(q, *r);
+                let d = self.smoothed_at_with(q, *r, third);
                 tally.step();
                 Ok(d)
             })
@@ -412,8 +443,15 @@ impl DisplacementField {
         &self,
         points: &[([f64; 3], f64)],
         scheme: GridScheme,
+        third: bool,
         progress: &dyn Progress,
     ) -> Result<Vec<SmoothedDerivatives>, Cancelled> {
+        // Components are transformed in pairs; the gradient's six come first.
+        let pairs = if third {
+            COMPONENTS / 2
+        } else {
+            GRADIENT_PAIRS.len() / 2
+        };
         let GridScheme {
             ratio,
             radius_width,
@@ -496,7 +534,7 @@ impl DisplacementField {
         let tally = Tally {
             progress,
             done: AtomicUsize::new(0),
-            total: radii.len() * COMPONENTS / 2 * shifts + exact.len(),
+            total: radii.len() * pairs * shifts + exact.len(),
         };
 
         let fft = Fft3::new(n);
@@ -552,7 +590,7 @@ impl DisplacementField {
                 });
                 let samplers: Vec<&GridPoint> =
                     per_radius[m].iter().map(|&(g, _)| &located[g]).collect();
-                for pair in 0..COMPONENTS / 2 {
+                for pair in 0..pairs {
                     progress.check()?;
                     let (c0, c1) = (2 * pair, 2 * pair + 1);
                     buf.resize(n * n * n, Complex64::default());
@@ -570,12 +608,15 @@ impl DisplacementField {
                 }
             }
         }
-        for (p, a) in located.iter().zip(&acc) {
+        for (p, a) in located.iter().zip(&mut acc) {
+            if !third {
+                a[GRADIENT_PAIRS.len()..].fill(f64::NAN);
+            }
             out[p.slot] = from_components(a);
         }
         drop((window, buf, lines));
         let sub: Vec<([f64; 3], f64)> = exact.iter().map(|&s| points[s]).collect();
-        for (&slot, d) in exact.iter().zip(self.smoothed_exact(&sub, &tally)?) {
+        for (&slot, d) in exact.iter().zip(self.smoothed_exact(&sub, third, &tally)?) {
             out[slot] = d;
         }
         Ok(out)
@@ -798,7 +839,7 @@ mod tests {
                 oversample,
             };
             field
-                .smoothed_grid(pts, scheme, &crate::progress::NoProgress)
+                .smoothed_grid(pts, scheme, true, &crate::progress::NoProgress)
                 .unwrap()
         };
         println!("radius interpolation only (grid-point q), 8-node Lagrange in ln R:");
