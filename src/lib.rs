@@ -1,14 +1,16 @@
 //! # tidal-torque
 //!
 //! The service and command-line shell around the pure science core [`ttt_core`]: everything
-//! that touches files, the terminal or (later) the network lives here, and nothing here computes
+//! that touches files, the terminal or the network lives here, and nothing here computes
 //! physics.
 //!
 //! # Layout
-//! - [`cli`]: the `ttt` subcommands (`synth`, `demo`, `inspect`).
+//! - [`cli`]: the `ttt` subcommands (`synth`, `demo`, `inspect`, …, `serve`, `token`).
+//! - [`service`]: the HTTP batch-analysis service (`ttt serve`) and its SQLite store.
 //! - [`snapfiles`]: opening snapshot files and multi-file sets from paths.
 //! - [`inspect`]: the JSON summary of snapshot files printed by `ttt inspect`.
 
 pub mod cli;
 pub mod inspect;
+pub mod service;
 pub mod snapfiles;

@@ -4,7 +4,9 @@ mod analyze;
 mod bench;
 mod demo;
 mod haloes;
+mod serve;
 mod synth;
+mod token;
 
 use std::path::PathBuf;
 
@@ -14,7 +16,9 @@ use ttt_core::snapshot::{SnapshotUnits, VelocityConvention};
 pub use analyze::{AnalyzeArgs, format_tables};
 pub use bench::BenchArgs;
 pub use haloes::HaloArgs;
+pub use serve::ServeArgs;
 pub use synth::{SynthArgs, write_universe};
+pub use token::{DataArg, TokenCommand};
 
 /// Tidal-torque theory, tested on N-body simulations (Porciani, Dekel & Hoffman 2002).
 #[derive(Debug, Parser)]
@@ -56,6 +60,15 @@ pub enum Command {
         #[command(flatten)]
         units: UnitArgs,
     },
+    /// Run the HTTP batch-analysis service (API v1, OpenAPI at /openapi.json) until SIGTERM or
+    /// Ctrl-C.
+    Serve(ServeArgs),
+    /// Manage the service's API tokens (works on the database; no server needed).
+    Token {
+        /// What to do.
+        #[command(subcommand)]
+        command: TokenCommand,
+    },
 }
 
 /// Runs one parsed command line.
@@ -81,6 +94,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             let value = crate::inspect::run_inspect_with_units(&files, &units, particle_type)?;
             print_json(&value)
         }
+        Command::Serve(args) => serve::run_serve(&args),
+        Command::Token { command } => token::run_token(&command),
     }
 }
 

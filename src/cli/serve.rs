@@ -1,0 +1,74 @@
+//! `ttt serve`: the HTTP batch-analysis service.
+
+use std::io::Write;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Args;
+
+use crate::service::{self, Config};
+
+/// Where a data directory is unless `--data` says otherwise.
+pub const DEFAULT_DATA_DIR: &str = "tidal-torque-data";
+
+/// The options of `ttt serve`.
+#[derive(Debug, Clone, Args)]
+pub struct ServeArgs {
+    /// The address to listen on; port 0 picks a free one (the line printed says which).
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub bind: SocketAddr,
+    /// The data directory (created if missing): the database and the uploaded snapshots.
+    #[arg(long = "data", default_value = DEFAULT_DATA_DIR)]
+    pub data_dir: PathBuf,
+    /// Analysis workers (default: the number of CPUs).
+    #[arg(long, value_parser = clap::value_parser!(u16).range(1..))]
+    pub workers: Option<u16>,
+    /// The largest snapshot file one upload may send, in bytes.
+    #[arg(long, default_value_t = service::DEFAULT_MAX_UPLOAD_BYTES)]
+    pub max_upload_bytes: u64,
+}
+
+/// Runs the service until SIGTERM or Ctrl-C. Logs go to stderr (level from `RUST_LOG`, default
+/// `info`); stdout gets exactly one line, `listening on http://ADDR`, once the socket is bound.
+///
+/// # Errors
+/// When the data directory or database cannot be opened, the address cannot be bound, or
+/// serving fails.
+pub fn run_serve(args: &ServeArgs) -> anyhow::Result<()> {
+    init_tracing();
+    let workers = args.workers.map_or_else(
+        || std::thread::available_parallelism().map_or(1, std::num::NonZero::get),
+        usize::from,
+    );
+    let config = Config {
+        bind: args.bind,
+        data_dir: args.data_dir.clone(),
+        workers,
+        max_upload_bytes: args.max_upload_bytes,
+    };
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    runtime.block_on(async {
+        let service = service::Service::build(config).await?;
+        let addr = service.local_addr()?;
+        tracing::info!(%addr, data = %args.data_dir.display(), workers, "listening");
+        let mut out = std::io::stdout().lock();
+        writeln!(out, "listening on http://{addr}")?;
+        out.flush()?;
+        drop(out);
+        service.run_until_stopped(service::shutdown_signal()).await
+    })
+}
+
+fn init_tracing() {
+    use tracing_subscriber::EnvFilter;
+    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .try_init();
+}

@@ -1,0 +1,142 @@
+//! Bearer-token authentication.
+//!
+//! A token is `ttt_` followed by 64 lowercase hex digits (32 bytes from the operating system's
+//! random source). The database keeps only its SHA-256; a request's token is hashed, the row
+//! is looked up by that hash, and the stored hash is compared with the computed one in constant
+//! time ([`subtle`]), so neither the lookup nor the comparison reveals how much of a guess was
+//! right. The [`Caller`] extractor gives handlers the authenticated token.
+
+use axum::extract::FromRequestParts;
+use axum::http::header;
+use axum::http::request::Parts;
+use rand::TryRngCore;
+use sha2::{Digest, Sha256};
+use subtle::ConstantTimeEq;
+
+use super::AppState;
+use super::db::{self, Scope};
+use super::error::ApiError;
+
+/// The prefix of every token, so that a leaked one is recognisable.
+pub const TOKEN_PREFIX: &str = "ttt_";
+
+/// A new random token (shown once, never stored).
+///
+/// # Errors
+/// When the operating system's random source fails.
+pub fn generate_token() -> anyhow::Result<String> {
+    let mut bytes = [0u8; 32];
+    rand::rngs::OsRng
+        .try_fill_bytes(&mut bytes)
+        .map_err(|e| anyhow::anyhow!("reading the operating system's random source: {e}"))?;
+    Ok(format!("{TOKEN_PREFIX}{}", hex(&bytes)))
+}
+
+/// The SHA-256 of a token, lowercase hex: what the database stores.
+pub fn hash_token(token: &str) -> String {
+    hex(&Sha256::digest(token.as_bytes()))
+}
+
+fn hex(bytes: &[u8]) -> String {
+    use std::fmt::Write;
+    bytes
+        .iter()
+        .fold(String::with_capacity(2 * bytes.len()), |mut s, b| {
+            let _ = write!(s, "{b:02x}");
+            s
+        })
+}
+
+/// Whether `token` has the shape of one of ours.
+pub fn is_well_formed(token: &str) -> bool {
+    token.strip_prefix(TOKEN_PREFIX).is_some_and(|rest| {
+        rest.len() == 64
+            && rest
+                .bytes()
+                .all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b))
+    })
+}
+
+/// The authenticated caller of a `/v1` request.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Caller {
+    /// The token's row id (the owner id of what it creates).
+    pub id: i64,
+    /// The token's name.
+    pub name: String,
+    /// Sees and manages every owner's resources.
+    pub admin: bool,
+}
+
+impl Caller {
+    /// The caller's view of the store.
+    pub fn scope(&self) -> Scope {
+        Scope {
+            owner: self.id,
+            admin: self.admin,
+        }
+    }
+}
+
+impl FromRequestParts<AppState> for Caller {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, state: &AppState) -> Result<Self, ApiError> {
+        let header = parts.headers.get(header::AUTHORIZATION).ok_or_else(|| {
+            ApiError::Unauthorized("an Authorization: Bearer token is required".into())
+        })?;
+        let token = header
+            .to_str()
+            .ok()
+            .and_then(|v| {
+                let (scheme, rest) = v.split_once(' ')?;
+                scheme.eq_ignore_ascii_case("bearer").then(|| rest.trim())
+            })
+            .ok_or_else(|| {
+                ApiError::Unauthorized("the Authorization header must be `Bearer <token>`".into())
+            })?;
+        if !is_well_formed(token) {
+            return Err(ApiError::Unauthorized("the token is malformed".into()));
+        }
+        let hash = hash_token(token);
+        let found = db::token_by_hash(&state.pool, &hash).await?;
+        let Some((row, stored)) = found else {
+            return Err(ApiError::Unauthorized("unknown token".into()));
+        };
+        if !bool::from(stored.as_bytes().ct_eq(hash.as_bytes())) {
+            return Err(ApiError::Unauthorized("unknown token".into()));
+        }
+        if row.revoked_at.is_some() {
+            return Err(ApiError::Unauthorized("the token has been revoked".into()));
+        }
+        Ok(Self {
+            id: row.id,
+            name: row.name,
+            admin: row.admin,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tokens_are_well_formed_and_distinct() {
+        let a = generate_token().unwrap();
+        let b = generate_token().unwrap();
+        assert!(is_well_formed(&a) && is_well_formed(&b));
+        assert_ne!(a, b);
+        assert_eq!(hash_token(&a).len(), 64);
+        assert!(!is_well_formed("ttt_abc"));
+        assert!(!is_well_formed(&a.to_uppercase()));
+    }
+
+    #[test]
+    fn hash_is_sha256_hex() {
+        assert_eq!(
+            hash_token("abc"),
+            "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
+        );
+    }
+}

@@ -1,0 +1,353 @@
+//! The SQLite store: opening the database (WAL, foreign keys, a busy timeout), the migrations of
+//! `migrations/`, and every SQL statement the service runs, as plain functions over the pool.
+//!
+//! Queries are the runtime `sqlx::query*` functions with bound parameters, so building needs no
+//! database. Times are unix milliseconds.
+
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+use std::time::Duration;
+
+use anyhow::Context;
+use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
+use sqlx::{Row, SqlitePool};
+
+/// The database file's name inside the data directory.
+pub const DATABASE_FILE: &str = "tidal-torque.sqlite";
+
+/// The schema migrations, embedded at compile time.
+pub static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!();
+
+/// The database path of a data directory.
+pub fn database_path(data_dir: &Path) -> PathBuf {
+    data_dir.join(DATABASE_FILE)
+}
+
+/// Creates `data_dir` if needed, opens (or creates) its database and applies the migrations.
+///
+/// # Errors
+/// When the directory or database cannot be created or opened, or a migration fails (for
+/// example a database written by a newer version).
+pub async fn open(data_dir: &Path) -> anyhow::Result<SqlitePool> {
+    std::fs::create_dir_all(data_dir)
+        .with_context(|| format!("creating the data directory {}", data_dir.display()))?;
+    let path = database_path(data_dir);
+    let options = SqliteConnectOptions::from_str("sqlite:")?
+        .filename(&path)
+        .create_if_missing(true)
+        .journal_mode(SqliteJournalMode::Wal)
+        .synchronous(SqliteSynchronous::Normal)
+        .foreign_keys(true)
+        .busy_timeout(Duration::from_secs(5));
+    let pool = SqlitePoolOptions::new()
+        .max_connections(8)
+        .connect_with(options)
+        .await
+        .with_context(|| format!("opening the database {}", path.display()))?;
+    MIGRATOR
+        .run(&pool)
+        .await
+        .with_context(|| format!("migrating the database {}", path.display()))?;
+    Ok(pool)
+}
+
+/// Now, in unix milliseconds.
+pub fn now_ms() -> i64 {
+    let since = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap_or_default();
+    i64::try_from(since.as_millis()).unwrap_or(i64::MAX)
+}
+
+/// Unix milliseconds as an RFC 3339 UTC timestamp, e.g. `2026-12-12T13:05:00.123Z`.
+pub fn rfc3339(ms: i64) -> String {
+    let secs = ms.div_euclid(1000);
+    let millis = ms.rem_euclid(1000);
+    let days = secs.div_euclid(86_400);
+    let sod = secs.rem_euclid(86_400);
+    // Civil date from days since 1970-01-01 (H. Hinnant's algorithm).
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    format!(
+        "{year:04}-{month:02}-{day:02}T{:02}:{:02}:{:02}.{millis:03}Z",
+        sod / 3600,
+        sod / 60 % 60,
+        sod % 60
+    )
+}
+
+// ----- tokens ---------------------------------------------------------------------------------
+
+/// A token's row, without its hash.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TokenRow {
+    /// Row id: the owner id of what the token creates.
+    pub id: i64,
+    /// Unique name.
+    pub name: String,
+    /// Sees and manages everything.
+    pub admin: bool,
+    /// Unix ms.
+    pub created_at: i64,
+    /// Unix ms, if revoked.
+    pub revoked_at: Option<i64>,
+}
+
+fn token_row(row: &sqlx::sqlite::SqliteRow) -> Result<TokenRow, sqlx::Error> {
+    Ok(TokenRow {
+        id: row.try_get("id")?,
+        name: row.try_get("name")?,
+        admin: row.try_get("admin")?,
+        created_at: row.try_get("created_at")?,
+        revoked_at: row.try_get("revoked_at")?,
+    })
+}
+
+/// Records a new token by the SHA-256 hex of its secret. `Ok(None)` when the name is taken.
+///
+/// # Errors
+/// Database errors.
+pub async fn insert_token(
+    pool: &SqlitePool,
+    name: &str,
+    hash_hex: &str,
+    admin: bool,
+) -> Result<Option<i64>, sqlx::Error> {
+    let result = sqlx::query(
+        "INSERT INTO tokens (name, hash, admin, created_at) VALUES (?1, ?2, ?3, ?4)
+         ON CONFLICT (name) DO NOTHING",
+    )
+    .bind(name)
+    .bind(hash_hex)
+    .bind(admin)
+    .bind(now_ms())
+    .execute(pool)
+    .await?;
+    Ok((result.rows_affected() == 1).then(|| result.last_insert_rowid()))
+}
+
+/// Every token, oldest first.
+///
+/// # Errors
+/// Database errors.
+pub async fn list_tokens(pool: &SqlitePool) -> Result<Vec<TokenRow>, sqlx::Error> {
+    sqlx::query("SELECT id, name, admin, created_at, revoked_at FROM tokens ORDER BY id")
+        .fetch_all(pool)
+        .await?
+        .iter()
+        .map(token_row)
+        .collect()
+}
+
+/// Revokes the active token `name`; `false` when there is none.
+///
+/// # Errors
+/// Database errors.
+pub async fn revoke_token(pool: &SqlitePool, name: &str) -> Result<bool, sqlx::Error> {
+    let result =
+        sqlx::query("UPDATE tokens SET revoked_at = ?1 WHERE name = ?2 AND revoked_at IS NULL")
+            .bind(now_ms())
+            .bind(name)
+            .execute(pool)
+            .await?;
+    Ok(result.rows_affected() == 1)
+}
+
+/// The token whose hash is `hash_hex`, with its stored hash (for the constant-time check).
+///
+/// # Errors
+/// Database errors.
+pub async fn token_by_hash(
+    pool: &SqlitePool,
+    hash_hex: &str,
+) -> Result<Option<(TokenRow, String)>, sqlx::Error> {
+    let row = sqlx::query(
+        "SELECT id, name, admin, created_at, revoked_at, hash FROM tokens WHERE hash = ?1",
+    )
+    .bind(hash_hex)
+    .fetch_optional(pool)
+    .await?;
+    row.map(|r| Ok((token_row(&r)?, r.try_get("hash")?)))
+        .transpose()
+}
+
+// ----- simulations ----------------------------------------------------------------------------
+
+/// A simulation's row.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimulationRow {
+    /// Row id.
+    pub id: i64,
+    /// The owning token's name.
+    pub owner: String,
+    /// Name, unique per owner.
+    pub name: String,
+    /// The metadata document (JSON text).
+    pub metadata: String,
+    /// Unix ms.
+    pub created_at: i64,
+}
+
+fn simulation_row(row: &sqlx::sqlite::SqliteRow) -> Result<SimulationRow, sqlx::Error> {
+    Ok(SimulationRow {
+        id: row.try_get("id")?,
+        owner: row.try_get("owner")?,
+        name: row.try_get("name")?,
+        metadata: row.try_get("metadata")?,
+        created_at: row.try_get("created_at")?,
+    })
+}
+
+/// Who is asking: resources are filtered to the owner's unless `admin`.
+#[derive(Debug, Clone, Copy)]
+pub struct Scope {
+    /// The caller's token id.
+    pub owner: i64,
+    /// Sees everything.
+    pub admin: bool,
+}
+
+/// Inserts a simulation; `Ok(None)` when the owner already has one of that name.
+///
+/// # Errors
+/// Database errors.
+pub async fn insert_simulation(
+    pool: &SqlitePool,
+    owner: i64,
+    name: &str,
+    metadata: &str,
+) -> Result<Option<i64>, sqlx::Error> {
+    let result = sqlx::query(
+        "INSERT INTO simulations (owner, name, metadata, created_at) VALUES (?1, ?2, ?3, ?4)
+         ON CONFLICT (owner, name) DO NOTHING",
+    )
+    .bind(owner)
+    .bind(name)
+    .bind(metadata)
+    .bind(now_ms())
+    .execute(pool)
+    .await?;
+    Ok((result.rows_affected() == 1).then(|| result.last_insert_rowid()))
+}
+
+/// The simulation `id` if the scope may see it.
+///
+/// # Errors
+/// Database errors.
+pub async fn get_simulation(
+    pool: &SqlitePool,
+    scope: Scope,
+    id: i64,
+) -> Result<Option<SimulationRow>, sqlx::Error> {
+    sqlx::query(
+        "SELECT s.id AS id, t.name AS owner, s.name AS name, s.metadata AS metadata,
+                s.created_at AS created_at
+         FROM simulations s JOIN tokens t ON t.id = s.owner
+         WHERE s.id = ?1 AND (?2 OR s.owner = ?3)",
+    )
+    .bind(id)
+    .bind(scope.admin)
+    .bind(scope.owner)
+    .fetch_optional(pool)
+    .await?
+    .as_ref()
+    .map(simulation_row)
+    .transpose()
+}
+
+/// Up to `limit` simulations the scope may see with ids above `after`, in id order.
+///
+/// # Errors
+/// Database errors.
+pub async fn list_simulations(
+    pool: &SqlitePool,
+    scope: Scope,
+    after: i64,
+    limit: i64,
+) -> Result<Vec<SimulationRow>, sqlx::Error> {
+    sqlx::query(
+        "SELECT s.id AS id, t.name AS owner, s.name AS name, s.metadata AS metadata,
+                s.created_at AS created_at
+         FROM simulations s JOIN tokens t ON t.id = s.owner
+         WHERE s.id > ?1 AND (?2 OR s.owner = ?3)
+         ORDER BY s.id LIMIT ?4",
+    )
+    .bind(after)
+    .bind(scope.admin)
+    .bind(scope.owner)
+    .bind(limit)
+    .fetch_all(pool)
+    .await?
+    .iter()
+    .map(simulation_row)
+    .collect()
+}
+
+/// What deleting a simulation did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Deleted {
+    /// Gone, with its snapshots and finished jobs.
+    Deleted,
+    /// The scope sees no such simulation.
+    NotFound,
+    /// A queued or running job references it; nothing changed.
+    InUse,
+}
+
+/// Deletes simulation `id` unless a queued or running job uses it; the check and the delete are
+/// one statement, so a job submitted meanwhile cannot slip in between.
+///
+/// # Errors
+/// Database errors.
+pub async fn delete_simulation(
+    pool: &SqlitePool,
+    scope: Scope,
+    id: i64,
+) -> Result<Deleted, sqlx::Error> {
+    let result = sqlx::query(
+        "DELETE FROM simulations
+         WHERE id = ?1 AND (?2 OR owner = ?3)
+           AND NOT EXISTS (SELECT 1 FROM jobs
+                           WHERE simulation = ?1 AND status IN ('queued', 'running'))",
+    )
+    .bind(id)
+    .bind(scope.admin)
+    .bind(scope.owner)
+    .execute(pool)
+    .await?;
+    if result.rows_affected() == 1 {
+        return Ok(Deleted::Deleted);
+    }
+    Ok(match get_simulation(pool, scope, id).await? {
+        Some(_) => Deleted::InUse,
+        None => Deleted::NotFound,
+    })
+}
+
+/// `SELECT 1`: is the database answering?
+///
+/// # Errors
+/// Database errors.
+pub async fn ping(pool: &SqlitePool) -> Result<(), sqlx::Error> {
+    sqlx::query("SELECT 1").execute(pool).await.map(|_| ())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::rfc3339;
+
+    #[test]
+    fn rfc3339_formats_known_instants() {
+        assert_eq!(rfc3339(0), "1970-01-01T00:00:00.000Z");
+        assert_eq!(rfc3339(951_782_400_123), "2000-02-29T00:00:00.123Z");
+        assert_eq!(rfc3339(1_796_994_305_000), "2026-12-11T13:05:05.000Z");
+        assert_eq!(rfc3339(-1), "1969-12-31T23:59:59.999Z");
+    }
+}

@@ -1,0 +1,173 @@
+//! The HTTP batch-analysis service behind `ttt serve`.
+//!
+//! # Layout
+//! - [`routes`]: the route table the router is built from.
+//! - [`error`]: [`ApiError`](error::ApiError), the JSON body extractor and the problem+json
+//!   mapping of every error response.
+//! - [`auth`]: tokens and the [`Caller`](auth::Caller) extractor.
+//! - [`db`]: the SQLite store and its SQL.
+//! - [`simulations`], [`health`]: the handlers.
+//!
+//! [`Service::build`] opens the store and binds the socket, [`Service::run_until_stopped`]
+//! serves until the shutdown future resolves, then drains in-flight requests and closes the
+//! database cleanly.
+
+pub mod auth;
+pub mod db;
+pub mod error;
+pub mod health;
+pub mod routes;
+pub mod simulations;
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::Context;
+use axum::Router;
+use axum::http::StatusCode;
+use sqlx::SqlitePool;
+use tower::limit::GlobalConcurrencyLimitLayer;
+use tower_http::limit::RequestBodyLimitLayer;
+use tower_http::timeout::TimeoutLayer;
+use tower_http::trace::{DefaultMakeSpan, DefaultOnResponse, TraceLayer};
+
+/// The largest JSON body of a non-upload route.
+pub const JSON_BODY_LIMIT_BYTES: usize = 1 << 20;
+/// How long a non-upload request may take.
+pub const REQUEST_TIMEOUT: Duration = Duration::from_secs(30);
+/// Requests handled at once; further ones wait.
+pub const MAX_CONCURRENT_REQUESTS: usize = 256;
+/// The default upload limit: 64 GiB.
+pub const DEFAULT_MAX_UPLOAD_BYTES: u64 = 64 << 30;
+
+/// What `ttt serve` was asked to do.
+#[derive(Debug, Clone)]
+pub struct Config {
+    /// The address to listen on (port 0: any free port).
+    pub bind: SocketAddr,
+    /// The data directory: the database and the uploaded files.
+    pub data_dir: PathBuf,
+    /// Analysis workers.
+    pub workers: usize,
+    /// The largest snapshot file an upload may send.
+    pub max_upload_bytes: u64,
+}
+
+/// What every handler shares.
+#[derive(Debug, Clone)]
+pub struct AppState {
+    /// The store.
+    pub pool: SqlitePool,
+    /// The configuration the service runs with.
+    pub config: std::sync::Arc<Config>,
+}
+
+/// The router of [`routes::ROUTES`], with the error mapping and the tower layers.
+pub fn router(state: AppState) -> Router {
+    let mut router = Router::new();
+    for route in routes::ROUTES {
+        router = router.route(route.path, (route.handler)());
+    }
+    router
+        .fallback(|| async { StatusCode::NOT_FOUND })
+        .with_state(state)
+        // Innermost first: every route (there are no upload routes yet) gets the body limit
+        // and the timeout; all requests share the concurrency limit and are traced, and any
+        // error response that is not yet problem+json becomes one.
+        .layer(RequestBodyLimitLayer::new(JSON_BODY_LIMIT_BYTES))
+        .layer(TimeoutLayer::with_status_code(
+            StatusCode::SERVICE_UNAVAILABLE,
+            REQUEST_TIMEOUT,
+        ))
+        .layer(GlobalConcurrencyLimitLayer::new(MAX_CONCURRENT_REQUESTS))
+        .layer(axum::middleware::from_fn(error::problem_for_plain_errors))
+        .layer(
+            TraceLayer::new_for_http()
+                .make_span_with(DefaultMakeSpan::new().level(tracing::Level::INFO))
+                .on_response(DefaultOnResponse::new().level(tracing::Level::INFO)),
+        )
+}
+
+/// A service with its store open and its socket bound.
+#[derive(Debug)]
+pub struct Service {
+    listener: tokio::net::TcpListener,
+    state: AppState,
+}
+
+impl Service {
+    /// Opens (creating and migrating) the store and binds the socket.
+    ///
+    /// # Errors
+    /// When the store cannot be opened or migrated, or the address cannot be bound.
+    pub async fn build(config: Config) -> anyhow::Result<Self> {
+        let pool = db::open(&config.data_dir).await?;
+        let listener = tokio::net::TcpListener::bind(config.bind)
+            .await
+            .with_context(|| format!("binding {}", config.bind))?;
+        Ok(Self {
+            listener,
+            state: AppState {
+                pool,
+                config: std::sync::Arc::new(config),
+            },
+        })
+    }
+
+    /// The address actually bound.
+    ///
+    /// # Errors
+    /// When the socket cannot report it.
+    pub fn local_addr(&self) -> anyhow::Result<SocketAddr> {
+        Ok(self.listener.local_addr()?)
+    }
+
+    /// Serves until `shutdown` resolves, lets in-flight requests finish, then closes the store
+    /// (which checkpoints the write-ahead log).
+    ///
+    /// # Errors
+    /// When serving fails.
+    pub async fn run_until_stopped(
+        self,
+        shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+    ) -> anyhow::Result<()> {
+        let app = router(self.state.clone());
+        axum::serve(self.listener, app)
+            .with_graceful_shutdown(shutdown)
+            .await
+            .context("serving")?;
+        self.state.pool.close().await;
+        tracing::info!("stopped");
+        Ok(())
+    }
+}
+
+/// Resolves on Ctrl-C or SIGTERM.
+pub async fn shutdown_signal() {
+    let ctrl_c = async {
+        if let Err(e) = tokio::signal::ctrl_c().await {
+            tracing::error!(error = %e, "cannot listen for Ctrl-C");
+            std::future::pending::<()>().await;
+        }
+    };
+    #[cfg(unix)]
+    let terminate = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(e) => {
+                tracing::error!(error = %e, "cannot listen for SIGTERM");
+                std::future::pending::<()>().await;
+            }
+        }
+    };
+    #[cfg(not(unix))]
+    let terminate = std::future::pending::<()>();
+    tokio::select! {
+        () = ctrl_c => {},
+        () = terminate => {},
+    }
+    tracing::info!("shutting down: finishing in-flight requests");
+}
