@@ -159,9 +159,17 @@ impl IntoResponse for ApiError {
 #[derive(Debug, Clone, Copy, Default)]
 pub struct AppJson<T>(pub T);
 
+/// A request body type: which of its fields must be JSON objects (or `null`). serde would
+/// also build a struct from an array of its fields in order; a body or object field given as
+/// an array is refused instead.
+pub trait JsonBody: DeserializeOwned {
+    /// Top-level fields that hold objects.
+    const OBJECT_FIELDS: &'static [&'static str] = &[];
+}
+
 impl<T, S> FromRequest<S> for AppJson<T>
 where
-    T: DeserializeOwned,
+    T: JsonBody,
     S: Send + Sync,
 {
     type Rejection = ApiError;
@@ -196,18 +204,53 @@ where
 ///
 /// # Errors
 /// As above.
-pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
-    if let Err(e) = serde_json::from_slice::<serde::de::IgnoredAny>(bytes) {
-        return Err(ApiError::BadRequest(format!(
-            "the body is not valid JSON: {e}"
-        )));
+pub fn parse_json<T: JsonBody>(bytes: &[u8]) -> Result<T, ApiError> {
+    let value: serde_json::Value = serde_json::from_slice(bytes)
+        .map_err(|e| ApiError::BadRequest(format!("the body is not valid JSON: {e}")))?;
+    let Some(object) = value.as_object() else {
+        return Err(ApiError::invalid(
+            "(body)",
+            format!("expected an object, not {}", kind_of(&value)),
+        ));
+    };
+    for &key in T::OBJECT_FIELDS {
+        match object.get(key) {
+            None | Some(serde_json::Value::Null | serde_json::Value::Object(_)) => {}
+            Some(other) => {
+                return Err(ApiError::invalid(
+                    key,
+                    format!("expected an object, not {}", kind_of(other)),
+                ));
+            }
+        }
     }
-    let de = &mut serde_json::Deserializer::from_slice(bytes);
-    serde_path_to_error::deserialize(de).map_err(|e| {
+    serde_path_to_error::deserialize(value).map_err(|e| {
         let path = e.path().to_string();
-        let field = if path == "." { "(body)".into() } else { path };
-        ApiError::invalid(field, e.into_inner().to_string())
+        let detail = e.into_inner().to_string();
+        // A missing field is reported at its parent; name the field itself.
+        let missing = detail
+            .strip_prefix("missing field `")
+            .and_then(|rest| rest.split_once('`'))
+            .map(|(name, _)| name);
+        let field = match (path.as_str(), missing) {
+            (".", Some(name)) => name.to_string(),
+            (".", None) => "(body)".to_string(),
+            (parent, Some(name)) => format!("{parent}.{name}"),
+            (_, None) => path,
+        };
+        ApiError::invalid(field, detail)
     })
+}
+
+fn kind_of(v: &serde_json::Value) -> &'static str {
+    match v {
+        serde_json::Value::Null => "null",
+        serde_json::Value::Bool(_) => "a boolean",
+        serde_json::Value::Number(_) => "a number",
+        serde_json::Value::String(_) => "a string",
+        serde_json::Value::Array(_) => "an array",
+        serde_json::Value::Object(_) => "an object",
+    }
 }
 
 /// Middleware: every error response (status ≥ 400) that is not already problem+json becomes

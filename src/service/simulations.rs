@@ -12,7 +12,7 @@ use ttt_core::snapshot::{SnapshotUnits, VelocityConvention};
 use super::AppState;
 use super::auth::Caller;
 use super::db::{self, Deleted, SimulationRow};
-use super::error::{ApiError, AppJson};
+use super::error::{ApiError, AppJson, JsonBody};
 
 /// The longest simulation name accepted, in characters.
 pub const MAX_NAME_CHARS: usize = 200;
@@ -44,6 +44,11 @@ pub struct NewSimulation {
     /// The analytic linear spectrum of the initial conditions, if known.
     #[serde(default)]
     pub spectrum: Option<SpectrumSpec>,
+}
+
+impl JsonBody for NewSimulation {
+    const OBJECT_FIELDS: &'static [&'static str] =
+        &["cosmology", "units", "lagrangian", "spectrum"];
 }
 
 /// The units of a simulation's Gadget files, field by field over Gadget's defaults (kpc/h,

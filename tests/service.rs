@@ -1,0 +1,598 @@
+//! `ttt serve` end to end: the real binary on 127.0.0.1 with a port it picks and a temporary
+//! data directory, tokens made by `ttt token`, requests over HTTP.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, ChildStdout, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::{Value, json};
+use tidal_torque::service::routes::ROUTES;
+
+fn ttt() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_ttt"))
+}
+
+/// A running `ttt serve`, killed on drop (a test that fails must not leave it behind).
+struct Server {
+    child: Child,
+    url: String,
+    _stdout: BufReader<ChildStdout>,
+}
+
+impl Server {
+    fn start(data: &Path) -> Self {
+        let mut child = ttt()
+            .args(["serve", "--bind", "127.0.0.1:0", "--workers", "1", "--data"])
+            .arg(data)
+            .env("RUST_LOG", "warn")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("ttt serve starts");
+        let mut stdout = BufReader::new(child.stdout.take().expect("stdout is piped"));
+        let mut line = String::new();
+        stdout
+            .read_line(&mut line)
+            .expect("ttt serve prints a line");
+        let url = line
+            .trim()
+            .strip_prefix("listening on ")
+            .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
+            .to_string();
+        assert!(url.starts_with("http://127.0.0.1:"), "{url}");
+        Self {
+            child,
+            url,
+            _stdout: stdout,
+        }
+    }
+
+    /// Sends SIGTERM and waits for a clean exit.
+    fn terminate(mut self) {
+        let status = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status()
+            .expect("kill runs");
+        assert!(status.success());
+        let deadline = Instant::now() + Duration::from_secs(10);
+        loop {
+            if let Some(status) = self.child.try_wait().expect("wait") {
+                assert!(status.success(), "ttt serve exited with {status}");
+                return;
+            }
+            assert!(Instant::now() < deadline, "ttt serve ignored SIGTERM");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+fn token(data: &Path, name: &str, admin: bool) -> String {
+    let mut cmd = ttt();
+    cmd.args(["token", "create", name, "--data"]).arg(data);
+    if admin {
+        cmd.arg("--admin");
+    }
+    let out = cmd.output().expect("ttt token runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let token = String::from_utf8(out.stdout).unwrap().trim().to_string();
+    assert!(token.starts_with("ttt_") && token.len() == 68, "{token}");
+    token
+}
+
+/// One response: status, content type, `Location` and `WWW-Authenticate`, body.
+#[derive(Debug)]
+struct Reply {
+    status: u16,
+    content_type: String,
+    location: Option<String>,
+    www_authenticate: Option<String>,
+    body: String,
+}
+
+impl Reply {
+    fn json(&self) -> Value {
+        serde_json::from_str(&self.body).unwrap_or_else(|e| panic!("{e}: {}", self.body))
+    }
+
+    /// Asserts an RFC 9457 problem of `status` and returns it.
+    fn problem(&self, status: u16) -> Value {
+        assert_eq!(self.status, status, "{}", self.body);
+        assert_eq!(self.content_type, "application/problem+json", "{self:?}");
+        let p = self.json();
+        assert_eq!(p["status"], status);
+        assert!(
+            p["type"]
+                .as_str()
+                .unwrap()
+                .starts_with("urn:tidal-torque:problem:")
+        );
+        assert!(p["title"].is_string() && p["detail"].is_string(), "{p}");
+        p
+    }
+}
+
+struct Client {
+    agent: ureq::Agent,
+    base: String,
+}
+
+impl Client {
+    fn new(server: &Server) -> Self {
+        let config = ureq::Agent::config_builder()
+            .http_status_as_error(false)
+            .timeout_global(Some(Duration::from_secs(10)))
+            .build();
+        Self {
+            agent: ureq::Agent::new_with_config(config),
+            base: server.url.clone(),
+        }
+    }
+
+    fn request(
+        &self,
+        method: &str,
+        path: &str,
+        token: Option<&str>,
+        body: Option<(&str, &str)>,
+    ) -> Reply {
+        let url = format!("{}{path}", self.base);
+        let auth = token.map(|t| format!("Bearer {t}"));
+        let response = match method {
+            "GET" | "DELETE" => {
+                let mut req = if method == "GET" {
+                    self.agent.get(&url)
+                } else {
+                    self.agent.delete(&url)
+                };
+                if let Some(a) = &auth {
+                    req = req.header("Authorization", a);
+                }
+                req.call()
+            }
+            "POST" | "PUT" => {
+                let mut req = if method == "POST" {
+                    self.agent.post(&url)
+                } else {
+                    self.agent.put(&url)
+                };
+                if let Some(a) = &auth {
+                    req = req.header("Authorization", a);
+                }
+                match body {
+                    Some((content_type, text)) => {
+                        req.header("Content-Type", content_type).send(text)
+                    }
+                    None => req.send_empty(),
+                }
+            }
+            other => panic!("method {other}"),
+        };
+        let mut response = response.unwrap_or_else(|e| panic!("{method} {path}: {e}"));
+        let header = |name: &str| {
+            response
+                .headers()
+                .get(name)
+                .map(|v| v.to_str().unwrap().to_string())
+        };
+        let content_type = header("content-type").unwrap_or_default();
+        let location = header("location");
+        let www_authenticate = header("www-authenticate");
+        let status = response.status().as_u16();
+        let body = response.body_mut().read_to_string().unwrap_or_default();
+        Reply {
+            status,
+            content_type,
+            location,
+            www_authenticate,
+            body,
+        }
+    }
+
+    fn get(&self, path: &str, token: Option<&str>) -> Reply {
+        self.request("GET", path, token, None)
+    }
+
+    fn delete(&self, path: &str, token: &str) -> Reply {
+        self.request("DELETE", path, Some(token), None)
+    }
+
+    fn post_json(&self, path: &str, token: &str, body: &Value) -> Reply {
+        self.request(
+            "POST",
+            path,
+            Some(token),
+            Some(("application/json", &body.to_string())),
+        )
+    }
+}
+
+/// Runs SQL on the service's database from the test, as another process would.
+fn sql(data: &Path, statement: &'static str, id: i64) {
+    use sqlx::sqlite::SqliteConnectOptions;
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    runtime.block_on(async {
+        let options = SqliteConnectOptions::new()
+            .filename(data.join("tidal-torque.sqlite"))
+            .foreign_keys(true)
+            .busy_timeout(Duration::from_secs(5));
+        let pool = sqlx::SqlitePool::connect_with(options).await.unwrap();
+        sqlx::query(statement)
+            .bind(id)
+            .execute(&pool)
+            .await
+            .unwrap();
+        pool.close().await;
+    });
+}
+
+fn data_dir() -> (tempfile::TempDir, PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    (dir, data)
+}
+
+fn new_simulation(name: &str) -> Value {
+    json!({
+        "name": name,
+        "cosmology": {"omega_m": 1.0, "omega_lambda": 0.0, "h": 0.5},
+        "units": {"length_mpc_h": "kpc/h", "mass_msun_h": 1e10, "velocity": "gadget_sqrt_a"},
+        "softening": 0.01,
+        "lagrangian": {"kind": "lattice"},
+        "spectrum": {"transfer": "ebw", "gamma": 0.21, "n": 1, "sigma8": 0.51}
+    })
+}
+
+#[test]
+fn every_route_of_the_table_is_documented_and_guarded() {
+    let (_dir, data) = data_dir();
+    let alice = token(&data, "alice", false);
+    let server = Server::start(&data);
+    let client = Client::new(&server);
+
+    // The served document is the committed one, and its operations are the route table.
+    let served = client.get("/openapi.json", None);
+    assert_eq!(served.status, 200);
+    assert_eq!(served.content_type, "application/json");
+    let committed: Value = serde_json::from_str(
+        &std::fs::read_to_string(
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("openapi/openapi.json"),
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    let doc = served.json();
+    assert_eq!(doc, committed);
+    assert_eq!(doc["openapi"], "3.1.0");
+    let mut documented = Vec::new();
+    for (path, item) in doc["paths"].as_object().unwrap() {
+        for (method, op) in item.as_object().unwrap() {
+            if method == "parameters" {
+                continue;
+            }
+            let public = op.get("security") == Some(&json!([]));
+            documented.push((method.to_uppercase(), path.clone(), !public));
+        }
+    }
+    let mut table: Vec<_> = ROUTES
+        .iter()
+        .map(|r| (r.method.to_string(), r.path.to_string(), r.auth))
+        .collect();
+    documented.sort();
+    table.sort();
+    assert_eq!(
+        documented, table,
+        "openapi/openapi.json against src/service/routes.rs"
+    );
+
+    // Every authenticated route refuses a request without a token (or with a bad one), with
+    // the challenge header; the public ones answer.
+    for route in ROUTES {
+        let path = route.path.replace("{id}", "1");
+        let body = (route.method == "POST").then_some(("application/json", "{}"));
+        for token in [None, Some("not-a-token")] {
+            let reply = client.request(route.method, &path, token, body);
+            if route.auth {
+                reply.problem(401);
+                assert_eq!(
+                    reply.www_authenticate.as_deref(),
+                    Some("Bearer realm=\"tidal-torque\""),
+                    "{} {}",
+                    route.method,
+                    route.path
+                );
+            } else {
+                assert_eq!(reply.status, 200, "{} {}", route.method, route.path);
+            }
+        }
+    }
+
+    // Liveness and readiness.
+    assert_eq!(client.get("/healthz", None).json()["status"], "ok");
+    let ready = client.get("/readyz", None);
+    assert_eq!(ready.status, 200);
+    assert_eq!(ready.json()["database"], "ok");
+
+    // Unknown, malformed, revoked.
+    client
+        .get("/v1/simulations", Some(&format!("ttt_{}", "0".repeat(64))))
+        .problem(401);
+    let basic = client
+        .agent
+        .get(format!("{}/v1/simulations", server.url))
+        .header("Authorization", format!("Basic {alice}"));
+    assert_eq!(basic.call().unwrap().status().as_u16(), 401);
+    assert_eq!(client.get("/v1/simulations", Some(&alice)).status, 200);
+    let carol = token(&data, "carol", false);
+    assert_eq!(client.get("/v1/simulations", Some(&carol)).status, 200);
+    let out = ttt()
+        .args(["token", "revoke", "carol", "--data"])
+        .arg(&data)
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let p = client.get("/v1/simulations", Some(&carol)).problem(401);
+    assert!(p["detail"].as_str().unwrap().contains("revoked"), "{p}");
+
+    // The token list shows names and states, never secrets or hashes.
+    let out = ttt()
+        .args(["token", "list", "--data"])
+        .arg(&data)
+        .output()
+        .unwrap();
+    let list: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(list[0]["name"], "alice");
+    assert!(list[0]["revoked"].is_null());
+    assert_eq!(list[1]["name"], "carol");
+    assert!(list[1]["revoked"].is_string());
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(
+        !text.contains(&alice[4..]) && !text.contains("hash"),
+        "{text}"
+    );
+    // A name is a token's identity: a second one of the same name is refused.
+    let dup = ttt()
+        .args(["token", "create", "alice", "--data"])
+        .arg(&data)
+        .output()
+        .unwrap();
+    assert!(!dup.status.success());
+
+    // Errors outside the handlers come out as problems too.
+    client.get("/no/such/route", None).problem(404);
+    client.request("PUT", "/healthz", None, None).problem(405);
+    client.get("/v1/simulations/abc", Some(&alice)).problem(400);
+    client
+        .get("/v1/simulations?limit=0", Some(&alice))
+        .problem(400);
+    client
+        .get("/v1/simulations?limit=x", Some(&alice))
+        .problem(400);
+    client
+        .get("/v1/simulations?cursor=zz", Some(&alice))
+        .problem(400);
+}
+
+#[test]
+fn simulations_are_created_listed_owned_and_deleted() {
+    let (_dir, data) = data_dir();
+    let alice = token(&data, "alice", false);
+    let bob = token(&data, "bob", false);
+    let root = token(&data, "root", true);
+    let server = Server::start(&data);
+    let client = Client::new(&server);
+
+    let created = client.post_json("/v1/simulations", &alice, &new_simulation("run-a"));
+    assert_eq!(created.status, 201, "{}", created.body);
+    let sim = created.json();
+    let location = created.location.clone().unwrap();
+    assert_eq!(location, format!("/v1/simulations/{}", sim["id"]));
+    assert_eq!(sim["name"], "run-a");
+    assert_eq!(sim["owner"], "alice");
+    assert_eq!(sim["units"]["length_mpc_h"], 0.001);
+    assert_eq!(sim["units"]["velocity"], "gadget_sqrt_a");
+    assert_eq!(sim["lagrangian"], json!({"kind": "lattice"}));
+    assert_eq!(sim["spectrum"]["transfer"], "ebw");
+    assert!(sim["created_at"].as_str().unwrap().ends_with('Z'));
+    assert_eq!(client.get(&location, Some(&alice)).json(), sim);
+
+    // Only a name is needed; the rest defaults (Gadget's units, the ID lattice).
+    let minimal = client.post_json("/v1/simulations", &alice, &json!({"name": "run-b"}));
+    assert_eq!(minimal.status, 201, "{}", minimal.body);
+    let minimal = minimal.json();
+    assert_eq!(minimal["units"]["mass_msun_h"], 1e10);
+    assert!(minimal["cosmology"].is_null() && minimal["softening"].is_null());
+    // The stored units can be sent back as they are.
+    let mut echo = new_simulation("run-c");
+    echo["units"] = sim["units"].clone();
+    assert_eq!(
+        client.post_json("/v1/simulations", &alice, &echo).status,
+        201
+    );
+
+    // Refusals name the field.
+    for (body, status, field) in [
+        (json!({"name": "x", "bogus": 1}), 422, "bogus"),
+        (
+            json!({"name": "x", "cosmology": {"omega_m": 1, "omega_lambda": 0, "h": 0.5, "w": -1}}),
+            422,
+            "cosmology.w",
+        ),
+        (
+            json!({"name": "x", "cosmology": {"omega_m": -1, "omega_lambda": 0, "h": 0.5}}),
+            422,
+            "cosmology.omega_m",
+        ),
+        (
+            json!({"name": "x", "units": {"mass_msun_h": -1}}),
+            422,
+            "units.mass_msun_h",
+        ),
+        (
+            json!({"name": "x", "units": {"length_mpc_h": "pc"}}),
+            422,
+            "units.length_mpc_h",
+        ),
+        (json!({"name": "x", "softening": 0}), 422, "softening"),
+        (
+            json!({"name": "x", "lagrangian": {"kind": "glass"}}),
+            422,
+            "lagrangian.kind",
+        ),
+        (
+            json!({"name": "x", "lagrangian": {"kind": "snapshot", "label": "a/b"}}),
+            422,
+            "lagrangian.label",
+        ),
+        (
+            json!({"name": "x", "spectrum": {"transfer": "ebw", "gamma": -1, "sigma8": 1}}),
+            422,
+            "spectrum",
+        ),
+        (json!({"name": " "}), 422, "name"),
+        (json!({"cosmology": null}), 422, "name"),
+        (
+            json!({"name": "x", "cosmology": {"omega_m": 1, "h": 0.5}}),
+            422,
+            "cosmology.omega_lambda",
+        ),
+        (json!(["name"]), 422, "(body)"),
+        (
+            json!({"name": "x", "cosmology": [1, 0, 0.5]}),
+            422,
+            "cosmology",
+        ),
+        (json!({"name": 3}), 422, "name"),
+    ] {
+        let reply = client.post_json("/v1/simulations", &alice, &body);
+        let p = reply.problem(status);
+        assert_eq!(p["field"], field, "{body} → {p}");
+        assert!(p["detail"].as_str().unwrap().starts_with(field), "{p}");
+    }
+    let conflict = client.post_json("/v1/simulations", &alice, &new_simulation("run-a"));
+    conflict.problem(409);
+    // Names are per owner: bob may use alice's.
+    let bobs = client.post_json("/v1/simulations", &bob, &new_simulation("run-a"));
+    assert_eq!(bobs.status, 201);
+    let bobs = bobs.json();
+
+    // Body errors: syntax, media type, size.
+    let post = |content_type: &str, text: &str| {
+        client.request(
+            "POST",
+            "/v1/simulations",
+            Some(&alice),
+            Some((content_type, text)),
+        )
+    };
+    post("application/json", "{\"name\": ").problem(400);
+    post("text/plain", "{}").problem(415);
+    let huge = format!(
+        "{{\"name\": \"big\", \"padding\": \"{}\"}}",
+        "x".repeat(1 << 20)
+    );
+    post("application/json", &huge).problem(413);
+
+    // Listing: one's own, in pages; an admin's: everyone's.
+    let mut names = Vec::new();
+    let mut cursor = String::new();
+    loop {
+        let page = client
+            .get(
+                &format!("/v1/simulations?limit=2&cursor={cursor}"),
+                Some(&alice),
+            )
+            .json();
+        assert!(page["items"].as_array().unwrap().len() <= 2);
+        names.extend(
+            page["items"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|s| s["name"].as_str().unwrap().to_string()),
+        );
+        match page["next_cursor"].as_str() {
+            Some(c) => cursor = c.to_string(),
+            None => break,
+        }
+    }
+    assert_eq!(names, ["run-a", "run-b", "run-c"]);
+    let all = client.get("/v1/simulations?limit=500", Some(&root)).json();
+    assert_eq!(all["items"].as_array().unwrap().len(), 4);
+    assert!(all["next_cursor"].is_null());
+    let theirs = client.get("/v1/simulations", Some(&bob)).json();
+    assert_eq!(theirs["items"].as_array().unwrap().len(), 1);
+
+    // Another owner sees nothing (404, as for a missing id); an admin sees it.
+    client.get(&location, Some(&bob)).problem(404);
+    client.delete(&location, &bob).problem(404);
+    client
+        .get("/v1/simulations/999999", Some(&alice))
+        .problem(404);
+    assert_eq!(client.get(&location, Some(&root)).json(), sim);
+
+    // A queued job holds its simulation; a finished one does not.
+    let id = sim["id"].as_i64().unwrap();
+    sql(
+        &data,
+        "INSERT INTO jobs (owner, simulation, spec, status, created_at)
+         SELECT owner, id, '{}', 'queued', 0 FROM simulations WHERE id = ?1",
+        id,
+    );
+    let p = client.delete(&location, &alice).problem(409);
+    assert!(p["detail"].as_str().unwrap().contains("job"), "{p}");
+    assert_eq!(client.get(&location, Some(&alice)).status, 200);
+    sql(
+        &data,
+        "UPDATE jobs SET status = 'succeeded' WHERE simulation = ?1",
+        id,
+    );
+    let deleted = client.delete(&location, &alice);
+    assert_eq!(deleted.status, 204, "{}", deleted.body);
+    client.get(&location, Some(&alice)).problem(404);
+    client.delete(&location, &alice).problem(404);
+    // An admin may delete anyone's.
+    let bob_location = format!("/v1/simulations/{}", bobs["id"]);
+    assert_eq!(client.delete(&bob_location, &root).status, 204);
+}
+
+#[test]
+fn sigterm_stops_cleanly_and_a_restart_finds_the_data() {
+    let (_dir, data) = data_dir();
+    let alice = token(&data, "alice", false);
+    let server = Server::start(&data);
+    let client = Client::new(&server);
+    let created = client.post_json("/v1/simulations", &alice, &new_simulation("kept"));
+    assert_eq!(created.status, 201);
+    let sim = created.json();
+    let location = created.location.unwrap();
+    server.terminate();
+    // A clean close checkpoints the write-ahead log into the database file.
+    let wal = data.join("tidal-torque.sqlite-wal");
+    assert!(
+        !wal.exists() || std::fs::metadata(&wal).unwrap().len() == 0,
+        "the WAL was left behind"
+    );
+
+    let server = Server::start(&data);
+    let client = Client::new(&server);
+    assert_eq!(client.get(&location, Some(&alice)).json(), sim);
+    assert_eq!(client.get("/readyz", None).status, 200);
+    server.terminate();
+}
