@@ -242,6 +242,20 @@ fn sql(data: &Path, statement: &'static str, id: i64) {
     });
 }
 
+/// Writes `head` on a fresh connection and reads the answer until the server closes it.
+fn raw_request(base: &str, head: &str) -> String {
+    use std::io::{Read, Write};
+    let addr = base.strip_prefix("http://").unwrap();
+    let mut stream = std::net::TcpStream::connect(addr).unwrap();
+    stream
+        .set_read_timeout(Some(Duration::from_secs(10)))
+        .unwrap();
+    stream.write_all(head.as_bytes()).unwrap();
+    let mut answer = Vec::new();
+    let _ = stream.read_to_end(&mut answer);
+    String::from_utf8_lossy(&answer).into_owned()
+}
+
 fn data_dir() -> (tempfile::TempDir, PathBuf) {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("data");
@@ -503,11 +517,22 @@ fn simulations_are_created_listed_owned_and_deleted() {
     };
     post("application/json", "{\"name\": ").problem(400);
     post("text/plain", "{}").problem(415);
-    let huge = format!(
-        "{{\"name\": \"big\", \"padding\": \"{}\"}}",
-        "x".repeat(1 << 20)
+    // Over the 1 MiB limit by its declared length: refused before any of it is read (sent
+    // without the body, so the refusal cannot race the upload).
+    let raw = raw_request(
+        &server.url,
+        &format!(
+            "POST /v1/simulations HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {alice}\r\n\
+             Content-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
+            (1 << 20) + 1
+        ),
     );
-    post("application/json", &huge).problem(413);
+    assert!(raw.starts_with("HTTP/1.1 413"), "{raw}");
+    assert!(
+        raw.to_ascii_lowercase()
+            .contains("content-type: application/problem+json"),
+        "{raw}"
+    );
 
     // Listing: one's own, in pages; an admin's: everyone's.
     let mut names = Vec::new();

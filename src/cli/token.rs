@@ -62,7 +62,7 @@ pub fn run_token(command: &TokenCommand) -> anyhow::Result<()> {
                 if name.is_empty() || name.chars().any(char::is_control) {
                     bail!("a token name must be non-empty printable text");
                 }
-                let pool = open(&data.data_dir).await?;
+                let pool = db::open(&data.data_dir).await?;
                 let token = auth::generate_token()?;
                 let inserted =
                     db::insert_token(&pool, name, &auth::hash_token(&token), *admin).await?;
@@ -70,6 +70,7 @@ pub fn run_token(command: &TokenCommand) -> anyhow::Result<()> {
                 if inserted.is_none() {
                     bail!("a token named {name:?} exists already");
                 }
+                eprintln!("token {name:?} created; it is shown once, keep it safe");
                 super::print_text(&format!("{token}\n"))
             }
             TokenCommand::List { data } => {
@@ -102,6 +103,15 @@ pub fn run_token(command: &TokenCommand) -> anyhow::Result<()> {
     })
 }
 
+/// Opens an existing data directory's database (listing or revoking in a directory that has
+/// none is a mistake, not an empty list).
 async fn open(data_dir: &Path) -> anyhow::Result<sqlx::SqlitePool> {
+    let path = db::database_path(data_dir);
+    if !path.exists() {
+        bail!(
+            "no service database at {} (create a token first, or pass --data)",
+            path.display()
+        );
+    }
     db::open(data_dir).await
 }
