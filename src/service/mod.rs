@@ -171,3 +171,73 @@ pub async fn shutdown_signal() {
     }
     tracing::info!("shutting down: finishing in-flight requests");
 }
+
+#[cfg(test)]
+mod tests {
+    use axum::body::Body;
+    use axum::http::{Request, StatusCode, header};
+    use tower::ServiceExt;
+
+    use super::*;
+
+    async fn state(dir: &std::path::Path) -> AppState {
+        let config = Config {
+            bind: "127.0.0.1:0".parse().unwrap(),
+            data_dir: dir.to_path_buf(),
+            workers: 1,
+            max_upload_bytes: DEFAULT_MAX_UPLOAD_BYTES,
+        };
+        AppState {
+            pool: db::open(dir).await.unwrap(),
+            config: std::sync::Arc::new(config),
+        }
+    }
+
+    async fn body_json(response: axum::response::Response) -> serde_json::Value {
+        let bytes = axum::body::to_bytes(response.into_body(), 1 << 20)
+            .await
+            .unwrap();
+        serde_json::from_slice(&bytes).unwrap()
+    }
+
+    #[tokio::test]
+    async fn a_body_without_length_over_the_limit_is_a_413_problem() {
+        let dir = tempfile::tempdir().unwrap();
+        let state = state(dir.path()).await;
+        let token = auth::generate_token().unwrap();
+        db::insert_token(&state.pool, "alice", &auth::hash_token(&token), false)
+            .await
+            .unwrap();
+        // No Content-Length: the limit is found while reading, by the extractor.
+        let request = Request::post("/v1/simulations")
+            .header(header::AUTHORIZATION, format!("Bearer {token}"))
+            .header(header::CONTENT_TYPE, "application/json")
+            .body(Body::from(vec![b' '; JSON_BODY_LIMIT_BYTES + 1]))
+            .unwrap();
+        let response = router(state).oneshot(request).await.unwrap();
+        assert_eq!(response.status(), StatusCode::PAYLOAD_TOO_LARGE);
+        assert_eq!(
+            response.headers()[header::CONTENT_TYPE],
+            error::PROBLEM_JSON
+        );
+        assert_eq!(body_json(response).await["status"], 413);
+    }
+
+    #[tokio::test]
+    async fn readiness_fails_with_a_503_problem_when_the_database_is_gone() {
+        let dir = tempfile::tempdir().unwrap();
+        let state = state(dir.path()).await;
+        let app = router(state.clone());
+        let ready = Request::get("/readyz").body(Body::empty()).unwrap();
+        assert_eq!(
+            app.clone().oneshot(ready).await.unwrap().status(),
+            StatusCode::OK
+        );
+        state.pool.close().await;
+        let ready = Request::get("/readyz").body(Body::empty()).unwrap();
+        let response = app.oneshot(ready).await.unwrap();
+        assert_eq!(response.status(), StatusCode::SERVICE_UNAVAILABLE);
+        let problem = body_json(response).await;
+        assert_eq!(problem["type"], "urn:tidal-torque:problem:unavailable");
+    }
+}
