@@ -256,6 +256,27 @@ fn raw_request(base: &str, head: &str) -> String {
     String::from_utf8_lossy(&answer).into_owned()
 }
 
+/// `PRAGMA integrity_check` of the service's database, with the server stopped.
+fn integrity(data: &Path) -> String {
+    use sqlx::sqlite::SqliteConnectOptions;
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    runtime.block_on(async {
+        let options = SqliteConnectOptions::new()
+            .filename(data.join("tidal-torque.sqlite"))
+            .read_only(true);
+        let pool = sqlx::SqlitePool::connect_with(options).await.unwrap();
+        let verdict: String = sqlx::query_scalar("PRAGMA integrity_check")
+            .fetch_one(&pool)
+            .await
+            .unwrap();
+        pool.close().await;
+        verdict
+    })
+}
+
 fn data_dir() -> (tempfile::TempDir, PathBuf) {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("data");
@@ -614,6 +635,7 @@ fn sigterm_stops_cleanly_and_a_restart_finds_the_data() {
         !wal.exists() || std::fs::metadata(&wal).unwrap().len() == 0,
         "the WAL was left behind"
     );
+    assert_eq!(integrity(&data), "ok");
 
     let server = Server::start(&data);
     let client = Client::new(&server);
