@@ -8,7 +8,9 @@
 //! - [`cli`]: the `ttt` subcommands (`synth`, `demo`, `inspect`).
 //! - [`snapfiles`]: opening snapshot files and multi-file sets from paths.
 //! - [`inspect`]: the JSON summary of snapshot files printed by `ttt inspect`.
+//! - [`service`]: the HTTP service's parts, starting with the store of uploaded files.
 
 pub mod cli;
 pub mod inspect;
+pub mod service;
 pub mod snapfiles;
