@@ -9,6 +9,7 @@
 //! - [`service`]: the HTTP batch-analysis service (`ttt serve`) and its SQLite store.
 //! - [`snapfiles`]: opening snapshot files and multi-file sets from paths.
 //! - [`inspect`]: the JSON summary of snapshot files printed by `ttt inspect`.
+//! - [`service`]: the HTTP service's parts, starting with the store of uploaded files.
 
 pub mod cli;
 pub mod inspect;

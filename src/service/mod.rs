@@ -7,6 +7,7 @@
 //! - [`auth`]: tokens and the [`Caller`](auth::Caller) extractor.
 //! - [`db`]: the SQLite store and its SQL.
 //! - [`simulations`], [`health`]: the handlers.
+//! - [`store`]: the content-addressed files of uploaded snapshots (not yet behind a route).
 //!
 //! [`Service::build`] opens the store and binds the socket, [`Service::run_until_stopped`]
 //! serves until the shutdown future resolves, then drains in-flight requests and closes the
@@ -18,6 +19,7 @@ pub mod error;
 pub mod health;
 pub mod routes;
 pub mod simulations;
+pub mod store;
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
