@@ -1,4 +1,6 @@
-# Build: docker build -t tidal-torque .   Run: docker run --rm tidal-torque demo --dir /data/demo
+# Build: docker build -t tidal-torque .
+# Serve: docker run -p 8080:8080 -v ttt-data:/data tidal-torque
+# Token: docker run --rm -v ttt-data:/data tidal-torque token create --data /data alice
 FROM rust:1-bookworm AS chef
 RUN cargo install cargo-chef --locked
 WORKDIR /src
@@ -15,11 +17,20 @@ COPY . .
 RUN cargo build --release --locked --bin ttt
 
 FROM debian:bookworm-slim
+# curl only for the health check.
+RUN apt-get update \
+    && apt-get install -y --no-install-recommends curl ca-certificates \
+    && rm -rf /var/lib/apt/lists/*
 RUN useradd --system --create-home --home-dir /data ttt
 COPY --from=builder /src/target/release/ttt /usr/local/bin/ttt
 USER ttt
 WORKDIR /data
-# ttt exits cleanly on SIGTERM (docker stop).
+# The SQLite database and the uploaded snapshots.
+VOLUME ["/data"]
+EXPOSE 8080
+HEALTHCHECK --interval=30s --timeout=5s --start-period=10s --retries=3 \
+    CMD curl -fsS http://127.0.0.1:8080/healthz || exit 1
+# ttt serve drains requests and closes the database on SIGTERM (docker stop).
 STOPSIGNAL SIGTERM
 ENTRYPOINT ["/usr/local/bin/ttt"]
-CMD ["demo", "--dir", "/data/demo-universe"]
+CMD ["serve", "--bind", "0.0.0.0:8080", "--data", "/data"]
