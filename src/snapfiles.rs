@@ -46,6 +46,26 @@ pub fn open_snapshot(path: &Path) -> Result<(GadgetFile, Layout, usize)> {
     )
 }
 
+/// Reads a snapshot from its part files given in part order (as the service stores them, under
+/// content addresses rather than `base.N` names); one path is a single-file snapshot.
+///
+/// # Errors
+/// When there are no paths, a file cannot be read or decoded (named), or the parts do not fit
+/// together.
+pub fn open_part_files(paths: &[PathBuf]) -> Result<GadgetFile> {
+    let mut parts = Vec::with_capacity(paths.len());
+    for p in paths {
+        parts.push(read_one(p)?.0);
+    }
+    if parts.len() == 1 {
+        return Ok(parts.remove(0));
+    }
+    if parts.is_empty() {
+        bail!("a snapshot needs at least one part file");
+    }
+    gadget::combine(parts).context("combining the snapshot's parts")
+}
+
 /// The files that make up the snapshot at `path`, in part order (as [`open_snapshot`] reads
 /// them): the file itself, or every part `base.0`, `base.1`, … of a multi-file set.
 pub fn snapshot_parts(path: &Path) -> Vec<PathBuf> {

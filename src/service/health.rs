@@ -16,11 +16,18 @@ pub async fn healthz() -> impl IntoResponse {
     axum::Json(serde_json::json!({"status": "ok"}))
 }
 
-/// `GET /readyz`: the database answers `SELECT 1` (503 otherwise).
+/// `GET /readyz`: the database answers `SELECT 1` and every analysis worker is alive (503
+/// otherwise).
 pub async fn readyz(State(state): State<AppState>) -> Result<impl IntoResponse, ApiError> {
+    let (started, exited) = state.workers.counts();
+    if exited > 0 {
+        return Err(ApiError::Unavailable(format!(
+            "{exited} of {started} analysis workers have stopped"
+        )));
+    }
     match db::ping(&state.pool).await {
         Ok(()) => Ok(axum::Json(
-            serde_json::json!({"status": "ready", "database": "ok"}),
+            serde_json::json!({"status": "ready", "database": "ok", "workers": started}),
         )),
         Err(e) => {
             tracing::warn!(error = %e, "readiness check failed");
@@ -34,4 +41,49 @@ pub async fn readyz(State(state): State<AppState>) -> Result<impl IntoResponse, 
 /// `GET /openapi.json`.
 pub async fn openapi() -> impl IntoResponse {
     ([(header::CONTENT_TYPE, "application/json")], OPENAPI_JSON)
+}
+
+/// `GET /metrics`: Prometheus text: jobs by status, the queue depth, and the summed run time
+/// and count of finished jobs.
+pub async fn metrics(State(state): State<AppState>) -> Result<impl IntoResponse, ApiError> {
+    use std::fmt::Write as _;
+    let counts: Vec<(String, i64)> =
+        sqlx::query_as("SELECT status, COUNT(*) FROM jobs GROUP BY status")
+            .fetch_all(&state.pool)
+            .await?;
+    let (sum_ms, count): (Option<i64>, i64) = sqlx::query_as(
+        "SELECT SUM(finished_at - started_at), COUNT(*) FROM jobs
+         WHERE status = 'succeeded' AND started_at IS NOT NULL",
+    )
+    .fetch_one(&state.pool)
+    .await?;
+    let (started, exited) = state.workers.counts();
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "# HELP ttt_jobs Jobs by status.\n# TYPE ttt_jobs gauge"
+    );
+    for status in ["queued", "running", "succeeded", "failed", "cancelled"] {
+        let n = counts.iter().find(|(s, _)| s == status).map_or(0, |c| c.1);
+        let _ = writeln!(out, "ttt_jobs{{status=\"{status}\"}} {n}");
+    }
+    let queued = counts
+        .iter()
+        .find(|(s, _)| s == "queued")
+        .map_or(0, |c| c.1);
+    let _ = writeln!(
+        out,
+        "# HELP ttt_queue_depth Jobs waiting for a worker.\n# TYPE ttt_queue_depth gauge\nttt_queue_depth {queued}"
+    );
+    let _ = writeln!(
+        out,
+        "# HELP ttt_job_duration_seconds Run time of succeeded jobs.\n# TYPE ttt_job_duration_seconds summary\nttt_job_duration_seconds_sum {}\nttt_job_duration_seconds_count {count}",
+        sum_ms.unwrap_or(0) as f64 / 1000.0
+    );
+    let _ = writeln!(
+        out,
+        "# HELP ttt_workers_alive Analysis worker threads running.\n# TYPE ttt_workers_alive gauge\nttt_workers_alive {}",
+        started - exited
+    );
+    Ok(([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], out))
 }

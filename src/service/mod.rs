@@ -7,6 +7,7 @@
 //! - [`auth`]: tokens and the [`Caller`](auth::Caller) extractor.
 //! - [`db`]: the SQLite store and its SQL.
 //! - [`simulations`], [`health`]: the handlers.
+//! - [`jobs`], [`results`]: analysis jobs and their results; [`worker`]: the pool that runs them.
 //! - [`store`]: the content-addressed files of uploaded snapshots (not yet behind a route).
 //!
 //! [`Service::build`] opens the store and binds the socket, [`Service::run_until_stopped`]
@@ -17,9 +18,12 @@ pub mod auth;
 pub mod db;
 pub mod error;
 pub mod health;
+pub mod jobs;
+pub mod results;
 pub mod routes;
 pub mod simulations;
 pub mod store;
+pub mod worker;
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -63,6 +67,8 @@ pub struct AppState {
     pub pool: SqlitePool,
     /// The configuration the service runs with.
     pub config: std::sync::Arc<Config>,
+    /// The analysis workers' wake-up signal and liveness.
+    pub workers: std::sync::Arc<worker::Workers>,
 }
 
 /// The router of [`routes::ROUTES`], with the error mapping and the tower layers.
@@ -105,6 +111,9 @@ impl Service {
     /// When the store cannot be opened or migrated, or the address cannot be bound.
     pub async fn build(config: Config) -> anyhow::Result<Self> {
         let pool = db::open(&config.data_dir).await?;
+        worker::recover(&pool)
+            .await
+            .context("recovering interrupted jobs")?;
         let listener = tokio::net::TcpListener::bind(config.bind)
             .await
             .with_context(|| format!("binding {}", config.bind))?;
@@ -113,6 +122,7 @@ impl Service {
             state: AppState {
                 pool,
                 config: std::sync::Arc::new(config),
+                workers: std::sync::Arc::default(),
             },
         })
     }
@@ -134,11 +144,18 @@ impl Service {
         self,
         shutdown: impl std::future::Future<Output = ()> + Send + 'static,
     ) -> anyhow::Result<()> {
+        worker::start(
+            self.state.config.workers,
+            self.state.pool.clone(),
+            self.state.config.data_dir.clone(),
+            self.state.workers.clone(),
+        )?;
         let app = router(self.state.clone());
         axum::serve(self.listener, app)
             .with_graceful_shutdown(shutdown)
             .await
             .context("serving")?;
+        self.state.workers.stop();
         self.state.pool.close().await;
         tracing::info!("stopped");
         Ok(())
@@ -192,6 +209,7 @@ mod tests {
         AppState {
             pool: db::open(dir).await.unwrap(),
             config: std::sync::Arc::new(config),
+            workers: std::sync::Arc::default(),
         }
     }
 

@@ -5,7 +5,7 @@
 
 use axum::routing::{MethodRouter, delete, get, post};
 
-use super::{AppState, health, simulations};
+use super::{AppState, health, jobs, results, simulations};
 
 /// One route.
 #[derive(Debug, Clone, Copy)]
@@ -41,6 +41,12 @@ pub const ROUTES: &[Route] = &[
         handler: || get(health::openapi),
     },
     Route {
+        method: "GET",
+        path: "/metrics",
+        auth: false,
+        handler: || get(health::metrics),
+    },
+    Route {
         method: "POST",
         path: "/v1/simulations",
         auth: true,
@@ -63,5 +69,89 @@ pub const ROUTES: &[Route] = &[
         path: "/v1/simulations/{id}",
         auth: true,
         handler: || delete(simulations::delete),
+    },
+    Route {
+        method: "POST",
+        path: "/v1/jobs",
+        auth: true,
+        handler: || post(jobs::create),
+    },
+    Route {
+        method: "GET",
+        path: "/v1/jobs",
+        auth: true,
+        handler: || get(jobs::list),
+    },
+    Route {
+        method: "GET",
+        path: "/v1/jobs/{id}",
+        auth: true,
+        handler: || get(jobs::get),
+    },
+    Route {
+        method: "POST",
+        path: "/v1/jobs/{id}/cancel",
+        auth: true,
+        handler: || post(jobs::cancel),
+    },
+    Route {
+        method: "GET",
+        path: "/v1/jobs/{id}/result",
+        auth: true,
+        handler: || get(results::result),
+    },
+    Route {
+        method: "GET",
+        path: "/v1/jobs/{id}/haloes",
+        auth: true,
+        handler: || get(results::haloes),
+    },
+    Route {
+        method: "GET",
+        path: "/v1/jobs/{id}/tables/amplitude",
+        auth: true,
+        handler: || get(results::amplitude_table),
+    },
+    Route {
+        method: "GET",
+        path: "/v1/jobs/{id}/tables/angle",
+        auth: true,
+        handler: || get(results::angle_table),
+    },
+    Route {
+        method: "GET",
+        path: "/v1/jobs/{id}/histograms/{name}",
+        auth: true,
+        handler: || get(results::histogram),
+    },
+    Route {
+        method: "GET",
+        path: "/v1/jobs/{id}/evolution",
+        auth: true,
+        handler: || get(results::evolution),
+    },
+    Route {
+        method: "GET",
+        path: "/v1/jobs/{id}/correlations",
+        auth: true,
+        handler: || get(results::correlations),
+    },
+    Route {
+        method: "GET",
+        path: "/v1/jobs/{id}/models",
+        auth: true,
+        handler: || get(results::models),
+    },
+    Route {
+        method: "GET",
+        path: "/v1/jobs/{id}/subsamples",
+        auth: true,
+        handler: || get(results::subsamples),
+    },
+    Route {
+        method: "GET",
+        path: "/v1/jobs/{id}/unbinding",
+        auth: true,
+        handler: || get(results::unbinding),
     },
 ];

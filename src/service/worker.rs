@@ -1,0 +1,495 @@
+//! The worker pool: `--workers N` dedicated OS threads (the analysis is CPU-bound and runs on
+//! rayon, so it never occupies the async runtime). Each claims the oldest queued job with one
+//! `UPDATE … RETURNING`, reads its snapshots from the store, runs
+//! [`ttt_core::analysis::run`] with a [`Progress`] that writes the stage and fraction to the
+//! job's row (at most [`PROGRESS_INTERVAL`] apart) and answers whether a cancel was requested,
+//! and writes the result in one transaction. A panic or an error fails only that job.
+//!
+//! Workers are woken on submission and poll every [`POLL_INTERVAL`] as a fallback. On start-up
+//! [`recover`] puts jobs left `running` by a crash back in the queue (up to [`MAX_ATTEMPTS`]).
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Condvar, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use sqlx::{Row, SqlitePool};
+use tokio::runtime::Handle;
+use ttt_core::analysis::document::InputInfo;
+use ttt_core::analysis::spec::{JobSpec, LagrangianSpec};
+use ttt_core::analysis::{LabelledSnapshot, RunContext, run};
+use ttt_core::progress::Progress;
+use ttt_core::snapshot::Snapshot;
+
+use super::db::now_ms;
+use super::jobs::job_labels;
+use super::simulations::SimulationMetadata;
+
+/// How often an idle worker looks for work without being woken.
+pub const POLL_INTERVAL: Duration = Duration::from_secs(2);
+/// The shortest time between two progress writes of one job.
+pub const PROGRESS_INTERVAL: Duration = Duration::from_millis(500);
+/// A job interrupted this many times (by crashes) is failed instead of run again.
+pub const MAX_ATTEMPTS: i64 = 3;
+/// The Gadget particle type analysed (dark matter), as `ttt analyze` by default.
+const PARTICLE_TYPE: usize = 1;
+
+/// The shared side of the pool: the wake-up signal and the liveness count.
+#[derive(Debug, Default)]
+pub struct Workers {
+    wake: Mutex<u64>,
+    cond: Condvar,
+    started: AtomicUsize,
+    exited: AtomicUsize,
+    stop: AtomicBool,
+}
+
+impl Workers {
+    /// Wakes the workers (a job was submitted).
+    pub fn notify(&self) {
+        if let Ok(mut n) = self.wake.lock() {
+            *n = n.wrapping_add(1);
+        }
+        self.cond.notify_all();
+    }
+
+    /// Workers started and workers that have stopped (only by a bug: a worker loops forever).
+    pub fn counts(&self) -> (usize, usize) {
+        (
+            self.started.load(Ordering::SeqCst),
+            self.exited.load(Ordering::SeqCst),
+        )
+    }
+
+    /// Asks the workers to stop once their current job is done.
+    pub fn stop(&self) {
+        self.stop.store(true, Ordering::SeqCst);
+        self.notify();
+    }
+
+    fn wait(&self, seen: u64) -> u64 {
+        let Ok(guard) = self.wake.lock() else {
+            return seen;
+        };
+        if *guard != seen {
+            return *guard;
+        }
+        match self.cond.wait_timeout(guard, POLL_INTERVAL) {
+            Ok((g, _)) => *g,
+            Err(_) => seen,
+        }
+    }
+}
+
+/// Puts jobs left `running` back in the queue, or fails those tried [`MAX_ATTEMPTS`] times.
+///
+/// # Errors
+/// Database errors.
+pub async fn recover(pool: &SqlitePool) -> Result<(), sqlx::Error> {
+    let requeued = sqlx::query(
+        "UPDATE jobs SET status = 'queued', stage = NULL, fraction = NULL, started_at = NULL
+         WHERE status = 'running' AND attempts < ?1 AND cancel_requested = 0",
+    )
+    .bind(MAX_ATTEMPTS)
+    .execute(pool)
+    .await?
+    .rows_affected();
+    let failed = sqlx::query(
+        "UPDATE jobs SET status = CASE WHEN cancel_requested = 1 THEN 'cancelled' ELSE 'failed' END,
+                error = CASE WHEN cancel_requested = 1 THEN NULL
+                        ELSE 'the service stopped during each of ' || attempts || ' attempts' END,
+                finished_at = ?1
+         WHERE status = 'running'",
+    )
+    .bind(now_ms())
+    .execute(pool)
+    .await?
+    .rows_affected();
+    if requeued + failed > 0 {
+        tracing::warn!(
+            requeued,
+            failed,
+            "jobs interrupted by a stop were recovered"
+        );
+    }
+    Ok(())
+}
+
+/// Starts `n` worker threads.
+///
+/// # Errors
+/// When a thread cannot be spawned.
+pub fn start(
+    n: usize,
+    pool: SqlitePool,
+    data_dir: PathBuf,
+    workers: Arc<Workers>,
+) -> anyhow::Result<()> {
+    let handle = Handle::current();
+    for i in 0..n {
+        let ctx = WorkerCtx {
+            pool: pool.clone(),
+            data_dir: data_dir.clone(),
+            workers: workers.clone(),
+            handle: handle.clone(),
+        };
+        workers.started.fetch_add(1, Ordering::SeqCst);
+        std::thread::Builder::new()
+            .name(format!("worker-{i}"))
+            .spawn(move || {
+                ctx.run_loop();
+                ctx.workers.exited.fetch_add(1, Ordering::SeqCst);
+            })
+            .context("spawning a worker thread")?;
+    }
+    Ok(())
+}
+
+struct WorkerCtx {
+    pool: SqlitePool,
+    data_dir: PathBuf,
+    workers: Arc<Workers>,
+    handle: Handle,
+}
+
+/// A claimed job.
+struct Claimed {
+    id: i64,
+    simulation: i64,
+    spec: String,
+}
+
+enum Outcome {
+    Succeeded { document: String, timings: String },
+    Cancelled,
+}
+
+impl WorkerCtx {
+    fn run_loop(&self) {
+        let mut seen = 0;
+        while !self.workers.stop.load(Ordering::SeqCst) {
+            match self.handle.block_on(claim(&self.pool)) {
+                Ok(Some(job)) => self.execute(&job),
+                Ok(None) => seen = self.workers.wait(seen),
+                Err(e) => {
+                    if self.pool.is_closed() {
+                        return;
+                    }
+                    tracing::error!(error = %e, "claiming a job failed");
+                    seen = self.workers.wait(seen);
+                }
+            }
+        }
+    }
+
+    fn execute(&self, job: &Claimed) {
+        tracing::info!(job = job.id, "job started");
+        let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| self.analyse(job)))
+            .unwrap_or_else(|panic| {
+                let msg = panic
+                    .downcast_ref::<&str>()
+                    .map(|s| (*s).to_string())
+                    .or_else(|| panic.downcast_ref::<String>().cloned())
+                    .unwrap_or_else(|| "unknown panic".into());
+                Err(anyhow::anyhow!("the analysis panicked: {msg}"))
+            });
+        let written = self.handle.block_on(finish(&self.pool, job.id, outcome));
+        if let Err(e) = written {
+            tracing::error!(job = job.id, error = %e, "recording the job's outcome failed");
+        }
+    }
+
+    fn analyse(&self, job: &Claimed) -> anyhow::Result<Outcome> {
+        let started = Instant::now();
+        let mut spec = JobSpec::from_json(&job.spec).map_err(|e| anyhow::anyhow!("spec: {e}"))?;
+        let (metadata, snapshots) =
+            self.handle
+                .block_on(load_inputs(&self.pool, job.simulation, &spec))?;
+        if spec.cosmology.is_none() {
+            spec.cosmology = metadata.cosmology;
+        }
+        if spec.lagrangian == LagrangianSpec::default() {
+            spec.lagrangian = metadata.lagrangian.clone();
+        }
+        let progress = JobProgress::new(self.handle.clone(), self.pool.clone(), job.id);
+        progress.report("reading", 0.0);
+        let mut loaded = Vec::with_capacity(snapshots.len());
+        let mut inputs = Vec::with_capacity(snapshots.len());
+        for (i, (label, shas)) in snapshots.iter().enumerate() {
+            let paths = shas
+                .iter()
+                .map(|s| object_path(&self.data_dir, s))
+                .collect::<anyhow::Result<Vec<_>>>()?;
+            let file = crate::snapfiles::open_part_files(&paths)
+                .with_context(|| format!("snapshot {label:?}"))?;
+            let snapshot = Snapshot::from_gadget(file, &metadata.units, PARTICLE_TYPE)
+                .with_context(|| format!("snapshot {label:?}: reading particle type 1"))?;
+            let sha256 = if paths.len() == 1 {
+                shas[0].clone()
+            } else {
+                crate::snapfiles::sha256_of(&paths)?
+            };
+            inputs.push(InputInfo {
+                label: label.clone(),
+                sha256: Some(sha256),
+            });
+            loaded.push(LabelledSnapshot {
+                label: label.clone(),
+                snapshot,
+            });
+            progress.report("reading", (i + 1) as f64 / snapshots.len() as f64);
+            progress.check().map_err(|_| Cancel)?;
+        }
+        let read_s = started.elapsed().as_secs_f64();
+        let spectrum = metadata
+            .spectrum
+            .map(|p| {
+                ttt_core::spectrum::PowerSpectrum::normalized(p.transfer, p.gamma, p.n, p.sigma8)
+            })
+            .transpose()
+            .map_err(|e| anyhow::anyhow!("the simulation's spectrum: {e}"))?;
+        let context = RunContext {
+            softening: metadata.softening,
+            code_version: env!("CARGO_PKG_VERSION").into(),
+            inputs,
+            spectrum,
+        };
+        let analysing = Instant::now();
+        let result = match run(&loaded, &spec, &context, &progress) {
+            Ok(r) => r,
+            Err(_) if progress.is_cancelled() => return Ok(Outcome::Cancelled),
+            Err(e) => return Err(e.into()),
+        };
+        let document = serde_json::to_string_pretty(&result)? + "\n";
+        let timings = serde_json::json!({
+            "read_s": read_s,
+            "analysis_s": analysing.elapsed().as_secs_f64(),
+            "total_s": started.elapsed().as_secs_f64(),
+        })
+        .to_string();
+        Ok(Outcome::Succeeded { document, timings })
+    }
+}
+
+/// Cancelled while reading.
+#[derive(Debug, thiserror::Error)]
+#[error("cancelled")]
+struct Cancel;
+
+/// Where the store keeps the object with this SHA-256 (the store is rooted at the data
+/// directory: `objects/<sha[..2]>/<sha>`).
+fn object_path(data_dir: &Path, sha256: &str) -> anyhow::Result<PathBuf> {
+    if sha256.len() != 64
+        || !sha256
+            .bytes()
+            .all(|b| matches!(b, b'0'..=b'9' | b'a'..=b'f'))
+    {
+        anyhow::bail!("stored part hash {sha256:?} is not a SHA-256 digest");
+    }
+    let path = data_dir.join("objects").join(&sha256[..2]).join(sha256);
+    if !path.is_file() {
+        anyhow::bail!("the stored file {sha256} is missing from the store");
+    }
+    Ok(path)
+}
+
+async fn claim(pool: &SqlitePool) -> Result<Option<Claimed>, sqlx::Error> {
+    let row = sqlx::query(
+        "UPDATE jobs SET status = 'running', attempts = attempts + 1, started_at = ?1,
+                stage = NULL, fraction = NULL
+         WHERE id = (SELECT id FROM jobs WHERE status = 'queued' ORDER BY id LIMIT 1)
+           AND status = 'queued'
+         RETURNING id, simulation, spec",
+    )
+    .bind(now_ms())
+    .fetch_optional(pool)
+    .await?;
+    row.map(|r| {
+        Ok(Claimed {
+            id: r.try_get("id")?,
+            simulation: r.try_get("simulation")?,
+            spec: r.try_get("spec")?,
+        })
+    })
+    .transpose()
+}
+
+/// The simulation's metadata and, per snapshot the job uses, its label and parts' hashes.
+async fn load_inputs(
+    pool: &SqlitePool,
+    simulation: i64,
+    spec: &JobSpec,
+) -> anyhow::Result<(SimulationMetadata, Vec<(String, Vec<String>)>)> {
+    let metadata: String = sqlx::query_scalar("SELECT metadata FROM simulations WHERE id = ?1")
+        .bind(simulation)
+        .fetch_optional(pool)
+        .await?
+        .context("the simulation is gone")?;
+    let metadata: SimulationMetadata =
+        serde_json::from_str(&metadata).context("the simulation's stored metadata")?;
+    let complete = super::jobs::complete_snapshots(pool, simulation).await?;
+    let labels = job_labels(spec, &complete);
+    let mut out = Vec::with_capacity(labels.len());
+    for label in labels {
+        let shas: Vec<String> = sqlx::query_scalar(
+            "SELECT sha256 FROM snapshot_parts WHERE simulation = ?1 AND label = ?2 ORDER BY part",
+        )
+        .bind(simulation)
+        .bind(&label)
+        .fetch_all(pool)
+        .await?;
+        if shas.is_empty() {
+            anyhow::bail!("snapshot {label:?} has no stored parts");
+        }
+        out.push((label, shas));
+    }
+    Ok((metadata, out))
+}
+
+async fn finish(
+    pool: &SqlitePool,
+    id: i64,
+    outcome: anyhow::Result<Outcome>,
+) -> Result<(), sqlx::Error> {
+    let now = now_ms();
+    match outcome {
+        Ok(Outcome::Succeeded { document, timings }) => {
+            let parsed: serde_json::Value = serde_json::from_str(&document).unwrap_or_default();
+            let mut tx = pool.begin().await?;
+            sqlx::query("DELETE FROM job_haloes WHERE job = ?1")
+                .bind(id)
+                .execute(&mut *tx)
+                .await?;
+            if let Some(haloes) = parsed["haloes"].as_array() {
+                for (idx, h) in haloes.iter().enumerate() {
+                    sqlx::query(
+                        "INSERT INTO job_haloes (job, idx, n_bound, record) VALUES (?1, ?2, ?3, ?4)",
+                    )
+                    .bind(id)
+                    .bind(idx as i64)
+                    .bind(h["n_bound"].as_i64().unwrap_or(0))
+                    .bind(h.to_string())
+                    .execute(&mut *tx)
+                    .await?;
+                }
+            }
+            sqlx::query("INSERT OR REPLACE INTO job_results (job, document) VALUES (?1, ?2)")
+                .bind(id)
+                .bind(&document)
+                .execute(&mut *tx)
+                .await?;
+            sqlx::query(
+                "UPDATE jobs SET status = 'succeeded', stage = 'done', fraction = 1, error = NULL,
+                        timings = ?2, finished_at = ?3
+                 WHERE id = ?1",
+            )
+            .bind(id)
+            .bind(&timings)
+            .bind(now)
+            .execute(&mut *tx)
+            .await?;
+            tx.commit().await?;
+            tracing::info!(job = id, "job succeeded");
+        }
+        Ok(Outcome::Cancelled) => mark_cancelled(pool, id, now).await?,
+        Err(e) if e.is::<Cancel>() => mark_cancelled(pool, id, now).await?,
+        Err(e) => {
+            let message = format!("{e:#}");
+            tracing::warn!(job = id, error = %message, "job failed");
+            sqlx::query(
+                "UPDATE jobs SET status = 'failed', error = ?2, finished_at = ?3 WHERE id = ?1",
+            )
+            .bind(id)
+            .bind(message)
+            .bind(now)
+            .execute(pool)
+            .await?;
+        }
+    }
+    Ok(())
+}
+
+async fn mark_cancelled(pool: &SqlitePool, id: i64, now: i64) -> Result<(), sqlx::Error> {
+    tracing::info!(job = id, "job cancelled");
+    sqlx::query("UPDATE jobs SET status = 'cancelled', finished_at = ?2 WHERE id = ?1")
+        .bind(id)
+        .bind(now)
+        .execute(pool)
+        .await
+        .map(|_| ())
+}
+
+/// Writes a job's progress to its row, throttled, and learns of a cancel on the way.
+struct JobProgress {
+    handle: Handle,
+    pool: SqlitePool,
+    id: i64,
+    last: Mutex<Option<Instant>>,
+    cancelled: AtomicBool,
+}
+
+impl JobProgress {
+    fn new(handle: Handle, pool: SqlitePool, id: i64) -> Self {
+        Self {
+            handle,
+            pool,
+            id,
+            last: Mutex::new(None),
+            cancelled: AtomicBool::new(false),
+        }
+    }
+
+    /// Writes `stage`/`fraction` (if given) and reads `cancel_requested`, unless another
+    /// thread is doing so or the last write is too recent.
+    fn sync(&self, report: Option<(&str, f64)>) {
+        let Ok(mut last) = self.last.try_lock() else {
+            return;
+        };
+        let final_report = report.is_some_and(|(_, f)| f >= 1.0);
+        if !final_report && last.is_some_and(|t| t.elapsed() < PROGRESS_INTERVAL) {
+            return;
+        }
+        *last = Some(Instant::now());
+        let query = async {
+            let cancel: Option<i64> = match report {
+                Some((stage, fraction)) => {
+                    sqlx::query_scalar(
+                        "UPDATE jobs SET stage = ?2, fraction = ?3 WHERE id = ?1
+                         RETURNING cancel_requested",
+                    )
+                    .bind(self.id)
+                    .bind(stage)
+                    .bind(fraction.clamp(0.0, 1.0))
+                    .fetch_optional(&self.pool)
+                    .await?
+                }
+                None => {
+                    sqlx::query_scalar("SELECT cancel_requested FROM jobs WHERE id = ?1")
+                        .bind(self.id)
+                        .fetch_optional(&self.pool)
+                        .await?
+                }
+            };
+            Ok::<_, sqlx::Error>(cancel)
+        };
+        match self.handle.block_on(query) {
+            Ok(Some(1) | None) => self.cancelled.store(true, Ordering::SeqCst),
+            Ok(Some(_)) => {}
+            Err(e) => tracing::warn!(job = self.id, error = %e, "writing progress failed"),
+        }
+    }
+}
+
+impl Progress for JobProgress {
+    fn report(&self, stage: &str, fraction: f64) {
+        self.sync(Some((stage, fraction)));
+    }
+
+    fn is_cancelled(&self) -> bool {
+        if !self.cancelled.load(Ordering::SeqCst) {
+            self.sync(None);
+        }
+        self.cancelled.load(Ordering::SeqCst)
+    }
+}
