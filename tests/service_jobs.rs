@@ -1,0 +1,592 @@
+//! Jobs, the worker pool and the result routes end to end: the real binary on 127.0.0.1 with a
+//! temporary data directory. Snapshots are put in the store and recorded with SQL directly, as
+//! the upload routes would.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, ChildStdout, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::{Value, json};
+
+fn ttt() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_ttt"))
+}
+
+/// A running `ttt serve`, killed on drop (a test that fails must not leave it behind).
+struct Server {
+    child: Child,
+    url: String,
+    _stdout: BufReader<ChildStdout>,
+}
+
+impl Server {
+    fn start(data: &Path) -> Self {
+        let mut child = ttt()
+            .args(["serve", "--bind", "127.0.0.1:0", "--workers", "1", "--data"])
+            .arg(data)
+            .env("RUST_LOG", "warn")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("ttt serve starts");
+        let mut stdout = BufReader::new(child.stdout.take().expect("stdout is piped"));
+        let mut line = String::new();
+        stdout
+            .read_line(&mut line)
+            .expect("ttt serve prints a line");
+        let url = line
+            .trim()
+            .strip_prefix("listening on ")
+            .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
+            .to_string();
+        assert!(url.starts_with("http://127.0.0.1:"), "{url}");
+        Self {
+            child,
+            url,
+            _stdout: stdout,
+        }
+    }
+
+    /// Sends SIGTERM and waits for a clean exit.
+    fn terminate(mut self) {
+        let status = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status()
+            .expect("kill runs");
+        assert!(status.success());
+        let deadline = Instant::now() + Duration::from_secs(10);
+        loop {
+            if let Some(status) = self.child.try_wait().expect("wait") {
+                assert!(status.success(), "ttt serve exited with {status}");
+                return;
+            }
+            assert!(Instant::now() < deadline, "ttt serve ignored SIGTERM");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+fn token(data: &Path, name: &str, admin: bool) -> String {
+    let mut cmd = ttt();
+    cmd.args(["token", "create", name, "--data"]).arg(data);
+    if admin {
+        cmd.arg("--admin");
+    }
+    let out = cmd.output().expect("ttt token runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let token = String::from_utf8(out.stdout).unwrap().trim().to_string();
+    assert!(token.starts_with("ttt_") && token.len() == 68, "{token}");
+    token
+}
+
+/// One response: status, content type, `Location`, body.
+#[derive(Debug)]
+struct Reply {
+    status: u16,
+    content_type: String,
+    location: Option<String>,
+    body: String,
+}
+
+impl Reply {
+    fn json(&self) -> Value {
+        serde_json::from_str(&self.body).unwrap_or_else(|e| panic!("{e}: {}", self.body))
+    }
+
+    /// Asserts an RFC 9457 problem of `status` and returns it.
+    fn problem(&self, status: u16) -> Value {
+        assert_eq!(self.status, status, "{}", self.body);
+        assert_eq!(self.content_type, "application/problem+json", "{self:?}");
+        let p = self.json();
+        assert_eq!(p["status"], status);
+        assert!(
+            p["type"]
+                .as_str()
+                .unwrap()
+                .starts_with("urn:tidal-torque:problem:")
+        );
+        assert!(p["title"].is_string() && p["detail"].is_string(), "{p}");
+        p
+    }
+}
+
+struct Client {
+    agent: ureq::Agent,
+    base: String,
+}
+
+impl Client {
+    fn new(server: &Server) -> Self {
+        let config = ureq::Agent::config_builder()
+            .http_status_as_error(false)
+            .timeout_global(Some(Duration::from_secs(10)))
+            .build();
+        Self {
+            agent: ureq::Agent::new_with_config(config),
+            base: server.url.clone(),
+        }
+    }
+
+    fn request(
+        &self,
+        method: &str,
+        path: &str,
+        token: Option<&str>,
+        body: Option<(&str, &str)>,
+    ) -> Reply {
+        let url = format!("{}{path}", self.base);
+        let auth = token.map(|t| format!("Bearer {t}"));
+        let response = match method {
+            "GET" | "DELETE" => {
+                let mut req = if method == "GET" {
+                    self.agent.get(&url)
+                } else {
+                    self.agent.delete(&url)
+                };
+                if let Some(a) = &auth {
+                    req = req.header("Authorization", a);
+                }
+                req.call()
+            }
+            "POST" | "PUT" => {
+                let mut req = if method == "POST" {
+                    self.agent.post(&url)
+                } else {
+                    self.agent.put(&url)
+                };
+                if let Some(a) = &auth {
+                    req = req.header("Authorization", a);
+                }
+                match body {
+                    Some((content_type, text)) => {
+                        req.header("Content-Type", content_type).send(text)
+                    }
+                    None => req.send_empty(),
+                }
+            }
+            other => panic!("method {other}"),
+        };
+        let mut response = response.unwrap_or_else(|e| panic!("{method} {path}: {e}"));
+        let header = |name: &str| {
+            response
+                .headers()
+                .get(name)
+                .map(|v| v.to_str().unwrap().to_string())
+        };
+        let content_type = header("content-type").unwrap_or_default();
+        let location = header("location");
+        let status = response.status().as_u16();
+        let body = response.body_mut().read_to_string().unwrap_or_default();
+        Reply {
+            status,
+            content_type,
+            location,
+            body,
+        }
+    }
+
+    fn get(&self, path: &str, token: Option<&str>) -> Reply {
+        self.request("GET", path, token, None)
+    }
+
+    fn post_json(&self, path: &str, token: &str, body: &Value) -> Reply {
+        self.request(
+            "POST",
+            path,
+            Some(token),
+            Some(("application/json", &body.to_string())),
+        )
+    }
+}
+
+const LABELS: [&str; 6] = ["z50", "z3", "z1.2", "z0.6", "z0.2", "z0"];
+const SPEC: &str = r#"{"haloes": {"softening": 0.011}}"#;
+
+fn fixture(i: usize) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/gadget4-tcdm-32/format1")
+        .join(format!("snapshot_{i:03}"))
+}
+
+fn runtime() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap()
+}
+
+async fn connect(data: &Path) -> sqlx::SqlitePool {
+    use sqlx::sqlite::SqliteConnectOptions;
+    let options = SqliteConnectOptions::new()
+        .filename(data.join("tidal-torque.sqlite"))
+        .foreign_keys(true)
+        .busy_timeout(Duration::from_secs(5));
+    sqlx::SqlitePool::connect_with(options).await.unwrap()
+}
+
+/// Commits the six fixture files to the store rooted at `data` and records them as complete
+/// single-part snapshots of `simulation`; returns their SHA-256s.
+fn put_snapshots(data: &Path, simulation: i64) -> Vec<String> {
+    use tidal_torque::service::store::Store;
+    runtime().block_on(async {
+        let store = Store::open(data).unwrap();
+        let pool = connect(data).await;
+        let mut shas = Vec::new();
+        for (i, label) in LABELS.iter().enumerate() {
+            let bytes = bytes::Bytes::from(std::fs::read(fixture(i)).unwrap());
+            let n = bytes.len() as i64;
+            let body = futures_util::stream::iter(vec![Ok::<_, std::io::Error>(bytes)]);
+            let staged = store.stage(body, u64::MAX).await.unwrap();
+            let object = store.commit(staged).unwrap();
+            sqlx::query(
+                "INSERT INTO snapshots (simulation, label, parts, complete, created_at)
+                 VALUES (?1, ?2, 1, 1, 0)",
+            )
+            .bind(simulation)
+            .bind(label)
+            .execute(&pool)
+            .await
+            .unwrap();
+            sqlx::query(
+                "INSERT INTO snapshot_parts (simulation, label, part, sha256, bytes)
+                 VALUES (?1, ?2, 0, ?3, ?4)",
+            )
+            .bind(simulation)
+            .bind(label)
+            .bind(&object.sha256)
+            .bind(n)
+            .execute(&pool)
+            .await
+            .unwrap();
+            shas.push(object.sha256);
+        }
+        pool.close().await;
+        shas
+    })
+}
+
+/// `ttt analyze --out` on the fixture with `spec_text`: the reference document.
+fn analyze_reference(dir: &Path, spec_text: &str) -> String {
+    let spec = dir.join("spec.json");
+    std::fs::write(&spec, spec_text).unwrap();
+    let out = dir.join("doc.json");
+    let mut cmd = ttt();
+    cmd.arg("analyze")
+        .arg("--spec")
+        .arg(&spec)
+        .arg("--out")
+        .arg(&out);
+    for (i, label) in LABELS.iter().enumerate() {
+        cmd.arg("--snapshot")
+            .arg(format!("{label}={}", fixture(i).display()));
+    }
+    let started = Instant::now();
+    let status = cmd.status().unwrap();
+    assert!(status.success());
+    eprintln!("ttt analyze: {:.2} s", started.elapsed().as_secs_f64());
+    std::fs::read_to_string(out).unwrap()
+}
+
+fn wait_for(client: &Client, token: &str, id: i64, timeout: Duration) -> Value {
+    let deadline = Instant::now() + timeout;
+    loop {
+        let job = client.get(&format!("/v1/jobs/{id}"), Some(token)).json();
+        if ["succeeded", "failed", "cancelled"].contains(&job["status"].as_str().unwrap()) {
+            return job;
+        }
+        assert!(Instant::now() < deadline, "job {id} did not finish: {job}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn submit(client: &Client, token: &str, simulation: i64, spec: Value) -> Reply {
+    client.post_json(
+        "/v1/jobs",
+        token,
+        &json!({"simulation": simulation, "spec": spec}),
+    )
+}
+
+#[test]
+fn jobs_run_on_stored_snapshots_and_their_results_match_ttt_analyze() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let alice = token(&data, "alice", false);
+    let bob = token(&data, "bob", false);
+    let reference = analyze_reference(dir.path(), SPEC);
+    let server = Server::start(&data);
+    let client = Client::new(&server);
+    let sim = client.post_json("/v1/simulations", &alice, &json!({"name": "tcdm-32"}));
+    assert_eq!(sim.status, 201, "{}", sim.body);
+    let sim_id = sim.json()["id"].as_i64().unwrap();
+    let shas = put_snapshots(&data, sim_id);
+    let spec: Value = serde_json::from_str(SPEC).unwrap();
+
+    // Refused at submission: a misspelt field, a snapshot that is not there, a stranger's
+    // simulation.
+    let bad = submit(
+        &client,
+        &alice,
+        sim_id,
+        json!({"haloes": {"linkin_length": 0.2}}),
+    );
+    let p = bad.problem(422);
+    assert!(
+        p["detail"]
+            .as_str()
+            .unwrap()
+            .contains("spec.haloes.linkin_length"),
+        "{p}"
+    );
+    let missing = submit(&client, &alice, sim_id, json!({"snapshots": {"ic": "z99"}}));
+    let p = missing.problem(422);
+    assert!(p["detail"].as_str().unwrap().contains("z99"), "{p}");
+    submit(&client, &bob, sim_id, spec.clone()).problem(422);
+
+    // A job, and a second one cancelled while it waits behind the first.
+    let submitted = Instant::now();
+    let reply = submit(&client, &alice, sim_id, spec.clone());
+    assert_eq!(reply.status, 202, "{}", reply.body);
+    let job = reply.json();
+    let id = job["id"].as_i64().unwrap();
+    assert_eq!(
+        reply.location.as_deref(),
+        Some(format!("/v1/jobs/{id}").as_str())
+    );
+    assert!(["queued", "running"].contains(&job["status"].as_str().unwrap()));
+    let second = submit(&client, &alice, sim_id, spec.clone()).json();
+    let second_id = second["id"].as_i64().unwrap();
+    let cancelled = client.request(
+        "POST",
+        &format!("/v1/jobs/{second_id}/cancel"),
+        Some(&alice),
+        None,
+    );
+    assert_eq!(cancelled.status, 200, "{}", cancelled.body);
+    let done = wait_for(&client, &alice, id, Duration::from_secs(60));
+    eprintln!(
+        "service job: {:.2} s from submission",
+        submitted.elapsed().as_secs_f64()
+    );
+    assert_eq!(done["status"], "succeeded", "{done}");
+    assert_eq!(done["uws_phase"], "COMPLETED");
+    assert_eq!(done["attempts"], 1);
+    let second = wait_for(&client, &alice, second_id, Duration::from_secs(60));
+    assert!(
+        second["status"] == "cancelled" && second["uws_phase"] == "ABORTED",
+        "{second}"
+    );
+    client
+        .request(
+            "POST",
+            &format!("/v1/jobs/{second_id}/cancel"),
+            Some(&alice),
+            None,
+        )
+        .problem(409);
+    client
+        .get(&format!("/v1/jobs/{second_id}/result"), Some(&alice))
+        .problem(409);
+
+    // Another owner sees nothing.
+    client
+        .get(&format!("/v1/jobs/{id}"), Some(&bob))
+        .problem(404);
+    client
+        .get(&format!("/v1/jobs/{id}/result"), Some(&bob))
+        .problem(404);
+    assert_eq!(
+        client.get("/v1/jobs", Some(&bob)).json()["items"],
+        json!([])
+    );
+    let listed = client
+        .get("/v1/jobs?status=succeeded&limit=1", Some(&alice))
+        .json();
+    assert_eq!(listed["items"][0]["id"], id);
+
+    // The result is the CLI's document byte for byte, and every part route agrees with it.
+    let result = client.get(&format!("/v1/jobs/{id}/result"), Some(&alice));
+    assert_eq!(result.status, 200);
+    assert_eq!(result.content_type, "application/json");
+    assert!(
+        result.body == reference,
+        "the service's document differs from ttt analyze's"
+    );
+    let doc: Value = serde_json::from_str(&reference).unwrap();
+    let part = |path: &str| {
+        let r = client.get(&format!("/v1/jobs/{id}/{path}"), Some(&alice));
+        assert_eq!(r.status, 200, "{path}: {}", r.body);
+        r.json()
+    };
+    assert_eq!(part("tables/amplitude"), doc["tables"]["amplitude"]);
+    assert_eq!(part("tables/angle"), doc["tables"]["angle"]);
+    assert_eq!(part("evolution"), doc["evolution"]);
+    assert_eq!(part("subsamples"), doc["subsamples"]);
+    assert_eq!(part("unbinding"), doc["unbinding"]);
+    assert_eq!(part("correlations"), doc["correlations"]);
+    assert_eq!(part("histograms/0"), doc["histograms"][0]);
+    let filtered = part("correlations?variant=true_ic&statistic=eta2");
+    for set in filtered["sets"].as_array().into_iter().flatten() {
+        let variants = set["variants"].as_array().unwrap();
+        assert!(variants.iter().all(|v| v["name"] == "true_ic"), "{set}");
+        for bin in variants.iter().flat_map(|v| v["bins"].as_array().unwrap()) {
+            assert!(
+                bin.get("eta").is_none() && bin.get("eta_error").is_none(),
+                "{bin}"
+            );
+        }
+    }
+    let row0 = &doc["tables"]["amplitude"][0]["key"];
+    let by_row = part("histograms/amplitude:0");
+    assert!(
+        by_row["table"] == "amplitude" && &by_row["key"] == row0,
+        "{by_row}"
+    );
+    client
+        .get(&format!("/v1/jobs/{id}/histograms/nope"), Some(&alice))
+        .problem(404);
+    let n_sets = doc["correlations"]["sets"].as_array().map_or(0, Vec::len);
+    assert_eq!(part("models").as_array().unwrap().len(), n_sets);
+    let haloes = doc["haloes"].as_array().unwrap();
+    let mut paged = Vec::new();
+    let mut cursor = String::new();
+    loop {
+        let page = part(&format!("haloes?limit=7&cursor={cursor}"));
+        paged.extend(page["items"].as_array().unwrap().iter().cloned());
+        match page["next_cursor"].as_str() {
+            Some(c) => cursor = c.to_string(),
+            None => break,
+        }
+    }
+    assert_eq!(&paged, haloes);
+    let big = part("haloes?min_particles=200&limit=500");
+    let expected: Vec<&Value> = haloes
+        .iter()
+        .filter(|h| h["n_bound"].as_i64().unwrap() >= 200)
+        .collect();
+    assert_eq!(big["items"].as_array().unwrap().len(), expected.len());
+
+    // Metrics count the jobs.
+    let metrics = client.get("/metrics", None);
+    assert!(
+        metrics.body.contains("ttt_jobs{status=\"succeeded\"} 1"),
+        "{}",
+        metrics.body
+    );
+    assert_eq!(client.get("/readyz", None).status, 200);
+
+    // A stored file gone missing fails that job with a message; the server stays up.
+    let object = data.join("objects").join(&shas[3][..2]).join(&shas[3]);
+    std::fs::remove_file(&object).unwrap();
+    let broken = submit(&client, &alice, sim_id, spec.clone()).json();
+    let broken = wait_for(
+        &client,
+        &alice,
+        broken["id"].as_i64().unwrap(),
+        Duration::from_secs(60),
+    );
+    assert_eq!(broken["status"], "failed", "{broken}");
+    assert_eq!(broken["uws_phase"], "ERROR");
+    assert!(
+        broken["error"].as_str().unwrap().contains(&shas[3]),
+        "{broken}"
+    );
+    assert_eq!(client.get("/readyz", None).status, 200);
+    put_back(&data, &object, 3);
+
+    // A job left running by a crash goes back to the queue on start-up and finishes with the
+    // same document.
+    drop(client);
+    drop(server);
+    let crashed = runtime().block_on(async {
+        let pool = connect(&data).await;
+        let id = sqlx::query(
+            "INSERT INTO jobs (owner, simulation, spec, status, attempts, started_at, created_at)
+             SELECT owner, simulation, spec, 'running', 1, 1, 1 FROM jobs WHERE id = ?1",
+        )
+        .bind(id)
+        .execute(&pool)
+        .await
+        .unwrap()
+        .last_insert_rowid();
+        pool.close().await;
+        id
+    });
+    let server = Server::start(&data);
+    let client = Client::new(&server);
+    let recovered = wait_for(&client, &alice, crashed, Duration::from_secs(60));
+    assert_eq!(recovered["status"], "succeeded", "{recovered}");
+    assert_eq!(recovered["attempts"], 2);
+    let again = client.get(&format!("/v1/jobs/{crashed}/result"), Some(&alice));
+    assert!(
+        again.body == reference,
+        "the recovered job's document differs"
+    );
+    server.terminate();
+}
+
+/// Restores a removed fixture object (read-only, as the store commits them).
+fn put_back(data: &Path, object: &Path, i: usize) {
+    let _ = data;
+    std::fs::copy(fixture(i), object).unwrap();
+}
+
+/// Slow enough (exact top-hat sums for every small halo) to be caught running.
+const SLOW_SPEC: &str = r#"{"haloes": {"softening": 0.011, "min_particles": 20},
+    "tophat": {"evaluation": "exact"}, "third_order": true}"#;
+
+#[test]
+fn a_job_killed_with_the_server_is_run_again_after_a_restart() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let alice = token(&data, "alice", false);
+    let reference = analyze_reference(dir.path(), SLOW_SPEC);
+    let mut server = Server::start(&data);
+    let client = Client::new(&server);
+    let sim = client.post_json("/v1/simulations", &alice, &json!({"name": "tcdm-32"}));
+    let sim_id = sim.json()["id"].as_i64().unwrap();
+    put_snapshots(&data, sim_id);
+    let spec: Value = serde_json::from_str(SLOW_SPEC).unwrap();
+    let job = submit(&client, &alice, sim_id, spec).json();
+    let id = job["id"].as_i64().unwrap();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        let job = client.get(&format!("/v1/jobs/{id}"), Some(&alice)).json();
+        if job["status"] == "running" {
+            break;
+        }
+        assert_eq!(job["status"], "queued", "{job}");
+        assert!(Instant::now() < deadline, "the job never started");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    // SIGKILL: no shutdown code runs, the row stays `running`.
+    server.child.kill().unwrap();
+    server.child.wait().unwrap();
+    drop(client);
+    drop(server);
+    let server = Server::start(&data);
+    let client = Client::new(&server);
+    let done = wait_for(&client, &alice, id, Duration::from_secs(60));
+    assert_eq!(done["status"], "succeeded", "{done}");
+    assert_eq!(done["attempts"], 2, "{done}");
+    let result = client.get(&format!("/v1/jobs/{id}/result"), Some(&alice));
+    assert!(
+        result.body == reference,
+        "the rerun's document differs from ttt analyze's"
+    );
+    server.terminate();
+}
