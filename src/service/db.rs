@@ -331,6 +331,237 @@ pub async fn delete_simulation(
     })
 }
 
+// ----- snapshots ------------------------------------------------------------------------------
+
+/// A snapshot's row with its parts.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SnapshotRow {
+    /// The user's label, unique per simulation.
+    pub label: String,
+    /// Files the snapshot is split into.
+    pub parts: u32,
+    /// Every part is recorded and the set validated as one snapshot.
+    pub complete: bool,
+    /// The combined header summary (JSON text) once complete.
+    pub header: Option<String>,
+    /// Unix ms.
+    pub created_at: i64,
+    /// The recorded parts, in part order.
+    pub files: Vec<PartRow>,
+}
+
+/// One recorded file of a snapshot.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PartRow {
+    /// Index, 0 ≤ part < parts.
+    pub part: u32,
+    /// SHA-256 hex of its bytes: its name in the object store.
+    pub sha256: String,
+    /// Size (bytes).
+    pub bytes: u64,
+}
+
+fn part_rows(rows: &[sqlx::sqlite::SqliteRow]) -> Result<Vec<PartRow>, sqlx::Error> {
+    rows.iter()
+        .map(|r| {
+            Ok(PartRow {
+                part: r.try_get::<i64, _>("part")? as u32,
+                sha256: r.try_get("sha256")?,
+                bytes: r.try_get::<i64, _>("bytes")? as u64,
+            })
+        })
+        .collect()
+}
+
+async fn snapshot_parts_of(
+    conn: &mut sqlx::SqliteConnection,
+    simulation: i64,
+    label: &str,
+) -> Result<Vec<PartRow>, sqlx::Error> {
+    let rows = sqlx::query(
+        "SELECT part, sha256, bytes FROM snapshot_parts
+         WHERE simulation = ?1 AND label = ?2 ORDER BY part",
+    )
+    .bind(simulation)
+    .bind(label)
+    .fetch_all(&mut *conn)
+    .await?;
+    part_rows(&rows)
+}
+
+async fn snapshot_in(
+    conn: &mut sqlx::SqliteConnection,
+    simulation: i64,
+    label: &str,
+) -> Result<Option<SnapshotRow>, sqlx::Error> {
+    let Some(row) = sqlx::query(
+        "SELECT label, parts, complete, header, created_at FROM snapshots
+         WHERE simulation = ?1 AND label = ?2",
+    )
+    .bind(simulation)
+    .bind(label)
+    .fetch_optional(&mut *conn)
+    .await?
+    else {
+        return Ok(None);
+    };
+    Ok(Some(SnapshotRow {
+        label: row.try_get("label")?,
+        parts: row.try_get::<i64, _>("parts")? as u32,
+        complete: row.try_get("complete")?,
+        header: row.try_get("header")?,
+        created_at: row.try_get("created_at")?,
+        files: snapshot_parts_of(conn, simulation, label).await?,
+    }))
+}
+
+/// Snapshot `label` of simulation `simulation` (whose access the caller has checked).
+///
+/// # Errors
+/// Database errors.
+pub async fn get_snapshot(
+    pool: &SqlitePool,
+    simulation: i64,
+    label: &str,
+) -> Result<Option<SnapshotRow>, sqlx::Error> {
+    let mut conn = pool.acquire().await?;
+    snapshot_in(&mut conn, simulation, label).await
+}
+
+/// Every snapshot of a simulation, by label.
+///
+/// # Errors
+/// Database errors.
+pub async fn list_snapshots(
+    pool: &SqlitePool,
+    simulation: i64,
+) -> Result<Vec<SnapshotRow>, sqlx::Error> {
+    let mut tx = pool.begin().await?;
+    let labels: Vec<String> =
+        sqlx::query_scalar("SELECT label FROM snapshots WHERE simulation = ?1 ORDER BY label")
+            .bind(simulation)
+            .fetch_all(&mut *tx)
+            .await?;
+    let mut out = Vec::with_capacity(labels.len());
+    for label in labels {
+        if let Some(row) = snapshot_in(&mut tx, simulation, &label).await? {
+            out.push(row);
+        }
+    }
+    tx.commit().await?;
+    Ok(out)
+}
+
+/// What recording a part did.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Recorded {
+    /// The part is new; the snapshot as it now is.
+    Inserted(SnapshotRow),
+    /// The row says the snapshot has this many parts, not the number given; nothing changed.
+    PartsDiffer(u32),
+    /// The part is recorded already with these bytes (SHA-256 hex); nothing changed.
+    PartExists(String),
+}
+
+/// Records part `part` of snapshot `label` in one transaction: creates the snapshot row with
+/// `parts` files if it is new, refuses a `parts` that disagrees with an existing row or a part
+/// recorded already, and when `complete_header` is given (the caller validated the whole set,
+/// this part included) marks the snapshot complete with that header.
+///
+/// # Errors
+/// Database errors.
+pub async fn record_snapshot_part(
+    pool: &SqlitePool,
+    simulation: i64,
+    label: &str,
+    parts: u32,
+    file: &PartRow,
+    complete_header: Option<&str>,
+) -> Result<Recorded, sqlx::Error> {
+    let mut tx = pool.begin().await?;
+    sqlx::query(
+        "INSERT INTO snapshots (simulation, label, parts, created_at) VALUES (?1, ?2, ?3, ?4)
+         ON CONFLICT (simulation, label) DO NOTHING",
+    )
+    .bind(simulation)
+    .bind(label)
+    .bind(i64::from(parts))
+    .bind(now_ms())
+    .execute(&mut *tx)
+    .await?;
+    let stored: i64 =
+        sqlx::query_scalar("SELECT parts FROM snapshots WHERE simulation = ?1 AND label = ?2")
+            .bind(simulation)
+            .bind(label)
+            .fetch_one(&mut *tx)
+            .await?;
+    if stored != i64::from(parts) {
+        return Ok(Recorded::PartsDiffer(stored as u32));
+    }
+    let existing: Option<String> = sqlx::query_scalar(
+        "SELECT sha256 FROM snapshot_parts WHERE simulation = ?1 AND label = ?2 AND part = ?3",
+    )
+    .bind(simulation)
+    .bind(label)
+    .bind(i64::from(file.part))
+    .fetch_optional(&mut *tx)
+    .await?;
+    if let Some(sha256) = existing {
+        return Ok(Recorded::PartExists(sha256));
+    }
+    sqlx::query(
+        "INSERT INTO snapshot_parts (simulation, label, part, sha256, bytes)
+         VALUES (?1, ?2, ?3, ?4, ?5)",
+    )
+    .bind(simulation)
+    .bind(label)
+    .bind(i64::from(file.part))
+    .bind(&file.sha256)
+    .bind(i64::try_from(file.bytes).unwrap_or(i64::MAX))
+    .execute(&mut *tx)
+    .await?;
+    if let Some(header) = complete_header {
+        sqlx::query(
+            "UPDATE snapshots SET complete = 1, header = ?3 WHERE simulation = ?1 AND label = ?2",
+        )
+        .bind(simulation)
+        .bind(label)
+        .bind(header)
+        .execute(&mut *tx)
+        .await?;
+    }
+    let row = snapshot_in(&mut tx, simulation, label)
+        .await?
+        .ok_or(sqlx::Error::RowNotFound)?;
+    tx.commit().await?;
+    Ok(Recorded::Inserted(row))
+}
+
+/// The content addresses of every part of a simulation's snapshots.
+///
+/// # Errors
+/// Database errors.
+pub async fn simulation_part_hashes(
+    pool: &SqlitePool,
+    simulation: i64,
+) -> Result<Vec<String>, sqlx::Error> {
+    sqlx::query_scalar("SELECT DISTINCT sha256 FROM snapshot_parts WHERE simulation = ?1")
+        .bind(simulation)
+        .fetch_all(pool)
+        .await
+}
+
+/// Whether any part of any snapshot refers to the object `sha256`.
+///
+/// # Errors
+/// Database errors.
+pub async fn object_referenced(pool: &SqlitePool, sha256: &str) -> Result<bool, sqlx::Error> {
+    sqlx::query_scalar("SELECT EXISTS (SELECT 1 FROM snapshot_parts WHERE sha256 = ?1)")
+        .bind(sha256)
+        .fetch_one(pool)
+        .await
+}
+
 /// `SELECT 1`: is the database answering?
 ///
 /// # Errors

@@ -7,7 +7,8 @@
 //! - [`auth`]: tokens and the [`Caller`](auth::Caller) extractor.
 //! - [`db`]: the SQLite store and its SQL.
 //! - [`simulations`], [`health`]: the handlers.
-//! - [`store`]: the content-addressed files of uploaded snapshots (not yet behind a route).
+//! - [`snapshots`]: the upload routes and the listing of what was stored.
+//! - [`store`]: the content-addressed files of uploaded snapshots.
 //!
 //! [`Service::build`] opens the store and binds the socket, [`Service::run_until_stopped`]
 //! serves until the shutdown future resolves, then drains in-flight requests and closes the
@@ -19,8 +20,10 @@ pub mod error;
 pub mod health;
 pub mod routes;
 pub mod simulations;
+pub mod snapshots;
 pub mod store;
 
+use std::convert::Infallible;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -63,25 +66,34 @@ pub struct AppState {
     pub pool: SqlitePool,
     /// The configuration the service runs with.
     pub config: std::sync::Arc<Config>,
+    /// The uploaded files, under `DATA/objects/` (one store per data directory).
+    pub uploads: std::sync::Arc<snapshots::Uploads>,
 }
 
 /// The router of [`routes::ROUTES`], with the error mapping and the tower layers.
 pub fn router(state: AppState) -> Router {
     let mut router = Router::new();
     for route in routes::ROUTES {
-        router = router.route(route.path, (route.handler)());
+        let handler = (route.handler)();
+        // Innermost first. A JSON route gets the body limit and the timeout; an upload
+        // streams a file of up to `--max-upload-bytes` and takes as long as the transfer does.
+        let handler = if route.streams_body() {
+            handler
+        } else {
+            handler
+                .layer::<_, Infallible>(RequestBodyLimitLayer::new(JSON_BODY_LIMIT_BYTES))
+                .layer::<_, Infallible>(TimeoutLayer::with_status_code(
+                    StatusCode::SERVICE_UNAVAILABLE,
+                    REQUEST_TIMEOUT,
+                ))
+        };
+        router = router.route(route.path, handler);
     }
     router
         .fallback(|| async { StatusCode::NOT_FOUND })
         .with_state(state)
-        // Innermost first: every route (there are no upload routes yet) gets the body limit
-        // and the timeout; all requests share the concurrency limit and are traced, and any
-        // error response that is not yet problem+json becomes one.
-        .layer(RequestBodyLimitLayer::new(JSON_BODY_LIMIT_BYTES))
-        .layer(TimeoutLayer::with_status_code(
-            StatusCode::SERVICE_UNAVAILABLE,
-            REQUEST_TIMEOUT,
-        ))
+        // All requests share the concurrency limit and are traced, and any error response
+        // that is not yet problem+json becomes one.
         .layer(GlobalConcurrencyLimitLayer::new(MAX_CONCURRENT_REQUESTS))
         .layer(axum::middleware::from_fn(error::problem_for_plain_errors))
         .layer(
@@ -105,6 +117,9 @@ impl Service {
     /// When the store cannot be opened or migrated, or the address cannot be bound.
     pub async fn build(config: Config) -> anyhow::Result<Self> {
         let pool = db::open(&config.data_dir).await?;
+        let uploads = snapshots::Uploads::open(&config.data_dir).with_context(|| {
+            format!("opening the upload store in {}", config.data_dir.display())
+        })?;
         let listener = tokio::net::TcpListener::bind(config.bind)
             .await
             .with_context(|| format!("binding {}", config.bind))?;
@@ -113,6 +128,7 @@ impl Service {
             state: AppState {
                 pool,
                 config: std::sync::Arc::new(config),
+                uploads: std::sync::Arc::new(uploads),
             },
         })
     }
@@ -192,6 +208,7 @@ mod tests {
         AppState {
             pool: db::open(dir).await.unwrap(),
             config: std::sync::Arc::new(config),
+            uploads: std::sync::Arc::new(snapshots::Uploads::open(dir).unwrap()),
         }
     }
 

@@ -2,10 +2,14 @@
 //! handler. The router is built from this table alone, and a test checks that
 //! `openapi/openapi.json` describes exactly these routes and that each authenticated one
 //! answers 401 without a token.
+//!
+//! Routes come in two classes. `PUT` routes take a raw file as their body (a snapshot upload,
+//! up to `--max-upload-bytes`, streamed): they get neither the 1 MiB JSON body limit nor the
+//! 30 s request timeout. Every other route takes JSON, or no body, and gets both.
 
-use axum::routing::{MethodRouter, delete, get, post};
+use axum::routing::{MethodRouter, delete, get, post, put};
 
-use super::{AppState, health, simulations};
+use super::{AppState, health, simulations, snapshots};
 
 /// One route.
 #[derive(Debug, Clone, Copy)]
@@ -18,6 +22,14 @@ pub struct Route {
     pub auth: bool,
     /// The handler, as a method router for this one method.
     pub handler: fn() -> MethodRouter<AppState>,
+}
+
+impl Route {
+    /// Whether the body is a streamed file (a `PUT`), which the JSON body limit and the request
+    /// timeout do not apply to.
+    pub fn streams_body(&self) -> bool {
+        self.method == "PUT"
+    }
 }
 
 /// Every route of the service.
@@ -63,5 +75,23 @@ pub const ROUTES: &[Route] = &[
         path: "/v1/simulations/{id}",
         auth: true,
         handler: || delete(simulations::delete),
+    },
+    Route {
+        method: "GET",
+        path: "/v1/simulations/{id}/snapshots",
+        auth: true,
+        handler: || get(snapshots::list),
+    },
+    Route {
+        method: "PUT",
+        path: "/v1/simulations/{id}/snapshots/{label}",
+        auth: true,
+        handler: || put(snapshots::upload),
+    },
+    Route {
+        method: "GET",
+        path: "/v1/simulations/{id}/snapshots/{label}",
+        auth: true,
+        handler: || get(snapshots::get),
     },
 ];

@@ -353,7 +353,15 @@ pub async fn delete(
     State(state): State<AppState>,
     Path(id): Path<i64>,
 ) -> Result<StatusCode, ApiError> {
-    match db::delete_simulation(&state.pool, caller.scope(), id).await? {
+    // The objects only this simulation's snapshots referred to go with it.
+    let deleted = super::snapshots::delete_with_objects(
+        &state,
+        id,
+        async { Ok(db::delete_simulation(&state.pool, caller.scope(), id).await?) },
+        |d| *d == Deleted::Deleted,
+    )
+    .await?;
+    match deleted {
         Deleted::Deleted => Ok(StatusCode::NO_CONTENT),
         Deleted::NotFound => Err(not_found(id)),
         Deleted::InUse => Err(ApiError::Conflict(format!(

@@ -103,7 +103,7 @@ pub struct StoredObject {
 
 /// What a validated snapshot file (or complete set of parts) holds, for the API's response.
 /// Field names follow `ttt inspect`; values are in the file's own units.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SnapshotSummary {
     /// Gadget format: 1 (plain records) or 2 (labelled blocks).
     pub format: u8,

@@ -1,0 +1,602 @@
+//! Snapshot uploads through `ttt serve` end to end: the real binary on 127.0.0.1 with a port it
+//! picks and a temporary data directory, files sent over HTTP, the data directory and the
+//! database inspected afterwards.
+
+use std::io::{BufRead, BufReader, BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Child, ChildStdout, Command, Stdio};
+use std::time::Duration;
+
+use serde_json::{Value, json};
+use sha2::{Digest, Sha256};
+use ttt_core::snapshot::gadget;
+use ttt_core::snapshot::{Endian, Format, Layout};
+
+const FIXTURE: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/tests/fixtures/gadget4-tcdm-32/"
+);
+
+fn ttt() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_ttt"))
+}
+
+/// A running `ttt serve`, killed on drop.
+struct Server {
+    child: Child,
+    url: String,
+    _stdout: BufReader<ChildStdout>,
+}
+
+impl Server {
+    fn start(data: &Path, extra: &[&str]) -> Self {
+        let mut child = ttt()
+            .args(["serve", "--bind", "127.0.0.1:0", "--workers", "1", "--data"])
+            .arg(data)
+            .args(extra)
+            .env("RUST_LOG", "warn")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("ttt serve starts");
+        let mut stdout = BufReader::new(child.stdout.take().expect("stdout is piped"));
+        let mut line = String::new();
+        stdout
+            .read_line(&mut line)
+            .expect("ttt serve prints a line");
+        let url = line
+            .trim()
+            .strip_prefix("listening on ")
+            .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
+            .to_string();
+        Self {
+            child,
+            url,
+            _stdout: stdout,
+        }
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+fn token(data: &Path, name: &str) -> String {
+    let out = ttt()
+        .args(["token", "create", name, "--data"])
+        .arg(data)
+        .output()
+        .expect("ttt token runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap().trim().to_string()
+}
+
+#[derive(Debug)]
+struct Reply {
+    status: u16,
+    content_type: String,
+    body: String,
+}
+
+impl Reply {
+    fn json(&self) -> Value {
+        serde_json::from_str(&self.body).unwrap_or_else(|e| panic!("{e}: {}", self.body))
+    }
+
+    /// Asserts an RFC 9457 problem of `status` and returns it.
+    fn problem(&self, status: u16) -> Value {
+        assert_eq!(self.status, status, "{}", self.body);
+        assert_eq!(self.content_type, "application/problem+json", "{self:?}");
+        let p = self.json();
+        assert_eq!(p["status"], status);
+        p
+    }
+
+    /// Asserts `status` and returns the JSON body.
+    fn ok(&self, status: u16) -> Value {
+        assert_eq!(self.status, status, "{}", self.body);
+        self.json()
+    }
+}
+
+struct Client {
+    agent: ureq::Agent,
+    base: String,
+}
+
+impl Client {
+    fn new(server: &Server) -> Self {
+        let config = ureq::Agent::config_builder()
+            .http_status_as_error(false)
+            .timeout_global(Some(Duration::from_secs(60)))
+            .build();
+        Self {
+            agent: ureq::Agent::new_with_config(config),
+            base: server.url.clone(),
+        }
+    }
+
+    fn reply(response: Result<ureq::http::Response<ureq::Body>, ureq::Error>) -> Reply {
+        let mut response = response.unwrap_or_else(|e| panic!("request: {e}"));
+        let content_type = response
+            .headers()
+            .get("content-type")
+            .map(|v| v.to_str().unwrap().to_string())
+            .unwrap_or_default();
+        let status = response.status().as_u16();
+        let body = response.body_mut().read_to_string().unwrap_or_default();
+        Reply {
+            status,
+            content_type,
+            body,
+        }
+    }
+
+    fn get(&self, path: &str, token: &str) -> Reply {
+        Self::reply(
+            self.agent
+                .get(format!("{}{path}", self.base))
+                .header("Authorization", format!("Bearer {token}"))
+                .call(),
+        )
+    }
+
+    fn delete(&self, path: &str, token: &str) -> Reply {
+        Self::reply(
+            self.agent
+                .delete(format!("{}{path}", self.base))
+                .header("Authorization", format!("Bearer {token}"))
+                .call(),
+        )
+    }
+
+    fn put(&self, path: &str, token: &str, bytes: &[u8]) -> Reply {
+        Self::reply(
+            self.agent
+                .put(format!("{}{path}", self.base))
+                .header("Authorization", format!("Bearer {token}"))
+                .header("Content-Type", "application/octet-stream")
+                .send(bytes),
+        )
+    }
+
+    fn new_simulation(&self, token: &str, name: &str) -> i64 {
+        let reply = Self::reply(
+            self.agent
+                .post(format!("{}/v1/simulations", self.base))
+                .header("Authorization", format!("Bearer {token}"))
+                .header("Content-Type", "application/json")
+                .send(json!({"name": name}).to_string()),
+        );
+        reply.ok(201)["id"].as_i64().unwrap()
+    }
+}
+
+/// Writes `head` (and `body`) on a fresh connection and reads the answer until the server
+/// closes it. Write errors are ignored: the server may answer and close before reading all.
+fn raw_request(base: &str, head: &str, body: &[u8]) -> String {
+    use std::io::Read;
+    let addr = base.strip_prefix("http://").unwrap();
+    let mut stream = std::net::TcpStream::connect(addr).unwrap();
+    stream
+        .set_read_timeout(Some(Duration::from_secs(10)))
+        .unwrap();
+    let _ = stream.write_all(head.as_bytes());
+    let _ = stream.write_all(body);
+    let mut answer = Vec::new();
+    let _ = stream.read_to_end(&mut answer);
+    String::from_utf8_lossy(&answer).into_owned()
+}
+
+/// One number from the service's database, as another process would read it.
+fn count(data: &Path, statement: &'static str) -> i64 {
+    use sqlx::sqlite::SqliteConnectOptions;
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    runtime.block_on(async {
+        let options = SqliteConnectOptions::new()
+            .filename(data.join("tidal-torque.sqlite"))
+            .busy_timeout(Duration::from_secs(5));
+        let pool = sqlx::SqlitePool::connect_with(options).await.unwrap();
+        let n: i64 = sqlx::query_scalar(statement)
+            .fetch_one(&pool)
+            .await
+            .unwrap();
+        pool.close().await;
+        n
+    })
+}
+
+/// Every file under `dir` except the database's, recursively, sorted.
+fn stored_files(dir: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for entry in std::fs::read_dir(&d).unwrap() {
+            let p = entry.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if !p
+                .file_name()
+                .unwrap()
+                .to_string_lossy()
+                .starts_with("tidal-torque.sqlite")
+            {
+                out.push(p);
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+fn fixture(name: &str) -> Vec<u8> {
+    std::fs::read(format!("{FIXTURE}{name}")).expect("fixture")
+}
+
+fn sha256_hex(bytes: &[u8]) -> String {
+    Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
+fn data_dir() -> (tempfile::TempDir, PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    (dir, data)
+}
+
+#[test]
+fn single_files_are_validated_stored_listed_and_deleted_with_their_simulation() {
+    let (_dir, data) = data_dir();
+    let alice = token(&data, "alice");
+    let bob = token(&data, "bob");
+    let server = Server::start(&data, &[]);
+    let client = Client::new(&server);
+    let sim = client.new_simulation(&alice, "run-a");
+    let base = format!("/v1/simulations/{sim}/snapshots");
+
+    let z50 = fixture("format1/snapshot_000");
+    let z0 = fixture("format1/snapshot_005");
+    let (sha50, sha0) = (sha256_hex(&z50), sha256_hex(&z0));
+
+    let up = client.put(&format!("{base}/z50"), &alice, &z50).ok(201);
+    assert_eq!(up["label"], "z50");
+    assert_eq!(
+        (up["parts"].as_u64(), up["parts_received"].as_u64()),
+        (Some(1), Some(1))
+    );
+    assert_eq!(up["complete"], true);
+    assert_eq!(up["header"]["redshift"], 50.0);
+    assert_eq!(up["header"]["npart_total"], json!([0, 32768, 0, 0, 0, 0]));
+    assert_eq!(up["header"]["format"], 1);
+    assert_eq!(up["part_header"], up["header"]);
+    assert_eq!(up["sha256"], sha50.as_str());
+    assert_eq!(
+        up["files"],
+        json!([{"part": 0, "sha256": sha50, "bytes": z50.len()}])
+    );
+    assert_eq!(up["bytes"], z50.len());
+    let object = data.join("objects").join(&sha50[..2]).join(&sha50);
+    assert_eq!(std::fs::read(&object).unwrap(), z50);
+
+    // The same bytes again: nothing new.
+    let again = client.put(&format!("{base}/z50"), &alice, &z50).ok(200);
+    assert_eq!(again["files"], up["files"]);
+    assert_eq!(again["created_at"], up["created_at"]);
+    assert_eq!(stored_files(&data), vec![object.clone()]);
+    // Other bytes under that label: refused, and the staged copy is gone.
+    let p = client.put(&format!("{base}/z50"), &alice, &z0).problem(409);
+    assert!(p["detail"].as_str().unwrap().contains(&sha50), "{p}");
+    assert_eq!(stored_files(&data), vec![object.clone()]);
+    // A different split than the one recorded: refused before the body is read. (Requests the
+    // server refuses up front send a short body here, since the client cannot read an answer
+    // that arrives while it is still writing.)
+    let head = &z50[..1024];
+    client
+        .put(&format!("{base}/z50?part=0&parts=2"), &alice, head)
+        .problem(409);
+
+    let up0 = client.put(&format!("{base}/z0"), &alice, &z0).ok(201);
+    assert_eq!(up0["header"]["redshift"], 0.0);
+    assert_eq!(up0["header"]["npart"][1], 32768);
+    assert_eq!(up0["sha256"], sha0.as_str());
+
+    // Invalid files: 422 with the reader's message, nothing on disk or in the database.
+    let before = stored_files(&data);
+    let truncated = &z50[..z50.len() / 2];
+    let garbage = b"PK\x03\x04 this is a zip file, not a snapshot".repeat(100);
+    for (bytes, expect) in [(truncated, "truncated"), (&garbage[..], "not a Gadget")] {
+        let p = client
+            .put(&format!("{base}/bad"), &alice, bytes)
+            .problem(422);
+        assert!(p["detail"].as_str().unwrap().contains(expect), "{p}");
+    }
+    assert_eq!(stored_files(&data), before);
+    client.get(&format!("{base}/bad"), &alice).problem(404);
+    assert_eq!(count(&data, "SELECT COUNT(*) FROM snapshots"), 2);
+    assert_eq!(count(&data, "SELECT COUNT(*) FROM snapshot_parts"), 2);
+    // Bad labels and part numbers.
+    let p = client
+        .put(&format!("{base}/a$b"), &alice, head)
+        .problem(422);
+    assert_eq!(p["field"], "label");
+    let p = client
+        .put(&format!("{base}/x?part=2&parts=2"), &alice, head)
+        .problem(422);
+    assert_eq!(p["field"], "part");
+    client
+        .put(&format!("{base}/x?part=0"), &alice, head)
+        .problem(400);
+
+    // Another owner sees nothing.
+    client.put(&format!("{base}/z50"), &bob, head).problem(404);
+    client.get(&base, &bob).problem(404);
+    client.get(&format!("{base}/z50"), &bob).problem(404);
+    client
+        .put("/v1/simulations/999999/snapshots/z50", &alice, head)
+        .problem(404);
+
+    // Listing and getting.
+    let list = client.get(&base, &alice).ok(200);
+    let items = list["items"].as_array().unwrap();
+    let labels: Vec<&str> = items.iter().map(|s| s["label"].as_str().unwrap()).collect();
+    assert_eq!(labels, ["z0", "z50"]);
+    let got = client.get(&format!("{base}/z50"), &alice).ok(200);
+    assert_eq!(got, items[1]);
+    assert_eq!(got["header"], up["header"]);
+    assert!(got.get("part_header").is_none());
+
+    // A second simulation shares the z = 50 object; deleting the first keeps it.
+    let sim2 = client.new_simulation(&alice, "run-b");
+    client
+        .put(
+            &format!("/v1/simulations/{sim2}/snapshots/ic"),
+            &alice,
+            &z50,
+        )
+        .ok(201);
+    let object0 = data.join("objects").join(&sha0[..2]).join(&sha0);
+    assert_eq!(stored_files(&data).len(), 2);
+    assert_eq!(
+        client
+            .delete(&format!("/v1/simulations/{sim}"), &alice)
+            .status,
+        204
+    );
+    assert!(!object0.exists());
+    assert_eq!(stored_files(&data), vec![object]);
+    assert_eq!(
+        client
+            .delete(&format!("/v1/simulations/{sim2}"), &alice)
+            .status,
+        204
+    );
+    assert!(stored_files(&data).is_empty());
+    assert_eq!(count(&data, "SELECT COUNT(*) FROM snapshot_parts"), 0);
+}
+
+/// Parts 0..k of `file` written with the core's Gadget writer, as bytes.
+fn write_parts(dir: &Path, file: &gadget::GadgetFile, k: usize) -> Vec<Vec<u8>> {
+    let layout = Layout {
+        format: Format::Two,
+        endian: Endian::Big,
+        float_bytes: 4,
+        id_bytes: 4,
+    };
+    gadget::split(file, k)
+        .iter()
+        .enumerate()
+        .map(|(i, part)| {
+            let p = dir.join(format!("snap.{i}"));
+            let mut out = BufWriter::new(std::fs::File::create(&p).unwrap());
+            gadget::write_file(&mut out, part, layout).unwrap();
+            out.flush().unwrap();
+            drop(out);
+            std::fs::read(&p).unwrap()
+        })
+        .collect()
+}
+
+#[test]
+fn a_multi_file_snapshot_is_complete_after_its_last_part() {
+    let (dir, data) = data_dir();
+    let alice = token(&data, "alice");
+    let server = Server::start(&data, &[]);
+    let client = Client::new(&server);
+    let sim = client.new_simulation(&alice, "split");
+    let url = format!("/v1/simulations/{sim}/snapshots/z0");
+
+    let mut r =
+        BufReader::new(std::fs::File::open(format!("{FIXTURE}format1/snapshot_005")).unwrap());
+    let (z0, _) = gadget::read_file(&mut r).unwrap();
+    let parts = write_parts(dir.path(), &z0, 3);
+
+    let p1 = client
+        .put(&format!("{url}?part=1&parts=3"), &alice, &parts[1])
+        .ok(201);
+    assert_eq!(
+        (p1["parts"].as_u64(), p1["parts_received"].as_u64()),
+        (Some(3), Some(1))
+    );
+    assert_eq!(p1["complete"], false);
+    assert!(p1["header"].is_null());
+    assert_eq!(p1["part_header"]["num_files"], 3);
+    assert_eq!(p1["part_header"]["npart_total"][1], 32768);
+    assert!(p1["part_header"]["npart"][1].as_u64().unwrap() < 32768);
+
+    let p0 = client
+        .put(&format!("{url}?part=0&parts=3"), &alice, &parts[0])
+        .ok(201);
+    assert_eq!(
+        (p0["parts_received"].as_u64(), &p0["complete"]),
+        (Some(2), &json!(false))
+    );
+    // A part of this snapshot sent as a single file disagrees with its `parts`.
+    client.put(&url, &alice, &parts[2][..1024]).problem(409);
+    // A single file declared as one of three: its header says otherwise.
+    let single = fixture("format1/snapshot_005");
+    let p = client
+        .put(
+            &format!("/v1/simulations/{sim}/snapshots/other?part=0&parts=3"),
+            &alice,
+            &single,
+        )
+        .problem(422);
+    assert!(p["detail"].as_str().unwrap().contains("num_files"), "{p}");
+
+    let p2 = client
+        .put(&format!("{url}?part=2&parts=3"), &alice, &parts[2])
+        .ok(201);
+    assert_eq!(p2["complete"], true);
+    assert_eq!(p2["parts_received"], 3);
+    assert_eq!(p2["header"]["num_files"], 3);
+    assert_eq!(p2["header"]["npart"], json!([0, 32768, 0, 0, 0, 0]));
+    assert_eq!(p2["header"]["format"], 2);
+    assert_eq!(p2["header"]["endianness"], "big");
+    assert_eq!(p2["header"]["redshift"], 0.0);
+    let total: usize = parts.iter().map(Vec::len).sum();
+    assert_eq!(
+        (p2["bytes"].as_u64(), p2["header"]["bytes"].as_u64()),
+        (Some(total as u64), Some(total as u64))
+    );
+    let shas: Vec<String> = parts.iter().map(|b| sha256_hex(b)).collect();
+    let listed: Vec<&str> = p2["files"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f["sha256"].as_str().unwrap())
+        .collect();
+    assert_eq!(listed, shas);
+    assert_eq!(client.get(&url, &alice).ok(200)["complete"], true);
+    assert_eq!(stored_files(&data).len(), 3);
+}
+
+#[test]
+fn uploads_over_the_limit_are_413_and_leave_nothing() {
+    let (_dir, data) = data_dir();
+    let alice = token(&data, "alice");
+    let server = Server::start(&data, &["--max-upload-bytes", "100000"]);
+    let client = Client::new(&server);
+    let sim = client.new_simulation(&alice, "small");
+    let path = format!("/v1/simulations/{sim}/snapshots/z50");
+
+    // By its declared length, before any of the body is read.
+    let raw = raw_request(
+        &server.url,
+        &format!(
+            "PUT {path} HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {alice}\r\n\
+             Content-Type: application/octet-stream\r\nContent-Length: 917792\r\n\
+             Connection: close\r\n\r\n"
+        ),
+        &[],
+    );
+    assert!(raw.starts_with("HTTP/1.1 413"), "{raw}");
+    assert!(raw.contains("application/problem+json"), "{raw}");
+    // Streamed without a length: counted as it arrives.
+    let z50 = fixture("format1/snapshot_000");
+    let mut chunked = Vec::new();
+    for chunk in z50[..120_000].chunks(10_000) {
+        chunked.extend_from_slice(format!("{:x}\r\n", chunk.len()).as_bytes());
+        chunked.extend_from_slice(chunk);
+        chunked.extend_from_slice(b"\r\n");
+    }
+    chunked.extend_from_slice(b"0\r\n\r\n");
+    let raw = raw_request(
+        &server.url,
+        &format!(
+            "PUT {path} HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {alice}\r\n\
+             Content-Type: application/octet-stream\r\nTransfer-Encoding: chunked\r\n\
+             Connection: close\r\n\r\n"
+        ),
+        &chunked,
+    );
+    assert!(raw.starts_with("HTTP/1.1 413"), "{raw}");
+    assert!(raw.contains("100000"), "{raw}");
+    assert!(stored_files(&data).is_empty());
+    assert_eq!(count(&data, "SELECT COUNT(*) FROM snapshots"), 0);
+    // The route still takes what fits (nothing here does: the limit is below any fixture).
+    client
+        .get(&format!("/v1/simulations/{sim}/snapshots"), &alice)
+        .ok(200);
+}
+
+/// Not a check: prints how fast a large valid snapshot goes through `PUT` (staging, hashing,
+/// the fsync, the Gadget scan, the commit). `TTT_THROUGHPUT_SIDE` sets the particles per side
+/// (default 256, a 470 MB file).
+#[test]
+#[ignore = "writes a large file; run with --ignored --nocapture to print the throughput"]
+fn upload_throughput() {
+    let side: u64 = std::env::var("TTT_THROUGHPUT_SIDE")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(256);
+    let n = side.pow(3);
+    let (dir, data) = data_dir();
+    let mut r =
+        BufReader::new(std::fs::File::open(format!("{FIXTURE}format1/snapshot_005")).unwrap());
+    let (mut file, _) = gadget::read_file(&mut r).unwrap();
+    let cell = file.header.box_size / side as f64;
+    file.header.npart = [0, n as u32, 0, 0, 0, 0];
+    file.header.npart_total = [0, n, 0, 0, 0, 0];
+    file.pos = (0..n)
+        .map(|i| {
+            let (x, y, z) = (i / (side * side), i / side % side, i % side);
+            [x as f64 * cell, y as f64 * cell, z as f64 * cell]
+        })
+        .collect();
+    file.vel = vec![[0.0; 3]; n as usize];
+    file.ids = (1..=n).collect();
+    file.masses.clear();
+    let path = dir.path().join("big_snapshot");
+    let layout = Layout {
+        format: Format::One,
+        endian: Endian::Little,
+        float_bytes: 4,
+        id_bytes: 4,
+    };
+    let mut out = BufWriter::new(std::fs::File::create(&path).unwrap());
+    gadget::write_file(&mut out, &file, layout).unwrap();
+    out.flush().unwrap();
+    drop(out);
+    drop(file);
+    let bytes = std::fs::metadata(&path).unwrap().len();
+
+    let alice = token(&data, "alice");
+    let server = Server::start(&data, &[]);
+    let client = Client::new(&server);
+    let sim = client.new_simulation(&alice, "big");
+    let url = format!("{}/v1/simulations/{sim}/snapshots/big", server.url);
+    for round in 0..2 {
+        let body = std::fs::File::open(&path).unwrap();
+        let start = std::time::Instant::now();
+        let reply = Client::reply(
+            client
+                .agent
+                .put(&url)
+                .header("Authorization", format!("Bearer {alice}"))
+                .header("Content-Type", "application/octet-stream")
+                .header("Content-Length", bytes.to_string())
+                .send(ureq::SendBody::from_owned_reader(body)),
+        );
+        let secs = start.elapsed().as_secs_f64();
+        let v = reply.ok(if round == 0 { 201 } else { 200 });
+        assert_eq!(v["header"]["npart_total"][1], n);
+        println!(
+            "round {round}: {bytes} bytes in {secs:.2} s = {:.0} MB/s",
+            bytes as f64 / secs / 1e6
+        );
+    }
+}
