@@ -8,7 +8,8 @@
 //! - [`db`]: the SQLite store and its SQL.
 //! - [`simulations`], [`health`]: the handlers.
 //! - [`jobs`], [`results`]: analysis jobs and their results; [`worker`]: the pool that runs them.
-//! - [`store`]: the content-addressed files of uploaded snapshots (not yet behind a route).
+//! - [`snapshots`]: the upload routes and the listing of what was stored.
+//! - [`store`]: the content-addressed files of uploaded snapshots.
 //!
 //! [`Service::build`] opens the store and binds the socket, [`Service::run_until_stopped`]
 //! serves until the shutdown future resolves, then drains in-flight requests and closes the
@@ -22,9 +23,11 @@ pub mod jobs;
 pub mod results;
 pub mod routes;
 pub mod simulations;
+pub mod snapshots;
 pub mod store;
 pub mod worker;
 
+use std::convert::Infallible;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -69,25 +72,34 @@ pub struct AppState {
     pub config: std::sync::Arc<Config>,
     /// The analysis workers' wake-up signal and liveness.
     pub workers: std::sync::Arc<worker::Workers>,
+    /// The uploaded files, under `DATA/objects/` (one store per data directory).
+    pub uploads: std::sync::Arc<snapshots::Uploads>,
 }
 
 /// The router of [`routes::ROUTES`], with the error mapping and the tower layers.
 pub fn router(state: AppState) -> Router {
     let mut router = Router::new();
     for route in routes::ROUTES {
-        router = router.route(route.path, (route.handler)());
+        let handler = (route.handler)();
+        // Innermost first. A JSON route gets the body limit and the timeout; an upload
+        // streams a file of up to `--max-upload-bytes` and takes as long as the transfer does.
+        let handler = if route.streams_body() {
+            handler
+        } else {
+            handler
+                .layer::<_, Infallible>(RequestBodyLimitLayer::new(JSON_BODY_LIMIT_BYTES))
+                .layer::<_, Infallible>(TimeoutLayer::with_status_code(
+                    StatusCode::SERVICE_UNAVAILABLE,
+                    REQUEST_TIMEOUT,
+                ))
+        };
+        router = router.route(route.path, handler);
     }
     router
         .fallback(|| async { StatusCode::NOT_FOUND })
         .with_state(state)
-        // Innermost first: every route (there are no upload routes yet) gets the body limit
-        // and the timeout; all requests share the concurrency limit and are traced, and any
-        // error response that is not yet problem+json becomes one.
-        .layer(RequestBodyLimitLayer::new(JSON_BODY_LIMIT_BYTES))
-        .layer(TimeoutLayer::with_status_code(
-            StatusCode::SERVICE_UNAVAILABLE,
-            REQUEST_TIMEOUT,
-        ))
+        // All requests share the concurrency limit and are traced, and any error response
+        // that is not yet problem+json becomes one.
         .layer(GlobalConcurrencyLimitLayer::new(MAX_CONCURRENT_REQUESTS))
         .layer(axum::middleware::from_fn(error::problem_for_plain_errors))
         .layer(
@@ -114,6 +126,9 @@ impl Service {
         worker::recover(&pool)
             .await
             .context("recovering interrupted jobs")?;
+        let uploads = snapshots::Uploads::open(&config.data_dir).with_context(|| {
+            format!("opening the upload store in {}", config.data_dir.display())
+        })?;
         let listener = tokio::net::TcpListener::bind(config.bind)
             .await
             .with_context(|| format!("binding {}", config.bind))?;
@@ -123,6 +138,7 @@ impl Service {
                 pool,
                 config: std::sync::Arc::new(config),
                 workers: std::sync::Arc::default(),
+                uploads: std::sync::Arc::new(uploads),
             },
         })
     }
@@ -210,6 +226,7 @@ mod tests {
             pool: db::open(dir).await.unwrap(),
             config: std::sync::Arc::new(config),
             workers: std::sync::Arc::default(),
+            uploads: std::sync::Arc::new(snapshots::Uploads::open(dir).unwrap()),
         }
     }
 
