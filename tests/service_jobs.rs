@@ -2,216 +2,13 @@
 //! temporary data directory. Snapshots are put in the store and recorded with SQL directly, as
 //! the upload routes would.
 
-use std::io::{BufRead, BufReader};
+mod common;
+
 use std::path::{Path, PathBuf};
-use std::process::{Child, ChildStdout, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use common::{Client, Reply, Server, connect, data_dir, runtime, token, ttt};
 use serde_json::{Value, json};
-
-fn ttt() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_ttt"))
-}
-
-/// A running `ttt serve`, killed on drop (a test that fails must not leave it behind).
-struct Server {
-    child: Child,
-    url: String,
-    _stdout: BufReader<ChildStdout>,
-}
-
-impl Server {
-    fn start(data: &Path) -> Self {
-        let mut child = ttt()
-            .args(["serve", "--bind", "127.0.0.1:0", "--workers", "1", "--data"])
-            .arg(data)
-            .env("RUST_LOG", "warn")
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("ttt serve starts");
-        let mut stdout = BufReader::new(child.stdout.take().expect("stdout is piped"));
-        let mut line = String::new();
-        stdout
-            .read_line(&mut line)
-            .expect("ttt serve prints a line");
-        let url = line
-            .trim()
-            .strip_prefix("listening on ")
-            .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
-            .to_string();
-        assert!(url.starts_with("http://127.0.0.1:"), "{url}");
-        Self {
-            child,
-            url,
-            _stdout: stdout,
-        }
-    }
-
-    /// Sends SIGTERM and waits for a clean exit.
-    fn terminate(mut self) {
-        let status = Command::new("kill")
-            .args(["-TERM", &self.child.id().to_string()])
-            .status()
-            .expect("kill runs");
-        assert!(status.success());
-        let deadline = Instant::now() + Duration::from_secs(10);
-        loop {
-            if let Some(status) = self.child.try_wait().expect("wait") {
-                assert!(status.success(), "ttt serve exited with {status}");
-                return;
-            }
-            assert!(Instant::now() < deadline, "ttt serve ignored SIGTERM");
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        if let Ok(None) = self.child.try_wait() {
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-        }
-    }
-}
-
-fn token(data: &Path, name: &str, admin: bool) -> String {
-    let mut cmd = ttt();
-    cmd.args(["token", "create", name, "--data"]).arg(data);
-    if admin {
-        cmd.arg("--admin");
-    }
-    let out = cmd.output().expect("ttt token runs");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let token = String::from_utf8(out.stdout).unwrap().trim().to_string();
-    assert!(token.starts_with("ttt_") && token.len() == 68, "{token}");
-    token
-}
-
-/// One response: status, content type, `Location`, body.
-#[derive(Debug)]
-struct Reply {
-    status: u16,
-    content_type: String,
-    location: Option<String>,
-    body: String,
-}
-
-impl Reply {
-    fn json(&self) -> Value {
-        serde_json::from_str(&self.body).unwrap_or_else(|e| panic!("{e}: {}", self.body))
-    }
-
-    /// Asserts an RFC 9457 problem of `status` and returns it.
-    fn problem(&self, status: u16) -> Value {
-        assert_eq!(self.status, status, "{}", self.body);
-        assert_eq!(self.content_type, "application/problem+json", "{self:?}");
-        let p = self.json();
-        assert_eq!(p["status"], status);
-        assert!(
-            p["type"]
-                .as_str()
-                .unwrap()
-                .starts_with("urn:tidal-torque:problem:")
-        );
-        assert!(p["title"].is_string() && p["detail"].is_string(), "{p}");
-        p
-    }
-}
-
-struct Client {
-    agent: ureq::Agent,
-    base: String,
-}
-
-impl Client {
-    fn new(server: &Server) -> Self {
-        let config = ureq::Agent::config_builder()
-            .http_status_as_error(false)
-            .timeout_global(Some(Duration::from_secs(10)))
-            .build();
-        Self {
-            agent: ureq::Agent::new_with_config(config),
-            base: server.url.clone(),
-        }
-    }
-
-    fn request(
-        &self,
-        method: &str,
-        path: &str,
-        token: Option<&str>,
-        body: Option<(&str, &str)>,
-    ) -> Reply {
-        let url = format!("{}{path}", self.base);
-        let auth = token.map(|t| format!("Bearer {t}"));
-        let response = match method {
-            "GET" | "DELETE" => {
-                let mut req = if method == "GET" {
-                    self.agent.get(&url)
-                } else {
-                    self.agent.delete(&url)
-                };
-                if let Some(a) = &auth {
-                    req = req.header("Authorization", a);
-                }
-                req.call()
-            }
-            "POST" | "PUT" => {
-                let mut req = if method == "POST" {
-                    self.agent.post(&url)
-                } else {
-                    self.agent.put(&url)
-                };
-                if let Some(a) = &auth {
-                    req = req.header("Authorization", a);
-                }
-                match body {
-                    Some((content_type, text)) => {
-                        req.header("Content-Type", content_type).send(text)
-                    }
-                    None => req.send_empty(),
-                }
-            }
-            other => panic!("method {other}"),
-        };
-        let mut response = response.unwrap_or_else(|e| panic!("{method} {path}: {e}"));
-        let header = |name: &str| {
-            response
-                .headers()
-                .get(name)
-                .map(|v| v.to_str().unwrap().to_string())
-        };
-        let content_type = header("content-type").unwrap_or_default();
-        let location = header("location");
-        let status = response.status().as_u16();
-        let body = response.body_mut().read_to_string().unwrap_or_default();
-        Reply {
-            status,
-            content_type,
-            location,
-            body,
-        }
-    }
-
-    fn get(&self, path: &str, token: Option<&str>) -> Reply {
-        self.request("GET", path, token, None)
-    }
-
-    fn post_json(&self, path: &str, token: &str, body: &Value) -> Reply {
-        self.request(
-            "POST",
-            path,
-            Some(token),
-            Some(("application/json", &body.to_string())),
-        )
-    }
-}
 
 const LABELS: [&str; 6] = ["z50", "z3", "z1.2", "z0.6", "z0.2", "z0"];
 const SPEC: &str = r#"{"haloes": {"softening": 0.011}}"#;
@@ -222,24 +19,6 @@ fn fixture(i: usize) -> PathBuf {
         .join(format!("snapshot_{i:03}"))
 }
 
-fn runtime() -> tokio::runtime::Runtime {
-    tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .unwrap()
-}
-
-async fn connect(data: &Path) -> sqlx::SqlitePool {
-    use sqlx::sqlite::SqliteConnectOptions;
-    let options = SqliteConnectOptions::new()
-        .filename(data.join("tidal-torque.sqlite"))
-        .foreign_keys(true)
-        .busy_timeout(Duration::from_secs(5));
-    sqlx::SqlitePool::connect_with(options).await.unwrap()
-}
-
-/// Commits the six fixture files to the store rooted at `data` and records them as complete
-/// single-part snapshots of `simulation`; returns their SHA-256s.
 fn put_snapshots(data: &Path, simulation: i64) -> Vec<String> {
     use tidal_torque::service::store::Store;
     runtime().block_on(async {
@@ -323,8 +102,7 @@ fn submit(client: &Client, token: &str, simulation: i64, spec: Value) -> Reply {
 
 #[test]
 fn jobs_run_on_stored_snapshots_and_their_results_match_ttt_analyze() {
-    let dir = tempfile::tempdir().unwrap();
-    let data = dir.path().join("data");
+    let (dir, data) = data_dir();
     let alice = token(&data, "alice", false);
     let bob = token(&data, "bob", false);
     let reference = analyze_reference(dir.path(), SPEC);
@@ -551,8 +329,7 @@ const SLOW_SPEC: &str = r#"{"haloes": {"softening": 0.011, "min_particles": 20},
 
 #[test]
 fn a_job_killed_with_the_server_is_run_again_after_a_restart() {
-    let dir = tempfile::tempdir().unwrap();
-    let data = dir.path().join("data");
+    let (dir, data) = data_dir();
     let alice = token(&data, "alice", false);
     let reference = analyze_reference(dir.path(), SLOW_SPEC);
     let mut server = Server::start(&data);

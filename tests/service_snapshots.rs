@@ -2,12 +2,14 @@
 //! picks and a temporary data directory, files sent over HTTP, the data directory and the
 //! database inspected afterwards.
 
-use std::io::{BufRead, BufReader, BufWriter, Write};
+mod common;
+
+use std::io::{BufReader, BufWriter, Write};
 use std::path::{Path, PathBuf};
-use std::process::{Child, ChildStdout, Command, Stdio};
 use std::time::Duration;
 
-use serde_json::{Value, json};
+use common::{Client, Server, count, data_dir, raw_request, token};
+use serde_json::json;
 use sha2::{Digest, Sha256};
 use ttt_core::snapshot::gadget;
 use ttt_core::snapshot::{Endian, Format, Layout};
@@ -16,207 +18,6 @@ const FIXTURE: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
     "/tests/fixtures/gadget4-tcdm-32/"
 );
-
-fn ttt() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_ttt"))
-}
-
-/// A running `ttt serve`, killed on drop.
-struct Server {
-    child: Child,
-    url: String,
-    _stdout: BufReader<ChildStdout>,
-}
-
-impl Server {
-    fn start(data: &Path, extra: &[&str]) -> Self {
-        let mut child = ttt()
-            .args(["serve", "--bind", "127.0.0.1:0", "--workers", "1", "--data"])
-            .arg(data)
-            .args(extra)
-            .env("RUST_LOG", "warn")
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("ttt serve starts");
-        let mut stdout = BufReader::new(child.stdout.take().expect("stdout is piped"));
-        let mut line = String::new();
-        stdout
-            .read_line(&mut line)
-            .expect("ttt serve prints a line");
-        let url = line
-            .trim()
-            .strip_prefix("listening on ")
-            .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
-            .to_string();
-        Self {
-            child,
-            url,
-            _stdout: stdout,
-        }
-    }
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        if let Ok(None) = self.child.try_wait() {
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-        }
-    }
-}
-
-fn token(data: &Path, name: &str) -> String {
-    let out = ttt()
-        .args(["token", "create", name, "--data"])
-        .arg(data)
-        .output()
-        .expect("ttt token runs");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout).unwrap().trim().to_string()
-}
-
-#[derive(Debug)]
-struct Reply {
-    status: u16,
-    content_type: String,
-    body: String,
-}
-
-impl Reply {
-    fn json(&self) -> Value {
-        serde_json::from_str(&self.body).unwrap_or_else(|e| panic!("{e}: {}", self.body))
-    }
-
-    /// Asserts an RFC 9457 problem of `status` and returns it.
-    fn problem(&self, status: u16) -> Value {
-        assert_eq!(self.status, status, "{}", self.body);
-        assert_eq!(self.content_type, "application/problem+json", "{self:?}");
-        let p = self.json();
-        assert_eq!(p["status"], status);
-        p
-    }
-
-    /// Asserts `status` and returns the JSON body.
-    fn ok(&self, status: u16) -> Value {
-        assert_eq!(self.status, status, "{}", self.body);
-        self.json()
-    }
-}
-
-struct Client {
-    agent: ureq::Agent,
-    base: String,
-}
-
-impl Client {
-    fn new(server: &Server) -> Self {
-        let config = ureq::Agent::config_builder()
-            .http_status_as_error(false)
-            .timeout_global(Some(Duration::from_secs(60)))
-            .build();
-        Self {
-            agent: ureq::Agent::new_with_config(config),
-            base: server.url.clone(),
-        }
-    }
-
-    fn reply(response: Result<ureq::http::Response<ureq::Body>, ureq::Error>) -> Reply {
-        let mut response = response.unwrap_or_else(|e| panic!("request: {e}"));
-        let content_type = response
-            .headers()
-            .get("content-type")
-            .map(|v| v.to_str().unwrap().to_string())
-            .unwrap_or_default();
-        let status = response.status().as_u16();
-        let body = response.body_mut().read_to_string().unwrap_or_default();
-        Reply {
-            status,
-            content_type,
-            body,
-        }
-    }
-
-    fn get(&self, path: &str, token: &str) -> Reply {
-        Self::reply(
-            self.agent
-                .get(format!("{}{path}", self.base))
-                .header("Authorization", format!("Bearer {token}"))
-                .call(),
-        )
-    }
-
-    fn delete(&self, path: &str, token: &str) -> Reply {
-        Self::reply(
-            self.agent
-                .delete(format!("{}{path}", self.base))
-                .header("Authorization", format!("Bearer {token}"))
-                .call(),
-        )
-    }
-
-    fn put(&self, path: &str, token: &str, bytes: &[u8]) -> Reply {
-        Self::reply(
-            self.agent
-                .put(format!("{}{path}", self.base))
-                .header("Authorization", format!("Bearer {token}"))
-                .header("Content-Type", "application/octet-stream")
-                .send(bytes),
-        )
-    }
-
-    fn new_simulation(&self, token: &str, name: &str) -> i64 {
-        let reply = Self::reply(
-            self.agent
-                .post(format!("{}/v1/simulations", self.base))
-                .header("Authorization", format!("Bearer {token}"))
-                .header("Content-Type", "application/json")
-                .send(json!({"name": name}).to_string()),
-        );
-        reply.ok(201)["id"].as_i64().unwrap()
-    }
-}
-
-/// Writes `head` (and `body`) on a fresh connection and reads the answer until the server
-/// closes it. Write errors are ignored: the server may answer and close before reading all.
-fn raw_request(base: &str, head: &str, body: &[u8]) -> String {
-    use std::io::Read;
-    let addr = base.strip_prefix("http://").unwrap();
-    let mut stream = std::net::TcpStream::connect(addr).unwrap();
-    stream
-        .set_read_timeout(Some(Duration::from_secs(10)))
-        .unwrap();
-    let _ = stream.write_all(head.as_bytes());
-    let _ = stream.write_all(body);
-    let mut answer = Vec::new();
-    let _ = stream.read_to_end(&mut answer);
-    String::from_utf8_lossy(&answer).into_owned()
-}
-
-/// One number from the service's database, as another process would read it.
-fn count(data: &Path, statement: &'static str) -> i64 {
-    use sqlx::sqlite::SqliteConnectOptions;
-    let runtime = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .unwrap();
-    runtime.block_on(async {
-        let options = SqliteConnectOptions::new()
-            .filename(data.join("tidal-torque.sqlite"))
-            .busy_timeout(Duration::from_secs(5));
-        let pool = sqlx::SqlitePool::connect_with(options).await.unwrap();
-        let n: i64 = sqlx::query_scalar(statement)
-            .fetch_one(&pool)
-            .await
-            .unwrap();
-        pool.close().await;
-        n
-    })
-}
 
 /// Every file under `dir` except the database's, recursively, sorted.
 fn stored_files(dir: &Path) -> Vec<PathBuf> {
@@ -252,19 +53,13 @@ fn sha256_hex(bytes: &[u8]) -> String {
         .collect()
 }
 
-fn data_dir() -> (tempfile::TempDir, PathBuf) {
-    let dir = tempfile::tempdir().unwrap();
-    let data = dir.path().join("data");
-    (dir, data)
-}
-
 #[test]
 fn single_files_are_validated_stored_listed_and_deleted_with_their_simulation() {
     let (_dir, data) = data_dir();
-    let alice = token(&data, "alice");
-    let bob = token(&data, "bob");
-    let server = Server::start(&data, &[]);
-    let client = Client::new(&server);
+    let alice = token(&data, "alice", false);
+    let bob = token(&data, "bob", false);
+    let server = Server::start(&data);
+    let client = Client::with_timeout(&server, Duration::from_secs(60));
     let sim = client.new_simulation(&alice, "run-a");
     let base = format!("/v1/simulations/{sim}/snapshots");
 
@@ -325,7 +120,9 @@ fn single_files_are_validated_stored_listed_and_deleted_with_their_simulation() 
         assert!(p["detail"].as_str().unwrap().contains(expect), "{p}");
     }
     assert_eq!(stored_files(&data), before);
-    client.get(&format!("{base}/bad"), &alice).problem(404);
+    client
+        .get(&format!("{base}/bad"), Some(&alice))
+        .problem(404);
     assert_eq!(count(&data, "SELECT COUNT(*) FROM snapshots"), 2);
     assert_eq!(count(&data, "SELECT COUNT(*) FROM snapshot_parts"), 2);
     // Bad labels and part numbers.
@@ -343,18 +140,18 @@ fn single_files_are_validated_stored_listed_and_deleted_with_their_simulation() 
 
     // Another owner sees nothing.
     client.put(&format!("{base}/z50"), &bob, head).problem(404);
-    client.get(&base, &bob).problem(404);
-    client.get(&format!("{base}/z50"), &bob).problem(404);
+    client.get(&base, Some(&bob)).problem(404);
+    client.get(&format!("{base}/z50"), Some(&bob)).problem(404);
     client
         .put("/v1/simulations/999999/snapshots/z50", &alice, head)
         .problem(404);
 
     // Listing and getting.
-    let list = client.get(&base, &alice).ok(200);
+    let list = client.get(&base, Some(&alice)).ok(200);
     let items = list["items"].as_array().unwrap();
     let labels: Vec<&str> = items.iter().map(|s| s["label"].as_str().unwrap()).collect();
     assert_eq!(labels, ["z0", "z50"]);
-    let got = client.get(&format!("{base}/z50"), &alice).ok(200);
+    let got = client.get(&format!("{base}/z50"), Some(&alice)).ok(200);
     assert_eq!(got, items[1]);
     assert_eq!(got["header"], up["header"]);
     assert!(got.get("part_header").is_none());
@@ -413,9 +210,9 @@ fn write_parts(dir: &Path, file: &gadget::GadgetFile, k: usize) -> Vec<Vec<u8>> 
 #[test]
 fn a_multi_file_snapshot_is_complete_after_its_last_part() {
     let (dir, data) = data_dir();
-    let alice = token(&data, "alice");
-    let server = Server::start(&data, &[]);
-    let client = Client::new(&server);
+    let alice = token(&data, "alice", false);
+    let server = Server::start(&data);
+    let client = Client::with_timeout(&server, Duration::from_secs(60));
     let sim = client.new_simulation(&alice, "split");
     let url = format!("/v1/simulations/{sim}/snapshots/z0");
 
@@ -480,16 +277,16 @@ fn a_multi_file_snapshot_is_complete_after_its_last_part() {
         .map(|f| f["sha256"].as_str().unwrap())
         .collect();
     assert_eq!(listed, shas);
-    assert_eq!(client.get(&url, &alice).ok(200)["complete"], true);
+    assert_eq!(client.get(&url, Some(&alice)).ok(200)["complete"], true);
     assert_eq!(stored_files(&data).len(), 3);
 }
 
 #[test]
 fn uploads_over_the_limit_are_413_and_leave_nothing() {
     let (_dir, data) = data_dir();
-    let alice = token(&data, "alice");
-    let server = Server::start(&data, &["--max-upload-bytes", "100000"]);
-    let client = Client::new(&server);
+    let alice = token(&data, "alice", false);
+    let server = Server::start_with(&data, &["--max-upload-bytes", "100000"]);
+    let client = Client::with_timeout(&server, Duration::from_secs(60));
     let sim = client.new_simulation(&alice, "small");
     let path = format!("/v1/simulations/{sim}/snapshots/z50");
 
@@ -501,7 +298,7 @@ fn uploads_over_the_limit_are_413_and_leave_nothing() {
              Content-Type: application/octet-stream\r\nContent-Length: 917792\r\n\
              Connection: close\r\n\r\n"
         ),
-        &[],
+        None,
     );
     assert!(raw.starts_with("HTTP/1.1 413"), "{raw}");
     assert!(raw.contains("application/problem+json"), "{raw}");
@@ -521,7 +318,7 @@ fn uploads_over_the_limit_are_413_and_leave_nothing() {
              Content-Type: application/octet-stream\r\nTransfer-Encoding: chunked\r\n\
              Connection: close\r\n\r\n"
         ),
-        &chunked,
+        Some(&chunked),
     );
     assert!(raw.starts_with("HTTP/1.1 413"), "{raw}");
     assert!(raw.contains("100000"), "{raw}");
@@ -529,7 +326,7 @@ fn uploads_over_the_limit_are_413_and_leave_nothing() {
     assert_eq!(count(&data, "SELECT COUNT(*) FROM snapshots"), 0);
     // The route still takes what fits (nothing here does: the limit is below any fixture).
     client
-        .get(&format!("/v1/simulations/{sim}/snapshots"), &alice)
+        .get(&format!("/v1/simulations/{sim}/snapshots"), Some(&alice))
         .ok(200);
 }
 
@@ -574,9 +371,9 @@ fn upload_throughput() {
     drop(file);
     let bytes = std::fs::metadata(&path).unwrap().len();
 
-    let alice = token(&data, "alice");
-    let server = Server::start(&data, &[]);
-    let client = Client::new(&server);
+    let alice = token(&data, "alice", false);
+    let server = Server::start(&data);
+    let client = Client::with_timeout(&server, Duration::from_secs(60));
     let sim = client.new_simulation(&alice, "big");
     let url = format!("{}/v1/simulations/{sim}/snapshots/big", server.url);
     for round in 0..2 {
