@@ -465,13 +465,9 @@ pub fn validate_parts(paths: &[PathBuf]) -> Result<SnapshotSummary, StoreError> 
     if n == 1 && h0.num_files <= 1 {
         return validate_part(&paths[0]);
     }
-    for (i, (h, layout, _)) in parts.iter().enumerate() {
-        if h.num_files.max(1) as usize != n {
-            return bad(format!(
-                "part {i} says the snapshot has num_files = {}, but {n} parts were given",
-                h.num_files
-            ));
-        }
+    // One layout and no file twice first: a part given twice can also make the counts
+    // disagree, and "the same file" is the message that says what happened.
+    for (i, (_, layout, _)) in parts.iter().enumerate() {
         if let Some(j) = (0..i).find(|&j| paths[j] == paths[i]) {
             return bad(format!("parts {j} and {i} are the same file"));
         }
@@ -480,41 +476,10 @@ pub fn validate_parts(paths: &[PathBuf]) -> Result<SnapshotSummary, StoreError> 
                 "part {i} is laid out as {layout:?}, part 0 as {layout0:?}"
             ));
         }
-        let fields: [(&str, f64, f64); 6] = [
-            ("time", h.time, h0.time),
-            ("redshift", h.redshift, h0.redshift),
-            ("box_size", h.box_size, h0.box_size),
-            ("omega0", h.omega0, h0.omega0),
-            ("omega_lambda", h.omega_lambda, h0.omega_lambda),
-            ("hubble_param", h.hubble_param, h0.hubble_param),
-        ];
-        for (name, v, v0) in fields {
-            if v.to_bits() != v0.to_bits() {
-                return bad(format!("part {i} has {name} = {v}, part 0 has {v0}"));
-            }
-        }
-        if h.mass != h0.mass {
-            return bad(format!(
-                "part {i} has mass table {:?}, part 0 has {:?}",
-                h.mass, h0.mass
-            ));
-        }
-        if h.npart_total != h0.npart_total {
-            return bad(format!(
-                "part {i} has npart_total {:?}, part 0 has {:?}",
-                h.npart_total, h0.npart_total
-            ));
-        }
     }
-    let npart: [u64; 6] =
-        std::array::from_fn(|t| parts.iter().map(|(h, _, _)| u64::from(h.npart[t])).sum());
-    for (t, (&sum, &total)) in npart.iter().zip(&h0.npart_total).enumerate() {
-        if sum != total {
-            return bad(format!(
-                "type {t}: the {n} parts hold {sum} particles, npart_total says {total}"
-            ));
-        }
-    }
+    let headers: Vec<&Header> = parts.iter().map(|(h, _, _)| h).collect();
+    let npart =
+        gadget::check_part_headers(&headers).map_err(|e| StoreError::Invalid(e.to_string()))?;
     let bytes = parts.iter().map(|(_, _, b)| b).sum();
     Ok(summarise(h0, *layout0, npart, bytes))
 }

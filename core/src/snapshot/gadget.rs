@@ -855,22 +855,20 @@ fn inconsistent<T>(detail: String) -> Result<T, SnapshotError> {
     Err(SnapshotError::Inconsistent(detail))
 }
 
-/// Joins the parts of a multi-file snapshot, in order, into one file with `num_files = 1`
-/// (particles grouped by type, each type in part order).
+/// Checks that the headers of a multi-file snapshot's parts, in order, belong together: each
+/// part's `num_files` is the number of parts, they agree on time, redshift, box, cosmology,
+/// mass table and totals, and the per-file counts add up to the totals. Returns those sums per
+/// type. Shared by [`combine`] and by checks that see only the headers of large files.
 ///
 /// # Errors
-/// [`SnapshotError::Inconsistent`] when there are no parts, when a part's `num_files` is not the
-/// number of parts, when the parts disagree on time, redshift, box, cosmology, mass table or
-/// totals, when the per-file counts do not add up to the totals, or when a type's total does not
-/// fit one file's 32-bit count.
-pub fn combine(files: Vec<GadgetFile>) -> Result<GadgetFile, SnapshotError> {
-    let Some(first) = files.first() else {
+/// [`SnapshotError::Inconsistent`] naming the first part and field that disagree, or for no
+/// parts.
+pub fn check_part_headers(headers: &[&Header]) -> Result<[u64; 6], SnapshotError> {
+    let Some(h0) = headers.first() else {
         return inconsistent("no parts".to_string());
     };
-    let h0 = first.header.clone();
-    let parts = files.len();
-    for (i, f) in files.iter().enumerate() {
-        let h = &f.header;
+    let parts = headers.len();
+    for (i, h) in headers.iter().enumerate() {
         let declared = h.num_files.max(1) as usize;
         if declared != parts {
             return inconsistent(format!(
@@ -903,18 +901,38 @@ pub fn combine(files: Vec<GadgetFile>) -> Result<GadgetFile, SnapshotError> {
                 h.npart_total, h0.npart_total
             ));
         }
-        f.check_lengths()
-            .or_else(|err| inconsistent(format!("part {i}: {err}")))?;
     }
-    let mut npart = [0u32; 6];
-    for (t, count) in npart.iter_mut().enumerate() {
-        let sum: u64 = files.iter().map(|f| u64::from(f.header.npart[t])).sum();
-        if sum != h0.npart_total[t] {
+    let mut sums = [0u64; 6];
+    for (t, sum) in sums.iter_mut().enumerate() {
+        *sum = headers.iter().map(|h| u64::from(h.npart[t])).sum();
+        if *sum != h0.npart_total[t] {
             return inconsistent(format!(
                 "type {t}: the parts hold {sum} particles, npart_total says {}",
                 h0.npart_total[t]
             ));
         }
+    }
+    Ok(sums)
+}
+
+/// Joins the parts of a multi-file snapshot, in order, into one file with `num_files = 1`
+/// (particles grouped by type, each type in part order).
+///
+/// # Errors
+/// [`SnapshotError::Inconsistent`] when there are no parts, when a part's `num_files` is not the
+/// number of parts, when the parts disagree on time, redshift, box, cosmology, mass table or
+/// totals, when the per-file counts do not add up to the totals, or when a type's total does not
+/// fit one file's 32-bit count.
+pub fn combine(files: Vec<GadgetFile>) -> Result<GadgetFile, SnapshotError> {
+    let headers: Vec<&Header> = files.iter().map(|f| &f.header).collect();
+    let sums = check_part_headers(&headers)?;
+    let h0 = files[0].header.clone();
+    for (i, f) in files.iter().enumerate() {
+        f.check_lengths()
+            .or_else(|err| inconsistent(format!("part {i}: {err}")))?;
+    }
+    let mut npart = [0u32; 6];
+    for (t, (count, sum)) in npart.iter_mut().zip(sums).enumerate() {
         *count = u32::try_from(sum).or_else(|_| {
             inconsistent(format!("type {t}: {sum} particles do not fit in one file"))
         })?;
