@@ -474,7 +474,8 @@ fn objects_are_objects(v: &serde_json::Value) -> Result<(), SpecError> {
     Ok(())
 }
 
-fn kind_of(v: &serde_json::Value) -> &'static str {
+/// What kind of JSON value `v` is, for messages ("expected an object, not an array").
+pub fn kind_of(v: &serde_json::Value) -> &'static str {
     match v {
         serde_json::Value::Null => "null",
         serde_json::Value::Bool(_) => "a boolean",
