@@ -19,8 +19,8 @@ use super::error::ApiError;
 use super::jobs::find_job;
 use super::simulations::{DEFAULT_PAGE, MAX_PAGE, Page};
 
-/// The stored document's text, once the scope may see the job and it has succeeded.
-async fn document_text(state: &AppState, caller: &Caller, id: i64) -> Result<String, ApiError> {
+/// 404 unless the scope may see the job, 409 unless it has succeeded.
+async fn check_succeeded(state: &AppState, caller: &Caller, id: i64) -> Result<(), ApiError> {
     let job = find_job(&state.pool, caller.scope(), id).await?;
     if job.status != "succeeded" {
         return Err(ApiError::Conflict(format!(
@@ -28,6 +28,12 @@ async fn document_text(state: &AppState, caller: &Caller, id: i64) -> Result<Str
             job.status
         )));
     }
+    Ok(())
+}
+
+/// The stored document's text, once the scope may see the job and it has succeeded.
+async fn document_text(state: &AppState, caller: &Caller, id: i64) -> Result<String, ApiError> {
+    check_succeeded(state, caller, id).await?;
     sqlx::query_scalar("SELECT document FROM job_results WHERE job = ?1")
         .bind(id)
         .fetch_optional(&state.pool)
@@ -72,7 +78,8 @@ pub async fn haloes(
     Path(id): Path<i64>,
     Query(q): Query<HaloQuery>,
 ) -> Result<axum::Json<Page<Value>>, ApiError> {
-    document_text(&state, &caller, id).await?;
+    // The pages come from job_haloes; the document itself is not read.
+    check_succeeded(&state, &caller, id).await?;
     let after = match q.cursor.as_deref() {
         None | Some("") => -1,
         Some(c) => c
