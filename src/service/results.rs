@@ -17,7 +17,7 @@ use super::AppState;
 use super::auth::Caller;
 use super::error::ApiError;
 use super::jobs::find_job;
-use super::simulations::{DEFAULT_PAGE, MAX_PAGE, Page};
+use super::simulations::{Page, PageQuery};
 
 /// 404 unless the scope may see the job, 409 unless it has succeeded.
 async fn check_succeeded(state: &AppState, caller: &Caller, id: i64) -> Result<(), ApiError> {
@@ -80,28 +80,20 @@ pub async fn haloes(
 ) -> Result<axum::Json<Page<Value>>, ApiError> {
     // The pages come from job_haloes; the document itself is not read.
     check_succeeded(&state, &caller, id).await?;
-    let after = match q.cursor.as_deref() {
-        None | Some("") => -1,
-        Some(c) => c
-            .parse::<i64>()
-            .ok()
-            .filter(|&v| v >= 0)
-            .ok_or_else(|| ApiError::BadRequest(format!("cursor {c:?} is not valid")))?,
-    };
-    let limit = q.limit.unwrap_or(DEFAULT_PAGE);
-    if !(1..=MAX_PAGE).contains(&limit) {
-        return Err(ApiError::BadRequest(format!(
-            "limit must be between 1 and {MAX_PAGE}, not {limit}"
-        )));
+    // The cursor is the document position to continue from (0 for the first page).
+    let (from, limit) = PageQuery {
+        cursor: q.cursor.clone(),
+        limit: q.limit,
     }
+    .resolve()?;
     let rows = sqlx::query(
         "SELECT idx, record FROM job_haloes
-         WHERE job = ?1 AND idx > ?2 AND (?3 IS NULL OR n_bound >= ?3)
+         WHERE job = ?1 AND idx >= ?2 AND (?3 IS NULL OR n_bound >= ?3)
            AND (?4 IS NULL OR n_bound <= ?4)
          ORDER BY idx LIMIT ?5",
     )
     .bind(id)
-    .bind(after)
+    .bind(from)
     .bind(q.min_particles)
     .bind(q.max_particles)
     .bind(i64::from(limit) + 1)
@@ -116,7 +108,7 @@ pub async fn haloes(
         items.push(serde_json::from_str(&record).map_err(anyhow::Error::from)?);
         last = Some(idx);
     }
-    let next_cursor = more.then(|| last.map(|i| i.to_string())).flatten();
+    let next_cursor = more.then(|| last.map(|i| (i + 1).to_string())).flatten();
     Ok(axum::Json(Page { items, next_cursor }))
 }
 
