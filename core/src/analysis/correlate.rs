@@ -15,7 +15,7 @@ use super::document::{
     SpectrumReport,
 };
 use super::spec::{CorrelationSpec, ShearMethod};
-use super::{ModelSpins, ProtoRecord};
+use super::{ModelSpins, ProtoRecord, lagrangian_radius};
 
 /// A halo's position and spin.
 type Placed = ([f64; 3], [f64; 3]);
@@ -115,8 +115,7 @@ impl Common<'_> {
                 .map(|p| p.mass)
                 .fold(f64::INFINITY, f64::min)
         });
-        let smoothing_radius =
-            (3.0 * smoothing_mass / (4.0 * std::f64::consts::PI * self.rho_mean)).cbrt();
+        let smoothing_radius = lagrangian_radius(smoothing_mass, self.rho_mean);
         let k_ttt = sel
             .methods
             .iter()

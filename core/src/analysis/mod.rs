@@ -588,10 +588,7 @@ impl ExtraSelection<'_> {
         let smoothed = if method == ShearMethod::Tophat {
             let points: Vec<([f64; 3], f64)> = protos
                 .iter()
-                .map(|p| {
-                    let r = (3.0 * p.mass / (4.0 * std::f64::consts::PI * self.rho_mean)).cbrt();
-                    (p.proto.q_bar, r)
-                })
+                .map(|p| (p.proto.q_bar, lagrangian_radius(p.mass, self.rho_mean)))
                 .collect();
             Some(
                 self.ic_field
@@ -622,6 +619,11 @@ impl ExtraSelection<'_> {
             methods: vec![(method, 0)],
         })))
     }
+}
+
+/// The top-hat radius of a mass at the mean density: (4π/3) ρ̄ R³ = M.
+fn lagrangian_radius(mass: f64, rho_mean: f64) -> f64 {
+    (3.0 * mass / (4.0 * std::f64::consts::PI * rho_mean)).cbrt()
 }
 
 fn add(a: &[f64; 3], b: &[f64; 3]) -> [f64; 3] {
@@ -746,7 +748,7 @@ pub fn run(
     let rho_mean = sel.total_mass() / box_size.powi(3);
     let radii: Vec<f64> = protos
         .iter()
-        .map(|p| (3.0 * p.mass / (4.0 * std::f64::consts::PI * rho_mean)).cbrt())
+        .map(|p| lagrangian_radius(p.mass, rho_mean))
         .collect();
     let want_tophat = methods.contains(&ShearMethod::Tophat);
     let needs_smoothing =
