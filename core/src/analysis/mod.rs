@@ -398,10 +398,12 @@ impl HaloContext<'_> {
         let mut l_true = vec![[0.0; 3]; snaps.len()];
         for &s in at_snaps {
             let snap = &snaps[s].snapshot;
-            let idx = if s == self.ic {
-                ic_idx.clone()
+            let other;
+            let idx: &[usize] = if s == self.ic {
+                &ic_idx
             } else {
-                index_at(s)?
+                other = index_at(s)?;
+                &other
             };
             let pos: Vec<[f64; 3]> = idx.iter().map(|&i| snap.pos[i]).collect();
             let vel: Vec<[f64; 3]> = idx.iter().map(|&i| snap.vel[i]).collect();
