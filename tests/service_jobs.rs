@@ -228,11 +228,31 @@ fn jobs_run_on_stored_snapshots_and_their_results_match_ttt_analyze() {
             );
         }
     }
-    let row0 = &doc["tables"]["amplitude"][0]["key"];
-    let by_row = part("histograms/amplitude:0");
-    assert!(
-        by_row["table"] == "amplitude" && &by_row["key"] == row0,
-        "{by_row}"
+    // `table:row` finds the histogram of that row, named by the row's own fields.
+    for (table, row) in [("amplitude", 0), ("amplitude", 7), ("angle", 12)] {
+        let expected = &doc["tables"][table][row];
+        let by_row = part(&format!("histograms/{table}:{row}"));
+        assert_eq!(by_row["table"], table);
+        for key in ["comparison", "method", "z", "z_pair", "stopping"] {
+            assert_eq!(by_row[key], expected[key], "{table}:{row} {key}");
+        }
+        let n: i64 = by_row["counts"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| c.as_i64().unwrap())
+            .sum::<i64>()
+            + by_row["below"].as_i64().unwrap()
+            + by_row["above"].as_i64().unwrap();
+        assert_eq!(
+            n,
+            expected["n"].as_i64().unwrap(),
+            "{table}:{row} counts every halo"
+        );
+    }
+    assert_ne!(
+        part("histograms/amplitude:0"),
+        part("histograms/amplitude:7")
     );
     client
         .get(&format!("/v1/jobs/{id}/histograms/nope"), Some(&alice))

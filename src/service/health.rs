@@ -7,6 +7,7 @@ use axum::response::IntoResponse;
 use super::AppState;
 use super::db;
 use super::error::ApiError;
+use super::snapshots::UploadOutcome;
 
 /// The OpenAPI 3.1 document of the API, as committed in `openapi/openapi.json`.
 pub const OPENAPI_JSON: &str = include_str!("../../openapi/openapi.json");
@@ -43,8 +44,8 @@ pub async fn openapi() -> impl IntoResponse {
     ([(header::CONTENT_TYPE, "application/json")], OPENAPI_JSON)
 }
 
-/// `GET /metrics`: Prometheus text: jobs by status, the queue depth, and the summed run time
-/// and count of finished jobs.
+/// `GET /metrics`: Prometheus text: jobs by status, the queue depth, the summed run time
+/// and count of finished jobs, live workers, and upload requests and bytes by outcome.
 pub async fn metrics(State(state): State<AppState>) -> Result<impl IntoResponse, ApiError> {
     use std::fmt::Write as _;
     let counts: Vec<(String, i64)> =
@@ -85,5 +86,29 @@ pub async fn metrics(State(state): State<AppState>) -> Result<impl IntoResponse,
         "# HELP ttt_workers_alive Analysis worker threads running.\n# TYPE ttt_workers_alive gauge\nttt_workers_alive {}",
         started - exited
     );
+    let _ = writeln!(
+        out,
+        "# HELP ttt_uploads_total Snapshot upload requests since the start, by outcome.\n# TYPE ttt_uploads_total counter"
+    );
+    for outcome in UploadOutcome::ALL {
+        let (requests, _) = state.uploads.stats.get(outcome);
+        let _ = writeln!(
+            out,
+            "ttt_uploads_total{{outcome=\"{}\"}} {requests}",
+            outcome.label()
+        );
+    }
+    let _ = writeln!(
+        out,
+        "# HELP ttt_upload_bytes_total Upload body bytes received in full since the start, by outcome.\n# TYPE ttt_upload_bytes_total counter"
+    );
+    for outcome in UploadOutcome::ALL {
+        let (_, bytes) = state.uploads.stats.get(outcome);
+        let _ = writeln!(
+            out,
+            "ttt_upload_bytes_total{{outcome=\"{}\"}} {bytes}",
+            outcome.label()
+        );
+    }
     Ok(([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], out))
 }

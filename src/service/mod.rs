@@ -47,6 +47,8 @@ pub const JSON_BODY_LIMIT_BYTES: usize = 1 << 20;
 pub const REQUEST_TIMEOUT: Duration = Duration::from_secs(30);
 /// Requests handled at once; further ones wait.
 pub const MAX_CONCURRENT_REQUESTS: usize = 256;
+/// How long a stop waits for running jobs to reach a progress check and go back to the queue.
+pub const WORKER_STOP_TIMEOUT: Duration = Duration::from_secs(20);
 /// The default upload limit: 64 GiB.
 pub const DEFAULT_MAX_UPLOAD_BYTES: u64 = 64 << 30;
 
@@ -171,7 +173,15 @@ impl Service {
             .with_graceful_shutdown(shutdown)
             .await
             .context("serving")?;
+        // A running job is interrupted and queued again before the database closes.
         self.state.workers.stop();
+        let workers = self.state.workers.clone();
+        let joined = tokio::task::spawn_blocking(move || workers.join(WORKER_STOP_TIMEOUT))
+            .await
+            .unwrap_or(false);
+        if !joined {
+            tracing::warn!("a worker did not stop in time; its job is recovered at the next start");
+        }
         self.state.pool.close().await;
         tracing::info!("stopped");
         Ok(())

@@ -149,6 +149,9 @@ part_route!(
     unbinding, "unbinding"
 );
 
+/// The fields that name a table row and its histogram.
+const ROW_KEY: [&str; 5] = ["comparison", "method", "z", "z_pair", "stopping"];
+
 /// `GET /v1/jobs/{id}/histograms/{name}`: by index, or `table:row` (see the module docs).
 pub async fn histogram(
     caller: Caller,
@@ -164,13 +167,13 @@ pub async fn histogram(
             .ok()
             .and_then(|i| list.get(i).cloned()),
         Some((table, row)) => {
-            let key = row
+            let row = row
                 .parse::<usize>()
                 .ok()
-                .and_then(|i| doc["tables"][table].get(i).map(|r| r["key"].clone()));
-            key.and_then(|key| {
+                .and_then(|i| doc["tables"][table].get(i));
+            row.and_then(|row| {
                 list.iter()
-                    .find(|h| h["table"] == table && h["key"] == key)
+                    .find(|h| h["table"] == table && ROW_KEY.iter().all(|k| h[k] == row[k]))
                     .cloned()
             })
         }

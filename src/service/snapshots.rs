@@ -37,6 +37,59 @@ pub const MAX_PARTS: u32 = 4096;
 pub struct Uploads {
     store: Store,
     lock: tokio::sync::Mutex<()>,
+    /// Counts for `/metrics`.
+    pub stats: UploadStats,
+}
+
+/// Upload bodies received since the start, by how they ended, for `/metrics`.
+#[derive(Debug, Default)]
+pub struct UploadStats {
+    /// Per [`UploadOutcome`]: requests, and body bytes read to the end.
+    counts: [(std::sync::atomic::AtomicU64, std::sync::atomic::AtomicU64); 3],
+}
+
+/// How an upload request ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum UploadOutcome {
+    /// A new part was stored (201).
+    Stored,
+    /// The bytes were that part already (200).
+    Duplicate,
+    /// Refused (4xx) or failed (5xx).
+    Rejected,
+}
+
+impl UploadOutcome {
+    /// Every outcome, in the order of the metric's label values.
+    pub const ALL: [Self; 3] = [Self::Stored, Self::Duplicate, Self::Rejected];
+
+    /// The metric's label value.
+    pub fn label(self) -> &'static str {
+        match self {
+            Self::Stored => "stored",
+            Self::Duplicate => "duplicate",
+            Self::Rejected => "rejected",
+        }
+    }
+}
+
+impl UploadStats {
+    fn record(&self, outcome: UploadOutcome, bytes: u64) {
+        use std::sync::atomic::Ordering;
+        let (requests, received) = &self.counts[outcome as usize];
+        requests.fetch_add(1, Ordering::Relaxed);
+        received.fetch_add(bytes, Ordering::Relaxed);
+    }
+
+    /// Requests and body bytes that ended as `outcome`.
+    pub fn get(&self, outcome: UploadOutcome) -> (u64, u64) {
+        use std::sync::atomic::Ordering;
+        let (requests, received) = &self.counts[outcome as usize];
+        (
+            requests.load(Ordering::Relaxed),
+            received.load(Ordering::Relaxed),
+        )
+    }
 }
 
 impl Uploads {
@@ -48,6 +101,7 @@ impl Uploads {
         Ok(Self {
             store: Store::open(data_dir)?,
             lock: tokio::sync::Mutex::new(()),
+            stats: UploadStats::default(),
         })
     }
 
@@ -216,9 +270,42 @@ pub async fn upload(
     headers: HeaderMap,
     body: Body,
 ) -> Result<Response, ApiError> {
-    check_path_label(&label)?;
+    let mut received = 0;
+    let answer = receive(
+        &caller,
+        &state,
+        id,
+        &label,
+        query,
+        &headers,
+        body,
+        &mut received,
+    )
+    .await;
+    let outcome = match &answer {
+        Ok(r) if r.status() == StatusCode::CREATED => UploadOutcome::Stored,
+        Ok(_) => UploadOutcome::Duplicate,
+        Err(_) => UploadOutcome::Rejected,
+    };
+    state.uploads.stats.record(outcome, received);
+    answer
+}
+
+/// The upload, with `received` set to the body's size once it has been read to the end.
+#[allow(clippy::too_many_arguments)]
+async fn receive(
+    caller: &Caller,
+    state: &AppState,
+    id: i64,
+    label: &str,
+    query: PartQuery,
+    headers: &HeaderMap,
+    body: Body,
+    received: &mut u64,
+) -> Result<Response, ApiError> {
+    check_path_label(label)?;
     let (part, parts) = query.resolve()?;
-    let simulation = simulation_id(&state, &caller, id).await?;
+    let simulation = simulation_id(state, caller, id).await?;
     let limit = state.config.max_upload_bytes;
     let declared = headers
         .get(header::CONTENT_LENGTH)
@@ -230,10 +317,10 @@ pub async fn upload(
         )));
     }
     // A disagreeing `parts` is refused before the body is read (and again when recording).
-    if let Some(row) = db::get_snapshot(&state.pool, simulation, &label).await?
+    if let Some(row) = db::get_snapshot(&state.pool, simulation, label).await?
         && row.parts != parts
     {
-        return Err(parts_conflict(&label, row.parts, parts));
+        return Err(parts_conflict(label, row.parts, parts));
     }
 
     let uploads = state.uploads.clone();
@@ -242,6 +329,7 @@ pub async fn upload(
         .stage(body.into_data_stream(), limit)
         .await
         .map_err(store_error)?;
+    *received = staged.bytes();
     let staged_path = staged.path().to_path_buf();
     let part_header = blocking(move || validate_part(&staged_path)).await?;
     if part_header.num_files != parts {
@@ -261,10 +349,10 @@ pub async fn upload(
     };
 
     let _guard = uploads.lock.lock().await;
-    let current = db::get_snapshot(&state.pool, simulation, &label).await?;
+    let current = db::get_snapshot(&state.pool, simulation, label).await?;
     if let Some(row) = &current {
         if row.parts != parts {
-            return Err(parts_conflict(&label, row.parts, parts));
+            return Err(parts_conflict(label, row.parts, parts));
         }
         if let Some(existing) = row.files.iter().find(|f| f.part == part) {
             // `staged` is dropped on return, which removes the file.
@@ -272,7 +360,7 @@ pub async fn upload(
                 let snapshot = Snapshot::try_from(row.clone())?;
                 return Ok(answer(StatusCode::OK, snapshot, part, sha256, part_header));
             }
-            return Err(part_conflict(&label, part, &existing.sha256));
+            return Err(part_conflict(label, part, &existing.sha256));
         }
     }
     // With this part every part is in: the set must be one snapshot before anything is kept.
@@ -295,7 +383,7 @@ pub async fn upload(
     let recorded = db::record_snapshot_part(
         &state.pool,
         simulation,
-        &label,
+        label,
         parts,
         &file,
         complete_header.as_deref(),
@@ -314,15 +402,15 @@ pub async fn upload(
         }
         // Checked under the lock above; only another process on the same database gets here.
         Ok(Recorded::PartsDiffer(stored)) => {
-            remove_unreferenced(&state, &[sha256]).await?;
-            Err(parts_conflict(&label, stored, parts))
+            remove_unreferenced(state, &[sha256]).await?;
+            Err(parts_conflict(label, stored, parts))
         }
         Ok(Recorded::PartExists(existing)) => {
-            remove_unreferenced(&state, std::slice::from_ref(&sha256)).await?;
-            Err(part_conflict(&label, part, &existing))
+            remove_unreferenced(state, std::slice::from_ref(&sha256)).await?;
+            Err(part_conflict(label, part, &existing))
         }
         Err(e) => {
-            remove_unreferenced(&state, &[sha256]).await?;
+            remove_unreferenced(state, &[sha256]).await?;
             Err(e.into())
         }
     }

@@ -43,6 +43,7 @@ pub struct Workers {
     started: AtomicUsize,
     exited: AtomicUsize,
     stop: AtomicBool,
+    threads: Mutex<Vec<std::thread::JoinHandle<()>>>,
 }
 
 impl Workers {
@@ -62,10 +63,35 @@ impl Workers {
         )
     }
 
-    /// Asks the workers to stop once their current job is done.
+    /// Asks the workers to stop: a running job is interrupted at its next progress check and
+    /// goes back to the queue (not counted as an attempt), so a restart runs it again.
     pub fn stop(&self) {
         self.stop.store(true, Ordering::SeqCst);
         self.notify();
+    }
+
+    /// Whether [`Workers::stop`] was called.
+    pub fn stopping(&self) -> bool {
+        self.stop.load(Ordering::SeqCst)
+    }
+
+    /// Waits up to `timeout` for the worker threads to return; `false` if some did not (their
+    /// jobs stay `running` and [`recover`] queues them at the next start).
+    pub fn join(&self, timeout: Duration) -> bool {
+        let deadline = Instant::now() + timeout;
+        let mut threads = match self.threads.lock() {
+            Ok(mut t) => std::mem::take(&mut *t),
+            Err(_) => return false,
+        };
+        while Instant::now() < deadline {
+            threads.retain(|t| !t.is_finished());
+            if threads.is_empty() {
+                return true;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        threads.retain(|t| !t.is_finished());
+        threads.is_empty()
     }
 
     fn wait(&self, seen: u64) -> u64 {
@@ -135,13 +161,16 @@ pub fn start(
             handle: handle.clone(),
         };
         workers.started.fetch_add(1, Ordering::SeqCst);
-        std::thread::Builder::new()
+        let thread = std::thread::Builder::new()
             .name(format!("worker-{i}"))
             .spawn(move || {
                 ctx.run_loop();
                 ctx.workers.exited.fetch_add(1, Ordering::SeqCst);
             })
             .context("spawning a worker thread")?;
+        if let Ok(mut threads) = workers.threads.lock() {
+            threads.push(thread);
+        }
     }
     Ok(())
 }
@@ -161,8 +190,13 @@ struct Claimed {
 }
 
 enum Outcome {
-    Succeeded { document: String, timings: String },
+    Succeeded {
+        document: String,
+        timings: String,
+    },
     Cancelled,
+    /// The service is stopping: the job goes back to the queue.
+    Interrupted,
 }
 
 impl WorkerCtx {
@@ -212,7 +246,14 @@ impl WorkerCtx {
         if spec.lagrangian == LagrangianSpec::default() {
             spec.lagrangian = metadata.lagrangian.clone();
         }
-        let progress = JobProgress::new(self.handle.clone(), self.pool.clone(), job.id);
+        let progress = JobProgress {
+            handle: self.handle.clone(),
+            pool: self.pool.clone(),
+            workers: self.workers.clone(),
+            id: job.id,
+            last: Mutex::new(None),
+            cancelled: AtomicBool::new(false),
+        };
         progress.report("reading", 0.0);
         let mut loaded = Vec::with_capacity(snapshots.len());
         let mut inputs = Vec::with_capacity(snapshots.len());
@@ -239,7 +280,9 @@ impl WorkerCtx {
                 snapshot,
             });
             progress.report("reading", (i + 1) as f64 / snapshots.len() as f64);
-            progress.check().map_err(|_| Cancel)?;
+            if progress.is_cancelled() {
+                return Ok(progress.stop_outcome());
+            }
         }
         let read_s = started.elapsed().as_secs_f64();
         let spectrum = metadata
@@ -258,7 +301,7 @@ impl WorkerCtx {
         let analysing = Instant::now();
         let result = match run(&loaded, &spec, &context, &progress) {
             Ok(r) => r,
-            Err(_) if progress.is_cancelled() => return Ok(Outcome::Cancelled),
+            Err(_) if progress.is_cancelled() => return Ok(progress.stop_outcome()),
             Err(e) => return Err(e.into()),
         };
         let document = serde_json::to_string_pretty(&result)? + "\n";
@@ -271,11 +314,6 @@ impl WorkerCtx {
         Ok(Outcome::Succeeded { document, timings })
     }
 }
-
-/// Cancelled while reading.
-#[derive(Debug, thiserror::Error)]
-#[error("cancelled")]
-struct Cancel;
 
 /// Where the store keeps the object with this SHA-256 (the store is rooted at the data
 /// directory: `objects/<sha[..2]>/<sha>`).
@@ -393,7 +431,17 @@ async fn finish(
             tracing::info!(job = id, "job succeeded");
         }
         Ok(Outcome::Cancelled) => mark_cancelled(pool, id, now).await?,
-        Err(e) if e.is::<Cancel>() => mark_cancelled(pool, id, now).await?,
+        Ok(Outcome::Interrupted) => {
+            tracing::info!(job = id, "job interrupted by the stop; queued again");
+            sqlx::query(
+                "UPDATE jobs SET status = 'queued', attempts = MAX(attempts - 1, 0),
+                        stage = NULL, fraction = NULL, started_at = NULL
+                 WHERE id = ?1 AND status = 'running'",
+            )
+            .bind(id)
+            .execute(pool)
+            .await?;
+        }
         Err(e) => {
             let message = format!("{e:#}");
             tracing::warn!(job = id, error = %message, "job failed");
@@ -420,23 +468,25 @@ async fn mark_cancelled(pool: &SqlitePool, id: i64, now: i64) -> Result<(), sqlx
         .map(|_| ())
 }
 
-/// Writes a job's progress to its row, throttled, and learns of a cancel on the way.
+/// Writes a job's progress to its row, throttled, and learns of a cancel (or of the
+/// service stopping) on the way.
 struct JobProgress {
     handle: Handle,
     pool: SqlitePool,
+    workers: Arc<Workers>,
     id: i64,
     last: Mutex<Option<Instant>>,
     cancelled: AtomicBool,
 }
 
 impl JobProgress {
-    fn new(handle: Handle, pool: SqlitePool, id: i64) -> Self {
-        Self {
-            handle,
-            pool,
-            id,
-            last: Mutex::new(None),
-            cancelled: AtomicBool::new(false),
+    /// What a run stopped through [`Progress::is_cancelled`] ends as: cancelled by its
+    /// owner, or interrupted by the service stopping.
+    fn stop_outcome(&self) -> Outcome {
+        if self.cancelled.load(Ordering::SeqCst) {
+            Outcome::Cancelled
+        } else {
+            Outcome::Interrupted
         }
     }
 
@@ -490,6 +540,6 @@ impl Progress for JobProgress {
         if !self.cancelled.load(Ordering::SeqCst) {
             self.sync(None);
         }
-        self.cancelled.load(Ordering::SeqCst)
+        self.cancelled.load(Ordering::SeqCst) || self.workers.stopping()
     }
 }

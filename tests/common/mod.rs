@@ -11,6 +11,8 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
+pub mod contract;
+
 pub fn ttt() -> Command {
     Command::new(env!("CARGO_BIN_EXE_ttt"))
 }
@@ -251,7 +253,9 @@ impl Client {
             }
             other => panic!("method {other}"),
         };
-        Self::read(response.unwrap_or_else(|e| panic!("{method} {path}: {e}")))
+        let reply = Self::read(response.unwrap_or_else(|e| panic!("{method} {path}: {e}")));
+        contract::check(method, path, reply.status, &reply.content_type, &reply.body);
+        reply
     }
 
     pub fn get(&self, path: &str, token: Option<&str>) -> Reply {

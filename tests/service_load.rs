@@ -1,0 +1,288 @@
+//! The service under load and while jobs are stopped: the real binary on 127.0.0.1, a 64³
+//! universe made with `ttt synth` and uploaded over HTTP (large enough that a job runs for
+//! seconds), fifty clients reading while a job runs, a cancel of a running job, and a SIGTERM
+//! during a job that a restart then finishes.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
+
+use common::{Client, Server, count, data_dir, token, ttt};
+use serde_json::{Value, json};
+
+/// Redshift labels of the synthetic run's outputs, in file order.
+const LABELS: [&str; 3] = ["z50", "z1", "z0"];
+const SPEC: &str =
+    r#"{"haloes": {"min_particles": 20}, "snapshots": {"ic": "z50", "select": "z0"}}"#;
+const CLIENTS: usize = 50;
+
+/// A 64³ τCDM run with outputs at z = 50, 1, 0 (a coarse PM step: the numbers do not matter
+/// here, only that the analysis takes seconds).
+fn synth(dir: &Path) -> Vec<PathBuf> {
+    let out = dir.join("universe");
+    let status = ttt()
+        .args([
+            "synth",
+            "--grid",
+            "64",
+            "--outputs",
+            "50,1,0",
+            "--max-dlna",
+            "0.1",
+        ])
+        .arg("--dir")
+        .arg(&out)
+        .stdout(std::process::Stdio::null())
+        .status()
+        .unwrap();
+    assert!(status.success());
+    (0..LABELS.len())
+        .map(|i| out.join(format!("snapshot_{i:03}")))
+        .collect()
+}
+
+fn job_path(id: i64) -> String {
+    format!("/v1/jobs/{id}")
+}
+
+fn submit(client: &Client, token: &str, simulation: i64) -> i64 {
+    let spec: Value = serde_json::from_str(SPEC).unwrap();
+    let reply = client.post_json(
+        "/v1/jobs",
+        token,
+        &json!({"simulation": simulation, "spec": spec}),
+    );
+    reply.ok(202)["id"].as_i64().unwrap()
+}
+
+fn status(client: &Client, token: &str, id: i64) -> Value {
+    client.get(&job_path(id), Some(token)).ok(200)
+}
+
+/// Polls until `done(job)` holds.
+fn wait_until(
+    client: &Client,
+    token: &str,
+    id: i64,
+    timeout: Duration,
+    what: &str,
+    done: impl Fn(&Value) -> bool,
+) -> Value {
+    let deadline = Instant::now() + timeout;
+    loop {
+        let job = status(client, token, id);
+        if done(&job) {
+            return job;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "job {id}: {what} timed out: {job}"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+fn finished(job: &Value) -> bool {
+    ["succeeded", "failed", "cancelled"].contains(&job["status"].as_str().unwrap())
+}
+
+/// Running and past reading its inputs: in the middle of the analysis.
+fn mid_run(job: &Value) -> bool {
+    assert!(
+        ["queued", "running"].contains(&job["status"].as_str().unwrap()),
+        "the job ended before it could be caught running: {job}"
+    );
+    job["status"] == "running" && job["stage"].as_str().is_some_and(|s| s != "reading")
+}
+
+#[test]
+fn fifty_clients_read_while_a_job_runs_and_running_jobs_stop_on_cancel_and_sigterm() {
+    let (dir, data) = data_dir();
+    let alice = token(&data, "alice", false);
+    let files = synth(dir.path());
+    let server = Server::start(&data);
+    let client = Client::with_timeout(&server, Duration::from_secs(60));
+    let sim = client.new_simulation(&alice, "synth-64");
+    let mut uploaded = 0;
+    for (label, file) in LABELS.iter().zip(&files) {
+        let bytes = std::fs::read(file).unwrap();
+        uploaded += bytes.len();
+        let path = format!("/v1/simulations/{sim}/snapshots/{label}");
+        client.put(&path, &alice, &bytes).ok(201);
+    }
+
+    // A finished job for the readers, then a second one they poll while it runs.
+    let first = submit(&client, &alice, sim);
+    let done = wait_until(
+        &client,
+        &alice,
+        first,
+        Duration::from_secs(120),
+        "run",
+        finished,
+    );
+    assert_eq!(done["status"], "succeeded", "{done}");
+    let reference = client.get(&format!("{}/result", job_path(first)), Some(&alice));
+    assert_eq!(reference.status, 200);
+    let second = submit(&client, &alice, sim);
+    wait_until(
+        &client,
+        &alice,
+        second,
+        Duration::from_secs(60),
+        "start",
+        |j| j["status"] != "queued",
+    );
+
+    let requests = AtomicUsize::new(0);
+    let saw_running = AtomicUsize::new(0);
+    let stop = AtomicBool::new(false);
+    let readers: Vec<Client> = (0..CLIENTS)
+        .map(|_| Client::with_timeout(&server, Duration::from_secs(30)))
+        .collect();
+    let reads = [
+        format!("{}/tables/amplitude", job_path(first)),
+        format!("{}/tables/angle", job_path(first)),
+        format!("{}/haloes?limit=50", job_path(first)),
+        "/v1/jobs?limit=10".to_string(),
+    ];
+    std::thread::scope(|scope| {
+        for reader in &readers {
+            let (requests, saw_running, stop, reads, alice) =
+                (&requests, &saw_running, &stop, &reads, &alice);
+            scope.spawn(move || {
+                let mut last_fraction = (String::new(), 0.0);
+                while !stop.load(Ordering::SeqCst) {
+                    let job = status(reader, alice, second);
+                    if job["status"] == "running" {
+                        saw_running.fetch_add(1, Ordering::Relaxed);
+                        // Progress never goes back within a stage.
+                        let stage = job["stage"].as_str().unwrap_or("").to_string();
+                        let fraction = job["fraction"].as_f64().unwrap_or(0.0);
+                        if stage == last_fraction.0 {
+                            assert!(fraction >= last_fraction.1, "{job}");
+                        }
+                        last_fraction = (stage, fraction);
+                    }
+                    for path in reads {
+                        reader.get(path, Some(alice)).ok(200);
+                    }
+                    requests.fetch_add(1 + reads.len(), Ordering::Relaxed);
+                }
+            });
+        }
+        let job = wait_until(
+            &client,
+            &alice,
+            second,
+            Duration::from_secs(300),
+            "run",
+            finished,
+        );
+        stop.store(true, Ordering::SeqCst);
+        assert_eq!(job["status"], "succeeded", "{job}");
+    });
+    let requests = requests.into_inner();
+    eprintln!(
+        "{CLIENTS} clients: {requests} requests while the job ran, {} polls saw it running",
+        saw_running.into_inner()
+    );
+    assert!(requests >= CLIENTS * (1 + reads.len()));
+    // Under load the job's document is still the same bytes.
+    let again = client.get(&format!("{}/result", job_path(second)), Some(&alice));
+    assert!(
+        again.body == reference.body,
+        "the second run's document differs"
+    );
+
+    // A cancel in the middle of a run stops it and frees the worker for the next job.
+    let cancelled = submit(&client, &alice, sim);
+    wait_until(
+        &client,
+        &alice,
+        cancelled,
+        Duration::from_secs(60),
+        "mid-run",
+        mid_run,
+    );
+    let asked = Instant::now();
+    let reply = client.request(
+        "POST",
+        &format!("{}/cancel", job_path(cancelled)),
+        Some(&alice),
+        None,
+    );
+    let job = reply.ok(200);
+    assert!(
+        job["cancel_requested"] == true || job["status"] == "cancelled",
+        "{job}"
+    );
+    let job = wait_until(
+        &client,
+        &alice,
+        cancelled,
+        Duration::from_secs(60),
+        "cancel",
+        finished,
+    );
+    eprintln!(
+        "a running job stopped {:.2} s after its cancel",
+        asked.elapsed().as_secs_f64()
+    );
+    assert!(
+        job["status"] == "cancelled" && job["uws_phase"] == "ABORTED",
+        "{job}"
+    );
+    client
+        .get(&format!("{}/result", job_path(cancelled)), Some(&alice))
+        .problem(409);
+
+    // SIGTERM during a job: the server exits cleanly, the job waits in the queue uncounted,
+    // and the restarted server finishes it with the same document.
+    let interrupted = submit(&client, &alice, sim);
+    wait_until(
+        &client,
+        &alice,
+        interrupted,
+        Duration::from_secs(60),
+        "mid-run",
+        mid_run,
+    );
+    let metrics = client.get("/metrics", None).body;
+    assert!(
+        metrics.contains(&format!(
+            "ttt_upload_bytes_total{{outcome=\"stored\"}} {uploaded}"
+        )) && metrics.contains("ttt_uploads_total{outcome=\"stored\"} 3")
+            && metrics.contains("ttt_jobs{status=\"cancelled\"} 1")
+            && metrics.contains("ttt_jobs{status=\"running\"} 1"),
+        "{metrics}"
+    );
+    drop(client);
+    drop(readers);
+    server.terminate();
+    assert_eq!(
+        count(
+            &data,
+            "SELECT COUNT(*) FROM jobs WHERE status = 'queued' AND attempts = 0 AND started_at IS NULL"
+        ),
+        1,
+        "the interrupted job is back in the queue, not counted as an attempt"
+    );
+    let server = Server::start(&data);
+    let client = Client::with_timeout(&server, Duration::from_secs(60));
+    let job = wait_until(
+        &client,
+        &alice,
+        interrupted,
+        Duration::from_secs(120),
+        "rerun",
+        finished,
+    );
+    assert_eq!(job["status"], "succeeded", "{job}");
+    assert_eq!(job["attempts"], 1, "{job}");
+    let rerun = client.get(&format!("{}/result", job_path(interrupted)), Some(&alice));
+    assert!(rerun.body == reference.body, "the rerun's document differs");
+    server.terminate();
+}
