@@ -7,7 +7,7 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use common::{Client, Reply, Server, connect, data_dir, runtime, token, ttt};
+use common::{Client, Reply, Server, connect, count, data_dir, runtime, token, ttt};
 use serde_json::{Value, json};
 
 const LABELS: [&str; 6] = ["z50", "z3", "z1.2", "z0.6", "z0.2", "z0"];
@@ -257,6 +257,34 @@ fn jobs_run_on_stored_snapshots_and_their_results_match_ttt_analyze() {
     client
         .get(&format!("/v1/jobs/{id}/histograms/nope"), Some(&alice))
         .problem(404);
+    client
+        .get(
+            &format!("/v1/jobs/{id}/histograms/amplitude:999"),
+            Some(&alice),
+        )
+        .problem(404);
+    // A result stored before its parts were (an older data directory) gets them at the
+    // first read, from the document.
+    let parts = "SELECT COUNT(*) FROM job_parts";
+    let stored = count(&data, parts);
+    assert!(stored > 90, "{stored} parts");
+    common::sql(&data, "DELETE FROM job_parts WHERE job = ?1", id);
+    assert_eq!(count(&data, parts), 0);
+    let row = &doc["tables"]["angle"][3];
+    let expected = doc["histograms"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|h| {
+            h["table"] == "angle"
+                && ["comparison", "method", "z", "z_pair", "stopping"]
+                    .iter()
+                    .all(|k| h[k] == row[k])
+        })
+        .unwrap();
+    assert_eq!(&part("histograms/angle:3"), expected);
+    assert_eq!(count(&data, parts), stored);
+    assert_eq!(part("tables/angle"), doc["tables"]["angle"]);
     let n_sets = doc["correlations"]["sets"].as_array().map_or(0, Vec::len);
     assert_eq!(part("models").as_array().unwrap().len(), n_sets);
     let haloes = doc["haloes"].as_array().unwrap();

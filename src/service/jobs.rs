@@ -130,6 +130,20 @@ pub async fn find_job(pool: &SqlitePool, scope: Scope, id: i64) -> Result<Job, A
     job_of(&row)
 }
 
+/// The status of a job the scope may see (the result routes need no more of the row).
+///
+/// # Errors
+/// 404 when the scope may not see the job; database errors.
+pub async fn find_job_status(pool: &SqlitePool, scope: Scope, id: i64) -> Result<String, ApiError> {
+    sqlx::query_scalar("SELECT status FROM jobs WHERE id = ?1 AND (?2 OR owner = ?3)")
+        .bind(id)
+        .bind(scope.admin)
+        .bind(scope.owner)
+        .fetch_optional(pool)
+        .await?
+        .ok_or_else(|| ApiError::NotFound(format!("no job {id}")))
+}
+
 /// The labels of the simulation's complete snapshots, in the order they were created.
 ///
 /// # Errors

@@ -1,6 +1,7 @@
 //! The result routes of a succeeded job (409 for any other): the whole document as stored,
-//! byte for byte what `ttt analyze --out` writes, and its parts. Each request parses the
-//! stored document once.
+//! byte for byte what `ttt analyze --out` writes, and its parts. The parts are serialized
+//! once, by [`result_parts`] when the result is written, so a read is one row of `job_parts`
+//! (only a filtered `/correlations` parses its part).
 //!
 //! A histogram is named by its index in the document's `histograms` array
 //! (`/histograms/0`, …), or by `{table}:{index}` of the table row it belongs to
@@ -16,16 +17,15 @@ use sqlx::Row;
 use super::AppState;
 use super::auth::Caller;
 use super::error::ApiError;
-use super::jobs::find_job;
-use super::simulations::{Page, PageQuery};
+use super::jobs::find_job_status;
+use super::simulations::PageQuery;
 
 /// 404 unless the scope may see the job, 409 unless it has succeeded.
 async fn check_succeeded(state: &AppState, caller: &Caller, id: i64) -> Result<(), ApiError> {
-    let job = find_job(&state.pool, caller.scope(), id).await?;
-    if job.status != "succeeded" {
+    let status = find_job_status(&state.pool, caller.scope(), id).await?;
+    if status != "succeeded" {
         return Err(ApiError::Conflict(format!(
-            "job {id} has no result: it is {}",
-            job.status
+            "job {id} has no result: it is {status}"
         )));
     }
     Ok(())
@@ -34,6 +34,10 @@ async fn check_succeeded(state: &AppState, caller: &Caller, id: i64) -> Result<(
 /// The stored document's text, once the scope may see the job and it has succeeded.
 async fn document_text(state: &AppState, caller: &Caller, id: i64) -> Result<String, ApiError> {
     check_succeeded(state, caller, id).await?;
+    stored_document(state, id).await
+}
+
+async fn stored_document(state: &AppState, id: i64) -> Result<String, ApiError> {
     sqlx::query_scalar("SELECT document FROM job_results WHERE job = ?1")
         .bind(id)
         .fetch_optional(&state.pool)
@@ -41,10 +45,126 @@ async fn document_text(state: &AppState, caller: &Caller, id: i64) -> Result<Str
         .ok_or_else(|| anyhow::anyhow!("job {id} succeeded without a stored result").into())
 }
 
-async fn document(state: &AppState, caller: &Caller, id: i64) -> Result<Value, ApiError> {
-    let text = document_text(state, caller, id).await?;
-    serde_json::from_str(&text)
-        .map_err(|e| anyhow::anyhow!("job {id}: stored result unreadable: {e}").into())
+/// The part names [`result_parts`] writes.
+const TABLE_PARTS: [(&str, &[&str]); 5] = [
+    ("tables/amplitude", &["tables", "amplitude"]),
+    ("tables/angle", &["tables", "angle"]),
+    ("evolution", &["evolution"]),
+    ("subsamples", &["subsamples"]),
+    ("unbinding", &["unbinding"]),
+];
+
+/// The parts the part routes serve, as (name, JSON text): each entry of [`TABLE_PARTS`],
+/// `correlations`, `models` (per correlation set its selection, models and direct
+/// amplitudes), `histograms/{i}` per histogram, and `histograms/rows`, which maps
+/// `{table}:{row}` to the index of that row's histogram.
+///
+/// # Errors
+/// Never in practice: a `Value` always serializes.
+pub fn result_parts(doc: &Value) -> Result<Vec<(String, String)>, serde_json::Error> {
+    let mut parts = Vec::new();
+    for (name, path) in TABLE_PARTS {
+        let part = path.iter().fold(doc, |v, k| &v[*k]);
+        parts.push((name.to_string(), serde_json::to_string(part)?));
+    }
+    parts.push((
+        "correlations".into(),
+        serde_json::to_string(&doc["correlations"])?,
+    ));
+    let models: Vec<Value> = doc["correlations"]["sets"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .map(|s| {
+            serde_json::json!({
+                "selection": s["selection"],
+                "figure": s["figure"],
+                "models": s["models"],
+                "direct": s["direct"],
+            })
+        })
+        .collect();
+    parts.push(("models".into(), serde_json::to_string(&models)?));
+    let histograms = doc["histograms"].as_array().map_or(&[][..], Vec::as_slice);
+    for (i, h) in histograms.iter().enumerate() {
+        parts.push((format!("histograms/{i}"), serde_json::to_string(h)?));
+    }
+    let mut rows = serde_json::Map::new();
+    for table in ["amplitude", "angle"] {
+        for (r, row) in doc["tables"][table]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .enumerate()
+        {
+            let found = histograms
+                .iter()
+                .position(|h| h["table"] == table && ROW_KEY.iter().all(|k| h[*k] == row[*k]));
+            if let Some(i) = found {
+                rows.insert(format!("{table}:{r}"), i.into());
+            }
+        }
+    }
+    parts.push(("histograms/rows".into(), serde_json::to_string(&rows)?));
+    Ok(parts)
+}
+
+/// One stored part of a succeeded job, `None` if the result has no such part. A job whose
+/// result was written before parts were stored gets them from its document now.
+async fn part_text(
+    state: &AppState,
+    caller: &Caller,
+    id: i64,
+    name: &str,
+) -> Result<Option<String>, ApiError> {
+    check_succeeded(state, caller, id).await?;
+    let body: Option<String> =
+        sqlx::query_scalar("SELECT body FROM job_parts WHERE job = ?1 AND name = ?2")
+            .bind(id)
+            .bind(name)
+            .fetch_optional(&state.pool)
+            .await?;
+    if body.is_some() {
+        return Ok(body);
+    }
+    let stored: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM job_parts WHERE job = ?1")
+        .bind(id)
+        .fetch_one(&state.pool)
+        .await?;
+    if stored > 0 {
+        return Ok(None);
+    }
+    let text = stored_document(state, id).await?;
+    let doc: Value = serde_json::from_str(&text)
+        .map_err(|e| anyhow::anyhow!("job {id}: stored result unreadable: {e}"))?;
+    let parts = result_parts(&doc).map_err(anyhow::Error::from)?;
+    let mut tx = state.pool.begin().await?;
+    for (part, body) in &parts {
+        sqlx::query("INSERT OR IGNORE INTO job_parts (job, name, body) VALUES (?1, ?2, ?3)")
+            .bind(id)
+            .bind(part)
+            .bind(body)
+            .execute(&mut *tx)
+            .await?;
+    }
+    tx.commit().await?;
+    Ok(parts.into_iter().find(|(p, _)| p == name).map(|(_, b)| b))
+}
+
+/// A part that every result has.
+async fn required_part(
+    state: &AppState,
+    caller: &Caller,
+    id: i64,
+    name: &str,
+) -> Result<String, ApiError> {
+    part_text(state, caller, id, name)
+        .await?
+        .ok_or_else(|| anyhow::anyhow!("job {id}: the result part {name} is missing").into())
+}
+
+fn json_text(text: String) -> Response {
+    ([(header::CONTENT_TYPE, "application/json")], text).into_response()
 }
 
 /// `GET /v1/jobs/{id}/result`: the document as stored.
@@ -77,8 +197,8 @@ pub async fn haloes(
     State(state): State<AppState>,
     Path(id): Path<i64>,
     Query(q): Query<HaloQuery>,
-) -> Result<axum::Json<Page<Value>>, ApiError> {
-    // The pages come from job_haloes; the document itself is not read.
+) -> Result<Response, ApiError> {
+    // The pages come from job_haloes, their records passed on as stored.
     check_succeeded(&state, &caller, id).await?;
     // The cursor is the document position to continue from (0 for the first page).
     let (from, limit) = PageQuery {
@@ -100,41 +220,46 @@ pub async fn haloes(
     .fetch_all(&state.pool)
     .await?;
     let more = rows.len() > limit as usize;
-    let mut items = Vec::with_capacity(rows.len());
+    // The records are JSON the worker serialized: they are joined as they are, neither
+    // parsed nor re-encoded.
+    let mut body = String::from("{\"items\":[");
     let mut last = None;
-    for row in rows.iter().take(limit as usize) {
+    for (k, row) in rows.iter().take(limit as usize).enumerate() {
         let idx: i64 = row.try_get("idx")?;
-        let record: String = row.try_get("record")?;
-        items.push(serde_json::from_str(&record).map_err(anyhow::Error::from)?);
+        let record: &str = row.try_get("record")?;
+        if k > 0 {
+            body.push(',');
+        }
+        body.push_str(record);
         last = Some(idx);
     }
     let next_cursor = more.then(|| last.map(|i| (i + 1).to_string())).flatten();
-    Ok(axum::Json(Page { items, next_cursor }))
+    body.push_str("],\"next_cursor\":");
+    body.push_str(&serde_json::to_string(&next_cursor).map_err(anyhow::Error::from)?);
+    body.push('}');
+    Ok(json_text(body))
 }
 
 macro_rules! part_route {
-    ($(#[$doc:meta])* $name:ident, $($key:literal),+) => {
+    ($(#[$doc:meta])* $name:ident, $part:literal) => {
         $(#[$doc])*
         pub async fn $name(
             caller: Caller,
             State(state): State<AppState>,
             Path(id): Path<i64>,
-        ) -> Result<axum::Json<Value>, ApiError> {
-            let mut doc = document(&state, &caller, id).await?;
-            let mut part = &mut doc;
-            $( part = &mut part[$key]; )+
-            Ok(axum::Json(part.take()))
+        ) -> Result<Response, ApiError> {
+            Ok(json_text(required_part(&state, &caller, id, $part).await?))
         }
     };
 }
 
 part_route!(
     /// `GET /v1/jobs/{id}/tables/amplitude`: Table 1's rows.
-    amplitude_table, "tables", "amplitude"
+    amplitude_table, "tables/amplitude"
 );
 part_route!(
     /// `GET /v1/jobs/{id}/tables/angle`: Table 2's rows.
-    angle_table, "tables", "angle"
+    angle_table, "tables/angle"
 );
 part_route!(
     /// `GET /v1/jobs/{id}/evolution`.
@@ -148,6 +273,10 @@ part_route!(
     /// `GET /v1/jobs/{id}/unbinding`.
     unbinding, "unbinding"
 );
+part_route!(
+    /// `GET /v1/jobs/{id}/models`: per correlation set, its selection and alignment-model fits.
+    models, "models"
+);
 
 /// The fields that name a table row and its histogram.
 const ROW_KEY: [&str; 5] = ["comparison", "method", "z", "z_pair", "stopping"];
@@ -157,29 +286,27 @@ pub async fn histogram(
     caller: Caller,
     State(state): State<AppState>,
     Path((id, name)): Path<(i64, String)>,
-) -> Result<axum::Json<Value>, ApiError> {
-    let mut doc = document(&state, &caller, id).await?;
-    let histograms = doc["histograms"].take();
-    let list = histograms.as_array().cloned().unwrap_or_default();
-    let found = match name.split_once(':') {
-        None => name
-            .parse::<usize>()
-            .ok()
-            .and_then(|i| list.get(i).cloned()),
-        Some((table, row)) => {
-            let row = row
-                .parse::<usize>()
-                .ok()
-                .and_then(|i| doc["tables"][table].get(i));
-            row.and_then(|row| {
-                list.iter()
-                    .find(|h| h["table"] == table && ROW_KEY.iter().all(|k| h[k] == row[k]))
-                    .cloned()
-            })
+) -> Result<Response, ApiError> {
+    let index = match name.split_once(':') {
+        None => name.parse::<usize>().ok(),
+        Some(_) => {
+            let rows = required_part(&state, &caller, id, "histograms/rows").await?;
+            let rows: serde_json::Map<String, Value> =
+                serde_json::from_str(&rows).map_err(anyhow::Error::from)?;
+            rows.get(&name)
+                .and_then(Value::as_u64)
+                .and_then(|i| usize::try_from(i).ok())
+        }
+    };
+    let found = match index {
+        Some(i) => part_text(&state, &caller, id, &format!("histograms/{i}")).await?,
+        None => {
+            check_succeeded(&state, &caller, id).await?;
+            None
         }
     };
     found
-        .map(axum::Json)
+        .map(json_text)
         .ok_or_else(|| ApiError::NotFound(format!("job {id} has no histogram {name:?}")))
 }
 
@@ -199,7 +326,7 @@ pub async fn correlations(
     State(state): State<AppState>,
     Path(id): Path<i64>,
     Query(q): Query<CorrelationQuery>,
-) -> Result<axum::Json<Value>, ApiError> {
+) -> Result<Response, ApiError> {
     let drop_keys: &[&str] = match q.statistic.as_deref() {
         None => &[],
         Some("eta") => &["eta2", "eta2_error"],
@@ -210,8 +337,11 @@ pub async fn correlations(
             )));
         }
     };
-    let mut doc = document(&state, &caller, id).await?;
-    let mut correlations = doc["correlations"].take();
+    let text = required_part(&state, &caller, id, "correlations").await?;
+    if q.variant.is_none() && q.statistic.is_none() {
+        return Ok(json_text(text));
+    }
+    let mut correlations: Value = serde_json::from_str(&text).map_err(anyhow::Error::from)?;
     if let Some(sets) = correlations["sets"].as_array_mut() {
         for set in sets {
             if let Some(variants) = set["variants"].as_array_mut() {
@@ -230,30 +360,5 @@ pub async fn correlations(
             }
         }
     }
-    Ok(axum::Json(correlations))
-}
-
-/// `GET /v1/jobs/{id}/models`: per correlation set, its selection and alignment-model fits.
-pub async fn models(
-    caller: Caller,
-    State(state): State<AppState>,
-    Path(id): Path<i64>,
-) -> Result<axum::Json<Value>, ApiError> {
-    let doc = document(&state, &caller, id).await?;
-    let sets = doc["correlations"]["sets"]
-        .as_array()
-        .cloned()
-        .unwrap_or_default();
-    let models: Vec<Value> = sets
-        .into_iter()
-        .map(|s| {
-            serde_json::json!({
-                "selection": s["selection"],
-                "figure": s["figure"],
-                "models": s["models"],
-                "direct": s["direct"],
-            })
-        })
-        .collect();
-    Ok(axum::Json(Value::Array(models)))
+    Ok(axum::Json(correlations).into_response())
 }
