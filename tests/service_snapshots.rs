@@ -397,3 +397,40 @@ fn upload_throughput() {
         );
     }
 }
+
+#[test]
+fn a_restart_removes_stored_files_no_snapshot_refers_to() {
+    let (_dir, data) = data_dir();
+    let alice = token(&data, "alice", false);
+    let server = Server::start(&data);
+    let client = Client::new(&server);
+    let sim = client.new_simulation(&alice, "kept");
+    let bytes = fixture("format1/snapshot_005");
+    let kept = sha256_hex(&bytes);
+    client
+        .put(
+            &format!("/v1/simulations/{sim}/snapshots/z0"),
+            &alice,
+            &bytes,
+        )
+        .ok(201);
+    server.terminate();
+
+    // What a crash between an upload's commit and its record would leave.
+    let orphan = sha256_hex(b"an upload that was never recorded");
+    let orphan_path = data.join("objects").join(&orphan[..2]).join(&orphan);
+    std::fs::create_dir_all(orphan_path.parent().unwrap()).unwrap();
+    std::fs::write(&orphan_path, b"an upload that was never recorded").unwrap();
+    let kept_path = data.join("objects").join(&kept[..2]).join(&kept);
+    assert!(kept_path.is_file());
+
+    let server = Server::start(&data);
+    let client = Client::new(&server);
+    assert!(!orphan_path.exists(), "the orphan is swept at start-up");
+    assert!(kept_path.is_file(), "a recorded object stays");
+    let snapshot = client
+        .get(&format!("/v1/simulations/{sim}/snapshots/z0"), Some(&alice))
+        .ok(200);
+    assert_eq!(snapshot["files"][0]["sha256"], kept.as_str());
+    server.terminate();
+}

@@ -551,6 +551,16 @@ pub async fn simulation_part_hashes(
         .await
 }
 
+/// Every object hash a snapshot part refers to.
+///
+/// # Errors
+/// Database errors.
+pub async fn referenced_objects(pool: &SqlitePool) -> Result<Vec<String>, sqlx::Error> {
+    sqlx::query_scalar("SELECT DISTINCT sha256 FROM snapshot_parts")
+        .fetch_all(pool)
+        .await
+}
+
 /// Whether any part of any snapshot refers to the object `sha256`.
 ///
 /// # Errors

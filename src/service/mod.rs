@@ -131,6 +131,12 @@ impl Service {
         let uploads = snapshots::Uploads::open(&config.data_dir).with_context(|| {
             format!("opening the upload store in {}", config.data_dir.display())
         })?;
+        let orphans = snapshots::sweep_orphans(&pool, &uploads)
+            .await
+            .map_err(|e| anyhow::anyhow!("sweeping the upload store: {e}"))?;
+        if orphans > 0 {
+            tracing::warn!(orphans, "removed stored files no snapshot refers to");
+        }
         let listener = tokio::net::TcpListener::bind(config.bind)
             .await
             .with_context(|| format!("binding {}", config.bind))?;

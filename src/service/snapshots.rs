@@ -460,6 +460,24 @@ async fn remove_unreferenced(state: &AppState, hashes: &[String]) -> Result<(), 
     Ok(())
 }
 
+/// Removes the objects no snapshot part refers to: those a crash left between the commit of
+/// an upload and its record. Run at start-up, before any upload can begin. Returns how many.
+///
+/// # Errors
+/// Database or disk errors.
+pub async fn sweep_orphans(pool: &sqlx::SqlitePool, uploads: &Uploads) -> Result<usize, ApiError> {
+    let referenced: std::collections::HashSet<String> =
+        db::referenced_objects(pool).await?.into_iter().collect();
+    let mut removed = 0;
+    for sha256 in uploads.store.list().map_err(store_error)? {
+        if !referenced.contains(&sha256) {
+            uploads.store.remove(&sha256).map_err(store_error)?;
+            removed += 1;
+        }
+    }
+    Ok(removed)
+}
+
 /// Deletes a simulation through `delete` and then the objects only its snapshots referred to.
 /// Runs under the upload lock, so no upload can start referring to one of them meanwhile.
 ///

@@ -315,6 +315,31 @@ impl Store {
         }
     }
 
+    /// The SHA-256 of every stored object (files under `objects/` with any other name are
+    /// left alone).
+    ///
+    /// # Errors
+    /// [`StoreError::Io`] when a directory cannot be read.
+    pub fn list(&self) -> Result<Vec<String>, StoreError> {
+        let mut out = Vec::new();
+        for dir in fs::read_dir(&self.objects)? {
+            let dir = dir?;
+            if !dir.file_type()?.is_dir() {
+                continue;
+            }
+            for entry in fs::read_dir(dir.path())? {
+                let name = entry?.file_name();
+                if let Some(name) = name.to_str()
+                    && is_sha256_hex(name)
+                {
+                    out.push(name.to_string());
+                }
+            }
+        }
+        out.sort();
+        Ok(out)
+    }
+
     /// A new, empty file under `incoming/`.
     fn create_incoming(&self) -> Result<(PathBuf, File), StoreError> {
         loop {
