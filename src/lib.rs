@@ -9,9 +9,11 @@
 //! - [`service`]: the HTTP batch-analysis service (`ttt serve`) and its SQLite store.
 //! - [`snapfiles`]: opening snapshot files and multi-file sets from paths.
 //! - [`inspect`]: the JSON summary of snapshot files printed by `ttt inspect`.
+//! - [`figures`]: the paper's figures drawn as SVG from result documents.
 //! - [`service`]: the HTTP service's parts, starting with the store of uploaded files.
 
 pub mod cli;
+pub mod figures;
 pub mod inspect;
 pub mod service;
 pub mod snapfiles;
