@@ -343,15 +343,22 @@ fn amplitude_and_separation_axes_are_logarithmic() {
         let ticks: Vec<(f64, f64)> = all_of(panel, "tick-x")
             .iter()
             .map(|n| (n.text().unwrap().parse::<f64>().unwrap(), attr(n, "x")))
-            .filter(|(v, _)| (v.log10() - v.log10().round()).abs() < 1e-9)
             .collect();
         assert!(ticks.len() >= 3, "{name}: {ticks:?}");
-        // Decades equally spaced on the page.
-        let gap = ticks[1].1 - ticks[0].1;
-        for w in ticks.windows(2) {
-            assert!((w[1].0 / w[0].0 - 10.0).abs() < 1e-9);
-            assert!((w[1].1 - w[0].1 - gap).abs() < 0.02, "{name}: {ticks:?}");
+        // Page position linear in log10 of the value: equal ratios, equal distances.
+        let (a, b) = (ticks[0], ticks[ticks.len() - 1]);
+        let per_decade = (b.1 - a.1) / (b.0 / a.0).log10();
+        for &(v, x) in &ticks {
+            assert!(
+                (a.1 + per_decade * (v / a.0).log10() - x).abs() < 0.02,
+                "{name}: {ticks:?}"
+            );
         }
+        assert!(
+            ticks
+                .iter()
+                .any(|t| (t.0.log10() - t.0.log10().round()).abs() > 0.1)
+        );
     }
 }
 

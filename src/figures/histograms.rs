@@ -216,32 +216,34 @@ pub(super) fn chart(
             )));
         }
     }
+    // Amplitude bins extend over six decades; every panel shows the decades that hold haloes
+    // in any panel, at least 0.1 to 10, and the clip hides the empty rest.
+    let occupied: Vec<f64> = panels
+        .iter()
+        .filter(|p| p.2 != "angle")
+        .flat_map(|p| &p.4)
+        .flat_map(|s| match &s.mark {
+            Mark::Step { edges, heights } => heights
+                .iter()
+                .enumerate()
+                .filter(|(_, h)| **h > 0.0)
+                .flat_map(|(i, _)| [edges[i], edges[i + 1]])
+                .collect::<Vec<_>>(),
+            _ => Vec::new(),
+        })
+        .collect();
     let mut any_angle = false;
     let panels = panels
         .into_iter()
         .map(|(_, title, table, x_label, mut series)| {
             let angle = table == "angle";
-            let nonzero_edges: Vec<f64> = series
-                .iter()
-                .flat_map(|s| match &s.mark {
-                    Mark::Step { edges, heights } => heights
-                        .iter()
-                        .enumerate()
-                        .filter(|(_, h)| **h > 0.0)
-                        .flat_map(|(i, _)| [edges[i], edges[i + 1]])
-                        .collect::<Vec<_>>(),
-                    _ => Vec::new(),
-                })
-                .collect();
             let x = if angle {
                 Axis::fixed(x_label, Scale::Linear, 0.0, 180.0)
             } else {
-                // Bins extend over six decades; show the decades that hold haloes, at least
-                // 0.1 to 10, and let the clip hide the empty rest.
                 Axis::fit(
                     x_label,
                     Scale::Log,
-                    nonzero_edges,
+                    occupied.iter().copied(),
                     &[0.1, 10.0],
                     (0.1, 10.0),
                 )

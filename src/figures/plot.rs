@@ -9,7 +9,7 @@
 use std::fmt::Write as _;
 
 /// Width of the whole figure, px.
-const WIDTH: f64 = 860.0;
+const WIDTH: f64 = 1000.0;
 /// Left edge and width of every panel's plot area, px.
 const PLOT_LEFT: f64 = 80.0;
 const PLOT_WIDTH: f64 = 500.0;
@@ -112,11 +112,11 @@ impl Axis {
                 ((lo / step).floor() * step, (hi / step).ceil() * step)
             }
             Scale::Log => {
-                let (mut a, mut b) = (lo.log10().floor(), hi.log10().ceil());
+                let (mut a, mut b) = (round_down_125(lo), round_up_125(hi));
                 if b <= a {
-                    (a, b) = (a - 1.0, b + 1.0);
+                    (a, b) = (a / 10.0, b * 10.0);
                 }
-                (10f64.powf(a), 10f64.powf(b))
+                (a, b)
             }
         };
         Self {
@@ -167,15 +167,15 @@ impl Axis {
             }
             Scale::Log => {
                 let (a, b) = (
-                    self.min.log10().round() as i32,
-                    self.max.log10().round() as i32,
+                    (self.min.log10() + 1e-9).floor() as i32,
+                    (self.max.log10() - 1e-9).ceil() as i32,
                 );
-                // Within two decades the 2 and 5 of each decade are labelled too.
-                let mantissas: &[f64] = if b - a <= 2 { &[1.0, 2.0, 5.0] } else { &[1.0] };
+                // Within three decades the 2 and 5 of each decade are labelled too.
+                let mantissas: &[f64] = if b - a <= 3 { &[1.0, 2.0, 5.0] } else { &[1.0] };
                 (a..=b)
                     .flat_map(|k| mantissas.iter().map(move |m| (m, k)))
                     .map(|(m, k)| (m * 10f64.powi(k), k))
-                    .filter(|&(v, _)| v <= self.max * (1.0 + 1e-9))
+                    .filter(|&(v, _)| v >= self.min * (1.0 - 1e-9) && v <= self.max * (1.0 + 1e-9))
                     .map(|(v, k)| {
                         let label = if (-3..=4).contains(&k) {
                             trim_number(&format!("{v:.prec$}", prec = (-k).max(0) as usize))
@@ -188,6 +188,26 @@ impl Axis {
             }
         }
     }
+}
+
+/// The largest 1, 2 or 5 times a power of ten not above `v` (> 0).
+fn round_down_125(v: f64) -> f64 {
+    let power = 10f64.powf(v.log10().floor());
+    [5.0, 2.0, 1.0]
+        .into_iter()
+        .map(|m| m * power)
+        .find(|&x| x <= v * (1.0 + 1e-9))
+        .unwrap_or(power)
+}
+
+/// The smallest 1, 2 or 5 times a power of ten not below `v` (> 0).
+fn round_up_125(v: f64) -> f64 {
+    let power = 10f64.powf(v.log10().floor());
+    [1.0, 2.0, 5.0, 10.0]
+        .into_iter()
+        .map(|m| m * power)
+        .find(|&x| x >= v * (1.0 - 1e-9))
+        .unwrap_or(10.0 * power)
 }
 
 /// 1, 2, 2.5 or 5 times a power of ten, at least `raw`.
@@ -714,13 +734,18 @@ mod tests {
     }
 
     #[test]
-    fn log_axes_span_whole_decades_and_skip_values_they_cannot_show() {
+    fn log_axes_end_on_one_two_five_and_skip_values_they_cannot_show() {
         let axis = Axis::fit("x", Scale::Log, [0.0, -1.0, 0.3, 42.0], &[], (1.0, 10.0));
-        assert_eq!((axis.min, axis.max), (0.1, 100.0));
-        assert_eq!(axis.fraction(1.0), Some(1.0 / 3.0));
+        assert_eq!((axis.min, axis.max), (0.2, 50.0));
         assert_eq!(axis.fraction(0.0), None);
+        let axis = Axis::fit("x", Scale::Log, [0.001, 1000.0], &[], (1.0, 10.0));
+        assert_eq!(axis.fraction(1.0), Some(0.5));
         let labels: Vec<String> = axis.ticks().into_iter().map(|t| t.1).collect();
-        assert_eq!(labels, ["0.1", "1", "10", "100"]);
+        assert_eq!(labels, ["0.001", "0.01", "0.1", "1", "10", "100", "1000"]);
+        let axis = Axis::fit("r", Scale::Log, [0.3, 20.0], &[], (1.0, 10.0));
+        assert_eq!((axis.min, axis.max), (0.2, 20.0));
+        let labels: Vec<String> = axis.ticks().into_iter().map(|t| t.1).collect();
+        assert_eq!(labels, ["0.2", "0.5", "1", "2", "5", "10", "20"]);
     }
 
     #[test]
