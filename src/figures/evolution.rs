@@ -151,7 +151,8 @@ fn curve(t_start: f64, f: impl Fn(f64) -> f64) -> Mark {
 fn panel(title: &str, y: Axis, series: Vec<Series>) -> Panel {
     Panel {
         title: title.into(),
-        x: Axis::fixed(X_LABEL, Scale::Linear, 0.0, 1.0),
+        // A margin either side, so the markers at the IC time and at selection are not cut.
+        x: Axis::fixed(X_LABEL, Scale::Linear, -0.02, 1.02),
         y,
         series,
         guides: Vec::new(),

@@ -135,14 +135,7 @@ pub fn render(name: &str, documents: &[(&str, &Value)]) -> Result<String, Figure
     let info = FIGURES
         .iter()
         .find(|f| f.name == name)
-        .ok_or_else(|| FigureError::Unknown {
-            name: name.to_string(),
-            known: FIGURES
-                .iter()
-                .map(|f| f.name)
-                .collect::<Vec<_>>()
-                .join(", "),
-        })?;
+        .ok_or_else(|| unknown(name))?;
     if documents.is_empty() {
         return Err(FigureError::NoDocuments(name.to_string()));
     }
@@ -171,9 +164,21 @@ pub fn render(name: &str, documents: &[(&str, &Value)]) -> Result<String, Figure
         "eta" => correlations::eta(info, &docs, false),
         "eta2" => correlations::eta(info, &docs, true),
         "eta2-selections" => correlations::selections(info, &docs),
-        other => unreachable!("figure `{other}` is listed but not drawn"),
+        // Every listed figure has its arm above; the tests render each one.
+        _ => return Err(unknown(name)),
     }?;
     Ok(chart.to_svg())
+}
+
+fn unknown(name: &str) -> FigureError {
+    FigureError::Unknown {
+        name: name.to_string(),
+        known: FIGURES
+            .iter()
+            .map(|f| f.name)
+            .collect::<Vec<_>>()
+            .join(", "),
+    }
 }
 
 /// One input document with what every figure builder needs to know about it.
