@@ -271,14 +271,18 @@ fn histogram_figures_draw_every_bin_of_every_tagged_histogram() {
         .count();
     assert_eq!(six, 3);
     let two = svg("third-order", &[("job 1", doc)]);
-    assert_eq!(
-        Document::parse(&two)
+    let xml = Document::parse(&two).unwrap();
+    let panels = all_of(xml.root_element(), "panel");
+    assert_eq!(panels.len(), 2);
+    // The paper's layout: the angle above, with the random curve; the ratio below.
+    assert!(
+        all_of(panels[0], "x")[0]
+            .text()
             .unwrap()
-            .descendants()
-            .filter(|n| class_is(n, "panel"))
-            .count(),
-        2
+            .contains("θ [degrees]")
     );
+    assert!(all_of(panels[0], "reference").len() == 1);
+    assert_eq!(all_of(panels[1], "x")[0].text().unwrap(), "|L⁽³⁾| / |L⁽²⁾|");
 }
 
 #[test]

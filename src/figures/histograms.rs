@@ -232,6 +232,10 @@ pub(super) fn chart(
             _ => Vec::new(),
         })
         .collect();
+    // As in the paper's Fig. 2, the angle panel above the amplitude panel of the same epoch.
+    if tag == "2" {
+        panels.sort_by_key(|p| p.2 != "angle");
+    }
     let mut any_angle = false;
     let panels = panels
         .into_iter()
