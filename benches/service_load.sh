@@ -44,11 +44,19 @@ submit() {
     curl -sf -H "$auth" -H 'Content-Type: application/json' \
         -d "{\"simulation\": $sim, \"spec\": $spec}" "$url/v1/jobs" | json "['id']"
 }
-# Polls with curl alone, ten times a second: a Python per poll would take a core from the job.
+# Polls with curl alone, twice a second: a client polling fast takes CPU from the job on a
+# small machine. The time reported is the server's own, from submission to the result
+# committed.
 wait_done() {
     until curl -sf -H "$auth" "$url/v1/jobs/$1" | grep -q '"status":"succeeded"'; do
-        sleep 0.1
+        sleep 0.5
     done
+}
+submitted_to_finished() {
+    curl -sf -H "$auth" "$url/v1/jobs/$1" | python3 -c "import json, sys, datetime
+j = json.load(sys.stdin)
+t = lambda k: datetime.datetime.fromisoformat(j[k].replace('Z', '+00:00'))
+print(round((t('finished_at') - t('created_at')).total_seconds(), 3))"
 }
 # Alternate the two, three times each, so that other load on the machine hits both alike.
 cli=() service=()
@@ -56,16 +64,15 @@ for round in 1 2 3; do
     start=$(date +%s.%N)
     "$ttt" analyze --spec "$work/spec.json" --out "$work/cli.json" "${args[@]}" >/dev/null
     cli+=("$(echo "$(date +%s.%N) - $start" | bc)")
-    start=$(date +%s.%N)
     job=$(submit)
     wait_done "$job"
-    service+=("$(echo "$(date +%s.%N) - $start" | bc)")
+    service+=("$(submitted_to_finished "$job")")
     curl -sf -H "$auth" "$url/v1/jobs/$job/result" | cmp - "$work/cli.json"
 done
 median() { printf '%s\n' "$@" | sort -g | sed -n 2p; }
 echo "job on ${grid}³ (3 rounds, same document byte for byte):"
 echo "  ttt analyze:                      ${cli[*]} s, median $(median "${cli[@]}") s"
-echo "  service, submit to seen succeeded: ${service[*]} s, median $(median "${service[@]}") s"
+echo "  service, submitted to finished:    ${service[*]} s, median $(median "${service[@]}") s"
 curl -sf -H "$auth" "$url/v1/jobs/$job" | json "['timings']"
 
 load() {

@@ -35,6 +35,18 @@ pub struct NoProgress;
 
 impl Progress for NoProgress {}
 
+/// Passes cancellation through and drops reports: for a step run many times inside a stage
+/// that reports its own progress (one halo's unbinding inside the catalogue's), whose own
+/// reports would interleave with the stage's.
+#[derive(Clone, Copy)]
+pub struct CancelOnly<'a>(pub &'a dyn Progress);
+
+impl Progress for CancelOnly<'_> {
+    fn is_cancelled(&self) -> bool {
+        self.0.is_cancelled()
+    }
+}
+
 /// The computation was cancelled through its [`Progress`] handle.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 #[error("cancelled")]

@@ -30,6 +30,8 @@ use super::simulations::SimulationMetadata;
 pub const POLL_INTERVAL: Duration = Duration::from_secs(2);
 /// The shortest time between two progress writes of one job.
 pub const PROGRESS_INTERVAL: Duration = Duration::from_millis(500);
+/// The shortest time between two writes of one job when its stage changes.
+pub const STAGE_INTERVAL: Duration = Duration::from_millis(50);
 /// A job interrupted this many times (by crashes) is failed instead of run again.
 pub const MAX_ATTEMPTS: i64 = 3;
 /// The Gadget particle type analysed (dark matter), as `ttt analyze` by default.
@@ -489,7 +491,8 @@ struct JobProgress {
     pool: SqlitePool,
     workers: Arc<Workers>,
     id: i64,
-    last: Mutex<Option<Instant>>,
+    /// When the row was last written, and the stage it then showed.
+    last: Mutex<Option<(Instant, String)>>,
     cancelled: AtomicBool,
 }
 
@@ -510,11 +513,22 @@ impl JobProgress {
         let Ok(mut last) = self.last.try_lock() else {
             return;
         };
-        let final_report = report.is_some_and(|(_, f)| f >= 1.0);
-        if !final_report && last.is_some_and(|t| t.elapsed() < PROGRESS_INTERVAL) {
+        // A new stage is written at once (at most every STAGE_INTERVAL), anything else at most
+        // every PROGRESS_INTERVAL: however often the core reports, the row is written a few
+        // times a second.
+        let due = match (&*last, report) {
+            (None, _) => true,
+            (Some((at, stage)), Some((new, _))) if stage != new => at.elapsed() >= STAGE_INTERVAL,
+            (Some((at, _)), _) => at.elapsed() >= PROGRESS_INTERVAL,
+        };
+        if !due {
             return;
         }
-        *last = Some(Instant::now());
+        let stage = report.map_or_else(
+            || last.as_ref().map(|(_, s)| s.clone()).unwrap_or_default(),
+            |(s, _)| s.to_string(),
+        );
+        *last = Some((Instant::now(), stage));
         let query = async {
             let cancel: Option<i64> = match report {
                 Some((stage, fraction)) => {

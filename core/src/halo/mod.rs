@@ -14,7 +14,7 @@ use thiserror::Error;
 
 use crate::cosmology::Cosmology;
 use crate::periodic::{unwrap_around, wrap};
-use crate::progress::{Cancelled, Progress};
+use crate::progress::{CancelOnly, Cancelled, Progress};
 use crate::snapshot::Snapshot;
 use crate::torque::protohalo::{mass_weighted_mean, spin_about_mean};
 use crate::units::G;
@@ -203,7 +203,9 @@ pub fn find_haloes(
         .into_par_iter()
         .map(|g| {
             progress.check()?;
-            let halo = build_halo(snap, groups.group(g), g, cosmo, epoch, params, progress)?;
+            // The catalogue reports "unbind" per halo; one halo's own reports are dropped.
+            let quiet = CancelOnly(progress);
+            let halo = build_halo(snap, groups.group(g), g, cosmo, epoch, params, &quiet)?;
             let finished = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
             if finished.is_multiple_of(256) {
                 progress.report("unbind", finished as f64 / n_groups as f64);
