@@ -10,10 +10,11 @@
 //! - [`snapfiles`]: opening snapshot files and multi-file sets from paths.
 //! - [`inspect`]: the JSON summary of snapshot files printed by `ttt inspect`.
 //! - [`figures`]: the paper's figures drawn as SVG from result documents.
-//! - [`service`]: the HTTP service's parts, starting with the store of uploaded files.
+//! - [`tables`]: Tables 1 and 2 laid out as the paper does, for the CLI and the dashboard.
 
 pub mod cli;
 pub mod figures;
 pub mod inspect;
 pub mod service;
 pub mod snapfiles;
+pub mod tables;

@@ -306,6 +306,49 @@ fn jobs_run_on_stored_snapshots_and_their_results_match_ttt_analyze() {
         .collect();
     assert_eq!(big["items"].as_array().unwrap().len(), expected.len());
 
+    // Every figure the result can draw is listed and served as SVG.
+    let figures = part("figures");
+    let figures = figures.as_array().unwrap();
+    let names: Vec<&str> = figures
+        .iter()
+        .map(|f| f["name"].as_str().unwrap())
+        .collect();
+    for expected in [
+        "amplitude-initial",
+        "angle-final",
+        "evolution-amplitude",
+        "eta2",
+    ] {
+        assert!(names.contains(&expected), "{names:?}");
+    }
+    for f in figures {
+        let svg = client.get(f["href"].as_str().unwrap(), Some(&alice));
+        assert_eq!(svg.status, 200, "{}", svg.body);
+        assert_eq!(svg.content_type, "image/svg+xml");
+        assert!(svg.body.contains("<svg") && svg.body.trim_end().ends_with("</svg>"));
+        assert!(
+            svg.body.contains(f["paper"].as_str().unwrap()),
+            "{}",
+            f["name"]
+        );
+    }
+    let p = client
+        .get(&format!("/v1/jobs/{id}/figures/nope.svg"), Some(&alice))
+        .problem(404);
+    assert!(p["detail"].as_str().unwrap().contains("eta2"), "{p}");
+    client
+        .get(&format!("/v1/jobs/{id}/figures/eta2.png"), Some(&alice))
+        .problem(404);
+    client
+        .get(
+            &format!("/v1/jobs/{id}/figures/eta2.svg?compare=x"),
+            Some(&alice),
+        )
+        .problem(422);
+    client
+        .get(&format!("/v1/jobs/{id}/figures/eta2.svg"), Some(&bob))
+        .problem(404);
+
     // Metrics count the jobs.
     let metrics = client.get("/metrics", None);
     assert!(
@@ -362,6 +405,22 @@ fn jobs_run_on_stored_snapshots_and_their_results_match_ttt_analyze() {
         again.body == reference,
         "the recovered job's document differs"
     );
+    // Two jobs on the same axes: one legend entry each; a job the caller cannot see is a 404.
+    let both = client.get(
+        &format!("/v1/jobs/{id}/figures/amplitude-initial.svg?compare={crashed}"),
+        Some(&alice),
+    );
+    assert_eq!(both.status, 200, "{}", both.body);
+    assert!(
+        both.body.contains(&format!("job {id}")) && both.body.contains(&format!("job {crashed}")),
+        "the overlay names both jobs"
+    );
+    client
+        .get(
+            &format!("/v1/jobs/{id}/figures/eta2.svg?compare={}", crashed + 100),
+            Some(&alice),
+        )
+        .problem(404);
     server.terminate();
 }
 

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, bail};
 use clap::Args;
 use rayon::prelude::*;
-use ttt_core::analysis::document::{Correlations, InputInfo, Row};
+use ttt_core::analysis::document::{Correlations, InputInfo};
 use ttt_core::analysis::spec::JobSpec;
 use ttt_core::analysis::{AnalysisResult, LabelledSnapshot, RunContext, run};
 use ttt_core::correlation::ErrorEstimate;
@@ -159,94 +159,34 @@ pub fn run_analyze(args: &AnalyzeArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The paper's figure for a row, from the histograms' tags.
-fn figure(result: &AnalysisResult, table: &str, row: &Row) -> String {
-    result
-        .histograms
-        .iter()
-        .find(|h| h.table == table && h.key == row.key)
-        .and_then(|h| h.figure.clone())
-        .unwrap_or_else(|| "-".into())
-}
-
 /// Tables 1 and 2 in the paper's layout (with the method and stopping rule spelt out, and the
 /// NB/NB row between the ICs and the selection snapshot ×100 as in the paper).
 pub fn format_tables(result: &AnalysisResult) -> String {
-    let ic_z = result
-        .snapshots
-        .iter()
-        .find(|s| s.role == "ic")
-        .map_or(f64::NAN, |s| s.z);
     let mut out = String::new();
-    for (title, table, rows, digits) in [
-        (
-            "Table 1: spin amplitude ratios",
-            "amplitude",
-            &result.tables.amplitude,
-            2,
-        ),
-        (
-            "Table 2: angles between spins (degrees)",
-            "angle",
-            &result.tables.angle,
-            1,
-        ),
-    ] {
-        let _ = writeln!(out, "\n{title} ({} haloes)", result.haloes.len());
-        let _ = writeln!(
+    for table in crate::tables::paper_tables(result) {
+        let _ = writeln!(out, "\n{} ({} haloes)", table.title, result.haloes.len());
+        let _ = write!(
             out,
-            "{:<12} {:<22} {:>7} {:>5} {:>5} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}",
-            "Comparison",
-            "method",
-            "z",
-            "stop",
-            "Fig.",
-            "Mean",
-            "2.5%",
-            "15.9%",
-            "50%",
-            "84.1%",
-            "97.5%",
-            "Scatter"
+            "{:<12} {:<22} {:>7} {:>5} {:>5}",
+            "Comparison", "method", "z", "stop", "Fig."
         );
-        let mut last_group = String::new();
-        for row in rows {
-            let (key, sum) = (&row.key, &row.summary);
-            // The paper's blocks: one per redshift, then NB/NB, then the method comparisons.
-            let group = match key.comparison.as_str() {
-                "NB/NB" | "TTT/TTT" => key.comparison.clone(),
-                _ => key.z.to_string(),
-            };
-            if !last_group.is_empty() && group != last_group {
+        for heading in crate::tables::VALUE_HEADINGS {
+            let _ = write!(out, " {heading:>8}");
+        }
+        out.push('\n');
+        for line in &table.lines {
+            if line.starts_block {
                 out.push('\n');
             }
-            last_group = group;
-            let times100 = table == "amplitude" && key.comparison == "NB/NB" && key.z == ic_z;
-            let scale = if times100 { 100.0 } else { 1.0 };
-            let comparison = if times100 {
-                format!("{} ×100", key.comparison)
-            } else {
-                key.comparison.clone()
-            };
-            let z = key.z_pair.clone().unwrap_or_else(|| key.z.to_string());
-            let stop = key.stopping.clone().unwrap_or_else(|| "-".into());
-            let v = |x: f64| format!("{:>8.*}", digits, x * scale);
-            let _ = writeln!(
+            let _ = write!(
                 out,
-                "{:<12} {:<22} {:>7} {:>5} {:>5} {} {} {} {} {} {} {}",
-                comparison,
-                key.method,
-                z,
-                stop,
-                figure(result, table, row),
-                v(sum.mean),
-                v(sum.p2_5),
-                v(sum.p15_9),
-                v(sum.p50),
-                v(sum.p84_1),
-                v(sum.p97_5),
-                v(sum.scatter)
+                "{:<12} {:<22} {:>7} {:>5} {:>5}",
+                line.comparison, line.method, line.z, line.stop, line.figure
             );
+            for v in line.values {
+                let _ = write!(out, " {:>8.*}", table.digits, v);
+            }
+            out.push('\n');
         }
     }
     if !result.stopping.is_empty() {

@@ -106,6 +106,13 @@ pub fn result_parts(doc: &Value) -> Result<Vec<(String, String)>, serde_json::Er
         }
     }
     parts.push(("histograms/rows".into(), serde_json::to_string(&rows)?));
+    // Every figure the document can draw, as the job's alone; a figure it lacks the data for
+    // is simply not stored (its route then says why).
+    for info in crate::figures::FIGURES {
+        if let Ok(svg) = crate::figures::render(info.name, &[("", doc)]) {
+            parts.push((format!("figures/{}.svg", info.name), svg));
+        }
+    }
     Ok(parts)
 }
 
@@ -361,4 +368,145 @@ pub async fn correlations(
         }
     }
     Ok(axum::Json(correlations).into_response())
+}
+
+/// One entry of `GET /v1/jobs/{id}/figures`.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct FigureLink {
+    /// The figure's name.
+    pub name: &'static str,
+    /// What it shows.
+    pub title: &'static str,
+    /// The paper's figure it reproduces.
+    pub paper: &'static str,
+    /// Where the SVG is.
+    pub href: String,
+}
+
+/// `GET /v1/jobs/{id}/figures`: the figures the job's result can draw, in the paper's order.
+pub async fn figures(
+    caller: Caller,
+    State(state): State<AppState>,
+    Path(id): Path<i64>,
+) -> Result<axum::Json<Vec<FigureLink>>, ApiError> {
+    Ok(axum::Json(figure_links(&state, &caller, id).await?))
+}
+
+/// The figures the job's result can draw (parts derived first for an older result).
+pub async fn figure_links(
+    state: &AppState,
+    caller: &Caller,
+    id: i64,
+) -> Result<Vec<FigureLink>, ApiError> {
+    required_part(state, caller, id, "tables/amplitude").await?;
+    let names: Vec<String> =
+        sqlx::query_scalar("SELECT name FROM job_parts WHERE job = ?1 AND name LIKE 'figures/%'")
+            .bind(id)
+            .fetch_all(&state.pool)
+            .await?;
+    Ok(crate::figures::FIGURES
+        .iter()
+        .filter(|f| {
+            names
+                .iter()
+                .any(|n| *n == format!("figures/{}.svg", f.name))
+        })
+        .map(|f| FigureLink {
+            name: f.name,
+            title: f.title,
+            paper: f.paper,
+            href: format!("/v1/jobs/{id}/figures/{}.svg", f.name),
+        })
+        .collect())
+}
+
+/// The query string of a figure.
+#[derive(Debug, Clone, Default, Deserialize)]
+pub struct FigureQuery {
+    /// Other jobs, comma-separated ids, drawn on the same axes (`compare=4,7`).
+    pub compare: Option<String>,
+}
+
+/// `GET /v1/jobs/{id}/figures/{name}.svg[?compare=ids]`: one figure as SVG. With `compare`,
+/// the other jobs (each visible to the caller and succeeded) are overlaid on the same axes,
+/// each labelled `job N`.
+pub async fn figure(
+    caller: Caller,
+    State(state): State<AppState>,
+    Path((id, file)): Path<(i64, String)>,
+    Query(q): Query<FigureQuery>,
+) -> Result<Response, ApiError> {
+    let Some(name) = file.strip_suffix(".svg") else {
+        return Err(ApiError::NotFound(format!(
+            "figures are served as SVG: {file:?} should end in .svg"
+        )));
+    };
+    let others = parse_ids(q.compare.as_deref())?;
+    let svg = if others.is_empty() {
+        match part_text(&state, &caller, id, &format!("figures/{name}.svg")).await? {
+            Some(svg) => svg,
+            // Not stored: say why (an unknown name, or the data the result lacks).
+            None => render_jobs(&state, &caller, name, &[id]).await?,
+        }
+    } else {
+        let mut ids = vec![id];
+        ids.extend(others);
+        render_jobs(&state, &caller, name, &ids).await?
+    };
+    Ok((
+        [
+            (header::CONTENT_TYPE, "image/svg+xml"),
+            (header::CACHE_CONTROL, "private, max-age=3600"),
+        ],
+        svg,
+    )
+        .into_response())
+}
+
+fn parse_ids(list: Option<&str>) -> Result<Vec<i64>, ApiError> {
+    let ids: Vec<i64> = list
+        .unwrap_or("")
+        .split(',')
+        .map(str::trim)
+        .filter(|s| !s.is_empty())
+        .map(|s| {
+            s.parse::<i64>()
+                .map_err(|_| ApiError::invalid("compare", format!("{s:?} is not a job id")))
+        })
+        .collect::<Result<_, _>>()?;
+    if ids.len() > 8 {
+        return Err(ApiError::invalid(
+            "compare",
+            format!("at most 8 other jobs, not {}", ids.len()),
+        ));
+    }
+    Ok(ids)
+}
+
+/// Renders `name` from the documents of `ids` (each checked like the job's own).
+async fn render_jobs(
+    state: &AppState,
+    caller: &Caller,
+    name: &str,
+    ids: &[i64],
+) -> Result<String, ApiError> {
+    let mut docs = Vec::with_capacity(ids.len());
+    for &id in ids {
+        let text = document_text(state, caller, id).await?;
+        let doc: Value = serde_json::from_str(&text)
+            .map_err(|e| anyhow::anyhow!("job {id}: stored result unreadable: {e}"))?;
+        docs.push((format!("job {id}"), doc));
+    }
+    let name = name.to_string();
+    let rendered = tokio::task::spawn_blocking(move || {
+        let refs: Vec<(&str, &Value)> = docs.iter().map(|(l, d)| (l.as_str(), d)).collect();
+        crate::figures::render(&name, &refs)
+    })
+    .await
+    .map_err(|e| anyhow::anyhow!("rendering a figure failed: {e}"))?;
+    rendered.map_err(|e| match e {
+        crate::figures::FigureError::Unknown { .. }
+        | crate::figures::FigureError::Missing { .. } => ApiError::NotFound(e.to_string()),
+        crate::figures::FigureError::NoDocuments(_) => ApiError::Internal(anyhow::Error::new(e)),
+    })
 }

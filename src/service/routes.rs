@@ -184,4 +184,16 @@ pub const ROUTES: &[Route] = &[
         auth: true,
         handler: || get(snapshots::get),
     },
+    Route {
+        method: "GET",
+        path: "/v1/jobs/{id}/figures",
+        auth: true,
+        handler: || get(results::figures),
+    },
+    Route {
+        method: "GET",
+        path: "/v1/jobs/{id}/figures/{file}",
+        auth: true,
+        handler: || get(results::figure),
+    },
 ];
