@@ -78,10 +78,95 @@ impl Caller {
     }
 }
 
+/// The name of the dashboard's session cookie.
+pub const SESSION_COOKIE: &str = "ttt_session";
+/// How long a dashboard sign-in lasts.
+pub const SESSION_SECONDS: i64 = 12 * 3600;
+
+/// The session secret in the request's `Cookie` header, if any.
+pub fn session_secret(headers: &axum::http::HeaderMap) -> Option<&str> {
+    headers
+        .get_all(header::COOKIE)
+        .iter()
+        .filter_map(|v| v.to_str().ok())
+        .flat_map(|v| v.split(';'))
+        .filter_map(|pair| pair.trim().split_once('='))
+        .find(|(name, _)| *name == SESSION_COOKIE)
+        .map(|(_, value)| value.trim())
+}
+
+/// The caller a dashboard session cookie stands for, if the cookie is there and valid (its
+/// token not revoked, the session not expired).
+///
+/// # Errors
+/// Database errors.
+pub async fn session_caller(
+    state: &AppState,
+    headers: &axum::http::HeaderMap,
+) -> Result<Option<Caller>, ApiError> {
+    let Some(secret) = session_secret(headers) else {
+        return Ok(None);
+    };
+    if !is_well_formed(secret) {
+        return Ok(None);
+    }
+    let hash = hash_token(secret);
+    let Some((row, stored)) = db::session_token(&state.pool, &hash).await? else {
+        return Ok(None);
+    };
+    if !bool::from(stored.as_bytes().ct_eq(hash.as_bytes())) || row.revoked_at.is_some() {
+        return Ok(None);
+    }
+    Ok(Some(Caller {
+        id: row.id,
+        name: row.name,
+        admin: row.admin,
+    }))
+}
+
+/// The caller of `token` (a bearer token as sent), or why it is refused.
+///
+/// # Errors
+/// 401 for a malformed, unknown or revoked token; database errors.
+pub async fn token_caller(state: &AppState, token: &str) -> Result<Caller, ApiError> {
+    if !is_well_formed(token) {
+        return Err(ApiError::Unauthorized("the token is malformed".into()));
+    }
+    let hash = hash_token(token);
+    let found = db::token_by_hash(&state.pool, &hash).await?;
+    let Some((row, stored)) = found else {
+        return Err(ApiError::Unauthorized("unknown token".into()));
+    };
+    if !bool::from(stored.as_bytes().ct_eq(hash.as_bytes())) {
+        return Err(ApiError::Unauthorized("unknown token".into()));
+    }
+    if row.revoked_at.is_some() {
+        return Err(ApiError::Unauthorized("the token has been revoked".into()));
+    }
+    Ok(Caller {
+        id: row.id,
+        name: row.name,
+        admin: row.admin,
+    })
+}
+
 impl FromRequestParts<AppState> for Caller {
     type Rejection = ApiError;
 
+    /// A bearer token; or, for reads only (GET, HEAD), the dashboard's session cookie, so the
+    /// signed-in browser can load figures and poll jobs. Anything that changes state needs
+    /// the token itself, so a cookie can never be made to act for its owner.
     async fn from_request_parts(parts: &mut Parts, state: &AppState) -> Result<Self, ApiError> {
+        let read_only = matches!(
+            parts.method,
+            axum::http::Method::GET | axum::http::Method::HEAD
+        );
+        if read_only
+            && !parts.headers.contains_key(header::AUTHORIZATION)
+            && let Some(caller) = session_caller(state, &parts.headers).await?
+        {
+            return Ok(caller);
+        }
         let header = parts.headers.get(header::AUTHORIZATION).ok_or_else(|| {
             ApiError::Unauthorized("an Authorization: Bearer token is required".into())
         })?;
@@ -95,25 +180,7 @@ impl FromRequestParts<AppState> for Caller {
             .ok_or_else(|| {
                 ApiError::Unauthorized("the Authorization header must be `Bearer <token>`".into())
             })?;
-        if !is_well_formed(token) {
-            return Err(ApiError::Unauthorized("the token is malformed".into()));
-        }
-        let hash = hash_token(token);
-        let found = db::token_by_hash(&state.pool, &hash).await?;
-        let Some((row, stored)) = found else {
-            return Err(ApiError::Unauthorized("unknown token".into()));
-        };
-        if !bool::from(stored.as_bytes().ct_eq(hash.as_bytes())) {
-            return Err(ApiError::Unauthorized("unknown token".into()));
-        }
-        if row.revoked_at.is_some() {
-            return Err(ApiError::Unauthorized("the token has been revoked".into()));
-        }
-        Ok(Self {
-            id: row.id,
-            name: row.name,
-            admin: row.admin,
-        })
+        token_caller(state, token).await
     }
 }
 

@@ -178,6 +178,71 @@ pub async fn token_by_hash(
         .transpose()
 }
 
+// ----- sessions -------------------------------------------------------------------------------
+
+/// Records a dashboard session for `token` by the SHA-256 hex of its secret.
+///
+/// # Errors
+/// Database errors.
+pub async fn insert_session(
+    pool: &SqlitePool,
+    hash_hex: &str,
+    token: i64,
+    expires_at: i64,
+) -> Result<(), sqlx::Error> {
+    let now = now_ms();
+    // Expired sessions of anyone go on the way.
+    sqlx::query("DELETE FROM sessions WHERE expires_at <= ?1")
+        .bind(now)
+        .execute(pool)
+        .await?;
+    sqlx::query(
+        "INSERT INTO sessions (hash, token, created_at, expires_at) VALUES (?1, ?2, ?3, ?4)",
+    )
+    .bind(hash_hex)
+    .bind(token)
+    .bind(now)
+    .bind(expires_at)
+    .execute(pool)
+    .await
+    .map(|_| ())
+}
+
+/// The token of the unexpired session whose secret hashes to `hash_hex`, with the session's
+/// stored hash (for the constant-time check).
+///
+/// # Errors
+/// Database errors.
+pub async fn session_token(
+    pool: &SqlitePool,
+    hash_hex: &str,
+) -> Result<Option<(TokenRow, String)>, sqlx::Error> {
+    let row = sqlx::query(
+        "SELECT t.id AS id, t.name AS name, t.admin AS admin, t.created_at AS created_at,
+                t.revoked_at AS revoked_at, s.hash AS hash
+         FROM sessions s JOIN tokens t ON t.id = s.token
+         WHERE s.hash = ?1 AND s.expires_at > ?2",
+    )
+    .bind(hash_hex)
+    .bind(now_ms())
+    .fetch_optional(pool)
+    .await?;
+    row.map(|r| Ok((token_row(&r)?, r.try_get("hash")?)))
+        .transpose()
+}
+
+/// Ends a session (signing out).
+///
+/// # Errors
+/// Database errors.
+pub async fn delete_session(pool: &SqlitePool, hash_hex: &str) -> Result<(), sqlx::Error> {
+    sqlx::query("DELETE FROM sessions WHERE hash = ?1")
+        .bind(hash_hex)
+        .execute(pool)
+        .await
+        .map(|_| ())
+}
+
 // ----- simulations ----------------------------------------------------------------------------
 
 /// A simulation's row.

@@ -250,7 +250,13 @@ pub fn parse_json<T: JsonBody>(bytes: &[u8]) -> Result<T, ApiError> {
 pub async fn problem_for_plain_errors(request: Request, next: Next) -> Response {
     let response = next.run(request).await;
     let status = response.status();
-    if status.as_u16() < 400 || is_problem(&response) {
+    // The dashboard's error pages are HTML for a browser and stay so.
+    let html = response
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|v| v.starts_with("text/html"));
+    if status.as_u16() < 400 || html || is_problem(&response) {
         return response;
     }
     let (parts, body) = response.into_parts();

@@ -144,6 +144,31 @@ pub async fn find_job_status(pool: &SqlitePool, scope: Scope, id: i64) -> Result
         .ok_or_else(|| ApiError::NotFound(format!("no job {id}")))
 }
 
+/// The scope's jobs after id `after` in id order, of `status` if given, at most `limit`.
+///
+/// # Errors
+/// Database errors, or a stored row that cannot be read.
+pub async fn list_jobs(
+    pool: &SqlitePool,
+    scope: Scope,
+    status: Option<&str>,
+    after: i64,
+    limit: i64,
+) -> Result<Vec<Job>, ApiError> {
+    let rows = sqlx::query(job_select!(
+        "WHERE j.id > ?1 AND (?2 OR j.owner = ?3) AND (?4 IS NULL OR j.status = ?4)
+         ORDER BY j.id LIMIT ?5"
+    ))
+    .bind(after)
+    .bind(scope.admin)
+    .bind(scope.owner)
+    .bind(status)
+    .bind(limit)
+    .fetch_all(pool)
+    .await?;
+    rows.iter().map(job_of).collect()
+}
+
 /// The labels of the simulation's complete snapshots, in the order they were created.
 ///
 /// # Errors
@@ -291,19 +316,15 @@ pub async fn list(
             "status must be queued, running, succeeded, failed or cancelled, not {s:?}"
         )));
     }
-    let scope = caller.scope();
-    let rows = sqlx::query(job_select!(
-        "WHERE j.id > ?1 AND (?2 OR j.owner = ?3) AND (?4 IS NULL OR j.status = ?4)
-         ORDER BY j.id LIMIT ?5"
-    ))
-    .bind(after)
-    .bind(scope.admin)
-    .bind(scope.owner)
-    .bind(query.status.as_deref())
-    .bind(i64::from(limit) + 1)
-    .fetch_all(&state.pool)
+    let rows = list_jobs(
+        &state.pool,
+        caller.scope(),
+        query.status.as_deref(),
+        after,
+        i64::from(limit) + 1,
+    )
     .await?;
-    let mut items = rows.iter().map(job_of).collect::<Result<Vec<_>, _>>()?;
+    let mut items = rows;
     let more = items.len() > limit as usize;
     items.truncate(limit as usize);
     let next_cursor = more

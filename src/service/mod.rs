@@ -7,6 +7,7 @@
 //! - [`auth`]: tokens and the [`Caller`](auth::Caller) extractor.
 //! - [`db`]: the SQLite store and its SQL.
 //! - [`simulations`], [`health`]: the handlers.
+//! - [`dashboard`]: the HTML pages at `/` (sign-in, overview, a job's tables and figures).
 //! - [`jobs`], [`results`]: analysis jobs and their results; [`worker`]: the pool that runs them.
 //! - [`snapshots`]: the upload routes and the listing of what was stored.
 //! - [`store`]: the content-addressed files of uploaded snapshots.
@@ -16,6 +17,7 @@
 //! database cleanly.
 
 pub mod auth;
+pub mod dashboard;
 pub mod db;
 pub mod error;
 pub mod health;
@@ -81,7 +83,7 @@ pub struct AppState {
 /// The router of [`routes::ROUTES`], with the error mapping and the tower layers.
 pub fn router(state: AppState) -> Router {
     let mut router = Router::new();
-    for route in routes::ROUTES {
+    for route in routes::ROUTES.iter().chain(dashboard::ROUTES) {
         let handler = (route.handler)();
         // Innermost first. A JSON route gets the body limit and the timeout; an upload
         // streams a file of up to `--max-upload-bytes` and takes as long as the transfer does.

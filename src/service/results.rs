@@ -32,7 +32,11 @@ async fn check_succeeded(state: &AppState, caller: &Caller, id: i64) -> Result<(
 }
 
 /// The stored document's text, once the scope may see the job and it has succeeded.
-async fn document_text(state: &AppState, caller: &Caller, id: i64) -> Result<String, ApiError> {
+pub(crate) async fn document_text(
+    state: &AppState,
+    caller: &Caller,
+    id: i64,
+) -> Result<String, ApiError> {
     check_succeeded(state, caller, id).await?;
     stored_document(state, id).await
 }
@@ -113,11 +117,17 @@ pub fn result_parts(doc: &Value) -> Result<Vec<(String, String)>, serde_json::Er
             parts.push((format!("figures/{}.svg", info.name), svg));
         }
     }
+    parts.push(("version".into(), PARTS_VERSION.into()));
     Ok(parts)
 }
 
+/// What [`result_parts`] writes, as a `version` part: parts of an older version (or none, for
+/// results written before parts existed) are derived again from the document at the first
+/// read.
+const PARTS_VERSION: &str = "2";
+
 /// One stored part of a succeeded job, `None` if the result has no such part. A job whose
-/// result was written before parts were stored gets them from its document now.
+/// parts are missing or of an older [`PARTS_VERSION`] gets them from its document now.
 async fn part_text(
     state: &AppState,
     caller: &Caller,
@@ -134,11 +144,12 @@ async fn part_text(
     if body.is_some() {
         return Ok(body);
     }
-    let stored: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM job_parts WHERE job = ?1")
-        .bind(id)
-        .fetch_one(&state.pool)
-        .await?;
-    if stored > 0 {
+    let version: Option<String> =
+        sqlx::query_scalar("SELECT body FROM job_parts WHERE job = ?1 AND name = 'version'")
+            .bind(id)
+            .fetch_optional(&state.pool)
+            .await?;
+    if version.as_deref() == Some(PARTS_VERSION) {
         return Ok(None);
     }
     let text = stored_document(state, id).await?;
@@ -146,8 +157,12 @@ async fn part_text(
         .map_err(|e| anyhow::anyhow!("job {id}: stored result unreadable: {e}"))?;
     let parts = result_parts(&doc).map_err(anyhow::Error::from)?;
     let mut tx = state.pool.begin().await?;
+    sqlx::query("DELETE FROM job_parts WHERE job = ?1")
+        .bind(id)
+        .execute(&mut *tx)
+        .await?;
     for (part, body) in &parts {
-        sqlx::query("INSERT OR IGNORE INTO job_parts (job, name, body) VALUES (?1, ?2, ?3)")
+        sqlx::query("INSERT INTO job_parts (job, name, body) VALUES (?1, ?2, ?3)")
             .bind(id)
             .bind(part)
             .bind(body)
@@ -392,13 +407,14 @@ pub async fn figures(
     Ok(axum::Json(figure_links(&state, &caller, id).await?))
 }
 
-/// The figures the job's result can draw (parts derived first for an older result).
+/// The figures the job's result can draw.
 pub async fn figure_links(
     state: &AppState,
     caller: &Caller,
     id: i64,
 ) -> Result<Vec<FigureLink>, ApiError> {
-    required_part(state, caller, id, "tables/amplitude").await?;
+    // Reading `version` brings the parts of an older result up to date first.
+    required_part(state, caller, id, "version").await?;
     let names: Vec<String> =
         sqlx::query_scalar("SELECT name FROM job_parts WHERE job = ?1 AND name LIKE 'figures/%'")
             .bind(id)

@@ -1,0 +1,398 @@
+//! The dashboard in a real browser: headless Chromium driven through chromedriver (W3C
+//! WebDriver over HTTP) against `ttt serve` on 127.0.0.1 with a finished job on the committed
+//! GADGET-4 fixture. It signs in, opens the job, checks that the tables and every figure
+//! rendered, saves screenshots, and checks that a wrong token is refused. `.ci/run` installs
+//! the Debian packages `chromium` and `chromium-driver` this needs.
+
+mod common;
+
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{Client, Server, data_dir, token};
+use serde_json::{Value, json};
+
+const LABELS: [&str; 6] = ["z50", "z3", "z1.2", "z0.6", "z0.2", "z0"];
+/// The demo's selections: Fig. 12 needs a further one.
+const SPEC: &str = r#"{"haloes": {"softening": 0.011},
+    "correlations": {"selections": [{"snapshot": "z1.2", "min_particles": 10}]}}"#;
+
+/// chromedriver on a port of its own, killed on drop.
+struct Driver {
+    child: Child,
+    url: String,
+    agent: ureq::Agent,
+}
+
+impl Drop for Driver {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Driver {
+    fn start() -> Self {
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port();
+        let child = Command::new("chromedriver")
+            .arg(format!("--port={port}"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap_or_else(|e| {
+                panic!(
+                    "chromedriver cannot start ({e}): install the Debian packages chromium and \
+                     chromium-driver (.ci/run does)"
+                )
+            });
+        let config = ureq::Agent::config_builder()
+            .http_status_as_error(false)
+            .timeout_global(Some(Duration::from_secs(60)))
+            .build();
+        let driver = Self {
+            child,
+            url: format!("http://127.0.0.1:{port}"),
+            agent: ureq::Agent::new_with_config(config),
+        };
+        let deadline = Instant::now() + Duration::from_secs(20);
+        loop {
+            if let Ok(mut r) = driver.agent.get(format!("{}/status", driver.url)).call()
+                && r.status() == 200
+                && serde_json::from_str::<Value>(&r.body_mut().read_to_string().unwrap()).unwrap()["value"]
+                    ["ready"]
+                    == true
+            {
+                return driver;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "chromedriver did not become ready"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    fn call(&self, method: &str, path: &str, body: Option<Value>) -> Value {
+        let url = format!("{}{path}", self.url);
+        let response = match (method, body) {
+            ("GET", _) => self.agent.get(&url).call(),
+            ("DELETE", _) => self.agent.delete(&url).call(),
+            (_, body) => self
+                .agent
+                .post(&url)
+                .header("Content-Type", "application/json")
+                .send(body.unwrap_or_else(|| json!({})).to_string()),
+        };
+        let mut response = response.unwrap_or_else(|e| panic!("{method} {path}: {e}"));
+        let status = response.status().as_u16();
+        let value: Value =
+            serde_json::from_str(&response.body_mut().read_to_string().unwrap()).unwrap();
+        assert_eq!(status, 200, "{method} {path}: {value}");
+        value["value"].clone()
+    }
+
+    fn session(&self) -> Session<'_> {
+        let value = self.call(
+            "POST",
+            "/session",
+            Some(json!({"capabilities": {"alwaysMatch": {
+                "browserName": "chrome",
+                "goog:chromeOptions": {
+                    "binary": "/usr/bin/chromium",
+                    "args": ["--headless=new", "--no-sandbox", "--disable-gpu",
+                             "--disable-dev-shm-usage", "--window-size=1400,1800"]
+                }
+            }}})),
+        );
+        Session {
+            driver: self,
+            id: value["sessionId"].as_str().unwrap().to_string(),
+        }
+    }
+}
+
+/// One browser.
+struct Session<'a> {
+    driver: &'a Driver,
+    id: String,
+}
+
+impl Drop for Session<'_> {
+    fn drop(&mut self) {
+        let _ = self
+            .driver
+            .agent
+            .delete(format!("{}/session/{}", self.driver.url, self.id))
+            .call();
+    }
+}
+
+impl Session<'_> {
+    fn call(&self, method: &str, path: &str, body: Option<Value>) -> Value {
+        self.driver
+            .call(method, &format!("/session/{}{path}", self.id), body)
+    }
+
+    fn open(&self, url: &str) {
+        self.call("POST", "/url", Some(json!({"url": url})));
+    }
+
+    fn url(&self) -> String {
+        self.call("GET", "/url", None).as_str().unwrap().to_string()
+    }
+
+    fn script(&self, script: &str) -> Value {
+        self.call(
+            "POST",
+            "/execute/sync",
+            Some(json!({"script": script, "args": []})),
+        )
+    }
+
+    fn element(&self, css: &str) -> String {
+        let found = self.call(
+            "POST",
+            "/element",
+            Some(json!({"using": "css selector", "value": css})),
+        );
+        found
+            .as_object()
+            .and_then(|o| o.values().next())
+            .and_then(Value::as_str)
+            .unwrap_or_else(|| panic!("no element {css}"))
+            .to_string()
+    }
+
+    fn type_into(&self, css: &str, text: &str) {
+        let element = self.element(css);
+        self.call(
+            "POST",
+            &format!("/element/{element}/value"),
+            Some(json!({"text": text})),
+        );
+    }
+
+    fn click(&self, css: &str) {
+        let element = self.element(css);
+        self.call("POST", &format!("/element/{element}/click"), None);
+    }
+
+    /// Waits until `script` returns true.
+    fn wait_for(&self, script: &str, what: &str) {
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while self.script(script) != true {
+            assert!(Instant::now() < deadline, "timed out waiting for {what}");
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+
+    /// Saves a PNG of the viewport and returns its size in bytes.
+    fn screenshot(&self, path: &Path) -> usize {
+        let data = self.call("GET", "/screenshot", None);
+        let png = base64_decode(data.as_str().unwrap());
+        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "a PNG");
+        std::fs::write(path, &png).unwrap();
+        png.len()
+    }
+}
+
+/// Standard base64 (what WebDriver screenshots are), decoded.
+fn base64_decode(text: &str) -> Vec<u8> {
+    let value = |c: u8| -> u32 {
+        match c {
+            b'A'..=b'Z' => u32::from(c - b'A'),
+            b'a'..=b'z' => u32::from(c - b'a') + 26,
+            b'0'..=b'9' => u32::from(c - b'0') + 52,
+            b'+' => 62,
+            b'/' => 63,
+            _ => panic!("not base64: {c}"),
+        }
+    };
+    let bytes: Vec<u8> = text.bytes().filter(|&c| c != b'=' && c != b'\n').collect();
+    let mut out = Vec::with_capacity(bytes.len() * 3 / 4);
+    for chunk in bytes.chunks(4) {
+        let n = chunk
+            .iter()
+            .enumerate()
+            .fold(0u32, |n, (i, &c)| n | (value(c) << (18 - 6 * i)));
+        out.extend_from_slice(&n.to_be_bytes()[1..chunk.len()]);
+    }
+    out
+}
+
+#[test]
+fn base64_decodes_what_it_should() {
+    assert_eq!(base64_decode("TWFu"), b"Man");
+    assert_eq!(base64_decode("TWE="), b"Ma");
+    assert_eq!(base64_decode("TQ=="), b"M");
+}
+
+#[test]
+fn the_dashboard_signs_in_and_shows_every_table_and_figure_in_chromium() {
+    let (dir, data) = data_dir();
+    let alice = token(&data, "alice", false);
+    let server = Server::start(&data);
+    let client = Client::new(&server);
+    let sim = client.new_simulation(&alice, "tcdm-32");
+    for (i, label) in LABELS.iter().enumerate() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/fixtures/gadget4-tcdm-32/format1")
+            .join(format!("snapshot_{i:03}"));
+        let bytes = std::fs::read(path).unwrap();
+        client
+            .put(
+                &format!("/v1/simulations/{sim}/snapshots/{label}"),
+                &alice,
+                &bytes,
+            )
+            .ok(201);
+    }
+    let spec: Value = serde_json::from_str(SPEC).unwrap();
+    let job = client
+        .post_json(
+            "/v1/jobs",
+            &alice,
+            &json!({"simulation": sim, "spec": spec}),
+        )
+        .ok(202)["id"]
+        .as_i64()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while client.get(&format!("/v1/jobs/{job}"), Some(&alice)).json()["status"] != "succeeded" {
+        assert!(Instant::now() < deadline, "the job did not finish");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let figures = client
+        .get(&format!("/v1/jobs/{job}/figures"), Some(&alice))
+        .ok(200);
+    let figures: Vec<&str> = figures
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(figures.len(), 13, "every figure of the paper: {figures:?}");
+    let rows = client
+        .get(&format!("/v1/jobs/{job}/tables/amplitude"), Some(&alice))
+        .ok(200);
+    let rows = rows.as_array().unwrap().len();
+
+    let driver = Driver::start();
+    let browser = driver.session();
+
+    // Signed out, a job page sends the browser to the sign-in form.
+    browser.open(&format!("{}/jobs/{job}", server.url));
+    browser.wait_for(
+        "return document.getElementById('sign-in') !== null",
+        "sign-in",
+    );
+    assert_eq!(browser.url(), format!("{}/", server.url));
+
+    // Sign in: the token goes in a form field; the address never carries it, and scripts
+    // cannot read the session cookie.
+    browser.type_into("#token", &alice);
+    browser.click("#sign-in-button");
+    browser.wait_for(
+        "return document.getElementById('jobs') !== null",
+        "the overview",
+    );
+    assert_eq!(browser.url(), format!("{}/", server.url));
+    assert_eq!(browser.script("return document.cookie"), "");
+    assert_eq!(
+        browser.script(&format!(
+            "return document.querySelector('tr[data-job=\"{job}\"] .status').textContent"
+        )),
+        "succeeded"
+    );
+    let shots = dir.path().join("screenshots");
+    std::fs::create_dir_all(&shots).unwrap();
+    browser.screenshot(&shots.join("overview.png"));
+
+    // The job: Tables 1 and 2 with every row, and every figure loaded as a non-empty image.
+    browser.open(&format!("{}/jobs/{job}", server.url));
+    browser.wait_for(
+        "return [...document.images].length > 0 && \
+         [...document.images].every(i => i.complete)",
+        "the figures to load",
+    );
+    let shown = browser.script(
+        "return [...document.images].map(i => \
+         [i.dataset.figure, i.naturalWidth, i.naturalHeight])",
+    );
+    let shown = shown.as_array().unwrap();
+    let names: Vec<&str> = shown.iter().map(|f| f[0].as_str().unwrap()).collect();
+    assert_eq!(names, figures, "one image per figure, in the paper's order");
+    for f in shown {
+        assert!(
+            f[1].as_u64().unwrap() > 300 && f[2].as_u64().unwrap() > 200,
+            "figure {} rendered empty: {f}",
+            f[0]
+        );
+    }
+    assert_eq!(
+        browser.script("return document.querySelectorAll('#table-amplitude tbody tr').length"),
+        json!(rows)
+    );
+    assert!(
+        browser
+            .script("return document.querySelectorAll('#table-angle tbody tr').length")
+            .as_u64()
+            .unwrap()
+            > 0
+    );
+    let size = browser.screenshot(&shots.join("job.png"));
+    browser.script("document.querySelector('.figures').scrollIntoView(); return true");
+    browser.screenshot(&shots.join("figures.png"));
+    browser.script("document.getElementById('figure-eta').scrollIntoView(); return true");
+    browser.screenshot(&shots.join("correlations.png"));
+    eprintln!("screenshots in {} (job page {size} bytes)", shots.display());
+
+    // Sign out, then a wrong token is refused and shows nothing.
+    browser.click("form.who button");
+    browser.wait_for(
+        "return document.getElementById('sign-in') !== null",
+        "signed out",
+    );
+    browser.type_into("#token", &format!("ttt_{}", "0".repeat(64)));
+    browser.click("#sign-in-button");
+    browser.wait_for(
+        "return document.getElementById('sign-in-error') !== null",
+        "the refusal",
+    );
+    assert!(
+        browser
+            .script("return document.getElementById('sign-in-error').textContent")
+            .as_str()
+            .unwrap()
+            .contains("not accepted")
+    );
+    assert_eq!(
+        browser.script("return document.getElementById('jobs')"),
+        Value::Null
+    );
+    browser.open(&format!("{}/jobs/{job}", server.url));
+    browser.wait_for(
+        "return document.getElementById('sign-in') !== null",
+        "sign-in again",
+    );
+    browser.screenshot(&shots.join("refused.png"));
+    drop(browser);
+    // To look at them: TTT_SCREENSHOT_DIR=/some/dir cargo test --release --test dashboard
+    if let Some(keep) = std::env::var_os("TTT_SCREENSHOT_DIR") {
+        for name in [
+            "overview.png",
+            "job.png",
+            "figures.png",
+            "correlations.png",
+            "refused.png",
+        ] {
+            std::fs::copy(shots.join(name), Path::new(&keep).join(name)).unwrap();
+        }
+    }
+    server.terminate();
+}
