@@ -35,6 +35,7 @@ fn synth(dir: &Path) -> Vec<PathBuf> {
         .arg("--dir")
         .arg(&out)
         .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
         .status()
         .unwrap();
     assert!(status.success());

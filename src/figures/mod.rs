@@ -15,6 +15,8 @@ mod evolution;
 mod histograms;
 mod plot;
 
+pub use plot::escape;
+
 use serde_json::Value;
 
 use plot::{Chart, LegendEntry, Series, Style};

@@ -435,8 +435,8 @@ pub(crate) struct Chart {
     pub notes: Vec<String>,
 }
 
-/// Text escaped for XML content and attribute values.
-pub(crate) fn escape(text: &str) -> String {
+/// Text escaped for XML (and HTML) content and attribute values.
+pub fn escape(text: &str) -> String {
     let mut out = String::with_capacity(text.len());
     for c in text.chars() {
         match c {

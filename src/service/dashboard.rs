@@ -90,20 +90,9 @@ fn asset(content_type: &'static str, body: &'static str) -> Response {
         .into_response()
 }
 
-/// Escapes text for HTML content and attribute values.
+/// Text escaped for HTML content and attribute values (the figures' XML escaping serves).
 fn esc(text: &str) -> String {
-    let mut out = String::with_capacity(text.len());
-    for c in text.chars() {
-        match c {
-            '&' => out.push_str("&amp;"),
-            '<' => out.push_str("&lt;"),
-            '>' => out.push_str("&gt;"),
-            '"' => out.push_str("&quot;"),
-            '\'' => out.push_str("&#39;"),
-            c => out.push(c),
-        }
-    }
-    out
+    crate::figures::escape(text)
 }
 
 /// A whole page: the layout, the security headers, and `body` inside `<main>`.

@@ -86,29 +86,24 @@ pub async fn metrics(State(state): State<AppState>) -> Result<impl IntoResponse,
         "# HELP ttt_workers_alive Analysis worker threads running.\n# TYPE ttt_workers_alive gauge\nttt_workers_alive {}",
         started - exited
     );
-    let _ = writeln!(
-        out,
-        "# HELP ttt_uploads_total Snapshot upload requests since the start, by outcome.\n# TYPE ttt_uploads_total counter"
-    );
-    for outcome in UploadOutcome::ALL {
-        let (requests, _) = state.uploads.stats.get(outcome);
-        let _ = writeln!(
-            out,
-            "ttt_uploads_total{{outcome=\"{}\"}} {requests}",
-            outcome.label()
-        );
-    }
-    let _ = writeln!(
-        out,
-        "# HELP ttt_upload_bytes_total Upload body bytes received in full since the start, by outcome.\n# TYPE ttt_upload_bytes_total counter"
-    );
-    for outcome in UploadOutcome::ALL {
-        let (_, bytes) = state.uploads.stats.get(outcome);
-        let _ = writeln!(
-            out,
-            "ttt_upload_bytes_total{{outcome=\"{}\"}} {bytes}",
-            outcome.label()
-        );
+    let uploads = UploadOutcome::ALL.map(|o| (o, state.uploads.stats.get(o)));
+    for (name, help, bytes) in [
+        (
+            "ttt_uploads_total",
+            "Snapshot upload requests since the start, by outcome.",
+            false,
+        ),
+        (
+            "ttt_upload_bytes_total",
+            "Upload body bytes received in full since the start, by outcome.",
+            true,
+        ),
+    ] {
+        let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} counter");
+        for (outcome, (requests, received)) in uploads {
+            let value = if bytes { received } else { requests };
+            let _ = writeln!(out, "{name}{{outcome=\"{}\"}} {value}", outcome.label());
+        }
     }
     Ok(([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], out))
 }

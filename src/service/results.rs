@@ -155,22 +155,36 @@ async fn part_text(
     let text = stored_document(state, id).await?;
     let doc: Value = serde_json::from_str(&text)
         .map_err(|e| anyhow::anyhow!("job {id}: stored result unreadable: {e}"))?;
-    let parts = result_parts(&doc).map_err(anyhow::Error::from)?;
     let mut tx = state.pool.begin().await?;
-    sqlx::query("DELETE FROM job_parts WHERE job = ?1")
-        .bind(id)
-        .execute(&mut *tx)
-        .await?;
-    for (part, body) in &parts {
-        sqlx::query("INSERT INTO job_parts (job, name, body) VALUES (?1, ?2, ?3)")
-            .bind(id)
-            .bind(part)
-            .bind(body)
-            .execute(&mut *tx)
-            .await?;
-    }
+    let parts = write_parts(&mut tx, id, &doc).await?;
     tx.commit().await?;
     Ok(parts.into_iter().find(|(p, _)| p == name).map(|(_, b)| b))
+}
+
+/// Replaces the job's stored parts with those of `doc` (inside the caller's transaction) and
+/// returns them.
+///
+/// # Errors
+/// Database errors.
+pub(crate) async fn write_parts(
+    conn: &mut sqlx::SqliteConnection,
+    id: i64,
+    doc: &Value,
+) -> Result<Vec<(String, String)>, sqlx::Error> {
+    let parts = result_parts(doc).map_err(|e| sqlx::Error::Encode(Box::new(e)))?;
+    sqlx::query("DELETE FROM job_parts WHERE job = ?1")
+        .bind(id)
+        .execute(&mut *conn)
+        .await?;
+    for (name, body) in &parts {
+        sqlx::query("INSERT INTO job_parts (job, name, body) VALUES (?1, ?2, ?3)")
+            .bind(id)
+            .bind(name)
+            .bind(body)
+            .execute(&mut *conn)
+            .await?;
+    }
+    Ok(parts)
 }
 
 /// A part that every result has.

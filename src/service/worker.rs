@@ -414,20 +414,7 @@ async fn finish(
                     .await?;
                 }
             }
-            sqlx::query("DELETE FROM job_parts WHERE job = ?1")
-                .bind(id)
-                .execute(&mut *tx)
-                .await?;
-            let parts = super::results::result_parts(&parsed)
-                .map_err(|e| sqlx::Error::Encode(Box::new(e)))?;
-            for (name, body) in &parts {
-                sqlx::query("INSERT INTO job_parts (job, name, body) VALUES (?1, ?2, ?3)")
-                    .bind(id)
-                    .bind(name)
-                    .bind(body)
-                    .execute(&mut *tx)
-                    .await?;
-            }
+            super::results::write_parts(&mut tx, id, &parsed).await?;
             sqlx::query("INSERT OR REPLACE INTO job_results (job, document) VALUES (?1, ?2)")
                 .bind(id)
                 .bind(&document)
