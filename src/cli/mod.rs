@@ -4,6 +4,7 @@ mod analyze;
 mod bench;
 mod demo;
 mod haloes;
+mod remote;
 mod serve;
 mod synth;
 mod token;
@@ -16,6 +17,7 @@ use ttt_core::snapshot::{SnapshotUnits, VelocityConvention};
 pub use analyze::{AnalyzeArgs, format_tables};
 pub use bench::BenchArgs;
 pub use haloes::HaloArgs;
+pub use remote::{RemoteArgs, RemoteCommand, SimulationsCommand, redshift_label};
 pub use serve::ServeArgs;
 pub use synth::{SynthArgs, write_universe};
 pub use token::{DataArg, TokenCommand};
@@ -69,6 +71,9 @@ pub enum Command {
         #[command(subcommand)]
         command: TokenCommand,
     },
+    /// Drive a running `ttt serve` over HTTP: create simulations, upload snapshots, submit and
+    /// wait for jobs, read tables, results and figures.
+    Remote(RemoteArgs),
 }
 
 /// Runs one parsed command line.
@@ -96,6 +101,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Serve(args) => serve::run_serve(&args),
         Command::Token { command } => token::run_token(&command),
+        Command::Remote(args) => remote::run_remote(&args),
     }
 }
 
