@@ -266,7 +266,7 @@ impl Remote {
         let detail = match serde_json::from_str::<Value>(&body) {
             Ok(p) if p["detail"].is_string() => {
                 let mut d = p["detail"].as_str().unwrap_or_default().to_string();
-                if let Some(field) = p["field"].as_str() {
+                if let Some(field) = p["field"].as_str().filter(|f| !d.contains(f)) {
                     d = format!("{d} (field {field})");
                 }
                 d
@@ -354,8 +354,7 @@ fn bytes_bar(length: Option<u64>, message: &str) -> ProgressBar {
             .progress_chars("=> "),
         ),
         None => ProgressBar::with_draw_target(None, draw_target()).with_style(
-            ProgressStyle::with_template("{spinner} {msg} {bytes}")
-                .expect("a valid template"),
+            ProgressStyle::with_template("{spinner} {msg} {bytes}").expect("a valid template"),
         ),
     };
     bar.set_message(message.to_string());
@@ -757,9 +756,15 @@ mod tests {
 
     #[test]
     fn https_and_other_schemes_are_refused_clearly() {
-        let msg = Remote::new("https://example.org", "t").err().unwrap().to_string();
+        let msg = Remote::new("https://example.org", "t")
+            .err()
+            .unwrap()
+            .to_string();
         assert!(msg.contains("https://") && msg.contains("TLS"), "{msg}");
-        let msg = Remote::new("localhost:8080", "t").err().unwrap().to_string();
+        let msg = Remote::new("localhost:8080", "t")
+            .err()
+            .unwrap()
+            .to_string();
         assert!(msg.contains("http://"), "{msg}");
     }
 
