@@ -414,3 +414,22 @@ fn a_synth_manifest_gives_the_simulation_its_softening_and_spectrum() {
     assert!(stderr.contains("snapshot_001: z0 stored"), "{stderr}");
     server.terminate();
 }
+
+#[test]
+fn an_upload_over_the_servers_limit_says_so() {
+    let (_dir, data) = data_dir();
+    let alice = token(&data, "alice", false);
+    let server = Server::start_with(&data, &["--max-upload-bytes", "1000"]);
+    let created = ok(remote(&server, &alice).args(["simulations", "create", "small"]));
+    let sim = json(&created)["id"].as_i64().unwrap().to_string();
+    let msg = fails(
+        remote(&server, &alice)
+            .args(["upload", &sim])
+            .arg(fixture_dir().join("snapshot_000")),
+    );
+    assert!(
+        msg.contains("snapshot_000") && (msg.contains("413") || msg.contains("max-upload-bytes")),
+        "{msg}"
+    );
+    server.terminate();
+}

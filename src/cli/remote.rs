@@ -562,6 +562,23 @@ struct SnapshotList {
     items: Vec<StoredSnapshot>,
 }
 
+/// SHA-256 (hex) of the file, streamed, with a bar: a big snapshot takes a while to hash.
+fn sha256_with_bar(path: &Path, bytes: u64) -> Result<String> {
+    use sha2::{Digest, Sha256};
+    let name = path.display().to_string();
+    let file = File::open(path).with_context(|| format!("opening {name}"))?;
+    let bar = bytes_bar(Some(bytes), &format!("hashing {name}"));
+    let mut hasher = Sha256::new();
+    std::io::copy(&mut bar.wrap_read(file), &mut hasher)
+        .with_context(|| format!("reading {name}"))?;
+    bar.finish_and_clear();
+    Ok(hasher
+        .finalize()
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect())
+}
+
 /// Uploads every part not yet stored under its label (same SHA-256), streaming each file.
 fn upload(remote: &Remote, simulation: i64, paths: &[PathBuf], label: Option<&str>) -> Result<()> {
     let parts = collect_parts(paths, label)?;
@@ -589,8 +606,7 @@ fn upload(remote: &Remote, simulation: i64, paths: &[PathBuf], label: Option<&st
             p.label.clone()
         };
         if let Some(sha) = stored.get(&(p.label.clone(), p.part)) {
-            bar.set_message(format!("hashing {name}"));
-            let local = crate::snapfiles::sha256_of(std::slice::from_ref(&p.path))?;
+            let local = bar.suspend(|| sha256_with_bar(&p.path, p.bytes))?;
             if &local == sha {
                 note(&bar, &format!("{name}: already stored as {what}, skipped"));
                 bar.inc(p.bytes);
@@ -611,6 +627,15 @@ fn upload(remote: &Remote, simulation: i64, paths: &[PathBuf], label: Option<&st
             .header("Content-Type", "application/octet-stream")
             .header("Content-Length", p.bytes.to_string())
             .send(SendBody::from_owned_reader(bar.wrap_read(file)));
+        let closed = matches!(&response, Err(ureq::Error::Io(e))
+            if matches!(e.kind(), std::io::ErrorKind::BrokenPipe | std::io::ErrorKind::ConnectionReset));
+        if closed {
+            bail!(
+                "uploading {name}: the server closed the connection while the file was being \
+                 sent (it answers 413 before reading a body over its --max-upload-bytes, or it \
+                 stopped)"
+            );
+        }
         let mut response = remote
             .checked("PUT", &put, response)
             .with_context(|| format!("uploading {name}"))?;
@@ -621,7 +646,9 @@ fn upload(remote: &Remote, simulation: i64, paths: &[PathBuf], label: Option<&st
         };
         let answer: Value = response
             .body_mut()
-            .read_json_value()
+            .read_to_string()
+            .map_err(anyhow::Error::from)
+            .and_then(|text| Ok(serde_json::from_str(&text)?))
             .with_context(|| format!("PUT {put}: unexpected answer"))?;
         let complete = if answer["complete"] == true {
             ""
@@ -634,18 +661,6 @@ fn upload(remote: &Remote, simulation: i64, paths: &[PathBuf], label: Option<&st
     bar.finish_and_clear();
     eprintln!("{sent} file(s) uploaded, {skipped} already stored");
     super::print_json(&remote.get_json::<Value>(&route)?)
-}
-
-/// Reading a JSON body as a [`Value`].
-trait ReadJsonValue {
-    fn read_json_value(&mut self) -> Result<Value>;
-}
-
-impl ReadJsonValue for Body {
-    fn read_json_value(&mut self) -> Result<Value> {
-        let text = self.read_to_string()?;
-        Ok(serde_json::from_str(&text)?)
-    }
 }
 
 /// Polls the job until it finishes: success prints the job, failure is an error with its
@@ -719,7 +734,11 @@ fn figures(remote: &Remote, job: i64, dir: &Path) -> Result<()> {
             bail!("the server listed a figure named {:?}", f.name);
         }
         bar.set_message(f.name.clone());
-        let svg = remote.get_text(&f.href, false)?;
+        let href = f.href.strip_prefix(remote.base.as_str()).unwrap_or(&f.href);
+        if !href.starts_with('/') {
+            bail!("the server gave figure {} the address {:?}", f.name, f.href);
+        }
+        let svg = remote.get_text(href, false)?;
         let path = dir.join(format!("{}.svg", f.name));
         std::fs::write(&path, svg).with_context(|| format!("cannot write {}", path.display()))?;
         note(
