@@ -166,6 +166,13 @@ fn the_whole_flow_gives_what_ttt_analyze_gives() {
     let waited = ok(env_remote().args(["wait", &job_id, "--interval", "0.1"]));
     eprintln!("job: {:.2} s", started.elapsed().as_secs_f64());
     assert_eq!(json(&waited)["status"], "succeeded");
+    // No terminal, no bar: a line per stage instead, ending with the outcome.
+    let log = text(&waited.stderr);
+    assert!(
+        log.trim_end()
+            .ends_with(&format!("job {job_id}: succeeded: done")),
+        "{log}"
+    );
 
     let tables = ok(env_remote().args(["tables", &job_id]));
     let mut analyze = ttt();

@@ -614,7 +614,12 @@ fn upload(remote: &Remote, simulation: i64, paths: &[PathBuf], label: Option<&st
                 continue;
             }
         }
-        bar.set_message(format!("{name} → {what}"));
+        // The file's name only: a long path would wrap the bar on a narrow terminal.
+        let short = p
+            .path
+            .file_name()
+            .map_or(name.clone(), |n| n.to_string_lossy().into());
+        bar.set_message(format!("{short} → {what}"));
         let file = File::open(&p.path).with_context(|| format!("opening {name}"))?;
         let mut put = format!("{route}/{}", p.label);
         if p.parts > 1 {
@@ -676,16 +681,23 @@ fn wait(remote: &Remote, job: i64, interval: f64) -> Result<()> {
             .progress_chars("=> "),
     );
     bar.set_prefix(job.to_string());
+    let mut last = String::new();
     loop {
         let status: Value = remote.get_json(&route)?;
         let state = status["status"].as_str().unwrap_or("unknown");
         let stage = status["stage"].as_str().unwrap_or("");
         let fraction = status["fraction"].as_f64().unwrap_or(0.0).clamp(0.0, 1.0);
-        bar.set_message(if stage.is_empty() {
+        let message = if stage.is_empty() {
             state.to_string()
         } else {
             format!("{state}: {stage}")
-        });
+        };
+        // Without a terminal there is no bar: a log line per change of stage instead.
+        if bar.is_hidden() && message != last {
+            eprintln!("job {job}: {message}");
+        }
+        last.clone_from(&message);
+        bar.set_message(message);
         // Truncation is the point: a per-mille position.
         #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
         bar.set_position((fraction * 1000.0) as u64);
