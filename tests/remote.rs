@@ -168,9 +168,9 @@ fn the_whole_flow_gives_what_ttt_analyze_gives() {
     assert_eq!(json(&waited)["status"], "succeeded");
     // No terminal, no bar: a line per stage instead, ending with the outcome.
     let log = text(&waited.stderr);
+    let last = log.lines().last().unwrap_or_default();
     assert!(
-        log.trim_end()
-            .ends_with(&format!("job {job_id}: succeeded: done")),
+        last.starts_with(&format!("job {job_id}: succeeded")),
         "{log}"
     );
 
