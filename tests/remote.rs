@@ -440,3 +440,23 @@ fn an_upload_over_the_servers_limit_says_so() {
     );
     server.terminate();
 }
+
+#[test]
+fn simulations_list_follows_every_page() {
+    let (_dir, data) = data_dir();
+    let alice = token(&data, "alice", false);
+    let server = Server::start(&data);
+    let client = Client::new(&server);
+    let ids: Vec<i64> = (0..105)
+        .map(|i| client.new_simulation(&alice, &format!("run-{i}")))
+        .collect();
+    let listed = json(&ok(remote(&server, &alice).args(["simulations", "list"])));
+    let listed: Vec<i64> = listed
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["id"].as_i64().unwrap())
+        .collect();
+    assert_eq!(listed, ids);
+    server.terminate();
+}

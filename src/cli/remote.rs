@@ -417,7 +417,7 @@ fn list_simulations(remote: &Remote) -> Result<Vec<Value>> {
     let mut cursor: Option<String> = None;
     loop {
         let route = match &cursor {
-            Some(c) => format!("/v1/simulations?limit=100&cursor={c}"),
+            Some(c) => format!("/v1/simulations?limit=100&cursor={}", query_escape(c)),
             None => "/v1/simulations?limit=100".to_string(),
         };
         let page: Page = remote.get_json(&route)?;
@@ -427,6 +427,19 @@ fn list_simulations(remote: &Remote) -> Result<Vec<Value>> {
             None => return Ok(all),
         }
     }
+}
+
+/// `text` percent-encoded for a query string (cursors are opaque to the client).
+fn query_escape(text: &str) -> String {
+    text.bytes()
+        .map(|b| {
+            if b.is_ascii_alphanumeric() || b"-._~".contains(&b) {
+                char::from(b).to_string()
+            } else {
+                format!("%{b:02X}")
+            }
+        })
+        .collect()
 }
 
 /// The label of a snapshot at redshift `z`, as `ttt demo` names them: one decimal (`z1.2`,
