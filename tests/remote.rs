@@ -460,3 +460,83 @@ fn simulations_list_follows_every_page() {
     assert_eq!(listed, ids);
     server.terminate();
 }
+
+/// A stand-in for the figure routes (`GET /v1/jobs/{id}/figures` and the SVGs it lists), to
+/// test `ttt remote figures` against their contract: answers each request from `routes` (path
+/// to status and body) on a fresh connection, until the test ends.
+fn figure_stub(routes: Vec<(String, u16, String)>) -> String {
+    use std::io::{BufRead, BufReader, Write};
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let url = format!("http://{}", listener.local_addr().unwrap());
+    std::thread::spawn(move || {
+        for stream in listener.incoming() {
+            let Ok(mut stream) = stream else { continue };
+            let mut reader = BufReader::new(stream.try_clone().unwrap());
+            let mut request = String::new();
+            reader.read_line(&mut request).unwrap();
+            let mut line = String::new();
+            while reader.read_line(&mut line).unwrap() > 2 {
+                line.clear();
+            }
+            let path = request.split_whitespace().nth(1).unwrap_or_default();
+            let (status, body) = routes
+                .iter()
+                .find(|(p, _, _)| p == path)
+                .map_or((404, "{\"detail\": \"no such route\"}"), |(_, s, b)| {
+                    (*s, b)
+                });
+            let head = format!(
+                "HTTP/1.1 {status} X\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
+                body.len()
+            );
+            let _ = stream.write_all(head.as_bytes());
+            let _ = stream.write_all(body.as_bytes());
+        }
+    });
+    url
+}
+
+#[test]
+fn figures_are_saved_by_name_as_the_list_gives_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut list = Vec::new();
+    let mut routes = Vec::new();
+    for (i, f) in tidal_torque::figures::FIGURES.iter().take(3).enumerate() {
+        let href = format!("/v1/jobs/7/figures/{}.svg", f.name);
+        list.push(
+            serde_json::json!({"name": f.name, "title": f.title, "paper": f.paper, "href": href}),
+        );
+        routes.push((href, 200, format!("<svg id=\"{i}\"/>")));
+    }
+    routes.push((
+        "/v1/jobs/7/figures".into(),
+        200,
+        Value::Array(list.clone()).to_string(),
+    ));
+    let url = figure_stub(routes);
+    let out_dir = dir.path().join("figs");
+    let out = ok(ttt()
+        .args(["remote", "--url", &url, "--token", "t", "figures", "7"])
+        .arg(&out_dir));
+    assert!(
+        text(&out.stderr).contains("3 figure(s) written"),
+        "{}",
+        text(&out.stderr)
+    );
+    for (i, f) in list.iter().enumerate() {
+        let name = f["name"].as_str().unwrap();
+        let svg = std::fs::read_to_string(out_dir.join(format!("{name}.svg"))).unwrap();
+        assert_eq!(svg, format!("<svg id=\"{i}\"/>"));
+    }
+
+    // A name that would leave the directory is refused, and nothing is written outside it.
+    let evil = serde_json::json!([{"name": "../evil", "title": "", "paper": "", "href": "/x.svg"}]);
+    let url = figure_stub(vec![("/v1/jobs/7/figures".into(), 200, evil.to_string())]);
+    let msg = fails(
+        ttt()
+            .args(["remote", "--url", &url, "--token", "t", "figures", "7"])
+            .arg(&out_dir),
+    );
+    assert!(msg.contains("../evil"), "{msg}");
+    assert!(!dir.path().join("evil.svg").exists());
+}
