@@ -5,7 +5,8 @@
 //! physics.
 //!
 //! # Layout
-//! - [`cli`]: the `ttt` subcommands (`synth`, `demo`, `inspect`, …, `serve`, `token`).
+//! - [`cli`]: the `ttt` subcommands (`synth`, `demo`, `inspect`, …, `serve`, `token`, and
+//!   `remote`, the service's command-line client).
 //! - [`service`]: the HTTP batch-analysis service (`ttt serve`) and its SQLite store.
 //! - [`snapfiles`]: opening snapshot files and multi-file sets from paths.
 //! - [`inspect`]: the JSON summary of snapshot files printed by `ttt inspect`.

@@ -205,21 +205,21 @@ fn the_whole_flow_gives_what_ttt_analyze_gives() {
     let got = json(&ok(env_remote().args(["get", &job_id, ""])));
     assert_eq!(got["status"], "succeeded");
 
-    // Figures: the route may not be served yet; either way the command tells the truth.
+    // Figures: every one the job lists is saved as the server serves it.
     let figures = dir.path().join("figures");
-    let listing = client.get(&format!("/v1/jobs/{job_id}/figures"), Some(&alice));
-    if listing.status == 200 {
-        ok(env_remote().args(["figures", &job_id]).arg(&figures));
-        for f in listing.json().as_array().unwrap() {
-            let name = f["name"].as_str().unwrap();
-            let svg = std::fs::read_to_string(figures.join(format!("{name}.svg"))).unwrap();
-            let direct = client.get(f["href"].as_str().unwrap(), Some(&alice));
-            assert_eq!(svg, direct.body, "{name}");
-        }
-    } else {
-        let msg = fails(env_remote().args(["figures", &job_id]).arg(&figures));
-        assert!(msg.contains(&format!("HTTP {}", listing.status)), "{msg}");
+    let listing = client
+        .get(&format!("/v1/jobs/{job_id}/figures"), Some(&alice))
+        .ok(200);
+    let listing = listing.as_array().unwrap();
+    assert!(listing.len() >= 12, "{listing:?}");
+    ok(env_remote().args(["figures", &job_id]).arg(&figures));
+    for f in listing {
+        let name = f["name"].as_str().unwrap();
+        let svg = std::fs::read_to_string(figures.join(format!("{name}.svg"))).unwrap();
+        let direct = client.get(f["href"].as_str().unwrap(), Some(&alice));
+        assert_eq!(svg, direct.body, "{name}");
     }
+    assert_eq!(std::fs::read_dir(&figures).unwrap().count(), listing.len());
     server.terminate();
 }
 
