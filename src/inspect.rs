@@ -7,10 +7,11 @@ use anyhow::{Context, Result};
 use serde_json::{Value, json};
 use ttt_core::snapshot::{Endian, Format, ParticleMass, Snapshot, SnapshotUnits};
 
-use crate::snapfiles::open_snapshot;
+use crate::snapfiles::{SnapshotFormat, open_snapshot};
 
-/// Inspects each path with Gadget's default units (kpc/h, 1e10 M☉/h, km/s, u = v/√a): one JSON
-/// object for one path, an array of them for several.
+/// Inspects each path with Gadget's default units (kpc/h, 1e10 M☉/h, km/s, u = v/√a) where the
+/// file states none (an HDF5 file's own unit attributes win): one JSON object for one path, an
+/// array of them for several.
 ///
 /// # Errors
 /// The first path that cannot be read, named in the message.
@@ -49,7 +50,8 @@ pub fn inspect_one(
     units: &SnapshotUnits,
     particle_type: Option<usize>,
 ) -> Result<Value> {
-    let (file, layout, files) = open_snapshot(path)?;
+    let (file, format, files) = open_snapshot(path)?;
+    let units = &format.units(units);
     let h = file.header.clone();
     let id_min = file.ids.iter().min().copied();
     let id_max = file.ids.iter().max().copied();
@@ -65,12 +67,32 @@ pub fn inspect_one(
     let offsets = h.type_offsets();
     let counts: [u64; 6] = std::array::from_fn(|t| (offsets[t + 1] - offsets[t]) as u64);
 
+    let (format_name, layout, endian, id_bytes, float_bytes) = match &format {
+        SnapshotFormat::Gadget(l) => (
+            json!(match l.format {
+                Format::One => 1,
+                Format::Two => 2,
+            }),
+            Value::Null,
+            l.endian,
+            l.id_bytes,
+            l.float_bytes,
+        ),
+        SnapshotFormat::Hdf5(info) => (
+            json!("hdf5"),
+            json!(info.layout),
+            info.endian,
+            info.id_bytes,
+            info.float_bytes,
+        ),
+    };
     let mut doc = json!({
         "path": path.display().to_string(),
-        "format": match layout.format { Format::One => 1, Format::Two => 2 },
-        "endianness": match layout.endian { Endian::Little => "little", Endian::Big => "big" },
-        "id_bytes": layout.id_bytes,
-        "float_bytes": layout.float_bytes,
+        "format": format_name,
+        "layout": layout,
+        "endianness": match endian { Endian::Little => "little", Endian::Big => "big" },
+        "id_bytes": id_bytes,
+        "float_bytes": float_bytes,
         "files": files,
         // What was read (all parts combined), and what the header claims.
         "npart": counts,
@@ -92,6 +114,9 @@ pub fn inspect_one(
             "cooling": h.flag_cooling,
         },
         "units": units,
+        // Which units the file itself states (they win over the defaults and the flags); empty
+        // for Gadget binary, whose header records none.
+        "units_from_file": format.file_units(),
         "positions_outside_box": outside,
         "lattice": Value::Null,
         "particle_type": Value::Null,

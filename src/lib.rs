@@ -8,13 +8,15 @@
 //! - [`cli`]: the `ttt` subcommands (`synth`, `demo`, `inspect`, …, `serve`, `token`, and
 //!   `remote`, the service's command-line client).
 //! - [`service`]: the HTTP batch-analysis service (`ttt serve`) and its SQLite store.
-//! - [`snapfiles`]: opening snapshot files and multi-file sets from paths.
+//! - [`snapfiles`]: opening snapshot files and multi-file sets from paths, Gadget binary or HDF5.
+//! - [`hdf5`]: the HDF5 snapshot reader (GADGET-4, SWIFT, AREPO/TNG layouts).
 //! - [`inspect`]: the JSON summary of snapshot files printed by `ttt inspect`.
 //! - [`figures`]: the paper's figures drawn as SVG from result documents.
 //! - [`tables`]: Tables 1 and 2 laid out as the paper does, for the CLI and the dashboard.
 
 pub mod cli;
 pub mod figures;
+pub mod hdf5;
 pub mod inspect;
 pub mod service;
 pub mod snapfiles;

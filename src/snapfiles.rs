@@ -1,5 +1,6 @@
-//! Opening Gadget snapshots on disk: a single file, or a multi-file set `base.0`, `base.1`, …
-//! named by its base path (or by any of its parts).
+//! Opening snapshots on disk — Gadget binary (formats 1 and 2) or HDF5 (GADGET-4, SWIFT,
+//! AREPO), told apart by content, never by name: a single file, or a multi-file set `base.0`,
+//! `base.1`, … (`base.0.hdf5`, … for HDF5) named by its base path or by any of its parts.
 
 use std::ffi::OsString;
 use std::fs::File;
@@ -8,74 +9,225 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use ttt_core::snapshot::gadget;
-use ttt_core::snapshot::{GadgetFile, Layout};
+use ttt_core::snapshot::{GadgetFile, Layout, Snapshot, SnapshotUnits};
+
+use crate::hdf5::{self, FileUnits, Hdf5Info, Types};
 
 /// Read buffer per file: big enough that the record-by-record reads stream.
 const BUF_BYTES: usize = 1 << 20;
 
-/// Reads a snapshot: `path` is a single file, a multi-file base path whose parts `path.0`,
-/// `path.1`, … exist, or one such part. Parts are combined into one [`GadgetFile`]; the number
-/// of files read is returned alongside the layout of part 0.
-///
-/// # Errors
-/// When nothing is found at `path` (nor at `path.0`), a part named by part 0's `num_files` is
-/// missing, the parts' layouts differ, or a file cannot be read or decoded; every message
-/// names the path concerned.
-pub fn open_snapshot(path: &Path) -> Result<(GadgetFile, Layout, usize)> {
-    if path.is_file() {
-        let (file, layout) = read_one(path)?;
-        if file.header.num_files <= 1 {
-            return Ok((file, layout, 1));
-        }
-        return match part_base(path) {
-            Some(base) => open_parts(&base),
-            None => bail!(
-                "{} says it is one of {} files, but its name does not end in .<part>",
-                path.display(),
-                file.header.num_files
-            ),
-        };
-    }
-    if part_path(path, 0).is_file() {
-        return open_parts(path);
-    }
-    bail!(
-        "no snapshot at {} (neither a file nor a multi-file base with {})",
-        path.display(),
-        part_path(path, 0).display()
-    )
+/// How a snapshot's files are laid out on disk.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SnapshotFormat {
+    /// Gadget binary, format 1 or 2.
+    Gadget(Layout),
+    /// HDF5, with what the file says about itself (layout, units) for the type read.
+    Hdf5(Box<Hdf5Info>),
 }
 
-/// Reads a snapshot from its part files given in part order (as the service stores them, under
+impl SnapshotFormat {
+    /// The units to convert with: what the file states (HDF5) over `fallback` (the simulation's
+    /// metadata or the command line); `fallback` itself for Gadget binary, whose header has none.
+    pub fn units(&self, fallback: &SnapshotUnits) -> SnapshotUnits {
+        match self {
+            SnapshotFormat::Gadget(_) => *fallback,
+            SnapshotFormat::Hdf5(info) => info.units.resolve(fallback),
+        }
+    }
+
+    /// The units the file states (none for Gadget binary).
+    pub fn file_units(&self) -> FileUnits {
+        match self {
+            SnapshotFormat::Gadget(_) => FileUnits::default(),
+            SnapshotFormat::Hdf5(info) => info.units.clone(),
+        }
+    }
+}
+
+/// Whether the file at `path` is HDF5 (by its signature).
+///
+/// # Errors
+/// A file that cannot be read, named.
+pub fn is_hdf5(path: &Path) -> Result<bool> {
+    hdf5::is_hdf5(path).with_context(|| format!("reading {}", path.display()))
+}
+
+/// Reads a snapshot, every particle type: `path` is a single file, a multi-file base path whose
+/// parts `path.0`, `path.1`, … (or `path.0.hdf5`, …) exist, or one such part. Parts are combined
+/// into one [`GadgetFile`]; the number of files read is returned alongside the format of part 0.
+///
+/// # Errors
+/// When nothing is found at `path` (nor at `path.0`), a part named by part 0's file count is
+/// missing, the parts' formats differ, or a file cannot be read or decoded; every message
+/// names the path concerned.
+pub fn open_snapshot(path: &Path) -> Result<(GadgetFile, SnapshotFormat, usize)> {
+    open_types(path, Types::All)
+}
+
+/// A snapshot of one particle type in internal units, read from `path` (as [`open_snapshot`]
+/// finds it) with the file's own units over `fallback`. Of an HDF5 file only that type's
+/// datasets are read. Returns the units used.
+///
+/// # Errors
+/// As [`open_snapshot`], or a type the snapshot does not hold.
+pub fn load_snapshot(
+    path: &Path,
+    fallback: &SnapshotUnits,
+    particle_type: usize,
+) -> Result<(Snapshot, SnapshotUnits)> {
+    let (file, format, _) = open_types(path, Types::One(particle_type))?;
+    let units = format.units(fallback);
+    let snap = Snapshot::from_gadget(file, &units, particle_type)
+        .with_context(|| format!("{}: reading particle type {particle_type}", path.display()))?;
+    Ok((snap, units))
+}
+
+/// As [`load_snapshot`], from part files given in part order (as the service stores them, under
 /// content addresses rather than `base.N` names); one path is a single-file snapshot.
+///
+/// # Errors
+/// When there are no paths, a file cannot be read or decoded (named), the parts do not fit
+/// together, or the type is absent.
+pub fn load_part_files(
+    paths: &[PathBuf],
+    fallback: &SnapshotUnits,
+    particle_type: usize,
+) -> Result<(Snapshot, SnapshotUnits)> {
+    let (file, format) = read_parts(paths, Types::One(particle_type))?;
+    let units = format.units(fallback);
+    let snap = Snapshot::from_gadget(file, &units, particle_type)
+        .with_context(|| format!("reading particle type {particle_type}"))?;
+    Ok((snap, units))
+}
+
+/// Reads a snapshot from its part files given in part order (as the service stores them); one
+/// path is a single-file snapshot. Every particle type.
 ///
 /// # Errors
 /// When there are no paths, a file cannot be read or decoded (named), or the parts do not fit
 /// together.
 pub fn open_part_files(paths: &[PathBuf]) -> Result<GadgetFile> {
-    let mut parts = Vec::with_capacity(paths.len());
-    for p in paths {
-        parts.push(read_one(p)?.0);
-    }
-    if parts.len() == 1 {
-        return Ok(parts.remove(0));
-    }
-    if parts.is_empty() {
+    Ok(read_parts(paths, Types::All)?.0)
+}
+
+fn read_parts(paths: &[PathBuf], types: Types) -> Result<(GadgetFile, SnapshotFormat)> {
+    let Some(first) = paths.first() else {
         bail!("a snapshot needs at least one part file");
+    };
+    if is_hdf5(first)? {
+        for p in &paths[1..] {
+            if !is_hdf5(p)? {
+                bail!(
+                    "{} is not HDF5, but part 0 ({}) is",
+                    p.display(),
+                    first.display()
+                );
+            }
+        }
+        let (file, info) = hdf5::read_parts(paths, types)?;
+        return Ok((file, SnapshotFormat::Hdf5(Box::new(info))));
     }
-    gadget::combine(parts).context("combining the snapshot's parts")
+    let mut parts = Vec::with_capacity(paths.len());
+    let mut layout0 = None;
+    for p in paths {
+        if is_hdf5(p)? {
+            bail!(
+                "{} is HDF5, but part 0 ({}) is Gadget binary",
+                p.display(),
+                first.display()
+            );
+        }
+        let (file, layout) = read_one(p)?;
+        match layout0 {
+            None => layout0 = Some(layout),
+            Some(l) if l != layout => bail!(
+                "{} is laid out as {layout:?}, but part 0 as {l:?}",
+                p.display()
+            ),
+            Some(_) => {}
+        }
+        parts.push(file);
+    }
+    let layout = layout0.unwrap_or(Layout {
+        format: ttt_core::snapshot::Format::One,
+        endian: ttt_core::snapshot::Endian::Little,
+        float_bytes: 4,
+        id_bytes: 4,
+    });
+    let file = if parts.len() == 1 {
+        parts.remove(0)
+    } else {
+        gadget::combine(parts).context("combining the snapshot's parts")?
+    };
+    Ok((file, SnapshotFormat::Gadget(layout)))
+}
+
+/// How many files the snapshot `path` belongs to says it has (its header's file count).
+fn num_files(path: &Path) -> Result<usize> {
+    let n = if is_hdf5(path)? {
+        hdf5::Hdf5Snapshot::open(path, 1)?.info().header.num_files
+    } else {
+        gadget::read_header(&mut open_reader(path)?)
+            .with_context(|| format!("reading {}", path.display()))?
+            .0
+            .num_files
+    };
+    Ok(usize::try_from(n.max(1)).unwrap_or(1))
+}
+
+/// The part files of the snapshot at `path`, in order, checked to exist (reading headers only).
+fn locate(path: &Path) -> Result<Vec<PathBuf>> {
+    if path.is_file() {
+        let n = num_files(path)?;
+        if n <= 1 {
+            return Ok(vec![path.to_path_buf()]);
+        }
+        let Some(names) = part_names(path) else {
+            bail!(
+                "{} says it is one of {n} files, but its name does not end in .<part>",
+                path.display()
+            );
+        };
+        return names.all(n);
+    }
+    let Some(names) = PartNames::for_base(path) else {
+        bail!(
+            "no snapshot at {} (neither a file nor a multi-file base with {} or {})",
+            path.display(),
+            PartNames::new(path, "").path(0).display(),
+            PartNames::new(path, ".hdf5").path(0).display()
+        );
+    };
+    let n = num_files(&names.path(0))?;
+    names.all(n)
+}
+
+fn open_types(path: &Path, types: Types) -> Result<(GadgetFile, SnapshotFormat, usize)> {
+    let parts = locate(path)?;
+    let n = parts.len();
+    let (file, format) = read_parts(&parts, types).with_context(|| {
+        if n > 1 {
+            format!("reading the {n} parts of {}", path.display())
+        } else {
+            format!("reading {}", path.display())
+        }
+    })?;
+    Ok((file, format, n))
 }
 
 /// The files that make up the snapshot at `path`, in part order (as [`open_snapshot`] reads
 /// them): the file itself, or every part `base.0`, `base.1`, … of a multi-file set.
 pub fn snapshot_parts(path: &Path) -> Vec<PathBuf> {
-    let base = match (path.is_file(), part_base(path)) {
-        (true, Some(base)) if part_path(&base, 1).is_file() => base,
+    let names = match (path.is_file(), part_names(path)) {
+        (true, Some(names)) if names.path(1).is_file() => names,
         (true, _) => return vec![path.to_path_buf()],
-        (false, _) => path.to_path_buf(),
+        (false, _) => match PartNames::for_base(path) {
+            Some(names) => names,
+            None => return Vec::new(),
+        },
     };
     (0..)
-        .map(|i| part_path(&base, i))
+        .map(|i| names.path(i))
         .take_while(|p| p.is_file())
         .collect()
 }
@@ -108,17 +260,69 @@ pub fn sha256_of(files: &[PathBuf]) -> Result<String> {
         .collect())
 }
 
-/// `base.i`.
-fn part_path(base: &Path, i: usize) -> PathBuf {
-    let mut s = OsString::from(base.as_os_str());
-    s.push(format!(".{i}"));
-    PathBuf::from(s)
+/// How the parts of a multi-file set are named: `base.i` then `suffix` (`""` for Gadget
+/// binary's `snap_005.3`, `".hdf5"` for `snap_005.3.hdf5`).
+#[derive(Debug, Clone, PartialEq)]
+struct PartNames {
+    base: PathBuf,
+    suffix: OsString,
 }
 
-/// `base` for a path `base.<digits>`.
-fn part_base(path: &Path) -> Option<PathBuf> {
+impl PartNames {
+    fn new(base: &Path, suffix: &str) -> Self {
+        Self {
+            base: base.to_path_buf(),
+            suffix: suffix.into(),
+        }
+    }
+
+    /// The naming whose part 0 exists beside a base path that is not a file itself.
+    fn for_base(base: &Path) -> Option<Self> {
+        ["", ".hdf5", ".h5"]
+            .into_iter()
+            .map(|s| Self::new(base, s))
+            .find(|n| n.path(0).is_file())
+    }
+
+    fn path(&self, i: usize) -> PathBuf {
+        let mut s = OsString::from(self.base.as_os_str());
+        s.push(format!(".{i}"));
+        s.push(&self.suffix);
+        PathBuf::from(s)
+    }
+
+    /// Parts 0..n, each checked to exist.
+    fn all(&self, n: usize) -> Result<Vec<PathBuf>> {
+        (0..n)
+            .map(|i| {
+                let p = self.path(i);
+                if p.is_file() {
+                    Ok(p)
+                } else {
+                    bail!(
+                        "part {i} of the {n}-file snapshot {} is missing: no file {}",
+                        self.base.display(),
+                        p.display()
+                    )
+                }
+            })
+            .collect()
+    }
+}
+
+/// The naming of a path `base.<digits>` or `base.<digits>.<ext>` (ext not all digits).
+fn part_names(path: &Path) -> Option<PartNames> {
+    let digits = |p: &Path| {
+        p.extension()
+            .and_then(|e| e.to_str())
+            .is_some_and(|e| !e.is_empty() && e.bytes().all(|b| b.is_ascii_digit()))
+    };
+    if digits(path) {
+        return Some(PartNames::new(&path.with_extension(""), ""));
+    }
     let ext = path.extension()?.to_str()?;
-    (!ext.is_empty() && ext.bytes().all(|b| b.is_ascii_digit())).then(|| path.with_extension(""))
+    let stem = path.with_extension("");
+    digits(&stem).then(|| PartNames::new(&stem.with_extension(""), &format!(".{ext}")))
 }
 
 fn open_reader(path: &Path) -> Result<BufReader<File>> {
@@ -129,35 +333,6 @@ fn open_reader(path: &Path) -> Result<BufReader<File>> {
 fn read_one(path: &Path) -> Result<(GadgetFile, Layout)> {
     let mut r = open_reader(path)?;
     gadget::read_file(&mut r).with_context(|| format!("reading {}", path.display()))
-}
-
-fn open_parts(base: &Path) -> Result<(GadgetFile, Layout, usize)> {
-    let first = part_path(base, 0);
-    let (header, layout) = gadget::read_header(&mut open_reader(&first)?)
-        .with_context(|| format!("reading {}", first.display()))?;
-    let n = usize::try_from(header.num_files.max(1)).unwrap_or(1);
-    let mut parts = Vec::with_capacity(n);
-    for i in 0..n {
-        let p = part_path(base, i);
-        if !p.is_file() {
-            bail!(
-                "part {i} of the {n}-file snapshot {} is missing: no file {}",
-                base.display(),
-                p.display()
-            );
-        }
-        let (file, part_layout) = read_one(&p)?;
-        if part_layout != layout {
-            bail!(
-                "{} is laid out as {part_layout:?}, but part 0 as {layout:?}",
-                p.display()
-            );
-        }
-        parts.push(file);
-    }
-    let combined = gadget::combine(parts)
-        .with_context(|| format!("combining the {n} parts of {}", base.display()))?;
-    Ok((combined, layout, n))
 }
 
 /// The `manifest.json` of a demo universe beside `path`, if there is one that lists this file
@@ -201,7 +376,8 @@ mod tests {
         };
         let base = dir.join(name);
         for (i, part) in gadget::split(file, k).iter().enumerate() {
-            let mut out = std::io::BufWriter::new(File::create(part_path(&base, i)).unwrap());
+            let path = PartNames::new(&base, "").path(i);
+            let mut out = std::io::BufWriter::new(File::create(path).unwrap());
             gadget::write_file(&mut out, part, layout).unwrap();
         }
         base
@@ -212,7 +388,7 @@ mod tests {
         let (f, layout, n) =
             open_snapshot(Path::new(&format!("{FIXTURE}format1/snapshot_001"))).expect("fixture");
         assert_eq!(n, 1);
-        assert_eq!(layout.format, Format::One);
+        assert!(matches!(layout, SnapshotFormat::Gadget(l) if l.format == Format::One));
         assert_eq!(f.ids.len(), 32 * 32 * 32);
     }
 
@@ -223,9 +399,10 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let base = write_parts(dir.path(), "snap_005", &f, 3);
         let (g, layout, n) = open_snapshot(&base).expect("multi-file");
-        assert_eq!((n, layout.endian), (3, Endian::Big));
+        assert_eq!(n, 3);
+        assert!(matches!(layout, SnapshotFormat::Gadget(l) if l.endian == Endian::Big));
         assert_eq!(g, f);
-        let (h, _, n) = open_snapshot(&part_path(&base, 2)).expect("by part");
+        let (h, _, n) = open_snapshot(&PartNames::new(&base, "").path(2)).expect("by part");
         assert_eq!((n, h), (3, f));
     }
 
@@ -235,7 +412,7 @@ mod tests {
             open_snapshot(Path::new(&format!("{FIXTURE}format1/snapshot_000"))).expect("fixture");
         let dir = tempfile::tempdir().unwrap();
         let base = write_parts(dir.path(), "snap", &f, 3);
-        std::fs::remove_file(part_path(&base, 1)).unwrap();
+        std::fs::remove_file(PartNames::new(&base, "").path(1)).unwrap();
         let msg = format!("{:#}", open_snapshot(&base).unwrap_err());
         assert!(msg.contains("snap.1") && msg.contains("missing"), "{msg}");
 

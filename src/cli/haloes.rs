@@ -14,7 +14,7 @@ use ttt_core::progress::Progress;
 use ttt_core::snapshot::{Snapshot, SnapshotUnits};
 
 use super::UnitArgs;
-use crate::snapfiles::{open_snapshot, sidecar_manifest};
+use crate::snapfiles::sidecar_manifest;
 
 /// Parameters of `ttt haloes`; the defaults are the paper's.
 #[derive(Debug, Clone, Args)]
@@ -202,10 +202,9 @@ pub(crate) fn load_snapshot(
     let base_units = manifest
         .as_ref()
         .map_or_else(SnapshotUnits::default, |m| m.units);
-    let units = unit_args.to_units(base_units)?;
-    let (file, _, _) = open_snapshot(path)?;
-    let snap = Snapshot::from_gadget(file, &units, particle_type)
-        .with_context(|| format!("{}: reading particle type {particle_type}", path.display()))?;
+    // An HDF5 file's own unit attributes win over these; the metadata is the fallback.
+    let fallback = unit_args.to_units(base_units)?;
+    let (snap, units) = crate::snapfiles::load_snapshot(path, &fallback, particle_type)?;
     let cosmo = match &manifest {
         Some(m) => m.params.cosmology,
         None => Cosmology::new(snap.omega_m, snap.omega_lambda, snap.h)

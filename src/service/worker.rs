@@ -20,7 +20,6 @@ use ttt_core::analysis::document::InputInfo;
 use ttt_core::analysis::spec::{JobSpec, LagrangianSpec};
 use ttt_core::analysis::{LabelledSnapshot, RunContext, run};
 use ttt_core::progress::Progress;
-use ttt_core::snapshot::Snapshot;
 
 use super::db::now_ms;
 use super::jobs::job_labels;
@@ -264,10 +263,10 @@ impl WorkerCtx {
                 .iter()
                 .map(|s| object_path(&self.data_dir, s))
                 .collect::<anyhow::Result<Vec<_>>>()?;
-            let file = crate::snapfiles::open_part_files(&paths)
-                .with_context(|| format!("snapshot {label:?}"))?;
-            let snapshot = Snapshot::from_gadget(file, &metadata.units, PARTICLE_TYPE)
-                .with_context(|| format!("snapshot {label:?}: reading particle type 1"))?;
+            // An HDF5 file's own units win over the simulation's metadata.
+            let (snapshot, _) =
+                crate::snapfiles::load_part_files(&paths, &metadata.units, PARTICLE_TYPE)
+                    .with_context(|| format!("snapshot {label:?}"))?;
             let sha256 = if paths.len() == 1 {
                 shas[0].clone()
             } else {
