@@ -3,7 +3,7 @@
 //!
 //! `PUT …/snapshots/{label}` takes the raw file as its body (`?part=k&parts=n` for part k of a
 //! snapshot split into n files). The body is streamed to disk and hashed by [`Store::stage`],
-//! scanned as Gadget by [`validate_part`] (and, with the last missing part, the whole set by
+//! scanned as Gadget binary or HDF5 by [`validate_part`] (and, with the last missing part, the whole set by
 //! [`validate_parts`]) on a blocking thread, and only then committed to the object store and
 //! recorded, in one transaction. An invalid file, an over-long body or a conflict leaves
 //! nothing behind.

@@ -8,7 +8,8 @@
 //!    (plus the one being received) are in memory at any time, and a slow disk slows the sender
 //!    down instead of filling memory.
 //! 2. [`validate_part`] (and, once every part of a multi-file snapshot is in, [`validate_parts`])
-//!    reads the staged file as Gadget. It is blocking: call it inside `spawn_blocking`.
+//!    reads the staged file as Gadget binary or HDF5 (told apart by content). It is blocking:
+//!    call it inside `spawn_blocking`.
 //! 3. [`Store::commit`] renames the file to `objects/<sha[..2]>/<sha>` and fsyncs the directory,
 //!    so a committed object survives a crash. The same bytes uploaded twice are one object.
 //!
@@ -33,6 +34,8 @@ use sha2::{Digest, Sha256};
 use tokio::sync::mpsc;
 use ttt_core::snapshot::gadget;
 use ttt_core::snapshot::{Endian, Format, Header, Layout, SnapshotError};
+
+use crate::hdf5::{Hdf5Error, Hdf5Layout, Hdf5Snapshot};
 
 /// Body chunks queued between the receiving task and the writer thread. With HTTP frames of
 /// 16–64 KiB this is at most a few MiB in memory per upload (16 MiB for 1 MiB chunks), and it is
@@ -105,8 +108,11 @@ pub struct StoredObject {
 /// Field names follow `ttt inspect`; values are in the file's own units.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SnapshotSummary {
-    /// Gadget format: 1 (plain records) or 2 (labelled blocks).
-    pub format: u8,
+    /// Gadget binary format 1 (plain records) or 2 (labelled blocks), or `"hdf5"`.
+    pub format: SummaryFormat,
+    /// For HDF5, the code whose layout the file follows.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub layout: Option<Hdf5Layout>,
     /// Byte order, `"little"` or `"big"`.
     pub endianness: Endian,
     /// Bytes per particle ID: 4 or 8.
@@ -135,6 +141,36 @@ pub struct SnapshotSummary {
     pub mass_table: [f64; 6],
     /// Size of the file (for a set of parts: of all of them), bytes.
     pub bytes: u64,
+}
+
+/// A snapshot file's format as the API reports it: `1`, `2` or `"hdf5"` (as `ttt inspect`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(untagged)]
+pub enum SummaryFormat {
+    /// Gadget binary format 1 or 2.
+    Gadget(u8),
+    /// HDF5.
+    Hdf5(Hdf5Tag),
+}
+
+/// The one value `"hdf5"`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Hdf5Tag {
+    /// HDF5.
+    Hdf5,
+}
+
+/// How one part is laid out; the parts of a snapshot must agree.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum PartLayout {
+    Gadget(Layout),
+    Hdf5 {
+        layout: Hdf5Layout,
+        float_bytes: u8,
+        id_bytes: u8,
+        endian: Endian,
+    },
 }
 
 /// A message to the writer thread. The channel closing without [`Msg::Finish`] means the upload
@@ -441,22 +477,26 @@ fn sync_dir(dir: &Path) -> std::io::Result<()> {
     Ok(())
 }
 
-/// Reads a staged or stored file completely as Gadget — blocking; call it inside
+/// Reads a staged or stored file completely as Gadget binary or HDF5 — blocking; call it inside
 /// `spawn_blocking`.
 ///
-/// This is the scan [`gadget::read_file`] makes before it reads any particle data (the same
-/// code, [`gadget::read_header`]): the format and byte order from the first marker, the header
-/// and its values, and every block's leading and trailing record markers (in format 2 every
-/// block label too) checked against each other, against the header's counts and against the
-/// file's length. Once that scan passes, `read_file` cannot fail except on a disk error, so
-/// decoding the particle data would add no check — and for a file of tens of GB it would need
-/// twice its size in memory.
+/// For Gadget binary this is the scan [`gadget::read_file`] makes before it reads any particle
+/// data (the same code, [`gadget::read_header`]): the format and byte order from the first
+/// marker, the header and its values, and every block's leading and trailing record markers (in
+/// format 2 every block label too) checked against each other, against the header's counts and
+/// against the file's length. Once that scan passes, `read_file` cannot fail except on a disk
+/// error, so decoding the particle data would add no check — and for a file of tens of GB it
+/// would need twice its size in memory.
+///
+/// An HDF5 file's compressed chunks can be corrupt in ways its metadata does not show, so it is
+/// read whole, in row windows (memory stays at one window): the superblock's length against the
+/// file's, every dataset's shape against the header's counts, and every value against the box.
 ///
 /// # Errors
 /// [`StoreError::Invalid`] for a file the readers would refuse (the message is theirs: block,
-/// byte offset and what is wrong), [`StoreError::Io`] when it cannot be read.
+/// byte offset or dataset, and what is wrong), [`StoreError::Io`] when it cannot be read.
 pub fn validate_part(path: &Path) -> Result<SnapshotSummary, StoreError> {
-    let (header, layout, bytes) = scan_part(path)?;
+    let (header, layout, bytes) = scan_part(path, true)?;
     Ok(summarise(
         &header,
         layout,
@@ -483,7 +523,8 @@ pub fn validate_parts(paths: &[PathBuf]) -> Result<SnapshotSummary, StoreError> 
     let parts = paths
         .iter()
         .enumerate()
-        .map(|(i, p)| scan_part(p).map_err(|e| in_part(i, e)))
+        // Each part was read whole when it was uploaded; the headers are what is new here.
+        .map(|(i, p)| scan_part(p, false).map_err(|e| in_part(i, e)))
         .collect::<Result<Vec<_>, _>>()?;
     let bad = |detail: String| Err(StoreError::Invalid(detail));
     let (h0, layout0, _) = &parts[0];
@@ -509,10 +550,29 @@ pub fn validate_parts(paths: &[PathBuf]) -> Result<SnapshotSummary, StoreError> 
     Ok(summarise(h0, *layout0, npart, bytes))
 }
 
-/// Header, layout and size (bytes) of one file, every record checked.
-fn scan_part(path: &Path) -> Result<(Header, Layout, u64), StoreError> {
+/// Header, layout and size (bytes) of one file, every record checked; an HDF5 file's data too
+/// when `read_data`.
+fn scan_part(path: &Path, read_data: bool) -> Result<(Header, PartLayout, u64), StoreError> {
     let file = File::open(path)?;
     let bytes = file.metadata()?.len();
+    if crate::hdf5::is_hdf5(path)? {
+        let hdf5_error = |e: Hdf5Error| match e {
+            Hdf5Error::Io { source, .. } => StoreError::Io(source),
+            Hdf5Error::Invalid { detail, .. } => StoreError::Invalid(format!("HDF5: {detail}")),
+        };
+        let snap = Hdf5Snapshot::open(path, 1).map_err(hdf5_error)?;
+        if read_data {
+            snap.check_all().map_err(hdf5_error)?;
+        }
+        let info = snap.info();
+        let layout = PartLayout::Hdf5 {
+            layout: info.layout,
+            float_bytes: info.float_bytes,
+            id_bytes: info.id_bytes,
+            endian: info.endian,
+        };
+        return Ok((info.header.clone(), layout, bytes));
+    }
     let mut r = BufReader::with_capacity(READ_BUF_BYTES, file);
     let (header, layout) = gadget::read_header(&mut r).map_err(|e| match e {
         SnapshotError::Io { offset, source } => StoreError::Io(std::io::Error::new(
@@ -521,7 +581,7 @@ fn scan_part(path: &Path) -> Result<(Header, Layout, u64), StoreError> {
         )),
         other => StoreError::Invalid(other.to_string()),
     })?;
-    Ok((header, layout, bytes))
+    Ok((header, PartLayout::Gadget(layout), bytes))
 }
 
 /// Prefixes an error with the part it concerns.
@@ -535,15 +595,37 @@ fn in_part(i: usize, e: StoreError) -> StoreError {
     }
 }
 
-fn summarise(h: &Header, layout: Layout, npart: [u64; 6], bytes: u64) -> SnapshotSummary {
+fn summarise(h: &Header, layout: PartLayout, npart: [u64; 6], bytes: u64) -> SnapshotSummary {
+    let (format, hdf5_layout, endianness, id_bytes, float_bytes) = match layout {
+        PartLayout::Gadget(l) => (
+            SummaryFormat::Gadget(match l.format {
+                Format::One => 1,
+                Format::Two => 2,
+            }),
+            None,
+            l.endian,
+            l.id_bytes,
+            l.float_bytes,
+        ),
+        PartLayout::Hdf5 {
+            layout,
+            float_bytes,
+            id_bytes,
+            endian,
+        } => (
+            SummaryFormat::Hdf5(Hdf5Tag::Hdf5),
+            Some(layout),
+            endian,
+            id_bytes,
+            float_bytes,
+        ),
+    };
     SnapshotSummary {
-        format: match layout.format {
-            Format::One => 1,
-            Format::Two => 2,
-        },
-        endianness: layout.endian,
-        id_bytes: layout.id_bytes,
-        float_bytes: layout.float_bytes,
+        format,
+        layout: hdf5_layout,
+        endianness,
+        id_bytes,
+        float_bytes,
         num_files: h.num_files.max(1) as u32,
         npart,
         npart_total: h.npart_total,
@@ -639,7 +721,10 @@ mod tests {
         assert_eq!(fs::read(staged.path()).unwrap(), bytes);
 
         let summary = validate_part(staged.path()).unwrap();
-        assert_eq!((summary.format, summary.endianness), (1, Endian::Little));
+        assert_eq!(
+            (summary.format, summary.endianness),
+            (SummaryFormat::Gadget(1), Endian::Little)
+        );
         assert_eq!(summary.redshift, 50.0);
         assert_eq!(summary.npart, [0, 32768, 0, 0, 0, 0]);
         assert_eq!(summary.npart_total, [0, 32768, 0, 0, 0, 0]);
@@ -684,7 +769,7 @@ mod tests {
         let bytes = fixture("format2/snapshot_005");
         let staged = store.stage(body(&bytes, 65536), u64::MAX).await.unwrap();
         let s = validate_part(staged.path()).unwrap();
-        assert_eq!(s.format, 2);
+        assert_eq!(s.format, SummaryFormat::Gadget(2));
         assert_eq!(s.redshift, 0.0);
         assert_eq!(s.npart[1], 32768);
         assert!(s.box_file_units > 0.0);
@@ -810,7 +895,10 @@ mod tests {
         let s = validate_parts(&parts).unwrap();
         assert_eq!(s.num_files, 3);
         assert_eq!(s.npart, [0, 32768, 0, 0, 0, 0]);
-        assert_eq!((s.format, s.endianness), (2, Endian::Big));
+        assert_eq!(
+            (s.format, s.endianness),
+            (SummaryFormat::Gadget(2), Endian::Big)
+        );
         assert_eq!(s.redshift, 0.0);
         let total: u64 = parts.iter().map(|p| fs::metadata(p).unwrap().len()).sum();
         assert_eq!(s.bytes, total);
