@@ -443,3 +443,19 @@ fn analyze_on_the_hdf5_pair_gives_the_binary_pairs_document() {
     assert!(!bin["haloes"].as_array().unwrap().is_empty());
     assert!(bin == h5, "the documents differ beyond their inputs");
 }
+
+/// Time and memory of reading a large file: `TTT_LARGE_HDF5=path cargo test --release --test
+/// hdf5 -- --ignored --nocapture`, under `/usr/bin/time -f "%e s %M KB"` for the peak.
+#[test]
+#[ignore = "needs a large file named by TTT_LARGE_HDF5"]
+fn reads_a_large_file_named_by_the_environment() {
+    let path = PathBuf::from(std::env::var("TTT_LARGE_HDF5").expect("TTT_LARGE_HDF5"));
+    let started = std::time::Instant::now();
+    let (snap, _) = load_snapshot(&path, &SnapshotUnits::default(), 1).unwrap();
+    println!(
+        "{}: {} particles in {:.2} s",
+        path.display(),
+        snap.n_particles(),
+        started.elapsed().as_secs_f64()
+    );
+}
