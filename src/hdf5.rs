@@ -509,6 +509,16 @@ fn snap_pow10(x: f64) -> Option<f64> {
     ((x / p - 1.0).abs() < SNAP_TOLERANCE).then_some(p)
 }
 
+/// What one particle type's datasets say about their storage and units.
+struct TypeMeta {
+    float_bytes: u8,
+    id_bytes: u8,
+    endian: Endian,
+    coords: Attrs,
+    vel: Attrs,
+    masses: Option<Attrs>,
+}
+
 /// The attributes of `Header` and `Parameters`.
 struct Meta<'a> {
     header: &'a Attrs,
@@ -708,7 +718,7 @@ fn read_info(path: &str, file: &File, want_type: usize) -> Result<Hdf5Info, Hdf5
 
     // Every dataset a reader of a present type would touch, shape-checked now, so a file whose
     // datasets disagree with its header is refused before anything is allocated.
-    let mut shapes: [Option<(u8, u8, Endian, Attrs, Attrs, Option<Attrs>)>; 6] = Default::default();
+    let mut shapes: [Option<TypeMeta>; 6] = Default::default();
     for t in 0..6 {
         let n = u64::from(npart[t]);
         if n == 0 {
@@ -768,14 +778,14 @@ fn read_info(path: &str, file: &File, want_type: usize) -> Result<Hdf5Info, Hdf5
             _ => Endian::Little,
         };
         let attrs = |d: &Dataset| d.attrs().unwrap_or_default();
-        shapes[t] = Some((
+        shapes[t] = Some(TypeMeta {
             float_bytes,
             id_bytes,
             endian,
-            attrs(&coords),
-            attrs(&vel),
-            masses.as_ref().map(attrs),
-        ));
+            coords: attrs(&coords),
+            vel: attrs(&vel),
+            masses: masses.as_ref().map(attrs),
+        });
     }
     // Units are those of the type asked for, else of the most populous type.
     let chosen = if npart[want_type.min(5)] > 0 {
@@ -785,7 +795,7 @@ fn read_info(path: &str, file: &File, want_type: usize) -> Result<Hdf5Info, Hdf5
     };
     let (float_bytes, id_bytes, endian, units) =
         match chosen.and_then(|t| shapes[t].take().map(|s| (t, s))) {
-            Some((t, (fb, ib, e, ca, va, ma))) => {
+            Some((t, m)) => {
                 let units = file_units(
                     &invalid,
                     layout,
@@ -794,9 +804,9 @@ fn read_info(path: &str, file: &File, want_type: usize) -> Result<Hdf5Info, Hdf5
                     &meta,
                     hubble_param,
                     t,
-                    (&ca, &va, ma.as_ref()),
+                    (&m.coords, &m.vel, m.masses.as_ref()),
                 )?;
-                (fb, ib, e, units)
+                (m.float_bytes, m.id_bytes, m.endian, units)
             }
             None => (4, 4, Endian::Little, FileUnits::default()),
         };
@@ -921,11 +931,11 @@ fn file_units(
         from: at,
     });
     let velocity = match dataset_number(vel, &A_EXPONENT) {
-        Some((e, n)) if e == 0.5 => Some(Stated {
+        Some((0.5, n)) => Some(Stated {
             value: VelocityConvention::GadgetSqrtA,
             from: format!("{g}/Velocities {n} = 0.5"),
         }),
-        Some((e, n)) if e == 0.0 => Some(Stated {
+        Some((0.0, n)) => Some(Stated {
             value: VelocityConvention::Peculiar,
             from: format!("{g}/Velocities {n} = 0"),
         }),
