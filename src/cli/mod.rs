@@ -50,10 +50,11 @@ pub enum Command {
     Analyze(AnalyzeArgs),
     /// Time the halo finder on a snapshot (FoF alone, and with --unbind the whole catalogue).
     Bench(BenchArgs),
-    /// Print the header and a summary of Gadget snapshots as JSON (an array for several).
+    /// Print the header and a summary of snapshots (Gadget binary or HDF5) as JSON (an array for
+    /// several).
     Inspect {
         /// Snapshot files, or the base name of a multi-file snapshot (`snap_005` for
-        /// `snap_005.0`, `snap_005.1`, …).
+        /// `snap_005.0`, `snap_005.1`, … or `snap_005.0.hdf5`, …).
         #[arg(required = true)]
         files: Vec<PathBuf>,
         /// The particle type to summarise (Gadget types 0–5; dark matter is 1).
