@@ -169,6 +169,15 @@ pub fn is_hdf5(path: &Path) -> std::io::Result<bool> {
     Ok(false)
 }
 
+/// Whether an HDF5 file has a snapshot's header (`Header/NumPart_ThisFile`), as a halo
+/// catalogue, which shares the format, has not.
+pub fn looks_like_snapshot(path: &Path) -> bool {
+    File::open_streaming(path)
+        .ok()
+        .and_then(|f| group_attrs(&f, "Header"))
+        .is_some_and(|h| h.contains_key("NumPart_ThisFile"))
+}
+
 /// An open HDF5 snapshot file with its header.
 pub struct Hdf5Snapshot {
     path: String,

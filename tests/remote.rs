@@ -540,3 +540,35 @@ fn figures_are_saved_by_name_as_the_list_gives_them() {
     assert!(msg.contains("../evil"), "{msg}");
     assert!(!dir.path().join("evil.svg").exists());
 }
+
+#[test]
+fn an_hdf5_directory_uploads_labelled_by_redshift_passing_over_the_catalogue() {
+    let (_dir, data) = data_dir();
+    let alice = token(&data, "alice", false);
+    let server = Server::start(&data);
+    let client = Client::new(&server);
+    let created = ok(remote(&server, &alice).args(["simulations", "create", "hdf5"]));
+    let id = json(&created)["id"].as_i64().unwrap().to_string();
+    let hdf5_dir = fixture_dir().with_file_name("hdf5");
+    let out = ok(remote(&server, &alice).args(["upload", &id]).arg(&hdf5_dir));
+    let stderr = text(&out.stderr);
+    assert!(
+        stderr.contains("fof_subhalo_tab_005.hdf5: not a Gadget snapshot, passed over"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("2 file(s) uploaded, 0 already stored"),
+        "{stderr}"
+    );
+    let stored = client
+        .get(&format!("/v1/simulations/{id}/snapshots"), Some(&alice))
+        .ok(200);
+    let mut labels: Vec<&str> = stored["items"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["label"].as_str().unwrap())
+        .collect();
+    labels.sort_unstable();
+    assert_eq!(labels, ["z0", "z50"]);
+}

@@ -469,8 +469,16 @@ struct Part {
     bytes: u64,
 }
 
-/// The Gadget header of `path`, or `None` if it is not a Gadget file at all.
+/// The header of `path` (Gadget binary, or HDF5 as a Gadget header), or `None` if it is not a
+/// snapshot at all (an HDF5 halo catalogue has no `NumPart_ThisFile`).
 fn header_of(path: &Path) -> Result<Option<gadget::Header>> {
+    if crate::hdf5::is_hdf5(path).with_context(|| format!("reading {}", path.display()))? {
+        if !crate::hdf5::looks_like_snapshot(path) {
+            return Ok(None);
+        }
+        let snap = crate::hdf5::Hdf5Snapshot::open(path, 1)?;
+        return Ok(Some(snap.info().header.clone()));
+    }
     let file = File::open(path).with_context(|| format!("opening {}", path.display()))?;
     let mut reader = std::io::BufReader::new(file);
     match gadget::read_header(&mut reader) {
@@ -480,9 +488,14 @@ fn header_of(path: &Path) -> Result<Option<gadget::Header>> {
     }
 }
 
-/// `k` for a file named `base.k`.
-fn part_index(path: &Path) -> Option<u64> {
-    path.extension()?.to_str()?.parse().ok()
+/// `k` and `base` for a file named `base.k` or `base.k.hdf5` (any non-numeric extension).
+fn part_index(path: &Path) -> Option<(u64, PathBuf)> {
+    let numeric = |p: &Path| p.extension()?.to_str()?.parse::<u64>().ok();
+    if let Some(k) = numeric(path) {
+        return Some((k, path.with_extension("")));
+    }
+    let stem = path.with_extension("");
+    numeric(&stem).map(|k| (k, stem.with_extension("")))
 }
 
 /// The files to upload, with their labels and parts. In a directory, files that are not
@@ -517,17 +530,19 @@ fn collect_parts(paths: &[PathBuf], label: Option<&str>) -> Result<Vec<Part>> {
                 eprintln!("{}: not a Gadget snapshot, passed over", path.display());
                 continue;
             }
-            bail!("{} is not a Gadget snapshot", path.display());
+            bail!(
+                "{} is not a snapshot (Gadget binary or HDF5)",
+                path.display()
+            );
         };
         let parts = u64::from(header.num_files.max(1).unsigned_abs());
         let (part, owner) = if parts > 1 {
-            let k = part_index(&path).with_context(|| {
+            part_index(&path).with_context(|| {
                 format!(
                     "{} says it is one of {parts} files, but its name does not end in .<part>",
                     path.display()
                 )
-            })?;
-            (k, path.with_extension(""))
+            })?
         } else {
             (0, path.clone())
         };
@@ -553,7 +568,7 @@ fn collect_parts(paths: &[PathBuf], label: Option<&str>) -> Result<Vec<Part>> {
         });
     }
     if out.is_empty() {
-        bail!("no Gadget snapshot found to upload");
+        bail!("no snapshot found to upload");
     }
     Ok(out)
 }
