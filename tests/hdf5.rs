@@ -459,3 +459,110 @@ fn reads_a_large_file_named_by_the_environment() {
         started.elapsed().as_secs_f64()
     );
 }
+
+/// The fixture's z = 0 particles in AREPO/TNG's layout, split over `parts` files: cosmology and
+/// units in `Header`, i32 per-file counts, u32 totals with `high` as their high words, f64
+/// coordinates and velocities, u64 IDs, per-dataset `a_scaling`/`h_scaling`.
+fn write_arepo(dir: &Path, parts: usize, high: u32) -> Vec<PathBuf> {
+    let b = binary("format1/snapshot_005");
+    let h = &b.header;
+    let n = b.ids.len();
+    let mut out = Vec::new();
+    for part in 0..parts {
+        let lo = n * part / parts;
+        let hi = n * (part + 1) / parts;
+        let k = (hi - lo) as u64;
+        let pos: Vec<f64> = b.pos[lo..hi].iter().flatten().copied().collect();
+        let vel: Vec<f64> = b.vel[lo..hi].iter().flatten().copied().collect();
+        let ids: Vec<u64> = b.ids[lo..hi].to_vec();
+        let mut f = FileBuilder::new();
+        let mut hg = f.create_group("Header");
+        hg.set_attr("BoxSize", AttrValue::F64(h.box_size));
+        hg.set_attr("MassTable", AttrValue::F64Array(h.mass.to_vec()));
+        hg.set_attr(
+            "NumPart_ThisFile",
+            AttrValue::I32Array(vec![0, k as i32, 0, 0, 0, 0]),
+        );
+        hg.set_attr(
+            "NumPart_Total",
+            AttrValue::U32Array(vec![0, n as u32, 0, 0, 0, 0]),
+        );
+        hg.set_attr(
+            "NumPart_Total_HighWord",
+            AttrValue::U32Array(vec![0, high, 0, 0, 0, 0]),
+        );
+        hg.set_attr("NumFilesPerSnapshot", AttrValue::I32(parts as i32));
+        hg.set_attr("Omega0", AttrValue::F64(h.omega0));
+        hg.set_attr("OmegaLambda", AttrValue::F64(h.omega_lambda));
+        hg.set_attr("HubbleParam", AttrValue::F64(h.hubble_param));
+        hg.set_attr("Redshift", AttrValue::F64(h.redshift));
+        hg.set_attr("Time", AttrValue::F64(h.time));
+        hg.set_attr("UnitLength_in_cm", AttrValue::F64(3.085678e21));
+        hg.set_attr("UnitMass_in_g", AttrValue::F64(1.989e43));
+        hg.set_attr("UnitVelocity_in_cm_per_s", AttrValue::F64(1e5));
+        f.add_group(hg.finish());
+        let mut pt = f.create_group("PartType1");
+        pt.create_dataset("Coordinates")
+            .with_f64_data(&pos)
+            .with_shape(&[k, 3])
+            .with_chunks(&[1000, 3])
+            .with_shuffle()
+            .with_deflate(6)
+            .set_attr("a_scaling", AttrValue::F64(1.0))
+            .set_attr("h_scaling", AttrValue::F64(-1.0));
+        pt.create_dataset("Velocities")
+            .with_f64_data(&vel)
+            .with_shape(&[k, 3])
+            .with_chunks(&[1000, 3])
+            .with_shuffle()
+            .with_deflate(6)
+            .set_attr("a_scaling", AttrValue::F64(0.5))
+            .set_attr("h_scaling", AttrValue::F64(0.0));
+        pt.create_dataset("ParticleIDs")
+            .with_u64_data(&ids)
+            .with_shape(&[k])
+            .with_chunks(&[1000])
+            .with_shuffle()
+            .with_deflate(6);
+        f.add_group(pt.finish());
+        let path = dir.join(format!("snap_005.{part}.hdf5"));
+        f.write(&path).unwrap();
+        out.push(path);
+    }
+    out
+}
+
+#[test]
+fn an_arepo_split_reads_as_the_binary_file_and_high_words_count() {
+    let dir = tempfile::tempdir().unwrap();
+    let parts = write_arepo(dir.path(), 2, 0);
+    let (reference, _) = load_snapshot(
+        &fixture("format1/snapshot_005"),
+        &SnapshotUnits::default(),
+        1,
+    )
+    .unwrap();
+    let (arepo, units) =
+        load_snapshot(&dir.path().join("snap_005"), &SnapshotUnits::default(), 1).unwrap();
+    assert_eq!(units, SnapshotUnits::default());
+    assert!(
+        arepo == reference,
+        "the AREPO split differs from the binary file"
+    );
+    let (_, format, files) = open_snapshot(&parts[1]).unwrap();
+    assert_eq!(files, 2);
+    let SnapshotFormat::Hdf5(info) = format else {
+        panic!("not HDF5");
+    };
+    assert_eq!(serde_json::to_value(info.layout).unwrap(), "arepo");
+    assert_eq!((info.float_bytes, info.id_bytes), (8, 8));
+
+    // A high word of 1 makes the total 2³² + 32768, which the parts do not hold.
+    let other = tempfile::tempdir().unwrap();
+    write_arepo(other.path(), 2, 1);
+    let msg = format!(
+        "{:#}",
+        load_snapshot(&other.path().join("snap_005"), &SnapshotUnits::default(), 1).unwrap_err()
+    );
+    assert!(msg.contains(&(32768u64 + (1 << 32)).to_string()), "{msg}");
+}

@@ -531,7 +531,7 @@ fn collect_parts(paths: &[PathBuf], label: Option<&str>) -> Result<Vec<Part>> {
                 continue;
             }
             bail!(
-                "{} is not a snapshot (Gadget binary or HDF5)",
+                "{} is not a Gadget snapshot (nor an HDF5 one)",
                 path.display()
             );
         };
