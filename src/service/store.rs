@@ -1068,4 +1068,85 @@ mod tests {
             "{most} chunks were in memory at once"
         );
     }
+
+    /// The fixture's z = 50 particles as a `k`-file GADGET-4-style HDF5 snapshot.
+    fn write_hdf5_parts(dir: &Path, k: usize) -> Vec<PathBuf> {
+        use hdf5_pure::{AttrValue, FileBuilder};
+        let f = read_fixture("format1/snapshot_000");
+        let h = &f.header;
+        let n = f.ids.len();
+        (0..k)
+            .map(|part| {
+                let (lo, hi) = (n * part / k, n * (part + 1) / k);
+                let m = (hi - lo) as u64;
+                let floats = |v: &[[f64; 3]]| -> Vec<f32> {
+                    v[lo..hi].iter().flatten().map(|&x| x as f32).collect()
+                };
+                let ids: Vec<u32> = f.ids[lo..hi].iter().map(|&i| i as u32).collect();
+                let mut b = FileBuilder::new();
+                let mut hg = b.create_group("Header");
+                hg.set_attr("BoxSize", AttrValue::F64(h.box_size));
+                hg.set_attr("MassTable", AttrValue::F64Array(h.mass.to_vec()));
+                hg.set_attr("NumFilesPerSnapshot", AttrValue::I32(k as i32));
+                hg.set_attr(
+                    "NumPart_ThisFile",
+                    AttrValue::U32Array(vec![0, m as u32, 0, 0, 0, 0]),
+                );
+                hg.set_attr(
+                    "NumPart_Total",
+                    AttrValue::U64Array(vec![0, n as u64, 0, 0, 0, 0]),
+                );
+                hg.set_attr("Redshift", AttrValue::F64(h.redshift));
+                hg.set_attr("Time", AttrValue::F64(h.time));
+                b.add_group(hg.finish());
+                let mut pg = b.create_group("Parameters");
+                pg.set_attr("Omega0", AttrValue::F64(h.omega0));
+                pg.set_attr("OmegaLambda", AttrValue::F64(h.omega_lambda));
+                pg.set_attr("HubbleParam", AttrValue::F64(h.hubble_param));
+                b.add_group(pg.finish());
+                let mut pt = b.create_group("PartType1");
+                pt.create_dataset("Coordinates")
+                    .with_f32_data(&floats(&f.pos))
+                    .with_shape(&[m, 3]);
+                pt.create_dataset("Velocities")
+                    .with_f32_data(&floats(&f.vel))
+                    .with_shape(&[m, 3]);
+                pt.create_dataset("ParticleIDs")
+                    .with_u32_data(&ids)
+                    .with_shape(&[m]);
+                b.add_group(pt.finish());
+                let path = dir.join(format!("snap.{part}.hdf5"));
+                b.write(&path).unwrap();
+                path
+            })
+            .collect()
+    }
+
+    #[test]
+    fn hdf5_parts_validate_together_and_a_truncated_file_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let parts = write_hdf5_parts(dir.path(), 2);
+        for p in &parts {
+            let s = validate_part(p).unwrap();
+            assert_eq!(s.format, SummaryFormat::Hdf5(Hdf5Tag::Hdf5));
+            assert_eq!(s.layout, Some(Hdf5Layout::Gadget4));
+            assert_eq!((s.num_files, s.npart[1]), (2, 16384));
+        }
+        let s = validate_parts(&parts).unwrap();
+        assert_eq!(
+            (s.npart[1], s.npart_total[1], s.redshift),
+            (32768, 32768, 50.0)
+        );
+        let msg = invalid_message(validate_parts(&parts[..1]));
+        assert!(msg.contains("num_files"), "{msg}");
+        let binary = PathBuf::from(format!("{FIXTURE}format1/snapshot_000"));
+        let msg = invalid_message(validate_parts(&[parts[0].clone(), binary]));
+        assert!(msg.contains("part 1"), "{msg}");
+
+        let bytes = fixture("hdf5/snapshot_005.hdf5");
+        let cut = dir.path().join("cut.hdf5");
+        std::fs::write(&cut, &bytes[..bytes.len() - 1000]).unwrap();
+        let msg = invalid_message(validate_part(&cut));
+        assert!(msg.contains("HDF5") && msg.contains("truncated"), "{msg}");
+    }
 }
