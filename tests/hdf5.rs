@@ -566,3 +566,26 @@ fn an_arepo_split_reads_as_the_binary_file_and_high_words_count() {
     );
     assert!(msg.contains(&(32768u64 + (1 << 32)).to_string()), "{msg}");
 }
+
+#[test]
+fn haloes_on_the_hdf5_file_are_the_binary_files_catalogue() {
+    let run = |file: &str| -> Value {
+        let out = ttt()
+            .arg("haloes")
+            .arg(fixture(file))
+            .args(["--softening", "0.011"])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let mut v: Value = serde_json::from_slice(&out.stdout).unwrap();
+        v["snapshot"]["path"].take();
+        v
+    };
+    let (bin, h5) = (run("format1/snapshot_005"), run("hdf5/snapshot_005.hdf5"));
+    assert!(!bin["haloes"].as_array().unwrap().is_empty());
+    assert!(bin == h5, "the catalogues differ");
+}
