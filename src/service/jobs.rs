@@ -324,13 +324,7 @@ pub async fn list(
         i64::from(limit) + 1,
     )
     .await?;
-    let mut items = rows;
-    let more = items.len() > limit as usize;
-    items.truncate(limit as usize);
-    let next_cursor = more
-        .then(|| items.last().map(|j| j.id.to_string()))
-        .flatten();
-    Ok(axum::Json(Page { items, next_cursor }))
+    Ok(axum::Json(Page::from_overfetched(rows, limit, |j| j.id)))
 }
 
 /// `GET /v1/jobs/{id}`.

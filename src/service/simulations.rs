@@ -314,6 +314,22 @@ pub struct Page<T> {
     pub next_cursor: Option<String>,
 }
 
+impl<T> Page<T> {
+    /// The page of `rows`, fetched with one row more than `limit` to learn whether another
+    /// page follows; the cursor is the id of the last row kept.
+    pub fn from_overfetched(mut rows: Vec<T>, limit: u32, id: impl Fn(&T) -> i64) -> Self {
+        let more = rows.len() > limit as usize;
+        rows.truncate(limit as usize);
+        let next_cursor = more
+            .then(|| rows.last().map(|r| id(r).to_string()))
+            .flatten();
+        Self {
+            items: rows,
+            next_cursor,
+        }
+    }
+}
+
 /// `GET /v1/simulations?cursor=&limit=`: the caller's simulations (an admin's: everyone's).
 pub async fn list(
     caller: Caller,
@@ -321,18 +337,18 @@ pub async fn list(
     Query(query): Query<PageQuery>,
 ) -> Result<axum::Json<Page<Simulation>>, ApiError> {
     let (after, limit) = query.resolve()?;
-    let mut rows =
+    let rows =
         db::list_simulations(&state.pool, caller.scope(), after, i64::from(limit) + 1).await?;
-    let more = rows.len() > limit as usize;
-    rows.truncate(limit as usize);
-    let next_cursor = more
-        .then(|| rows.last().map(|r| r.id.to_string()))
-        .flatten();
-    let items = rows
+    let page = Page::from_overfetched(rows, limit, |r| r.id);
+    let items = page
+        .items
         .into_iter()
         .map(Simulation::try_from)
         .collect::<Result<_, _>>()?;
-    Ok(axum::Json(Page { items, next_cursor }))
+    Ok(axum::Json(Page {
+        items,
+        next_cursor: page.next_cursor,
+    }))
 }
 
 /// `GET /v1/simulations/{id}`.

@@ -862,7 +862,12 @@ mod tests {
             float_bytes: 4,
             id_bytes: 4,
         };
-        gadget::split(file, k)
+        write_files(dir, name, &gadget::split(file, k), layout)
+    }
+
+    /// Each of `parts` as `dir/{name}.{i}` in `layout`.
+    fn write_files(dir: &Path, name: &str, parts: &[GadgetFile], layout: Layout) -> Vec<PathBuf> {
+        parts
             .iter()
             .enumerate()
             .map(|(i, part)| {
@@ -958,17 +963,7 @@ mod tests {
             float_bytes: 4,
             id_bytes: 4,
         };
-        let paths: Vec<PathBuf> = parts
-            .iter()
-            .enumerate()
-            .map(|(i, part)| {
-                let p = dir.path().join(format!("s.{i}"));
-                let mut out = BufWriter::new(File::create(&p).unwrap());
-                gadget::write_file(&mut out, part, layout).unwrap();
-                out.flush().unwrap();
-                p
-            })
-            .collect();
+        let paths = write_files(dir.path(), "s", &parts, layout);
         let msg = invalid_message(validate_parts(&paths));
         assert!(
             msg.contains("32758") && msg.contains("npart_total"),
