@@ -5,6 +5,7 @@
 //! largest clusters too, and the cut `min < n_bound ≤ max` is applied afterwards, so the §3
 //! unbinding statistics ([`UnbindingSummary`]) cover all groups.
 
+pub mod catalogue;
 pub mod fof;
 pub mod tree;
 pub mod unbind;
@@ -18,7 +19,7 @@ use crate::progress::{CancelOnly, Cancelled, Progress};
 use crate::snapshot::Snapshot;
 use crate::torque::protohalo::{mass_weighted_mean, spin_about_mean};
 use crate::units::G;
-use fof::{FofError, FofParams, find_groups};
+use fof::{FofError, FofGroups, FofParams, find_groups};
 use unbind::{Epoch, UnbindError, UnbindParams, unbind_group};
 
 /// Why haloes could not be found.
@@ -38,6 +39,9 @@ pub enum HaloError {
         /// What is wrong.
         detail: String,
     },
+    /// A simulation code's catalogue does not fit the snapshot it is paired with.
+    #[error("halo catalogue: {0}")]
+    Catalogue(String),
     /// Cancelled through the progress handle.
     #[error(transparent)]
     Cancelled(#[from] Cancelled),
@@ -88,7 +92,8 @@ pub fn default_softening(box_size: f64, n_particles: usize) -> f64 {
 /// masses M☉/h.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Halo {
-    /// Rank of the FoF group in the catalogue (0 = largest FoF group).
+    /// Number of the group: its rank among the FoF groups (0 = largest), or its number in
+    /// the simulation code's own catalogue.
     pub id: usize,
     /// FoF members.
     pub n_fof: usize,
@@ -193,6 +198,37 @@ pub fn find_haloes(
     progress.report("fof", 0.0);
     let groups = find_groups(&snap.pos, &snap.ids, snap.box_mpc_h, &params.fof, progress)?;
     progress.report("fof", 1.0);
+    let numbers: Vec<usize> = (0..groups.len()).collect();
+    haloes_from_groups(snap, &groups, &numbers, cosmo, params, progress)
+}
+
+/// Unbinds and selects given groups of `snap` (from friends-of-friends, or a simulation
+/// code's own catalogue): `groups`' members sorted by particle ID, `numbers[g]` the halo ID of
+/// group g. `params.fof` is not used. The chain after FoF in [`find_haloes`].
+///
+/// # Errors
+/// An invalid scale factor, unbinding failure, or cancellation.
+pub fn haloes_from_groups(
+    snap: &Snapshot,
+    groups: &FofGroups,
+    numbers: &[usize],
+    cosmo: &Cosmology,
+    params: &HaloParams,
+    progress: &dyn Progress,
+) -> Result<HaloCatalogue, HaloError> {
+    let a = snap.scale_factor;
+    if !(a.is_finite() && a > 0.0) {
+        return Err(HaloError::Invalid {
+            field: "scale_factor",
+            detail: format!("{a} is not positive"),
+        });
+    }
+    if numbers.len() != groups.len() {
+        return Err(HaloError::Invalid {
+            field: "numbers",
+            detail: format!("{} numbers for {} groups", numbers.len(), groups.len()),
+        });
+    }
     let epoch = Epoch {
         scale_factor: a,
         hubble: cosmo.hubble(a),
@@ -205,7 +241,7 @@ pub fn find_haloes(
             progress.check()?;
             // The catalogue reports "unbind" per halo; one halo's own reports are dropped.
             let quiet = CancelOnly(progress);
-            let halo = build_halo(snap, groups.group(g), g, cosmo, epoch, params, &quiet)?;
+            let halo = build_halo(snap, groups.group(g), numbers[g], cosmo, epoch, params, &quiet)?;
             let finished = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
             if finished.is_multiple_of(256) {
                 progress.report("unbind", finished as f64 / n_groups as f64);

@@ -1,0 +1,228 @@
+//! A simulation code's own halo catalogue — GADGET-4's FoF/SUBFIND `fof_subhalo_tab` — as the
+//! member lists of the group-ordered snapshot it indexes.
+//!
+//! GADGET-4 writes the snapshot of a step on which FoF ran with the particles of each type in
+//! group order: group 0's, then group 1's, …, then the particles in no group; within a group,
+//! its subhaloes' particles in subhalo order, then the group's unbound fuzz. The catalogue
+//! does not list member IDs; it gives each object's offset and length per type
+//! (`GroupOffsetType`, `GroupLenType`, and `Subhalo…` for SUBFIND), counted among that type's
+//! particles over all files in file order. A snapshot read part by part and type by type keeps
+//! that order, so object `g`'s type-t particles are indices `offset..offset + len` of the
+//! snapshot of type t.
+//!
+//! Nothing in the files says that a snapshot *is* the one a catalogue indexes, and a wrong
+//! pairing gives haloes of random particles. [`member_groups`] therefore checks, besides the
+//! time, box and counts, every object against its particles: GADGET-4's `GroupPos`/`SubhaloPos`
+//! is the position of the member at the potential minimum (SUBFIND), or the centre of mass of
+//! the members (a group SUBFIND found no subhalo in, or FoF alone), so one of the two must match.
+
+use crate::periodic::{separation, unwrap_around};
+use crate::snapshot::Snapshot;
+
+use super::HaloError;
+use super::fof::FofGroups;
+
+/// One object of a catalogue: a FoF group or a SUBFIND subhalo.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct CatalogueObject {
+    /// Particles of each type (`GroupLenType`, `SubhaloLenType`).
+    pub len_type: [u64; 6],
+    /// Index of the first particle of each type among that type's particles of the snapshot,
+    /// over all files in file order (`GroupOffsetType`, `SubhaloOffsetType`).
+    pub offset_type: [u64; 6],
+    /// Position in file length units (`GroupPos`, `SubhaloPos`): the potential minimum, or
+    /// the centre of mass of the members.
+    pub pos: [f64; 3],
+    /// Mass in file mass units (`GroupMass`, `SubhaloMass`).
+    pub mass: f64,
+    /// For a subhalo, the FoF group it belongs to (`SubhaloGroupNr`).
+    pub group: Option<u64>,
+}
+
+/// A whole catalogue (every file of a multi-file one, in file order).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct GroupCatalogue {
+    /// Scale factor of the output (`Time`).
+    pub scale_factor: f64,
+    /// Redshift of the output.
+    pub redshift: f64,
+    /// Box side in file length units.
+    pub box_size: f64,
+    /// FoF groups, in the catalogue's order (GADGET-4: by length, largest first).
+    pub groups: Vec<CatalogueObject>,
+    /// SUBFIND subhaloes, in the catalogue's order; empty without SUBFIND.
+    pub subhaloes: Vec<CatalogueObject>,
+}
+
+/// Which objects of a catalogue are the haloes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CatalogueObjects {
+    /// The FoF groups (the paper's haloes).
+    #[default]
+    Groups,
+    /// The SUBFIND subhaloes (already bound by SUBFIND).
+    Subhaloes,
+}
+
+impl CatalogueObjects {
+    /// "group" or "subhalo", for messages.
+    pub fn singular(self) -> &'static str {
+        match self {
+            CatalogueObjects::Groups => "group",
+            CatalogueObjects::Subhaloes => "subhalo",
+        }
+    }
+}
+
+/// The members of a catalogue's objects in the snapshot it indexes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CatalogueGroups {
+    /// Each kept object's particle indices in the snapshot, sorted by particle ID (as
+    /// friends-of-friends returns them).
+    pub groups: FofGroups,
+    /// Each kept object's number in the catalogue.
+    pub numbers: Vec<usize>,
+}
+
+fn mismatch(detail: String) -> HaloError {
+    HaloError::Catalogue(detail)
+}
+
+/// The members of `which` objects of `cat` with at least `min_group` particles of the
+/// snapshot's type, as indices into `snap` (the group-ordered snapshot of the same output).
+/// `length_unit_mpc_h` is the catalogue's length unit (the snapshot's).
+///
+/// # Errors
+/// [`HaloError::Catalogue`] when the catalogue and the snapshot are not of the same output
+/// (time, box), when an object's particles fall outside the snapshot or overlap another's, or
+/// when an object's position matches neither a member's nor the members' centre of mass (the
+/// snapshot is not in the catalogue's group order); the message names the object.
+pub fn member_groups(
+    cat: &GroupCatalogue,
+    which: CatalogueObjects,
+    snap: &Snapshot,
+    length_unit_mpc_h: f64,
+    min_group: usize,
+) -> Result<CatalogueGroups, HaloError> {
+    let a = snap.scale_factor;
+    if !((cat.scale_factor - a).abs() <= 1e-6 * a.max(cat.scale_factor)) {
+        return Err(mismatch(format!(
+            "the catalogue is of the output at a = {} (z = {}), the snapshot at a = {a} \
+             (z = {}): they must be of the same output",
+            cat.scale_factor, cat.redshift, snap.redshift
+        )));
+    }
+    let l = snap.box_mpc_h;
+    let cat_box = cat.box_size * length_unit_mpc_h;
+    if !((cat_box - l).abs() <= 1e-6 * l) {
+        return Err(mismatch(format!(
+            "the catalogue's box is {cat_box} Mpc/h, the snapshot's {l} Mpc/h"
+        )));
+    }
+    let t = snap.particle_type;
+    let n = snap.n_particles() as u64;
+    let objects = match which {
+        CatalogueObjects::Groups => &cat.groups,
+        CatalogueObjects::Subhaloes => &cat.subhaloes,
+    };
+    let kind = which.singular();
+    // Objects of one kind never share particles: check the type-t ranges do not overlap.
+    let mut ranges: Vec<(u64, u64, usize)> = Vec::with_capacity(objects.len());
+    for (g, o) in objects.iter().enumerate() {
+        let (start, len) = (o.offset_type[t], o.len_type[t]);
+        let end = start.checked_add(len).filter(|&e| e <= n).ok_or_else(|| {
+            mismatch(format!(
+                "{kind} {g}: particles {start}..{} of type {t}, but the snapshot has {n}",
+                start.saturating_add(len)
+            ))
+        })?;
+        if len > 0 {
+            ranges.push((start, end, g));
+        }
+    }
+    ranges.sort_unstable();
+    for w in ranges.windows(2) {
+        if w[1].0 < w[0].1 {
+            return Err(mismatch(format!(
+                "{kind}s {} and {} share particles {}..{} of type {t}",
+                w[0].2,
+                w[1].2,
+                w[1].0,
+                w[0].1.min(w[1].1)
+            )));
+        }
+    }
+    let mut offsets = vec![0usize];
+    let mut members = Vec::new();
+    let mut numbers = Vec::new();
+    for (g, o) in objects.iter().enumerate() {
+        let (start, len) = (o.offset_type[t] as usize, o.len_type[t] as usize);
+        if len == 0 || len < min_group {
+            continue;
+        }
+        let mut idx: Vec<usize> = (start..start + len).collect();
+        check_position(snap, &idx, o, length_unit_mpc_h, kind, g)?;
+        idx.sort_unstable_by_key(|&i| snap.ids[i]);
+        members.extend_from_slice(&idx);
+        offsets.push(members.len());
+        numbers.push(g);
+    }
+    Ok(CatalogueGroups {
+        groups: FofGroups { offsets, members },
+        numbers,
+    })
+}
+
+/// Checks that `o`'s position is one of its members' or their centre of mass, to a part in
+/// 10⁵ of the box (the catalogue stores single precision).
+fn check_position(
+    snap: &Snapshot,
+    idx: &[usize],
+    o: &CatalogueObject,
+    length_unit_mpc_h: f64,
+    kind: &str,
+    g: usize,
+) -> Result<(), HaloError> {
+    let l = snap.box_mpc_h;
+    let tol = 1e-5 * l;
+    let at = o.pos.map(|x| x * length_unit_mpc_h);
+    let dist = |p: &[f64; 3]| {
+        let d = separation(p, &at, l);
+        (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt()
+    };
+    let nearest = idx
+        .iter()
+        .map(|&i| dist(&snap.pos[i]))
+        .fold(f64::INFINITY, f64::min);
+    if nearest <= tol {
+        return Ok(());
+    }
+    let raw: Vec<[f64; 3]> = idx.iter().map(|&i| snap.pos[i]).collect();
+    let unwrapped = unwrap_around(&raw, &raw[0], l);
+    let mut cm = [0.0; 3];
+    let mut total = 0.0;
+    for (p, &i) in unwrapped.iter().zip(idx) {
+        let m = snap.particle_mass(i);
+        total += m;
+        for k in 0..3 {
+            cm[k] += m * p[k];
+        }
+    }
+    let cm = cm.map(|c| c / total);
+    let off_cm = dist(&cm);
+    if off_cm <= tol {
+        return Ok(());
+    }
+    Err(mismatch(format!(
+        "{kind} {g}: the catalogue puts it at ({:.6}, {:.6}, {:.6}) Mpc/h, but its particles \
+         {}..{} of the snapshot have their centre of mass {off_cm:.4} Mpc/h away and none \
+         nearer than {nearest:.4} Mpc/h: the snapshot is not the group-ordered one this \
+         catalogue indexes (GADGET-4 writes it at the same step as the catalogue)",
+        at[0],
+        at[1],
+        at[2],
+        o.offset_type[snap.particle_type],
+        o.offset_type[snap.particle_type] + o.len_type[snap.particle_type]
+    )))
+}
