@@ -8,9 +8,9 @@ use std::collections::BTreeSet;
 
 use serde_json::{Value, json};
 use ttt_core::analysis::spec::{
-    BinSpec, CorrelationSpec, CosmologySpec, Fraction, HaloSpec, JobSpec, LagrangianSpec,
-    SelectionSpec, ShearMethod, SnapshotRoles, SpectrumSpec, StoppingRule, StoppingSpec,
-    SubsampleSpec, TophatEvaluationSpec, TophatSpec,
+    BinSpec, CatalogueObjects, CorrelationSpec, CosmologySpec, Fraction, HaloSource, HaloSpec,
+    JobSpec, LagrangianSpec, SelectionSpec, ShearMethod, SnapshotRoles, SpectrumSpec, StoppingRule,
+    StoppingSpec, SubsampleSpec, TophatEvaluationSpec, TophatSpec,
 };
 use ttt_core::correlation::ErrorEstimate;
 use ttt_core::spectrum::Transfer;
@@ -101,6 +101,23 @@ fn valid_specs() -> Vec<(&'static str, Value)> {
         ("min_group", json!({"haloes": {"min_group": 2}})),
         ("softening", json!({"haloes": {"softening": 0.05}})),
         ("null softening", json!({"haloes": {"softening": null}})),
+        (
+            "FoF stated",
+            json!({"haloes": {"source": "fof", "objects": "groups"}}),
+        ),
+        (
+            "a catalogue's groups",
+            json!({"haloes": {"source": "catalogue", "label": "fof005"}}),
+        ),
+        (
+            "a catalogue's subhaloes, not unbound again",
+            json!({"haloes": {"source": "catalogue", "label": "fof005", "objects": "subhaloes", "unbind": false}}),
+        ),
+        (
+            "a catalogue and a further FoF selection",
+            json!({"haloes": {"source": "catalogue", "label": "fof005", "linking_length": 0.2},
+                   "correlations": {"selections": [{"snapshot": "z1.2", "min_particles": 99}]}}),
+        ),
         ("lattice", json!({"lagrangian": {"kind": "lattice"}})),
         (
             "Lagrangian snapshot",
@@ -407,6 +424,30 @@ fn invalid_specs() -> Vec<(&'static str, Value)> {
         ),
         ("too few particles", json!({"haloes": {"min_particles": 2}})),
         (
+            "a catalogue without its label",
+            json!({"haloes": {"source": "catalogue"}}),
+        ),
+        (
+            "a catalogue's empty label",
+            json!({"haloes": {"source": "catalogue", "label": ""}}),
+        ),
+        (
+            "a label without a catalogue",
+            json!({"haloes": {"label": "fof005"}}),
+        ),
+        (
+            "subhaloes of FoF",
+            json!({"haloes": {"objects": "subhaloes"}}),
+        ),
+        (
+            "an unknown halo source",
+            json!({"haloes": {"source": "subfind", "label": "fof005"}}),
+        ),
+        (
+            "unknown catalogue objects",
+            json!({"haloes": {"source": "catalogue", "label": "fof005", "objects": "clusters"}}),
+        ),
+        (
             "max_particles below any min_particles",
             json!({"haloes": {"min_particles": 3, "max_particles": 3}}),
         ),
@@ -561,6 +602,13 @@ fn known_differences() -> Vec<(&'static str, Value, bool, bool, &'static str)> {
             "cross-field rule ttt_method ∈ shear_methods: only in the description",
         ),
         (
+            "a linking length beside a catalogue, with no FoF selection to use it",
+            json!({"haloes": {"source": "catalogue", "label": "fof005", "linking_length": 0.28}}),
+            true,
+            false,
+            "cross-field rule on correlations.selections: only in the description",
+        ),
+        (
             "selection max_particles not above min_particles",
             json!({"correlations": {"selections": [{"snapshot": "z1", "min_particles": 9, "max_particles": 9}]}}),
             true,
@@ -579,6 +627,9 @@ fn rich_spec() -> JobSpec {
             others: Some(vec!["z3".into(), "z1.2".into()]),
         },
         haloes: HaloSpec {
+            source: HaloSource::Catalogue,
+            label: Some("fof005".into()),
+            objects: CatalogueObjects::Subhaloes,
             linking_length: 0.2,
             min_particles: 100,
             max_particles: Some(3000),
@@ -799,9 +850,9 @@ fn the_schema_defaults_are_the_rust_defaults() {
     let default = serde_json::to_value(JobSpec::default()).unwrap();
     let mut checked = 0;
     check_defaults(&schema, &default, "spec", &mut checked);
-    // 10 top-level fields, 3 roles, 7 halo fields, 2 top-hat fields, 6 thresholds, 7
+    // 10 top-level fields, 3 roles, 10 halo fields, 2 top-hat fields, 6 thresholds, 7
     // correlation fields and 3 bin fields.
-    assert_eq!(checked, 38);
+    assert_eq!(checked, 41);
     assert_eq!(
         schema["properties"]["haloes"]["properties"]["linking_length"]["default"],
         0.2

@@ -111,6 +111,7 @@ pub fn analyze(mut spec: JobSpec, args: &AnalyzeArgs) -> anyhow::Result<Analysis
         code_version: env!("CARGO_PKG_VERSION").into(),
         inputs,
         spectrum,
+        catalogues: Vec::new(),
     };
     let analysing = std::time::Instant::now();
     let result = run(&loaded, &spec, &context, &progress)?;

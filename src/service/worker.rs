@@ -298,6 +298,7 @@ impl WorkerCtx {
             code_version: env!("CARGO_PKG_VERSION").into(),
             inputs,
             spectrum,
+            catalogues: Vec::new(),
         };
         let analysing = Instant::now();
         let result = match run(&loaded, &spec, &context, &progress) {

@@ -31,9 +31,13 @@ use rayon::prelude::*;
 
 use crate::alignment::MeasuredSpectrum;
 use crate::cosmology::{Cosmology, CosmologyError};
+use crate::halo::catalogue::{GroupCatalogue, member_groups};
 use crate::halo::fof::{FofParams, LinkingLength};
 use crate::halo::unbind::UnbindParams;
-use crate::halo::{HaloCatalogue, HaloError, HaloParams, SizeCut, default_softening, find_haloes};
+use crate::halo::{
+    HaloCatalogue, HaloError, HaloParams, SizeCut, default_softening, find_haloes,
+    haloes_from_groups,
+};
 use crate::progress::{Cancelled, Progress};
 use crate::snapshot::ids::IdIndex;
 use crate::snapshot::{Snapshot, SnapshotError};
@@ -53,7 +57,9 @@ use document::{
     StoppingResult,
 };
 use growth::GrowthClock;
-use spec::{Fraction, JobSpec, LagrangianSpec, SelectionSpec, ShearMethod, StoppingRule};
+use spec::{
+    Fraction, HaloSource, JobSpec, LagrangianSpec, SelectionSpec, ShearMethod, StoppingRule,
+};
 
 /// A snapshot and the user's label for it.
 #[derive(Debug, Clone)]
@@ -62,6 +68,17 @@ pub struct LabelledSnapshot {
     pub label: String,
     /// The particles, in internal units.
     pub snapshot: Snapshot,
+}
+
+/// A simulation code's own halo catalogue and the user's label for it.
+#[derive(Debug, Clone)]
+pub struct LabelledCatalogue {
+    /// Label, which `haloes.label` names.
+    pub label: String,
+    /// The catalogue, in its file units.
+    pub catalogue: GroupCatalogue,
+    /// Its length unit in Mpc/h: that of the snapshot it indexes, written by the same code.
+    pub length_unit_mpc_h: f64,
 }
 
 /// What the caller knows beyond the snapshots.
@@ -76,6 +93,8 @@ pub struct RunContext {
     /// The simulation's linear spectrum at z = 0 from its metadata, for the correlation
     /// models when the spec gives none.
     pub spectrum: Option<crate::spectrum::PowerSpectrum>,
+    /// Halo catalogues, for `haloes.source = "catalogue"`.
+    pub catalogues: Vec<LabelledCatalogue>,
 }
 
 /// Why an analysis could not run.
@@ -686,7 +705,46 @@ pub fn run(
             max_inclusive: spec.haloes.max_particles,
         },
     };
-    let catalogue: HaloCatalogue = find_haloes(sel, &cosmo, &halo_params, progress)?;
+    let catalogue: HaloCatalogue = match spec.haloes.source {
+        HaloSource::Fof => find_haloes(sel, &cosmo, &halo_params, progress)?,
+        HaloSource::Catalogue => {
+            let label = spec.haloes.label.as_deref().unwrap_or_default();
+            let given = context.catalogues.iter().find(|c| c.label == label);
+            let cat = given.ok_or_else(|| {
+                let known: Vec<&str> = context
+                    .catalogues
+                    .iter()
+                    .map(|c| c.label.as_str())
+                    .collect();
+                input_error(format!(
+                    "job spec: haloes.label: no catalogue labelled {label:?} (have {known:?})"
+                ))
+            })?;
+            progress.report("catalogue", 0.0);
+            let groups = member_groups(
+                &cat.catalogue,
+                spec.haloes.objects,
+                sel,
+                cat.length_unit_mpc_h,
+                spec.haloes.min_group,
+            )
+            .map_err(|e| {
+                input_error(format!(
+                    "catalogue {label:?} and selection snapshot {:?}: {e}",
+                    snaps[roles.select].label
+                ))
+            })?;
+            progress.report("catalogue", 1.0);
+            haloes_from_groups(
+                sel,
+                &groups.groups,
+                &groups.numbers,
+                &cosmo,
+                &halo_params,
+                progress,
+            )?
+        }
+    };
     progress.check()?;
     if catalogue.haloes.is_empty() {
         return Err(input_error(format!(

@@ -7,6 +7,8 @@
 
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
+pub use crate::halo::catalogue::CatalogueObjects;
+
 /// A complete job spec.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -85,6 +87,13 @@ pub struct SnapshotRoles {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct HaloSpec {
+    /// Where the groups come from: friends-of-friends run here (`fof`), or the simulation
+    /// code's own catalogue of the selection snapshot (`catalogue`).
+    pub source: HaloSource,
+    /// With `source = "catalogue"`, the catalogue's label.
+    pub label: Option<String>,
+    /// With `source = "catalogue"`, which of its objects are the haloes.
+    pub objects: CatalogueObjects,
     /// FoF linking length in units of the mean inter-particle spacing.
     pub linking_length: f64,
     /// Keep haloes with more bound particles than this.
@@ -105,6 +114,9 @@ pub struct HaloSpec {
 impl Default for HaloSpec {
     fn default() -> Self {
         Self {
+            source: HaloSource::Fof,
+            label: None,
+            objects: CatalogueObjects::Groups,
             linking_length: 0.2,
             min_particles: 100,
             max_particles: Some(3000),
@@ -114,6 +126,18 @@ impl Default for HaloSpec {
             softening: None,
         }
     }
+}
+
+/// Where the haloes' groups come from.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HaloSource {
+    /// Friends-of-friends on the selection snapshot, with `linking_length` and `min_group`.
+    #[default]
+    Fof,
+    /// The groups (or subhaloes) of an uploaded GADGET-4 `fof_subhalo_tab` catalogue of the
+    /// selection snapshot, which must be the group-ordered snapshot the catalogue indexes.
+    Catalogue,
 }
 
 /// The source of the Lagrangian positions q.
@@ -508,7 +532,31 @@ impl JobSpec {
             invalid(field, e.into_inner().to_string())
         })?;
         spec.validate()?;
+        spec.check_moot_fields(&value)?;
         Ok(spec)
+    }
+
+    /// Refuses options the spec states but that would have no effect, so that a user who sets
+    /// them learns they do not apply: FoF's linking length when the groups come from a
+    /// catalogue and no further selection runs FoF.
+    fn check_moot_fields(&self, value: &serde_json::Value) -> Result<(), SpecError> {
+        let further_fof = self
+            .correlations
+            .as_ref()
+            .is_some_and(|c| !c.selections.is_empty());
+        if self.haloes.source == HaloSource::Catalogue
+            && !further_fof
+            && value
+                .get("haloes")
+                .is_some_and(|h| h.get("linking_length").is_some())
+        {
+            return Err(invalid(
+                "haloes.linking_length",
+                "the groups come from the catalogue; the linking length only applies to \
+                 friends-of-friends (source \"fof\", or further correlation selections)",
+            ));
+        }
+        Ok(())
     }
 
     /// Checks every value's range and the consistency of the lists.
@@ -517,6 +565,30 @@ impl JobSpec {
     /// The first invalid field.
     pub fn validate(&self) -> Result<(), SpecError> {
         let h = &self.haloes;
+        match (h.source, &h.label) {
+            (HaloSource::Catalogue, None) => {
+                return Err(invalid(
+                    "haloes.label",
+                    "source \"catalogue\" needs the label of an uploaded catalogue",
+                ));
+            }
+            (HaloSource::Catalogue, Some(l)) if l.is_empty() => {
+                return Err(invalid("haloes.label", "is empty"));
+            }
+            (HaloSource::Fof, Some(_)) => {
+                return Err(invalid(
+                    "haloes.label",
+                    "names a catalogue, which only source \"catalogue\" uses",
+                ));
+            }
+            _ => {}
+        }
+        if h.source == HaloSource::Fof && h.objects != CatalogueObjects::Groups {
+            return Err(invalid(
+                "haloes.objects",
+                "chooses a catalogue's objects, which only source \"catalogue\" uses",
+            ));
+        }
         if !(h.linking_length > 0.0 && h.linking_length < 1.0) {
             return Err(invalid(
                 "haloes.linking_length",

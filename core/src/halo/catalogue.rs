@@ -226,3 +226,157 @@ fn check_position(
         o.offset_type[snap.particle_type] + o.len_type[snap.particle_type]
     )))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::snapshot::ParticleMass;
+
+    const L: f64 = 10.0;
+
+    /// A group-ordered snapshot: three clumps (6, 4 and 3 particles, IDs descending inside each
+    /// so that sorting by ID shows), then 5 field particles; and its catalogue, in kpc/h.
+    fn pair() -> (Snapshot, GroupCatalogue) {
+        let clumps: [([f64; 3], usize); 3] = [
+            ([9.9, 5.0, 5.0], 6),
+            ([2.0, 2.0, 2.0], 4),
+            ([7.0, 1.0, 8.0], 3),
+        ];
+        let mut pos = Vec::new();
+        let mut groups = Vec::new();
+        for (g, (c, n)) in clumps.iter().enumerate() {
+            let offset = pos.len() as u64;
+            let mut cm = [0.0; 3];
+            for k in 0..*n {
+                // The first clump straddles x = 0, so its centre of mass needs unwrapping.
+                let p = [c[0] + 0.05 * k as f64, c[1] + 0.01 * k as f64, c[2]];
+                for d in 0..3 {
+                    cm[d] += p[d] / *n as f64;
+                }
+                pos.push(p.map(|x| x.rem_euclid(L)));
+            }
+            // Group 0's position is its centre of mass, the others' a member (the potential
+            // minimum), as GADGET-4 writes them without and with subhaloes.
+            let at = if g == 0 {
+                cm.map(|x| x.rem_euclid(L))
+            } else {
+                pos[offset as usize + 1]
+            };
+            let mut len_type = [0; 6];
+            let mut offset_type = [0; 6];
+            len_type[1] = *n as u64;
+            offset_type[1] = offset;
+            groups.push(CatalogueObject {
+                len_type,
+                offset_type,
+                pos: at.map(|x| x * 1000.0),
+                mass: *n as f64,
+                group: None,
+            });
+        }
+        for k in 0..5 {
+            pos.push([0.5 + k as f64, 9.0, 0.5]);
+        }
+        let n = pos.len();
+        let snap = Snapshot {
+            redshift: 0.0,
+            scale_factor: 1.0,
+            box_mpc_h: L,
+            omega_m: 1.0,
+            omega_lambda: 0.0,
+            h: 0.5,
+            particle_type: 1,
+            vel: vec![[0.0; 3]; n],
+            ids: (0..n as u64).rev().map(|i| i + 100).collect(),
+            pos,
+            mass: ParticleMass::Uniform(1e10),
+        };
+        let cat = GroupCatalogue {
+            scale_factor: 1.0,
+            redshift: 0.0,
+            box_size: L * 1000.0,
+            groups,
+            subhaloes: Vec::new(),
+        };
+        (snap, cat)
+    }
+
+    fn members(snap: &Snapshot, cat: &GroupCatalogue, min_group: usize) -> CatalogueGroups {
+        member_groups(cat, CatalogueObjects::Groups, snap, 1e-3, min_group).unwrap()
+    }
+
+    fn refusal(snap: &Snapshot, cat: &GroupCatalogue) -> String {
+        match member_groups(cat, CatalogueObjects::Groups, snap, 1e-3, 2) {
+            Err(HaloError::Catalogue(m)) => m,
+            other => panic!("expected a refusal, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn groups_are_their_offset_ranges_sorted_by_id() {
+        let (snap, cat) = pair();
+        let got = members(&snap, &cat, 2);
+        assert_eq!(got.numbers, [0, 1, 2]);
+        assert_eq!(got.groups.group(0), [5, 4, 3, 2, 1, 0]);
+        assert_eq!(got.groups.group(1), [9, 8, 7, 6]);
+        assert_eq!(got.groups.group(2), [12, 11, 10]);
+        for g in 0..3 {
+            let ids: Vec<u64> = got.groups.group(g).iter().map(|&i| snap.ids[i]).collect();
+            assert!(ids.is_sorted(), "{ids:?}");
+        }
+        // Groups below min_group are dropped and the rest keep their catalogue numbers.
+        let got = members(&snap, &cat, 4);
+        assert_eq!(got.numbers, [0, 1]);
+    }
+
+    #[test]
+    fn subhaloes_are_read_from_their_own_table() {
+        let (snap, mut cat) = pair();
+        cat.subhaloes = vec![CatalogueObject {
+            group: Some(0),
+            ..cat.groups[0].clone()
+        }];
+        let got = member_groups(&cat, CatalogueObjects::Subhaloes, &snap, 1e-3, 2).unwrap();
+        assert_eq!(got.numbers, [0]);
+        assert_eq!(got.groups.group(0).len(), 6);
+    }
+
+    #[test]
+    fn a_snapshot_not_in_group_order_is_refused() {
+        let (mut snap, cat) = pair();
+        // Another output's particle order: the same particles, rotated by two.
+        snap.pos.rotate_left(2);
+        snap.ids.rotate_left(2);
+        let msg = refusal(&snap, &cat);
+        assert!(
+            msg.contains("group 0") && msg.contains("not the group-ordered"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn another_output_or_box_is_refused() {
+        let (snap, mut cat) = pair();
+        cat.scale_factor = 0.5;
+        let msg = refusal(&snap, &cat);
+        assert!(msg.contains("same output"), "{msg}");
+        let (snap, mut cat) = pair();
+        cat.box_size = 20_000.0;
+        assert!(refusal(&snap, &cat).contains("box"));
+    }
+
+    #[test]
+    fn ranges_outside_the_snapshot_or_shared_are_refused() {
+        let (snap, mut cat) = pair();
+        cat.groups[2].offset_type[1] = 17;
+        let msg = refusal(&snap, &cat);
+        assert!(msg.contains("group 2") && msg.contains("has 18"), "{msg}");
+        let (snap, mut cat) = pair();
+        cat.groups[1].offset_type[1] = 4;
+        let msg = refusal(&snap, &cat);
+        assert!(msg.contains("groups 0 and 1 share"), "{msg}");
+        let (snap, mut cat) = pair();
+        cat.groups[1].offset_type[1] = u64::MAX;
+        assert!(refusal(&snap, &cat).contains("group 1"));
+    }
+}

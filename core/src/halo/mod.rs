@@ -241,7 +241,15 @@ pub fn haloes_from_groups(
             progress.check()?;
             // The catalogue reports "unbind" per halo; one halo's own reports are dropped.
             let quiet = CancelOnly(progress);
-            let halo = build_halo(snap, groups.group(g), numbers[g], cosmo, epoch, params, &quiet)?;
+            let halo = build_halo(
+                snap,
+                groups.group(g),
+                numbers[g],
+                cosmo,
+                epoch,
+                params,
+                &quiet,
+            )?;
             let finished = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
             if finished.is_multiple_of(256) {
                 progress.report("unbind", finished as f64 / n_groups as f64);
