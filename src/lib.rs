@@ -14,6 +14,7 @@
 //! - [`figures`]: the paper's figures drawn as SVG from result documents.
 //! - [`tables`]: Tables 1 and 2 laid out as the paper does, for the CLI and the dashboard.
 
+pub mod catalogues;
 pub mod cli;
 pub mod figures;
 pub mod hdf5;

@@ -52,6 +52,28 @@ pub fn is_hdf5(path: &Path) -> Result<bool> {
     hdf5::is_hdf5(path).with_context(|| format!("reading {}", path.display()))
 }
 
+/// A halo catalogue ready for the analysis: its length unit is that of the loaded snapshot of
+/// the same output (`loaded`: each snapshot's scale factor and the units it was read with), the
+/// one it indexes and whose code wrote both, else `fallback`'s (the analysis then refuses the
+/// pairing by time).
+pub fn labelled_catalogue(
+    label: &str,
+    catalogue: ttt_core::halo::catalogue::GroupCatalogue,
+    loaded: &[(f64, SnapshotUnits)],
+    fallback: &SnapshotUnits,
+) -> ttt_core::analysis::LabelledCatalogue {
+    let a = catalogue.scale_factor;
+    let units = loaded
+        .iter()
+        .find(|(s, _)| (s - a).abs() <= 1e-6 * a)
+        .map_or(fallback, |(_, u)| u);
+    ttt_core::analysis::LabelledCatalogue {
+        label: label.to_string(),
+        length_unit_mpc_h: units.length_mpc_h,
+        catalogue,
+    }
+}
+
 /// Reads a snapshot, every particle type: `path` is a single file, a multi-file base path whose
 /// parts `path.0`, `path.1`, … (or `path.0.hdf5`, …) exist, or one such part. Parts are combined
 /// into one [`GadgetFile`]; the number of files read is returned alongside the format of part 0.

@@ -14,7 +14,7 @@ use ttt_core::correlation::ErrorEstimate;
 
 use super::UnitArgs;
 use super::haloes::{TerminalProgress, load_snapshot};
-use crate::snapfiles::{sha256_of, sidecar_manifest, snapshot_parts};
+use crate::snapfiles::{labelled_catalogue, sha256_of, sidecar_manifest, snapshot_parts};
 
 /// Parameters of `ttt analyze`.
 #[derive(Debug, Clone, Args)]
@@ -23,6 +23,10 @@ pub struct AnalyzeArgs {
     /// Labels of the form `z<number>` give the tables their nominal redshifts.
     #[arg(long = "snapshot", value_name = "LABEL=PATH", required = true, value_parser = parse_labelled)]
     pub snapshots: Vec<(String, PathBuf)>,
+    /// A labelled halo catalogue of the simulation code, `LABEL=PATH` (a GADGET-4
+    /// `fof_subhalo_tab`, format 1, 2 or HDF5), for a spec with `haloes.source = "catalogue"`.
+    #[arg(long = "catalogue", value_name = "LABEL=PATH", value_parser = parse_labelled)]
+    pub catalogues: Vec<(String, PathBuf)>,
     /// The job spec (JSON; `openapi/job-spec.schema.json`); the paper's analysis without it.
     #[arg(long)]
     pub spec: Option<PathBuf>,
@@ -80,6 +84,7 @@ pub fn analyze(mut spec: JobSpec, args: &AnalyzeArgs) -> anyhow::Result<Analysis
     let mut loaded = Vec::with_capacity(snapshots.len());
     let mut softening = None;
     let mut spectrum = None;
+    let mut units_read = Vec::with_capacity(snapshots.len());
     for (label, path) in snapshots {
         if spectrum.is_none() {
             spectrum = sidecar_manifest(path)?.map(|m| m.params.spectrum);
@@ -89,14 +94,28 @@ pub fn analyze(mut spec: JobSpec, args: &AnalyzeArgs) -> anyhow::Result<Analysis
         if snap.softening_source == "manifest.json" {
             softening = Some(snap.softening);
         }
+        units_read.push((snap.snap.scale_factor, snap.units));
         loaded.push(LabelledSnapshot {
             label: label.clone(),
             snapshot: snap.snap,
         });
     }
+    let fallback = args.units.to_units(Default::default())?;
+    let catalogues = args
+        .catalogues
+        .iter()
+        .map(|(label, path)| {
+            let (cat, _) = crate::catalogues::open_catalogue(path)
+                .with_context(|| format!("halo catalogue {label:?}"))?;
+            Ok(labelled_catalogue(label, cat, &units_read, &fallback))
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
     let read_s = started.elapsed().as_secs_f64();
     let hashing = std::time::Instant::now();
     let inputs: Vec<InputInfo> = snapshots
+        .iter()
+        .chain(&args.catalogues)
+        .collect::<Vec<_>>()
         .par_iter()
         .map(|(label, path)| {
             Ok(InputInfo {
@@ -111,7 +130,7 @@ pub fn analyze(mut spec: JobSpec, args: &AnalyzeArgs) -> anyhow::Result<Analysis
         code_version: env!("CARGO_PKG_VERSION").into(),
         inputs,
         spectrum,
-        catalogues: Vec::new(),
+        catalogues,
     };
     let analysing = std::time::Instant::now();
     let result = run(&loaded, &spec, &context, &progress)?;

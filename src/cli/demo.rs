@@ -66,6 +66,7 @@ pub fn run_demo(dir: PathBuf) -> anyhow::Result<()> {
     let out = dir.join("result.json");
     let args = AnalyzeArgs {
         snapshots,
+        catalogues: Vec::new(),
         spec: None,
         softening: None,
         particle_type: 1,

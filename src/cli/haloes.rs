@@ -1,4 +1,5 @@
-//! `ttt haloes`: friends-of-friends, unbinding and the size cut on snapshot files.
+//! `ttt haloes`: friends-of-friends (or the simulation code's own groups), unbinding and the
+//! size cut on snapshot files.
 
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
@@ -7,9 +8,12 @@ use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
 use serde_json::{Value, json};
 use ttt_core::cosmology::Cosmology;
+use ttt_core::halo::catalogue::{CatalogueObjects, member_groups};
 use ttt_core::halo::fof::{FofParams, LinkingLength};
 use ttt_core::halo::unbind::UnbindParams;
-use ttt_core::halo::{HaloCatalogue, HaloParams, SizeCut, default_softening, find_haloes};
+use ttt_core::halo::{
+    HaloCatalogue, HaloParams, SizeCut, default_softening, find_haloes, haloes_from_groups,
+};
 use ttt_core::progress::Progress;
 use ttt_core::snapshot::{Snapshot, SnapshotUnits};
 
@@ -22,6 +26,14 @@ pub struct HaloArgs {
     /// Snapshot files (or multi-file base names); each gets its own catalogue.
     #[arg(required = true)]
     pub snapshots: Vec<PathBuf>,
+    /// Take the groups from this halo catalogue of the simulation code (a GADGET-4
+    /// `fof_subhalo_tab`, format 1, 2 or HDF5) instead of running friends-of-friends; the one
+    /// snapshot given must be the group-ordered one it indexes.
+    #[arg(long, conflicts_with_all = ["b", "linking_length"])]
+    pub catalogue: Option<PathBuf>,
+    /// With --catalogue, which of its objects are the haloes.
+    #[arg(long, value_enum, default_value_t = Objects::Groups, requires = "catalogue")]
+    pub objects: Objects,
     /// Linking length in units of the mean inter-particle spacing.
     #[arg(long, default_value_t = 0.2, conflicts_with = "linking_length")]
     pub b: f64,
@@ -82,6 +94,24 @@ impl HaloArgs {
             args: HaloArgs,
         }
         Ok(Wrapper::try_parse_from(["haloes".as_ref(), snapshot.as_os_str()])?.args)
+    }
+}
+
+/// Which objects of a simulation code's catalogue are the haloes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Objects {
+    /// The FoF groups.
+    Groups,
+    /// The SUBFIND subhaloes.
+    Subhaloes,
+}
+
+impl From<Objects> for CatalogueObjects {
+    fn from(o: Objects) -> Self {
+        match o {
+            Objects::Groups => CatalogueObjects::Groups,
+            Objects::Subhaloes => CatalogueObjects::Subhaloes,
+        }
     }
 }
 
@@ -156,6 +186,9 @@ pub struct SnapshotHaloes {
 /// # Errors
 /// Unreadable snapshots, bad parameters (named), or an unwritable output.
 pub fn run_haloes(args: &HaloArgs) -> anyhow::Result<()> {
+    if args.catalogue.is_some() && args.snapshots.len() != 1 {
+        bail!("--catalogue indexes one snapshot; give exactly one");
+    }
     let results = args
         .snapshots
         .iter()
@@ -260,9 +293,39 @@ pub(crate) fn haloes_of(path: &Path, args: &HaloArgs) -> anyhow::Result<Snapshot
     }
     let params = HaloParams { fof, unbind, cut };
     let progress = TerminalProgress::new();
-    let catalogue = find_haloes(&snap, &cosmo, &params, &progress)
-        .with_context(|| format!("{}: finding haloes", path.display()))?;
+    let catalogue = match &args.catalogue {
+        None => find_haloes(&snap, &cosmo, &params, &progress)
+            .with_context(|| format!("{}: finding haloes", path.display()))?,
+        Some(cat_path) => {
+            let (cat, _) = crate::catalogues::open_catalogue(cat_path)?;
+            let groups = member_groups(
+                &cat,
+                args.objects.into(),
+                &snap,
+                units.length_mpc_h,
+                args.min_group,
+            )
+            .with_context(|| format!("{} with {}", cat_path.display(), path.display()))?;
+            haloes_from_groups(
+                &snap,
+                &groups.groups,
+                &groups.numbers,
+                &cosmo,
+                &params,
+                &progress,
+            )
+            .with_context(|| format!("{}: unbinding the catalogue's groups", path.display()))?
+        }
+    };
+    let source = match &args.catalogue {
+        None => json!("fof"),
+        Some(p) => json!({
+            "catalogue": p.display().to_string(),
+            "objects": CatalogueObjects::from(args.objects),
+        }),
+    };
     let parameters = json!({
+        "source": source,
         "linking_length": match linking {
             LinkingLength::Relative(b) => json!({"b": b}),
             LinkingLength::Absolute(l) => json!({"mpc_h": l}),

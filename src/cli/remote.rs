@@ -498,8 +498,9 @@ fn part_index(path: &Path) -> Option<(u64, PathBuf)> {
     numeric(&stem).map(|k| (k, stem.with_extension("")))
 }
 
-/// The files to upload, with their labels and parts. In a directory, files that are not
-/// Gadget at all (a manifest, a group catalogue) are passed over with a note.
+/// The files to upload, with their labels and parts: snapshots labelled by redshift, halo
+/// catalogues by `fof_` and theirs. In a directory, files that are neither (a manifest) are
+/// passed over with a note.
 fn collect_parts(paths: &[PathBuf], label: Option<&str>) -> Result<Vec<Part>> {
     let mut files: Vec<(PathBuf, bool)> = Vec::new();
     for path in paths {
@@ -525,17 +526,27 @@ fn collect_parts(paths: &[PathBuf], label: Option<&str>) -> Result<Vec<Part>> {
     // Which snapshot (the file, or a multi-file set's base) each label came from.
     let mut owners: HashMap<String, PathBuf> = HashMap::new();
     for (path, in_dir) in files {
-        let Some(header) = header_of(&path)? else {
+        // A halo catalogue goes up like a snapshot, labelled `fof_` and its redshift's label.
+        let header = if crate::catalogues::is_catalogue(&path)? {
+            let info = crate::catalogues::validate_catalogue_part(&path)?;
+            Some((info.num_files, info.redshift, "fof_"))
+        } else {
+            header_of(&path)?.map(|h| (h.num_files.max(1).unsigned_abs(), h.redshift, ""))
+        };
+        let Some((num_files, redshift, prefix)) = header else {
             if in_dir {
-                eprintln!("{}: not a Gadget snapshot, passed over", path.display());
+                eprintln!(
+                    "{}: neither a snapshot nor a halo catalogue, passed over",
+                    path.display()
+                );
                 continue;
             }
             bail!(
-                "{} is not a Gadget snapshot (nor an HDF5 one)",
+                "{} is neither a snapshot (Gadget binary or HDF5) nor a halo catalogue",
                 path.display()
             );
         };
-        let parts = u64::from(header.num_files.max(1).unsigned_abs());
+        let parts = u64::from(num_files.max(1));
         let (part, owner) = if parts > 1 {
             part_index(&path).with_context(|| {
                 format!(
@@ -546,7 +557,10 @@ fn collect_parts(paths: &[PathBuf], label: Option<&str>) -> Result<Vec<Part>> {
         } else {
             (0, path.clone())
         };
-        let label = label.map_or_else(|| redshift_label(header.redshift), str::to_string);
+        let label = label.map_or_else(
+            || format!("{prefix}{}", redshift_label(redshift)),
+            str::to_string,
+        );
         if let Some(other) = owners.insert(label.clone(), owner.clone())
             && other != owner
         {

@@ -405,6 +405,8 @@ pub struct SnapshotRow {
     pub label: String,
     /// Files the snapshot is split into.
     pub parts: u32,
+    /// `snapshot` (particles) or `catalogue` (a simulation code's halo catalogue).
+    pub kind: String,
     /// Every part is recorded and the set validated as one snapshot.
     pub complete: bool,
     /// The combined header summary (JSON text) once complete.
@@ -460,7 +462,7 @@ async fn snapshot_in(
     label: &str,
 ) -> Result<Option<SnapshotRow>, sqlx::Error> {
     let Some(row) = sqlx::query(
-        "SELECT label, parts, complete, header, created_at FROM snapshots
+        "SELECT label, parts, kind, complete, header, created_at FROM snapshots
          WHERE simulation = ?1 AND label = ?2",
     )
     .bind(simulation)
@@ -473,6 +475,7 @@ async fn snapshot_in(
     Ok(Some(SnapshotRow {
         label: row.try_get("label")?,
         parts: row.try_get::<i64, _>("parts")? as u32,
+        kind: row.try_get("kind")?,
         complete: row.try_get("complete")?,
         header: row.try_get("header")?,
         created_at: row.try_get("created_at")?,
@@ -526,10 +529,13 @@ pub enum Recorded {
     PartsDiffer(u32),
     /// The part is recorded already with these bytes (SHA-256 hex); nothing changed.
     PartExists(String),
+    /// The label holds the other kind (`snapshot` or `catalogue`, given); nothing changed.
+    KindDiffers(String),
 }
 
 /// Records part `part` of snapshot `label` in one transaction: creates the snapshot row with
-/// `parts` files if it is new, refuses a `parts` that disagrees with an existing row or a part
+/// `parts` files of `kind` if it is new, refuses a `parts` or a kind that disagrees with an
+/// existing row or a part
 /// recorded already, and when `complete_header` is given (the caller validated the whole set,
 /// this part included) marks the snapshot complete with that header.
 ///
@@ -540,26 +546,32 @@ pub async fn record_snapshot_part(
     simulation: i64,
     label: &str,
     parts: u32,
+    kind: &str,
     file: &PartRow,
     complete_header: Option<&str>,
 ) -> Result<Recorded, sqlx::Error> {
     let mut tx = pool.begin().await?;
     sqlx::query(
-        "INSERT INTO snapshots (simulation, label, parts, created_at) VALUES (?1, ?2, ?3, ?4)
+        "INSERT INTO snapshots (simulation, label, parts, kind, created_at)
+         VALUES (?1, ?2, ?3, ?4, ?5)
          ON CONFLICT (simulation, label) DO NOTHING",
     )
     .bind(simulation)
     .bind(label)
     .bind(i64::from(parts))
+    .bind(kind)
     .bind(now_ms())
     .execute(&mut *tx)
     .await?;
-    let stored: i64 =
-        sqlx::query_scalar("SELECT parts FROM snapshots WHERE simulation = ?1 AND label = ?2")
+    let (stored, stored_kind): (i64, String) =
+        sqlx::query_as("SELECT parts, kind FROM snapshots WHERE simulation = ?1 AND label = ?2")
             .bind(simulation)
             .bind(label)
             .fetch_one(&mut *tx)
             .await?;
+    if stored_kind != kind {
+        return Ok(Recorded::KindDiffers(stored_kind));
+    }
     if stored != i64::from(parts) {
         return Ok(Recorded::PartsDiffer(stored as u32));
     }

@@ -177,10 +177,31 @@ pub async fn complete_snapshots(
     pool: &SqlitePool,
     simulation: i64,
 ) -> Result<Vec<String>, sqlx::Error> {
+    complete_of_kind(pool, simulation, "snapshot").await
+}
+
+/// The labels of a simulation's complete halo catalogues, in upload order.
+///
+/// # Errors
+/// Database errors.
+pub async fn complete_catalogues(
+    pool: &SqlitePool,
+    simulation: i64,
+) -> Result<Vec<String>, sqlx::Error> {
+    complete_of_kind(pool, simulation, "catalogue").await
+}
+
+async fn complete_of_kind(
+    pool: &SqlitePool,
+    simulation: i64,
+    kind: &str,
+) -> Result<Vec<String>, sqlx::Error> {
     sqlx::query_scalar(
-        "SELECT label FROM snapshots WHERE simulation = ?1 AND complete = 1 ORDER BY rowid",
+        "SELECT label FROM snapshots WHERE simulation = ?1 AND complete = 1 AND kind = ?2
+         ORDER BY rowid",
     )
     .bind(simulation)
+    .bind(kind)
     .fetch_all(pool)
     .await
 }
@@ -258,6 +279,19 @@ pub async fn create(
                 ),
             ));
         }
+    }
+    if let Some(label) = &spec.haloes.label
+        && !complete_catalogues(&state.pool, body.simulation)
+            .await?
+            .contains(label)
+    {
+        return Err(ApiError::invalid(
+            "spec.haloes.label",
+            format!(
+                "simulation {} has no complete halo catalogue {label:?}",
+                body.simulation
+            ),
+        ));
     }
     if complete.is_empty() {
         return Err(ApiError::invalid(

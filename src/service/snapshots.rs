@@ -1,10 +1,11 @@
-//! `/v1/simulations/{id}/snapshots`: uploading a simulation's Gadget files under labels, and
-//! reading back what was stored.
+//! `/v1/simulations/{id}/snapshots`: uploading a simulation's files under labels — snapshots
+//! (Gadget binary or HDF5) and the simulation code's halo catalogues (GADGET-4
+//! `fof_subhalo_tab`), told apart by content — and reading back what was stored.
 //!
 //! `PUT …/snapshots/{label}` takes the raw file as its body (`?part=k&parts=n` for part k of a
 //! snapshot split into n files). The body is streamed to disk and hashed by [`Store::stage`],
-//! scanned as Gadget binary or HDF5 by [`validate_part`] (and, with the last missing part, the whole set by
-//! [`validate_parts`]) on a blocking thread, and only then committed to the object store and
+//! scanned as a snapshot or a catalogue by [`validate_upload`] (and, with the last missing part,
+//! the whole set by [`validate_upload_parts`]) on a blocking thread, and only then committed to the object store and
 //! recorded, in one transaction. An invalid file, an over-long body or a conflict leaves
 //! nothing behind.
 //!
@@ -26,7 +27,7 @@ use super::auth::Caller;
 use super::db::{self, PartRow, Recorded, SnapshotRow};
 use super::error::ApiError;
 use super::simulations::check_label;
-use super::store::{SnapshotSummary, Store, StoreError, validate_part, validate_parts};
+use super::store::{PartSummary, Store, StoreError, validate_upload, validate_upload_parts};
 
 /// The most files one snapshot may be split into.
 pub const MAX_PARTS: u32 = 4096;
@@ -165,12 +166,15 @@ pub struct Snapshot {
     pub label: String,
     /// Files the snapshot is split into.
     pub parts: u32,
+    /// `snapshot` (particles) or `catalogue` (a simulation code's halo catalogue), from the
+    /// first part's content.
+    pub kind: String,
     /// Files received so far.
     pub parts_received: u32,
     /// Every part is in and the set was validated as one snapshot.
     pub complete: bool,
-    /// The header of the whole snapshot once complete, else `null`.
-    pub header: Option<SnapshotSummary>,
+    /// The header of the whole snapshot (or catalogue) once complete, else `null`.
+    pub header: Option<PartSummary>,
     /// The received files, in part order.
     pub files: Vec<SnapshotFile>,
     /// Size of the received files together (bytes).
@@ -190,7 +194,7 @@ pub struct Uploaded {
     /// SHA-256 of the body, lowercase hex.
     pub sha256: String,
     /// The body's own header (for one part of several, its own counts).
-    pub part_header: SnapshotSummary,
+    pub part_header: PartSummary,
 }
 
 impl TryFrom<SnapshotRow> for Snapshot {
@@ -200,7 +204,7 @@ impl TryFrom<SnapshotRow> for Snapshot {
         let header = row
             .header
             .as_deref()
-            .map(serde_json::from_str::<SnapshotSummary>)
+            .map(serde_json::from_str::<PartSummary>)
             .transpose()
             .map_err(|e| {
                 anyhow::anyhow!("snapshot {:?}: stored header unreadable: {e}", row.label)
@@ -219,6 +223,7 @@ impl TryFrom<SnapshotRow> for Snapshot {
                 .collect(),
             label: row.label,
             parts: row.parts,
+            kind: row.kind,
             complete: row.complete,
             header,
             created_at: db::rfc3339(row.created_at),
@@ -331,13 +336,14 @@ async fn receive(
         .map_err(store_error)?;
     *received = staged.bytes();
     let staged_path = staged.path().to_path_buf();
-    let part_header = blocking(move || validate_part(&staged_path)).await?;
-    if part_header.num_files != parts {
+    let part_header = blocking(move || validate_upload(&staged_path)).await?;
+    let kind = part_header.kind();
+    if part_header.num_files() != parts {
         return Err(ApiError::invalid(
             "(body)",
             format!(
-                "the file's header says the snapshot has num_files = {}, but parts = {parts}",
-                part_header.num_files
+                "the file's header says the {kind} has num_files = {}, but parts = {parts}",
+                part_header.num_files()
             ),
         ));
     }
@@ -351,6 +357,9 @@ async fn receive(
     let _guard = uploads.lock.lock().await;
     let current = db::get_snapshot(&state.pool, simulation, label).await?;
     if let Some(row) = &current {
+        if row.kind != kind {
+            return Err(kind_conflict(label, &row.kind, kind));
+        }
         if row.parts != parts {
             return Err(parts_conflict(label, row.parts, parts));
         }
@@ -373,7 +382,7 @@ async fn receive(
         paths.push((part, staged.path().to_path_buf()));
         paths.sort_by_key(|(k, _)| *k);
         let paths: Vec<PathBuf> = paths.into_iter().map(|(_, p)| p).collect();
-        let combined = blocking(move || validate_parts(&paths)).await?;
+        let combined = blocking(move || validate_upload_parts(&paths, kind)).await?;
         Some(serde_json::to_string(&combined).map_err(anyhow::Error::from)?)
     } else {
         None
@@ -385,6 +394,7 @@ async fn receive(
         simulation,
         label,
         parts,
+        kind,
         &file,
         complete_header.as_deref(),
     )
@@ -409,6 +419,10 @@ async fn receive(
             remove_unreferenced(state, std::slice::from_ref(&sha256)).await?;
             Err(part_conflict(label, part, &existing))
         }
+        Ok(Recorded::KindDiffers(stored)) => {
+            remove_unreferenced(state, std::slice::from_ref(&sha256)).await?;
+            Err(kind_conflict(label, &stored, kind))
+        }
         Err(e) => {
             remove_unreferenced(state, &[sha256]).await?;
             Err(e.into())
@@ -421,7 +435,7 @@ fn answer(
     snapshot: Snapshot,
     part: u32,
     sha256: String,
-    part_header: SnapshotSummary,
+    part_header: PartSummary,
 ) -> Response {
     (
         status,
@@ -438,6 +452,12 @@ fn answer(
 fn parts_conflict(label: &str, stored: u32, given: u32) -> ApiError {
     ApiError::Conflict(format!(
         "snapshot {label:?} has parts = {stored}, not {given}"
+    ))
+}
+
+fn kind_conflict(label: &str, stored: &str, given: &str) -> ApiError {
+    ApiError::Conflict(format!(
+        "{label:?} holds a {stored}, and this file is a {given}: a label holds one or the other"
     ))
 }
 

@@ -62,9 +62,9 @@ pub enum StoreError {
     /// The body stream failed (the client went away, a transfer error …).
     #[error("the upload body failed: {0}")]
     Body(String),
-    /// The file is not a valid Gadget snapshot, or the parts are not one snapshot, or a name is
-    /// not a SHA-256 digest.
-    #[error("invalid snapshot file: {0}")]
+    /// The file is neither a valid snapshot nor a valid halo catalogue, or the parts are not
+    /// one, or a name is not a SHA-256 digest.
+    #[error("invalid file: {0}")]
     Invalid(String),
     /// The disk failed.
     #[error("storage I/O error: {0}")]
@@ -141,6 +141,142 @@ pub struct SnapshotSummary {
     pub mass_table: [f64; 6],
     /// Size of the file (for a set of parts: of all of them), bytes.
     pub bytes: u64,
+}
+
+/// What an uploaded file (or complete set of parts) holds: particles or a halo catalogue.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(untagged)]
+pub enum PartSummary {
+    /// A GADGET-4 FoF/SUBFIND catalogue (its `kind` says so).
+    Catalogue(CatalogueSummary),
+    /// A snapshot.
+    Snapshot(SnapshotSummary),
+}
+
+impl PartSummary {
+    /// `"snapshot"` or `"catalogue"`, as the `kind` column stores it.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            PartSummary::Catalogue(_) => "catalogue",
+            PartSummary::Snapshot(_) => "snapshot",
+        }
+    }
+
+    /// Files the snapshot or catalogue is split into, as its header says.
+    pub fn num_files(&self) -> u32 {
+        match self {
+            PartSummary::Catalogue(c) => c.num_files,
+            PartSummary::Snapshot(s) => s.num_files,
+        }
+    }
+}
+
+/// What a validated GADGET-4 `fof_subhalo_tab` file (or set of parts) holds, in its own units.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct CatalogueSummary {
+    /// Always `"catalogue"`.
+    pub kind: CatalogueTag,
+    /// Gadget binary format 1 or 2, or `"hdf5"`.
+    pub format: SummaryFormat,
+    /// Files the catalogue is split into.
+    pub num_files: u32,
+    /// FoF groups in this file (for a set of parts: in all of them).
+    pub n_groups: u64,
+    /// SUBFIND subhaloes, likewise.
+    pub n_subhaloes: u64,
+    /// Particle IDs in groups, likewise.
+    pub n_ids: u64,
+    /// Redshift z of the output.
+    pub redshift: f64,
+    /// Scale factor a of the output.
+    pub scale_factor: f64,
+    /// Box side (file length units).
+    pub box_file_units: f64,
+    /// Size of the file (for a set of parts: of all of them), bytes.
+    pub bytes: u64,
+}
+
+/// The one value `"catalogue"`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CatalogueTag {
+    /// A halo catalogue.
+    Catalogue,
+}
+
+impl CatalogueSummary {
+    fn from_info(info: &crate::catalogues::CatalogueInfo) -> Result<Self, StoreError> {
+        let format = match info.format.as_str() {
+            "1" => SummaryFormat::Gadget(1),
+            "2" => SummaryFormat::Gadget(2),
+            "hdf5" => SummaryFormat::Hdf5(Hdf5Tag::Hdf5),
+            other => {
+                return Err(StoreError::Invalid(format!(
+                    "unknown catalogue format {other:?}"
+                )));
+            }
+        };
+        Ok(Self {
+            kind: CatalogueTag::Catalogue,
+            format,
+            num_files: info.num_files,
+            n_groups: info.n_groups,
+            n_subhaloes: info.n_subhaloes,
+            n_ids: info.n_ids,
+            redshift: info.redshift,
+            scale_factor: info.scale_factor,
+            box_file_units: info.box_file_units,
+            bytes: info.bytes,
+        })
+    }
+}
+
+/// Validates one uploaded file, a snapshot or a halo catalogue (told apart by content):
+/// [`validate_part`] or the catalogue reader's checks. Blocking.
+///
+/// # Errors
+/// As [`validate_part`]; for a catalogue, [`StoreError::Invalid`] with the reader's message.
+pub fn validate_upload(path: &Path) -> Result<PartSummary, StoreError> {
+    if is_catalogue(path)? {
+        let info = crate::catalogues::validate_catalogue_part(path).map_err(catalogue_error)?;
+        return Ok(PartSummary::Catalogue(CatalogueSummary::from_info(&info)?));
+    }
+    validate_part(path).map(PartSummary::Snapshot)
+}
+
+/// Validates the parts 0..n of a snapshot or catalogue of `kind` (`"snapshot"` or
+/// `"catalogue"`) as one: [`validate_parts`], or the catalogue reader's combination. Blocking.
+///
+/// # Errors
+/// As [`validate_parts`]; a part of the other kind is refused.
+pub fn validate_upload_parts(paths: &[PathBuf], kind: &str) -> Result<PartSummary, StoreError> {
+    if kind == "catalogue" {
+        for (i, p) in paths.iter().enumerate() {
+            if !is_catalogue(p)? {
+                return Err(StoreError::Invalid(format!(
+                    "part {i} is not a halo catalogue"
+                )));
+            }
+        }
+        let (_, info) = crate::catalogues::load_catalogue_files(paths).map_err(catalogue_error)?;
+        return Ok(PartSummary::Catalogue(CatalogueSummary::from_info(&info)?));
+    }
+    validate_parts(paths).map(PartSummary::Snapshot)
+}
+
+fn is_catalogue(path: &Path) -> Result<bool, StoreError> {
+    crate::catalogues::is_catalogue(path)
+        .map_err(|e| StoreError::Io(std::io::Error::other(format!("{e:#}"))))
+}
+
+/// The catalogue reader's error: its whole chain, without the stored file's hash name.
+fn catalogue_error(e: anyhow::Error) -> StoreError {
+    match e.downcast_ref::<std::io::Error>() {
+        Some(io) if io.kind() != std::io::ErrorKind::InvalidData => {
+            StoreError::Io(std::io::Error::new(io.kind(), format!("{e:#}")))
+        }
+        _ => StoreError::Invalid(format!("{e:#}")),
+    }
 }
 
 /// A snapshot file's format as the API reports it: `1`, `2` or `"hdf5"` (as `ttt inspect`).

@@ -238,7 +238,7 @@ impl WorkerCtx {
     fn analyse(&self, job: &Claimed) -> anyhow::Result<Outcome> {
         let started = Instant::now();
         let mut spec = JobSpec::from_json(&job.spec).map_err(|e| anyhow::anyhow!("spec: {e}"))?;
-        let (metadata, snapshots) =
+        let (metadata, snapshots, catalogue) =
             self.handle
                 .block_on(load_inputs(&self.pool, job.simulation, &spec))?;
         if spec.cosmology.is_none() {
@@ -258,15 +258,17 @@ impl WorkerCtx {
         progress.report("reading", 0.0);
         let mut loaded = Vec::with_capacity(snapshots.len());
         let mut inputs = Vec::with_capacity(snapshots.len());
+        let mut units_read = Vec::with_capacity(snapshots.len());
         for (i, (label, shas)) in snapshots.iter().enumerate() {
             let paths = shas
                 .iter()
                 .map(|s| object_path(&self.data_dir, s))
                 .collect::<anyhow::Result<Vec<_>>>()?;
             // An HDF5 file's own units win over the simulation's metadata.
-            let (snapshot, _) =
+            let (snapshot, units) =
                 crate::snapfiles::load_part_files(&paths, &metadata.units, PARTICLE_TYPE)
                     .with_context(|| format!("snapshot {label:?}"))?;
+            units_read.push((snapshot.scale_factor, units));
             let sha256 = if paths.len() == 1 {
                 shas[0].clone()
             } else {
@@ -285,6 +287,30 @@ impl WorkerCtx {
                 return Ok(progress.stop_outcome());
             }
         }
+        let mut catalogues = Vec::new();
+        if let Some((label, shas)) = catalogue {
+            let paths = shas
+                .iter()
+                .map(|s| object_path(&self.data_dir, s))
+                .collect::<anyhow::Result<Vec<_>>>()?;
+            let (cat, _) = crate::catalogues::load_catalogue_files(&paths)
+                .with_context(|| format!("halo catalogue {label:?}"))?;
+            let sha256 = if paths.len() == 1 {
+                shas[0].clone()
+            } else {
+                crate::snapfiles::sha256_of(&paths)?
+            };
+            inputs.push(InputInfo {
+                label: label.clone(),
+                sha256: Some(sha256),
+            });
+            catalogues.push(crate::snapfiles::labelled_catalogue(
+                &label,
+                cat,
+                &units_read,
+                &metadata.units,
+            ));
+        }
         let read_s = started.elapsed().as_secs_f64();
         let spectrum = metadata
             .spectrum
@@ -298,7 +324,7 @@ impl WorkerCtx {
             code_version: env!("CARGO_PKG_VERSION").into(),
             inputs,
             spectrum,
-            catalogues: Vec::new(),
+            catalogues,
         };
         let analysing = Instant::now();
         let result = match run(&loaded, &spec, &context, &progress) {
@@ -355,12 +381,16 @@ async fn claim(pool: &SqlitePool) -> Result<Option<Claimed>, sqlx::Error> {
     .transpose()
 }
 
-/// The simulation's metadata and, per snapshot the job uses, its label and parts' hashes.
+/// A label and the hashes of its parts, in part order.
+type StoredParts = (String, Vec<String>);
+
+/// The simulation's metadata, the label and parts' hashes of each snapshot the job uses, and
+/// those of the halo catalogue it names.
 async fn load_inputs(
     pool: &SqlitePool,
     simulation: i64,
     spec: &JobSpec,
-) -> anyhow::Result<(SimulationMetadata, Vec<(String, Vec<String>)>)> {
+) -> anyhow::Result<(SimulationMetadata, Vec<StoredParts>, Option<StoredParts>)> {
     let metadata: String = sqlx::query_scalar("SELECT metadata FROM simulations WHERE id = ?1")
         .bind(simulation)
         .fetch_optional(pool)
@@ -372,19 +402,38 @@ async fn load_inputs(
     let labels = job_labels(spec, &complete);
     let mut out = Vec::with_capacity(labels.len());
     for label in labels {
-        let shas: Vec<String> = sqlx::query_scalar(
-            "SELECT sha256 FROM snapshot_parts WHERE simulation = ?1 AND label = ?2 ORDER BY part",
-        )
-        .bind(simulation)
-        .bind(&label)
-        .fetch_all(pool)
-        .await?;
-        if shas.is_empty() {
-            anyhow::bail!("snapshot {label:?} has no stored parts");
-        }
+        let shas = part_hashes(pool, simulation, &label).await?;
         out.push((label, shas));
     }
-    Ok((metadata, out))
+    let catalogue = match &spec.haloes.label {
+        Some(label) => {
+            let complete = super::jobs::complete_catalogues(pool, simulation).await?;
+            if !complete.contains(label) {
+                anyhow::bail!("the simulation has no complete halo catalogue {label:?}");
+            }
+            Some((label.clone(), part_hashes(pool, simulation, label).await?))
+        }
+        None => None,
+    };
+    Ok((metadata, out, catalogue))
+}
+
+async fn part_hashes(
+    pool: &SqlitePool,
+    simulation: i64,
+    label: &str,
+) -> anyhow::Result<Vec<String>> {
+    let shas: Vec<String> = sqlx::query_scalar(
+        "SELECT sha256 FROM snapshot_parts WHERE simulation = ?1 AND label = ?2 ORDER BY part",
+    )
+    .bind(simulation)
+    .bind(label)
+    .fetch_all(pool)
+    .await?;
+    if shas.is_empty() {
+        anyhow::bail!("{label:?} has no stored parts");
+    }
+    Ok(shas)
 }
 
 async fn finish(
