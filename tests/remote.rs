@@ -104,17 +104,13 @@ fn the_whole_flow_gives_what_ttt_analyze_gives() {
     assert_eq!(listed.as_array().unwrap().len(), 1, "{listed}");
     assert_eq!(listed[0]["id"], sim["id"]);
 
-    // The directory: six snapshots labelled by redshift, the group catalogue passed over.
+    // The directory: six snapshots labelled by redshift, and the group catalogue as fof_z0.
     let started = Instant::now();
     let first = ok(env_remote().args(["upload", &sim_id]).arg(fixture_dir()));
     eprintln!("upload: {:.2} s", started.elapsed().as_secs_f64());
     let stderr = text(&first.stderr);
     assert!(
-        stderr.contains("fof_subhalo_tab_005: not a Gadget snapshot"),
-        "{stderr}"
-    );
-    assert!(
-        stderr.contains("6 file(s) uploaded, 0 already stored"),
+        stderr.contains("7 file(s) uploaded, 0 already stored"),
         "{stderr}"
     );
     let stored = client.get(&format!("/v1/simulations/{sim_id}/snapshots"), Some(&alice));
@@ -127,6 +123,7 @@ fn the_whole_flow_gives_what_ttt_analyze_gives() {
         .collect();
     labels.sort_unstable();
     let mut expected = LABELS.to_vec();
+    expected.push("fof_z0");
     expected.sort_unstable();
     assert_eq!(labels, expected);
     assert_eq!(json(&first), stored, "stdout is the snapshot list");
@@ -135,10 +132,10 @@ fn the_whole_flow_gives_what_ttt_analyze_gives() {
     let again = ok(env_remote().args(["upload", &sim_id]).arg(fixture_dir()));
     let stderr = text(&again.stderr);
     assert!(
-        stderr.contains("0 file(s) uploaded, 6 already stored"),
+        stderr.contains("0 file(s) uploaded, 7 already stored"),
         "{stderr}"
     );
-    for label in LABELS {
+    for label in LABELS.iter().chain(&["fof_z0"]) {
         assert!(
             stderr.contains(&format!("already stored as {label}, skipped")),
             "{stderr}"
@@ -146,7 +143,7 @@ fn the_whole_flow_gives_what_ttt_analyze_gives() {
     }
     let metrics = client.get("/metrics", None).body;
     assert!(
-        metrics.contains("ttt_uploads_total{outcome=\"stored\"} 6"),
+        metrics.contains("ttt_uploads_total{outcome=\"stored\"} 7"),
         "{metrics}"
     );
     assert!(
@@ -280,7 +277,7 @@ fn refusals_are_one_line_with_the_status_and_detail() {
         "{msg}"
     );
 
-    // A file that is not Gadget, named on its own, is refused before anything is sent; a
+    // A file that is neither a snapshot nor a catalogue, named on its own, is refused before anything is sent; a
     // label given for several snapshots too.
     let junk = dir.path().join("notes.txt");
     std::fs::write(&junk, "not a snapshot\n").unwrap();
@@ -290,7 +287,7 @@ fn refusals_are_one_line_with_the_status_and_detail() {
             .arg(&junk),
     );
     assert!(
-        msg.contains("notes.txt") && msg.contains("not a Gadget"),
+        msg.contains("notes.txt") && msg.contains("neither a snapshot"),
         "{msg}"
     );
     let msg = fails(
@@ -414,7 +411,7 @@ fn a_synth_manifest_gives_the_simulation_its_softening_and_spectrum() {
         .arg(&run));
     let stderr = text(&out.stderr);
     assert!(
-        stderr.contains("manifest.json: not a Gadget snapshot"),
+        stderr.contains("manifest.json: neither a snapshot nor a halo catalogue"),
         "{stderr}"
     );
     assert!(stderr.contains("snapshot_000: z50 stored"), "{stderr}");
@@ -542,7 +539,7 @@ fn figures_are_saved_by_name_as_the_list_gives_them() {
 }
 
 #[test]
-fn an_hdf5_directory_uploads_labelled_by_redshift_passing_over_the_catalogue() {
+fn an_hdf5_directory_uploads_labelled_by_redshift_with_its_catalogue() {
     let (_dir, data) = data_dir();
     let alice = token(&data, "alice", false);
     let server = Server::start(&data);
@@ -553,11 +550,7 @@ fn an_hdf5_directory_uploads_labelled_by_redshift_passing_over_the_catalogue() {
     let out = ok(remote(&server, &alice).args(["upload", &id]).arg(&hdf5_dir));
     let stderr = text(&out.stderr);
     assert!(
-        stderr.contains("fof_subhalo_tab_005.hdf5: not a Gadget snapshot, passed over"),
-        "{stderr}"
-    );
-    assert!(
-        stderr.contains("2 file(s) uploaded, 0 already stored"),
+        stderr.contains("3 file(s) uploaded, 0 already stored"),
         "{stderr}"
     );
     let stored = client
@@ -570,5 +563,13 @@ fn an_hdf5_directory_uploads_labelled_by_redshift_passing_over_the_catalogue() {
         .map(|s| s["label"].as_str().unwrap())
         .collect();
     labels.sort_unstable();
-    assert_eq!(labels, ["z0", "z50"]);
+    assert_eq!(labels, ["fof_z0", "z0", "z50"]);
+    let catalogue = stored["items"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["label"] == "fof_z0")
+        .unwrap();
+    assert_eq!(catalogue["kind"], "catalogue");
+    assert_eq!(catalogue["header"]["n_groups"], 80);
 }
