@@ -5,6 +5,7 @@
 //! the file's length and mass units are ([`SnapshotUnits`]), and [`Snapshot::from_gadget`]
 //! converts once, here, to Mpc/h, km/s (peculiar) and M☉/h.
 
+pub mod fof_tab;
 pub mod gadget;
 pub mod ids;
 pub mod lattice;
@@ -42,6 +43,9 @@ pub enum SnapshotError {
     /// The stream is not a Gadget format 1 or 2 file.
     #[error("not a Gadget snapshot: {0}")]
     NotGadget(String),
+    /// The stream is not a GADGET-4 FoF/SUBFIND catalogue (`fof_subhalo_tab`).
+    #[error("not a GADGET-4 group catalogue: {0}")]
+    NotCatalogue(String),
     /// A record's leading and trailing markers differ, or a block has the wrong size.
     #[error("corrupt block {block} at byte {offset}: {detail}")]
     Corrupt {
