@@ -14,12 +14,18 @@
 //! without an error, so every dataset's shape is checked against the header's counts and every
 //! value read against the box (finite, less than a box outside it), and a file shorter than its
 //! superblock says is refused.
+//!
+//! GADGET-4's FoF/SUBFIND catalogues (`fof_subhalo_tab_NNN.hdf5`) are read here too, into the
+//! core's [`CataloguePart`] ([`read_catalogue_part`]), checked as the binary reader checks its
+//! blocks.
 
 use std::collections::HashMap;
 use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 
 use hdf5_pure::{AttrValue, Dataset, Datatype, DatatypeByteOrder, File};
+use ttt_core::halo::catalogue::{CatalogueObject, GroupCatalogue};
+use ttt_core::snapshot::fof_tab::{self, CatalogueHeader, CataloguePart};
 use ttt_core::snapshot::gadget::{self, GadgetFile, Header};
 use ttt_core::snapshot::{Endian, SnapshotUnits, VelocityConvention};
 
@@ -176,6 +182,243 @@ pub fn looks_like_snapshot(path: &Path) -> bool {
         .ok()
         .and_then(|f| group_attrs(&f, "Header"))
         .is_some_and(|h| h.contains_key("NumPart_ThisFile"))
+}
+
+/// Whether an HDF5 file is a FoF/SUBFIND group catalogue: a `Group` group and
+/// `Header/Ngroups_Total`.
+pub fn looks_like_catalogue(path: &Path) -> bool {
+    File::open_streaming(path).ok().is_some_and(|f| {
+        f.group("Group").is_ok()
+            && group_attrs(&f, "Header").is_some_and(|h| h.contains_key("Ngroups_Total"))
+    })
+}
+
+/// Reads one file of a GADGET-4 FoF/SUBFIND catalogue in HDF5: the header's counts, totals and
+/// cosmology, and the groups' and subhaloes' lengths, offsets, positions, masses and group
+/// numbers, with their shapes checked against the counts, lengths and offsets not negative, each
+/// object's per-type lengths summing to its length, and then [`fof_tab::check_part`].
+///
+/// # Errors
+/// [`Hdf5Error::Invalid`] naming the attribute or dataset for a file that is not a catalogue,
+/// is truncated, or holds values that cannot be right; [`Hdf5Error::Io`] for a disk error.
+pub fn read_catalogue_part(path: &Path) -> Result<CataloguePart, Hdf5Error> {
+    let name = path.display().to_string();
+    let invalid = |detail: String| Hdf5Error::Invalid {
+        path: name.clone(),
+        detail,
+    };
+    let file = File::open_streaming(path).map_err(|e| lib_error(&name, "opening", e))?;
+    let sb = file.superblock();
+    let end = sb.base_address.get().saturating_add(sb.eof_address);
+    if file.file_size() < end {
+        return Err(invalid(format!(
+            "truncated: the superblock says the file ends at byte {end}, it holds {} bytes",
+            file.file_size()
+        )));
+    }
+    let header = file.group("Header").and_then(|g| g.attrs()).map_err(|e| {
+        invalid(format!(
+            "no readable Header group ({e}): not a FoF/SUBFIND group catalogue"
+        ))
+    })?;
+    if !header.contains_key("Ngroups_Total") {
+        return Err(invalid(if header.contains_key("NumPart_ThisFile") {
+            "the header has NumPart_ThisFile and no Ngroups_Total: a snapshot, not a group \
+             catalogue"
+                .to_string()
+        } else {
+            "the header has no Ngroups_Total: not a FoF/SUBFIND group catalogue".to_string()
+        }));
+    }
+    let count = |key: &str| -> Result<u64, Hdf5Error> {
+        let v = header
+            .get(key)
+            .ok_or_else(|| invalid(format!("the header has no {key}")))?;
+        match ints(v).map(|(x, _)| x).as_deref() {
+            Some([n]) => u64::try_from(*n)
+                .map_err(|_| invalid(format!("Header/{key} = {n} is negative"))),
+            _ => Err(invalid(format!("Header/{key} is {v:?}, expected an integer"))),
+        }
+    };
+    let number = |key: &str| -> Result<f64, Hdf5Error> {
+        let v = header
+            .get(key)
+            .ok_or_else(|| invalid(format!("the header has no {key}")))?;
+        match floats(v).as_deref() {
+            Some([x]) => Ok(*x),
+            _ => Err(invalid(format!("Header/{key} is {v:?}, expected one number"))),
+        }
+    };
+    let num_files = count("NumFiles")?;
+    let h = CatalogueHeader {
+        n_groups: count("Ngroups_ThisFile")?,
+        n_subhaloes: count("Nsubhalos_ThisFile")?,
+        n_ids: count("Nids_ThisFile")?,
+        n_groups_total: count("Ngroups_Total")?,
+        n_subhaloes_total: count("Nsubhalos_Total")?,
+        n_ids_total: count("Nids_Total")?,
+        num_files: u32::try_from(num_files)
+            .map_err(|_| invalid(format!("Header/NumFiles = {num_files} is too large")))?,
+        time: number("Time")?,
+        redshift: number("Redshift")?,
+        box_size: number("BoxSize")?,
+    };
+    h.validate().map_err(|e| invalid(format!("header: {e}")))?;
+    let groups = catalogue_objects(&file, &invalid, "Group", h.n_groups, "Ngroups_ThisFile")?;
+    let subhaloes = catalogue_objects(
+        &file,
+        &invalid,
+        "Subhalo",
+        h.n_subhaloes,
+        "Nsubhalos_ThisFile",
+    )?;
+    let part = CataloguePart {
+        catalogue: GroupCatalogue {
+            scale_factor: h.time,
+            redshift: h.redshift,
+            box_size: h.box_size,
+            groups,
+            subhaloes,
+        },
+        layout: None,
+        num_files: h.num_files,
+        n_groups_total: h.n_groups_total,
+        n_subhaloes_total: h.n_subhaloes_total,
+        n_ids_total: h.n_ids_total,
+        n_ids: h.n_ids,
+    };
+    fof_tab::check_part(&part).map_err(|f| {
+        let (table, kind) = if f.field.starts_with("Subhalo") {
+            ("Subhalo", "subhalo")
+        } else {
+            ("Group", "group")
+        };
+        invalid(format!("{table}/{}: {kind} {}: {}", f.field, f.index, f.detail))
+    })?;
+    Ok(part)
+}
+
+/// The objects of one table (`Group` or `Subhalo`) of a catalogue file, `n` of them as the
+/// header's `count_key` says. A table with no rows may have no datasets at all: GADGET-4 writes
+/// none for an empty table.
+fn catalogue_objects(
+    file: &File,
+    invalid: &dyn Fn(String) -> Hdf5Error,
+    table: &str,
+    n: u64,
+    count_key: &str,
+) -> Result<Vec<CatalogueObject>, Hdf5Error> {
+    let open = |field: &str, width: u64| -> Result<Option<Dataset>, Hdf5Error> {
+        let full = format!("{table}/{table}{field}");
+        let d = match file.dataset(&full) {
+            Ok(d) => d,
+            Err(_) if n == 0 => return Ok(None),
+            Err(e) => {
+                return Err(invalid(format!(
+                    "Header/{count_key} = {n}, but {full} cannot be opened: {e}"
+                )));
+            }
+        };
+        let shape = d
+            .shape()
+            .map_err(|e| invalid(format!("{full}: cannot read its shape: {e}")))?;
+        let ok = if width == 1 {
+            shape == [n] || shape == [n, 1]
+        } else {
+            shape == [n, width]
+        };
+        if !ok {
+            return Err(invalid(format!(
+                "{full} has shape {shape:?}, but Header/{count_key} = {n} implies [{n}{}]",
+                if width == 1 {
+                    String::new()
+                } else {
+                    format!(", {width}")
+                }
+            )));
+        }
+        Ok(Some(d))
+    };
+    let read_err = |field: &str, e: hdf5_pure::Error| {
+        invalid(format!("{table}/{table}{field}: cannot be read: {e}"))
+    };
+    let ints = |field: &str, width: u64| -> Result<Option<Vec<i64>>, Hdf5Error> {
+        let Some(d) = open(field, width)? else {
+            return Ok(None);
+        };
+        let v = d.read_i64().map_err(|e| read_err(field, e))?;
+        if v.len() as u64 != n * width {
+            return Err(invalid(format!(
+                "{table}/{table}{field}: read {} values, expected {}",
+                v.len(),
+                n * width
+            )));
+        }
+        if let Some(i) = v.iter().position(|&x| x < 0) {
+            return Err(invalid(format!(
+                "{table}/{table}{field}: {} {}: negative value {}",
+                table.to_ascii_lowercase(),
+                i as u64 / width,
+                v[i]
+            )));
+        }
+        Ok(Some(v))
+    };
+    let reals = |field: &str, width: u64| -> Result<Option<Vec<f64>>, Hdf5Error> {
+        let Some(d) = open(field, width)? else {
+            return Ok(None);
+        };
+        let v = d.read_f64().map_err(|e| read_err(field, e))?;
+        if v.len() as u64 != n * width {
+            return Err(invalid(format!(
+                "{table}/{table}{field}: read {} values, expected {}",
+                v.len(),
+                n * width
+            )));
+        }
+        Ok(Some(v))
+    };
+    let len = ints("Len", 1)?;
+    let len_type = ints("LenType", 6)?;
+    let offset_type = ints("OffsetType", 6)?;
+    let pos = reals("Pos", 3)?;
+    let mass = reals("Mass", 1)?;
+    let group_nr = if table == "Subhalo" {
+        ints("GroupNr", 1)?
+    } else {
+        None
+    };
+    let (Some(len), Some(len_type), Some(offset_type), Some(pos), Some(mass)) =
+        (len, len_type, offset_type, pos, mass)
+    else {
+        if n == 0 {
+            return Ok(Vec::new());
+        }
+        // `open` refuses a missing dataset when there are rows.
+        return Err(invalid(format!("{table}: datasets missing")));
+    };
+    let n = n as usize;
+    let mut out = Vec::with_capacity(n);
+    for i in 0..n {
+        let lt: [u64; 6] = std::array::from_fn(|t| len_type[6 * i + t] as u64);
+        let sum: u64 = lt.iter().sum();
+        if sum != len[i] as u64 {
+            return Err(invalid(format!(
+                "{table}/{table}LenType: {} {i}: the lengths per type {lt:?} sum to {sum}, \
+                 {table}/{table}Len says {}",
+                table.to_ascii_lowercase(),
+                len[i]
+            )));
+        }
+        out.push(CatalogueObject {
+            len_type: lt,
+            offset_type: std::array::from_fn(|t| offset_type[6 * i + t] as u64),
+            pos: [pos[3 * i], pos[3 * i + 1], pos[3 * i + 2]],
+            mass: mass[i],
+            group: group_nr.as_ref().map(|g| g[i] as u64),
+        });
+    }
+    Ok(out)
 }
 
 /// An open HDF5 snapshot file with its header.
@@ -616,8 +859,15 @@ fn read_info(path: &str, file: &File, want_type: usize) -> Result<Hdf5Info, Hdf5
         Ok(Some((vals, wide)))
     };
 
-    let (this_file, _) = counts("NumPart_ThisFile")?
-        .ok_or_else(|| invalid("the header has no NumPart_ThisFile".to_string()))?;
+    let (this_file, _) = counts("NumPart_ThisFile")?.ok_or_else(|| {
+        invalid(if header.contains_key("Ngroups_Total") {
+            "the header has no NumPart_ThisFile but Ngroups_Total: a FoF/SUBFIND group \
+             catalogue, not a snapshot"
+                .to_string()
+        } else {
+            "the header has no NumPart_ThisFile".to_string()
+        })
+    })?;
     let mut npart = [0u32; 6];
     for t in 0..6 {
         npart[t] = u32::try_from(this_file[t]).map_err(|_| {

@@ -1,5 +1,6 @@
 //! `ttt inspect`: what a snapshot holds, as JSON — layout, header, ID range, the ID lattice and a
-//! summary of the dominant particle type in internal units.
+//! summary of the dominant particle type in internal units; or, for a FoF/SUBFIND catalogue, its
+//! counts and largest groups (`"kind": "catalogue"`).
 
 use std::path::{Path, PathBuf};
 
@@ -50,6 +51,9 @@ pub fn inspect_one(
     units: &SnapshotUnits,
     particle_type: Option<usize>,
 ) -> Result<Value> {
+    if crate::catalogues::names_catalogue(path)? {
+        return inspect_catalogue(path);
+    }
     let (file, format, files) = open_snapshot(path)?;
     let units = &format.units(units);
     let h = file.header.clone();
@@ -139,6 +143,35 @@ pub fn inspect_one(
         let snap = Snapshot::from_gadget(file, units, t)
             .with_context(|| format!("converting {}", path.display()))?;
         summarise(&snap, &mut doc)?;
+    }
+    Ok(doc)
+}
+
+/// How many of the largest groups' lengths a catalogue's description lists.
+const LARGEST_GROUPS: usize = 5;
+
+/// The JSON description of a FoF/SUBFIND catalogue: `"kind": "catalogue"`, what
+/// [`CatalogueInfo`](crate::catalogues::CatalogueInfo) holds, and the lengths of the largest
+/// groups.
+///
+/// # Errors
+/// When the catalogue cannot be read; the message names the path.
+pub fn inspect_catalogue(path: &Path) -> Result<Value> {
+    let (cat, info) = crate::catalogues::open_catalogue(path)?;
+    let mut lengths: Vec<u64> = cat
+        .groups
+        .iter()
+        .map(|g| g.len_type.iter().sum())
+        .collect();
+    lengths.sort_unstable_by(|a, b| b.cmp(a));
+    lengths.truncate(LARGEST_GROUPS);
+    let mut doc = json!({
+        "path": path.display().to_string(),
+        "kind": "catalogue",
+    });
+    if let (Some(d), Value::Object(i)) = (doc.as_object_mut(), serde_json::to_value(&info)?) {
+        d.extend(i);
+        d.insert("largest_group_lengths".to_string(), json!(lengths));
     }
     Ok(doc)
 }
@@ -252,8 +285,12 @@ mod tests {
         assert_eq!(a[0]["lattice"]["displaced_lattice"], false);
         assert_eq!(a[0]["redshift"], 0.0);
 
-        let bad = PathBuf::from(format!("{FIXTURE}format1/fof_subhalo_tab_005"));
+        let cat = PathBuf::from(format!("{FIXTURE}format1/fof_subhalo_tab_005"));
+        let v = run_inspect(&[cat]).expect("a catalogue is described");
+        assert_eq!((v["kind"].as_str(), v["format"].as_str()), (Some("catalogue"), Some("1")));
+
+        let bad = PathBuf::from(format!("{FIXTURE}parameters-usedvalues.txt"));
         let msg = format!("{:#}", run_inspect(&[bad]).unwrap_err());
-        assert!(msg.contains("fof_subhalo_tab_005"), "{msg}");
+        assert!(msg.contains("parameters-usedvalues.txt"), "{msg}");
     }
 }

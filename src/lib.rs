@@ -9,11 +9,13 @@
 //!   `remote`, the service's command-line client).
 //! - [`service`]: the HTTP batch-analysis service (`ttt serve`) and its SQLite store.
 //! - [`snapfiles`]: opening snapshot files and multi-file sets from paths, Gadget binary or HDF5.
-//! - [`hdf5`]: the HDF5 snapshot reader (GADGET-4, SWIFT, AREPO/TNG layouts).
+//! - [`catalogues`]: opening GADGET-4 FoF/SUBFIND catalogues (binary or HDF5, multi-file) from paths.
+//! - [`hdf5`]: the HDF5 snapshot reader (GADGET-4, SWIFT, AREPO/TNG layouts) and catalogue reader.
 //! - [`inspect`]: the JSON summary of snapshot files printed by `ttt inspect`.
 //! - [`figures`]: the paper's figures drawn as SVG from result documents.
 //! - [`tables`]: Tables 1 and 2 laid out as the paper does, for the CLI and the dashboard.
 
+pub mod catalogues;
 pub mod cli;
 pub mod figures;
 pub mod hdf5;

@@ -1,0 +1,282 @@
+//! Opening GADGET-4 FoF/SUBFIND catalogues (`fof_subhalo_tab_NNN`) on disk — binary format 1
+//! or 2, or HDF5 — told apart from snapshots and from each other by content, never by name: a
+//! single file, or a multi-file set `base.0`, `base.1`, … (`base.0.hdf5`, …) named by its base
+//! path or by any of its parts.
+
+use std::ffi::OsString;
+use std::fs::File;
+use std::io::BufReader;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use ttt_core::halo::catalogue::GroupCatalogue;
+use ttt_core::snapshot::fof_tab::{self, CataloguePart};
+use ttt_core::snapshot::{Format, SnapshotError};
+
+use crate::hdf5;
+
+/// What a catalogue (or one part of it) holds, from its headers and tables.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct CatalogueInfo {
+    /// `"1"`, `"2"` (Gadget binary) or `"hdf5"`.
+    pub format: String,
+    /// Files the catalogue is split into, as its header says.
+    pub num_files: u32,
+    /// Groups read (all parts' for a whole catalogue, this file's for one part).
+    pub n_groups: u64,
+    /// Subhaloes read (likewise).
+    pub n_subhaloes: u64,
+    /// Member IDs of the groups read (likewise).
+    pub n_ids: u64,
+    /// Scale factor of the output.
+    pub scale_factor: f64,
+    /// Redshift of the output.
+    pub redshift: f64,
+    /// Box side in file length units.
+    pub box_file_units: f64,
+    /// Bytes of the files read.
+    pub bytes: u64,
+}
+
+/// Whether the file at `path` is a group catalogue: HDF5 with a `Group` group and
+/// `Header/Ngroups_Total`, or Gadget binary whose header record holds 80 bytes (a snapshot's
+/// holds 256). A catalogue that is corrupt past its first record marker still counts, so that
+/// reading it says what is wrong.
+///
+/// # Errors
+/// A file that cannot be read, named.
+pub fn is_catalogue(path: &Path) -> Result<bool> {
+    if crate::snapfiles::is_hdf5(path)? {
+        return Ok(hdf5::looks_like_catalogue(path));
+    }
+    match fof_tab::read_catalogue_header(&mut open_reader(path)?) {
+        Ok(_) => Ok(true),
+        Err(SnapshotError::NotCatalogue(_)) => Ok(false),
+        Err(SnapshotError::Io { offset, source }) => Err(anyhow::Error::new(source)
+            .context(format!("reading byte {offset} of {}", path.display()))),
+        Err(_) => Ok(true),
+    }
+}
+
+/// Whether `path` names a catalogue: a file that [`is_catalogue`], or a multi-file base whose
+/// part 0 is one. `false` when nothing is there.
+///
+/// # Errors
+/// A file that cannot be read, named.
+pub fn names_catalogue(path: &Path) -> Result<bool> {
+    if path.is_file() {
+        return is_catalogue(path);
+    }
+    match PartNames::for_base(path) {
+        Some(names) => is_catalogue(&names.path(0)),
+        None => Ok(false),
+    }
+}
+
+/// Reads a catalogue: `path` is a single file, a multi-file base whose parts `path.0`, `path.1`,
+/// … (or `path.0.hdf5`, …) exist, or one such part.
+///
+/// # Errors
+/// When nothing is found, a part named by the header's file count is missing, or a part cannot
+/// be read or does not fit the others; every message names the path concerned.
+pub fn open_catalogue(path: &Path) -> Result<(GroupCatalogue, CatalogueInfo)> {
+    let parts = locate(path)?;
+    let n = parts.len();
+    load_catalogue_files(&parts).with_context(|| {
+        if n > 1 {
+            format!("reading the {n} parts of the catalogue {}", path.display())
+        } else {
+            format!("reading the catalogue {}", path.display())
+        }
+    })
+}
+
+/// Reads a catalogue from its part files given in part order (as the service stores them, under
+/// content addresses rather than `base.N` names); one path is a single-file catalogue. Every
+/// part is checked, then the parts are checked against each other and combined.
+///
+/// # Errors
+/// When there are no paths, a part cannot be read (named), the parts are of different formats,
+/// or they do not fit together.
+pub fn load_catalogue_files(paths: &[PathBuf]) -> Result<(GroupCatalogue, CatalogueInfo)> {
+    if paths.is_empty() {
+        bail!("a catalogue needs at least one part file");
+    }
+    let mut parts = Vec::with_capacity(paths.len());
+    let mut format0: Option<String> = None;
+    let mut bytes = 0;
+    for (i, p) in paths.iter().enumerate() {
+        let (part, format, size) = read_part(p)?;
+        match &format0 {
+            None => format0 = Some(format),
+            Some(f) if *f != format => bail!(
+                "{} (part {i}) is a format-{format} catalogue, part 0 ({}) format {f}",
+                p.display(),
+                paths[0].display()
+            ),
+            Some(_) => {}
+        }
+        bytes += size;
+        parts.push(part);
+    }
+    let whole = fof_tab::combine_catalogues(parts)
+        .with_context(|| format!("combining the parts of {}", paths[0].display()))?;
+    let info = info_of(&whole, format0.unwrap_or_default(), bytes);
+    Ok((whole.catalogue, info))
+}
+
+/// Reads and checks one part of a catalogue (every table read): what an upload gets before it
+/// is stored. The counts are this file's.
+///
+/// # Errors
+/// What is wrong with the file, naming it and the block or dataset.
+pub fn validate_catalogue_part(path: &Path) -> Result<CatalogueInfo> {
+    let (part, format, bytes) = read_part(path)?;
+    if part.num_files == 1 {
+        // A single-file catalogue must be whole by itself.
+        fof_tab::combine_catalogues(vec![part.clone()])
+            .with_context(|| format!("checking {}", path.display()))?;
+    }
+    Ok(info_of(&part, format, bytes))
+}
+
+fn info_of(p: &CataloguePart, format: String, bytes: u64) -> CatalogueInfo {
+    let c = &p.catalogue;
+    CatalogueInfo {
+        format,
+        num_files: p.num_files,
+        n_groups: c.groups.len() as u64,
+        n_subhaloes: c.subhaloes.len() as u64,
+        n_ids: p.n_ids,
+        scale_factor: c.scale_factor,
+        redshift: c.redshift,
+        box_file_units: c.box_size,
+        bytes,
+    }
+}
+
+/// One part, with its format name and size in bytes.
+fn read_part(path: &Path) -> Result<(CataloguePart, String, u64)> {
+    let bytes = std::fs::metadata(path)
+        .with_context(|| format!("reading {}", path.display()))?
+        .len();
+    if crate::snapfiles::is_hdf5(path)? {
+        let part = hdf5::read_catalogue_part(path)?;
+        return Ok((part, "hdf5".to_string(), bytes));
+    }
+    let part = fof_tab::read_catalogue(&mut open_reader(path)?)
+        .with_context(|| format!("reading {}", path.display()))?;
+    let format = match part.layout.map(|l| l.format) {
+        Some(Format::Two) => "2",
+        _ => "1",
+    };
+    Ok((part, format.to_string(), bytes))
+}
+
+fn open_reader(path: &Path) -> Result<BufReader<File>> {
+    let f = File::open(path).with_context(|| format!("opening {}", path.display()))?;
+    Ok(BufReader::new(f))
+}
+
+/// The file count the catalogue at `path` says it has (its header only).
+fn num_files(path: &Path) -> Result<usize> {
+    let n = if crate::snapfiles::is_hdf5(path)? {
+        hdf5::read_catalogue_part(path)?.num_files
+    } else {
+        fof_tab::read_catalogue_header(&mut open_reader(path)?)
+            .with_context(|| format!("reading {}", path.display()))?
+            .0
+            .num_files
+    };
+    Ok(usize::try_from(n.max(1)).unwrap_or(1))
+}
+
+/// The part files of the catalogue at `path`, in order, checked to exist.
+fn locate(path: &Path) -> Result<Vec<PathBuf>> {
+    if path.is_file() {
+        let n = num_files(path)?;
+        if n <= 1 {
+            return Ok(vec![path.to_path_buf()]);
+        }
+        let Some(names) = part_names(path) else {
+            bail!(
+                "{} says it is one of {n} files, but its name does not end in .<part>",
+                path.display()
+            );
+        };
+        return names.all(n);
+    }
+    let Some(names) = PartNames::for_base(path) else {
+        bail!(
+            "no catalogue at {} (neither a file nor a multi-file base with {} or {})",
+            path.display(),
+            PartNames::new(path, "").path(0).display(),
+            PartNames::new(path, ".hdf5").path(0).display()
+        );
+    };
+    let n = num_files(&names.path(0))?;
+    names.all(n)
+}
+
+/// How the parts of a multi-file set are named: `base.i` then `suffix` (`""` for
+/// `fof_subhalo_tab_005.3`, `".hdf5"` for `fof_subhalo_tab_005.3.hdf5`).
+#[derive(Debug, Clone, PartialEq)]
+struct PartNames {
+    base: PathBuf,
+    suffix: OsString,
+}
+
+impl PartNames {
+    fn new(base: &Path, suffix: &str) -> Self {
+        Self {
+            base: base.to_path_buf(),
+            suffix: suffix.into(),
+        }
+    }
+
+    fn for_base(base: &Path) -> Option<Self> {
+        ["", ".hdf5", ".h5"]
+            .into_iter()
+            .map(|s| Self::new(base, s))
+            .find(|n| n.path(0).is_file())
+    }
+
+    fn path(&self, i: usize) -> PathBuf {
+        let mut s = OsString::from(self.base.as_os_str());
+        s.push(format!(".{i}"));
+        s.push(&self.suffix);
+        PathBuf::from(s)
+    }
+
+    fn all(&self, n: usize) -> Result<Vec<PathBuf>> {
+        (0..n)
+            .map(|i| {
+                let p = self.path(i);
+                if p.is_file() {
+                    Ok(p)
+                } else {
+                    bail!(
+                        "part {i} of the {n}-file catalogue {} is missing: no file {}",
+                        self.base.display(),
+                        p.display()
+                    )
+                }
+            })
+            .collect()
+    }
+}
+
+/// The naming of a path `base.<digits>` or `base.<digits>.<ext>` (ext not all digits).
+fn part_names(path: &Path) -> Option<PartNames> {
+    let digits = |p: &Path| {
+        p.extension()
+            .and_then(|e| e.to_str())
+            .is_some_and(|e| !e.is_empty() && e.bytes().all(|b| b.is_ascii_digit()))
+    };
+    if digits(path) {
+        return Some(PartNames::new(&path.with_extension(""), ""));
+    }
+    let ext = path.extension()?.to_str()?;
+    let stem = path.with_extension("");
+    digits(&stem).then(|| PartNames::new(&stem.with_extension(""), &format!(".{ext}")))
+}
