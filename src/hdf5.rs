@@ -235,9 +235,12 @@ pub fn read_catalogue_part(path: &Path) -> Result<CataloguePart, Hdf5Error> {
             .get(key)
             .ok_or_else(|| invalid(format!("the header has no {key}")))?;
         match ints(v).map(|(x, _)| x).as_deref() {
-            Some([n]) => u64::try_from(*n)
-                .map_err(|_| invalid(format!("Header/{key} = {n} is negative"))),
-            _ => Err(invalid(format!("Header/{key} is {v:?}, expected an integer"))),
+            Some([n]) => {
+                u64::try_from(*n).map_err(|_| invalid(format!("Header/{key} = {n} is negative")))
+            }
+            _ => Err(invalid(format!(
+                "Header/{key} is {v:?}, expected an integer"
+            ))),
         }
     };
     let number = |key: &str| -> Result<f64, Hdf5Error> {
@@ -246,7 +249,9 @@ pub fn read_catalogue_part(path: &Path) -> Result<CataloguePart, Hdf5Error> {
             .ok_or_else(|| invalid(format!("the header has no {key}")))?;
         match floats(v).as_deref() {
             Some([x]) => Ok(*x),
-            _ => Err(invalid(format!("Header/{key} is {v:?}, expected one number"))),
+            _ => Err(invalid(format!(
+                "Header/{key} is {v:?}, expected one number"
+            ))),
         }
     };
     let num_files = count("NumFiles")?;
@@ -293,7 +298,10 @@ pub fn read_catalogue_part(path: &Path) -> Result<CataloguePart, Hdf5Error> {
         } else {
             ("Group", "group")
         };
-        invalid(format!("{table}/{}: {kind} {}: {}", f.field, f.index, f.detail))
+        invalid(format!(
+            "{table}/{}: {kind} {}: {}",
+            f.field, f.index, f.detail
+        ))
     })?;
     Ok(part)
 }

@@ -158,11 +158,7 @@ const LARGEST_GROUPS: usize = 5;
 /// When the catalogue cannot be read; the message names the path.
 pub fn inspect_catalogue(path: &Path) -> Result<Value> {
     let (cat, info) = crate::catalogues::open_catalogue(path)?;
-    let mut lengths: Vec<u64> = cat
-        .groups
-        .iter()
-        .map(|g| g.len_type.iter().sum())
-        .collect();
+    let mut lengths: Vec<u64> = cat.groups.iter().map(|g| g.len_type.iter().sum()).collect();
     lengths.sort_unstable_by(|a, b| b.cmp(a));
     lengths.truncate(LARGEST_GROUPS);
     let mut doc = json!({
@@ -287,7 +283,10 @@ mod tests {
 
         let cat = PathBuf::from(format!("{FIXTURE}format1/fof_subhalo_tab_005"));
         let v = run_inspect(&[cat]).expect("a catalogue is described");
-        assert_eq!((v["kind"].as_str(), v["format"].as_str()), (Some("catalogue"), Some("1")));
+        assert_eq!(
+            (v["kind"].as_str(), v["format"].as_str()),
+            (Some("catalogue"), Some("1"))
+        );
 
         let bad = PathBuf::from(format!("{FIXTURE}parameters-usedvalues.txt"));
         let msg = format!("{:#}", run_inspect(&[bad]).unwrap_err());

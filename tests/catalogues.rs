@@ -40,7 +40,10 @@ fn binary_and_hdf5_catalogues_are_the_same_and_fit_gadget4s_group_lengths() {
     let h5 = open(HDF5);
     assert_eq!(bin, h5);
     assert_eq!((bin.groups.len(), bin.subhaloes.len()), (80, 78));
-    assert_eq!((bin.scale_factor, bin.redshift, bin.box_size), (1.0, 0.0, 10568.75));
+    assert_eq!(
+        (bin.scale_factor, bin.redshift, bin.box_size),
+        (1.0, 0.0, 10568.75)
+    );
 
     let text = std::fs::read_to_string(fixture("fof_grouplen_z0.txt")).unwrap();
     let want: Vec<u64> = text.lines().map(|l| l.trim().parse().unwrap()).collect();
@@ -64,7 +67,10 @@ fn binary_and_hdf5_catalogues_are_the_same_and_fit_gadget4s_group_lengths() {
         let host = &bin.groups[g];
         let (a, b) = (o.offset_type[1], o.offset_type[1] + o.len_type[1]);
         let (lo, hi) = (host.offset_type[1], host.offset_type[1] + host.len_type[1]);
-        assert!(lo <= a && b <= hi, "subhalo {s}: {a}..{b} outside group {g}'s {lo}..{hi}");
+        assert!(
+            lo <= a && b <= hi,
+            "subhalo {s}: {a}..{b} outside group {g}'s {lo}..{hi}"
+        );
     }
 }
 
@@ -79,7 +85,12 @@ fn each_subhalo_sits_on_one_of_its_particles_in_the_snapshot() {
         let (a, n) = (o.offset_type[1] as usize, o.len_type[1] as usize);
         let best = snap.pos[a..a + n]
             .iter()
-            .map(|p| (0..3).map(|c| (p[c] - o.pos[c]).powi(2)).sum::<f64>().sqrt())
+            .map(|p| {
+                (0..3)
+                    .map(|c| (p[c] - o.pos[c]).powi(2))
+                    .sum::<f64>()
+                    .sqrt()
+            })
             .fold(f64::INFINITY, f64::min);
         assert!(best < 1e-3, "subhalo {s}: nearest member {best} kpc/h away");
     }
@@ -150,11 +161,7 @@ fn format_2_and_big_endian_re_encodings_read_the_same() {
     assert_eq!(encode(&payloads, false, false), bytes);
     let want = open(BINARY);
     let dir = tempfile::tempdir().unwrap();
-    for (big, format2, name) in [
-        (true, false, "1"),
-        (false, true, "2"),
-        (true, true, "2"),
-    ] {
+    for (big, format2, name) in [(true, false, "1"), (false, true, "2"), (true, true, "2")] {
         let path = dir.path().join(format!("fof_subhalo_tab_{big}_{format2}"));
         std::fs::write(&path, encode(&payloads, big, format2)).unwrap();
         assert!(is_catalogue(&path).unwrap());
@@ -176,8 +183,16 @@ fn split_binary(dir: &Path, cuts: &[usize]) -> Vec<PathBuf> {
     for i in 0..n_files {
         let (g0, g1) = (cuts[i], cuts[i + 1]);
         let in_part = |g: u64| (g0..g1).contains(&(g as usize));
-        let s0 = cat.subhaloes.iter().take_while(|s| s.group.unwrap() < g0 as u64).count();
-        let s1 = s0 + cat.subhaloes[s0..].iter().take_while(|s| in_part(s.group.unwrap())).count();
+        let s0 = cat
+            .subhaloes
+            .iter()
+            .take_while(|s| s.group.unwrap() < g0 as u64)
+            .count();
+        let s1 = s0
+            + cat.subhaloes[s0..]
+                .iter()
+                .take_while(|s| in_part(s.group.unwrap()))
+                .count();
         let (ng, ns) = (g1 - g0, s1 - s0);
         let nids: u64 = lens[g0..g1].iter().sum();
         let mut head = payloads[0].clone();
@@ -214,8 +229,16 @@ fn split_hdf5(dir: &Path, cuts: &[usize], negative_len: bool) -> Vec<PathBuf> {
     let mut paths = Vec::new();
     for i in 0..n_files {
         let (g0, g1) = (cuts[i], cuts[i + 1]);
-        let s0 = cat.subhaloes.iter().take_while(|s| s.group.unwrap() < g0 as u64).count();
-        let s1 = cat.subhaloes.iter().take_while(|s| s.group.unwrap() < g1 as u64).count();
+        let s0 = cat
+            .subhaloes
+            .iter()
+            .take_while(|s| s.group.unwrap() < g0 as u64)
+            .count();
+        let s1 = cat
+            .subhaloes
+            .iter()
+            .take_while(|s| s.group.unwrap() < g1 as u64)
+            .count();
         let groups = &cat.groups[g0..g1];
         let subs = &cat.subhaloes[s0..s1];
         let nids: u64 = groups.iter().flat_map(|g| g.len_type).sum();
@@ -322,15 +345,31 @@ fn multi_file_catalogues_combine_to_the_single_file() {
     let d3 = tempfile::tempdir().unwrap();
     let bin3 = split_binary(d3.path(), &[0, 40, 40, 80]);
     assert_eq!(std::fs::metadata(&bin3[1]).unwrap().len(), 88);
-    assert_eq!(load_catalogue_files(&bin3).expect("binary with empty part").0, want);
+    assert_eq!(
+        load_catalogue_files(&bin3)
+            .expect("binary with empty part")
+            .0,
+        want
+    );
     let h53 = split_hdf5(d3.path(), &[0, 40, 40, 80], false);
-    assert_eq!(load_catalogue_files(&h53).expect("HDF5 with empty part").0, want);
-    assert_eq!(open_catalogue(&d3.path().join("fof_subhalo_tab_005")).unwrap().0, want);
+    assert_eq!(
+        load_catalogue_files(&h53).expect("HDF5 with empty part").0,
+        want
+    );
+    assert_eq!(
+        open_catalogue(&d3.path().join("fof_subhalo_tab_005"))
+            .unwrap()
+            .0,
+        want
+    );
 
     // A missing part is named.
     std::fs::remove_file(&bin3[2]).unwrap();
     let msg = err(open_catalogue(&bin3[0]));
-    assert!(msg.contains("fof_subhalo_tab_005.2") && msg.contains("missing"), "{msg}");
+    assert!(
+        msg.contains("fof_subhalo_tab_005.2") && msg.contains("missing"),
+        "{msg}"
+    );
 }
 
 #[test]
@@ -358,14 +397,20 @@ fn damaged_files_are_refused_naming_the_file_and_what_is_wrong() {
     let bad = dir.path().join("bad_marker");
     std::fs::write(&bad, &flipped).unwrap();
     let msg = err(open_catalogue(&bad));
-    assert!(msg.contains("bad_marker") && msg.contains("marker") && msg.contains("2680"), "{msg}");
+    assert!(
+        msg.contains("bad_marker") && msg.contains("marker") && msg.contains("2680"),
+        "{msg}"
+    );
 
     let mut negative = bytes.clone();
     negative[92..96].copy_from_slice(&(-3i32).to_le_bytes()); // GroupLen of group 0
     let neg = dir.path().join("negative");
     std::fs::write(&neg, &negative).unwrap();
     let msg = err(validate_catalogue_part(&neg));
-    assert!(msg.contains("GroupLen") && msg.contains("negative"), "{msg}");
+    assert!(
+        msg.contains("GroupLen") && msg.contains("negative"),
+        "{msg}"
+    );
 
     let h5 = std::fs::read(fixture(HDF5)).unwrap();
     let cut5 = dir.path().join("cut.hdf5");
@@ -380,22 +425,33 @@ fn damaged_files_are_refused_naming_the_file_and_what_is_wrong() {
 
     let bad5 = split_hdf5(dir.path(), &[0, 80], true);
     let msg = err(validate_catalogue_part(&bad5[0]));
-    assert!(msg.contains("Group/GroupLenType") && msg.contains("negative"), "{msg}");
+    assert!(
+        msg.contains("Group/GroupLenType") && msg.contains("negative"),
+        "{msg}"
+    );
 }
 
 #[test]
 fn snapshots_and_catalogues_are_told_apart() {
-    for snap in ["format1/snapshot_005", "format2/snapshot_005", "hdf5/snapshot_005.hdf5"] {
+    for snap in [
+        "format1/snapshot_005",
+        "format2/snapshot_005",
+        "hdf5/snapshot_005.hdf5",
+    ] {
         assert!(!is_catalogue(&fixture(snap)).unwrap(), "{snap}");
         let msg = err(open_catalogue(&fixture(snap)));
-        assert!(msg.contains("snapshot") && msg.contains("not a"), "{snap}: {msg}");
+        assert!(
+            msg.contains("snapshot") && msg.contains("not a"),
+            "{snap}: {msg}"
+        );
     }
     for cat in [BINARY, HDF5] {
         assert!(is_catalogue(&fixture(cat)).unwrap());
         let msg = err(open_snapshot(&fixture(cat)));
         assert!(msg.contains("fof_subhalo_tab_005"), "{msg}");
         assert!(
-            msg.contains("not a Gadget snapshot") || msg.contains("group catalogue, not a snapshot"),
+            msg.contains("not a Gadget snapshot")
+                || msg.contains("group catalogue, not a snapshot"),
             "{cat}: {msg}"
         );
     }
@@ -404,32 +460,53 @@ fn snapshots_and_catalogues_are_told_apart() {
     std::fs::write(&text, "neither a snapshot nor a catalogue\n").unwrap();
     assert!(!is_catalogue(&text).unwrap());
     let msg = err(open_catalogue(&text));
-    assert!(msg.contains("notes.txt") && msg.contains("not a GADGET-4 group catalogue"), "{msg}");
+    assert!(
+        msg.contains("notes.txt") && msg.contains("not a GADGET-4 group catalogue"),
+        "{msg}"
+    );
     let msg = err(open_snapshot(&text));
-    assert!(msg.contains("notes.txt") && msg.contains("not a Gadget snapshot"), "{msg}");
+    assert!(
+        msg.contains("notes.txt") && msg.contains("not a Gadget snapshot"),
+        "{msg}"
+    );
 }
 
 #[test]
 fn ttt_inspect_describes_both_catalogue_files() {
     let text = std::fs::read_to_string(fixture("fof_grouplen_z0.txt")).unwrap();
-    let largest: Vec<u64> = text.lines().take(5).map(|l| l.trim().parse().unwrap()).collect();
+    let largest: Vec<u64> = text
+        .lines()
+        .take(5)
+        .map(|l| l.trim().parse().unwrap())
+        .collect();
     for (rel, format) in [(BINARY, "1"), (HDF5, "hdf5")] {
         let out = Command::new(env!("CARGO_BIN_EXE_ttt"))
             .arg("inspect")
             .arg(fixture(rel))
             .output()
             .unwrap();
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         let v: Value = serde_json::from_slice(&out.stdout).unwrap();
         assert_eq!(v["kind"], "catalogue");
         assert_eq!(v["format"], format);
         assert_eq!(
-            (v["n_groups"].as_u64(), v["n_subhaloes"].as_u64(), v["n_ids"].as_u64()),
+            (
+                v["n_groups"].as_u64(),
+                v["n_subhaloes"].as_u64(),
+                v["n_ids"].as_u64()
+            ),
             (Some(80), Some(78), Some(9591))
         );
         assert_eq!(v["num_files"], 1);
         assert_eq!(v["box_file_units"], 10568.75);
-        assert_eq!((v["scale_factor"].as_f64(), v["redshift"].as_f64()), (Some(1.0), Some(0.0)));
+        assert_eq!(
+            (v["scale_factor"].as_f64(), v["redshift"].as_f64()),
+            (Some(1.0), Some(0.0))
+        );
         assert_eq!(
             v["bytes"].as_u64(),
             Some(std::fs::metadata(fixture(rel)).unwrap().len())

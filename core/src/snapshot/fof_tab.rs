@@ -92,7 +92,11 @@ pub struct ObjectFault {
 
 impl std::fmt::Display for ObjectFault {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{} of object {}: {}", self.field, self.index, self.detail)
+        write!(
+            f,
+            "{} of object {}: {}",
+            self.field, self.index, self.detail
+        )
     }
 }
 
@@ -704,7 +708,10 @@ fn decode_objects(
         if sum != l as u64 {
             return Err(len_type.corrupt(
                 i,
-                format!("the lengths per type {lt:?} sum to {sum}, {} says {l}", len.name),
+                format!(
+                    "the lengths per type {lt:?} sum to {sum}, {} says {l}",
+                    len.name
+                ),
             ));
         }
         let group = match group_nr {
@@ -1090,7 +1097,10 @@ mod tests {
         let mut bad = LE4.sample(1);
         bad[88 + 4 + 8] ^= 1; // GroupLen's trailing marker
         let msg = read(&bad).unwrap_err().to_string();
-        assert!(msg.contains("trailing marker") && msg.contains("at byte 88"), "{msg}");
+        assert!(
+            msg.contains("trailing marker") && msg.contains("at byte 88"),
+            "{msg}"
+        );
         let msg = read(&bad[..200]).unwrap_err().to_string();
         assert!(msg.contains("truncated") || msg.contains("marker"), "{msg}");
     }
@@ -1141,7 +1151,10 @@ mod tests {
             ),
         ] {
             let msg = read(&bytes).unwrap_err().to_string();
-            assert!(msg.contains(want) && msg.contains("at byte"), "{want}: {msg}");
+            assert!(
+                msg.contains(want) && msg.contains("at byte"),
+                "{want}: {msg}"
+            );
         }
         // Header counts that disagree with the blocks.
         let mut more = base([30, 20], lt, ot, 2);
@@ -1172,11 +1185,15 @@ mod tests {
         assert_eq!(all.catalogue.groups.len(), 2);
         assert_eq!(all.catalogue.groups[1].offset_type[1], 30);
         assert_eq!(all.n_ids, 50);
-        let e = combine_catalogues(vec![p0.clone()]).unwrap_err().to_string();
+        let e = combine_catalogues(vec![p0.clone()])
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("2 files"), "{e}");
         let e = combine_catalogues(vec![p0.clone(), p0.clone(), p1.clone()]).unwrap_err();
         assert!(e.to_string().contains("files"), "{e}");
-        let e = combine_catalogues(vec![p0.clone(), p0]).unwrap_err().to_string();
+        let e = combine_catalogues(vec![p0.clone(), p0])
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("IDs"), "{e}");
     }
 }
