@@ -197,7 +197,11 @@ fn a_catalogue_is_kept_to_its_role_and_its_own_output() {
             &whole[..whole.len() - 1000],
         )
         .problem(422);
-    assert!(!p["detail"].as_str().unwrap().is_empty(), "{p}");
+    let detail = p["detail"].as_str().unwrap();
+    assert!(
+        detail.contains("part 0") && !detail.contains("incoming"),
+        "{detail}"
+    );
     client
         .get(
             &format!("/v1/simulations/{sim}/snapshots/cut"),

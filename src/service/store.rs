@@ -238,7 +238,8 @@ impl CatalogueSummary {
 /// As [`validate_part`]; for a catalogue, [`StoreError::Invalid`] with the reader's message.
 pub fn validate_upload(path: &Path) -> Result<PartSummary, StoreError> {
     if is_catalogue(path)? {
-        let info = crate::catalogues::validate_catalogue_part(path).map_err(catalogue_error)?;
+        let info = crate::catalogues::validate_catalogue_part(path)
+            .map_err(|e| catalogue_error(e, &[path]))?;
         return Ok(PartSummary::Catalogue(CatalogueSummary::from_info(&info)?));
     }
     validate_part(path).map(PartSummary::Snapshot)
@@ -258,7 +259,10 @@ pub fn validate_upload_parts(paths: &[PathBuf], kind: &str) -> Result<PartSummar
                 )));
             }
         }
-        let (_, info) = crate::catalogues::load_catalogue_files(paths).map_err(catalogue_error)?;
+        let (_, info) = crate::catalogues::load_catalogue_files(paths).map_err(|e| {
+            let names: Vec<&Path> = paths.iter().map(PathBuf::as_path).collect();
+            catalogue_error(e, &names)
+        })?;
         return Ok(PartSummary::Catalogue(CatalogueSummary::from_info(&info)?));
     }
     validate_parts(paths).map(PartSummary::Snapshot)
@@ -269,13 +273,18 @@ fn is_catalogue(path: &Path) -> Result<bool, StoreError> {
         .map_err(|e| StoreError::Io(std::io::Error::other(format!("{e:#}"))))
 }
 
-/// The catalogue reader's error: its whole chain, without the stored file's hash name.
-fn catalogue_error(e: anyhow::Error) -> StoreError {
+/// The catalogue reader's error: its whole chain, with the stored files' paths (content
+/// addresses the client never sees) replaced by `part k`.
+fn catalogue_error(e: anyhow::Error, paths: &[&Path]) -> StoreError {
+    let mut text = format!("{e:#}");
+    for (k, p) in paths.iter().enumerate() {
+        text = text.replace(&p.display().to_string(), &format!("part {k}"));
+    }
     match e.downcast_ref::<std::io::Error>() {
         Some(io) if io.kind() != std::io::ErrorKind::InvalidData => {
-            StoreError::Io(std::io::Error::new(io.kind(), format!("{e:#}")))
+            StoreError::Io(std::io::Error::new(io.kind(), text))
         }
-        _ => StoreError::Invalid(format!("{e:#}")),
+        _ => StoreError::Invalid(text),
     }
 }
 
