@@ -106,7 +106,9 @@ pub fn member_groups(
     min_group: usize,
 ) -> Result<CatalogueGroups, HaloError> {
     let a = snap.scale_factor;
-    if !((cat.scale_factor - a).abs() <= 1e-6 * a.max(cat.scale_factor)) {
+    // Written so that a NaN anywhere is a mismatch too.
+    let same_time = (cat.scale_factor - a).abs() <= 1e-6 * a.max(cat.scale_factor);
+    if !same_time {
         return Err(mismatch(format!(
             "the catalogue is of the output at a = {} (z = {}), the snapshot at a = {a} \
              (z = {}): they must be of the same output",
@@ -115,7 +117,8 @@ pub fn member_groups(
     }
     let l = snap.box_mpc_h;
     let cat_box = cat.box_size * length_unit_mpc_h;
-    if !((cat_box - l).abs() <= 1e-6 * l) {
+    let same_box = (cat_box - l).abs() <= 1e-6 * l;
+    if !same_box {
         return Err(mismatch(format!(
             "the catalogue's box is {cat_box} Mpc/h, the snapshot's {l} Mpc/h"
         )));
