@@ -310,7 +310,13 @@ fn refusals_are_one_line_with_the_status_and_detail() {
     let snapshots = client
         .get(&format!("/v1/simulations/{sim}/snapshots"), Some(&alice))
         .ok(200);
-    let sha = snapshots["items"][0]["files"][0]["sha256"]
+    let first_snapshot = snapshots["items"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["kind"] == "snapshot")
+        .unwrap();
+    let sha = first_snapshot["files"][0]["sha256"]
         .as_str()
         .unwrap()
         .to_string();
