@@ -39,8 +39,8 @@ pub struct CatalogueInfo {
 }
 
 /// Whether the file at `path` is a group catalogue: HDF5 with a `Group` group and
-/// `Header/Ngroups_Total`, or Gadget binary whose header record holds 80 bytes (a snapshot's
-/// holds 256). A catalogue that is corrupt past its first record marker still counts, so that
+/// `Header/Ngroups_Total`, or Gadget binary whose header record marker says 80 bytes (a
+/// snapshot's says 256). A catalogue that is corrupt past that marker still counts, so that
 /// reading it says what is wrong.
 ///
 /// # Errors
@@ -49,12 +49,11 @@ pub fn is_catalogue(path: &Path) -> Result<bool> {
     if crate::snapfiles::is_hdf5(path)? {
         return Ok(hdf5::looks_like_catalogue(path));
     }
-    match fof_tab::read_catalogue_header(&mut open_reader(path)?) {
-        Ok(_) => Ok(true),
-        Err(SnapshotError::NotCatalogue(_)) => Ok(false),
+    match fof_tab::starts_as_catalogue(&mut open_reader(path)?) {
+        Ok(yes) => Ok(yes),
         Err(SnapshotError::Io { offset, source }) => Err(anyhow::Error::new(source)
             .context(format!("reading byte {offset} of {}", path.display()))),
-        Err(_) => Ok(true),
+        Err(e) => Err(anyhow::Error::new(e).context(format!("reading {}", path.display()))),
     }
 }
 
@@ -181,7 +180,7 @@ fn open_reader(path: &Path) -> Result<BufReader<File>> {
 /// The file count the catalogue at `path` says it has (its header only).
 fn num_files(path: &Path) -> Result<usize> {
     let n = if crate::snapfiles::is_hdf5(path)? {
-        hdf5::read_catalogue_part(path)?.num_files
+        hdf5::catalogue_num_files(path)?
     } else {
         fof_tab::read_catalogue_header(&mut open_reader(path)?)
             .with_context(|| format!("reading {}", path.display()))?

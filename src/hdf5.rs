@@ -193,6 +193,44 @@ pub fn looks_like_catalogue(path: &Path) -> bool {
     })
 }
 
+/// Why a file whose header lacks `Ngroups_Total` is not a catalogue.
+fn not_a_catalogue(header: &Attrs) -> String {
+    if header.contains_key("NumPart_ThisFile") {
+        "the header has NumPart_ThisFile and no Ngroups_Total: a snapshot, not a group catalogue"
+            .to_string()
+    } else {
+        "the header has no Ngroups_Total: not a FoF/SUBFIND group catalogue".to_string()
+    }
+}
+
+/// The file count a catalogue file's header states (`Header/NumFiles`), reading nothing else.
+///
+/// # Errors
+/// [`Hdf5Error::Invalid`] for a file without a readable, non-negative `Header/NumFiles`.
+pub fn catalogue_num_files(path: &Path) -> Result<u32, Hdf5Error> {
+    let name = path.display().to_string();
+    let invalid = |detail: String| Hdf5Error::Invalid {
+        path: name.clone(),
+        detail,
+    };
+    let file = File::open_streaming(path).map_err(|e| lib_error(&name, "opening", e))?;
+    let header = group_attrs(&file, "Header")
+        .ok_or_else(|| invalid("no readable Header group: not a group catalogue".to_string()))?;
+    if !header.contains_key("Ngroups_Total") {
+        return Err(invalid(not_a_catalogue(&header)));
+    }
+    let v = header
+        .get("NumFiles")
+        .ok_or_else(|| invalid("the header has no NumFiles".to_string()))?;
+    match ints(v).map(|(x, _)| x).as_deref() {
+        Some([n]) => u32::try_from(*n)
+            .map_err(|_| invalid(format!("Header/NumFiles = {n} is not a file count"))),
+        _ => Err(invalid(format!(
+            "Header/NumFiles is {v:?}, expected an integer"
+        ))),
+    }
+}
+
 /// Reads one file of a GADGET-4 FoF/SUBFIND catalogue in HDF5: the header's counts, totals and
 /// cosmology, and the groups' and subhaloes' lengths, offsets, positions, masses and group
 /// numbers, with their shapes checked against the counts, lengths and offsets not negative, each
@@ -222,13 +260,7 @@ pub fn read_catalogue_part(path: &Path) -> Result<CataloguePart, Hdf5Error> {
         ))
     })?;
     if !header.contains_key("Ngroups_Total") {
-        return Err(invalid(if header.contains_key("NumPart_ThisFile") {
-            "the header has NumPart_ThisFile and no Ngroups_Total: a snapshot, not a group \
-             catalogue"
-                .to_string()
-        } else {
-            "the header has no Ngroups_Total: not a FoF/SUBFIND group catalogue".to_string()
-        }));
+        return Err(invalid(not_a_catalogue(&header)));
     }
     let count = |key: &str| -> Result<u64, Hdf5Error> {
         let v = header
@@ -355,11 +387,11 @@ fn catalogue_objects(
             return Ok(None);
         };
         let v = d.read_i64().map_err(|e| read_err(field, e))?;
-        if v.len() as u64 != n * width {
+        if v.len() as u64 != n.saturating_mul(width) {
             return Err(invalid(format!(
                 "{table}/{table}{field}: read {} values, expected {}",
                 v.len(),
-                n * width
+                n.saturating_mul(width)
             )));
         }
         if let Some(i) = v.iter().position(|&x| x < 0) {
@@ -377,11 +409,11 @@ fn catalogue_objects(
             return Ok(None);
         };
         let v = d.read_f64().map_err(|e| read_err(field, e))?;
-        if v.len() as u64 != n * width {
+        if v.len() as u64 != n.saturating_mul(width) {
             return Err(invalid(format!(
                 "{table}/{table}{field}: read {} values, expected {}",
                 v.len(),
-                n * width
+                n.saturating_mul(width)
             )));
         }
         Ok(Some(v))

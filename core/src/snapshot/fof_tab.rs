@@ -391,6 +391,27 @@ fn label_record<R: Read + Seek>(
     Ok((u64::from(e.u32_at(&lb, 4)), label.end()))
 }
 
+/// Whether a stream starts as a catalogue does: a record marker of 80 (format 1), or a
+/// format-2 label record followed by one, in either byte order. Nothing past the markers is
+/// read, so a catalogue damaged further on still counts (and reading it says what is wrong),
+/// while a snapshot (256) or anything else does not.
+///
+/// # Errors
+/// [`SnapshotError::Io`] when the stream fails.
+pub fn starts_as_catalogue<R: Read + Seek>(r: &mut R) -> Result<bool, SnapshotError> {
+    let mut s = Stream::new(r)?;
+    let mut first = [0; 4];
+    if s.read_at(0, &mut first, "HEAD").is_err() {
+        return Ok(false);
+    }
+    let is = |b: [u8; 4], v: u32| u32::from_le_bytes(b) == v || u32::from_be_bytes(b) == v;
+    if is(first, 80) {
+        return Ok(true);
+    }
+    let mut head = [0; 4];
+    Ok(is(first, 8) && s.read_at(16, &mut head, "HEAD").is_ok() && is(head, 80))
+}
+
 /// Reads a catalogue file's header alone (and its layout's format and byte order).
 ///
 /// # Errors
@@ -480,7 +501,7 @@ fn subhaloes_at(blocks: &[Span], k: usize, s: u64, w: u64) -> bool {
         && SUBHALO_FIELDS
             .iter()
             .zip(&blocks[k..])
-            .all(|(&(_, fixed, floats), b)| b.payload == s * (fixed + floats * w))
+            .all(|(&(_, fixed, floats), b)| b.payload == s.saturating_mul(fixed + floats * w))
 }
 
 /// Reads one catalogue file: its objects and header, every record located and size-checked
@@ -521,8 +542,8 @@ pub fn read_catalogue<R: Read + Seek>(r: &mut R) -> Result<CataloguePart, Snapsh
                     format!(
                         "holds {} bytes, expected {} or {} for {ng} groups",
                         mass.payload,
-                        4 * ng,
-                        8 * ng
+                        ng.saturating_mul(4),
+                        ng.saturating_mul(8)
                     ),
                 ));
             }
@@ -534,14 +555,14 @@ pub fn read_catalogue<R: Read + Seek>(r: &mut R) -> Result<CataloguePart, Snapsh
                 2 | 3 => 3 * width,
                 _ => fixed,
             };
-            if b.payload != ng * per {
+            if b.payload != ng.saturating_mul(per) {
                 return Err(corrupt(
                     name,
                     *b,
                     format!(
                         "holds {} bytes, expected {} ({ng} groups × {per} bytes)",
                         b.payload,
-                        ng * per
+                        ng.saturating_mul(per)
                     ),
                 ));
             }
@@ -1115,6 +1136,15 @@ mod tests {
         assert!(e.to_string().contains("snapshot"), "{e}");
         let e = read(b"hello world").unwrap_err();
         assert!(matches!(e, SnapshotError::NotCatalogue(_)), "{e}");
+        let starts = |b: &[u8]| starts_as_catalogue(&mut Cursor::new(b)).unwrap();
+        assert!(!starts(&snap) && !starts(b"hello world") && !starts(b"") && !starts(&snap[..10]));
+        let big2 = Builder {
+            e: Endian::Big,
+            format2: true,
+            w: 4,
+        }
+        .sample(1);
+        assert!(starts(&LE4.sample(1)[..6]) && starts(&big2[..20]) && !starts(&big2[..19]));
     }
 
     #[test]
