@@ -903,6 +903,27 @@ pub fn combine_catalogues(parts: Vec<CataloguePart>) -> Result<CataloguePart, Sn
         out.catalogue.subhaloes.extend(catalogue.subhaloes);
     }
     let c = &out.catalogue;
+    // SUBFIND splits each FoF group, so a subhalo's particles are some of its group's.
+    for (i, sub) in c.subhaloes.iter().enumerate() {
+        let g = sub.group.unwrap_or(u64::MAX);
+        let Some(host) = usize::try_from(g).ok().and_then(|g| c.groups.get(g)) else {
+            return bad(format!(
+                "subhalo {i} belongs to group {g}, but there are {} groups",
+                c.groups.len()
+            ));
+        };
+        for t in 0..6 {
+            let end = |o: &CatalogueObject| o.offset_type[t].saturating_add(o.len_type[t]);
+            let (a, b) = (sub.offset_type[t], end(sub));
+            let (lo, hi) = (host.offset_type[t], end(host));
+            if sub.len_type[t] > 0 && (a < lo || b > hi) {
+                return bad(format!(
+                    "subhalo {i}: particles {a}..{b} of type {t} are not within those of its \
+                     group {g} ({lo}..{hi})"
+                ));
+            }
+        }
+    }
     for (what, got, want) in [
         ("groups", c.groups.len() as u64, out.n_groups_total),
         ("subhaloes", c.subhaloes.len() as u64, out.n_subhaloes_total),
@@ -1225,5 +1246,12 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("IDs"), "{e}");
+
+        // A subhalo outside its group.
+        let mut one = read(&LE4.sample(1)).unwrap();
+        combine_catalogues(vec![one.clone()]).expect("inside");
+        one.catalogue.subhaloes[0].offset_type[1] = 25;
+        let e = combine_catalogues(vec![one]).unwrap_err().to_string();
+        assert!(e.contains("subhalo 0") && e.contains("group 0"), "{e}");
     }
 }
