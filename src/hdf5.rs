@@ -330,10 +330,10 @@ pub fn read_catalogue_part(path: &Path) -> Result<CataloguePart, Hdf5Error> {
         } else {
             ("Group", "group")
         };
-        invalid(format!(
-            "{table}/{}: {kind} {}: {}",
-            f.field, f.index, f.detail
-        ))
+        match f.index {
+            Some(i) => invalid(format!("{table}/{}: {kind} {i}: {}", f.field, f.detail)),
+            None => invalid(format!("{table}/{}: {}", f.field, f.detail)),
+        }
     })?;
     Ok(part)
 }

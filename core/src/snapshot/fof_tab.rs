@@ -78,25 +78,24 @@ pub struct CataloguePart {
     pub n_ids: u64,
 }
 
-/// What is wrong with one object of a part, found by [`check_part`]: the field (the block or
-/// dataset name), the object's index in the file, and the detail.
+/// What is wrong with a part, found by [`check_part`]: the field (the block or dataset name),
+/// the object's index in the file (none for a fault of the whole table), and the detail.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ObjectFault {
     /// Field name as GADGET-4 writes it (`GroupLenType`, `SubhaloGroupNr`, …).
     pub field: &'static str,
     /// Index of the object in this file.
-    pub index: usize,
+    pub index: Option<usize>,
     /// What is wrong.
     pub detail: String,
 }
 
 impl std::fmt::Display for ObjectFault {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(
-            f,
-            "{} of object {}: {}",
-            self.field, self.index, self.detail
-        )
+        match self.index {
+            Some(i) => write!(f, "{} of object {i}: {}", self.field, self.detail),
+            None => write!(f, "{}: {}", self.field, self.detail),
+        }
     }
 }
 
@@ -474,6 +473,7 @@ fn data_records<R: Read + Seek>(
     Ok(out)
 }
 
+/// The first six group blocks: name and fixed bytes per object (0: sized by the float width).
 const GROUP_FIELDS: [(&str, u64); 6] = [
     ("GroupLen", 4),
     ("GroupMass", 0),
@@ -675,7 +675,10 @@ pub fn read_catalogue<R: Read + Seek>(r: &mut R) -> Result<CataloguePart, Snapsh
         SnapshotError::Corrupt {
             block: f.field.to_string(),
             offset: block.map_or(head.offset, |i| blocks[i].offset),
-            detail: format!("object {}: {}", f.index, f.detail),
+            detail: match f.index {
+                Some(i) => format!("object {i}: {}", f.detail),
+                None => f.detail,
+            },
         }
     })?;
     Ok(part)
@@ -765,7 +768,7 @@ pub fn check_part(p: &CataloguePart) -> Result<(), ObjectFault> {
     let fault = |field: &'static str, index: usize, detail: String| {
         Err(ObjectFault {
             field,
-            index,
+            index: Some(index),
             detail,
         })
     };
@@ -814,14 +817,14 @@ pub fn check_part(p: &CataloguePart) -> Result<(), ObjectFault> {
     }
     let total: u64 = c.groups.iter().flat_map(|g| g.len_type).sum();
     if total != p.n_ids {
-        return fault(
-            "GroupLen",
-            0,
-            format!(
+        return Err(ObjectFault {
+            field: "GroupLen",
+            index: None,
+            detail: format!(
                 "the file's groups hold {total} particles, its header says Nids = {}",
                 p.n_ids
             ),
-        );
+        });
     }
     Ok(())
 }
@@ -1211,6 +1214,13 @@ mod tests {
         let mut more = base([30, 20], lt, ot, 2);
         more[4] = 3;
         assert!(read(&more).is_err());
+        let mut fewer_ids = LE4.sample(0);
+        fewer_ids[4 + 16] = 49;
+        let msg = read(&fewer_ids).unwrap_err().to_string();
+        assert!(
+            msg.contains("GroupLen") && msg.contains("Nids = 49"),
+            "{msg}"
+        );
     }
 
     #[test]
