@@ -78,25 +78,24 @@ pub struct CataloguePart {
     pub n_ids: u64,
 }
 
-/// What is wrong with one object of a part, found by [`check_part`]: the field (the block or
-/// dataset name), the object's index in the file, and the detail.
+/// What is wrong with a part, found by [`check_part`]: the field (the block or dataset name),
+/// the object's index in the file (none for a fault of the whole table), and the detail.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ObjectFault {
     /// Field name as GADGET-4 writes it (`GroupLenType`, `SubhaloGroupNr`, …).
     pub field: &'static str,
     /// Index of the object in this file.
-    pub index: usize,
+    pub index: Option<usize>,
     /// What is wrong.
     pub detail: String,
 }
 
 impl std::fmt::Display for ObjectFault {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(
-            f,
-            "{} of object {}: {}",
-            self.field, self.index, self.detail
-        )
+        match self.index {
+            Some(i) => write!(f, "{} of object {i}: {}", self.field, self.detail),
+            None => write!(f, "{}: {}", self.field, self.detail),
+        }
     }
 }
 
@@ -391,6 +390,27 @@ fn label_record<R: Read + Seek>(
     Ok((u64::from(e.u32_at(&lb, 4)), label.end()))
 }
 
+/// Whether a stream starts as a catalogue does: a record marker of 80 (format 1), or a
+/// format-2 label record followed by one, in either byte order. Nothing past the markers is
+/// read, so a catalogue damaged further on still counts (and reading it says what is wrong),
+/// while a snapshot (256) or anything else does not.
+///
+/// # Errors
+/// [`SnapshotError::Io`] when the stream fails.
+pub fn starts_as_catalogue<R: Read + Seek>(r: &mut R) -> Result<bool, SnapshotError> {
+    let mut s = Stream::new(r)?;
+    let mut first = [0; 4];
+    if s.read_at(0, &mut first, "HEAD").is_err() {
+        return Ok(false);
+    }
+    let is = |b: [u8; 4], v: u32| u32::from_le_bytes(b) == v || u32::from_be_bytes(b) == v;
+    if is(first, 80) {
+        return Ok(true);
+    }
+    let mut head = [0; 4];
+    Ok(is(first, 8) && s.read_at(16, &mut head, "HEAD").is_ok() && is(head, 80))
+}
+
 /// Reads a catalogue file's header alone (and its layout's format and byte order).
 ///
 /// # Errors
@@ -453,6 +473,7 @@ fn data_records<R: Read + Seek>(
     Ok(out)
 }
 
+/// The first six group blocks: name and fixed bytes per object (0: sized by the float width).
 const GROUP_FIELDS: [(&str, u64); 6] = [
     ("GroupLen", 4),
     ("GroupMass", 0),
@@ -480,7 +501,7 @@ fn subhaloes_at(blocks: &[Span], k: usize, s: u64, w: u64) -> bool {
         && SUBHALO_FIELDS
             .iter()
             .zip(&blocks[k..])
-            .all(|(&(_, fixed, floats), b)| b.payload == s * (fixed + floats * w))
+            .all(|(&(_, fixed, floats), b)| b.payload == s.saturating_mul(fixed + floats * w))
 }
 
 /// Reads one catalogue file: its objects and header, every record located and size-checked
@@ -521,8 +542,8 @@ pub fn read_catalogue<R: Read + Seek>(r: &mut R) -> Result<CataloguePart, Snapsh
                     format!(
                         "holds {} bytes, expected {} or {} for {ng} groups",
                         mass.payload,
-                        4 * ng,
-                        8 * ng
+                        ng.saturating_mul(4),
+                        ng.saturating_mul(8)
                     ),
                 ));
             }
@@ -534,14 +555,14 @@ pub fn read_catalogue<R: Read + Seek>(r: &mut R) -> Result<CataloguePart, Snapsh
                 2 | 3 => 3 * width,
                 _ => fixed,
             };
-            if b.payload != ng * per {
+            if b.payload != ng.saturating_mul(per) {
                 return Err(corrupt(
                     name,
                     *b,
                     format!(
                         "holds {} bytes, expected {} ({ng} groups × {per} bytes)",
                         b.payload,
-                        ng * per
+                        ng.saturating_mul(per)
                     ),
                 ));
             }
@@ -654,7 +675,10 @@ pub fn read_catalogue<R: Read + Seek>(r: &mut R) -> Result<CataloguePart, Snapsh
         SnapshotError::Corrupt {
             block: f.field.to_string(),
             offset: block.map_or(head.offset, |i| blocks[i].offset),
-            detail: format!("object {}: {}", f.index, f.detail),
+            detail: match f.index {
+                Some(i) => format!("object {i}: {}", f.detail),
+                None => f.detail,
+            },
         }
     })?;
     Ok(part)
@@ -744,7 +768,7 @@ pub fn check_part(p: &CataloguePart) -> Result<(), ObjectFault> {
     let fault = |field: &'static str, index: usize, detail: String| {
         Err(ObjectFault {
             field,
-            index,
+            index: Some(index),
             detail,
         })
     };
@@ -793,14 +817,14 @@ pub fn check_part(p: &CataloguePart) -> Result<(), ObjectFault> {
     }
     let total: u64 = c.groups.iter().flat_map(|g| g.len_type).sum();
     if total != p.n_ids {
-        return fault(
-            "GroupLen",
-            0,
-            format!(
+        return Err(ObjectFault {
+            field: "GroupLen",
+            index: None,
+            detail: format!(
                 "the file's groups hold {total} particles, its header says Nids = {}",
                 p.n_ids
             ),
-        );
+        });
     }
     Ok(())
 }
@@ -882,6 +906,27 @@ pub fn combine_catalogues(parts: Vec<CataloguePart>) -> Result<CataloguePart, Sn
         out.catalogue.subhaloes.extend(catalogue.subhaloes);
     }
     let c = &out.catalogue;
+    // SUBFIND splits each FoF group, so a subhalo's particles are some of its group's.
+    for (i, sub) in c.subhaloes.iter().enumerate() {
+        let g = sub.group.unwrap_or(u64::MAX);
+        let Some(host) = usize::try_from(g).ok().and_then(|g| c.groups.get(g)) else {
+            return bad(format!(
+                "subhalo {i} belongs to group {g}, but there are {} groups",
+                c.groups.len()
+            ));
+        };
+        for t in 0..6 {
+            let end = |o: &CatalogueObject| o.offset_type[t].saturating_add(o.len_type[t]);
+            let (a, b) = (sub.offset_type[t], end(sub));
+            let (lo, hi) = (host.offset_type[t], end(host));
+            if sub.len_type[t] > 0 && (a < lo || b > hi) {
+                return bad(format!(
+                    "subhalo {i}: particles {a}..{b} of type {t} are not within those of its \
+                     group {g} ({lo}..{hi})"
+                ));
+            }
+        }
+    }
     for (what, got, want) in [
         ("groups", c.groups.len() as u64, out.n_groups_total),
         ("subhaloes", c.subhaloes.len() as u64, out.n_subhaloes_total),
@@ -1115,6 +1160,15 @@ mod tests {
         assert!(e.to_string().contains("snapshot"), "{e}");
         let e = read(b"hello world").unwrap_err();
         assert!(matches!(e, SnapshotError::NotCatalogue(_)), "{e}");
+        let starts = |b: &[u8]| starts_as_catalogue(&mut Cursor::new(b)).unwrap();
+        assert!(!starts(&snap) && !starts(b"hello world") && !starts(b"") && !starts(&snap[..10]));
+        let big2 = Builder {
+            e: Endian::Big,
+            format2: true,
+            w: 4,
+        }
+        .sample(1);
+        assert!(starts(&LE4.sample(1)[..6]) && starts(&big2[..20]) && !starts(&big2[..19]));
     }
 
     #[test]
@@ -1160,6 +1214,13 @@ mod tests {
         let mut more = base([30, 20], lt, ot, 2);
         more[4] = 3;
         assert!(read(&more).is_err());
+        let mut fewer_ids = LE4.sample(0);
+        fewer_ids[4 + 16] = 49;
+        let msg = read(&fewer_ids).unwrap_err().to_string();
+        assert!(
+            msg.contains("GroupLen") && msg.contains("Nids = 49"),
+            "{msg}"
+        );
     }
 
     #[test]
@@ -1195,5 +1256,12 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("IDs"), "{e}");
+
+        // A subhalo outside its group.
+        let mut one = read(&LE4.sample(1)).unwrap();
+        combine_catalogues(vec![one.clone()]).expect("inside");
+        one.catalogue.subhaloes[0].offset_type[1] = 25;
+        let e = combine_catalogues(vec![one]).unwrap_err().to_string();
+        assert!(e.contains("subhalo 0") && e.contains("group 0"), "{e}");
     }
 }
