@@ -81,13 +81,12 @@ pub fn names_catalogue(path: &Path) -> Result<bool> {
 pub fn open_catalogue(path: &Path) -> Result<(GroupCatalogue, CatalogueInfo)> {
     let parts = locate(path)?;
     let n = parts.len();
-    load_catalogue_files(&parts).with_context(|| {
-        if n > 1 {
-            format!("reading the {n} parts of the catalogue {}", path.display())
-        } else {
-            format!("reading the catalogue {}", path.display())
-        }
-    })
+    if n == 1 {
+        // Every message of a single file's reading names it already.
+        return load_catalogue_files(&parts);
+    }
+    load_catalogue_files(&parts)
+        .with_context(|| format!("reading the {n} parts of the catalogue {}", path.display()))
 }
 
 /// Reads a catalogue from its part files given in part order (as the service stores them, under

@@ -448,7 +448,8 @@ fn data_records<R: Read + Seek>(
     let mut out: Vec<Span> = Vec::new();
     let mut offset = head.end();
     while offset < s.len {
-        let name = format!("block {} (record at byte {offset})", out.len() + 1);
+        // The errors print "block {name}" and the byte offset themselves.
+        let name = (out.len() + 1).to_string();
         let span = match format {
             Format::One => s.record(offset, &name, e)?,
             Format::Two => {
@@ -591,7 +592,7 @@ pub fn read_catalogue<R: Read + Seek>(r: &mut R) -> Result<CataloguePart, Snapsh
             };
             if !group_sized {
                 return Err(corrupt(
-                    &format!("block {}", k + 1),
+                    &(k + 1).to_string(),
                     b,
                     format!(
                         "holds {} bytes: neither a group field ({ng} groups) nor the start of \

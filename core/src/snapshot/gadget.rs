@@ -461,9 +461,18 @@ fn detect(first: [u8; 4]) -> Result<(Format, Endian), SnapshotError> {
         (_, 256) => Ok((Format::One, Endian::Big)),
         (8, _) => Ok((Format::Two, Endian::Little)),
         (_, 8) => Ok((Format::Two, Endian::Big)),
-        (le, _) => Err(SnapshotError::NotGadget(format!(
-            "first record marker is {le} (little-endian), expected 256 (format 1) or 8 (format 2)"
-        ))),
+        (le, be) => {
+            // GADGET-4's group catalogues share the record format with an 80-byte header.
+            let hint = if le == 80 || be == 80 {
+                " (an 80-byte header: a GADGET-4 FoF/SUBFIND group catalogue, not a snapshot)"
+            } else {
+                ""
+            };
+            Err(SnapshotError::NotGadget(format!(
+                "first record marker is {le} (little-endian), expected 256 (format 1) or 8 \
+                 (format 2){hint}"
+            )))
+        }
     }
 }
 
