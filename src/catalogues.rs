@@ -3,7 +3,6 @@
 //! single file, or a multi-file set `base.0`, `base.1`, … (`base.0.hdf5`, …) named by its base
 //! path or by any of its parts.
 
-use std::ffi::OsString;
 use std::fs::File;
 use std::io::BufReader;
 use std::path::{Path, PathBuf};
@@ -14,6 +13,7 @@ use ttt_core::snapshot::fof_tab::{self, CataloguePart};
 use ttt_core::snapshot::{Format, SnapshotError};
 
 use crate::hdf5;
+use crate::snapfiles::PartNames;
 
 /// What a catalogue (or one part of it) holds, from its headers and tables.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -191,90 +191,5 @@ fn num_files(path: &Path) -> Result<usize> {
 
 /// The part files of the catalogue at `path`, in order, checked to exist.
 fn locate(path: &Path) -> Result<Vec<PathBuf>> {
-    if path.is_file() {
-        let n = num_files(path)?;
-        if n <= 1 {
-            return Ok(vec![path.to_path_buf()]);
-        }
-        let Some(names) = part_names(path) else {
-            bail!(
-                "{} says it is one of {n} files, but its name does not end in .<part>",
-                path.display()
-            );
-        };
-        return names.all(n);
-    }
-    let Some(names) = PartNames::for_base(path) else {
-        bail!(
-            "no catalogue at {} (neither a file nor a multi-file base with {} or {})",
-            path.display(),
-            PartNames::new(path, "").path(0).display(),
-            PartNames::new(path, ".hdf5").path(0).display()
-        );
-    };
-    let n = num_files(&names.path(0))?;
-    names.all(n)
-}
-
-/// How the parts of a multi-file set are named: `base.i` then `suffix` (`""` for
-/// `fof_subhalo_tab_005.3`, `".hdf5"` for `fof_subhalo_tab_005.3.hdf5`).
-#[derive(Debug, Clone, PartialEq)]
-struct PartNames {
-    base: PathBuf,
-    suffix: OsString,
-}
-
-impl PartNames {
-    fn new(base: &Path, suffix: &str) -> Self {
-        Self {
-            base: base.to_path_buf(),
-            suffix: suffix.into(),
-        }
-    }
-
-    fn for_base(base: &Path) -> Option<Self> {
-        ["", ".hdf5", ".h5"]
-            .into_iter()
-            .map(|s| Self::new(base, s))
-            .find(|n| n.path(0).is_file())
-    }
-
-    fn path(&self, i: usize) -> PathBuf {
-        let mut s = OsString::from(self.base.as_os_str());
-        s.push(format!(".{i}"));
-        s.push(&self.suffix);
-        PathBuf::from(s)
-    }
-
-    fn all(&self, n: usize) -> Result<Vec<PathBuf>> {
-        (0..n)
-            .map(|i| {
-                let p = self.path(i);
-                if p.is_file() {
-                    Ok(p)
-                } else {
-                    bail!(
-                        "part {i} of the {n}-file catalogue {} is missing: no file {}",
-                        self.base.display(),
-                        p.display()
-                    )
-                }
-            })
-            .collect()
-    }
-}
-
-/// The naming of a path `base.<digits>` or `base.<digits>.<ext>` (ext not all digits).
-fn part_names(path: &Path) -> Option<PartNames> {
-    let digits = |p: &Path| {
-        p.extension()
-            .and_then(|e| e.to_str())
-            .is_some_and(|e| !e.is_empty() && e.bytes().all(|b| b.is_ascii_digit()))
-    };
-    if digits(path) {
-        return Some(PartNames::new(&path.with_extension(""), ""));
-    }
-    let ext = path.extension()?.to_str()?;
-    let stem = path.with_extension("");
-    digits(&stem).then(|| PartNames::new(&stem.with_extension(""), &format!(".{ext}")))
+    crate::snapfiles::locate_parts(path, "catalogue", num_files)
 }

@@ -199,6 +199,17 @@ fn num_files(path: &Path) -> Result<usize> {
 
 /// The part files of the snapshot at `path`, in order, checked to exist (reading headers only).
 fn locate(path: &Path) -> Result<Vec<PathBuf>> {
+    locate_parts(path, "snapshot", num_files)
+}
+
+/// The part files of the `what` (`snapshot`, `catalogue`) at `path` — a file, one part of a
+/// multi-file set, or the set's base — in order, checked to exist; `num_files` reads the file
+/// count a part's header states.
+pub(crate) fn locate_parts(
+    path: &Path,
+    what: &str,
+    num_files: impl Fn(&Path) -> Result<usize>,
+) -> Result<Vec<PathBuf>> {
     if path.is_file() {
         let n = num_files(path)?;
         if n <= 1 {
@@ -210,18 +221,18 @@ fn locate(path: &Path) -> Result<Vec<PathBuf>> {
                 path.display()
             );
         };
-        return names.all(n);
+        return names.all(n, what);
     }
     let Some(names) = PartNames::for_base(path) else {
         bail!(
-            "no snapshot at {} (neither a file nor a multi-file base with {} or {})",
+            "no {what} at {} (neither a file nor a multi-file base with {} or {})",
             path.display(),
             PartNames::new(path, "").path(0).display(),
             PartNames::new(path, ".hdf5").path(0).display()
         );
     };
     let n = num_files(&names.path(0))?;
-    names.all(n)
+    names.all(n, what)
 }
 
 fn open_types(path: &Path, types: Types) -> Result<(GadgetFile, SnapshotFormat, usize)> {
@@ -283,15 +294,16 @@ pub fn sha256_of(files: &[PathBuf]) -> Result<String> {
 }
 
 /// How the parts of a multi-file set are named: `base.i` then `suffix` (`""` for Gadget
-/// binary's `snap_005.3`, `".hdf5"` for `snap_005.3.hdf5`).
+/// binary's `snap_005.3`, `".hdf5"` for `snap_005.3.hdf5`); snapshots and halo catalogues
+/// alike.
 #[derive(Debug, Clone, PartialEq)]
-struct PartNames {
+pub(crate) struct PartNames {
     base: PathBuf,
     suffix: OsString,
 }
 
 impl PartNames {
-    fn new(base: &Path, suffix: &str) -> Self {
+    pub(crate) fn new(base: &Path, suffix: &str) -> Self {
         Self {
             base: base.to_path_buf(),
             suffix: suffix.into(),
@@ -299,22 +311,22 @@ impl PartNames {
     }
 
     /// The naming whose part 0 exists beside a base path that is not a file itself.
-    fn for_base(base: &Path) -> Option<Self> {
+    pub(crate) fn for_base(base: &Path) -> Option<Self> {
         ["", ".hdf5", ".h5"]
             .into_iter()
             .map(|s| Self::new(base, s))
             .find(|n| n.path(0).is_file())
     }
 
-    fn path(&self, i: usize) -> PathBuf {
+    pub(crate) fn path(&self, i: usize) -> PathBuf {
         let mut s = OsString::from(self.base.as_os_str());
         s.push(format!(".{i}"));
         s.push(&self.suffix);
         PathBuf::from(s)
     }
 
-    /// Parts 0..n, each checked to exist.
-    fn all(&self, n: usize) -> Result<Vec<PathBuf>> {
+    /// Parts 0..n of a `what` (`snapshot`, `catalogue`), each checked to exist.
+    pub(crate) fn all(&self, n: usize, what: &str) -> Result<Vec<PathBuf>> {
         (0..n)
             .map(|i| {
                 let p = self.path(i);
@@ -322,7 +334,7 @@ impl PartNames {
                     Ok(p)
                 } else {
                     bail!(
-                        "part {i} of the {n}-file snapshot {} is missing: no file {}",
+                        "part {i} of the {n}-file {what} {} is missing: no file {}",
                         self.base.display(),
                         p.display()
                     )

@@ -1,6 +1,9 @@
 //! GADGET-4's FoF/SUBFIND catalogues of the fixture run: the binary and HDF5 files against each
 //! other, against the group lengths GADGET-4 reported and against the group-ordered snapshot
-//! they index; format-2, big-endian and multi-file re-encodings; refusals; `ttt inspect`.
+//! they index; format-2, big-endian and multi-file re-encodings; refusals; `ttt inspect`; a
+//! multi-file catalogue uploaded part by part and used by a job.
+
+mod common;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -514,4 +517,80 @@ fn ttt_inspect_describes_both_catalogue_files() {
         let got: Vec<u64> = serde_json::from_value(v["largest_group_lengths"].clone()).unwrap();
         assert_eq!(got, largest);
     }
+}
+
+#[test]
+fn a_multi_file_catalogue_is_uploaded_part_by_part_and_used_by_a_job() {
+    use common::{Client, Server, data_dir, token};
+    use serde_json::json;
+    let dir = tempfile::tempdir().unwrap();
+    let parts = split_binary(dir.path(), &[0, 30, 80]);
+    let (_data_dir, data) = data_dir();
+    let alice = token(&data, "alice", false);
+    let server = Server::start(&data);
+    let client = Client::with_timeout(&server, std::time::Duration::from_secs(60));
+    let sim = client.new_simulation(&alice, "gadget4");
+    for (label, file) in [
+        ("z50", "format1/snapshot_000"),
+        ("z0", "format1/snapshot_005"),
+    ] {
+        let bytes = std::fs::read(fixture(file)).unwrap();
+        client
+            .put(
+                &format!("/v1/simulations/{sim}/snapshots/{label}"),
+                &alice,
+                &bytes,
+            )
+            .ok(201);
+    }
+    let url = |k: usize| format!("/v1/simulations/{sim}/snapshots/fof_z0?part={k}&parts=2");
+    let first = client
+        .put(&url(1), &alice, &std::fs::read(&parts[1]).unwrap())
+        .ok(201);
+    assert_eq!(first["kind"], "catalogue");
+    assert_eq!(first["complete"], false);
+    assert_eq!(first["part_header"]["n_groups"], 50);
+    // Part 0 of a snapshot cannot join a catalogue's parts.
+    let snapshot = std::fs::read(fixture("format1/snapshot_004")).unwrap();
+    client.put(&url(0), &alice, &snapshot).problem(409);
+    let whole = client
+        .put(&url(0), &alice, &std::fs::read(&parts[0]).unwrap())
+        .ok(201);
+    assert_eq!(whole["complete"], true);
+    assert_eq!(whole["header"]["n_groups"], 80);
+    assert_eq!(whole["header"]["n_ids"], 9591);
+    assert_eq!(whole["header"]["num_files"], 2);
+
+    let spec = json!({"haloes": {"source": "catalogue", "label": "fof_z0",
+                                 "unbind": false, "min_particles": 19, "max_particles": null}});
+    let reply = client.post_json(
+        "/v1/jobs",
+        &alice,
+        &json!({"simulation": sim, "spec": spec}),
+    );
+    assert_eq!(reply.status, 202, "{}", reply.body);
+    let id = reply.json()["id"].as_i64().unwrap();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+    let job = loop {
+        let job = client.get(&format!("/v1/jobs/{id}"), Some(&alice)).json();
+        if job["status"] != "queued" && job["status"] != "running" {
+            break job;
+        }
+        assert!(std::time::Instant::now() < deadline, "{job}");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    assert_eq!(job["status"], "succeeded", "{job}");
+    // Without unbinding every one of the 80 groups is a halo, numbered as in the catalogue.
+    let result = client
+        .get(&format!("/v1/jobs/{id}/result"), Some(&alice))
+        .ok(200);
+    let lengths = group_lengths(&open(BINARY));
+    let haloes = result["haloes"].as_array().unwrap();
+    assert_eq!(haloes.len(), 80);
+    for h in haloes {
+        let g = h["id"].as_u64().unwrap() as usize;
+        assert_eq!(h["n_bound"].as_u64(), Some(lengths[g]), "group {g}");
+    }
+    let inputs = &result["provenance"]["inputs"];
+    assert_eq!(inputs[2]["label"], "fof_z0");
 }

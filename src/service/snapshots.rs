@@ -338,6 +338,13 @@ async fn receive(
     let staged_path = staged.path().to_path_buf();
     let part_header = blocking(move || validate_upload(&staged_path)).await?;
     let kind = part_header.kind();
+    // The other kind under a label says more than its file count would (checked again below,
+    // under the lock).
+    if let Some(row) = db::get_snapshot(&state.pool, simulation, label).await?
+        && row.kind != kind
+    {
+        return Err(kind_conflict(label, &row.kind, kind));
+    }
     if part_header.num_files() != parts {
         return Err(ApiError::invalid(
             "(body)",

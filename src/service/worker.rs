@@ -260,24 +260,13 @@ impl WorkerCtx {
         let mut inputs = Vec::with_capacity(snapshots.len());
         let mut units_read = Vec::with_capacity(snapshots.len());
         for (i, (label, shas)) in snapshots.iter().enumerate() {
-            let paths = shas
-                .iter()
-                .map(|s| object_path(&self.data_dir, s))
-                .collect::<anyhow::Result<Vec<_>>>()?;
+            let (paths, input) = stored_input(&self.data_dir, label, shas)?;
             // An HDF5 file's own units win over the simulation's metadata.
             let (snapshot, units) =
                 crate::snapfiles::load_part_files(&paths, &metadata.units, PARTICLE_TYPE)
                     .with_context(|| format!("snapshot {label:?}"))?;
             units_read.push((snapshot.scale_factor, units));
-            let sha256 = if paths.len() == 1 {
-                shas[0].clone()
-            } else {
-                crate::snapfiles::sha256_of(&paths)?
-            };
-            inputs.push(InputInfo {
-                label: label.clone(),
-                sha256: Some(sha256),
-            });
+            inputs.push(input);
             loaded.push(LabelledSnapshot {
                 label: label.clone(),
                 snapshot,
@@ -289,21 +278,10 @@ impl WorkerCtx {
         }
         let mut catalogues = Vec::new();
         if let Some((label, shas)) = catalogue {
-            let paths = shas
-                .iter()
-                .map(|s| object_path(&self.data_dir, s))
-                .collect::<anyhow::Result<Vec<_>>>()?;
+            let (paths, input) = stored_input(&self.data_dir, &label, &shas)?;
             let (cat, _) = crate::catalogues::load_catalogue_files(&paths)
                 .with_context(|| format!("halo catalogue {label:?}"))?;
-            let sha256 = if paths.len() == 1 {
-                shas[0].clone()
-            } else {
-                crate::snapfiles::sha256_of(&paths)?
-            };
-            inputs.push(InputInfo {
-                label: label.clone(),
-                sha256: Some(sha256),
-            });
+            inputs.push(input);
             catalogues.push(crate::snapfiles::labelled_catalogue(
                 &label,
                 cat,
@@ -341,6 +319,28 @@ impl WorkerCtx {
         .to_string();
         Ok(Outcome::Succeeded { document, timings })
     }
+}
+
+/// The stored files of a label's parts, and its identity for the provenance (one part's
+/// SHA-256 is the file's; several parts' is that of their concatenation, as `ttt analyze`'s).
+fn stored_input(
+    data_dir: &Path,
+    label: &str,
+    shas: &[String],
+) -> anyhow::Result<(Vec<PathBuf>, InputInfo)> {
+    let paths = shas
+        .iter()
+        .map(|s| object_path(data_dir, s))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let sha256 = match shas {
+        [one] => one.clone(),
+        _ => crate::snapfiles::sha256_of(&paths)?,
+    };
+    let input = InputInfo {
+        label: label.to_string(),
+        sha256: Some(sha256),
+    };
+    Ok((paths, input))
 }
 
 /// Where the store keeps the object with this SHA-256 (the store is rooted at the data

@@ -177,6 +177,17 @@ pub fn virial_radius(cosmo: &Cosmology, a: f64, m: f64) -> f64 {
     (3.0 * m / (4.0 * std::f64::consts::PI * delta * rho_crit)).cbrt()
 }
 
+/// Refuses a scale factor the unbinding energies cannot use, before any work is done.
+fn check_scale_factor(a: f64) -> Result<(), HaloError> {
+    if a.is_finite() && a > 0.0 {
+        return Ok(());
+    }
+    Err(HaloError::Invalid {
+        field: "scale_factor",
+        detail: format!("{a} is not positive"),
+    })
+}
+
 /// Finds, unbinds and selects the haloes of `snap`. `cosmo` gives H(a) for the Hubble-flow
 /// term and the virial radius; pass the simulation's own (its metadata, or its header).
 ///
@@ -189,12 +200,7 @@ pub fn find_haloes(
     progress: &dyn Progress,
 ) -> Result<HaloCatalogue, HaloError> {
     let a = snap.scale_factor;
-    if !(a.is_finite() && a > 0.0) {
-        return Err(HaloError::Invalid {
-            field: "scale_factor",
-            detail: format!("{a} is not positive"),
-        });
-    }
+    check_scale_factor(a)?;
     progress.report("fof", 0.0);
     let groups = find_groups(&snap.pos, &snap.ids, snap.box_mpc_h, &params.fof, progress)?;
     progress.report("fof", 1.0);
@@ -217,12 +223,7 @@ pub fn haloes_from_groups(
     progress: &dyn Progress,
 ) -> Result<HaloCatalogue, HaloError> {
     let a = snap.scale_factor;
-    if !(a.is_finite() && a > 0.0) {
-        return Err(HaloError::Invalid {
-            field: "scale_factor",
-            detail: format!("{a} is not positive"),
-        });
-    }
+    check_scale_factor(a)?;
     if numbers.len() != groups.len() {
         return Err(HaloError::Invalid {
             field: "numbers",
