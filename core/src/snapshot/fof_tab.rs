@@ -13,10 +13,11 @@
 //! right after the header. Format 2 puts an 8-byte label record before each block; labels are
 //! skipped, never trusted, so the same size rules decide.
 
-use std::io::{Read, Seek, SeekFrom};
+use std::io::{Read, Seek};
 
 use super::SnapshotError;
 use super::gadget::{Endian, Format};
+use super::records::{Span, Stream};
 use crate::halo::catalogue::{CatalogueObject, GroupCatalogue};
 
 /// Size of a catalogue's header record payload (a snapshot's is 256).
@@ -218,101 +219,6 @@ impl Decode for Endian {
     }
 }
 
-/// A record: where its leading marker is and its payload size.
-#[derive(Debug, Clone, Copy)]
-struct Span {
-    offset: u64,
-    payload: u64,
-}
-
-impl Span {
-    fn end(self) -> u64 {
-        self.offset + 8 + self.payload
-    }
-}
-
-/// A stream with its length; offsets relative to where it started.
-struct Stream<'a, R> {
-    r: &'a mut R,
-    start: u64,
-    len: u64,
-}
-
-impl<'a, R: Read + Seek> Stream<'a, R> {
-    fn new(r: &'a mut R) -> Result<Self, SnapshotError> {
-        let io = |source| SnapshotError::Io { offset: 0, source };
-        let start = r.stream_position().map_err(io)?;
-        let end = r.seek(SeekFrom::End(0)).map_err(io)?;
-        r.seek(SeekFrom::Start(start)).map_err(io)?;
-        Ok(Self {
-            r,
-            start,
-            len: end.saturating_sub(start),
-        })
-    }
-
-    fn read_at(&mut self, offset: u64, buf: &mut [u8], block: &str) -> Result<(), SnapshotError> {
-        let needed = buf.len() as u64;
-        let truncated = || SnapshotError::Truncated {
-            block: block.to_string(),
-            offset,
-            needed,
-        };
-        if offset.checked_add(needed).is_none_or(|end| end > self.len) {
-            return Err(truncated());
-        }
-        self.r
-            .seek(SeekFrom::Start(self.start + offset))
-            .map_err(|source| SnapshotError::Io { offset, source })?;
-        self.r.read_exact(buf).map_err(|source| {
-            if source.kind() == std::io::ErrorKind::UnexpectedEof {
-                truncated()
-            } else {
-                SnapshotError::Io { offset, source }
-            }
-        })
-    }
-
-    fn marker(&mut self, offset: u64, block: &str, e: Endian) -> Result<u64, SnapshotError> {
-        let mut b = [0; 4];
-        self.read_at(offset, &mut b, block)?;
-        Ok(u64::from(e.u32_at(&b, 0)))
-    }
-
-    /// The record at `offset`, its trailing marker checked.
-    fn record(&mut self, offset: u64, block: &str, e: Endian) -> Result<Span, SnapshotError> {
-        let payload = self.marker(offset, block, e)?;
-        let span = Span { offset, payload };
-        if span.end() > self.len {
-            return Err(SnapshotError::Truncated {
-                block: block.to_string(),
-                offset,
-                needed: payload + 8,
-            });
-        }
-        let trailing = self.marker(span.end() - 4, block, e)?;
-        if trailing != payload {
-            return Err(SnapshotError::Corrupt {
-                block: block.to_string(),
-                offset,
-                detail: format!(
-                    "leading record marker {payload} differs from trailing marker {trailing} at \
-                     byte {}",
-                    span.end() - 4
-                ),
-            });
-        }
-        Ok(span)
-    }
-
-    fn payload(&mut self, span: Span, block: &str) -> Result<Vec<u8>, SnapshotError> {
-        // `record` checked the span against the stream length, so this allocation is bounded.
-        let mut buf = vec![0u8; span.payload as usize];
-        self.read_at(span.offset + 4, &mut buf, block)?;
-        Ok(buf)
-    }
-}
-
 fn not_catalogue(detail: String) -> SnapshotError {
     SnapshotError::NotCatalogue(detail)
 }
@@ -352,7 +258,7 @@ fn header_span<R: Read + Seek>(
         Format::One => 0,
         Format::Two => label_record(s, 0, "HEAD label", endian)?.1,
     };
-    let head = s.record(head_at, "HEAD", endian)?;
+    let head = s.record(head_at, "HEAD", endian, |_| Ok(()))?;
     if head.payload != HEADER_BYTES {
         return Err(not_catalogue(if head.payload == 256 {
             format!(
@@ -377,7 +283,7 @@ fn label_record<R: Read + Seek>(
     block: &str,
     e: Endian,
 ) -> Result<(u64, u64), SnapshotError> {
-    let label = s.record(offset, block, e)?;
+    let label = s.record(offset, block, e, |_| Ok(()))?;
     if label.payload != 8 {
         return Err(SnapshotError::Corrupt {
             block: block.to_string(),
@@ -451,10 +357,10 @@ fn data_records<R: Read + Seek>(
         // The errors print "block {name}" and the byte offset themselves.
         let name = (out.len() + 1).to_string();
         let span = match format {
-            Format::One => s.record(offset, &name, e)?,
+            Format::One => s.record(offset, &name, e, |_| Ok(()))?,
             Format::Two => {
                 let (announced, at) = label_record(s, offset, &format!("label of {name}"), e)?;
-                let span = s.record(at, &name, e)?;
+                let span = s.record(at, &name, e, |_| Ok(()))?;
                 if span.payload + 8 != announced {
                     return Err(SnapshotError::Corrupt {
                         block: name,

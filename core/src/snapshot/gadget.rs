@@ -4,9 +4,10 @@
 //! Values here are in the file's own units (Gadget: kpc/h, 1e10 M☉/h, u = v_pec/√a); see
 //! [`super::Snapshot`] for the conversion to internal units.
 
-use std::io::{Read, Seek, SeekFrom, Write};
+use std::io::{Read, Seek, Write};
 
 use super::SnapshotError;
+use super::records::{Span, Stream};
 
 /// Gadget file variant.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -112,7 +113,7 @@ const HIGH_WORDS_IN_TAIL: usize = 168 - TAIL_START;
 const MIN_BYTES_PER_PARTICLE: u64 = 3 * 4 + 3 * 4 + 4;
 
 impl Endian {
-    fn u32(self, b: [u8; 4]) -> u32 {
+    pub(crate) fn u32(self, b: [u8; 4]) -> u32 {
         match self {
             Endian::Little => u32::from_le_bytes(b),
             Endian::Big => u32::from_be_bytes(b),
@@ -320,138 +321,12 @@ impl GadgetFile {
     }
 }
 
-/// A record found in the stream: where its leading marker is and how long its payload is.
-#[derive(Debug, Clone, Copy)]
-struct Span {
-    offset: u64,
-    payload: u64,
-}
-
-impl Span {
-    fn data(&self) -> u64 {
-        self.offset + 4
-    }
-
-    fn end(&self) -> u64 {
-        self.offset + 8 + self.payload
-    }
-}
-
 /// The records a snapshot needs, located and size-checked.
 struct Blocks {
     pos: Span,
     vel: Span,
     id: Span,
     mass: Option<Span>,
-}
-
-/// A stream with its start and length, offsets relative to the start.
-struct Stream<'a, R> {
-    r: &'a mut R,
-    start: u64,
-    len: u64,
-    /// Current position relative to `start`, so sequential reads do not seek (a seek discards a
-    /// `BufReader`'s buffer).
-    at: u64,
-}
-
-impl<'a, R: Read + Seek> Stream<'a, R> {
-    fn new(r: &'a mut R) -> Result<Self, SnapshotError> {
-        let io = |source| SnapshotError::Io { offset: 0, source };
-        let start = r.stream_position().map_err(io)?;
-        let end = r.seek(SeekFrom::End(0)).map_err(io)?;
-        r.seek(SeekFrom::Start(start)).map_err(io)?;
-        Ok(Self {
-            r,
-            start,
-            len: end.saturating_sub(start),
-            at: 0,
-        })
-    }
-
-    /// Reads exactly `buf.len()` bytes at `offset`; `block` names what is being read.
-    fn read_at(&mut self, offset: u64, buf: &mut [u8], block: &str) -> Result<(), SnapshotError> {
-        let needed = buf.len() as u64;
-        if offset.checked_add(needed).is_none_or(|end| end > self.len) {
-            return Err(SnapshotError::Truncated {
-                block: block.to_string(),
-                offset,
-                needed,
-            });
-        }
-        if self.at != offset {
-            self.r
-                .seek(SeekFrom::Start(self.start + offset))
-                .map_err(|source| SnapshotError::Io { offset, source })?;
-            self.at = offset;
-        }
-        // Keep `at` unknown until the read succeeds, so a failed read forces a seek next time.
-        self.at = u64::MAX;
-        self.r.read_exact(buf).map_err(|source| {
-            if source.kind() == std::io::ErrorKind::UnexpectedEof {
-                SnapshotError::Truncated {
-                    block: block.to_string(),
-                    offset,
-                    needed,
-                }
-            } else {
-                SnapshotError::Io { offset, source }
-            }
-        })?;
-        self.at = offset + needed;
-        Ok(())
-    }
-
-    fn marker(&mut self, offset: u64, block: &str, endian: Endian) -> Result<u64, SnapshotError> {
-        let mut b = [0; 4];
-        self.read_at(offset, &mut b, block)?;
-        Ok(u64::from(endian.u32(b)))
-    }
-
-    /// Reads the leading marker of the record at `offset`, lets `check` reject a payload size
-    /// before the bounds are tested (a corrupt marker is reported as such, not as a truncation),
-    /// then checks that the record fits and that its trailing marker matches.
-    fn record(
-        &mut self,
-        offset: u64,
-        block: &str,
-        endian: Endian,
-        check: impl FnOnce(u64) -> Result<(), String>,
-    ) -> Result<Span, SnapshotError> {
-        let payload = self.marker(offset, block, endian)?;
-        check(payload).map_err(|detail| SnapshotError::Corrupt {
-            block: block.to_string(),
-            offset,
-            detail,
-        })?;
-        let span = Span { offset, payload };
-        if span.end() > self.len {
-            return Err(SnapshotError::Truncated {
-                block: block.to_string(),
-                offset,
-                needed: payload + 8,
-            });
-        }
-        let trailing = self.marker(span.end() - 4, block, endian)?;
-        if trailing != payload {
-            return Err(SnapshotError::Corrupt {
-                block: block.to_string(),
-                offset,
-                detail: format!(
-                    "leading record marker {payload} differs from trailing marker {trailing} at byte {}",
-                    span.end() - 4
-                ),
-            });
-        }
-        Ok(span)
-    }
-
-    fn payload(&mut self, span: Span, block: &str) -> Result<Vec<u8>, SnapshotError> {
-        // `record` has checked the span against the stream length, so this is bounded.
-        let mut buf = vec![0u8; span.payload as usize];
-        self.read_at(span.data(), &mut buf, block)?;
-        Ok(buf)
-    }
 }
 
 /// Detects format and byte order from the first marker.

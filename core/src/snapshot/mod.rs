@@ -9,6 +9,7 @@ pub mod fof_tab;
 pub mod gadget;
 pub mod ids;
 pub mod lattice;
+mod records;
 
 use thiserror::Error;
 
