@@ -24,7 +24,7 @@ use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 
 use hdf5_pure::{AttrValue, Dataset, Datatype, DatatypeByteOrder, File};
-use ttt_core::halo::catalogue::{CatalogueObject, GroupCatalogue};
+use ttt_core::halo::catalogue::CatalogueObject;
 use ttt_core::snapshot::fof_tab::{self, CatalogueHeader, CataloguePart};
 use ttt_core::snapshot::gadget::{self, GadgetFile, Header};
 use ttt_core::snapshot::{Endian, SnapshotUnits, VelocityConvention};
@@ -309,21 +309,7 @@ pub fn read_catalogue_part(path: &Path) -> Result<CataloguePart, Hdf5Error> {
         h.n_subhaloes,
         "Nsubhalos_ThisFile",
     )?;
-    let part = CataloguePart {
-        catalogue: GroupCatalogue {
-            scale_factor: h.time,
-            redshift: h.redshift,
-            box_size: h.box_size,
-            groups,
-            subhaloes,
-        },
-        layout: None,
-        num_files: h.num_files,
-        n_groups_total: h.n_groups_total,
-        n_subhaloes_total: h.n_subhaloes_total,
-        n_ids_total: h.n_ids_total,
-        n_ids: h.n_ids,
-    };
+    let part = h.into_part(groups, subhaloes, None);
     fof_tab::check_part(&part).map_err(|f| {
         let (table, kind) = if f.field.starts_with("Subhalo") {
             ("Subhalo", "subhalo")

@@ -59,6 +59,33 @@ pub struct CatalogueHeader {
     pub box_size: f64,
 }
 
+impl CatalogueHeader {
+    /// The part this header heads, holding `groups` and `subhaloes`, read from a binary file of
+    /// `layout` (`None`: HDF5).
+    pub fn into_part(
+        self,
+        groups: Vec<CatalogueObject>,
+        subhaloes: Vec<CatalogueObject>,
+        layout: Option<CatalogueLayout>,
+    ) -> CataloguePart {
+        CataloguePart {
+            catalogue: GroupCatalogue {
+                scale_factor: self.time,
+                redshift: self.redshift,
+                box_size: self.box_size,
+                groups,
+                subhaloes,
+            },
+            layout,
+            num_files: self.num_files,
+            n_groups_total: self.n_groups_total,
+            n_subhaloes_total: self.n_subhaloes_total,
+            n_ids_total: self.n_ids_total,
+            n_ids: self.n_ids,
+        }
+    }
+}
+
 /// One file of a catalogue: its objects (global offsets and group numbers, as GADGET-4 writes
 /// them) and what its header says about the whole.
 #[derive(Debug, Clone, PartialEq)]
@@ -550,25 +577,12 @@ pub fn read_catalogue<R: Read + Seek>(r: &mut R) -> Result<CataloguePart, Snapsh
         let nr = read(k, "SubhaloGroupNr")?;
         subhaloes = decode_objects(e, wu, ns as usize, &f, Some(&nr))?;
     }
-    let part = CataloguePart {
-        catalogue: GroupCatalogue {
-            scale_factor: h.time,
-            redshift: h.redshift,
-            box_size: h.box_size,
-            groups,
-            subhaloes,
-        },
-        layout: Some(CatalogueLayout {
-            format,
-            endian: e,
-            float_bytes: w as u8,
-        }),
-        num_files: h.num_files,
-        n_groups_total: h.n_groups_total,
-        n_subhaloes_total: h.n_subhaloes_total,
-        n_ids_total: h.n_ids_total,
-        n_ids: h.n_ids,
+    let layout = CatalogueLayout {
+        format,
+        endian: e,
+        float_bytes: w as u8,
     };
+    let part = h.into_part(groups, subhaloes, Some(layout));
     check_part(&part).map_err(|f| {
         let block = match f.field {
             "GroupLen" | "GroupLenType" | "GroupOffsetType" | "GroupPos" | "GroupMass" => {
