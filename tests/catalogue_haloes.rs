@@ -247,3 +247,175 @@ fn analyze_with_the_catalogue_gives_the_fof_document() {
         "{msg}"
     );
 }
+
+/// The fixture's z = 0 output tiled `TTT_TILES`³ times (default 8: 256³ particles in a box of
+/// 84.55 Mpc/h) into `TTT_TILED_DIR`, as a GADGET-4-layout HDF5 snapshot (f32, contiguous) and
+/// its catalogue: the benchmark of reading a 256³ file and of the catalogue route against FoF.
+/// Tiling a periodic box keeps every neighbourhood, so FoF must find each group once per tile.
+/// `TTT_TILED_DIR=DIR cargo test --release --test catalogue_haloes -- --ignored --nocapture`,
+/// then time `ttt haloes DIR/snapshot_005.hdf5 [--catalogue DIR/fof_subhalo_tab_005.hdf5]`.
+#[test]
+#[ignore = "writes a 256³ run to TTT_TILED_DIR"]
+fn write_a_tiled_run_for_the_benchmark() {
+    use hdf5_pure::{AttrValue, FileBuilder};
+    let dir = PathBuf::from(std::env::var("TTT_TILED_DIR").expect("TTT_TILED_DIR"));
+    let tiles: usize = std::env::var("TTT_TILES").map_or(8, |t| t.parse().unwrap());
+    let bytes = std::fs::read(fixture("format1/snapshot_005")).unwrap();
+    let snap = gadget::read_file(&mut std::io::Cursor::new(bytes))
+        .unwrap()
+        .0;
+    let (cat, _) =
+        tidal_torque::catalogues::open_catalogue(&fixture("hdf5/fof_subhalo_tab_005.hdf5"))
+            .unwrap();
+    let h = &snap.header;
+    let (l, n) = (h.box_size, snap.ids.len());
+    let copies = tiles.pow(3);
+    let shift = |c: usize| {
+        let (x, y, z) = (c / (tiles * tiles), (c / tiles) % tiles, c % tiles);
+        [x, y, z].map(|i| i as f64 * l)
+    };
+    // GADGET-4's order: every group's particles, group by group, then the rest. The fixture's
+    // first `in_groups` particles are its groups'. A group across the small box's boundary
+    // takes each member from the tile where it lies next to the group's position, so that each
+    // tile's group is one group of the large box.
+    let in_groups = cat.groups.iter().map(|g| g.len_type[1]).sum::<u64>() as usize;
+    let big = l * tiles as f64;
+    let index = |x: [i64; 3]| {
+        let t = tiles as i64;
+        let w = x.map(|i| i.rem_euclid(t) as usize);
+        (w[0] * tiles + w[1]) * tiles + w[2]
+    };
+    let (mut pos, mut vel, mut ids) = (Vec::new(), Vec::new(), Vec::new());
+    for c in 0..copies {
+        let s = shift(c);
+        let cell = s.map(|x| (x / l).round() as i64);
+        for g in &cat.groups {
+            let (off, len) = (g.offset_type[1] as usize, g.len_type[1] as usize);
+            for i in off..off + len {
+                let mut at = [0.0; 3];
+                let mut from = cell;
+                for d in 0..3 {
+                    let dx = snap.pos[i][d] - g.pos[d];
+                    let k = -(dx / l).round();
+                    at[d] = (snap.pos[i][d] + k * l + s[d]).rem_euclid(big);
+                    from[d] += k as i64;
+                }
+                pos.extend(at.map(|x| x as f32));
+                vel.extend(snap.vel[i].map(|v| v as f32));
+                ids.push(snap.ids[i] as u32 + (index(from) * n) as u32);
+            }
+        }
+    }
+    for c in 0..copies {
+        let s = shift(c);
+        for i in in_groups..n {
+            pos.extend((0..3).map(|d| (snap.pos[i][d] + s[d]) as f32));
+            vel.extend(snap.vel[i].map(|v| v as f32));
+            ids.push(snap.ids[i] as u32 + (c * n) as u32);
+        }
+    }
+    let total = (n * copies) as u64;
+    let mut f = FileBuilder::new();
+    let mut hg = f.create_group("Header");
+    hg.set_attr("BoxSize", AttrValue::F64(l * tiles as f64));
+    hg.set_attr("MassTable", AttrValue::F64Array(h.mass.to_vec()));
+    hg.set_attr(
+        "NumPart_ThisFile",
+        AttrValue::I32Array(vec![0, total as i32, 0, 0, 0, 0]),
+    );
+    hg.set_attr(
+        "NumPart_Total",
+        AttrValue::U32Array(vec![0, total as u32, 0, 0, 0, 0]),
+    );
+    hg.set_attr("NumFilesPerSnapshot", AttrValue::I32(1));
+    hg.set_attr("Omega0", AttrValue::F64(h.omega0));
+    hg.set_attr("OmegaLambda", AttrValue::F64(h.omega_lambda));
+    hg.set_attr("HubbleParam", AttrValue::F64(h.hubble_param));
+    hg.set_attr("Redshift", AttrValue::F64(h.redshift));
+    hg.set_attr("Time", AttrValue::F64(h.time));
+    hg.set_attr("UnitLength_in_cm", AttrValue::F64(3.085678e21));
+    hg.set_attr("UnitMass_in_g", AttrValue::F64(1.989e43));
+    hg.set_attr("UnitVelocity_in_cm_per_s", AttrValue::F64(1e5));
+    f.add_group(hg.finish());
+    let mut pt = f.create_group("PartType1");
+    pt.create_dataset("Coordinates")
+        .with_f32_data(&pos)
+        .with_shape(&[total, 3]);
+    pt.create_dataset("Velocities")
+        .with_f32_data(&vel)
+        .with_shape(&[total, 3])
+        .set_attr("a_scaling", AttrValue::F64(0.5));
+    pt.create_dataset("ParticleIDs")
+        .with_u32_data(&ids)
+        .with_shape(&[total]);
+    f.add_group(pt.finish());
+    f.write(dir.join("snapshot_005.hdf5")).unwrap();
+    drop((pos, vel, ids));
+
+    let mut f = FileBuilder::new();
+    let mut hg = f.create_group("Header");
+    let (ng, ns) = (cat.groups.len(), cat.subhaloes.len());
+    let nids = in_groups as u64;
+    for (k, v) in [
+        ("Ngroups_ThisFile", ng * copies),
+        ("Ngroups_Total", ng * copies),
+        ("Nsubhalos_ThisFile", ns * copies),
+        ("Nsubhalos_Total", ns * copies),
+        ("Nids_ThisFile", nids as usize * copies),
+        ("Nids_Total", nids as usize * copies),
+    ] {
+        hg.set_attr(k, AttrValue::U64(v as u64));
+    }
+    hg.set_attr("NumFiles", AttrValue::I32(1));
+    hg.set_attr("Time", AttrValue::F64(cat.scale_factor));
+    hg.set_attr("Redshift", AttrValue::F64(cat.redshift));
+    hg.set_attr("BoxSize", AttrValue::F64(cat.box_size * tiles as f64));
+    f.add_group(hg.finish());
+    for (table, objects) in [("Group", &cat.groups), ("Subhalo", &cat.subhaloes)] {
+        let rows = (objects.len() * copies) as u64;
+        let (mut len, mut lt, mut ot, mut pos, mut mass, mut nr) =
+            (vec![], vec![], vec![], vec![], vec![], vec![]);
+        for c in 0..copies {
+            let s = shift(c);
+            for o in objects.iter() {
+                len.push(o.len_type.iter().sum::<u64>() as i32);
+                lt.extend(o.len_type.map(|x| x as i32));
+                let mut off = o.offset_type;
+                off[1] += (c * in_groups) as u64;
+                ot.extend(off.map(|x| x as i64));
+                pos.extend((0..3).map(|d| (o.pos[d] + s[d]) as f32));
+                mass.push(o.mass as f32);
+                nr.extend(o.group.map(|g| (g as usize + c * ng) as i64));
+            }
+        }
+        let mut g = f.create_group(table);
+        g.create_dataset(&format!("{table}Len"))
+            .with_i32_data(&len)
+            .with_shape(&[rows]);
+        g.create_dataset(&format!("{table}LenType"))
+            .with_i32_data(&lt)
+            .with_shape(&[rows, 6]);
+        g.create_dataset(&format!("{table}OffsetType"))
+            .with_i64_data(&ot)
+            .with_shape(&[rows, 6]);
+        g.create_dataset(&format!("{table}Pos"))
+            .with_f32_data(&pos)
+            .with_shape(&[rows, 3]);
+        g.create_dataset(&format!("{table}Mass"))
+            .with_f32_data(&mass)
+            .with_shape(&[rows]);
+        if table == "Subhalo" {
+            g.create_dataset("SubhaloGroupNr")
+                .with_i64_data(&nr)
+                .with_shape(&[rows]);
+        }
+        f.add_group(g.finish());
+    }
+    f.write(dir.join("fof_subhalo_tab_005.hdf5")).unwrap();
+    println!(
+        "{} particles, {} groups in {}",
+        total,
+        ng * copies,
+        dir.display()
+    );
+}
