@@ -1,7 +1,7 @@
 //! GADGET-4's own FoF groups against the built-in friends-of-friends, on the fixture run:
 //! `ttt haloes --catalogue` and `ttt analyze --catalogue` give the haloes FoF gives, SUBFIND's
-//! subhaloes lie inside the groups, and a catalogue paired with a snapshot it does not index is
-//! refused.
+//! subhaloes lie inside the groups, the fixture tiled 2³ times gives every group once per tile
+//! by either route, and a catalogue paired with a snapshot it does not index is refused.
 
 use std::collections::{BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
@@ -249,17 +249,77 @@ fn analyze_with_the_catalogue_gives_the_fof_document() {
 }
 
 /// The fixture's z = 0 output tiled `TTT_TILES`³ times (default 8: 256³ particles in a box of
-/// 84.55 Mpc/h) into `TTT_TILED_DIR`, as a GADGET-4-layout HDF5 snapshot (f32, contiguous) and
-/// its catalogue: the benchmark of reading a 256³ file and of the catalogue route against FoF.
-/// Tiling a periodic box keeps every neighbourhood, so FoF must find each group once per tile.
-/// `TTT_TILED_DIR=DIR cargo test --release --test catalogue_haloes -- --ignored --nocapture`,
-/// then time `ttt haloes DIR/snapshot_005.hdf5 [--catalogue DIR/fof_subhalo_tab_005.hdf5]`.
+/// 84.55 Mpc/h) into `TTT_TILED_DIR`: the benchmark of reading a 256³ file and of the catalogue
+/// route against FoF. `TTT_TILED_DIR=DIR cargo test --release --test catalogue_haloes --
+/// --ignored --nocapture`, then time `ttt haloes DIR/snapshot_005.hdf5 [--catalogue
+/// DIR/fof_subhalo_tab_005.hdf5]`.
 #[test]
 #[ignore = "writes a 256³ run to TTT_TILED_DIR"]
 fn write_a_tiled_run_for_the_benchmark() {
-    use hdf5_pure::{AttrValue, FileBuilder};
     let dir = PathBuf::from(std::env::var("TTT_TILED_DIR").expect("TTT_TILED_DIR"));
     let tiles: usize = std::env::var("TTT_TILES").map_or(8, |t| t.parse().unwrap());
+    write_tiled(&dir, tiles);
+}
+
+#[test]
+fn in_a_tiled_box_fof_finds_every_group_once_per_tile_and_the_catalogue_agrees() {
+    let dir = tempfile::tempdir().unwrap();
+    write_tiled(dir.path(), 2);
+    let snap = dir.path().join("snapshot_005.hdf5").display().to_string();
+    let cat = dir
+        .path()
+        .join("fof_subhalo_tab_005.hdf5")
+        .display()
+        .to_string();
+    let run = |extra: &[&str]| {
+        let mut args = vec!["haloes", snap.as_str(), "--softening", "0.011"];
+        args.extend(extra);
+        ok_json(&args)
+    };
+    let small = path("format1/snapshot_005");
+    let one = ok_json(&["haloes", &small, "--softening", "0.011"]);
+    let fof = run(&[]);
+    let from_catalogue = run(&["--catalogue", &cat]);
+    // Periodic images tile exactly: the same haloes, eight times, however a group straddled the
+    // small box's boundary; the catalogue's groups (each tile's members taken across tiles) too.
+    let sizes = |doc: &Value| {
+        let mut v: Vec<(u64, u64)> = doc["haloes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|h| (h["n_fof"].as_u64().unwrap(), h["n_bound"].as_u64().unwrap()))
+            .collect();
+        v.sort_unstable();
+        v
+    };
+    let eight: Vec<(u64, u64)> = {
+        let mut v: Vec<_> = sizes(&one).into_iter().flat_map(|s| [s; 8]).collect();
+        v.sort_unstable();
+        v
+    };
+    assert_eq!(sizes(&fof), eight);
+    assert_eq!(sizes(&from_catalogue), eight);
+    let members = |doc: &Value| -> BTreeSet<Vec<u64>> {
+        doc["haloes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|h| serde_json::from_value(h["members"].clone()).unwrap_or_default())
+            .collect()
+    };
+    let with_members = |extra: &[&str]| {
+        let mut e = vec!["--members"];
+        e.extend(extra);
+        members(&run(&e))
+    };
+    assert!(with_members(&[]) == with_members(&["--catalogue", &cat]));
+}
+
+/// Writes the fixture's z = 0 output tiled `tiles`³ times into `dir`, as a GADGET-4-layout HDF5
+/// snapshot (f32, contiguous, in GADGET-4's group order) and its catalogue. Tiling a periodic
+/// box keeps every neighbourhood, so FoF must find each group once per tile.
+fn write_tiled(dir: &Path, tiles: usize) {
+    use hdf5_pure::{AttrValue, FileBuilder};
     let bytes = std::fs::read(fixture("format1/snapshot_005")).unwrap();
     let snap = gadget::read_file(&mut std::io::Cursor::new(bytes))
         .unwrap()
