@@ -62,10 +62,9 @@ pub fn labelled_catalogue(
     loaded: &[(f64, SnapshotUnits)],
     fallback: &SnapshotUnits,
 ) -> ttt_core::analysis::LabelledCatalogue {
-    let a = catalogue.scale_factor;
     let units = loaded
         .iter()
-        .find(|(s, _)| (s - a).abs() <= 1e-6 * a)
+        .find(|(a, _)| catalogue.is_of_output(*a))
         .map_or(fallback, |(_, u)| u);
     ttt_core::analysis::LabelledCatalogue {
         label: label.to_string(),

@@ -54,6 +54,14 @@ pub struct GroupCatalogue {
     pub subhaloes: Vec<CatalogueObject>,
 }
 
+impl GroupCatalogue {
+    /// Whether the catalogue is of the output at scale factor `a` (to a part in 10⁶; a NaN on
+    /// either side is a mismatch).
+    pub fn is_of_output(&self, a: f64) -> bool {
+        (self.scale_factor - a).abs() <= 1e-6 * a.max(self.scale_factor)
+    }
+}
+
 /// Which objects of a catalogue are the haloes.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -106,9 +114,7 @@ pub fn member_groups(
     min_group: usize,
 ) -> Result<CatalogueGroups, HaloError> {
     let a = snap.scale_factor;
-    // Written so that a NaN anywhere is a mismatch too.
-    let same_time = (cat.scale_factor - a).abs() <= 1e-6 * a.max(cat.scale_factor);
-    if !same_time {
+    if !cat.is_of_output(a) {
         return Err(mismatch(format!(
             "the catalogue is of the output at a = {} (z = {}), the snapshot at a = {a} \
              (z = {}): they must be of the same output",
