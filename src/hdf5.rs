@@ -368,18 +368,23 @@ fn catalogue_objects(
     let read_err = |field: &str, e: hdf5_pure::Error| {
         invalid(format!("{table}/{table}{field}: cannot be read: {e}"))
     };
+    // A dataset read whole must hold what its checked shape says.
+    let counted = |field: &str, width: u64, read: usize| {
+        let want = n.saturating_mul(width);
+        if read as u64 == want {
+            Ok(())
+        } else {
+            Err(invalid(format!(
+                "{table}/{table}{field}: read {read} values, expected {want}"
+            )))
+        }
+    };
     let ints = |field: &str, width: u64| -> Result<Option<Vec<i64>>, Hdf5Error> {
         let Some(d) = open(field, width)? else {
             return Ok(None);
         };
         let v = d.read_i64().map_err(|e| read_err(field, e))?;
-        if v.len() as u64 != n.saturating_mul(width) {
-            return Err(invalid(format!(
-                "{table}/{table}{field}: read {} values, expected {}",
-                v.len(),
-                n.saturating_mul(width)
-            )));
-        }
+        counted(field, width, v.len())?;
         if let Some(i) = v.iter().position(|&x| x < 0) {
             return Err(invalid(format!(
                 "{table}/{table}{field}: {} {}: negative value {}",
@@ -395,13 +400,7 @@ fn catalogue_objects(
             return Ok(None);
         };
         let v = d.read_f64().map_err(|e| read_err(field, e))?;
-        if v.len() as u64 != n.saturating_mul(width) {
-            return Err(invalid(format!(
-                "{table}/{table}{field}: read {} values, expected {}",
-                v.len(),
-                n.saturating_mul(width)
-            )));
-        }
+        counted(field, width, v.len())?;
         Ok(Some(v))
     };
     let len = ints("Len", 1)?;
