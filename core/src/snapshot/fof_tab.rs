@@ -151,16 +151,10 @@ impl CatalogueHeader {
         if self.num_files == 0 {
             return bad("NumFiles", "0 files".to_string());
         }
-        if !(self.time.is_finite() && self.time > 0.0) {
-            return bad("Time", format!("scale factor {} is not > 0", self.time));
-        }
-        if !(self.redshift.is_finite() && self.redshift > -1.0) {
-            return bad("Redshift", format!("{} is not > -1", self.redshift));
-        }
-        if !(self.box_size.is_finite() && self.box_size > 0.0) {
-            return bad("BoxSize", format!("{} is not > 0", self.box_size));
-        }
-        Ok(())
+        super::gadget::check_output(
+            [self.time, self.redshift, self.box_size],
+            ["Time", "Redshift", "BoxSize"],
+        )
     }
 
     /// Decodes the 80-byte payload `<6q i 4x 3d>`.

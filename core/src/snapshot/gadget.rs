@@ -264,15 +264,10 @@ impl Header {
                 return bad("mass", format!("type {t} has mass {m}"));
             }
         }
-        if !(self.time.is_finite() && self.time > 0.0) {
-            return bad("time", format!("scale factor {} is not > 0", self.time));
-        }
-        if !(self.redshift.is_finite() && self.redshift > -1.0) {
-            return bad("redshift", format!("{} is not > -1", self.redshift));
-        }
-        if !(self.box_size.is_finite() && self.box_size > 0.0) {
-            return bad("box_size", format!("{} is not > 0", self.box_size));
-        }
+        check_output(
+            [self.time, self.redshift, self.box_size],
+            ["time", "redshift", "box_size"],
+        )?;
         if !(self.omega0.is_finite() && self.omega0 >= 0.0) {
             return bad("omega0", format!("{} is not >= 0", self.omega0));
         }
@@ -327,6 +322,26 @@ struct Blocks {
     vel: Span,
     id: Span,
     mass: Option<Span>,
+}
+
+/// The checks every output's header gets, snapshot or group catalogue: scale factor > 0,
+/// redshift > −1 and box > 0, all finite; `names` are the header's own field names.
+pub(crate) fn check_output(
+    [time, redshift, box_size]: [f64; 3],
+    names: [&'static str; 3],
+) -> Result<(), SnapshotError> {
+    let bad =
+        |field: &'static str, detail: String| Err(SnapshotError::InvalidHeader { field, detail });
+    if !(time.is_finite() && time > 0.0) {
+        return bad(names[0], format!("scale factor {time} is not > 0"));
+    }
+    if !(redshift.is_finite() && redshift > -1.0) {
+        return bad(names[1], format!("{redshift} is not > -1"));
+    }
+    if !(box_size.is_finite() && box_size > 0.0) {
+        return bad(names[2], format!("{box_size} is not > 0"));
+    }
+    Ok(())
 }
 
 /// Detects format and byte order from the first marker.
