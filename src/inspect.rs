@@ -266,6 +266,25 @@ mod tests {
     }
 
     #[test]
+    fn the_lattice_report_tells_ics_from_an_evolved_state_by_crossed_orbits() {
+        let lattice = |name: &str| {
+            let v =
+                run_inspect(&[PathBuf::from(format!("{FIXTURE}format1/{name}"))]).expect("inspect");
+            v["lattice"].clone()
+        };
+        let (ic, z3) = (lattice("snapshot_000"), lattice("snapshot_001"));
+        assert_eq!(ic["displaced_lattice"], true);
+        assert_eq!(ic["crossed_fraction"], 0.0);
+        // z = 3 is 1.2 spacings rms from its sites, and orbits have crossed.
+        assert_eq!(z3["displaced_lattice"], false);
+        assert!(z3["crossed_fraction"].as_f64().unwrap() > 1e-3, "{z3}");
+        assert!(
+            z3["rms_displacement_over_spacing"].as_f64().unwrap() > 1.0,
+            "{z3}"
+        );
+    }
+
+    #[test]
     fn several_paths_give_an_array_and_errors_name_the_path() {
         let paths = [
             PathBuf::from(format!("{FIXTURE}format2/snapshot_005")),

@@ -441,11 +441,14 @@ fn bad_inputs_are_named_errors() {
         msg.contains("z0.6") && msg.contains("same particle IDs"),
         "{msg}"
     );
-    // An evolved snapshot as the ICs: not near the lattice.
-    let mut spec = reference_spec();
-    spec.snapshots.ic = Some("z1.2".into());
-    let msg = err(&base, &spec);
-    assert!(msg.contains("not near the ID lattice"), "{msg}");
+    // An evolved snapshot taken as the ICs because it is the earliest: z = 3 is 1.9 spacings
+    // rms from its lattice site, and ICs stay below one.
+    let msg = err(&base[1..], &reference_spec());
+    assert!(
+        msg.contains("\"z3\", the earliest snapshot, does not look like initial conditions")
+            && msg.contains("snapshots.ic"),
+        "{msg}"
+    );
     // A role naming a missing label.
     let mut spec = reference_spec();
     spec.snapshots.others = Some(vec!["z7".into()]);
@@ -467,4 +470,536 @@ fn bad_inputs_are_named_errors() {
         msg.contains("z3") && msg.contains("same particles"),
         "{msg}"
     );
+}
+
+#[test]
+fn an_ic_snapshot_the_spec_names_is_trusted_with_a_warning() {
+    // The user says z = 3 is the ICs: it runs, and the document says its displacements are
+    // unusually large; taken as the earliest instead, it was refused (above).
+    let mut spec = reference_spec();
+    spec.snapshots.ic = Some("z3".into());
+    let result = analyse(&fixture()[1..], &spec);
+    let rms = result.lagrangian.rms_displacement_over_spacing;
+    assert!((1.0..1.5).contains(&rms), "{rms}");
+    assert!(
+        result
+            .warnings
+            .iter()
+            .any(|w| w.contains("\"z3\" against its ID lattice")
+                && w.contains("do not look like initial conditions")),
+        "{:?}",
+        result.warnings
+    );
+    // The real ICs carry no such warning.
+    let result = analyse(&fixture(), &reference_spec());
+    assert!(
+        !result
+            .warnings
+            .iter()
+            .any(|w| w.contains("unusually large")),
+        "{:?}",
+        result.warnings
+    );
+}
+
+/// Particles on a 256³ lattice in the paper's 84.55 Mpc/h box displaced by a Gaussian τCDM
+/// Zel'dovich field scaled to `rms` spacings (3-D), with IDs from `id_offset` in the order
+/// `order` of the sites (x slowest) and sites at cell centres when `half_cell`; the particles
+/// are stored in a scrambled order. Returns the snapshot and its lattice sites, by particle.
+fn displaced_lattice(
+    disp: &[Vec<f64>; 3],
+    n: usize,
+    id_of_site: impl Fn(usize) -> u64,
+    half_cell: bool,
+) -> (Snapshot, Vec<[f64; 3]>) {
+    let l = PAPER_BOX;
+    let h = l / n as f64;
+    let sites = n * n * n;
+    // A stride coprime with n³ scrambles the file order.
+    let order = (0..sites).map(|k| (k * 7_919_993) % sites);
+    let shift = if half_cell { 0.5 * h } else { 0.0 };
+    let mut pos = Vec::with_capacity(sites);
+    let mut q = Vec::with_capacity(sites);
+    let mut ids = Vec::with_capacity(sites);
+    for site in order {
+        let qs = ttt_core::synth::ic::lattice_site(site, n, l).map(|c| c + shift);
+        pos.push([0, 1, 2].map(|d| (qs[d] + disp[d][site]).rem_euclid(l)));
+        q.push(qs);
+        ids.push(id_of_site(site));
+    }
+    let snap = Snapshot {
+        redshift: 50.0,
+        scale_factor: 1.0 / 51.0,
+        box_mpc_h: l,
+        omega_m: 1.0,
+        omega_lambda: 0.0,
+        h: 0.5,
+        particle_type: 1,
+        vel: vec![[0.0; 3]; sites],
+        pos,
+        ids,
+        mass: ttt_core::snapshot::ParticleMass::Uniform(1e10),
+    };
+    (snap, q)
+}
+
+const PAPER_BOX: f64 = 84.55;
+
+#[test]
+fn paper_scale_initial_conditions_are_accepted_and_conventions_found() {
+    use ttt_core::analysis::check_lagrangian;
+    use ttt_core::snapshot::LatticeOrder;
+
+    let n = 256;
+    let spacing = PAPER_BOX / n as f64;
+    let spectrum = ttt_core::spectrum::PowerSpectrum::tau_cdm();
+    let delta = ttt_core::synth::ic::gaussian_field_k(n, PAPER_BOX, 15, |k| spectrum.power(k));
+    let mut disp = ttt_core::synth::ic::displacement_from_density(&delta, n, PAPER_BOX);
+    drop(delta);
+    // Scale to 0.3 spacings rms: the paper's box and lattice at z ≈ 50.
+    let rms = (disp.iter().flatten().map(|s| s * s).sum::<f64>() / (n * n * n) as f64).sqrt();
+    let scale = 0.3 * spacing / rms;
+    disp.iter_mut().flatten().for_each(|s| *s *= scale);
+
+    let labelled = |label: &str, snapshot: Snapshot| LabelledSnapshot {
+        label: label.into(),
+        snapshot,
+    };
+    let x_slowest = |site: usize| site as u64 + 1;
+    let (ic, q) = displaced_lattice(&disp, n, x_slowest, false);
+    let ic = labelled("z50", ic);
+    // As Zel'dovich ICs have, some particles lie beyond half a spacing of their site.
+    let (info, warning) = check_lagrangian(&ic, None, false).expect("ICs from the lattice");
+    assert!(
+        (info.rms_displacement_over_spacing - 0.3).abs() < 1e-9,
+        "{info:?}"
+    );
+    assert!(info.fraction_within_half_spacing < 0.99, "{info:?}");
+    assert!(info.max_displacement_over_spacing > 0.5, "{info:?}");
+    assert_eq!(warning, None);
+    let conv = info.convention.expect("a lattice");
+    assert_eq!(
+        (conv.n_side, conv.id_offset, conv.order, conv.half_cell),
+        (256, 1, LatticeOrder::XSlowest, false)
+    );
+    assert_eq!(info.grid, 256);
+    let lattice = ic.snapshot.lattice().unwrap();
+    assert_eq!(lattice.crossed_fraction, 0.0, "{lattice:?}");
+    assert!(lattice.looks_like_displaced_lattice(), "{lattice:?}");
+
+    // A pre-initial grid of the exact sites, in another order, gives the same q.
+    let mut grid = ic.snapshot.clone();
+    grid.pos = q;
+    grid.pos.reverse();
+    grid.ids.reverse();
+    let grid = labelled("q", grid);
+    let (info, warning) = check_lagrangian(&ic, Some(&grid), false).expect("ICs from q");
+    assert!(
+        (info.rms_displacement_over_spacing - 0.3).abs() < 1e-9,
+        "{info:?}"
+    );
+    assert_eq!(
+        (info.kind.as_str(), info.grid, info.cic_averaged),
+        ("snapshot", 256, false)
+    );
+    assert_eq!(warning, None);
+    drop(grid);
+
+    // IDs from 0 at cell centres, z slowest, are found as such.
+    let z_slowest = |site: usize| {
+        let (i, j, k) = (site / (n * n), (site / n) % n, site % n);
+        ((k * n + j) * n + i) as u64
+    };
+    let (shifted, _) = displaced_lattice(&disp, n, z_slowest, true);
+    let (info, _) = check_lagrangian(&labelled("z50", shifted), None, false).unwrap();
+    let conv = info.convention.unwrap();
+    assert_eq!(
+        (conv.id_offset, conv.order, conv.half_cell),
+        (0, LatticeOrder::ZSlowest, true)
+    );
+    assert!(
+        (info.rms_displacement_over_spacing - 0.3).abs() < 1e-9,
+        "{info:?}"
+    );
+
+    // Shuffled IDs follow no convention: refused, whatever the role.
+    let shuffled = |site: usize| ((site * 1_000_003) % (n * n * n)) as u64 + 1;
+    let (scrambled, _) = displaced_lattice(&disp, n, shuffled, false);
+    let scrambled = labelled("z50", scrambled);
+    for named in [false, true] {
+        let msg = check_lagrangian(&scrambled, None, named)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.contains("unwrapped across the periodic box")
+                && msg.contains("follow none of the lattice conventions"),
+            "{msg}"
+        );
+    }
+}
+
+#[test]
+fn the_fixture_ics_are_ics_and_its_z3_is_not() {
+    use ttt_core::analysis::check_lagrangian;
+    let snaps = fixture();
+    let (info, warning) = check_lagrangian(&snaps[0], None, false).unwrap();
+    assert!(info.rms_displacement_over_spacing < 0.2, "{info:?}");
+    assert_eq!(warning, None);
+    let z3 = &snaps[1];
+    let c = z3.snapshot.lattice().unwrap();
+    assert!(!c.looks_like_displaced_lattice(), "{c:?}");
+    assert!(
+        (1.0..1.5).contains(&c.rms_displacement_over_spacing),
+        "{c:?}"
+    );
+    assert!(
+        c.crossed_fraction > 10.0 * ttt_core::snapshot::lattice::IC_MAX_CROSSED_FRACTION,
+        "{c:?}"
+    );
+    let c50 = snaps[0].snapshot.lattice().unwrap();
+    assert_eq!(c50.crossed_fraction, 0.0, "{c50:?}");
+    let msg = check_lagrangian(z3, None, false).unwrap_err().to_string();
+    assert!(
+        msg.contains("does not look like initial conditions"),
+        "{msg}"
+    );
+    // Named, it is trusted with a warning; so is a pre-initial grid that gives its q.
+    let (_, warning) = check_lagrangian(z3, None, true).unwrap();
+    assert!(
+        warning
+            .unwrap()
+            .contains("do not look like initial conditions")
+    );
+    let grid = LabelledSnapshot {
+        label: "q".into(),
+        snapshot: pre_initial_grid(&snaps[0].snapshot),
+    };
+    let (info, warning) = check_lagrangian(z3, Some(&grid), false).unwrap();
+    assert_eq!(info.kind, "snapshot");
+    assert!(
+        warning
+            .unwrap()
+            .contains("against the Lagrangian positions of \"q\"")
+    );
+    // A pre-initial snapshot missing a particle of the ICs is refused by name.
+    let mut short = grid.clone();
+    short.snapshot.ids[7] = 10_000_000;
+    let msg = check_lagrangian(&snaps[0], Some(&short), false)
+        .unwrap_err()
+        .to_string();
+    assert!(msg.contains("\"q\""), "{msg}");
+}
+
+/// The candidate definitions of the per-halo stopping times on a large run (issue: the paper's
+/// calibrated fractions 0.56 t_ta and 0.39 t_1D): for each way of measuring the proto-halo's
+/// linear δ0 and λ1, their distributions and the calibrated fractions of the top-hat TTT spin.
+/// Run with `TTT_STOPPING_RUN=<ttt synth dir> TTT_STOPPING_DOC=<its default analysis document>
+/// cargo test --release -p ttt-core --test analysis -- --ignored --nocapture stopping_candidates`.
+#[test]
+#[ignore = "needs a large run and its result document; prints the comparison"]
+fn stopping_candidates() {
+    use ttt_core::halo::fof::{FofParams, LinkingLength};
+    use ttt_core::halo::unbind::UnbindParams;
+    use ttt_core::halo::{HaloParams, SizeCut, find_haloes};
+    use ttt_core::torque::protohalo::{centred, mass_weighted_mean};
+    use ttt_core::torque::tensors::fit_symmetric_deformation;
+    use ttt_core::torque::tophat::{
+        DisplacementField, TophatEvaluation, Window, symmetric_eigenvalues,
+    };
+
+    let dir = std::env::var("TTT_STOPPING_RUN").expect("TTT_STOPPING_RUN");
+    let doc_path = std::env::var("TTT_STOPPING_DOC").expect("TTT_STOPPING_DOC");
+    let doc: AnalysisResult =
+        serde_json::from_str(&std::fs::read_to_string(doc_path).unwrap()).unwrap();
+    let manifest: Value =
+        serde_json::from_str(&std::fs::read_to_string(format!("{dir}/manifest.json")).unwrap())
+            .unwrap();
+    let softening = manifest["softening_mpc_h"].as_f64().unwrap();
+    let load = |name: &str| {
+        let path = format!("{dir}/{name}");
+        let (file, _) = gadget::read_file(&mut BufReader::new(File::open(path).unwrap())).unwrap();
+        Snapshot::from_gadget(file, &SnapshotUnits::default(), 1).unwrap()
+    };
+    let ic = load("snapshot_000");
+    let sel = load("snapshot_005");
+    let cosmo = ttt_core::cosmology::Cosmology::einstein_de_sitter(ic.h);
+    let (a_ic, box_size) = (ic.scale_factor, ic.box_mpc_h);
+    let d_ic = cosmo.growth(a_ic);
+    let vel_per_disp = a_ic * cosmo.hubble(a_ic) * cosmo.growth_rate(a_ic);
+    let spec = JobSpec::default();
+    let params = HaloParams {
+        fof: FofParams::new(
+            LinkingLength::Relative(spec.haloes.linking_length),
+            spec.haloes.min_group,
+        )
+        .unwrap(),
+        unbind: Some(UnbindParams {
+            hubble_flow: spec.haloes.hubble_flow,
+            ..UnbindParams::new(softening)
+        }),
+        cut: SizeCut {
+            min_exclusive: spec.haloes.min_particles,
+            max_inclusive: spec.haloes.max_particles,
+        },
+    };
+    let cat = find_haloes(&sel, &cosmo, &params, &NoProgress).unwrap();
+    drop(sel);
+    assert_eq!(cat.haloes.len(), doc.haloes.len(), "the document's haloes");
+    for (h, r) in cat.haloes.iter().zip(&doc.haloes) {
+        assert_eq!((h.id, h.n_bound), (r.id, r.n_bound));
+    }
+    let lattice = ic.lattice().unwrap();
+    let conv = lattice.convention;
+    assert!(!conv.half_cell);
+    let n = conv.n_side as usize;
+    let index = ttt_core::snapshot::ids::IdIndex::new(&ic.ids).unwrap();
+    let site_of = |id: u64| {
+        let g = conv.grid_index(id).unwrap();
+        (g[0] as usize * n + g[1] as usize) * n + g[2] as usize
+    };
+    let mut disp = vec![[0.0; 3]; n * n * n];
+    for (p, &id) in ic.ids.iter().enumerate() {
+        let q = conv.lagrangian_position(id, box_size);
+        disp[site_of(id)] =
+            [0, 1, 2].map(|d| ttt_core::periodic::min_image(ic.pos[p][d] - q[d], box_size));
+    }
+    let field = DisplacementField::new(&disp, n, box_size);
+    drop(disp);
+
+    // (δ0, λ1) from a displacement gradient ∂S_i/∂q_j at the IC time.
+    let from_gradient = |g: &[[f64; 3]; 3]| {
+        let minus = g.map(|row| row.map(|v| -v));
+        let trace = g[0][0] + g[1][1] + g[2][2];
+        (-trace / d_ic, symmetric_eigenvalues(&minus)[0] / d_ic)
+    };
+    let mut candidates: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
+    let baseline: Vec<(f64, f64)> = doc
+        .haloes
+        .iter()
+        .map(|r| (r.delta0.unwrap(), r.lambda1.unwrap()))
+        .collect();
+    // The document's own values, checked on a few haloes by the exact sum.
+    for r in doc.haloes.iter().step_by(doc.haloes.len() / 8 + 1) {
+        let g = field
+            .smoothed_at_with(&r.q_bar, r.tophat_radius, false)
+            .gradient;
+        let (d, l) = from_gradient(&g);
+        assert!(
+            (d - r.delta0.unwrap()).abs() < 1e-3 * d.abs().max(0.1),
+            "{d} {r:?}"
+        );
+        assert!((l - r.lambda1.unwrap()).abs() < 1e-3 * l.abs().max(0.1));
+    }
+    candidates.push((
+        "top-hat, bound mass, at q̄ (default)".into(),
+        baseline.clone(),
+    ));
+    candidates.push((
+        "the same × 3/5 (growing mode of a Hubble-flow start)".into(),
+        baseline.iter().map(|(d, l)| (0.6 * d, 0.6 * l)).collect(),
+    ));
+    let smoothed =
+        |name: &str, window: Window, ratio: f64, point: &dyn Fn(usize) -> ([f64; 3], f64)| {
+            let t = std::time::Instant::now();
+            let points: Vec<_> = (0..doc.haloes.len()).map(point).collect();
+            let out = field
+                .smoothed_many_window(
+                    &points,
+                    window,
+                    TophatEvaluation::Grid {
+                        radius_ratio: ratio,
+                    },
+                    false,
+                    &NoProgress,
+                )
+                .unwrap();
+            eprintln!("{name}: {:.0} s", t.elapsed().as_secs_f64());
+            (
+                name.to_string(),
+                out.iter().map(|s| from_gradient(&s.gradient)).collect(),
+            )
+        };
+    let h = &doc.haloes;
+    candidates.push(smoothed(
+        "top-hat, FoF mass, at q̄",
+        Window::TopHat,
+        1.05,
+        &|i| {
+            let r = &h[i];
+            (
+                r.q_bar,
+                r.tophat_radius * (r.n_fof as f64 / r.n_bound as f64).cbrt(),
+            )
+        },
+    ));
+    candidates.push(smoothed(
+        "top-hat, bound mass, at the IC centre of mass x̄(z_ic)",
+        Window::TopHat,
+        1.05,
+        &|i| {
+            (
+                h[i].x[&doc.snapshots.iter().find(|s| s.role == "ic").unwrap().label],
+                h[i].tophat_radius,
+            )
+        },
+    ));
+    candidates.push(smoothed(
+        "Gaussian of the same mass (0.643 R), at q̄",
+        Window::Gaussian,
+        1.1,
+        &|i| {
+            (
+                h[i].q_bar,
+                Window::Gaussian.radius_of_equal_mass(h[i].tophat_radius),
+            )
+        },
+    ));
+    candidates.push(smoothed(
+        "Gaussian of dispersion R, at q̄",
+        Window::Gaussian,
+        1.1,
+        &|i| (h[i].q_bar, h[i].tophat_radius),
+    ));
+
+    // The proto-halo's own particles: the mean unsmoothed strain over its lattice sites, and
+    // the fitted deformation tensor of eq. 13 (v = 𝒟 x′, v = aHf S in the growing mode).
+    let members: Vec<Vec<usize>> = cat
+        .haloes
+        .iter()
+        .map(|h| index.indices_of(&h.members, "ICs").unwrap())
+        .collect();
+    // ∂S_i/∂q_j at every lattice site (i k_j S_i(k), Nyquist zeroed), one component at a time,
+    // summed over each proto-halo's sites.
+    let fft = ttt_core::field::Fft3::new(n);
+    let kf = 2.0 * std::f64::consts::PI / box_size;
+    let sites: Vec<Vec<usize>> = cat
+        .haloes
+        .iter()
+        .map(|h| h.members.iter().map(|&id| site_of(id)).collect())
+        .collect();
+    let mut mean_strain = vec![[[0.0f64; 3]; 3]; sites.len()];
+    for i in 0..3 {
+        for j in i..3 {
+            let mut c = field.modes()[i].clone();
+            for (idx, v) in c.iter_mut().enumerate() {
+                let g = [idx / (n * n), (idx / n) % n, idx % n];
+                let k = kf * fft.derivative_factor(g[j]);
+                *v *= rustfft::num_complex::Complex64::new(0.0, k);
+            }
+            fft.inverse(&mut c);
+            let scale = 1.0 / (n * n * n) as f64;
+            for (m, s) in mean_strain.iter_mut().zip(&sites) {
+                let v = s.iter().map(|&k| c[k].re).sum::<f64>() * scale / s.len() as f64;
+                m[i][j] = v;
+                m[j][i] = v;
+            }
+        }
+    }
+    candidates.push((
+        "mean unsmoothed strain over the proto-halo's own sites".into(),
+        mean_strain.iter().map(from_gradient).collect(),
+    ));
+    let fitted: Vec<(f64, f64)> = members
+        .iter()
+        .map(|idx| {
+            let mass: Vec<f64> = idx.iter().map(|&i| ic.particle_mass(i)).collect();
+            let pos: Vec<[f64; 3]> = idx.iter().map(|&i| ic.pos[i]).collect();
+            let vel: Vec<[f64; 3]> = idx.iter().map(|&i| ic.vel[i]).collect();
+            let (_, x_rel) = centred(&pos, &mass, box_size);
+            let v_mean = mass_weighted_mean(&vel, &mass);
+            let v_rel: Vec<[f64; 3]> = vel
+                .iter()
+                .map(|v| [0, 1, 2].map(|d| v[d] - v_mean[d]))
+                .collect();
+            let d = fit_symmetric_deformation(&x_rel, &v_rel, &mass).unwrap();
+            from_gradient(&d.map(|row| row.map(|v| v / vel_per_disp)))
+        })
+        .collect();
+    candidates.push((
+        "fitted deformation tensor of the particles (eq. 13)".into(),
+        fitted,
+    ));
+
+    // Calibration in Einstein–de Sitter: the spin grows as t until min(f t_x, t_sel).
+    let t_ic = a_ic.powf(1.5);
+    let amp: Vec<f64> = h
+        .iter()
+        .map(|r| norm(r.l_model["tophat"]) / norm(r.l_true["z0"]))
+        .collect();
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        ttt_core::stats::percentile(&v, 50.0)
+    };
+    let calibrate = |t_x: &[Option<f64>]| {
+        let m = |f: f64| {
+            median(
+                amp.iter()
+                    .zip(t_x)
+                    .map(|(a, t)| a * t.map_or(1.0, |t| (f * t).min(1.0)) / t_ic)
+                    .collect(),
+            ) - 1.0
+        };
+        let (mut lo, mut hi) = (1e-4f64.ln(), 1e4f64.ln());
+        if !(m(lo.exp()) <= 0.0 && m(hi.exp()) >= 0.0) {
+            return f64::NAN;
+        }
+        for _ in 0..100 {
+            let mid = 0.5 * (lo + hi);
+            if m(mid.exp()) < 0.0 {
+                lo = mid
+            } else {
+                hi = mid
+            }
+        }
+        hi.exp()
+    };
+    let pct = |v: &[f64]| {
+        let mut v: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+        v.sort_by(f64::total_cmp);
+        [15.9, 50.0, 84.1].map(|p| ttt_core::stats::percentile(&v, p))
+    };
+    let fixed = calibrate(&vec![Some(1.0); h.len()]);
+    println!(
+        "{} haloes; fixed rule: f = {fixed:.3} t0 (paper 0.35); document: {:?}",
+        h.len(),
+        doc.stopping
+            .iter()
+            .filter(|s| s.method == "tophat")
+            .map(|s| (s.rule.clone(), s.fraction))
+            .collect::<Vec<_>>()
+    );
+    println!(
+        "| definition | δ0 p15.9 / p50 / p84.1 | λ1 p15.9 / p50 / p84.1 | median t_ta/t0 | f(t_ta) | f(t_1D) |"
+    );
+    println!("|---|---|---|---|---|---|");
+    for (name, values) in &candidates {
+        let t_ta: Vec<Option<f64>> = values
+            .iter()
+            .map(|(d, _)| {
+                (*d > 0.0).then(|| (ttt_core::cosmology::DELTA_TURNAROUND_EDS / d).powf(1.5))
+            })
+            .collect();
+        let t_1d: Vec<Option<f64>> = values
+            .iter()
+            .map(|(_, l)| (*l > 0.0).then(|| l.powf(-1.5)))
+            .collect();
+        let d = pct(&values.iter().map(|v| v.0).collect::<Vec<_>>());
+        let l = pct(&values.iter().map(|v| v.1).collect::<Vec<_>>());
+        let tta = median(t_ta.iter().map(|t| t.unwrap_or(f64::INFINITY)).collect());
+        println!(
+            "| {name} | {:.2} / {:.2} / {:.2} | {:.2} / {:.2} / {:.2} | {tta:.2} | {:.2} | {:.2} |",
+            d[0],
+            d[1],
+            d[2],
+            l[0],
+            l[1],
+            l[2],
+            calibrate(&t_ta),
+            calibrate(&t_1d)
+        );
+    }
+}
+
+fn norm(v: [f64; 3]) -> f64 {
+    (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
 }

@@ -4,16 +4,16 @@
 use crate::periodic::min_image;
 use crate::progress::Progress;
 use crate::snapshot::ids::IdIndex;
+use crate::snapshot::lattice::{
+    DisplacementStats, IC_MAX_CROSSED_FRACTION, IC_MAX_RMS_DISPLACEMENT,
+    MAX_UNWRAPPABLE_DISPLACEMENT, crossed_fraction,
+};
 use crate::snapshot::{LatticeCheck, Snapshot};
 use crate::torque::tophat::{DisplacementField, SmoothedDerivatives, TophatEvaluation};
 
 use super::AnalysisError;
 use super::document::LagrangianInfo;
 use super::spec::{TophatEvaluationSpec, TophatSpec};
-
-/// Below this fraction of IC particles within half a spacing of their q, the Lagrangian
-/// positions are refused: the IDs (or the file) do not belong to these initial conditions.
-const MIN_FRACTION_NEAR: f64 = crate::snapshot::lattice::DISPLACED_LATTICE_MIN_FRACTION;
 
 enum Source<'a> {
     Lattice(LatticeCheck),
@@ -30,26 +30,59 @@ pub(super) struct LagrangianPositions<'a> {
     source: Source<'a>,
     ic: &'a Snapshot,
     box_size: f64,
-    rms: f64,
-    max: f64,
-    fraction_near: f64,
+    stats: DisplacementStats,
+    /// Why the displacements deserve a look, when they are unusually large for ICs.
+    warning: Option<String>,
 }
 
-/// RMS and largest |x − q| over the spacing, and the fraction below half a spacing.
-fn displacement_stats(d2: impl Iterator<Item = f64>, spacing: f64) -> (f64, f64, f64) {
-    let (mut sum, mut max, mut near, mut n) = (0.0, 0.0f64, 0usize, 0usize);
-    for d in d2 {
-        sum += d;
-        max = max.max(d);
-        near += usize::from(d < 0.25 * spacing * spacing);
-        n += 1;
-    }
-    let n = n.max(1) as f64;
-    (
-        (sum / n).sqrt() / spacing,
-        max.sqrt() / spacing,
-        near as f64 / n,
-    )
+/// Whether the IC snapshot's role was given by the spec (trusted) or taken as the earliest
+/// snapshot (checked to look like initial conditions).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum IcRole {
+    Named,
+    Earliest,
+}
+
+/// The refusal for displacements that cannot be unwrapped, `None` when they can.
+/// `cause` says what is likely wrong.
+fn ambiguity(stats: &DisplacementStats, what: &str, cause: &str) -> Option<AnalysisError> {
+    stats.unwrapping_is_ambiguous().then(|| {
+        AnalysisError::Input(format!(
+            "{what}: a particle is {:.3} of the box from its Lagrangian position (rms {:.2} \
+             spacings), beyond the {MAX_UNWRAPPABLE_DISPLACEMENT} of the box up to which x − q \
+             can be unwrapped across the periodic box; {cause}",
+            stats.max_over_box(),
+            stats.rms_over_spacing,
+        ))
+    })
+}
+
+/// The warning for a trusted IC whose lattice neighbours have crossed (`crossed` of the pairs).
+fn crossing_warning(crossed: f64, stats: &DisplacementStats, what: &str) -> Option<String> {
+    // NaN (no pairs to count) warns too.
+    let linear = crossed < IC_MAX_CROSSED_FRACTION;
+    (!linear).then(|| {
+        format!(
+            "{what}: orbits have crossed between {:.2} % of the pairs of neighbouring lattice \
+             particles (rms displacement {:.2} spacings): these do not look like initial \
+             conditions, and the linear fields and the proto-haloes' IC quantities are only as \
+             good as the ICs are linear",
+            100.0 * crossed,
+            stats.rms_over_spacing
+        )
+    })
+}
+
+/// The warning for a trusted IC whose displacements are larger than initial conditions have.
+fn large_displacement_warning(stats: &DisplacementStats, what: &str) -> Option<String> {
+    (!stats.is_usual_for_initial_conditions()).then(|| {
+        format!(
+            "{what}: the rms displacement is {:.2} spacings, unusually large for initial \
+             conditions (below {IC_MAX_RMS_DISPLACEMENT} is usual); the linear fields and \
+             the proto-haloes' IC quantities are only as good as the ICs are linear",
+            stats.rms_over_spacing
+        )
+    })
 }
 
 /// The grid index of coordinate `c` on nodes (i + shift)·h.
@@ -89,13 +122,17 @@ fn grid_of(pos: &[[f64; 3]], box_size: f64) -> Option<(usize, bool)> {
 }
 
 impl<'a> LagrangianPositions<'a> {
+    /// q from the ID lattice (`lagrangian` = `None`) or from a pre-initial snapshot, checked
+    /// against the IC snapshot. Refused: IDs that form no lattice, displacements that cannot
+    /// be unwrapped, and (for an IC snapshot only taken as the earliest) an rms displacement
+    /// of an evolved state; a named IC or a given q with large displacements gives a warning.
     pub(super) fn new(
         ic: &'a Snapshot,
         lagrangian: Option<(&'a Snapshot, &'a IdIndex, &str)>,
         ic_label: &str,
+        role: IcRole,
     ) -> Result<Self, AnalysisError> {
         let box_size = ic.box_mpc_h;
-        let spacing = box_size / (ic.n_particles() as f64).cbrt();
         match lagrangian {
             None => {
                 let check = ic.lattice().ok_or_else(|| {
@@ -110,21 +147,32 @@ impl<'a> LagrangianPositions<'a> {
                         ic.n_particles()
                     ))
                 })?;
-                if !check.looks_like_displaced_lattice() {
+                let stats = check.displacements();
+                let what = format!("{ic_label:?} against its ID lattice");
+                let cause = "the IDs follow none of the lattice conventions (x or z slowest, \
+                             sites at corners or centres), or this is not an early snapshot; \
+                             give the pre-initial positions with {\"lagrangian\": {\"kind\": \
+                             \"snapshot\"}}";
+                if let Some(e) = ambiguity(&stats, &what, cause) {
+                    return Err(e);
+                }
+                if role == IcRole::Earliest && !check.looks_like_displaced_lattice() {
                     return Err(AnalysisError::Input(format!(
-                        "{ic_label:?} is not near the ID lattice: only {:.1} % of particles are \
-                         within half a spacing of their ID's site (rms {:.2} spacings, need \
-                         {:.0} %): it is not the initial conditions, or the IDs follow another \
-                         convention; use a pre-initial snapshot with {{\"kind\": \"snapshot\"}}",
-                        100.0 * check.fraction_within_half_spacing,
-                        check.rms_displacement_over_spacing,
-                        100.0 * MIN_FRACTION_NEAR
+                        "{ic_label:?}, the earliest snapshot, does not look like initial \
+                         conditions: orbits have crossed between {:.2} % of the pairs of \
+                         neighbouring lattice particles (initial conditions have below \
+                         {} %; rms displacement {:.2} spacings); name the IC snapshot with \
+                         snapshots.ic to use it anyway, or give the pre-initial positions \
+                         with {{\"lagrangian\": {{\"kind\": \"snapshot\"}}}}",
+                        100.0 * check.crossed_fraction,
+                        100.0 * IC_MAX_CROSSED_FRACTION,
+                        stats.rms_over_spacing
                     )));
                 }
                 Ok(Self {
-                    rms: check.rms_displacement_over_spacing,
-                    max: check.max_displacement_over_spacing,
-                    fraction_near: check.fraction_within_half_spacing,
+                    warning: crossing_warning(check.crossed_fraction, &stats, &what)
+                        .or_else(|| large_displacement_warning(&stats, &what)),
+                    stats,
                     source: Source::Lattice(check),
                     ic,
                     box_size,
@@ -138,17 +186,32 @@ impl<'a> LagrangianPositions<'a> {
                         .map(|d| min_image(x[d] - q[d], box_size).powi(2))
                         .sum::<f64>()
                 });
-                let (rms, max, fraction_near) = displacement_stats(d2, spacing);
-                if fraction_near < MIN_FRACTION_NEAR {
-                    return Err(AnalysisError::Input(format!(
-                        "{ic_label:?} is not near the Lagrangian positions of {label:?}: only \
-                         {:.1} % of particles are within half a spacing of them (rms {rms:.2} \
-                         spacings, need {:.0} %)",
-                        100.0 * fraction_near,
-                        100.0 * MIN_FRACTION_NEAR
-                    )));
+                let stats = DisplacementStats::from_squared(d2, ic.n_particles(), box_size);
+                let what = format!("{ic_label:?} against the Lagrangian positions of {label:?}");
+                let cause = "these are not the initial conditions of those positions";
+                if let Some(e) = ambiguity(&stats, &what, cause) {
+                    return Err(e);
                 }
                 let grid = grid_of(&snap.pos, box_size);
+                // On a pre-initial grid, crossing is judged as for the lattice; a glass has no
+                // neighbours to count, so only its rms is.
+                let warning = match grid {
+                    Some((n, half_cell)) => {
+                        let h = box_size / n as f64;
+                        let shift = if half_cell { 0.5 } else { 0.0 };
+                        let crossed = crossed_fraction(n, h, || {
+                            ic.ids.iter().zip(&ic.pos).filter_map(move |(&id, x)| {
+                                let q = snap.pos[index.get(id)?];
+                                let g = q.map(|c| node(c, h, shift, n));
+                                let d = [0, 1, 2].map(|c| min_image(x[c] - q[c], box_size));
+                                Some(((g[0] * n + g[1]) * n + g[2], d))
+                            })
+                        });
+                        crossing_warning(crossed, &stats, &what)
+                            .or_else(|| large_displacement_warning(&stats, &what))
+                    }
+                    None => large_displacement_warning(&stats, &what),
+                };
                 Ok(Self {
                     source: Source::Snapshot {
                         snap,
@@ -158,12 +221,16 @@ impl<'a> LagrangianPositions<'a> {
                     },
                     ic,
                     box_size,
-                    rms,
-                    max,
-                    fraction_near,
+                    warning,
+                    stats,
                 })
             }
         }
+    }
+
+    /// The warning the document should carry about the displacements, if any.
+    pub(super) fn warning(&self) -> Option<&str> {
+        self.warning.as_deref()
     }
 
     /// q of the particles `ids`.
@@ -328,9 +395,9 @@ impl LagrangianPositions<'_> {
             kind: kind.into(),
             label,
             convention,
-            rms_displacement_over_spacing: self.rms,
-            max_displacement_over_spacing: self.max,
-            fraction_within_half_spacing: self.fraction_near,
+            rms_displacement_over_spacing: self.stats.rms_over_spacing,
+            max_displacement_over_spacing: self.stats.max_over_spacing,
+            fraction_within_half_spacing: self.stats.fraction_within_half_spacing,
             grid: self.grid_side(),
             cic_averaged: cic,
         }

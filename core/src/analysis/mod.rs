@@ -651,6 +651,41 @@ fn add(a: &[f64; 3], b: &[f64; 3]) -> [f64; 3] {
     [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
 }
 
+/// The check [`run`] makes of the Lagrangian positions, alone: q from the ID lattice of `ic`
+/// (`lagrangian` = `None`) or from a pre-initial snapshot with the same IDs, judged as for an
+/// IC snapshot the spec names (`ic_named`) or one taken as the earliest. Returns how q was
+/// obtained and the warning the document would carry.
+///
+/// # Errors
+/// IDs missing from the pre-initial snapshot or forming no lattice, displacements that cannot
+/// be unwrapped across the box, or an earliest snapshot that does not look like ICs.
+pub fn check_lagrangian(
+    ic: &LabelledSnapshot,
+    lagrangian: Option<&LabelledSnapshot>,
+    ic_named: bool,
+) -> Result<(document::LagrangianInfo, Option<String>), AnalysisError> {
+    let index = lagrangian
+        .map(|l| {
+            let index = IdIndex::new(&l.snapshot.ids)?;
+            index.indices_of(&ic.snapshot.ids, &format!("{:?}", l.label))?;
+            Ok::<_, AnalysisError>(index)
+        })
+        .transpose()?;
+    let lag = lagrangian::LagrangianPositions::new(
+        &ic.snapshot,
+        lagrangian
+            .zip(index.as_ref())
+            .map(|(l, i)| (&l.snapshot, i, l.label.as_str())),
+        &ic.label,
+        if ic_named {
+            lagrangian::IcRole::Named
+        } else {
+            lagrangian::IcRole::Earliest
+        },
+    )?;
+    Ok((lag.info(), lag.warning().map(str::to_string)))
+}
+
 /// Runs the analysis. `snaps` must hold every snapshot the spec names (labels unique); roles
 /// left out of the spec are inferred from the scale factors.
 ///
@@ -780,7 +815,13 @@ pub fn run(
             .lagrangian
             .map(|l| (&snaps[l].snapshot, &indices[l], snaps[l].label.as_str())),
         &snaps[roles.ic].label,
+        if spec.snapshots.ic.is_some() {
+            lagrangian::IcRole::Named
+        } else {
+            lagrangian::IcRole::Earliest
+        },
     )?;
+    warnings.extend(lag.warning().map(str::to_string));
     progress.check()?;
 
     let a_ic = ic.scale_factor;

@@ -59,6 +59,38 @@ use crate::spectrum::tophat_window;
 
 use super::tensors::{Mat3, Tensor3};
 
+/// The smoothing window W(kR) of the derivatives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Window {
+    /// The sharp sphere of radius R, W = 3(sin x − x cos x)/x³: the paper's window.
+    #[default]
+    TopHat,
+    /// The Gaussian e^(−x²/2) of dispersion R.
+    Gaussian,
+}
+
+impl Window {
+    /// W at x = kR.
+    pub fn at(self, x: f64) -> f64 {
+        match self {
+            Self::TopHat => tophat_window(x),
+            Self::Gaussian => (-0.5 * x * x).exp(),
+        }
+    }
+
+    /// The radius of this window that holds the mass of a top-hat of radius `tophat_radius`:
+    /// (2π)^{3/2} R³ = (4π/3) R_th³ for the Gaussian, about 0.643 R_th.
+    pub fn radius_of_equal_mass(self, tophat_radius: f64) -> f64 {
+        match self {
+            Self::TopHat => tophat_radius,
+            Self::Gaussian => {
+                let pi = std::f64::consts::PI;
+                tophat_radius * (4.0 * pi / 3.0).cbrt() / (2.0 * pi).sqrt()
+            }
+        }
+    }
+}
+
 /// The Fourier transform of a displacement field on an N³ Lagrangian lattice.
 #[derive(Debug, Clone)]
 pub struct DisplacementField {
@@ -101,6 +133,17 @@ impl DisplacementField {
     /// [`DisplacementField::smoothed_at`], with the third derivatives only when `third` (else
     /// they are NaN, and the sum costs about a third).
     pub fn smoothed_at_with(&self, q: &[f64; 3], radius: f64, third: bool) -> SmoothedDerivatives {
+        self.smoothed_at_window(q, radius, Window::TopHat, third)
+    }
+
+    /// [`DisplacementField::smoothed_at_with`] with any [`Window`].
+    pub fn smoothed_at_window(
+        &self,
+        q: &[f64; 3],
+        radius: f64,
+        window: Window,
+        third: bool,
+    ) -> SmoothedDerivatives {
         let n = self.n;
         let kf = 2.0 * std::f64::consts::PI / self.box_size;
         let mut grad = [[0.0; 3]; 3];
@@ -116,7 +159,7 @@ impl DisplacementField {
                     }
                     let kv = [fi as f64 * kf, fj as f64 * kf, fk as f64 * kf];
                     let k2 = kv[0] * kv[0] + kv[1] * kv[1] + kv[2] * kv[2];
-                    let w = tophat_window(k2.sqrt() * radius);
+                    let w = window.at(k2.sqrt() * radius);
                     let idx = (i * n + j) * n + k;
                     let phase =
                         Complex64::from_polar(1.0, kv[0] * q[0] + kv[1] * q[1] + kv[2] * q[2]);
@@ -382,6 +425,26 @@ impl DisplacementField {
         third: bool,
         progress: &dyn Progress,
     ) -> Result<Vec<SmoothedDerivatives>, Cancelled> {
+        self.smoothed_many_window(points, Window::TopHat, evaluation, third, progress)
+    }
+
+    /// [`DisplacementField::smoothed_many_with`] with any [`Window`]. The grid scheme's errors
+    /// were measured for the top-hat; the Gaussian, smooth in R and free of the top-hat's
+    /// (kR)⁻² tail, interpolates at least as well.
+    ///
+    /// # Errors
+    /// As [`DisplacementField::smoothed_many`].
+    ///
+    /// # Panics
+    /// As [`DisplacementField::smoothed_many`].
+    pub fn smoothed_many_window(
+        &self,
+        points: &[([f64; 3], f64)],
+        window: Window,
+        evaluation: TophatEvaluation,
+        third: bool,
+        progress: &dyn Progress,
+    ) -> Result<Vec<SmoothedDerivatives>, Cancelled> {
         let evaluation = match evaluation {
             TophatEvaluation::Auto if points.len() <= TophatEvaluation::AUTO_EXACT_MAX_POINTS => {
                 TophatEvaluation::Exact
@@ -405,6 +468,7 @@ impl DisplacementField {
                         width: STENCIL,
                         oversample: OVERSAMPLE,
                     },
+                    window,
                     third,
                     progress,
                 )
@@ -415,7 +479,7 @@ impl DisplacementField {
                     done: AtomicUsize::new(0),
                     total: points.len(),
                 };
-                self.smoothed_exact(points, third, &tally)
+                self.smoothed_exact(points, window, third, &tally)
             }
         }
     }
@@ -423,6 +487,7 @@ impl DisplacementField {
     fn smoothed_exact(
         &self,
         points: &[([f64; 3], f64)],
+        window: Window,
         third: bool,
         tally: &Tally<'_>,
     ) -> Result<Vec<SmoothedDerivatives>, Cancelled> {
@@ -431,7 +496,7 @@ impl DisplacementField {
             .with_max_len(1)
             .map(|(q, r)| {
                 tally.progress.check()?;
-                let d = self.smoothed_at_with(q, *r, third);
+                let d = self.smoothed_at_window(q, *r, window, third);
                 tally.step();
                 Ok(d)
             })
@@ -443,6 +508,7 @@ impl DisplacementField {
         &self,
         points: &[([f64; 3], f64)],
         scheme: GridScheme,
+        window: Window,
         third: bool,
         progress: &dyn Progress,
     ) -> Result<Vec<SmoothedDerivatives>, Cancelled> {
@@ -548,14 +614,14 @@ impl DisplacementField {
             })
             .collect();
         let mut acc = vec![[0.0; COMPONENTS]; located.len()];
-        let mut window = Vec::new();
+        let mut weights = Vec::new();
         let mut buf = Vec::new();
         let mut lines = Vec::new();
         for &m in &radii {
             progress.check()?;
             let radius = r_min * ratio.powi(m as i32 - below as i32);
-            window.resize(n * n * n, 0.0);
-            window
+            weights.resize(n * n * n, 0.0);
+            weights
                 .par_chunks_mut(n * n)
                 .enumerate()
                 .for_each(|(i, plane)| {
@@ -565,7 +631,7 @@ impl DisplacementField {
                         for k in 0..n {
                             let fk = frequency(k, n) as f64;
                             let kmag = kf * (fi * fi + fj * fj + fk * fk).sqrt();
-                            plane[j * n + k] = tophat_window(kmag * radius)
+                            plane[j * n + k] = window.at(kmag * radius)
                                 * prefilter[i]
                                 * prefilter[j]
                                 * prefilter[k];
@@ -594,7 +660,7 @@ impl DisplacementField {
                     progress.check()?;
                     let (c0, c1) = (2 * pair, 2 * pair + 1);
                     buf.resize(n * n * n, Complex64::default());
-                    self.fill_packed(&mut buf, &window, &phases, c0, c1);
+                    self.fill_packed(&mut buf, &weights, &phases, c0, c1);
                     fft.inverse_with_buffer(&mut buf, &mut lines);
                     let samples: Vec<Complex64> = samplers
                         .par_iter()
@@ -614,9 +680,12 @@ impl DisplacementField {
             }
             out[p.slot] = from_components(a);
         }
-        drop((window, buf, lines));
+        drop((weights, buf, lines));
         let sub: Vec<([f64; 3], f64)> = exact.iter().map(|&s| points[s]).collect();
-        for (&slot, d) in exact.iter().zip(self.smoothed_exact(&sub, third, &tally)?) {
+        for (&slot, d) in exact
+            .iter()
+            .zip(self.smoothed_exact(&sub, window, third, &tally)?)
+        {
             out[slot] = d;
         }
         Ok(out)
@@ -839,7 +908,13 @@ mod tests {
                 oversample,
             };
             field
-                .smoothed_grid(pts, scheme, true, &crate::progress::NoProgress)
+                .smoothed_grid(
+                    pts,
+                    scheme,
+                    Window::TopHat,
+                    true,
+                    &crate::progress::NoProgress,
+                )
                 .unwrap()
         };
         println!("radius interpolation only (grid-point q), 8-node Lagrange in ln R:");
