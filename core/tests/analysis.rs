@@ -1003,3 +1003,69 @@ fn stopping_candidates() {
 fn norm(v: [f64; 3]) -> f64 {
     (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
 }
+
+#[test]
+fn the_collapse_window_and_mass_set_delta0_and_lambda1_and_nothing_else() {
+    use ttt_core::analysis::spec::{CollapseMass, CollapseSpec, CollapseWindow};
+    use ttt_core::torque::tophat::{DisplacementField, Window, symmetric_eigenvalues};
+    let snaps = fixture();
+    let base = analyse(&snaps, &reference_spec());
+    let mut spec = reference_spec();
+    spec.collapse = CollapseSpec {
+        window: CollapseWindow::Gaussian,
+        mass: CollapseMass::Fof,
+    };
+    let other = analyse(&snaps, &spec);
+    // The exact Gaussian sum at q̄, of dispersion R_G for the FoF group's mass.
+    let ic = &snaps[0].snapshot;
+    let lattice = ic.lattice().unwrap();
+    let n = lattice.convention.n_side as usize;
+    let mut disp = vec![[0.0; 3]; n * n * n];
+    for (p, &id) in ic.ids.iter().enumerate() {
+        let g = lattice.convention.grid_index(id).unwrap();
+        let q = lattice.lagrangian_position(id, ic.box_mpc_h);
+        disp[(g[0] as usize * n + g[1] as usize) * n + g[2] as usize] =
+            [0, 1, 2].map(|d| ttt_core::periodic::min_image(ic.pos[p][d] - q[d], ic.box_mpc_h));
+    }
+    let field = DisplacementField::new(&disp, n, ic.box_mpc_h);
+    let d_ic = ic.scale_factor;
+    let mut moved = 0;
+    for (a, b) in base.haloes.iter().zip(&other.haloes) {
+        assert_eq!(
+            (a.id, &a.l_model, &a.ratio_ic),
+            (b.id, &b.l_model, &b.ratio_ic)
+        );
+        let r = a.tophat_radius * (a.n_fof as f64 / a.n_bound as f64).cbrt();
+        let rg = Window::Gaussian.radius_of_equal_mass(r);
+        let g = field
+            .smoothed_at_window(&a.q_bar, rg, Window::Gaussian, false)
+            .gradient;
+        let delta0 = -(g[0][0] + g[1][1] + g[2][2]) / d_ic;
+        let lambda1 = symmetric_eigenvalues(&g.map(|row| row.map(|v| -v)))[0] / d_ic;
+        let (d, l) = (b.delta0.unwrap(), b.lambda1.unwrap());
+        assert!((d - delta0).abs() < 1e-10 * delta0.abs(), "{d} {delta0}");
+        assert!((l - lambda1).abs() < 1e-10 * lambda1.abs(), "{l} {lambda1}");
+        // EdS: t_ta/t0 = (1.686 · 0.63 / δ0)^1.5, t_1D/t0 = λ1^−1.5.
+        let t_ta = (ttt_core::cosmology::DELTA_TURNAROUND_EDS / d).powf(1.5);
+        assert!((b.t_ta_over_t0.unwrap() - t_ta).abs() < 1e-9 * t_ta);
+        assert!((b.t_1d_over_t0.unwrap() - l.powf(-1.5)).abs() < 1e-9 * l.powf(-1.5));
+        moved += usize::from(d < a.delta0.unwrap());
+    }
+    // A Gaussian of the same mass smooths more than the top-hat: δ0 drops for most haloes.
+    assert!(moved * 4 > 3 * base.haloes.len(), "{moved}");
+    // The stopping rows move with t_x; the IC rows and the fixed rule do not.
+    let row = |doc: &AnalysisResult, stopping: &str| {
+        doc.tables
+            .amplitude
+            .iter()
+            .find(|r| {
+                let k = &r.key;
+                k.method == "tophat" && k.z == 0.0 && k.stopping.as_deref() == Some(stopping)
+            })
+            .cloned()
+            .unwrap()
+    };
+    assert_eq!(row(&base, "t0"), row(&other, "t0"));
+    assert_ne!(row(&base, "t_ta").summary, row(&other, "t_ta").summary);
+    assert_eq!(base.tables.angle, other.tables.angle);
+}

@@ -8,9 +8,10 @@ use std::collections::BTreeSet;
 
 use serde_json::{Value, json};
 use ttt_core::analysis::spec::{
-    BinSpec, CatalogueObjects, CorrelationSpec, CosmologySpec, Fraction, HaloSource, HaloSpec,
-    JobSpec, LagrangianSpec, SelectionSpec, ShearMethod, SnapshotRoles, SpectrumSpec, StoppingRule,
-    StoppingSpec, SubsampleSpec, TophatEvaluationSpec, TophatSpec,
+    BinSpec, CatalogueObjects, CollapseMass, CollapseSpec, CollapseWindow, CorrelationSpec,
+    CosmologySpec, Fraction, HaloSource, HaloSpec, JobSpec, LagrangianSpec, SelectionSpec,
+    ShearMethod, SnapshotRoles, SpectrumSpec, StoppingRule, StoppingSpec, SubsampleSpec,
+    TophatEvaluationSpec, TophatSpec,
 };
 use ttt_core::correlation::ErrorEstimate;
 use ttt_core::spectrum::Transfer;
@@ -149,6 +150,11 @@ fn valid_specs() -> Vec<(&'static str, Value)> {
         ("exact top-hat", json!({"tophat": {"evaluation": "exact"}})),
         ("grid top-hat", json!({"tophat": {"evaluation": "grid"}})),
         ("empty top-hat", json!({"tophat": {}})),
+        ("empty collapse", json!({"collapse": {}})),
+        (
+            "gaussian collapse",
+            json!({"collapse": {"window": "gaussian", "mass": "fof"}}),
+        ),
         (
             "cosmology",
             json!({"cosmology": {"omega_m": 0.3, "omega_lambda": 0.7, "h": 0.7}}),
@@ -405,6 +411,16 @@ fn invalid_specs() -> Vec<(&'static str, Value)> {
             json!({"stopping": [{"rule": "fixed", "fraction": "0.5"}]}),
         ),
         ("top-hat as a string", json!({"tophat": "exact"})),
+        ("collapse as a string", json!({"collapse": "gaussian"})),
+        ("collapse as an array", json!({"collapse": ["gaussian"]})),
+        (
+            "unknown collapse window",
+            json!({"collapse": {"window": "sharp_k"}}),
+        ),
+        (
+            "unknown collapse field",
+            json!({"collapse": {"centre": "peak"}}),
+        ),
         (
             "subsample angle as a string",
             json!({"subsamples": {"good_angle_deg": "30"}}),
@@ -653,6 +669,10 @@ fn rich_spec() -> JobSpec {
                 fraction: Fraction::Calibrate,
             },
         ],
+        collapse: CollapseSpec {
+            window: CollapseWindow::Gaussian,
+            mass: CollapseMass::Fof,
+        },
         tophat: TophatSpec {
             evaluation: TophatEvaluationSpec::Grid,
             radius_ratio: 1.1,
@@ -850,9 +870,9 @@ fn the_schema_defaults_are_the_rust_defaults() {
     let default = serde_json::to_value(JobSpec::default()).unwrap();
     let mut checked = 0;
     check_defaults(&schema, &default, "spec", &mut checked);
-    // 10 top-level fields, 3 roles, 10 halo fields, 2 top-hat fields, 6 thresholds, 7
-    // correlation fields and 3 bin fields.
-    assert_eq!(checked, 41);
+    // 11 top-level fields, 3 roles, 10 halo fields, 2 collapse fields, 2 top-hat fields,
+    // 6 thresholds, 7 correlation fields and 3 bin fields.
+    assert_eq!(checked, 44);
     assert_eq!(
         schema["properties"]["haloes"]["properties"]["linking_length"]["default"],
         0.2
@@ -931,15 +951,15 @@ fn the_schema_names_exactly_the_rust_fields() {
     let mut checked = 0;
     let default = serde_json::to_value(JobSpec::default()).unwrap();
     check_keys(&schema, &default, "spec", &mut checked);
-    // spec, snapshots, haloes, lagrangian, 3 stopping items, tophat, subsamples, correlations,
-    // bins, errors.
-    assert_eq!(checked, 12);
+    // spec, snapshots, haloes, lagrangian, 3 stopping items, collapse, tophat, subsamples,
+    // correlations, bins, errors.
+    assert_eq!(checked, 13);
     // The parts the default leaves out: a cosmology, a Lagrangian snapshot, a spectrum, a
     // selection, bootstrap errors.
     let rich = serde_json::to_value(rich_spec()).unwrap();
     checked = 0;
     check_keys(&schema, &rich, "spec", &mut checked);
-    assert_eq!(checked, 14);
+    assert_eq!(checked, 15);
     assert!(validator().is_valid(&rich));
 }
 
@@ -1020,7 +1040,27 @@ fn the_schema_names_exactly_the_rust_enum_values() {
             LagrangianSpec::Lattice {} | LagrangianSpec::Snapshot { .. } => {}
         }
     }
+    let windows = [CollapseWindow::Tophat, CollapseWindow::Gaussian];
+    for w in windows {
+        match w {
+            CollapseWindow::Tophat | CollapseWindow::Gaussian => {}
+        }
+    }
+    let masses = [CollapseMass::Bound, CollapseMass::Fof];
+    for m in masses {
+        match m {
+            CollapseMass::Bound | CollapseMass::Fof => {}
+        }
+    }
     let schema = schema();
+    assert_eq!(
+        enum_at(&schema, "/properties/collapse/properties/window"),
+        names(&windows)
+    );
+    assert_eq!(
+        enum_at(&schema, "/properties/collapse/properties/mass"),
+        names(&masses)
+    );
     assert_eq!(
         enum_at(&schema, "/properties/shear_methods/items"),
         names(&methods)

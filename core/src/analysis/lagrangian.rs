@@ -9,7 +9,7 @@ use crate::snapshot::lattice::{
     MAX_UNWRAPPABLE_DISPLACEMENT, crossed_fraction,
 };
 use crate::snapshot::{LatticeCheck, Snapshot};
-use crate::torque::tophat::{DisplacementField, SmoothedDerivatives, TophatEvaluation};
+use crate::torque::tophat::{DisplacementField, SmoothedDerivatives, TophatEvaluation, Window};
 
 use super::AnalysisError;
 use super::document::LagrangianInfo;
@@ -365,6 +365,18 @@ impl IcField {
         third: bool,
         progress: &dyn Progress,
     ) -> Result<Vec<SmoothedDerivatives>, AnalysisError> {
+        self.smoothed_derivatives_with(points, Window::TopHat, tophat, third, progress)
+    }
+
+    /// [`IcField::smoothed_derivatives`] with any window, evaluated as `tophat` says.
+    pub(super) fn smoothed_derivatives_with(
+        &self,
+        points: &[([f64; 3], f64)],
+        window: Window,
+        tophat: &TophatSpec,
+        third: bool,
+        progress: &dyn Progress,
+    ) -> Result<Vec<SmoothedDerivatives>, AnalysisError> {
         progress.check()?;
         let shifted: Vec<([f64; 3], f64)> = points
             .iter()
@@ -379,7 +391,7 @@ impl IcField {
         };
         Ok(self
             .field
-            .smoothed_many_with(&shifted, evaluation, third, progress)?)
+            .smoothed_many_window(&shifted, window, evaluation, third, progress)?)
     }
 }
 

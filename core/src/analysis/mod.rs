@@ -49,7 +49,7 @@ use crate::torque::protohalo::{
 use crate::torque::tensors::{
     Mat3, fit_symmetric_deformation, spin_second_order, spin_third_order,
 };
-use crate::torque::tophat::{SmoothedDerivatives, symmetric_eigenvalues};
+use crate::torque::tophat::{SmoothedDerivatives, Window, symmetric_eigenvalues};
 
 pub use document::AnalysisResult;
 use document::{
@@ -477,14 +477,21 @@ struct ModelContext<'a> {
 }
 
 impl ModelContext<'_> {
-    fn spins(&self, p: &ProtoRecord, smoothed: Option<&SmoothedDerivatives>) -> ModelSpins {
+    /// The model spins from the proto-halo and its top-hat `smoothed` derivatives, and δ0, λ1
+    /// and the stopping times from the displacement gradient `collapse` of the spec's
+    /// [`spec::CollapseSpec`].
+    fn spins(
+        &self,
+        p: &ProtoRecord,
+        smoothed: Option<&SmoothedDerivatives>,
+        collapse: Option<&Mat3>,
+    ) -> ModelSpins {
         let (cosmo, a_ic) = (self.cosmo, self.a_ic);
         let vel_per_disp = a_ic * cosmo.hubble(a_ic) * cosmo.growth_rate(a_ic);
         let d_ic = cosmo.growth(a_ic);
         let mut m = ModelSpins::default();
         let mut d_tophat = None;
-        if let Some(sm) = smoothed {
-            let grad = &sm.gradient;
+        if let Some(grad) = collapse {
             let trace = grad[0][0] + grad[1][1] + grad[2][2];
             let minus = grad.map(|row| row.map(|v| -v));
             let delta0 = -trace / d_ic;
@@ -500,6 +507,9 @@ impl ModelContext<'_> {
                 .filter(|a| a.is_finite() && *a > 0.0)
                 .map(|a| cosmo.time_over_t0(a))
                 .filter(|t| t.is_finite());
+        }
+        if let Some(sm) = smoothed {
+            let grad = &sm.gradient;
             if self.methods.contains(&ShearMethod::Tophat) {
                 let d = grad.map(|row| row.map(|v| vel_per_disp * v));
                 let d3 = sm
@@ -627,7 +637,10 @@ impl ExtraSelection<'_> {
         let models: Vec<ModelSpins> = protos
             .iter()
             .enumerate()
-            .map(|(i, p)| model_context.spins(p, smoothed.as_ref().map(|v| &v[i])))
+            .map(|(i, p)| {
+                let sm = smoothed.as_ref().map(|v| &v[i]);
+                model_context.spins(p, sm, sm.map(|s| &s.gradient))
+            })
             .collect();
         Ok(Some(common.set(&correlate::Selection {
             label: &snaps[at].label,
@@ -852,8 +865,10 @@ pub fn run(
         .map(|p| lagrangian_radius(p.mass, rho_mean))
         .collect();
     let want_tophat = methods.contains(&ShearMethod::Tophat);
-    let needs_smoothing =
-        want_tophat || spec.stopping.iter().any(|s| s.rule != StoppingRule::Fixed);
+    let needs_collapse = spec.stopping.iter().any(|s| s.rule != StoppingRule::Fixed);
+    // The paper's δ0 and λ1 are those of the top-hat shear's own smoothing.
+    let collapse_is_tophat = spec.collapse == spec::CollapseSpec::default();
+    let needs_smoothing = want_tophat || (needs_collapse && collapse_is_tophat);
     // The correlations' measured spectrum needs the field even without top-hat smoothing.
     let needs_field = needs_smoothing || spec.correlations.is_some();
     let ic_field = needs_field.then(|| lag.displacement_field(progress));
@@ -871,6 +886,39 @@ pub fn run(
         _ => None,
     };
 
+    let collapse: Vec<Option<Mat3>> = match (&ic_field, needs_collapse) {
+        (Some(_), true) if collapse_is_tophat => smoothed
+            .as_ref()
+            .map(|v| v.iter().map(|s| Some(s.gradient)).collect())
+            .unwrap_or_else(|| vec![None; protos.len()]),
+        (Some(f), true) => {
+            let window = match spec.collapse.window {
+                spec::CollapseWindow::Tophat => Window::TopHat,
+                spec::CollapseWindow::Gaussian => Window::Gaussian,
+            };
+            let points: Vec<([f64; 3], f64)> = protos
+                .iter()
+                .zip(&radii)
+                .zip(&catalogue.haloes)
+                .map(|((p, &r), h)| {
+                    // The FoF group's mass: its members at the bound set's mean mass.
+                    let r = match spec.collapse.mass {
+                        spec::CollapseMass::Bound => r,
+                        spec::CollapseMass::Fof => {
+                            r * (h.n_fof as f64 / h.n_bound.max(1) as f64).cbrt()
+                        }
+                    };
+                    (p.proto.q_bar, window.radius_of_equal_mass(r))
+                })
+                .collect();
+            f.smoothed_derivatives_with(&points, window, &spec.tophat, false, progress)?
+                .iter()
+                .map(|s| Some(s.gradient))
+                .collect()
+        }
+        _ => vec![None; protos.len()],
+    };
+
     let model_context = ModelContext {
         cosmo: &cosmo,
         a_ic,
@@ -880,7 +928,10 @@ pub fn run(
     let models: Vec<ModelSpins> = protos
         .iter()
         .enumerate()
-        .map(|(i, p)| model_context.spins(p, smoothed.as_ref().map(|v| &v[i])))
+        .map(|(i, p)| {
+            let sm = smoothed.as_ref().map(|v| &v[i]);
+            model_context.spins(p, sm, collapse[i].as_ref())
+        })
         .collect();
     for (k, method) in methods.iter().enumerate() {
         let missing = models.iter().filter(|m| m.by_method[k].is_none()).count();

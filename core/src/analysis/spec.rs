@@ -25,6 +25,8 @@ pub struct JobSpec {
     pub third_order: bool,
     /// The stopping-time rules for the growth of the TTT spin (§5).
     pub stopping: Vec<StoppingSpec>,
+    /// How the per-halo times t_ta and t_1D measure the proto-halo's linear δ0 and λ1.
+    pub collapse: CollapseSpec,
     /// How the top-hat smoothed derivatives are evaluated.
     pub tophat: TophatSpec,
     /// The cosmology; `null` takes it from the IC snapshot's header.
@@ -61,6 +63,7 @@ impl Default for JobSpec {
                     fraction: Fraction::Calibrate,
                 },
             ],
+            collapse: CollapseSpec::default(),
             tophat: TophatSpec::default(),
             cosmology: None,
             subsamples: SubsampleSpec::default(),
@@ -263,6 +266,41 @@ impl<'de> Deserialize<'de> for Fraction {
         }
         d.deserialize_any(Visitor)
     }
+}
+
+/// The smoothed linear field the per-halo stopping times are predicted from: δ0 (spherical
+/// turn-around, t_ta) and λ1 (first-axis Zel'dovich collapse, t_1D) of the IC displacement
+/// field smoothed at the proto-halo's centre of mass q̄ on the scale of its mass.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CollapseSpec {
+    /// The window: `tophat` of radius R, (4π/3) ρ̄ R³ = M (the paper's smoothing of method 1),
+    /// or `gaussian` of the same mass, (2π)^{3/2} ρ̄ R_G³ = M (R_G ≈ 0.643 R).
+    pub window: CollapseWindow,
+    /// The mass M: the halo's `bound` mass (the proto-halo's) or its `fof` group's.
+    pub mass: CollapseMass,
+}
+
+/// The smoothing window of [`CollapseSpec`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CollapseWindow {
+    /// The top-hat of the halo's mass: the same smoothing as the top-hat shear.
+    #[default]
+    Tophat,
+    /// A Gaussian of the same mass.
+    Gaussian,
+}
+
+/// The mass that sets the smoothing scale of [`CollapseSpec`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CollapseMass {
+    /// The bound mass, whose particles are the proto-halo.
+    #[default]
+    Bound,
+    /// The mass of the halo's FoF group, before unbinding.
+    Fof,
 }
 
 /// Evaluation of the top-hat smoothed derivatives at the proto-halo centres.
@@ -469,6 +507,7 @@ fn objects_are_objects(v: &serde_json::Value) -> Result<(), SpecError> {
         ("snapshots", false),
         ("haloes", false),
         ("lagrangian", false),
+        ("collapse", false),
         ("tophat", false),
         ("subsamples", false),
         ("cosmology", true),

@@ -830,6 +830,50 @@ pub fn symmetric_eigenvalues(m: &Mat3) -> [f64; 3] {
 mod tests {
     use super::*;
 
+    /// A plane wave S_x = ε sin(k x) smoothed by any window has ∂S_x/∂x = W(kR) ε k cos(k x),
+    /// by the exact sum and on the grid; a Gaussian of the top-hat's mass has R_G³ (2π)^{3/2}
+    /// = (4π/3) R³.
+    #[test]
+    fn a_plane_wave_is_damped_by_the_window_at_its_wavenumber() {
+        let (n, l, m) = (32usize, 64.0, 3.0);
+        let k = 2.0 * std::f64::consts::PI * m / l;
+        let eps = 0.01;
+        let s: Vec<[f64; 3]> = (0..n * n * n)
+            .map(|i| {
+                let x = (i / (n * n)) as f64 * l / n as f64;
+                [eps * (k * x).sin(), 0.0, 0.0]
+            })
+            .collect();
+        let field = DisplacementField::new(&s, n, l);
+        let q = [5.3, 17.1, 40.9];
+        for window in [Window::TopHat, Window::Gaussian] {
+            for r in [3.0, 5.5] {
+                let want = window.at(k * r) * eps * k * (k * q[0]).cos();
+                let exact = field.smoothed_at_window(&q, r, window, false).gradient;
+                assert!((exact[0][0] - want).abs() < 1e-12, "{window:?} {r}");
+                assert!(exact[1][1].abs() < 1e-14 && exact[0][1].abs() < 1e-14);
+                let grid = field
+                    .smoothed_many_window(
+                        &[(q, r)],
+                        window,
+                        TophatEvaluation::Grid { radius_ratio: 1.05 },
+                        false,
+                        &crate::progress::NoProgress,
+                    )
+                    .unwrap()[0]
+                    .gradient;
+                assert!(
+                    (grid[0][0] - want).abs() < 1e-4 * want.abs(),
+                    "{window:?} {r}"
+                );
+            }
+        }
+        let (r, rg) = (2.0f64, Window::Gaussian.radius_of_equal_mass(2.0));
+        let pi = std::f64::consts::PI;
+        assert!(((2.0 * pi).powf(1.5) * rg.powi(3) - 4.0 * pi / 3.0 * r.powi(3)).abs() < 1e-12);
+        assert_eq!(Window::TopHat.radius_of_equal_mass(r), r);
+    }
+
     fn relative_errors(
         got: &[SmoothedDerivatives],
         want: &[SmoothedDerivatives],
