@@ -701,7 +701,7 @@ fn stopping_candidates() {
     use ttt_core::halo::fof::{FofParams, LinkingLength};
     use ttt_core::halo::unbind::UnbindParams;
     use ttt_core::halo::{HaloParams, SizeCut, find_haloes};
-    use ttt_core::torque::protohalo::{centred, mass_weighted_mean};
+    use ttt_core::torque::protohalo::phase_space_offsets;
     use ttt_core::torque::tensors::fit_symmetric_deformation;
     use ttt_core::torque::tophat::{
         DisplacementField, TophatEvaluation, Window, symmetric_eigenvalues,
@@ -905,12 +905,7 @@ fn stopping_candidates() {
             let mass: Vec<f64> = idx.iter().map(|&i| ic.particle_mass(i)).collect();
             let pos: Vec<[f64; 3]> = idx.iter().map(|&i| ic.pos[i]).collect();
             let vel: Vec<[f64; 3]> = idx.iter().map(|&i| ic.vel[i]).collect();
-            let (_, x_rel) = centred(&pos, &mass, box_size);
-            let v_mean = mass_weighted_mean(&vel, &mass);
-            let v_rel: Vec<[f64; 3]> = vel
-                .iter()
-                .map(|v| [0, 1, 2].map(|d| v[d] - v_mean[d]))
-                .collect();
+            let (x_rel, v_rel) = phase_space_offsets(&pos, &vel, &mass, box_size);
             let d = fit_symmetric_deformation(&x_rel, &v_rel, &mass).unwrap();
             from_gradient(&d.map(|row| row.map(|v| v / vel_per_disp)))
         })

@@ -44,7 +44,7 @@ use crate::snapshot::{Snapshot, SnapshotError};
 use crate::spectrum::PowerSpectrum;
 use crate::stats::norm_ratio;
 use crate::torque::protohalo::{
-    ProtoHalo, centred, mass_weighted_mean, self_gravity_velocity, true_spin,
+    ProtoHalo, centred, phase_space_offsets, self_gravity_velocity, true_spin,
 };
 use crate::torque::tensors::{
     Mat3, fit_symmetric_deformation, spin_second_order, spin_third_order,
@@ -435,12 +435,7 @@ impl HaloContext<'_> {
             let pos: Vec<[f64; 3]> = ic_idx.iter().map(|&i| ic.pos[i]).collect();
             let vel: Vec<[f64; 3]> = ic_idx.iter().map(|&i| ic.vel[i]).collect();
             // Eq. 13 relates the velocities to the particles' actual IC offsets x′.
-            let (_, x_rel) = centred(&pos, &mass, box_size);
-            let v_mean = mass_weighted_mean(&vel, &mass);
-            let v_rel: Vec<[f64; 3]> = vel
-                .iter()
-                .map(|v| [0, 1, 2].map(|d| v[d] - v_mean[d]))
-                .collect();
+            let (x_rel, v_rel) = phase_space_offsets(&pos, &vel, &mass, box_size);
             if self.want_fit_total {
                 d_fit_total = fit_symmetric_deformation(&x_rel, &v_rel, &mass);
             }

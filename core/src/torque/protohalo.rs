@@ -40,6 +40,23 @@ pub fn centred(pos: &[[f64; 3]], mass: &[f64], box_size: f64) -> ([f64; 3], Vec<
     (mean, rel)
 }
 
+/// The offsets (x′, v′) of particles from their mass-weighted mean position (periodic images
+/// unwrapped as by [`centred`]) and mean velocity: what eq. 13 fits v′ = 𝒟 x′ to.
+pub fn phase_space_offsets(
+    pos: &[[f64; 3]],
+    vel: &[[f64; 3]],
+    mass: &[f64],
+    box_size: f64,
+) -> (Vec<[f64; 3]>, Vec<[f64; 3]>) {
+    let (_, x_rel) = centred(pos, mass, box_size);
+    let v_mean = mass_weighted_mean(vel, mass);
+    let v_rel = vel
+        .iter()
+        .map(|v| [0, 1, 2].map(|d| v[d] - v_mean[d]))
+        .collect();
+    (x_rel, v_rel)
+}
+
 /// L = a Σ m x′ × v′ of contiguous comoving positions `pos` (no periodic images) and peculiar
 /// velocities `vel`, with x′ and v′ relative to the mass-weighted means: M☉/h · Mpc/h · km/s.
 pub fn spin_about_mean(
