@@ -132,9 +132,10 @@ pub struct HaloRecord {
     pub l_model: BTreeMap<String, [f64; 3]>,
     /// The third-order top-hat term alone, at the IC time.
     pub l_third: Option<[f64; 3]>,
-    /// Top-hat smoothed linear overdensity, extrapolated to a = 1.
+    /// Smoothed linear overdensity (top-hat unless the spec's `collapse` says otherwise),
+    /// extrapolated to a = 1.
     pub delta0: Option<f64>,
-    /// Largest eigenvalue of the smoothed −∂S/∂q, extrapolated to a = 1.
+    /// Largest eigenvalue of the smoothed −∂S/∂q (as δ0), extrapolated to a = 1.
     pub lambda1: Option<f64>,
     /// Turn-around time over t0; `null` if the halo never turns around (δ0 too small).
     pub t_ta_over_t0: Option<f64>,

@@ -201,7 +201,8 @@ pub struct StoppingSpec {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum StoppingRule {
-    /// Spherical-collapse turn-around of the top-hat smoothed linear overdensity, t_ta.
+    /// Spherical-collapse turn-around of the smoothed linear overdensity δ0, t_ta (smoothed as
+    /// [`CollapseSpec`] says).
     Turnaround,
     /// Zel'dovich collapse along the first principal axis of the smoothed deformation, t_1D.
     FirstAxis,
