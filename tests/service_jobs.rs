@@ -130,6 +130,19 @@ fn jobs_run_on_stored_snapshots_and_their_results_match_ttt_analyze() {
             .contains("spec.haloes.linkin_length"),
         "{p}"
     );
+    // A spec whose cost has no bound once aborted the server: refused, naming the field.
+    let costly = submit(
+        &client,
+        &alice,
+        sim_id,
+        json!({"tophat": {"evaluation": "grid", "radius_ratio": 1.0000000000000002}}),
+    );
+    let p = costly.problem(422);
+    let detail = p["detail"].as_str().unwrap();
+    assert!(
+        detail.contains("spec.tophat.radius_ratio") && detail.contains("at most 400"),
+        "{p}"
+    );
     let missing = submit(&client, &alice, sim_id, json!({"snapshots": {"ic": "z99"}}));
     let p = missing.problem(422);
     assert!(p["detail"].as_str().unwrap().contains("z99"), "{p}");

@@ -411,6 +411,10 @@ fn invalid_specs() -> Vec<(&'static str, Value)> {
             json!({"stopping": [{"rule": "fixed", "fraction": "0.5"}]}),
         ),
         ("top-hat as a string", json!({"tophat": "exact"})),
+        (
+            "nine further selections",
+            json!({"correlations": {"selections": vec![json!({"snapshot": "z1"}); 9]}}),
+        ),
         ("collapse as a string", json!({"collapse": "gaussian"})),
         ("collapse as an array", json!({"collapse": ["gaussian"]})),
         (
@@ -575,6 +579,13 @@ fn invalid_specs() -> Vec<(&'static str, Value)> {
 /// test fails when one stops differing, so the case can move to the shared corpus.
 fn known_differences() -> Vec<(&'static str, Value, bool, bool, &'static str)> {
     vec![
+        (
+            "a radius ratio implying too many radii",
+            json!({"tophat": {"evaluation": "grid", "radius_ratio": 1.0000000000000002}}),
+            true,
+            false,
+            "cross-field bound on the radii the size cut implies: only in the description",
+        ),
         (
             "max_particles not above min_particles",
             json!({"haloes": {"min_particles": 200, "max_particles": 150}}),

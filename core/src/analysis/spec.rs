@@ -9,6 +9,19 @@ use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 pub use crate::halo::catalogue::CatalogueObjects;
 
+/// The most smoothing radii a spec may imply for the grid evaluation ([`JobSpec::grid_radii`]).
+pub const MAX_GRID_RADII: usize = 400;
+
+/// The particles an open size cut (`max_particles: null`) is taken to reach when bounding the
+/// radii: 2³⁶, more than any simulation's halo.
+pub const OPEN_CUT_PARTICLES: f64 = 68_719_476_736.0;
+
+/// The nodes beyond the radius range that the grid's interpolation in ln R uses.
+const GRID_RADIUS_STENCIL: f64 = 8.0;
+
+/// The most further halo selections of the correlations.
+pub const MAX_SELECTIONS: usize = 8;
+
 /// A complete job spec.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -599,6 +612,22 @@ impl JobSpec {
         Ok(())
     }
 
+    /// The most smoothing radii the grid evaluation may need at [`TophatSpec::radius_ratio`]:
+    /// the log-spaced radii spanning the widest size cut of the spec (the main one and every
+    /// further selection; an open cut up to [`OPEN_CUT_PARTICLES`]), plus the interpolation
+    /// stencil. Each radius costs dozens of FFTs, so a ratio barely above 1 is refused.
+    pub fn grid_radii(&self) -> f64 {
+        let cut = |min: usize, max: Option<usize>| {
+            let max = max.map_or(OPEN_CUT_PARTICLES, |m| m as f64);
+            (max / (min as f64 + 1.0)).max(1.0).ln() / 3.0
+        };
+        let mut span = cut(self.haloes.min_particles, self.haloes.max_particles);
+        for s in self.correlations.iter().flat_map(|c| &c.selections) {
+            span = span.max(cut(s.min_particles, s.max_particles));
+        }
+        (span / self.tophat.radius_ratio.ln()).ceil() + GRID_RADIUS_STENCIL
+    }
+
     /// Checks every value's range and the consistency of the lists.
     ///
     /// # Errors
@@ -696,6 +725,18 @@ impl JobSpec {
             return Err(invalid(
                 "tophat.radius_ratio",
                 format!("{ratio} is not in (1, 2]"),
+            ));
+        }
+        let radii = self.grid_radii();
+        // NaN (no finite count) is refused too.
+        let bounded = radii <= MAX_GRID_RADII as f64;
+        if !bounded {
+            return Err(invalid(
+                "tophat.radius_ratio",
+                format!(
+                    "{ratio} implies {radii:.2e} smoothing radii for the haloes' size range; \
+                     at most {MAX_GRID_RADII}"
+                ),
             ));
         }
         if self.shear_methods.is_empty() {
@@ -845,6 +886,16 @@ impl JobSpec {
         {
             return Err(invalid("correlations.spectrum", e.to_string()));
         }
+        if c.selections.len() > MAX_SELECTIONS {
+            return Err(invalid(
+                "correlations.selections",
+                format!(
+                    "{} selections; at most {MAX_SELECTIONS} (each finds and follows its own \
+                     haloes)",
+                    c.selections.len()
+                ),
+            ));
+        }
         for (i, s) in c.selections.iter().enumerate() {
             let at = |f: &str| format!("correlations.selections[{i}].{f}");
             if s.snapshot.is_empty() {
@@ -875,6 +926,53 @@ impl JobSpec {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn work_that_multiplies_is_bounded_at_submission() {
+        // The paper's cut at the default ratio: ln(3000/101)/(3 ln 1.05) → 24 radii + 8.
+        assert_eq!(JobSpec::default().grid_radii(), 32.0);
+        // A ratio a rounding step above 1 once sized a radius list of 8e16 entries.
+        let err = JobSpec::from_json(
+            r#"{"tophat": {"evaluation": "grid", "radius_ratio": 1.0000000000000002}}"#,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            err.contains("tophat.radius_ratio")
+                && err.contains("1.0000000000000002 implies")
+                && err.contains("at most 400"),
+            "{err}"
+        );
+        // An open cut counts as 2³⁶ particles: 1.05 is fine, 1.01 is not.
+        let open = |ratio: f64| {
+            let mut spec = JobSpec::default();
+            spec.haloes.max_particles = None;
+            spec.tophat.radius_ratio = ratio;
+            spec.validate()
+        };
+        assert!(open(1.05).is_ok());
+        assert!(open(1.01).unwrap_err().to_string().contains("at most 400"));
+        // A further selection's wider cut counts too.
+        let mut spec = JobSpec::default();
+        spec.tophat.radius_ratio = 1.01;
+        assert!(spec.validate().is_ok());
+        let selection = SelectionSpec {
+            snapshot: "z1".into(),
+            min_particles: 3,
+            max_particles: None,
+        };
+        spec.correlations.as_mut().unwrap().selections = vec![selection.clone()];
+        assert!(spec.validate().is_err());
+        // Selections are counted.
+        let mut spec = JobSpec::default();
+        let c = spec.correlations.as_mut().unwrap();
+        c.selections = vec![selection; MAX_SELECTIONS + 1];
+        let err = spec.validate().unwrap_err().to_string();
+        assert!(
+            err.contains("correlations.selections") && err.contains("at most 8"),
+            "{err}"
+        );
+    }
 
     #[test]
     fn the_empty_spec_is_the_paper() {
