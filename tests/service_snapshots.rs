@@ -130,6 +130,15 @@ fn single_files_are_validated_stored_listed_and_deleted_with_their_simulation() 
         .put(&format!("{base}/a$b"), &alice, head)
         .problem(422);
     assert_eq!(p["field"], "label");
+    // Only dots: `.` and `..` are path segments of their own, so `...` is refused too.
+    let p = client
+        .put(&format!("{base}/..."), &alice, head)
+        .problem(422);
+    assert_eq!(p["field"], "label");
+    assert!(
+        p["detail"].as_str().unwrap().contains("besides dots"),
+        "{p}"
+    );
     let p = client
         .put(&format!("{base}/x?part=2&parts=2"), &alice, head)
         .problem(422);

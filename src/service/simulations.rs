@@ -226,7 +226,8 @@ impl UnitsInput {
     }
 }
 
-/// Snapshot labels become URL path segments: 1–100 letters, digits, `.`, `_` or `-`.
+/// Snapshot labels become URL path segments: 1–100 letters, digits, `.`, `_` or `-`, not
+/// only dots (`.` and `..` are path segments of their own to every URL parser).
 ///
 /// # Errors
 /// What is wrong with the label.
@@ -240,6 +241,11 @@ pub fn check_label(label: &str) -> Result<(), String> {
     {
         return Err(format!(
             "{label:?}: a snapshot label holds only letters, digits, '.', '_' and '-'"
+        ));
+    }
+    if label.bytes().all(|b| b == b'.') {
+        return Err(format!(
+            "{label:?}: a snapshot label needs a letter, digit, '_' or '-' besides dots"
         ));
     }
     Ok(())
