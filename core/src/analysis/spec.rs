@@ -16,9 +16,6 @@ pub const MAX_GRID_RADII: usize = 400;
 /// radii: 2³⁶, more than any simulation's halo.
 pub const OPEN_CUT_PARTICLES: f64 = 68_719_476_736.0;
 
-/// The nodes beyond the radius range that the grid's interpolation in ln R uses.
-const GRID_RADIUS_STENCIL: f64 = 8.0;
-
 /// The most further halo selections of the correlations.
 pub const MAX_SELECTIONS: usize = 8;
 
@@ -625,7 +622,7 @@ impl JobSpec {
         for s in self.correlations.iter().flat_map(|c| &c.selections) {
             span = span.max(cut(s.min_particles, s.max_particles));
         }
-        (span / self.tophat.radius_ratio.ln()).ceil() + GRID_RADIUS_STENCIL
+        (span / self.tophat.radius_ratio.ln()).ceil() + crate::torque::tophat::RADIUS_STENCIL as f64
     }
 
     /// Checks every value's range and the consistency of the lists.

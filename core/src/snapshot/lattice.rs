@@ -326,7 +326,7 @@ pub fn check_lattice(pos: &[[f64; 3]], ids: &[u64], box_size: f64) -> Option<Lat
             let site = (g[0] as usize * n + g[1] as usize) * n + g[2] as usize;
             let d = [0, 1, 2].map(|c| {
                 let q = (g[c] as f64 + shift) * spacing;
-                p[c] - q - box_size * ((p[c] - q) / box_size).round()
+                crate::periodic::min_image(p[c] - q, box_size)
             });
             (site, d)
         })

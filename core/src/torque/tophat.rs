@@ -237,8 +237,8 @@ const STENCIL: usize = 6;
 /// Spatial oversampling of the grid evaluation (1 or 2).
 const OVERSAMPLE: usize = 2;
 
-/// Nodes of the Lagrange stencil in ln R.
-const RADIUS_STENCIL: usize = 8;
+/// Nodes of the Lagrange stencil in ln R (also what bounds a spec's radius count).
+pub const RADIUS_STENCIL: usize = 8;
 
 /// The widest spatial stencil the grid code supports (wider ones were measured, see above).
 const MAX_STENCIL: usize = 8;
