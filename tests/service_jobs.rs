@@ -487,3 +487,205 @@ fn a_job_killed_with_the_server_is_run_again_after_a_restart() {
     );
     server.terminate();
 }
+
+/// Stores `bytes` as every label of `simulation` (as the upload routes would).
+fn put_same_snapshot(data: &Path, simulation: i64, bytes: Vec<u8>) {
+    use tidal_torque::service::store::Store;
+    runtime().block_on(async {
+        let store = Store::open(data).unwrap();
+        let pool = connect(data).await;
+        let n = bytes.len() as i64;
+        let body =
+            futures_util::stream::iter(vec![Ok::<_, std::io::Error>(bytes::Bytes::from(bytes))]);
+        let staged = store.stage(body, u64::MAX).await.unwrap();
+        let object = store.commit(staged).unwrap();
+        for label in LABELS {
+            sqlx::query(
+                "INSERT INTO snapshots (simulation, label, parts, complete, created_at)
+                 VALUES (?1, ?2, 1, 1, 0)",
+            )
+            .bind(simulation)
+            .bind(label)
+            .execute(&pool)
+            .await
+            .unwrap();
+            sqlx::query(
+                "INSERT INTO snapshot_parts (simulation, label, part, sha256, bytes)
+                 VALUES (?1, ?2, 0, ?3, ?4)",
+            )
+            .bind(simulation)
+            .bind(label)
+            .bind(&object.sha256)
+            .bind(n)
+            .execute(&pool)
+            .await
+            .unwrap();
+        }
+        pool.close().await;
+    });
+}
+
+/// The fixture's z = 0 header over an unperturbed lattice of `side`³ particles: a valid
+/// snapshot of `side`³ · 28 bytes whose reading alone needs more than that in memory.
+fn lattice_snapshot(side: u64) -> Vec<u8> {
+    use ttt_core::snapshot::gadget;
+    let mut file = std::fs::File::open(fixture(5)).unwrap();
+    let (mut snap, layout) = gadget::read_file(&mut file).unwrap();
+    let n = side * side * side;
+    let box_size = snap.header.box_size;
+    let spacing = box_size / side as f64;
+    snap.header.npart = [0, u32::try_from(n).unwrap(), 0, 0, 0, 0];
+    snap.header.npart_total = [0, n, 0, 0, 0, 0];
+    snap.pos = (0..n)
+        .map(|i| {
+            let (x, y, z) = (i / (side * side), (i / side) % side, i % side);
+            [x, y, z].map(|c| (c as f64 + 0.5) * spacing)
+        })
+        .collect();
+    snap.vel = vec![[0.0; 3]; n as usize];
+    snap.ids = (1..=n).collect();
+    snap.masses.clear();
+    let mut out = Vec::new();
+    gadget::write_file(&mut out, &snap, layout).unwrap();
+    out
+}
+
+/// The child process of a running job of `server`'s (`ttt job run`), if there is one.
+fn job_processes(server: &Server) -> Vec<u32> {
+    let parent = server.child.id().to_string();
+    let mut pids = Vec::new();
+    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+            continue;
+        };
+        // `pid (comm) state ppid …`: comm may hold spaces, so split after its ')'.
+        let ppid = stat
+            .rsplit_once(')')
+            .and_then(|(_, rest)| rest.split_whitespace().nth(1));
+        let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
+        let is_job = cmdline.split(|&b| b == 0).any(|arg| arg == b"job");
+        if ppid == Some(parent.as_str()) && is_job {
+            pids.push(pid);
+        }
+    }
+    pids
+}
+
+fn wait_running(client: &Client, token: &str, id: i64) {
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        let job = client.get(&format!("/v1/jobs/{id}"), Some(token)).json();
+        if job["status"] == "running" && job["stage"].is_string() {
+            return;
+        }
+        assert!(
+            ["queued", "running"].contains(&job["status"].as_str().unwrap()),
+            "{job}"
+        );
+        assert!(Instant::now() < deadline, "job {id} never started: {job}");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+#[test]
+fn a_job_whose_process_dies_fails_alone_and_is_not_run_again() {
+    let (dir, data) = data_dir();
+    let alice = token(&data, "alice", false);
+    let bob = token(&data, "bob", false);
+    let reference = analyze_reference(dir.path(), SPEC);
+    let limit = "128MiB";
+    let mut server = Server::start_with(&data, &["--workers", "2", "--job-memory", limit]);
+    let client = Client::new(&server);
+    let ready = client.get("/readyz", None).ok(200);
+    assert_eq!(ready["executor"]["kind"], "local-process", "{ready}");
+    assert_eq!(ready["executor"]["job_memory_bytes"], 128 << 20, "{ready}");
+    let metrics = client.get("/metrics", None).body;
+    assert!(
+        metrics.contains(&format!("ttt_job_memory_limit_bytes {}", 128 << 20)),
+        "{metrics}"
+    );
+    let small = client.post_json("/v1/simulations", &bob, &json!({"name": "tcdm-32"}));
+    let small = small.json()["id"].as_i64().unwrap();
+    put_snapshots(&data, small);
+    let big = client.post_json("/v1/simulations", &alice, &json!({"name": "lattice"}));
+    let big = big.json()["id"].as_i64().unwrap();
+    // 160³ particles: 115 MB of file, read into more than 128 MiB.
+    put_same_snapshot(&data, big, lattice_snapshot(160));
+
+    // One job needs more than its limit, another beside it does not.
+    let spec: Value = serde_json::from_str(SPEC).unwrap();
+    let greedy = submit(&client, &alice, big, spec.clone()).json()["id"]
+        .as_i64()
+        .unwrap();
+    let fine = submit(&client, &bob, small, spec.clone()).json()["id"]
+        .as_i64()
+        .unwrap();
+    let failed = wait_for(&client, &alice, greedy, Duration::from_secs(60));
+    assert_eq!(failed["status"], "failed", "{failed}");
+    assert_eq!(
+        failed["error"],
+        "the analysis needed more than its 128 MiB memory limit (the server's --job-memory)",
+        "{failed}"
+    );
+    let done = wait_for(&client, &bob, fine, Duration::from_secs(60));
+    assert_eq!(done["status"], "succeeded", "{done}");
+    let result = client.get(&format!("/v1/jobs/{fine}/result"), Some(&bob));
+    assert!(
+        result.body == reference,
+        "a job beside a failing one differs from ttt analyze's"
+    );
+
+    // A job process killed by a signal fails its job, not the server or the job beside it.
+    let slow: Value = json!({"haloes": {"softening": 0.011},
+        "tophat": {"evaluation": "grid", "radius_ratio": 1.01}});
+    let killed = submit(&client, &bob, small, slow).json()["id"]
+        .as_i64()
+        .unwrap();
+    let beside = submit(&client, &bob, small, spec).json()["id"]
+        .as_i64()
+        .unwrap();
+    wait_running(&client, &bob, killed);
+    let pids = job_processes(&server);
+    assert!(!pids.is_empty(), "no job process of the server's found");
+    // The slow job's process is the one still running once the quick one is done.
+    let done = wait_for(&client, &bob, beside, Duration::from_secs(60));
+    assert_eq!(done["status"], "succeeded", "{done}");
+    let pids = job_processes(&server);
+    assert_eq!(pids.len(), 1, "{pids:?}");
+    let status = std::process::Command::new("kill")
+        .args(["-KILL", &pids[0].to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let failed = wait_for(&client, &bob, killed, Duration::from_secs(30));
+    assert_eq!(failed["status"], "failed", "{failed}");
+    let error = failed["error"].as_str().unwrap();
+    assert!(
+        error.starts_with("the analysis process was killed by signal 9 (SIGKILL): "),
+        "{error}"
+    );
+    assert_eq!(client.get("/healthz", None).status, 200);
+    assert_eq!(
+        std::fs::read_dir(data.join("jobs")).unwrap().count(),
+        0,
+        "job directories are removed"
+    );
+
+    // Neither failure is a stop of the service: a restart runs neither again.
+    server.child.kill().unwrap();
+    server.child.wait().unwrap();
+    drop(client);
+    drop(server);
+    let server = Server::start(&data);
+    let client = Client::new(&server);
+    std::thread::sleep(Duration::from_millis(300));
+    for (id, token) in [(greedy, &alice), (killed, &bob)] {
+        let job = client.get(&format!("/v1/jobs/{id}"), Some(token)).json();
+        assert_eq!(job["status"], "failed", "{job}");
+        assert_eq!(job["attempts"], 1, "{job}");
+    }
+    server.terminate();
+}

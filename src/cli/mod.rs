@@ -75,6 +75,27 @@ pub enum Command {
     /// Drive a running `ttt serve` over HTTP: create simulations, upload snapshots, submit and
     /// wait for jobs, read tables, results and figures.
     Remote(RemoteArgs),
+    /// The service's job processes (started by `ttt serve`, not by hand).
+    #[command(hide = true)]
+    Job {
+        /// What to do.
+        #[command(subcommand)]
+        command: JobCommand,
+    },
+}
+
+/// `ttt job`.
+#[derive(Debug, Subcommand)]
+pub enum JobCommand {
+    /// Run the job whose inputs are in DIR/input.json; write DIR/result.json and report on
+    /// stdout as JSON lines.
+    Run {
+        /// The job directory.
+        dir: PathBuf,
+        /// Threads of the analysis.
+        #[arg(long)]
+        threads: Option<usize>,
+    },
 }
 
 /// Runs one parsed command line.
@@ -103,6 +124,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Serve(args) => serve::run_serve(&args),
         Command::Token { command } => token::run_token(&command),
         Command::Remote(args) => remote::run_remote(&args),
+        Command::Job {
+            command: JobCommand::Run { dir, threads },
+        } => crate::service::executor::run_child(&dir, threads),
     }
 }
 

@@ -27,6 +27,21 @@ pub struct ServeArgs {
     /// The largest snapshot file one upload may send, in bytes.
     #[arg(long, default_value_t = service::DEFAULT_MAX_UPLOAD_BYTES)]
     pub max_upload_bytes: u64,
+    /// Each job's memory (address-space) limit, e.g. `6GiB`, `512M` or `unlimited` (default: the
+    /// machine's memory divided among the workers). A job that needs more fails alone.
+    #[arg(long, value_parser = parse_job_memory)]
+    pub job_memory: Option<JobMemory>,
+    /// Threads each job's analysis uses (default: the number of CPUs).
+    #[arg(long, value_parser = clap::value_parser!(u16).range(1..))]
+    pub job_threads: Option<u16>,
+}
+
+/// `--job-memory`: bytes, or `None` for `unlimited`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct JobMemory(pub Option<u64>);
+
+fn parse_job_memory(text: &str) -> Result<JobMemory, String> {
+    service::executor::parse_memory(text).map(JobMemory)
 }
 
 /// Runs the service until SIGTERM or Ctrl-C. Logs go to stderr (level from `RUST_LOG`, default
@@ -41,11 +56,19 @@ pub fn run_serve(args: &ServeArgs) -> anyhow::Result<()> {
         || std::thread::available_parallelism().map_or(1, std::num::NonZero::get),
         usize::from,
     );
+    let cpus = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
+    let job_memory_bytes = args.job_memory.map_or_else(
+        || service::executor::machine_memory().map(|m| m / workers as u64),
+        |m| m.0,
+    );
+    let job_threads = args.job_threads.map_or(cpus, usize::from);
     let config = Config {
         bind: args.bind,
         data_dir: args.data_dir.clone(),
         workers,
         max_upload_bytes: args.max_upload_bytes,
+        job_memory_bytes,
+        job_threads,
     };
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
@@ -54,7 +77,14 @@ pub fn run_serve(args: &ServeArgs) -> anyhow::Result<()> {
     runtime.block_on(async {
         let service = service::Service::build(config).await?;
         let addr = service.local_addr()?;
-        tracing::info!(%addr, data = %args.data_dir.display(), workers, "listening");
+        tracing::info!(
+            %addr,
+            data = %args.data_dir.display(),
+            workers,
+            job_memory = job_memory_bytes.map_or_else(|| "unlimited".into(), service::executor::format_bytes),
+            job_threads,
+            "listening"
+        );
         let mut out = std::io::stdout().lock();
         writeln!(out, "listening on http://{addr}")?;
         out.flush()?;

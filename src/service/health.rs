@@ -18,7 +18,7 @@ pub async fn healthz() -> impl IntoResponse {
 }
 
 /// `GET /readyz`: the database answers `SELECT 1` and every analysis worker is alive (503
-/// otherwise).
+/// otherwise); also says where jobs run and each job's memory and thread limits.
 pub async fn readyz(State(state): State<AppState>) -> Result<impl IntoResponse, ApiError> {
     let (started, exited) = state.workers.counts();
     if exited > 0 {
@@ -27,9 +27,12 @@ pub async fn readyz(State(state): State<AppState>) -> Result<impl IntoResponse, 
         )));
     }
     match db::ping(&state.pool).await {
-        Ok(()) => Ok(axum::Json(
-            serde_json::json!({"status": "ready", "database": "ok", "workers": started}),
-        )),
+        Ok(()) => Ok(axum::Json(serde_json::json!({
+            "status": "ready",
+            "database": "ok",
+            "workers": started,
+            "executor": state.executor.info(),
+        }))),
         Err(e) => {
             tracing::warn!(error = %e, "readiness check failed");
             Err(ApiError::Unavailable(
@@ -45,7 +48,8 @@ pub async fn openapi() -> impl IntoResponse {
 }
 
 /// `GET /metrics`: Prometheus text: jobs by status, the queue depth, the summed run time
-/// and count of finished jobs, live workers, and upload requests and bytes by outcome.
+/// and count of finished jobs, live workers, each job's memory and thread limits, and upload
+/// requests and bytes by outcome.
 pub async fn metrics(State(state): State<AppState>) -> Result<impl IntoResponse, ApiError> {
     use std::fmt::Write as _;
     let counts: Vec<(String, i64)> =
@@ -85,6 +89,17 @@ pub async fn metrics(State(state): State<AppState>) -> Result<impl IntoResponse,
         out,
         "# HELP ttt_workers_alive Analysis worker threads running.\n# TYPE ttt_workers_alive gauge\nttt_workers_alive {}",
         started - exited
+    );
+    let executor = state.executor.info();
+    let _ = writeln!(
+        out,
+        "# HELP ttt_job_memory_limit_bytes Each job process's address-space limit (0: none).\n# TYPE ttt_job_memory_limit_bytes gauge\nttt_job_memory_limit_bytes {}",
+        executor.job_memory_bytes.unwrap_or(0)
+    );
+    let _ = writeln!(
+        out,
+        "# HELP ttt_job_threads Threads of each job process's analysis.\n# TYPE ttt_job_threads gauge\nttt_job_threads {}",
+        executor.job_threads
     );
     let uploads = UploadOutcome::ALL.map(|o| (o, state.uploads.stats.get(o)));
     for (name, help, bytes) in [

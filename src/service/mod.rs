@@ -8,7 +8,8 @@
 //! - [`db`]: the SQLite store and its SQL.
 //! - [`simulations`], [`health`]: the handlers.
 //! - [`dashboard`]: the HTML pages at `/` (sign-in, overview, a job's tables and figures).
-//! - [`jobs`], [`results`]: analysis jobs and their results; [`worker`]: the pool that runs them.
+//! - [`jobs`], [`results`]: analysis jobs and their results; [`worker`]: the pool that runs them;
+//!   [`executor`]: where they run (a child process each).
 //! - [`snapshots`]: the upload routes and the listing of what was stored.
 //! - [`store`]: the content-addressed files of uploaded snapshots.
 //!
@@ -20,6 +21,7 @@ pub mod auth;
 pub mod dashboard;
 pub mod db;
 pub mod error;
+pub mod executor;
 pub mod health;
 pub mod jobs;
 pub mod results;
@@ -65,6 +67,10 @@ pub struct Config {
     pub workers: usize,
     /// The largest snapshot file an upload may send.
     pub max_upload_bytes: u64,
+    /// Each job's address-space limit, bytes (`None`: none).
+    pub job_memory_bytes: Option<u64>,
+    /// Threads of each job's analysis.
+    pub job_threads: usize,
 }
 
 /// What every handler shares.
@@ -78,6 +84,8 @@ pub struct AppState {
     pub workers: std::sync::Arc<worker::Workers>,
     /// The uploaded files, under `DATA/objects/` (one store per data directory).
     pub uploads: std::sync::Arc<snapshots::Uploads>,
+    /// Where jobs run.
+    pub executor: std::sync::Arc<dyn executor::Executor>,
 }
 
 /// The router of [`routes::ROUTES`], with the error mapping and the tower layers.
@@ -139,6 +147,18 @@ impl Service {
         if orphans > 0 {
             tracing::warn!(orphans, "removed stored files no snapshot refers to");
         }
+        let local = executor::LocalProcess {
+            program: std::env::current_exe().context("finding the ttt binary for job processes")?,
+            jobs_dir: config.data_dir.join("jobs"),
+            memory_bytes: config.job_memory_bytes,
+            threads: config.job_threads,
+        };
+        let stale = local
+            .sweep()
+            .with_context(|| format!("clearing {}", local.jobs_dir.display()))?;
+        if stale > 0 {
+            tracing::warn!(stale, "removed job directories of interrupted jobs");
+        }
         let listener = tokio::net::TcpListener::bind(config.bind)
             .await
             .with_context(|| format!("binding {}", config.bind))?;
@@ -149,6 +169,7 @@ impl Service {
                 config: std::sync::Arc::new(config),
                 workers: std::sync::Arc::default(),
                 uploads: std::sync::Arc::new(uploads),
+                executor: std::sync::Arc::new(local),
             },
         })
     }
@@ -175,6 +196,7 @@ impl Service {
             self.state.pool.clone(),
             self.state.config.data_dir.clone(),
             self.state.workers.clone(),
+            self.state.executor.clone(),
         )?;
         let app = router(self.state.clone());
         axum::serve(self.listener, app)
@@ -239,12 +261,21 @@ mod tests {
             data_dir: dir.to_path_buf(),
             workers: 1,
             max_upload_bytes: DEFAULT_MAX_UPLOAD_BYTES,
+            job_memory_bytes: None,
+            job_threads: 1,
+        };
+        let executor = executor::LocalProcess {
+            program: std::path::PathBuf::from("ttt"),
+            jobs_dir: dir.join("jobs"),
+            memory_bytes: None,
+            threads: 1,
         };
         AppState {
             pool: db::open(dir).await.unwrap(),
             config: std::sync::Arc::new(config),
             workers: std::sync::Arc::default(),
             uploads: std::sync::Arc::new(snapshots::Uploads::open(dir).unwrap()),
+            executor: std::sync::Arc::new(executor),
         }
     }
 

@@ -1,9 +1,10 @@
-//! The worker pool: `--workers N` dedicated OS threads (the analysis is CPU-bound and runs on
-//! rayon, so it never occupies the async runtime). Each claims the oldest queued job with one
-//! `UPDATE … RETURNING`, reads its snapshots from the store, runs
-//! [`ttt_core::analysis::run`] with a [`Progress`] that writes the stage and fraction to the
-//! job's row (at most [`PROGRESS_INTERVAL`] apart) and answers whether a cancel was requested,
-//! and writes the result in one transaction. A panic or an error fails only that job.
+//! The worker pool: `--workers N` dedicated OS threads, each watching one job at a time. A
+//! worker claims the oldest queued job with one `UPDATE … RETURNING`, resolves its inputs
+//! (the spec, the simulation's metadata, the stored files of the labels it uses) and hands
+//! them to the [`Executor`], which runs the analysis outside the server's process. The worker
+//! writes the job's reported stage and fraction to its row (at most [`PROGRESS_INTERVAL`]
+//! apart), tells the executor of a cancel or a stop, and writes the result in one
+//! transaction. However a job ends, only that job is affected.
 //!
 //! Workers are woken on submission and poll every [`POLL_INTERVAL`] as a fallback. On start-up
 //! [`recover`] puts jobs left `running` by a crash back in the queue (up to [`MAX_ATTEMPTS`]).
@@ -16,12 +17,10 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use sqlx::{Row, SqlitePool};
 use tokio::runtime::Handle;
-use ttt_core::analysis::document::InputInfo;
-use ttt_core::analysis::spec::{JobSpec, LagrangianSpec};
-use ttt_core::analysis::{LabelledSnapshot, RunContext, run};
-use ttt_core::progress::Progress;
+use ttt_core::analysis::spec::JobSpec;
 
 use super::db::now_ms;
+use super::executor::{ExecOutcome, Executor, JobEvents, JobInput, StopRequest, StoredLabel};
 use super::jobs::job_labels;
 use super::simulations::SimulationMetadata;
 
@@ -33,8 +32,6 @@ pub const PROGRESS_INTERVAL: Duration = Duration::from_millis(500);
 pub const STAGE_INTERVAL: Duration = Duration::from_millis(50);
 /// A job interrupted this many times (by crashes) is failed instead of run again.
 pub const MAX_ATTEMPTS: i64 = 3;
-/// The Gadget particle type analysed (dark matter), as `ttt analyze` by default.
-const PARTICLE_TYPE: usize = 1;
 
 /// The shared side of the pool: the wake-up signal and the liveness count.
 #[derive(Debug, Default)]
@@ -152,6 +149,7 @@ pub fn start(
     pool: SqlitePool,
     data_dir: PathBuf,
     workers: Arc<Workers>,
+    executor: Arc<dyn Executor>,
 ) -> anyhow::Result<()> {
     let handle = Handle::current();
     for i in 0..n {
@@ -160,6 +158,7 @@ pub fn start(
             data_dir: data_dir.clone(),
             workers: workers.clone(),
             handle: handle.clone(),
+            executor: executor.clone(),
         };
         workers.started.fetch_add(1, Ordering::SeqCst);
         let thread = std::thread::Builder::new()
@@ -181,6 +180,7 @@ struct WorkerCtx {
     data_dir: PathBuf,
     workers: Arc<Workers>,
     handle: Handle,
+    executor: Arc<dyn Executor>,
 }
 
 /// A claimed job.
@@ -188,16 +188,6 @@ struct Claimed {
     id: i64,
     simulation: i64,
     spec: String,
-}
-
-enum Outcome {
-    Succeeded {
-        document: String,
-        timings: String,
-    },
-    Cancelled,
-    /// The service is stopping: the job goes back to the queue.
-    Interrupted,
 }
 
 impl WorkerCtx {
@@ -220,33 +210,6 @@ impl WorkerCtx {
 
     fn execute(&self, job: &Claimed) {
         tracing::info!(job = job.id, "job started");
-        let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| self.analyse(job)))
-            .unwrap_or_else(|panic| {
-                let msg = panic
-                    .downcast_ref::<&str>()
-                    .map(|s| (*s).to_string())
-                    .or_else(|| panic.downcast_ref::<String>().cloned())
-                    .unwrap_or_else(|| "unknown panic".into());
-                Err(anyhow::anyhow!("the analysis panicked: {msg}"))
-            });
-        let written = self.handle.block_on(finish(&self.pool, job.id, outcome));
-        if let Err(e) = written {
-            tracing::error!(job = job.id, error = %e, "recording the job's outcome failed");
-        }
-    }
-
-    fn analyse(&self, job: &Claimed) -> anyhow::Result<Outcome> {
-        let started = Instant::now();
-        let mut spec = JobSpec::from_json(&job.spec).map_err(|e| anyhow::anyhow!("spec: {e}"))?;
-        let (metadata, snapshots, catalogue) =
-            self.handle
-                .block_on(load_inputs(&self.pool, job.simulation, &spec))?;
-        if spec.cosmology.is_none() {
-            spec.cosmology = metadata.cosmology;
-        }
-        if spec.lagrangian == LagrangianSpec::default() {
-            spec.lagrangian = metadata.lagrangian.clone();
-        }
         let progress = JobProgress {
             handle: self.handle.clone(),
             pool: self.pool.clone(),
@@ -255,92 +218,49 @@ impl WorkerCtx {
             last: Mutex::new(None),
             cancelled: AtomicBool::new(false),
         };
-        progress.report("reading", 0.0);
-        let mut loaded = Vec::with_capacity(snapshots.len());
-        let mut inputs = Vec::with_capacity(snapshots.len());
-        let mut units_read = Vec::with_capacity(snapshots.len());
-        for (i, (label, shas)) in snapshots.iter().enumerate() {
-            let (paths, input) = stored_input(&self.data_dir, label, shas)?;
-            // An HDF5 file's own units win over the simulation's metadata.
-            let (snapshot, units) =
-                crate::snapfiles::load_part_files(&paths, &metadata.units, PARTICLE_TYPE)
-                    .with_context(|| format!("snapshot {label:?}"))?;
-            units_read.push((snapshot.scale_factor, units));
-            inputs.push(input);
-            loaded.push(LabelledSnapshot {
-                label: label.clone(),
-                snapshot,
-            });
-            progress.report("reading", (i + 1) as f64 / snapshots.len() as f64);
-            if progress.is_cancelled() {
-                return Ok(progress.stop_outcome());
-            }
-        }
-        let mut catalogues = Vec::new();
-        if let Some((label, shas)) = catalogue {
-            let (paths, input) = stored_input(&self.data_dir, &label, &shas)?;
-            let (cat, _) = crate::catalogues::load_catalogue_files(&paths)
-                .with_context(|| format!("halo catalogue {label:?}"))?;
-            inputs.push(input);
-            catalogues.push(crate::snapfiles::labelled_catalogue(
-                &label,
-                cat,
-                &units_read,
-                &metadata.units,
-            ));
-        }
-        let read_s = started.elapsed().as_secs_f64();
-        let spectrum = metadata
-            .spectrum
-            .map(|p| {
-                ttt_core::spectrum::PowerSpectrum::normalized(p.transfer, p.gamma, p.n, p.sigma8)
-            })
-            .transpose()
-            .map_err(|e| anyhow::anyhow!("the simulation's spectrum: {e}"))?;
-        let context = RunContext {
-            softening: metadata.softening,
-            code_version: env!("CARGO_PKG_VERSION").into(),
-            inputs,
-            spectrum,
-            catalogues,
+        let outcome = match self.prepare(job) {
+            Ok(input) => self.executor.execute(&input, &progress),
+            Err(e) => ExecOutcome::Failed(format!("{e:#}")),
         };
-        let analysing = Instant::now();
-        let result = match run(&loaded, &spec, &context, &progress) {
-            Ok(r) => r,
-            Err(_) if progress.is_cancelled() => return Ok(progress.stop_outcome()),
-            Err(e) => return Err(e.into()),
-        };
-        let document = serde_json::to_string_pretty(&result)? + "\n";
-        let timings = serde_json::json!({
-            "read_s": read_s,
-            "analysis_s": analysing.elapsed().as_secs_f64(),
-            "total_s": started.elapsed().as_secs_f64(),
-        })
-        .to_string();
-        Ok(Outcome::Succeeded { document, timings })
+        let written = self.handle.block_on(finish(&self.pool, job.id, outcome));
+        if let Err(e) = written {
+            tracing::error!(job = job.id, error = %e, "recording the job's outcome failed");
+        }
     }
-}
 
-/// The stored files of a label's parts, and its identity for the provenance (one part's
-/// SHA-256 is the file's; several parts' is that of their concatenation, as `ttt analyze`'s).
-fn stored_input(
-    data_dir: &Path,
-    label: &str,
-    shas: &[String],
-) -> anyhow::Result<(Vec<PathBuf>, InputInfo)> {
-    let paths = shas
-        .iter()
-        .map(|s| object_path(data_dir, s))
-        .collect::<anyhow::Result<Vec<_>>>()?;
-    let sha256 = match shas {
-        [one] => one.clone(),
-        _ => crate::snapfiles::sha256_of(&paths)?,
-    };
-    let input = InputInfo {
-        label: label.to_string(),
-        sha256: Some(sha256),
-    };
-    Ok((paths, input))
+    /// The job's inputs as the executor takes them: its spec and the stored files of the
+    /// labels it uses. A spec or input that no longer resolves fails the job here.
+    fn prepare(&self, job: &Claimed) -> anyhow::Result<JobInput> {
+        let spec = JobSpec::from_json(&job.spec).map_err(|e| anyhow::anyhow!("spec: {e}"))?;
+        let (metadata, snapshots, catalogue) =
+            self.handle
+                .block_on(load_inputs(&self.pool, job.simulation, &spec))?;
+        let stored = |(label, shas): StoredParts| -> anyhow::Result<StoredLabel> {
+            let parts = shas
+                .iter()
+                .map(|s| object_path(&self.data_dir, s))
+                .collect::<anyhow::Result<Vec<_>>>()?;
+            let sha256 = match shas.as_slice() {
+                [one] => Some(one.clone()),
+                _ => None,
+            };
+            Ok(StoredLabel {
+                label,
+                parts,
+                sha256,
+            })
+        };
+        Ok(JobInput {
+            job: job.id,
+            spec: job.spec.clone(),
+            metadata,
+            snapshots: snapshots
+                .into_iter()
+                .map(stored)
+                .collect::<anyhow::Result<_>>()?,
+            catalogue: catalogue.map(stored).transpose()?,
+        })
+    }
 }
 
 /// Where the store keeps the object with this SHA-256 (the store is rooted at the data
@@ -436,14 +356,10 @@ async fn part_hashes(
     Ok(shas)
 }
 
-async fn finish(
-    pool: &SqlitePool,
-    id: i64,
-    outcome: anyhow::Result<Outcome>,
-) -> Result<(), sqlx::Error> {
+async fn finish(pool: &SqlitePool, id: i64, outcome: ExecOutcome) -> Result<(), sqlx::Error> {
     let now = now_ms();
     match outcome {
-        Ok(Outcome::Succeeded { document, timings }) => {
+        ExecOutcome::Succeeded { document, timings } => {
             let parsed: serde_json::Value = serde_json::from_str(&document).unwrap_or_default();
             let mut tx = pool.begin().await?;
             sqlx::query("DELETE FROM job_haloes WHERE job = ?1")
@@ -482,8 +398,8 @@ async fn finish(
             tx.commit().await?;
             tracing::info!(job = id, "job succeeded");
         }
-        Ok(Outcome::Cancelled) => mark_cancelled(pool, id, now).await?,
-        Ok(Outcome::Interrupted) => {
+        ExecOutcome::Cancelled => mark_cancelled(pool, id, now).await?,
+        ExecOutcome::Interrupted => {
             tracing::info!(job = id, "job interrupted by the stop; queued again");
             sqlx::query(
                 "UPDATE jobs SET status = 'queued', attempts = MAX(attempts - 1, 0),
@@ -494,8 +410,7 @@ async fn finish(
             .execute(pool)
             .await?;
         }
-        Err(e) => {
-            let message = format!("{e:#}");
+        ExecOutcome::Failed(message) => {
             tracing::warn!(job = id, error = %message, "job failed");
             sqlx::query(
                 "UPDATE jobs SET status = 'failed', error = ?2, finished_at = ?3 WHERE id = ?1",
@@ -533,16 +448,6 @@ struct JobProgress {
 }
 
 impl JobProgress {
-    /// What a run stopped through [`Progress::is_cancelled`] ends as: cancelled by its
-    /// owner, or interrupted by the service stopping.
-    fn stop_outcome(&self) -> Outcome {
-        if self.cancelled.load(Ordering::SeqCst) {
-            Outcome::Cancelled
-        } else {
-            Outcome::Interrupted
-        }
-    }
-
     /// Writes `stage`/`fraction` (if given) and reads `cancel_requested`, unless another
     /// thread is doing so or the last write is too recent.
     fn sync(&self, report: Option<(&str, f64)>) {
@@ -595,15 +500,21 @@ impl JobProgress {
     }
 }
 
-impl Progress for JobProgress {
-    fn report(&self, stage: &str, fraction: f64) {
+impl JobEvents for JobProgress {
+    fn progress(&self, stage: &str, fraction: f64) {
         self.sync(Some((stage, fraction)));
     }
 
-    fn is_cancelled(&self) -> bool {
+    fn stop_requested(&self) -> Option<StopRequest> {
         if !self.cancelled.load(Ordering::SeqCst) {
             self.sync(None);
         }
-        self.cancelled.load(Ordering::SeqCst) || self.workers.stopping()
+        if self.cancelled.load(Ordering::SeqCst) {
+            Some(StopRequest::Cancel)
+        } else if self.workers.stopping() {
+            Some(StopRequest::Shutdown)
+        } else {
+            None
+        }
     }
 }

@@ -36,10 +36,17 @@ impl Server {
         Self::start_with(data, &[])
     }
 
-    /// Starts with `extra` arguments after the usual ones.
+    /// Starts with `extra` arguments after the usual ones (one worker unless they say).
     pub fn start_with(data: &Path, extra: &[&str]) -> Self {
+        let workers: &[&str] = if extra.contains(&"--workers") {
+            &[]
+        } else {
+            &["--workers", "1"]
+        };
         let mut child = ttt()
-            .args(["serve", "--bind", "127.0.0.1:0", "--workers", "1", "--data"])
+            .args(["serve", "--bind", "127.0.0.1:0"])
+            .args(workers)
+            .arg("--data")
             .arg(data)
             .args(extra)
             .env("RUST_LOG", "warn")
