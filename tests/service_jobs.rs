@@ -318,6 +318,12 @@ fn jobs_run_on_stored_snapshots_and_their_results_match_ttt_analyze() {
         .filter(|h| h["n_bound"].as_i64().unwrap() >= 200)
         .collect();
     assert_eq!(big["items"].as_array().unwrap().len(), expected.len());
+    // A count cannot be negative: the schema's minimum, refused as the schema says.
+    let negative = client.get(
+        &format!("/v1/jobs/{id}/haloes?max_particles=-1"),
+        Some(&alice),
+    );
+    negative.problem(400);
 
     // Every figure the result can draw is listed and served as SVG.
     let figures = part("figures");

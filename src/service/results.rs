@@ -220,10 +220,15 @@ pub struct HaloQuery {
     pub cursor: Option<String>,
     /// Page size.
     pub limit: Option<u32>,
-    /// Only haloes with at least this many bound particles.
-    pub min_particles: Option<i64>,
+    /// Only haloes with at least this many bound particles (a negative count is a 400).
+    pub min_particles: Option<u64>,
     /// Only haloes with at most this many bound particles.
-    pub max_particles: Option<i64>,
+    pub max_particles: Option<u64>,
+}
+
+/// Particle counts beyond i64 select as i64::MAX does.
+fn saturating_i64(n: u64) -> i64 {
+    i64::try_from(n).unwrap_or(i64::MAX)
 }
 
 /// `GET /v1/jobs/{id}/haloes?cursor=&limit=&min_particles=&max_particles=`: the halo records in
@@ -250,8 +255,8 @@ pub async fn haloes(
     )
     .bind(id)
     .bind(from)
-    .bind(q.min_particles)
-    .bind(q.max_particles)
+    .bind(q.min_particles.map(saturating_i64))
+    .bind(q.max_particles.map(saturating_i64))
     .bind(i64::from(limit) + 1)
     .fetch_all(&state.pool)
     .await?;
