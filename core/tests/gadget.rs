@@ -329,10 +329,12 @@ fn round_trip_every_layout() {
         let mut f = sample(mass_block, 7);
         for layout in all_layouts() {
             if layout.id_bytes == 8 {
-                // IDs beyond 32 bits, and a type whose total needs the high word.
+                // IDs beyond 32 bits, and a type whose total needs the high word (so the file
+                // is one part of many: a single file holds its totals).
                 f.ids[0] = u64::MAX - 1;
                 f.ids[1] = 1 << 40;
                 f.header.npart_total[5] = 4 + (3 << 32);
+                f.header.num_files = 1000;
             } else {
                 f = sample(mass_block, 7);
             }
@@ -673,6 +675,137 @@ fn errors_name_block_and_offset() {
     bad[393_528] ^= 0x40; // the size in VEL's label record
     let err = read(&bad).expect_err("label size");
     assert!(err.to_string().contains("VEL"), "{err}");
+}
+
+/// `read_file` and `check_file` refuse `bytes` alike; the message `read_file` gives.
+fn refused(bytes: &[u8]) -> String {
+    let err = read(bytes).expect_err("refused");
+    let checked = gadget::check_file(&mut Cursor::new(bytes)).expect_err("check_file refuses");
+    assert_eq!(checked.to_string(), err.to_string());
+    err.to_string()
+}
+
+#[test]
+fn values_that_cannot_be_right_are_refused_naming_the_particle_and_the_field() {
+    let bytes = fixture_bytes("format1/snapshot_000");
+    let (f, _) = fixture("format1/snapshot_000");
+    assert!(gadget::check_file(&mut Cursor::new(&bytes)).is_ok());
+    // Header 4..260, POS data from 268, VEL data from 393492 (f32 triples).
+    let put_f32 =
+        |b: &mut Vec<u8>, at: usize, v: f32| b[at..at + 4].copy_from_slice(&v.to_le_bytes());
+    let put_f64 =
+        |b: &mut Vec<u8>, at: usize, v: f64| b[at..at + 8].copy_from_slice(&v.to_le_bytes());
+
+    let mut bad = bytes.clone();
+    put_f32(&mut bad, 268 + 12 * 12, f32::NAN);
+    let err = read(&bad).expect_err("NaN position");
+    assert!(
+        matches!(&err, SnapshotError::BadParticle { block, index: 12, id: Some(id), .. }
+            if block == "POS" && *id == f.ids[12]),
+        "{err:?}"
+    );
+    assert_eq!(
+        refused(&bad),
+        format!("POS: particle 12 (ID {}): position x is NaN", f.ids[12])
+    );
+
+    let mut bad = bytes.clone();
+    put_f32(&mut bad, 393_492 + 12 * 7 + 8, f32::INFINITY);
+    assert_eq!(
+        refused(&bad),
+        format!("VEL: particle 7 (ID {}): velocity z is inf", f.ids[7])
+    );
+
+    let mut bad = bytes.clone();
+    put_f32(&mut bad, 268 + 12 * 3 + 4, 1.5 * 10_568.75);
+    assert_eq!(
+        refused(&bad),
+        format!(
+            "POS: particle 3 (ID {}): position y = 15853.125 is outside the box [0, 10568.75] \
+             by more than 105.6875",
+            f.ids[3]
+        )
+    );
+    // Just outside [0, box), as rounding and lazy wrapping leave positions, is accepted.
+    let mut ok = bytes.clone();
+    put_f32(&mut ok, 268, -1.0);
+    put_f32(&mut ok, 268 + 4, 10_570.0);
+    assert_eq!(
+        read(&ok).expect("within the tolerance").0.pos[0][..2],
+        [-1.0, 10_570.0]
+    );
+
+    let mut bad = bytes.clone();
+    put_f64(&mut bad, 4 + 72, -1.0);
+    assert_eq!(
+        refused(&bad),
+        "invalid header field time: scale factor -1 is not > 0"
+    );
+    let mut bad = bytes.clone();
+    put_f64(&mut bad, 4 + 80, 2.0);
+    assert_eq!(
+        refused(&bad),
+        format!(
+            "invalid header field redshift: 2 with time {}: a(1+z) = {}, not 1",
+            f.header.time,
+            f.header.time * 3.0
+        )
+    );
+    let mut bad = bytes.clone();
+    put_f64(&mut bad, 4 + 24 + 8, -1.0);
+    assert_eq!(
+        refused(&bad),
+        "invalid header field mass: type 1 has mass -1"
+    );
+    let mut bad = bytes.clone();
+    bad[4 + 100..4 + 104].copy_from_slice(&32_767u32.to_le_bytes());
+    assert_eq!(
+        refused(&bad),
+        "invalid header field npart: type 1: the file holds 32768 particles, npart_total says \
+         32767 (num_files = 1)"
+    );
+    assert!(
+        gadget::read_header(&mut Cursor::new(&bad)).is_err(),
+        "a header check"
+    );
+}
+
+#[test]
+fn bad_values_are_found_in_every_layout_and_in_the_mass_block() {
+    for layout in all_layouts() {
+        // Types 0 (3 particles) and 3 (2) are in the MASS block; type 3 starts at particle 8.
+        let good = sample(true, 9);
+        let mut f = good.clone();
+        f.pos[4][2] = f64::NAN;
+        assert_eq!(
+            refused(&write(&f, layout)),
+            "POS: particle 4 (ID 1012): position z is NaN",
+            "{layout:?}"
+        );
+        let mut f = good.clone();
+        f.vel[13][0] = f64::NEG_INFINITY;
+        assert_eq!(
+            refused(&write(&f, layout)),
+            "VEL: particle 13 (ID 1039): velocity x is -inf",
+            "{layout:?}"
+        );
+        let mut f = good.clone();
+        f.masses[3] = -1.0;
+        assert_eq!(
+            refused(&write(&f, layout)),
+            "MASS: particle 8 (ID 1024): mass -1 is not > 0",
+            "{layout:?}"
+        );
+        let mut f = good.clone();
+        f.masses[0] = 0.0;
+        assert_eq!(
+            refused(&write(&f, layout)),
+            "MASS: particle 0 (ID 1000): mass 0 is not > 0",
+            "{layout:?}"
+        );
+        let bytes = write(&good, layout);
+        assert!(gadget::check_file(&mut Cursor::new(&bytes)).is_ok());
+    }
 }
 
 #[test]

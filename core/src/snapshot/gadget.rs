@@ -8,6 +8,7 @@ use std::io::{Read, Seek, Write};
 
 use super::SnapshotError;
 use super::records::{Span, Stream};
+use super::values;
 
 /// Gadget file variant.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -251,7 +252,8 @@ impl Header {
     }
 
     /// Checks the values a cosmological snapshot must have: finite numbers, a > 0, z > −1,
-    /// box > 0, masses ≥ 0, Ω_m ≥ 0, h > 0, num_files ≥ 0.
+    /// a(1+z) = 1 (see [`values::check_scale_factor`]), box > 0, masses ≥ 0, Ω_m ≥ 0, h > 0,
+    /// num_files ≥ 0.
     ///
     /// # Errors
     /// [`SnapshotError::InvalidHeader`] naming the first bad field.
@@ -268,6 +270,7 @@ impl Header {
             [self.time, self.redshift, self.box_size],
             ["time", "redshift", "box_size"],
         )?;
+        values::check_scale_factor(self.time, self.redshift)?;
         if !(self.omega0.is_finite() && self.omega0 >= 0.0) {
             return bad("omega0", format!("{} is not >= 0", self.omega0));
         }
@@ -429,6 +432,7 @@ fn scan<R: Read + Seek>(s: &mut Stream<'_, R>) -> Result<(Header, Layout, Blocks
     s.read_at(head.data(), &mut hb, "HEAD")?;
     let header = Header::decode(&hb, endian);
     header.validate()?;
+    values::check_single_file_counts(&header)?;
     let n = header.n_in_file();
     // Counts that cannot fit in the stream are blamed on the header, but only when the POS
     // record disagrees with them too: a POS marker that matches means the file was cut short.
@@ -569,32 +573,17 @@ pub fn read_header<R: Read + Seek>(r: &mut R) -> Result<(Header, Layout), Snapsh
     Ok((header, layout))
 }
 
-/// Reads a whole file.
+/// Reads a whole file, every position, velocity and per-particle mass checked as it is decoded
+/// (see [`values`]).
 ///
 /// # Errors
-/// As [`read_header`]; every block is located and size-checked before its data is read.
+/// As [`read_header`] (every block is located and size-checked before its data is read), and
+/// [`SnapshotError::BadParticle`] for the first value that cannot be right.
 pub fn read_file<R: Read + Seek>(r: &mut R) -> Result<(GadgetFile, Layout), SnapshotError> {
     let mut s = Stream::new(r)?;
     let (header, layout, blocks) = scan(&mut s)?;
+    let (pos, vel, masses) = particle_values(&mut s, &header, layout, &blocks, true)?;
     let e = layout.endian;
-    let fb = layout.float_bytes;
-    let floats = |bytes: &[u8]| -> Vec<f64> {
-        if fb == 4 {
-            bytes
-                .chunks_exact(4)
-                .map(|c| f64::from(f32::from_bits(e.u32(arr4(c, 0)))))
-                .collect()
-        } else {
-            bytes
-                .chunks_exact(8)
-                .map(|c| f64::from_bits(e.u64(arr8(c, 0))))
-                .collect()
-        }
-    };
-    let triples =
-        |v: Vec<f64>| -> Vec<[f64; 3]> { v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect() };
-    let pos = triples(floats(&s.payload(blocks.pos, "POS")?));
-    let vel = triples(floats(&s.payload(blocks.vel, "VEL")?));
     let idb = s.payload(blocks.id, "ID")?;
     let ids = if layout.id_bytes == 4 {
         idb.chunks_exact(4)
@@ -602,10 +591,6 @@ pub fn read_file<R: Read + Seek>(r: &mut R) -> Result<(GadgetFile, Layout), Snap
             .collect()
     } else {
         idb.chunks_exact(8).map(|c| e.u64(arr8(c, 0))).collect()
-    };
-    let masses = match blocks.mass {
-        Some(span) => floats(&s.payload(span, "MASS")?),
-        None => Vec::new(),
     };
     Ok((
         GadgetFile {
@@ -617,6 +602,192 @@ pub fn read_file<R: Read + Seek>(r: &mut R) -> Result<(GadgetFile, Layout), Snap
         },
         layout,
     ))
+}
+
+/// Checks a whole file as [`read_file`] reads it, keeping none of its particles: memory stays
+/// at one window of values whatever the file's size (what an upload gets before it is stored).
+///
+/// # Errors
+/// As [`read_file`].
+pub fn check_file<R: Read + Seek>(r: &mut R) -> Result<(Header, Layout), SnapshotError> {
+    let mut s = Stream::new(r)?;
+    let (header, layout, blocks) = scan(&mut s)?;
+    particle_values(&mut s, &header, layout, &blocks, false)?;
+    Ok((header, layout))
+}
+
+/// Floats decoded per window of a block: a multiple of 3, so that a window holds whole
+/// triples, and at most 1.5 MiB of f64, nothing beside the particle arrays.
+const WINDOW_VALUES: usize = 3 << 16;
+
+/// Why a walk over a block stopped: the stream failed, or a value is bad (the particle's index
+/// in the block, and what is wrong).
+enum Stop {
+    Read(SnapshotError),
+    Bad(u64, String),
+}
+
+impl From<SnapshotError> for Stop {
+    fn from(e: SnapshotError) -> Self {
+        Stop::Read(e)
+    }
+}
+
+/// Decodes the floats of record `span` window by window, handing each window to `each` with the
+/// index of its first value.
+fn walk_floats<R: Read + Seek>(
+    s: &mut Stream<'_, R>,
+    span: Span,
+    block: &str,
+    layout: Layout,
+    mut each: impl FnMut(u64, &[f64]) -> Result<(), Stop>,
+) -> Result<(), Stop> {
+    let e = layout.endian;
+    let fb = usize::from(layout.float_bytes);
+    // `scan` checked the payload against the stream's length and the element size.
+    let total = span.payload as usize / fb;
+    let window = WINDOW_VALUES.min(total);
+    let mut bytes = vec![0u8; window * fb];
+    let mut vals: Vec<f64> = Vec::with_capacity(window);
+    let mut done = 0;
+    while done < total {
+        let k = window.min(total - done);
+        let buf = &mut bytes[..k * fb];
+        s.read_at(span.data() + (done * fb) as u64, buf, block)?;
+        vals.clear();
+        if fb == 4 {
+            vals.extend(
+                buf.chunks_exact(4)
+                    .map(|c| f64::from(f32::from_bits(e.u32(arr4(c, 0))))),
+            );
+        } else {
+            vals.extend(
+                buf.chunks_exact(8)
+                    .map(|c| f64::from_bits(e.u64(arr8(c, 0)))),
+            );
+        }
+        each(done as u64, &vals)?;
+        done += k;
+    }
+    Ok(())
+}
+
+/// Positions, velocities and per-particle masses of a scanned file, each window checked as it
+/// is decoded and kept only when `keep`.
+fn particle_values<R: Read + Seek>(
+    s: &mut Stream<'_, R>,
+    h: &Header,
+    layout: Layout,
+    blocks: &Blocks,
+    keep: bool,
+) -> Result<(Vec<[f64; 3]>, Vec<[f64; 3]>, Vec<f64>), SnapshotError> {
+    // The counts were checked against the records' sizes, which fit in the stream.
+    let n = if keep { h.n_in_file() as usize } else { 0 };
+    let nm = if keep {
+        h.n_in_mass_block() as usize
+    } else {
+        0
+    };
+    let (mut pos, mut vel, mut masses) = (
+        Vec::with_capacity(n),
+        Vec::with_capacity(n),
+        Vec::with_capacity(nm),
+    );
+    let triples = |v: &[f64], out: &mut Vec<[f64; 3]>| {
+        if keep {
+            out.extend(v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]));
+        }
+    };
+    let bad = |first: u64, per: u64| {
+        move |b: values::BadValue| Stop::Bad(first / per + b.index as u64, b.detail)
+    };
+    let box_size = h.box_size;
+    let walked = walk_floats(s, blocks.pos, "POS", layout, |first, v| {
+        values::check_positions(v, box_size).map_err(bad(first, 3))?;
+        triples(v, &mut pos);
+        Ok(())
+    });
+    stopped(s, blocks, layout, "POS", walked, |i| i)?;
+    let walked = walk_floats(s, blocks.vel, "VEL", layout, |first, v| {
+        values::check_velocities(v).map_err(bad(first, 3))?;
+        triples(v, &mut vel);
+        Ok(())
+    });
+    stopped(s, blocks, layout, "VEL", walked, |i| i)?;
+    if let Some(span) = blocks.mass {
+        let walked = walk_floats(s, span, "MASS", layout, |first, v| {
+            values::check_masses(v).map_err(bad(first, 1))?;
+            if keep {
+                masses.extend_from_slice(v);
+            }
+            Ok(())
+        });
+        stopped(s, blocks, layout, "MASS", walked, |k| {
+            mass_entry_particle(h, k)
+        })?;
+    }
+    Ok((pos, vel, masses))
+}
+
+/// The error a walk over `block` stopped with: a bad value becomes
+/// [`SnapshotError::BadParticle`], its particle (`particle` of the block's index) named by
+/// index and ID.
+fn stopped<R: Read + Seek>(
+    s: &mut Stream<'_, R>,
+    blocks: &Blocks,
+    layout: Layout,
+    block: &str,
+    walked: Result<(), Stop>,
+    particle: impl Fn(u64) -> u64,
+) -> Result<(), SnapshotError> {
+    match walked {
+        Ok(()) => Ok(()),
+        Err(Stop::Read(e)) => Err(e),
+        Err(Stop::Bad(i, detail)) => {
+            let index = particle(i);
+            Err(SnapshotError::BadParticle {
+                block: block.to_string(),
+                index,
+                id: id_at(s, blocks.id, layout, index),
+                detail,
+            })
+        }
+    }
+}
+
+/// The ID of particle `index` (file order), read from the ID record; `None` if it cannot be.
+fn id_at<R: Read + Seek>(
+    s: &mut Stream<'_, R>,
+    id: Span,
+    layout: Layout,
+    index: u64,
+) -> Option<u64> {
+    let e = layout.endian;
+    let at = id.data() + index * u64::from(layout.id_bytes);
+    if layout.id_bytes == 4 {
+        let mut b = [0; 4];
+        s.read_at(at, &mut b, "ID").ok()?;
+        Some(u64::from(e.u32(b)))
+    } else {
+        let mut b = [0; 8];
+        s.read_at(at, &mut b, "ID").ok()?;
+        Some(e.u64(b))
+    }
+}
+
+/// The particle (file order) that entry `k` of the MASS block belongs to: the block holds, type
+/// by type, the particles of the types without a mass-table entry.
+fn mass_entry_particle(h: &Header, k: u64) -> u64 {
+    let offsets = h.type_offsets();
+    let mut k = k;
+    for t in (0..6).filter(|&t| h.mass[t] == 0.0) {
+        let count = u64::from(h.npart[t]);
+        if k < count {
+            return offsets[t] as u64 + k;
+        }
+        k -= count;
+    }
+    k
 }
 
 /// A writer that knows its offset, for error messages.

@@ -10,6 +10,7 @@ pub mod gadget;
 pub mod ids;
 pub mod lattice;
 mod records;
+pub mod values;
 
 use thiserror::Error;
 
@@ -66,6 +67,19 @@ pub enum SnapshotError {
         /// Header field name.
         field: &'static str,
         /// What is wrong.
+        detail: String,
+    },
+    /// A particle's position, velocity or mass cannot be right (not finite, outside the box,
+    /// not > 0): see [`values`].
+    #[error("{block}: particle {index}{}: {detail}", .id.map(|id| format!(" (ID {id})")).unwrap_or_default())]
+    BadParticle {
+        /// Block (POS, VEL, MASS) or dataset (`PartType1/Coordinates`) holding the value.
+        block: String,
+        /// Index of the particle in the block (file order; an HDF5 dataset's row).
+        index: u64,
+        /// Its ID, when it could be read.
+        id: Option<u64>,
+        /// What is wrong, naming the field (`position x is NaN`).
         detail: String,
     },
     /// A format-2 file lacks a block it needs (it may have been cut at a block boundary).
