@@ -11,9 +11,10 @@
 //!
 //! Only the particle types asked for are read, in row windows of at most [`WINDOW_ROWS`] rows,
 //! straight into the output arrays. A corrupt file can make the library return wrong data
-//! without an error, so every dataset's shape is checked against the header's counts and every
-//! value read against the box (finite, less than a box outside it), and a file shorter than its
-//! superblock says is refused.
+//! without an error, so every dataset's shape is checked against the header's counts, every value
+//! read as the binary reader checks its blocks (the core's [`values`]: finite positions within the
+//! box, finite velocities, positive masses; a(1+z) = 1 and a single file's counts equal to its
+//! totals in the header), and a file shorter than its superblock says is refused.
 //!
 //! GADGET-4's FoF/SUBFIND catalogues (`fof_subhalo_tab_NNN.hdf5`) are read here too, into the
 //! core's [`CataloguePart`] ([`read_catalogue_part`]), checked as the binary reader checks its
@@ -27,7 +28,8 @@ use hdf5_pure::{AttrValue, Dataset, Datatype, DatatypeByteOrder, File};
 use ttt_core::halo::catalogue::CatalogueObject;
 use ttt_core::snapshot::fof_tab::{self, CatalogueHeader, CataloguePart};
 use ttt_core::snapshot::gadget::{self, GadgetFile, Header};
-use ttt_core::snapshot::{Endian, SnapshotUnits, VelocityConvention};
+use ttt_core::snapshot::values::{self, BadValue};
+use ttt_core::snapshot::{Endian, SnapshotError, SnapshotUnits, VelocityConvention};
 
 /// The 8-byte signature an HDF5 superblock starts with.
 pub const SIGNATURE: [u8; 8] = *b"\x89HDF\r\n\x1a\n";
@@ -493,9 +495,9 @@ impl Hdf5Snapshot {
             .map_err(|e| lib_error(&self.path, name, e))
     }
 
-    /// Appends the particles of type `t` to the arrays: positions and velocities (file units,
-    /// checked to be finite and, for positions, less than a box outside [0, box)), IDs, and the
-    /// masses when the mass table has none for the type.
+    /// Appends the particles of type `t` to the arrays: positions and velocities (file units),
+    /// IDs, and the masses when the mass table has none for the type, every value checked as the
+    /// binary reader checks its blocks ([`values`]).
     ///
     /// # Errors
     /// A dataset that cannot be read or holds values that cannot be right, named.
@@ -507,14 +509,15 @@ impl Hdf5Snapshot {
         let group = format!("PartType{t}");
         let box_size = self.info.header.box_size;
         let coords = format!("{group}/Coordinates");
-        self.read_triples(&coords, n, &mut out.pos, |x| {
-            x.is_finite() && x >= -box_size && x < 2.0 * box_size
+        self.read_triples(t, &coords, n, &mut out.pos, |v| {
+            values::check_positions(v, box_size)
         })?;
         self.read_triples(
+            t,
             &format!("{group}/Velocities"),
             n,
             &mut out.vel,
-            f64::is_finite,
+            values::check_velocities,
         )?;
         let ids_name = format!("{group}/ParticleIDs");
         let ids = self.dataset(&ids_name)?;
@@ -535,13 +538,7 @@ impl Hdf5Snapshot {
                     .read_f64_rows(start, rows)
                     .map_err(|e| lib_error(&self.path, &name, e))?;
                 self.check_len(&name, start, rows, v.len() as u64)?;
-                if let Some(i) = v.iter().position(|m| !(m.is_finite() && *m >= 0.0)) {
-                    return Err(self.invalid(format!(
-                        "{name}: particle {} has mass {}",
-                        start as usize + i,
-                        v[i]
-                    )));
-                }
+                values::check_masses(&v).map_err(|b| self.bad_particle(t, &name, start, b))?;
                 out.masses.extend_from_slice(&v);
             }
         }
@@ -559,12 +556,32 @@ impl Hdf5Snapshot {
         }
     }
 
+    /// A bad value of type `t`'s dataset `name`, in the window starting at row `start`, as the
+    /// binary reader words it: the particle's row and (when it can be read) its ID.
+    fn bad_particle(&self, t: usize, name: &str, start: u64, bad: BadValue) -> Hdf5Error {
+        let index = start + bad.index as u64;
+        let id = self
+            .file
+            .dataset(&format!("PartType{t}/ParticleIDs"))
+            .and_then(|d| d.read_u64_rows(index, 1))
+            .ok()
+            .and_then(|v| v.first().copied());
+        let e = SnapshotError::BadParticle {
+            block: name.to_string(),
+            index,
+            id,
+            detail: bad.detail,
+        };
+        self.invalid(e.to_string())
+    }
+
     fn read_triples(
         &self,
+        t: usize,
         name: &str,
         n: u64,
         out: &mut Vec<[f64; 3]>,
-        ok: impl Fn(f64) -> bool,
+        check: impl Fn(&[f64]) -> Result<(), BadValue>,
     ) -> Result<(), Hdf5Error> {
         let d = self.dataset(name)?;
         for start in (0..n).step_by(WINDOW_ROWS as usize) {
@@ -573,14 +590,7 @@ impl Hdf5Snapshot {
                 .read_f64_rows(start, rows)
                 .map_err(|e| lib_error(&self.path, name, e))?;
             self.check_len(name, start, 3 * rows, v.len() as u64)?;
-            if let Some(i) = v.iter().position(|&x| !ok(x)) {
-                return Err(self.invalid(format!(
-                    "{name}: particle {} has {} (the box is {})",
-                    start as usize + i / 3,
-                    v[i],
-                    self.info.header.box_size
-                )));
-            }
+            check(&v).map_err(|b| self.bad_particle(t, name, start, b))?;
             out.extend(v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]));
         }
         Ok(())
@@ -936,14 +946,8 @@ fn read_info(path: &str, file: &File, want_type: usize) -> Result<Hdf5Info, Hdf5
         },
         None => need("Time", float("Time")?)?,
     };
+    // a(1+z) = 1 is checked with the rest of the header, as for a binary file.
     let redshift = need("Redshift", float("Redshift")?)?;
-    if (a * (1.0 + redshift) - 1.0).abs() > 1e-5 {
-        return Err(invalid(format!(
-            "the scale factor {a} and the redshift {redshift} disagree (a(1+z) = {}): not a \
-             cosmological snapshot",
-            a * (1.0 + redshift)
-        )));
-    }
     let box_size = match lookup("BoxSize") {
         None => return Err(invalid("the header has no BoxSize".to_string())),
         Some((v, at)) => match floats(v).as_deref() {
@@ -998,6 +1002,7 @@ fn read_info(path: &str, file: &File, want_type: usize) -> Result<Hdf5Info, Hdf5
     };
     header_out
         .validate()
+        .and_then(|()| values::check_single_file_counts(&header_out))
         .map_err(|e| invalid(format!("header: {e}")))?;
 
     // Every dataset a reader of a present type would touch, shape-checked now, so a file whose

@@ -60,7 +60,8 @@ pub fn inspect_one(
     let id_min = file.ids.iter().min().copied();
     let id_max = file.ids.iter().max().copied();
     let box_file = h.box_size;
-    // Raw positions outside [0, box) are legal (Gadget wraps lazily) but worth knowing.
+    // Positions just outside [0, box) pass the reader (see `values::BOX_TOLERANCE`: rounding,
+    // lazy wrapping) but are worth knowing.
     let outside = file
         .pos
         .iter()

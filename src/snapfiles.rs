@@ -237,13 +237,13 @@ pub(crate) fn locate_parts(
 fn open_types(path: &Path, types: Types) -> Result<(GadgetFile, SnapshotFormat, usize)> {
     let parts = locate(path)?;
     let n = parts.len();
-    let (file, format) = read_parts(&parts, types).with_context(|| {
-        if n > 1 {
-            format!("reading the {n} parts of {}", path.display())
-        } else {
-            format!("reading {}", path.display())
-        }
-    })?;
+    // Every part's own errors name its file; a set is named as well.
+    let read = read_parts(&parts, types);
+    let (file, format) = if n > 1 {
+        read.with_context(|| format!("reading the {n} parts of {}", path.display()))?
+    } else {
+        read?
+    };
     Ok((file, format, n))
 }
 

@@ -6,6 +6,9 @@ use std::process::Command;
 
 use serde_json::Value;
 
+#[path = "common/bad_values.rs"]
+mod bad_values;
+
 fn ttt() -> Command {
     Command::new(env!("CARGO_BIN_EXE_ttt"))
 }
@@ -165,6 +168,43 @@ fn bad_input_gets_a_clear_error_not_a_panic() {
         .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("grid"));
+}
+
+#[test]
+fn inspect_and_analyze_refuse_impossible_values_naming_the_particle_and_the_field() {
+    let tmp = tempfile::tempdir().unwrap();
+    let files = bad_values::bad_files();
+    for bad in &files {
+        let path = tmp.path().join(bad.name);
+        std::fs::write(&path, &bad.bytes).unwrap();
+        let out = ttt().arg("inspect").arg(&path).output().unwrap();
+        assert!(!out.status.success(), "{}: inspect succeeded", bad.name);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains(&bad.message) && err.contains(bad.name),
+            "{}: {err}",
+            bad.name
+        );
+        assert!(!err.contains("panicked"), "{err}");
+    }
+    // The analysis reads its snapshots with the same reader.
+    let spec = tmp.path().join("spec.json");
+    std::fs::write(&spec, r#"{"haloes": {"softening": 0.011}}"#).unwrap();
+    let out = ttt()
+        .arg("analyze")
+        .arg("--snapshot")
+        .arg(format!("z50={}", tmp.path().join(files[0].name).display()))
+        .arg("--snapshot")
+        .arg(format!("z0={}", fixture("format1/snapshot_005").display()))
+        .arg("--spec")
+        .arg(&spec)
+        .arg("--out")
+        .arg(tmp.path().join("result.json"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains(&files[0].message), "{err}");
 }
 
 #[test]

@@ -291,6 +291,71 @@ fn a_multi_file_snapshot_is_complete_after_its_last_part() {
 }
 
 #[test]
+fn uploads_with_impossible_values_are_422_naming_the_particle_and_the_field() {
+    let (_dir, data) = data_dir();
+    let alice = token(&data, "alice", false);
+    let server = Server::start(&data);
+    let client = Client::with_timeout(&server, Duration::from_secs(60));
+    let sim = client.new_simulation(&alice, "impossible");
+    let base = format!("/v1/simulations/{sim}/snapshots");
+    for bad in common::bad_values::bad_files() {
+        let p = client
+            .put(&format!("{base}/{}", bad.name), &alice, &bad.bytes)
+            .problem(422);
+        assert_eq!(p["field"], "(body)", "{}: {p}", bad.name);
+        assert_eq!(
+            p["detail"].as_str().unwrap(),
+            format!("(body): {}", bad.message),
+            "{}",
+            bad.name
+        );
+    }
+    assert!(stored_files(&data).is_empty());
+    assert_eq!(count(&data, "SELECT COUNT(*) FROM snapshots"), 0);
+
+    // A part of a multi-file set is checked as it arrives: only the good part is kept.
+    let mut r =
+        BufReader::new(std::fs::File::open(format!("{FIXTURE}format1/snapshot_005")).unwrap());
+    let (z0, _) = gadget::read_file(&mut r).unwrap();
+    let mut parts = gadget::split(&z0, 2);
+    parts[1].vel[3][1] = f64::NAN;
+    let bytes: Vec<Vec<u8>> = parts
+        .iter()
+        .map(|part| {
+            let mut out = Vec::new();
+            let layout = Layout {
+                format: Format::Two,
+                endian: Endian::Big,
+                float_bytes: 8,
+                id_bytes: 8,
+            };
+            gadget::write_file(&mut out, part, layout).unwrap();
+            out
+        })
+        .collect();
+    let url = format!("{base}/z0");
+    client
+        .put(&format!("{url}?part=0&parts=2"), &alice, &bytes[0])
+        .ok(201);
+    let p = client
+        .put(&format!("{url}?part=1&parts=2"), &alice, &bytes[1])
+        .problem(422);
+    assert_eq!(
+        p["detail"].as_str().unwrap(),
+        format!(
+            "(body): VEL: particle 3 (ID {}): velocity y is NaN",
+            parts[1].ids[3]
+        )
+    );
+    assert_eq!(stored_files(&data).len(), 1);
+    let got = client.get(&url, Some(&alice)).ok(200);
+    assert_eq!(
+        (&got["complete"], got["parts_received"].as_u64()),
+        (&json!(false), Some(1))
+    );
+}
+
+#[test]
 fn uploads_over_the_limit_are_413_and_leave_nothing() {
     let (_dir, data) = data_dir();
     let alice = token(&data, "alice", false);

@@ -47,7 +47,8 @@ pub const CHANNEL_CHUNKS: usize = 16;
 const WRITE_BUF_BYTES: usize = 1 << 20;
 
 /// Read buffer (bytes) when validating: the header scan reads only markers, labels and the
-/// header, seeking over the particle data, so a small buffer is enough.
+/// header, seeking over the particle data, and the value check reads windows larger than the
+/// buffer, which bypass it; so a small buffer is enough.
 const READ_BUF_BYTES: usize = 1 << 16;
 
 /// Everything that can go wrong storing an upload.
@@ -625,17 +626,18 @@ fn sync_dir(dir: &Path) -> std::io::Result<()> {
 /// Reads a staged or stored file completely as Gadget binary or HDF5 — blocking; call it inside
 /// `spawn_blocking`.
 ///
-/// For Gadget binary this is the scan [`gadget::read_file`] makes before it reads any particle
-/// data (the same code, [`gadget::read_header`]): the format and byte order from the first
-/// marker, the header and its values, and every block's leading and trailing record markers (in
-/// format 2 every block label too) checked against each other, against the header's counts and
-/// against the file's length. Once that scan passes, `read_file` cannot fail except on a disk
-/// error, so decoding the particle data would add no check — and for a file of tens of GB it
-/// would need twice its size in memory.
+/// For Gadget binary this is what [`gadget::read_file`] checks, by the same code
+/// ([`gadget::check_file`]) but keeping no particle (memory stays at one window of values): the
+/// format and byte order from the first marker, the header and its values, every block's
+/// leading and trailing record markers (in format 2 every block label too) checked against each
+/// other, against the header's counts and against the file's length, then every position,
+/// velocity and per-particle mass (finite, within the box, > 0). Once that passes, `read_file`
+/// cannot fail except on a disk error, so a job never meets a file its upload let through.
 ///
 /// An HDF5 file's compressed chunks can be corrupt in ways its metadata does not show, so it is
 /// read whole, in row windows (memory stays at one window): the superblock's length against the
-/// file's, every dataset's shape against the header's counts, and every value against the box.
+/// file's, every dataset's shape against the header's counts, and every value as the binary
+/// reader checks it.
 ///
 /// # Errors
 /// [`StoreError::Invalid`] for a file the readers would refuse (the message is theirs: block,
@@ -695,7 +697,7 @@ pub fn validate_parts(paths: &[PathBuf]) -> Result<SnapshotSummary, StoreError> 
     Ok(summarise(h0, *layout0, npart, bytes))
 }
 
-/// Header, layout and size (bytes) of one file, every record checked; an HDF5 file's data too
+/// Header, layout and size (bytes) of one file, every record checked; its particle values too
 /// when `read_data`.
 fn scan_part(path: &Path, read_data: bool) -> Result<(Header, PartLayout, u64), StoreError> {
     let file = File::open(path)?;
@@ -719,7 +721,12 @@ fn scan_part(path: &Path, read_data: bool) -> Result<(Header, PartLayout, u64), 
         return Ok((info.header.clone(), layout, bytes));
     }
     let mut r = BufReader::with_capacity(READ_BUF_BYTES, file);
-    let (header, layout) = gadget::read_header(&mut r).map_err(|e| match e {
+    let read = if read_data {
+        gadget::check_file(&mut r)
+    } else {
+        gadget::read_header(&mut r)
+    };
+    let (header, layout) = read.map_err(|e| match e {
         SnapshotError::Io { offset, source } => StoreError::Io(std::io::Error::new(
             source.kind(),
             format!("reading byte {offset} of {}: {source}", path.display()),

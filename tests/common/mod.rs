@@ -1,5 +1,6 @@
 //! The harness the `ttt serve` tests share: the binary, a running server, tokens, an HTTP
-//! client and its replies, raw requests, and SQL on the service's database.
+//! client and its replies, raw requests, SQL on the service's database, and files with
+//! impossible values.
 
 // Each test file compiles its own copy of this module and none of them uses all of it.
 #![allow(dead_code)]
@@ -11,6 +12,7 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
+pub mod bad_values;
 pub mod contract;
 
 pub fn ttt() -> Command {
