@@ -12,6 +12,9 @@ use tidal_torque::snapfiles::{SnapshotFormat, load_snapshot, open_snapshot};
 use ttt_core::snapshot::gadget::{self, GadgetFile};
 use ttt_core::snapshot::{ParticleMass, Snapshot, SnapshotUnits, VelocityConvention};
 
+#[path = "common/bad_values.rs"]
+mod bad_values;
+
 const FIXTURE: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
     "/tests/fixtures/gadget4-tcdm-32/"
@@ -399,6 +402,32 @@ fn datasets_that_disagree_with_the_header_are_refused_naming_both() {
             && msg.contains(&short.to_string()),
         "{msg}"
     );
+}
+
+#[test]
+fn impossible_values_are_refused_as_in_a_binary_file_naming_the_particle_and_the_field() {
+    let dir = tempfile::tempdir().unwrap();
+    for bad in bad_values::bad_hdf5_files() {
+        let path = dir.path().join(format!("{}.hdf5", bad.name));
+        std::fs::write(&path, &bad.bytes).unwrap();
+        if bad.message.is_empty() {
+            open_snapshot(&path).expect("the file as written is valid");
+            continue;
+        }
+        let want = format!("{}: {}", path.display(), bad.message);
+        // `ttt inspect` reads every type, an analysis only its own: both refuse.
+        let msg = format!("{:#}", open_snapshot(&path).unwrap_err());
+        assert!(msg.contains(&want), "{}: {msg}", bad.name);
+        let msg = format!(
+            "{:#}",
+            load_snapshot(&path, &SnapshotUnits::default(), 1).unwrap_err()
+        );
+        assert!(msg.contains(&want), "{}: {msg}", bad.name);
+        let out = ttt().arg("inspect").arg(&path).output().unwrap();
+        assert!(!out.status.success(), "{}", bad.name);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(&want), "{}: {err}", bad.name);
+    }
 }
 
 #[test]

@@ -1,12 +1,12 @@
 //! HDF5 snapshots through `ttt serve`: uploads validated as the binary files are (a truncated
-//! one refused with the reader's message), and a job on the HDF5 pair giving the document of a
-//! job on the binary pair of the same run.
+//! one, or one with impossible values, refused with the reader's message), and a job on the HDF5
+//! pair giving the document of a job on the binary pair of the same run.
 
 mod common;
 
 use std::time::{Duration, Instant};
 
-use common::{Client, Server, data_dir, token};
+use common::{Client, Server, count, data_dir, token};
 use serde_json::{Value, json};
 
 const FIXTURE: &str = concat!(
@@ -105,5 +105,38 @@ fn hdf5_uploads_are_accepted_and_a_job_on_them_matches_the_binary_files() {
     assert!(
         from_hdf5 == from_binary,
         "the HDF5 job's document differs from the binary job's"
+    );
+}
+
+#[test]
+fn hdf5_uploads_with_impossible_values_are_422_naming_the_particle_and_the_field() {
+    let (_dir, data) = data_dir();
+    let alice = token(&data, "alice", false);
+    let server = Server::start(&data);
+    let client = Client::with_timeout(&server, Duration::from_secs(60));
+    let sim = client.new_simulation(&alice, "impossible");
+    for bad in common::bad_values::bad_hdf5_files() {
+        if bad.message.is_empty() {
+            continue;
+        }
+        let p = client
+            .put(
+                &format!("/v1/simulations/{sim}/snapshots/{}", bad.name),
+                &alice,
+                &bad.bytes,
+            )
+            .problem(422);
+        assert_eq!(
+            p["detail"].as_str().unwrap(),
+            format!("(body): HDF5: {}", bad.message),
+            "{}",
+            bad.name
+        );
+    }
+    assert_eq!(count(&data, "SELECT COUNT(*) FROM snapshots"), 0);
+    let objects = data.join("objects");
+    assert!(
+        !objects.exists() || std::fs::read_dir(&objects).unwrap().next().is_none(),
+        "nothing stored"
     );
 }
