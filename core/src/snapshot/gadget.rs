@@ -672,6 +672,9 @@ fn walk_floats<R: Read + Seek>(
     Ok(())
 }
 
+/// Positions, velocities and the MASS block's masses, in file order.
+type ParticleValues = (Vec<[f64; 3]>, Vec<[f64; 3]>, Vec<f64>);
+
 /// Positions, velocities and per-particle masses of a scanned file, each window checked as it
 /// is decoded and kept only when `keep`.
 fn particle_values<R: Read + Seek>(
@@ -680,7 +683,7 @@ fn particle_values<R: Read + Seek>(
     layout: Layout,
     blocks: &Blocks,
     keep: bool,
-) -> Result<(Vec<[f64; 3]>, Vec<[f64; 3]>, Vec<f64>), SnapshotError> {
+) -> Result<ParticleValues, SnapshotError> {
     // The counts were checked against the records' sizes, which fit in the stream.
     let n = if keep { h.n_in_file() as usize } else { 0 };
     let nm = if keep {
