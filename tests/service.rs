@@ -224,7 +224,7 @@ fn simulations_are_created_listed_owned_and_deleted() {
         (
             json!({"name": "x", "spectrum": {"transfer": "ebw", "gamma": -1, "sigma8": 1}}),
             422,
-            "spectrum",
+            "spectrum.gamma",
         ),
         (json!({"name": " "}), 422, "name"),
         (json!({"cosmology": null}), 422, "name"),
@@ -343,6 +343,85 @@ fn simulations_are_created_listed_owned_and_deleted() {
     // An admin may delete anyone's.
     let bob_location = format!("/v1/simulations/{}", bobs["id"]);
     assert_eq!(client.delete(&bob_location, &root).status, 204);
+}
+
+#[test]
+fn absurd_metadata_and_specs_are_refused_quickly_naming_the_field() {
+    let (_dir, data) = data_dir();
+    let alice = token(&data, "alice", false);
+    let server = Server::start(&data);
+    let client = Client::new(&server);
+    let with = |key: &str, value: Value| {
+        let mut body = new_simulation("absurd");
+        body[key] = value;
+        body
+    };
+    let cosmology = |om: f64, ol: f64, h: f64| json!({"omega_m": om, "omega_lambda": ol, "h": h});
+    let spectrum = |gamma: f64, n: f64, sigma8: f64| json!({"transfer": "ebw", "gamma": gamma, "n": n, "sigma8": sigma8});
+    // Each once got 201; n = 4.1 also took 7–37 s normalizing the spectrum in the handler.
+    let cases = [
+        ("cosmology", cosmology(0.3, 0.7, 1.7e16), "cosmology.h"),
+        (
+            "cosmology",
+            cosmology(0.3, -1e16, 0.7),
+            "cosmology.omega_lambda",
+        ),
+        ("cosmology", cosmology(3.0, 0.0, 0.7), "cosmology.omega_m"),
+        ("cosmology", cosmology(0.1, 2.0, 0.7), "cosmology"),
+        ("spectrum", spectrum(0.21, 1.0, 5e-324), "spectrum.sigma8"),
+        ("spectrum", spectrum(0.21, 4.1, 0.51), "spectrum.n"),
+        ("spectrum", spectrum(0.0, 1.0, 0.51), "spectrum.gamma"),
+        ("softening", json!(1e3), "softening"),
+    ];
+    for (key, value, field) in &cases {
+        let started = std::time::Instant::now();
+        let reply = client.post_json("/v1/simulations", &alice, &with(key, value.clone()));
+        let took = started.elapsed().as_secs_f64();
+        let p = reply.problem(422);
+        assert_eq!(p["field"], *field, "{value} → {p}");
+        assert!(p["detail"].as_str().unwrap().starts_with(field), "{p}");
+        assert!(took < 2.0, "{value}: {took} s");
+    }
+    // At the edges of the ranges: created at once, the spectrum left to the job to normalize.
+    let started = std::time::Instant::now();
+    let edge = with("spectrum", spectrum(2.0, 2.0, 3.0));
+    let created = client.post_json("/v1/simulations", &alice, &edge);
+    assert_eq!(created.status, 201, "{}", created.body);
+    assert!(started.elapsed().as_secs_f64() < 2.0);
+    // A cosmology the headers are known to contradict keeps that in the metadata.
+    let mut lcdm = with("cosmology", cosmology(0.3, 0.7, 0.7));
+    lcdm["name"] = json!("lcdm");
+    lcdm["cosmology"]["headers"] = json!("ignore");
+    let created = client.post_json("/v1/simulations", &alice, &lcdm);
+    assert_eq!(created.status, 201, "{}", created.body);
+    let sim = created.json();
+    assert_eq!(sim["cosmology"]["headers"], "ignore");
+    assert!(
+        !new_simulation("x")["cosmology"]
+            .as_object()
+            .unwrap()
+            .contains_key("headers")
+    );
+
+    // A job spec is held to the same ranges, named under `spec`.
+    let id = sim["id"].as_i64().unwrap();
+    for (key, value, field) in cases {
+        let spec = match key {
+            "cosmology" => json!({"cosmology": value}),
+            "spectrum" => json!({"correlations": {"spectrum": value}}),
+            _ => json!({"haloes": {"softening": value}}),
+        };
+        let field = match key {
+            "spectrum" => format!("spec.correlations.{field}"),
+            "softening" => "spec.haloes.softening".to_string(),
+            _ => format!("spec.{field}"),
+        };
+        let started = std::time::Instant::now();
+        let reply = client.post_json("/v1/jobs", &alice, &json!({"simulation": id, "spec": spec}));
+        let p = reply.problem(422);
+        assert_eq!(p["field"], field.as_str(), "{spec} → {p}");
+        assert!(started.elapsed().as_secs_f64() < 2.0, "{spec}");
+    }
 }
 
 #[test]

@@ -19,6 +19,8 @@
 //! can bypass it); out-of-domain arguments give NaN (or `None`) rather than panicking.
 //! Relative accuracy is ~1e-12 for times and growth, ~1e-10 for spherical-collapse thresholds.
 
+use std::ops::RangeInclusive;
+
 use thiserror::Error;
 
 use crate::numerics::{QuadOptions, brent, integrate_with};
@@ -42,6 +44,19 @@ pub struct Cosmology {
     /// Dimensionless Hubble parameter, H0 = 100 h km/s/Mpc.
     pub h: f64,
 }
+
+/// The Ω_m a job or a simulation may state. Every matter-only N-body universe lies well
+/// inside; the expansion, growth and collapse routines are checked at every corner of the
+/// three ranges ([`Cosmology::out_of_range`]).
+pub const OMEGA_M_RANGE: RangeInclusive<f64> = 0.01..=2.0;
+
+/// The Ω_Λ a job or a simulation may state: up to strongly Λ-dominated, down to a negative Λ
+/// of order the critical density (such models recollapse, after today at the least).
+pub const OMEGA_LAMBDA_RANGE: RangeInclusive<f64> = -1.0..=2.0;
+
+/// The h a job or a simulation may state: a factor of several around every measured value,
+/// and the h = 1 of runs in h-scaled units.
+pub const H_RANGE: RangeInclusive<f64> = 0.1..=2.0;
 
 /// Linear overdensity at turnaround in Einstein–de Sitter, (3/20)(6π)^{2/3}.
 pub const DELTA_TURNAROUND_EDS: f64 = 1.062_409_652_400_136_3;
@@ -144,6 +159,27 @@ impl Cosmology {
             }
         }
         Ok(c)
+    }
+
+    /// The first parameter outside the range a job or a simulation may state
+    /// ([`OMEGA_M_RANGE`], [`OMEGA_LAMBDA_RANGE`], [`H_RANGE`]; NaN and infinities are
+    /// outside), as its name (`omega_m`, `omega_lambda` or `h`) and what is wrong. [`Cosmology::new`]
+    /// takes any physical model; these bounds keep stated values to ones the methods here
+    /// are known to handle.
+    pub fn out_of_range(omega_m: f64, omega_lambda: f64, h: f64) -> Option<(&'static str, String)> {
+        [
+            ("omega_m", omega_m, OMEGA_M_RANGE),
+            ("omega_lambda", omega_lambda, OMEGA_LAMBDA_RANGE),
+            ("h", h, H_RANGE),
+        ]
+        .into_iter()
+        .find(|(_, v, range)| !range.contains(v))
+        .map(|(name, v, range)| {
+            (
+                name,
+                format!("{v} is not in [{}, {}]", range.start(), range.end()),
+            )
+        })
     }
 
     /// Einstein–de Sitter: Ω_m = 1, Ω_Λ = 0.
@@ -652,6 +688,42 @@ mod tests {
     //! Checks of the general (numeric) routes on Einstein–de Sitter, where the public methods
     //! take closed-form fast paths.
     use super::*;
+
+    #[test]
+    fn every_corner_of_the_ranges_is_handled() {
+        // The models a job may state: expansion, growth and collapse stay finite where the
+        // model expands from a = 0 (bouncing corners are refused by `new`).
+        let ends = |r: &RangeInclusive<f64>| [*r.start(), *r.end()];
+        let mut models = 0;
+        for om in ends(&OMEGA_M_RANGE) {
+            for ol in ends(&OMEGA_LAMBDA_RANGE).into_iter().chain([0.0, 0.7]) {
+                for h in ends(&H_RANGE) {
+                    assert_eq!(Cosmology::out_of_range(om, ol, h), None);
+                    let Ok(c) = Cosmology::new(om, ol, h) else {
+                        continue;
+                    };
+                    models += 1;
+                    let values = [
+                        c.t0_gyr(),
+                        c.growth(0.02),
+                        c.growth_rate(0.02),
+                        c.ttt_growth(1.0),
+                        c.delta_turnaround(1.0),
+                        c.scale_factor_at_t_over_t0(0.5),
+                        c.scale_factor_at_growth(0.5),
+                        c.turnaround_scale_factor(3.0).unwrap_or(f64::NAN),
+                    ];
+                    assert!(values.iter().all(|v| v.is_finite()), "{c:?}: {values:?}");
+                }
+            }
+        }
+        assert_eq!(models, 14);
+        let name = |om, ol, h| Cosmology::out_of_range(om, ol, h).map(|(name, _)| name);
+        assert_eq!(name(0.3, 0.7, 1.7e16), Some("h"));
+        assert_eq!(name(0.3, -1e16, 0.7), Some("omega_lambda"));
+        assert_eq!(name(0.0, 0.7, 0.7), Some("omega_m"));
+        assert_eq!(name(f64::NAN, 0.7, 0.7), Some("omega_m"));
+    }
 
     #[test]
     fn numeric_routes_reproduce_einstein_de_sitter() {

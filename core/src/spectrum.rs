@@ -13,6 +13,7 @@
 //! bound on the remaining tail is below 10⁻¹² σ²(R). Accuracy is ~1e-11 relative to σ²(R).
 
 use std::f64::consts::PI;
+use std::ops::RangeInclusive;
 use std::sync::OnceLock;
 
 use thiserror::Error;
@@ -26,6 +27,20 @@ pub enum SpectrumError {
     #[error("invalid power spectrum: {0}")]
     Invalid(String),
 }
+
+/// The shape parameter Γ a job or a simulation may state: Γ ≈ Ω_m h is 0.1–0.5 for every
+/// CDM model (1 for Einstein–de Sitter with h = 1), and these bounds leave a wide margin.
+pub const GAMMA_RANGE: RangeInclusive<f64> = 0.01..=2.0;
+
+/// The primordial index n a job or a simulation may state. σ(R) converges only for
+/// −3 < n < 5, but the cost of the normalization grows steeply with n (each unit of n makes
+/// the small-scale tail fall a power of k slower: 0.03 s at n = 2, 0.6 s at 2.5, 6 s at 3.5,
+/// 7–37 s at 4.1), and as n → −3 the integral's starting point underflows (n = −2.99 fails).
+/// [−2.5, 2] holds the scale-free runs of the literature and every CDM-like tilt.
+pub const N_RANGE: RangeInclusive<f64> = -2.5..=2.0;
+
+/// The σ8 a job or a simulation may state: from barely non-linear to far beyond any model.
+pub const SIGMA8_RANGE: RangeInclusive<f64> = 0.1..=3.0;
 
 /// The CDM transfer-function fit.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -196,6 +211,27 @@ fn gl32() -> &'static (Vec<f64>, Vec<f64>) {
 }
 
 impl PowerSpectrum {
+    /// The first parameter outside the range a job or a simulation may state
+    /// ([`GAMMA_RANGE`], [`N_RANGE`], [`SIGMA8_RANGE`]; NaN and infinities are outside), as its
+    /// name (`gamma`, `n` or `sigma8`) and what is wrong. Inside them [`PowerSpectrum::normalized`]
+    /// succeeds for either transfer function in well under a second, so a request handler can
+    /// check a spectrum by this alone and leave the normalization to the job.
+    pub fn out_of_range(gamma: f64, n: f64, sigma8: f64) -> Option<(&'static str, String)> {
+        [
+            ("gamma", gamma, GAMMA_RANGE),
+            ("n", n, N_RANGE),
+            ("sigma8", sigma8, SIGMA8_RANGE),
+        ]
+        .into_iter()
+        .find(|(_, v, range)| !range.contains(v))
+        .map(|(name, v, range)| {
+            (
+                name,
+                format!("{v} is not in [{}, {}]", range.start(), range.end()),
+            )
+        })
+    }
+
     /// A spectrum normalised to σ(8 Mpc/h) = `sigma8`.
     ///
     /// # Errors
@@ -392,6 +428,33 @@ impl PowerSpectrum {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn normalization_is_fast_at_every_corner_of_the_ranges() {
+        // A request handler checks a spectrum by the ranges alone, so the job's normalization
+        // must stay cheap inside them (n = 4.1 once took 7–37 s). ~0.1 s in all in release.
+        let started = std::time::Instant::now();
+        for transfer in [Transfer::Ebw, Transfer::Bbks] {
+            for gamma in [*GAMMA_RANGE.start(), *GAMMA_RANGE.end()] {
+                for n in [*N_RANGE.start(), *N_RANGE.end()] {
+                    for sigma8 in [*SIGMA8_RANGE.start(), *SIGMA8_RANGE.end()] {
+                        assert_eq!(PowerSpectrum::out_of_range(gamma, n, sigma8), None);
+                        let p = PowerSpectrum::normalized(transfer, gamma, n, sigma8).unwrap();
+                        let s8 = p.sigma_tophat(8.0);
+                        assert!((s8 / sigma8 - 1.0).abs() < 1e-9, "{p:?}: σ8 = {s8}");
+                    }
+                }
+            }
+        }
+        let took = started.elapsed().as_secs_f64();
+        assert!(took < 10.0, "{took} s");
+        // Just outside, the offending parameter is named.
+        let name = |g, n, s| PowerSpectrum::out_of_range(g, n, s).map(|(name, _)| name);
+        assert_eq!(name(0.21, 4.1, 0.8), Some("n"));
+        assert_eq!(name(0.21, f64::NAN, 0.8), Some("n"));
+        assert_eq!(name(0.0, 1.0, 0.8), Some("gamma"));
+        assert_eq!(name(0.21, 1.0, 5e-324), Some("sigma8"));
+    }
 
     #[test]
     fn kernels_series_and_closed_forms_agree() {

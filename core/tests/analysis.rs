@@ -9,7 +9,7 @@ use std::fs::File;
 use std::io::BufReader;
 
 use serde_json::Value;
-use ttt_core::analysis::spec::{JobSpec, TophatEvaluationSpec};
+use ttt_core::analysis::spec::{CosmologySpec, HeaderCosmology, JobSpec, TophatEvaluationSpec};
 use ttt_core::analysis::{AnalysisResult, LabelledSnapshot, RunContext, run};
 use ttt_core::progress::NoProgress;
 use ttt_core::snapshot::{Snapshot, SnapshotUnits, gadget};
@@ -455,6 +455,23 @@ fn bad_inputs_are_named_errors() {
     let msg = err(&base, &spec);
     assert!(
         msg.contains("snapshots.others[0]") && msg.contains("z7"),
+        "{msg}"
+    );
+    // A ΛCDM cosmology stated for this Einstein–de Sitter run (its headers say Omega0 = 1,
+    // OmegaLambda = 0, HubbleParam = 0.5) once ran, with the top-hat mean at 0.58 for 1.05.
+    let mut spec = reference_spec();
+    spec.cosmology = Some(CosmologySpec {
+        omega_m: 0.3,
+        omega_lambda: 0.7,
+        h: 0.7,
+        headers: HeaderCosmology::Check,
+    });
+    let msg = err(&base, &spec);
+    assert!(
+        msg.contains(
+            "has Ω_m = 0.3, Ω_Λ = 0.7, h = 0.7 but snapshot \"z50\"'s header says \
+                      Omega0 = 1, OmegaLambda = 0, HubbleParam = 0.5"
+        ) && msg.contains("cosmology.headers = \"ignore\""),
         "{msg}"
     );
     // One snapshot only.

@@ -9,9 +9,9 @@ use std::collections::BTreeSet;
 use serde_json::{Value, json};
 use ttt_core::analysis::spec::{
     BinSpec, CatalogueObjects, CollapseMass, CollapseSpec, CollapseWindow, CorrelationSpec,
-    CosmologySpec, Fraction, HaloSource, HaloSpec, JobSpec, LagrangianSpec, SelectionSpec,
-    ShearMethod, SnapshotRoles, SpectrumSpec, StoppingRule, StoppingSpec, SubsampleSpec,
-    TophatEvaluationSpec, TophatSpec,
+    CosmologySpec, Fraction, HaloSource, HaloSpec, HeaderCosmology, JobSpec, LagrangianSpec,
+    SelectionSpec, ShearMethod, SnapshotRoles, SpectrumSpec, StoppingRule, StoppingSpec,
+    SubsampleSpec, TophatEvaluationSpec, TophatSpec,
 };
 use ttt_core::correlation::ErrorEstimate;
 use ttt_core::spectrum::Transfer;
@@ -164,6 +164,31 @@ fn valid_specs() -> Vec<(&'static str, Value)> {
             json!({"cosmology": {"omega_m": 1, "omega_lambda": 0, "h": 0.5}}),
         ),
         ("null cosmology", json!({"cosmology": null})),
+        (
+            "headers checked",
+            json!({"cosmology": {"omega_m": 1, "omega_lambda": 0, "h": 0.5, "headers": "check"}}),
+        ),
+        (
+            "headers ignored",
+            json!({"cosmology": {"omega_m": 0.3, "omega_lambda": 0.7, "h": 0.7, "headers": "ignore"}}),
+        ),
+        (
+            "cosmology at the lower edges",
+            json!({"cosmology": {"omega_m": 0.01, "omega_lambda": -1, "h": 0.1}}),
+        ),
+        (
+            "cosmology at the upper edges",
+            json!({"cosmology": {"omega_m": 2, "omega_lambda": 2, "h": 2}}),
+        ),
+        ("largest softening", json!({"haloes": {"softening": 10}})),
+        (
+            "spectrum at the lower edges",
+            json!({"correlations": {"spectrum": {"transfer": "bbks", "gamma": 0.01, "n": -2.5, "sigma8": 0.1}}}),
+        ),
+        (
+            "spectrum at the upper edges",
+            json!({"correlations": {"spectrum": {"transfer": "ebw", "gamma": 2, "n": 2, "sigma8": 3}}}),
+        ),
         ("empty subsamples", json!({"subsamples": {}})),
         (
             "large_min_particles",
@@ -502,6 +527,59 @@ fn invalid_specs() -> Vec<(&'static str, Value)> {
             "negative h",
             json!({"cosmology": {"omega_m": 0.3, "omega_lambda": 0.7, "h": -0.7}}),
         ),
+        // Absurd values once accepted.
+        (
+            "h of 1.7e16",
+            json!({"cosmology": {"omega_m": 0.3, "omega_lambda": 0.7, "h": 1.7e16}}),
+        ),
+        (
+            "Ω_Λ of −1e16",
+            json!({"cosmology": {"omega_m": 0.3, "omega_lambda": -1e16, "h": 0.7}}),
+        ),
+        (
+            "Ω_m above 2",
+            json!({"cosmology": {"omega_m": 2.5, "omega_lambda": 0, "h": 0.7}}),
+        ),
+        (
+            "tiny Ω_m",
+            json!({"cosmology": {"omega_m": 1e-300, "omega_lambda": 0, "h": 0.7}}),
+        ),
+        (
+            "h below 0.1",
+            json!({"cosmology": {"omega_m": 1, "omega_lambda": 0, "h": 0.05}}),
+        ),
+        (
+            "unknown header rule",
+            json!({"cosmology": {"omega_m": 1, "omega_lambda": 0, "h": 0.5, "headers": "trust"}}),
+        ),
+        (
+            "softening of 11 Mpc/h",
+            json!({"haloes": {"softening": 11}}),
+        ),
+        (
+            "subnormal sigma8",
+            json!({"correlations": {"spectrum": {"transfer": "ebw", "gamma": 0.21, "sigma8": 5e-324}}}),
+        ),
+        (
+            "sigma8 above 3",
+            json!({"correlations": {"spectrum": {"transfer": "ebw", "gamma": 0.21, "sigma8": 3.5}}}),
+        ),
+        (
+            "spectral index 4.1",
+            json!({"correlations": {"spectrum": {"transfer": "ebw", "gamma": 0.21, "n": 4.1, "sigma8": 0.8}}}),
+        ),
+        (
+            "spectral index −2.9",
+            json!({"correlations": {"spectrum": {"transfer": "ebw", "gamma": 0.21, "n": -2.9, "sigma8": 0.8}}}),
+        ),
+        (
+            "Γ of 1e-300",
+            json!({"correlations": {"spectrum": {"transfer": "bbks", "gamma": 1e-300, "sigma8": 0.8}}}),
+        ),
+        (
+            "Γ above 2",
+            json!({"correlations": {"spectrum": {"transfer": "bbks", "gamma": 2.5, "sigma8": 0.8}}}),
+        ),
         (
             "zero good angle",
             json!({"subsamples": {"good_angle_deg": 0}}),
@@ -579,6 +657,13 @@ fn invalid_specs() -> Vec<(&'static str, Value)> {
 /// test fails when one stops differing, so the case can move to the shared corpus.
 fn known_differences() -> Vec<(&'static str, Value, bool, bool, &'static str)> {
     vec![
+        (
+            "a model that bounces",
+            json!({"cosmology": {"omega_m": 0.1, "omega_lambda": 2, "h": 0.7}}),
+            true,
+            false,
+            "cross-parameter rule (the model expands from a = 0): only in the description",
+        ),
         (
             "a radius ratio implying too many radii",
             json!({"tophat": {"evaluation": "grid", "radius_ratio": 1.0000000000000002}}),
@@ -692,6 +777,7 @@ fn rich_spec() -> JobSpec {
             omega_m: 0.3,
             omega_lambda: 0.7,
             h: 0.7,
+            headers: HeaderCosmology::Ignore,
         }),
         subsamples: SubsampleSpec {
             large_min_particles: 500,
@@ -1063,7 +1149,17 @@ fn the_schema_names_exactly_the_rust_enum_values() {
             CollapseMass::Bound | CollapseMass::Fof => {}
         }
     }
+    let headers = [HeaderCosmology::Check, HeaderCosmology::Ignore];
+    for h in headers {
+        match h {
+            HeaderCosmology::Check | HeaderCosmology::Ignore => {}
+        }
+    }
     let schema = schema();
+    assert_eq!(
+        enum_at(&schema, "/properties/cosmology/properties/headers"),
+        names(&headers)
+    );
     assert_eq!(
         enum_at(&schema, "/properties/collapse/properties/window"),
         names(&windows)

@@ -6,7 +6,9 @@ use axum::extract::{Path, Query, State};
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
-use ttt_core::analysis::spec::{CosmologySpec, JobSpec, LagrangianSpec, SpectrumSpec};
+use ttt_core::analysis::spec::{
+    CosmologySpec, LagrangianSpec, SpecError, SpectrumSpec, check_softening,
+};
 use ttt_core::snapshot::{SnapshotUnits, VelocityConvention};
 
 use super::AppState;
@@ -149,30 +151,22 @@ impl NewSimulation {
         if name.chars().any(char::is_control) {
             return Err(ApiError::invalid("name", "contains control characters"));
         }
-        if let Some(cosmology) = self.cosmology {
-            // The job spec's own rules, so a simulation's cosmology is one a job accepts.
-            let spec = JobSpec {
-                cosmology: Some(cosmology),
-                ..JobSpec::default()
-            };
-            spec.validate()
-                .map_err(|e| ApiError::invalid(e.field, e.detail))?;
+        // The job spec's own rules, so that the metadata is what a job accepts.
+        let spec_error = |e: SpecError| ApiError::invalid(e.field, e.detail);
+        if let Some(cosmology) = &self.cosmology {
+            cosmology.validate("cosmology").map_err(spec_error)?;
         }
         let units = self.units.resolve()?;
-        if let Some(eps) = self.softening
-            && !(eps.is_finite() && eps > 0.0)
-        {
-            return Err(ApiError::invalid(
-                "softening",
-                format!("{eps} is not a positive number of Mpc/h"),
-            ));
+        if let Some(eps) = self.softening {
+            check_softening("softening", eps).map_err(spec_error)?;
         }
         if let LagrangianSpec::Snapshot { label } = &self.lagrangian {
             check_label(label).map_err(|d| ApiError::invalid("lagrangian.label", d))?;
         }
+        // Ranges only: they bound the normalization, which the job does (a handler does no
+        // numerical work).
         if let Some(p) = &self.spectrum {
-            ttt_core::spectrum::PowerSpectrum::normalized(p.transfer, p.gamma, p.n, p.sigma8)
-                .map_err(|e| ApiError::invalid("spectrum", e.to_string()))?;
+            p.validate("spectrum").map_err(spec_error)?;
         }
         Ok((
             name,

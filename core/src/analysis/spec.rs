@@ -351,12 +351,95 @@ impl Default for TophatSpec {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CosmologySpec {
-    /// Ω_m today.
+    /// Ω_m today, in [`crate::cosmology::OMEGA_M_RANGE`].
     pub omega_m: f64,
-    /// Ω_Λ today.
+    /// Ω_Λ today, in [`crate::cosmology::OMEGA_LAMBDA_RANGE`].
     pub omega_lambda: f64,
-    /// H0 / (100 km/s/Mpc).
+    /// H0 / (100 km/s/Mpc), in [`crate::cosmology::H_RANGE`].
     pub h: f64,
+    /// Whether the snapshot headers' cosmology must agree with this one. Left out when
+    /// `check`, so documents and stored metadata without it read and write as before.
+    #[serde(default, skip_serializing_if = "HeaderCosmology::is_check")]
+    pub headers: HeaderCosmology,
+}
+
+/// What a stated cosmology does with the one the snapshot headers carry.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HeaderCosmology {
+    /// Every header that carries a cosmology (Omega0 > 0) must agree with the stated one to
+    /// [`HEADER_COSMOLOGY_RTOL`]; a disagreement fails the job naming both.
+    #[default]
+    Check,
+    /// The headers are known to be wrong: the stated cosmology is used without comparing.
+    Ignore,
+}
+
+impl HeaderCosmology {
+    fn is_check(&self) -> bool {
+        *self == Self::Check
+    }
+}
+
+/// The relative difference |stated − header| / max(|stated|, |header|) above which a stated
+/// cosmological parameter and a snapshot header's disagree. Headers hold the run's values in
+/// double precision; a user types them to a few digits, so values that round to each other at
+/// four significant digits (0.3089 and 0.309, 0.6774 and 0.677) must pass, while a different
+/// model (0.3 for 0.3089, 3 %) must not.
+pub const HEADER_COSMOLOGY_RTOL: f64 = 1e-3;
+
+/// The largest comoving softening a job or a simulation may state, Mpc/h: softening is a
+/// fraction of the mean inter-particle spacing, which is below this in any run whose haloes
+/// the analysis can resolve.
+pub const MAX_SOFTENING_MPC_H: f64 = 10.0;
+
+/// Checks a softening length (`haloes.softening`, a simulation's `softening`): positive,
+/// finite and at most [`MAX_SOFTENING_MPC_H`].
+///
+/// # Errors
+/// The field and what is wrong.
+pub fn check_softening(field: &str, eps: f64) -> Result<(), SpecError> {
+    if eps.is_finite() && eps > 0.0 && eps <= MAX_SOFTENING_MPC_H {
+        return Ok(());
+    }
+    Err(invalid(
+        field,
+        format!("{eps} is not in (0, {MAX_SOFTENING_MPC_H}] (a comoving length, Mpc/h)"),
+    ))
+}
+
+impl CosmologySpec {
+    /// Checks the ranges ([`crate::cosmology::Cosmology::out_of_range`]) and that the model
+    /// expands from a = 0; `at` is the object's JSON path (`cosmology`).
+    ///
+    /// # Errors
+    /// The first invalid field.
+    pub fn validate(&self, at: &str) -> Result<(), SpecError> {
+        use crate::cosmology::Cosmology;
+        if let Some((name, detail)) =
+            Cosmology::out_of_range(self.omega_m, self.omega_lambda, self.h)
+        {
+            return Err(invalid(format!("{at}.{name}"), detail));
+        }
+        if let Err(e) = Cosmology::new(self.omega_m, self.omega_lambda, self.h) {
+            return Err(invalid(at, e.to_string()));
+        }
+        Ok(())
+    }
+}
+
+impl SpectrumSpec {
+    /// Checks the ranges ([`crate::spectrum::PowerSpectrum::out_of_range`]), which bound the
+    /// cost of the normalization, without doing it; `at` is the object's JSON path.
+    ///
+    /// # Errors
+    /// The first invalid field.
+    pub fn validate(&self, at: &str) -> Result<(), SpecError> {
+        match crate::spectrum::PowerSpectrum::out_of_range(self.gamma, self.n, self.sigma8) {
+            Some((name, detail)) => Err(invalid(format!("{at}.{name}"), detail)),
+            None => Ok(()),
+        }
+    }
 }
 
 /// Thresholds of the subsamples quoted in the paper's text.
@@ -457,12 +540,12 @@ impl Default for BinSpec {
 pub struct SpectrumSpec {
     /// Transfer-function fit: `ebw` or `bbks`.
     pub transfer: crate::spectrum::Transfer,
-    /// Shape parameter Γ.
+    /// Shape parameter Γ, in [`crate::spectrum::GAMMA_RANGE`].
     pub gamma: f64,
-    /// Primordial index.
+    /// Primordial index, in [`crate::spectrum::N_RANGE`].
     #[serde(default = "one")]
     pub n: f64,
-    /// σ(8 Mpc/h) at z = 0.
+    /// σ(8 Mpc/h) at z = 0, in [`crate::spectrum::SIGMA8_RANGE`].
     pub sigma8: f64,
 }
 
@@ -690,13 +773,8 @@ impl JobSpec {
                 ),
             ));
         }
-        if let Some(eps) = h.softening
-            && !(eps.is_finite() && eps > 0.0)
-        {
-            return Err(invalid(
-                "haloes.softening",
-                format!("{eps} is not a positive length (Mpc/h)"),
-            ));
+        if let Some(eps) = h.softening {
+            check_softening("haloes.softening", eps)?;
         }
         if let LagrangianSpec::Snapshot { label } = &self.lagrangian
             && label.is_empty()
@@ -764,24 +842,7 @@ impl JobSpec {
             }
         }
         if let Some(c) = &self.cosmology {
-            if !(c.omega_m.is_finite() && c.omega_m > 0.0) {
-                return Err(invalid(
-                    "cosmology.omega_m",
-                    format!("{} is not positive", c.omega_m),
-                ));
-            }
-            if !c.omega_lambda.is_finite() {
-                return Err(invalid(
-                    "cosmology.omega_lambda",
-                    format!("{} is not finite", c.omega_lambda),
-                ));
-            }
-            if !(c.h.is_finite() && c.h > 0.0) {
-                return Err(invalid("cosmology.h", format!("{} is not positive", c.h)));
-            }
-            if let Err(e) = crate::cosmology::Cosmology::new(c.omega_m, c.omega_lambda, c.h) {
-                return Err(invalid("cosmology", e.to_string()));
-            }
+            c.validate("cosmology")?;
         }
         let s = &self.subsamples;
         if !(s.good_angle_deg > 0.0 && s.good_angle_deg < 180.0) {
@@ -877,11 +938,8 @@ impl JobSpec {
                 format!("{m} is not a positive mass (M☉/h)"),
             ));
         }
-        if let Some(p) = &c.spectrum
-            && let Err(e) =
-                crate::spectrum::PowerSpectrum::normalized(p.transfer, p.gamma, p.n, p.sigma8)
-        {
-            return Err(invalid("correlations.spectrum", e.to_string()));
+        if let Some(p) = &c.spectrum {
+            p.validate("correlations.spectrum")?;
         }
         if c.selections.len() > MAX_SELECTIONS {
             return Err(invalid(
@@ -968,6 +1026,70 @@ mod tests {
         assert!(
             err.contains("correlations.selections") && err.contains("at most 8"),
             "{err}"
+        );
+    }
+
+    #[test]
+    fn absurd_physics_is_refused_naming_the_field() {
+        let spectrum = |gamma: &str, n: &str, sigma8: &str| {
+            format!(
+                r#"{{"correlations": {{"spectrum": {{"transfer": "ebw", "gamma": {gamma}, "n": {n}, "sigma8": {sigma8}}}}}}}"#
+            )
+        };
+        let cosmology = |om: &str, ol: &str, h: &str| {
+            format!(r#"{{"cosmology": {{"omega_m": {om}, "omega_lambda": {ol}, "h": {h}}}}}"#)
+        };
+        let cases = [
+            (cosmology("0.3", "0.7", "1.7e16"), "cosmology.h"),
+            (cosmology("0.3", "-1e16", "0.7"), "cosmology.omega_lambda"),
+            (cosmology("1e-300", "0", "0.7"), "cosmology.omega_m"),
+            (cosmology("2.5", "0", "0.7"), "cosmology.omega_m"),
+            (
+                spectrum("0.21", "1", "5e-324"),
+                "correlations.spectrum.sigma8",
+            ),
+            (spectrum("0.21", "4.1", "0.8"), "correlations.spectrum.n"),
+            (
+                spectrum("1e-300", "1", "0.8"),
+                "correlations.spectrum.gamma",
+            ),
+            (
+                r#"{"haloes": {"softening": 1e3}}"#.to_string(),
+                "haloes.softening",
+            ),
+        ];
+        for (text, field) in cases {
+            let err = JobSpec::from_json(&text).unwrap_err();
+            assert_eq!(err.field, field, "{text}: {err}");
+            assert!(err.detail.contains("is not in"), "{text}: {err}");
+        }
+        // Inside the ranges, a model that bounces is still refused as a whole.
+        let err = JobSpec::from_json(&cosmology("0.1", "2", "0.7")).unwrap_err();
+        assert!(
+            err.field == "cosmology" && err.detail.contains("bounces"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn a_checked_cosmology_is_written_as_before() {
+        let text = r#"{"cosmology": {"omega_m": 1, "omega_lambda": 0, "h": 0.5}}"#;
+        let spec = JobSpec::from_json(text).unwrap();
+        let c = spec.cosmology.unwrap();
+        assert_eq!(c.headers, HeaderCosmology::Check);
+        assert_eq!(
+            serde_json::to_string(&c).unwrap(),
+            r#"{"omega_m":1.0,"omega_lambda":0.0,"h":0.5}"#
+        );
+        let ignore = CosmologySpec {
+            headers: HeaderCosmology::Ignore,
+            ..c
+        };
+        let written = serde_json::to_string(&ignore).unwrap();
+        assert!(written.ends_with(r#""headers":"ignore"}"#), "{written}");
+        assert_eq!(
+            serde_json::from_str::<CosmologySpec>(&written).unwrap(),
+            ignore
         );
     }
 
