@@ -369,6 +369,29 @@ fn analyze_rejects_a_bad_spec_naming_the_field() {
             "stopping[0].fraction",
         ),
         (r#"{"snapshots": {"ic": "z99"}}"#, "z99"),
+        // Absurd physics, once run to a document of nulls.
+        (
+            r#"{"cosmology": {"omega_m": 0.3, "omega_lambda": 0.7, "h": 1.7e16}}"#,
+            "cosmology.h: 17000000000000000 is not in [0.1, 2]",
+        ),
+        (
+            r#"{"cosmology": {"omega_m": 0.3, "omega_lambda": -1e16, "h": 0.7}}"#,
+            "cosmology.omega_lambda",
+        ),
+        (
+            r#"{"correlations": {"spectrum": {"transfer": "ebw", "gamma": 0.21, "sigma8": 5e-324}}}"#,
+            "correlations.spectrum.sigma8",
+        ),
+        (
+            r#"{"correlations": {"spectrum": {"transfer": "ebw", "gamma": 0.21, "n": 4.1, "sigma8": 0.5}}}"#,
+            "correlations.spectrum.n",
+        ),
+        (r#"{"haloes": {"softening": 1e3}}"#, "haloes.softening"),
+        // A cosmology the (Einstein–de Sitter) headers contradict.
+        (
+            r#"{"cosmology": {"omega_m": 0.3, "omega_lambda": 0.7, "h": 0.7}}"#,
+            "but snapshot \"z50\"'s header says Omega0 = 1, OmegaLambda = 0, HubbleParam = 0.5",
+        ),
     ] {
         std::fs::write(&spec, text).unwrap();
         let out = ttt()

@@ -437,6 +437,84 @@ fn jobs_run_on_stored_snapshots_and_their_results_match_ttt_analyze() {
     server.terminate();
 }
 
+#[test]
+fn a_cosmology_the_headers_contradict_fails_the_job_unless_said_to_be_right() {
+    let (_dir, data) = data_dir();
+    let alice = token(&data, "alice", false);
+    let server = Server::start(&data);
+    let client = Client::new(&server);
+    let simulation = |name: &str, cosmology: Value| {
+        let body = json!({"name": name, "cosmology": cosmology});
+        let reply = client.post_json("/v1/simulations", &alice, &body);
+        assert_eq!(reply.status, 201, "{}", reply.body);
+        let id = reply.json()["id"].as_i64().unwrap();
+        put_snapshots(&data, id);
+        id
+    };
+    let run = |sim: i64, spec: Value| {
+        let reply = submit(&client, &alice, sim, spec);
+        assert_eq!(reply.status, 202, "{}", reply.body);
+        let id = reply.json()["id"].as_i64().unwrap();
+        (id, wait_for(&client, &alice, id, Duration::from_secs(120)))
+    };
+    // Enough to reach the top-hat table, little more.
+    let spec = json!({"haloes": {"softening": 0.011}, "shear_methods": ["tophat"],
+                      "third_order": false, "correlations": null,
+                      "stopping": [{"rule": "fixed", "fraction": 0.35}]});
+    let lcdm = json!({"omega_m": 0.3, "omega_lambda": 0.7, "h": 0.7});
+    let says_both = |job: &Value| {
+        let error = job["error"].as_str().unwrap();
+        assert!(
+            error.contains(
+                "has Ω_m = 0.3, Ω_Λ = 0.7, h = 0.7 but snapshot \"z50\"'s header says \
+                            Omega0 = 1, OmegaLambda = 0, HubbleParam = 0.5"
+            ) && error.contains("cosmology.headers = \"ignore\""),
+            "{job}"
+        );
+    };
+
+    // The fixture is Einstein–de Sitter: ΛCDM metadata once ran, with the top-hat mean at
+    // 0.58 for 1.05. Now the job fails naming both, whether the cosmology is the
+    // simulation's or the spec's.
+    let wrong = simulation("lcdm", lcdm.clone());
+    let (_, job) = run(wrong, spec.clone());
+    assert_eq!(job["status"], "failed", "{job}");
+    says_both(&job);
+    let plain = simulation("plain", Value::Null);
+    let mut stated = spec.clone();
+    stated["cosmology"] = lcdm.clone();
+    let (_, job) = run(plain, stated.clone());
+    assert_eq!(job["status"], "failed", "{job}");
+    says_both(&job);
+
+    // Said to be right over the headers, it is used.
+    let mut trusted = lcdm.clone();
+    trusted["headers"] = json!("ignore");
+    let overridden = simulation("lcdm-trusted", trusted.clone());
+    let (id, job) = run(overridden, spec.clone());
+    assert_eq!(job["status"], "succeeded", "{job}");
+    let doc = client
+        .get(&format!("/v1/jobs/{id}/result"), Some(&alice))
+        .json();
+    assert_eq!(doc["cosmology"]["omega_m"], 0.3);
+    assert_eq!(doc["cosmology"]["source"], "spec");
+    stated["cosmology"] = trusted;
+    let (_, job) = run(plain, stated);
+    assert_eq!(job["status"], "succeeded", "{job}");
+
+    // The headers' own cosmology, stated or not, runs as before.
+    let right = simulation("eds", json!({"omega_m": 1, "omega_lambda": 0, "h": 0.5}));
+    let (id, job) = run(right, spec.clone());
+    assert_eq!(job["status"], "succeeded", "{job}");
+    let doc = client
+        .get(&format!("/v1/jobs/{id}/result"), Some(&alice))
+        .json();
+    assert_eq!(doc["cosmology"]["omega_m"], 1.0);
+    let (_, job) = run(plain, spec);
+    assert_eq!(job["status"], "succeeded", "{job}");
+    server.terminate();
+}
+
 /// Restores a removed fixture object (read-only, as the store commits them).
 fn put_back(data: &Path, object: &Path, i: usize) {
     let _ = data;
