@@ -5,7 +5,7 @@ mod common;
 
 use std::path::Path;
 
-use common::{Client, Server, data_dir, integrity, raw_request, sql, token, ttt};
+use common::{Client, Server, count, data_dir, integrity, raw_request, sql, token, ttt};
 use serde_json::{Value, json};
 use tidal_torque::service::routes::ROUTES;
 
@@ -369,4 +369,49 @@ fn sigterm_stops_cleanly_and_a_restart_finds_the_data() {
     assert_eq!(client.get(&location, Some(&alice)).json(), sim);
     assert_eq!(client.get("/readyz", None).status, 200);
     server.terminate();
+}
+
+/// Ids are in URLs (and a figure at its URL is cached for an hour): a deleted simulation's or
+/// job's id is never given to a new one, even when it was the largest.
+#[test]
+fn ids_of_deleted_simulations_and_jobs_are_never_given_again() {
+    let (_dir, data) = data_dir();
+    let alice = token(&data, "alice", false);
+    let server = Server::start(&data);
+    let client = Client::new(&server);
+    let mut seen_simulations = Vec::new();
+    let mut seen_jobs = Vec::new();
+    for round in 0..3 {
+        let sim = client.new_simulation(&alice, &format!("run-{round}"));
+        // A finished job, as a worker leaves it, so that the simulation may be deleted.
+        sql(
+            &data,
+            "INSERT INTO jobs (owner, simulation, spec, status, created_at)
+             SELECT owner, id, '{}', 'succeeded', 0 FROM simulations WHERE id = ?1",
+            sim,
+        );
+        let job = count(&data, "SELECT MAX(id) FROM jobs");
+        assert_eq!(
+            client.get(&format!("/v1/jobs/{job}"), Some(&alice)).status,
+            200
+        );
+        assert_eq!(
+            client
+                .delete(&format!("/v1/simulations/{sim}"), &alice)
+                .status,
+            204
+        );
+        client
+            .get(&format!("/v1/jobs/{job}"), Some(&alice))
+            .problem(404);
+        assert!(
+            !seen_simulations.contains(&sim),
+            "simulation id {sim} given again"
+        );
+        assert!(!seen_jobs.contains(&job), "job id {job} given again");
+        seen_simulations.push(sim);
+        seen_jobs.push(job);
+    }
+    server.terminate();
+    assert_eq!(integrity(&data), "ok");
 }

@@ -32,23 +32,28 @@ pub async fn open(data_dir: &Path) -> anyhow::Result<SqlitePool> {
     std::fs::create_dir_all(data_dir)
         .with_context(|| format!("creating the data directory {}", data_dir.display()))?;
     let path = database_path(data_dir);
-    let options = SqliteConnectOptions::from_str("sqlite:")?
-        .filename(&path)
-        .create_if_missing(true)
-        .journal_mode(SqliteJournalMode::Wal)
-        .synchronous(SqliteSynchronous::Normal)
-        .foreign_keys(true)
-        .busy_timeout(Duration::from_secs(5));
-    let pool = SqlitePoolOptions::new()
-        .max_connections(8)
-        .connect_with(options)
-        .await
-        .with_context(|| format!("opening the database {}", path.display()))?;
+    let pool = connect(&path).await?;
     MIGRATOR
         .run(&pool)
         .await
         .with_context(|| format!("migrating the database {}", path.display()))?;
     Ok(pool)
+}
+
+/// The pool on the database at `path`, not yet migrated.
+async fn connect(path: &Path) -> anyhow::Result<SqlitePool> {
+    let options = SqliteConnectOptions::from_str("sqlite:")?
+        .filename(path)
+        .create_if_missing(true)
+        .journal_mode(SqliteJournalMode::Wal)
+        .synchronous(SqliteSynchronous::Normal)
+        .foreign_keys(true)
+        .busy_timeout(Duration::from_secs(5));
+    SqlitePoolOptions::new()
+        .max_connections(8)
+        .connect_with(options)
+        .await
+        .with_context(|| format!("opening the database {}", path.display()))
 }
 
 /// Now, in unix milliseconds.
@@ -659,7 +664,7 @@ pub async fn ping(pool: &SqlitePool) -> Result<(), sqlx::Error> {
 
 #[cfg(test)]
 mod tests {
-    use super::rfc3339;
+    use super::*;
 
     #[test]
     fn rfc3339_formats_known_instants() {
@@ -667,5 +672,137 @@ mod tests {
         assert_eq!(rfc3339(951_782_400_123), "2000-02-29T00:00:00.123Z");
         assert_eq!(rfc3339(1_796_994_305_000), "2026-12-11T13:05:05.000Z");
         assert_eq!(rfc3339(-1), "1969-12-31T23:59:59.999Z");
+    }
+
+    async fn exec(pool: &SqlitePool, sql: &str) {
+        sqlx::raw_sql(sqlx::AssertSqlSafe(sql.to_string()))
+            .execute(pool)
+            .await
+            .unwrap_or_else(|e| panic!("{e}: {sql}"));
+    }
+
+    async fn scalar(pool: &SqlitePool, sql: &'static str) -> i64 {
+        sqlx::query_scalar(sql).fetch_one(pool).await.unwrap()
+    }
+
+    async fn ids(pool: &SqlitePool, sql: &'static str) -> Vec<i64> {
+        sqlx::query_scalar(sql).fetch_all(pool).await.unwrap()
+    }
+
+    /// A store written before ids were AUTOINCREMENT keeps every row, id and reference through
+    /// the upgrade, and from then on a deleted simulation's or job's id is never given again.
+    #[tokio::test]
+    async fn the_upgrade_keeps_ids_and_references_and_ids_are_never_reused() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = database_path(dir.path());
+        let old = connect(&path).await.unwrap();
+        MIGRATOR.run_to(4, &old).await.unwrap();
+        exec(
+            &old,
+            "INSERT INTO tokens (id, name, hash, created_at) VALUES (1, 'alice', 'h1', 0);
+             INSERT INTO simulations (id, owner, name, metadata, created_at)
+                 VALUES (1, 1, 'a', '{}', 0), (2, 1, 'b', '{}', 0), (5, 1, 'c', '{}', 0);
+             INSERT INTO snapshots (simulation, label, parts, complete, created_at)
+                 VALUES (2, 'z0', 1, 1, 0), (5, 'z0', 1, 1, 0);
+             INSERT INTO snapshot_parts (simulation, label, part, sha256, bytes)
+                 VALUES (2, 'z0', 0, 'x', 1), (5, 'z0', 0, 'y', 1);
+             INSERT INTO jobs (id, owner, simulation, spec, status, created_at)
+                 VALUES (3, 1, 2, '{}', 'succeeded', 0), (7, 1, 5, '{}', 'succeeded', 0),
+                        (8, 1, 1, '{}', 'queued', 0);
+             INSERT INTO job_results (job, document) VALUES (3, '{}'), (7, '{}');
+             INSERT INTO job_haloes (job, idx, n_bound, record) VALUES (7, 0, 10, '{}');
+             INSERT INTO job_parts (job, name, body) VALUES (7, 'table', '[]');
+             INSERT INTO sessions (hash, token, created_at, expires_at) VALUES ('s', 1, 0, 1);",
+        )
+        .await;
+        old.close().await;
+
+        let pool = open(dir.path()).await.unwrap();
+        assert_eq!(
+            ids(&pool, "SELECT id FROM simulations ORDER BY id").await,
+            [1, 2, 5]
+        );
+        assert_eq!(
+            ids(&pool, "SELECT id FROM jobs ORDER BY id").await,
+            [3, 7, 8]
+        );
+        assert_eq!(
+            ids(&pool, "SELECT simulation FROM jobs ORDER BY id").await,
+            [2, 5, 1]
+        );
+        for (sql, n) in [
+            ("SELECT COUNT(*) FROM snapshots", 2),
+            ("SELECT COUNT(*) FROM snapshot_parts", 2),
+            ("SELECT COUNT(*) FROM job_results", 2),
+            ("SELECT COUNT(*) FROM job_haloes", 1),
+            ("SELECT COUNT(*) FROM job_parts", 1),
+            ("SELECT COUNT(*) FROM sessions", 1),
+            ("SELECT COUNT(*) FROM pragma_foreign_key_check", 0),
+            ("PRAGMA foreign_keys", 1),
+        ] {
+            assert_eq!(scalar(&pool, sql).await, n, "{sql}");
+        }
+        let verdict: String = sqlx::query_scalar("PRAGMA integrity_check")
+            .fetch_one(&pool)
+            .await
+            .unwrap();
+        assert_eq!(verdict, "ok");
+        let mut indexes: Vec<String> = sqlx::query_scalar(
+            "SELECT name FROM sqlite_master WHERE type = 'index' AND sql IS NOT NULL ORDER BY name",
+        )
+        .fetch_all(&pool)
+        .await
+        .unwrap();
+        indexes.sort();
+        assert_eq!(
+            indexes,
+            [
+                "jobs_owner_id",
+                "jobs_simulation",
+                "jobs_status_id",
+                "sessions_token",
+                "snapshot_parts_sha256"
+            ]
+        );
+        // The children still reference the tables by name, and their cascades still run.
+        let parents: Vec<String> = sqlx::query_scalar(
+            "SELECT DISTINCT \"table\" FROM pragma_foreign_key_list('jobs') ORDER BY 1",
+        )
+        .fetch_all(&pool)
+        .await
+        .unwrap();
+        assert_eq!(parents, ["simulations", "tokens"]);
+        exec(&pool, "DELETE FROM simulations WHERE id = 5").await;
+        for (sql, n) in [
+            ("SELECT COUNT(*) FROM snapshots", 1),
+            ("SELECT COUNT(*) FROM snapshot_parts", 1),
+            ("SELECT COUNT(*) FROM jobs", 2),
+            ("SELECT COUNT(*) FROM job_results", 1),
+            ("SELECT COUNT(*) FROM job_haloes", 0),
+            ("SELECT COUNT(*) FROM job_parts", 0),
+        ] {
+            assert_eq!(scalar(&pool, sql).await, n, "{sql}");
+        }
+        // The largest ids were just deleted; the next ones are new all the same.
+        let sim = insert_simulation(&pool, 1, "d", "{}")
+            .await
+            .unwrap()
+            .unwrap();
+        assert_eq!(sim, 6);
+        let job = sqlx::query(
+            "INSERT INTO jobs (owner, simulation, spec, created_at) VALUES (1, ?1, '{}', 0)",
+        )
+        .bind(sim)
+        .execute(&pool)
+        .await
+        .unwrap()
+        .last_insert_rowid();
+        assert_eq!(job, 9);
+        exec(&pool, "DELETE FROM simulations WHERE id = 6").await;
+        assert_eq!(
+            insert_simulation(&pool, 1, "e", "{}").await.unwrap(),
+            Some(7)
+        );
+        pool.close().await;
     }
 }
