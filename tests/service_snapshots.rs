@@ -6,9 +6,9 @@ mod common;
 
 use std::io::{BufReader, BufWriter, Write};
 use std::path::{Path, PathBuf};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
-use common::{Client, Server, count, data_dir, raw_request, token};
+use common::{Client, Server, answer, count, data_dir, files_in, raw_request, stalled, token};
 use serde_json::json;
 use sha2::{Digest, Sha256};
 use ttt_core::snapshot::gadget;
@@ -441,5 +441,58 @@ fn a_restart_removes_stored_files_no_snapshot_refers_to() {
         .get(&format!("/v1/simulations/{sim}/snapshots/z0"), Some(&alice))
         .ok(200);
     assert_eq!(snapshot["files"][0]["sha256"], kept.as_str());
+    server.terminate();
+}
+
+/// `PUT` head of an upload of `bytes` bytes to `path` by `token`.
+fn upload_head(path: &str, token: &str, bytes: usize) -> String {
+    format!(
+        "PUT {path} HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {token}\r\n\
+         Content-Type: application/octet-stream\r\nContent-Length: {bytes}\r\n\
+         Connection: close\r\n\r\n"
+    )
+}
+
+/// Waits until `incoming/` holds `n` staged files: the uploads are past their checks and
+/// receiving their bodies.
+fn wait_for_staged(data: &Path, n: usize) {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while files_in(&data.join("incoming")).len() < n {
+        assert!(Instant::now() < deadline, "the uploads never started");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+#[test]
+fn an_upload_whose_simulation_is_deleted_meanwhile_is_a_404_and_leaves_nothing() {
+    let (_dir, data) = data_dir();
+    let alice = token(&data, "alice", false);
+    let server = Server::start(&data);
+    let client = Client::new(&server);
+    let sim = client.new_simulation(&alice, "doomed");
+    let z50 = fixture("format1/snapshot_000");
+    let path = format!("/v1/simulations/{sim}/snapshots/z50");
+
+    // Half the body, then the delete while the server waits for the rest.
+    let half = z50.len() / 2;
+    let mut upload = stalled(
+        &server.url,
+        &upload_head(&path, &alice, z50.len()),
+        &z50[..half],
+    );
+    wait_for_staged(&data, 1);
+    assert_eq!(
+        client
+            .delete(&format!("/v1/simulations/{sim}"), &alice)
+            .status,
+        204
+    );
+    upload.write_all(&z50[half..]).unwrap();
+    let raw = answer(upload, Duration::from_secs(30));
+    assert!(raw.starts_with("HTTP/1.1 404"), "{raw}");
+    assert!(raw.contains("application/problem+json"), "{raw}");
+    assert!(raw.contains(&format!("no simulation {sim}")), "{raw}");
+    assert!(stored_files(&data).is_empty(), "{:?}", stored_files(&data));
+    assert_eq!(count(&data, "SELECT COUNT(*) FROM snapshots"), 0);
     server.terminate();
 }

@@ -536,13 +536,17 @@ pub enum Recorded {
     PartExists(String),
     /// The label holds the other kind (`snapshot` or `catalogue`, given); nothing changed.
     KindDiffers(String),
+    /// The simulation is gone (deleted while the body was arriving); nothing changed.
+    NoSimulation,
 }
 
 /// Records part `part` of snapshot `label` in one transaction: creates the snapshot row with
 /// `parts` files of `kind` if it is new, refuses a `parts` or a kind that disagrees with an
 /// existing row or a part
 /// recorded already, and when `complete_header` is given (the caller validated the whole set,
-/// this part included) marks the snapshot complete with that header.
+/// this part included) marks the snapshot complete with that header. The simulation's
+/// existence is checked in the same transaction, so a delete that won the race is
+/// [`Recorded::NoSimulation`], not a foreign-key error.
 ///
 /// # Errors
 /// Database errors.
@@ -556,6 +560,14 @@ pub async fn record_snapshot_part(
     complete_header: Option<&str>,
 ) -> Result<Recorded, sqlx::Error> {
     let mut tx = pool.begin().await?;
+    let exists: bool =
+        sqlx::query_scalar("SELECT EXISTS (SELECT 1 FROM simulations WHERE id = ?1)")
+            .bind(simulation)
+            .fetch_one(&mut *tx)
+            .await?;
+    if !exists {
+        return Ok(Recorded::NoSimulation);
+    }
     sqlx::query(
         "INSERT INTO snapshots (simulation, label, parts, kind, created_at)
          VALUES (?1, ?2, ?3, ?4, ?5)
@@ -630,6 +642,17 @@ pub async fn simulation_part_hashes(
     sqlx::query_scalar("SELECT DISTINCT sha256 FROM snapshot_parts WHERE simulation = ?1")
         .bind(simulation)
         .fetch_all(pool)
+        .await
+}
+
+/// Whether simulation `id` exists (whoever owns it).
+///
+/// # Errors
+/// Database errors.
+pub async fn simulation_exists(pool: &SqlitePool, id: i64) -> Result<bool, sqlx::Error> {
+    sqlx::query_scalar("SELECT EXISTS (SELECT 1 FROM simulations WHERE id = ?1)")
+        .bind(id)
+        .fetch_one(pool)
         .await
 }
 

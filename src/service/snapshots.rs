@@ -255,7 +255,12 @@ async fn simulation_id(state: &AppState, caller: &Caller, id: i64) -> Result<i64
     db::get_simulation(&state.pool, caller.scope(), id)
         .await?
         .map(|row| row.id)
-        .ok_or_else(|| ApiError::NotFound(format!("no simulation {id}")))
+        .ok_or_else(|| simulation_gone(id))
+}
+
+/// The 404 of a simulation that is not there (any more).
+fn simulation_gone(id: i64) -> ApiError {
+    ApiError::NotFound(format!("no simulation {id}"))
 }
 
 fn check_path_label(label: &str) -> Result<(), ApiError> {
@@ -263,7 +268,8 @@ fn check_path_label(label: &str) -> Result<(), ApiError> {
 }
 
 /// `PUT /v1/simulations/{id}/snapshots/{label}?part=&parts=` with the raw file as the body →
-/// 201 when the part is new, 200 when these bytes are that part already; 409 for other bytes
+/// 201 when the part is new, 200 when these bytes are that part already; 404 when the
+/// simulation is not there (or was deleted while the body arrived), 409 for other bytes
 /// under a recorded part or a `parts` that disagrees with the snapshot's, 413 over
 /// `--max-upload-bytes`, 422 for a file that is not valid Gadget (or a set of parts that is
 /// not one snapshot).
@@ -362,6 +368,11 @@ async fn receive(
     };
 
     let _guard = uploads.lock.lock().await;
+    // The simulation may have been deleted while the body was arriving (a delete holds this
+    // lock, so it cannot happen from here on in this process): nothing is committed for it.
+    if !db::simulation_exists(&state.pool, simulation).await? {
+        return Err(simulation_gone(id));
+    }
     let current = db::get_snapshot(&state.pool, simulation, label).await?;
     if let Some(row) = &current {
         if row.kind != kind {
@@ -429,6 +440,11 @@ async fn receive(
         Ok(Recorded::KindDiffers(stored)) => {
             remove_unreferenced(state, std::slice::from_ref(&sha256)).await?;
             Err(kind_conflict(label, &stored, kind))
+        }
+        // Another process deleted it after the check above.
+        Ok(Recorded::NoSimulation) => {
+            remove_unreferenced(state, std::slice::from_ref(&sha256)).await?;
+            Err(simulation_gone(id))
         }
         Err(e) => {
             remove_unreferenced(state, &[sha256]).await?;

@@ -310,6 +310,40 @@ pub fn raw_request(base: &str, head: &str, body: Option<&[u8]>) -> String {
     String::from_utf8_lossy(&answer).into_owned()
 }
 
+/// A connection that has sent `head` and `body` (the start of a body, or none of it) and
+/// stays open, for a request the server is still waiting on.
+pub fn stalled(base: &str, head: &str, body: &[u8]) -> std::net::TcpStream {
+    let addr = base.strip_prefix("http://").unwrap();
+    let mut stream = std::net::TcpStream::connect(addr).unwrap();
+    stream.write_all(head.as_bytes()).unwrap();
+    stream.write_all(body).unwrap();
+    stream
+}
+
+/// What the server answers on `stream`; panics unless the server closes the connection
+/// within `timeout`.
+pub fn answer(mut stream: std::net::TcpStream, timeout: Duration) -> String {
+    stream.set_read_timeout(Some(timeout)).unwrap();
+    let mut answer = Vec::new();
+    let read = stream.read_to_end(&mut answer);
+    let text = String::from_utf8_lossy(&answer).into_owned();
+    match read {
+        Ok(_) => text,
+        // The server may reset a connection whose body it did not read, after its answer.
+        Err(e) if e.kind() == std::io::ErrorKind::ConnectionReset && !answer.is_empty() => text,
+        Err(e) => {
+            panic!("the server did not close the connection within {timeout:?} ({e}): {text:?}")
+        }
+    }
+}
+
+/// The files in `dir` (not recursive), for `incoming/` and the like.
+pub fn files_in(dir: &Path) -> Vec<PathBuf> {
+    std::fs::read_dir(dir)
+        .map(|entries| entries.map(|e| e.unwrap().path()).collect())
+        .unwrap_or_default()
+}
+
 pub fn runtime() -> tokio::runtime::Runtime {
     tokio::runtime::Builder::new_current_thread()
         .enable_all()
