@@ -10,7 +10,7 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{Client, Server, data_dir, token};
+use common::{Client, Server, data_dir, raw_request, token};
 use serde_json::{Value, json};
 
 const LABELS: [&str; 6] = ["z50", "z3", "z1.2", "z0.6", "z0.2", "z0"];
@@ -394,5 +394,101 @@ fn the_dashboard_signs_in_and_shows_every_table_and_figure_in_chromium() {
             std::fs::copy(shots.join(name), Path::new(&keep).join(name)).unwrap();
         }
     }
+    server.terminate();
+}
+
+/// The session cookie from a raw answer's `Set-Cookie`, if it sets one with a value.
+fn session_cookie(raw: &str) -> Option<String> {
+    raw.lines()
+        .filter_map(|l| {
+            l.strip_prefix("set-cookie: ")
+                .or(l.strip_prefix("Set-Cookie: "))
+        })
+        .filter_map(|c| c.split(';').next())
+        .find(|c| c.starts_with("ttt_session=") && c.len() > "ttt_session=".len())
+        .map(str::to_string)
+}
+
+/// Sign-in and sign-out are the only writes without a token, so another site must not be
+/// able to post them from a visitor's browser (which always sends `Origin` then).
+#[test]
+fn sign_in_and_sign_out_posted_from_another_site_are_refused() {
+    let (_dir, data) = data_dir();
+    let alice = token(&data, "alice", false);
+    let server = Server::start(&data);
+    let host = server.url.strip_prefix("http://").unwrap();
+    let post = |path: &str, headers: &str, body: &str| {
+        raw_request(
+            &server.url,
+            &format!(
+                "POST {path} HTTP/1.1\r\nHost: {host}\r\n{headers}\
+                 Content-Type: application/x-www-form-urlencoded\r\n\
+                 Content-Length: {}\r\nConnection: close\r\n\r\n{body}",
+                body.len()
+            ),
+            None,
+        )
+    };
+    let form = format!("token={alice}");
+    let own = &server.url;
+
+    for foreign in [
+        "Origin: http://evil.example\r\n".to_string(),
+        "Referer: http://evil.example/form.html\r\n".to_string(),
+        // What a browser sends from a sandboxed frame or a page without a referrer.
+        "Origin: null\r\n".to_string(),
+        format!("Origin: http://evil.example\r\nReferer: {own}/\r\n"),
+        // The same host on another port is another origin.
+        {
+            let (ip, port) = host.rsplit_once(':').unwrap();
+            let other = port.parse::<u16>().unwrap().wrapping_add(1);
+            format!("Origin: http://{ip}:{other}\r\n")
+        },
+    ] {
+        let raw = post("/session", &foreign, &form);
+        assert!(raw.starts_with("HTTP/1.1 403"), "{foreign}: {raw}");
+        assert!(raw.contains(r#"id="sign-in""#), "the sign-in page: {raw}");
+        assert!(raw.contains("refused"), "{raw}");
+        assert_eq!(session_cookie(&raw), None, "{foreign}: {raw}");
+    }
+
+    // From the server's own page, or from a client that sends neither header: signed in.
+    let mut cookie = None;
+    for headers in [
+        format!("Origin: {own}\r\n"),
+        format!("Referer: {own}/\r\n"),
+        String::new(),
+    ] {
+        let raw = post("/session", &headers, &form);
+        assert!(raw.starts_with("HTTP/1.1 303"), "{headers}: {raw}");
+        cookie = Some(session_cookie(&raw).expect("a session cookie"));
+    }
+    let cookie = cookie.unwrap();
+    let overview = || {
+        raw_request(
+            &server.url,
+            &format!(
+                "GET / HTTP/1.1\r\nHost: {host}\r\nCookie: {cookie}\r\nConnection: close\r\n\r\n"
+            ),
+            None,
+        )
+    };
+    assert!(overview().contains("signed in as"), "{}", overview());
+
+    // Signing out from another site changes nothing; from the server's own page it does.
+    let raw = post(
+        "/session/end",
+        &format!("Origin: http://evil.example\r\nCookie: {cookie}\r\n"),
+        "",
+    );
+    assert!(raw.starts_with("HTTP/1.1 403"), "{raw}");
+    assert!(overview().contains("signed in as"), "{}", overview());
+    let raw = post(
+        "/session/end",
+        &format!("Origin: {own}\r\nCookie: {cookie}\r\n"),
+        "",
+    );
+    assert!(raw.starts_with("HTTP/1.1 303"), "{raw}");
+    assert!(overview().contains(r#"id="sign-in""#), "{}", overview());
     server.terminate();
 }

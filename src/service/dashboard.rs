@@ -11,12 +11,20 @@
 //! cookie (only its SHA-256 is stored, beside the token it stands for): the token never
 //! appears in a URL or in the page, and scripts cannot read the cookie. The cookie
 //! authenticates reads only (see [`Caller`]).
+//!
+//! Signing in and out are the only writes without a token, so another site could post the
+//! form on a visitor's behalf (signing the browser in as the attacker's token, or out).
+//! [`same_origin`] refuses them: a browser always sends `Origin` on a cross-site form post,
+//! so a request whose `Origin` (or, lacking it, `Referer`) is not this server gets 403.
+//! Neither header is what a non-browser client (curl, a script) sends, and that is allowed:
+//! no browser can be made to omit both on a cross-site post.
 
 use std::fmt::Write as _;
 
 use axum::Form;
+use axum::extract::rejection::FormRejection;
 use axum::extract::{Path, RawQuery, State};
-use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
+use axum::http::{HeaderMap, HeaderValue, StatusCode, Uri, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use serde::Deserialize;
@@ -141,9 +149,11 @@ fn page(status: StatusCode, title: &str, caller: Option<&Caller>, body: &str) ->
         header::X_CONTENT_TYPE_OPTIONS,
         HeaderValue::from_static("nosniff"),
     );
+    // Not `no-referrer`: under it a browser sends `Origin: null` with the page's own form
+    // posts, which [`same_origin`] must refuse. Other sites still get no referrer.
     headers.insert(
         header::REFERRER_POLICY,
-        HeaderValue::from_static("no-referrer"),
+        HeaderValue::from_static("same-origin"),
     );
     headers.insert(header::CACHE_CONTROL, HeaderValue::from_static("no-store"));
     response
@@ -179,9 +189,80 @@ pub struct SignIn {
     pub token: String,
 }
 
+/// `scheme://host[:port]` of an `Origin` or `Referer` value, lower case, without the scheme's
+/// default port; `None` for anything else (`null`, another scheme, no host).
+fn origin_of(url: &str) -> Option<(String, String)> {
+    let (scheme, rest) = url.split_once("://")?;
+    let scheme = scheme.to_ascii_lowercase();
+    if scheme != "http" && scheme != "https" {
+        return None;
+    }
+    let authority = rest.split(['/', '?', '#']).next()?;
+    if authority.is_empty() || authority.contains('@') {
+        return None;
+    }
+    Some((scheme.clone(), without_default_port(&scheme, authority)))
+}
+
+fn without_default_port(scheme: &str, authority: &str) -> String {
+    let authority = authority.to_ascii_lowercase();
+    let default = if scheme == "https" { ":443" } else { ":80" };
+    match authority.strip_suffix(default) {
+        Some(host) => host.to_string(),
+        None => authority,
+    }
+}
+
+/// Whether a sign-in or sign-out may proceed: its `Origin`, or without one its `Referer`, is
+/// this server, i.e. `http://` or `https://` (behind a TLS proxy that keeps the `Host`) and
+/// the request's own `Host`; with neither header it is not a browser's cross-site post, and
+/// proceeds. `Err` says why not.
+pub fn same_origin(headers: &HeaderMap, uri: &Uri) -> Result<(), String> {
+    let (name, value) = match (headers.get(header::ORIGIN), headers.get(header::REFERER)) {
+        (Some(origin), _) => ("Origin", origin),
+        (None, Some(referer)) => ("Referer", referer),
+        (None, None) => return Ok(()),
+    };
+    let value = value.to_str().unwrap_or("(not text)");
+    let refused = || format!("it came from {value:?} ({name}), not from this server");
+    let (scheme, authority) = origin_of(value).ok_or_else(refused)?;
+    let host = headers
+        .get(header::HOST)
+        .and_then(|h| h.to_str().ok())
+        .or_else(|| uri.authority().map(axum::http::uri::Authority::as_str))
+        .ok_or_else(refused)?;
+    if without_default_port(&scheme, host) == authority {
+        Ok(())
+    } else {
+        Err(refused())
+    }
+}
+
+/// The sign-in page with a 403, for a post [`same_origin`] refused.
+fn cross_site(why: &str) -> Response {
+    sign_in_page(
+        StatusCode::FORBIDDEN,
+        Some(&format!(
+            "That request was refused: {why}. Sign in on this page instead."
+        )),
+    )
+}
+
 /// `POST /session`: a valid token becomes a session cookie (303 to `/`); anything else is the
-/// sign-in page again with a 401.
-pub async fn sign_in(State(state): State<AppState>, Form(form): Form<SignIn>) -> Response {
+/// sign-in page again with a 401, or a 403 when the post came from another site.
+pub async fn sign_in(
+    State(state): State<AppState>,
+    headers: HeaderMap,
+    uri: Uri,
+    form: Result<Form<SignIn>, FormRejection>,
+) -> Response {
+    if let Err(why) = same_origin(&headers, &uri) {
+        return cross_site(&why);
+    }
+    let form = match form {
+        Ok(Form(form)) => form,
+        Err(rejection) => return rejection.into_response(),
+    };
     let caller = match auth::token_caller(&state, form.token.trim()).await {
         Ok(c) => c,
         Err(ApiError::Unauthorized(why)) => {
@@ -213,8 +294,12 @@ pub async fn sign_in(State(state): State<AppState>, Form(form): Form<SignIn>) ->
     }
 }
 
-/// `POST /session/end`: forgets the session and clears the cookie.
-pub async fn sign_out(State(state): State<AppState>, headers: HeaderMap) -> Response {
+/// `POST /session/end`: forgets the session and clears the cookie (403, changing nothing,
+/// when the post came from another site).
+pub async fn sign_out(State(state): State<AppState>, headers: HeaderMap, uri: Uri) -> Response {
+    if let Err(why) = same_origin(&headers, &uri) {
+        return cross_site(&why);
+    }
     if let Some(secret) = auth::session_secret(&headers)
         && let Err(e) = db::delete_session(&state.pool, &auth::hash_token(secret)).await
     {
@@ -505,4 +590,71 @@ pub async fn compare_page(
         figures_html(&common, &query)
     );
     page(StatusCode::OK, "Compare", Some(&caller), &body)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn check(host: Option<&str>, origin: Option<&str>, referer: Option<&str>) -> bool {
+        let mut headers = HeaderMap::new();
+        for (name, value) in [
+            (header::HOST, host),
+            (header::ORIGIN, origin),
+            (header::REFERER, referer),
+        ] {
+            if let Some(v) = value {
+                headers.insert(name, HeaderValue::from_str(v).unwrap());
+            }
+        }
+        same_origin(&headers, &Uri::from_static("/session")).is_ok()
+    }
+
+    #[test]
+    fn only_this_servers_own_pages_may_sign_in_and_out() {
+        let host = Some("127.0.0.1:8080");
+        assert!(check(host, Some("http://127.0.0.1:8080"), None));
+        assert!(check(host, None, Some("http://127.0.0.1:8080/")));
+        // Behind a TLS proxy that keeps the Host.
+        assert!(check(
+            Some("ttt.example"),
+            Some("https://ttt.example"),
+            None
+        ));
+        assert!(check(
+            Some("ttt.example:443"),
+            Some("https://ttt.example"),
+            None
+        ));
+        assert!(check(
+            Some("TTT.example"),
+            Some("http://ttt.example:80"),
+            None
+        ));
+        // Neither header: not a browser's cross-site post.
+        assert!(check(host, None, None));
+
+        assert!(!check(host, Some("http://evil.example"), None));
+        assert!(!check(host, None, Some("http://evil.example/page")));
+        // Origin wins over a Referer that would pass.
+        assert!(!check(
+            host,
+            Some("http://evil.example"),
+            Some("http://127.0.0.1:8080/")
+        ));
+        assert!(!check(host, Some("null"), None));
+        assert!(!check(host, Some("http://127.0.0.1:8081"), None));
+        assert!(!check(
+            host,
+            Some("http://127.0.0.1:8080.evil.example"),
+            None
+        ));
+        assert!(!check(
+            host,
+            None,
+            Some("http://127.0.0.1:8080@evil.example/")
+        ));
+        assert!(!check(host, Some("file://127.0.0.1:8080"), None));
+        assert!(!check(None, Some("http://127.0.0.1:8080"), None));
+    }
 }
