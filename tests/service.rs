@@ -5,7 +5,9 @@ mod common;
 
 use std::path::Path;
 
-use common::{Client, Server, count, data_dir, integrity, raw_request, sql, token, ttt};
+use common::{
+    Client, Server, answer, count, data_dir, integrity, raw_request, sql, stalled, token, ttt,
+};
 use serde_json::{Value, json};
 use tidal_torque::service::routes::ROUTES;
 
@@ -414,4 +416,38 @@ fn ids_of_deleted_simulations_and_jobs_are_never_given_again() {
     }
     server.terminate();
     assert_eq!(integrity(&data), "ok");
+}
+
+/// A JSON body has its own deadline, shorter than the request timeout: a client that declares
+/// a body and stops sending gets 408 and a closed connection.
+#[test]
+fn a_json_body_that_stops_arriving_is_a_408_and_the_connection_is_closed() {
+    let (_dir, data) = data_dir();
+    let alice = token(&data, "alice", false);
+    let server = Server::start(&data);
+    let started = std::time::Instant::now();
+    let connection = stalled(
+        &server.url,
+        &format!(
+            "POST /v1/simulations HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {alice}\r\n\
+             Content-Type: application/json\r\nContent-Length: 100\r\n\r\n"
+        ),
+        b"{\"name\": ",
+    );
+    let raw = answer(connection, std::time::Duration::from_secs(60));
+    eprintln!(
+        "a stalled JSON body was answered after {:.1} s",
+        started.elapsed().as_secs_f64()
+    );
+    assert!(raw.starts_with("HTTP/1.1 408"), "{raw}");
+    assert!(raw.contains("application/problem+json"), "{raw}");
+    assert!(raw.contains("urn:tidal-torque:problem:timeout"), "{raw}");
+    assert!(
+        raw.to_ascii_lowercase().contains("connection: close"),
+        "{raw}"
+    );
+    let client = Client::new(&server);
+    let listed = client.get("/v1/simulations", Some(&alice)).ok(200);
+    assert_eq!(listed["items"], json!([]));
+    server.terminate();
 }

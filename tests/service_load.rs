@@ -1,7 +1,8 @@
 //! The service under load and while jobs are stopped: the real binary on 127.0.0.1, a 64³
 //! universe made with `ttt synth` and uploaded over HTTP (large enough that a job runs for
 //! seconds), fifty clients reading while a job runs, a cancel of a running job, and a SIGTERM
-//! during a job that a restart then finishes.
+//! during a job that a restart then finishes. And slow clients: hundreds of stalled sign-ins
+//! and uploads while health checks and reads still answer at once.
 
 mod common;
 
@@ -9,7 +10,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
-use common::{Client, Server, count, data_dir, token, ttt};
+use common::{Client, Server, answer, count, data_dir, files_in, stalled, token, ttt};
 use serde_json::{Value, json};
 
 /// Redshift labels of the synthetic run's outputs, in file order.
@@ -285,5 +286,123 @@ fn fifty_clients_read_while_a_job_runs_and_running_jobs_stop_on_cancel_and_sigte
     assert_eq!(job["attempts"], 1, "{job}");
     let rerun = client.get(&format!("{}/result", job_path(interrupted)), Some(&alice));
     assert!(rerun.body == reference.body, "the rerun's document differs");
+    server.terminate();
+}
+
+/// Stalled connections of each kind.
+const STALLED: usize = 300;
+
+/// `/healthz` and an authenticated `GET /v1/simulations`, five times each on a fresh client:
+/// each must answer within a second. Prints and returns the slowest of each (seconds).
+fn probe(server: &Server, token: &str, scenario: &str) -> (f64, f64) {
+    let client = Client::with_timeout(server, Duration::from_secs(5));
+    let mut slowest = (0.0f64, 0.0f64);
+    for _ in 0..5 {
+        let asked = Instant::now();
+        client.get("/healthz", None).ok(200);
+        let health = asked.elapsed();
+        let asked = Instant::now();
+        client.get("/v1/simulations", Some(token)).ok(200);
+        let read = asked.elapsed();
+        assert!(
+            health < Duration::from_secs(1) && read < Duration::from_secs(1),
+            "{scenario}: /healthz took {health:?}, GET /v1/simulations {read:?}"
+        );
+        slowest = (
+            slowest.0.max(health.as_secs_f64()),
+            slowest.1.max(read.as_secs_f64()),
+        );
+    }
+    eprintln!(
+        "{scenario}: /healthz at most {:.1} ms, GET /v1/simulations at most {:.1} ms",
+        slowest.0 * 1e3,
+        slowest.1 * 1e3
+    );
+    slowest
+}
+
+#[test]
+fn stalled_sign_ins_and_uploads_do_not_starve_health_checks_and_reads() {
+    // Twice STALLED sockets here, as many in the server (which raises its own limit).
+    let limit = tidal_torque::service::server::raise_open_files_limit().unwrap();
+    assert!(
+        limit.is_none_or(|n| n > 2 * STALLED as u64 + 100),
+        "open-files limit {limit:?}"
+    );
+    let (_dir, data) = data_dir();
+    let alice = token(&data, "alice", false);
+    // Idle uploads are abandoned after 2 s. The per-token cap is lifted, so that all of them
+    // are in progress at once and fill the upload class (the cap has a test of its own).
+    let server = Server::start_with(
+        &data,
+        &[
+            "--upload-idle-timeout",
+            "2",
+            "--max-uploads-per-token",
+            "1000",
+        ],
+    );
+    let client = Client::new(&server);
+    let sim = client.new_simulation(&alice, "stalled");
+    probe(&server, &alice, "no stalled connections");
+
+    // Sign-ins that declare a 100-byte form and send none of it.
+    let sign_ins: Vec<_> = (0..STALLED)
+        .map(|_| {
+            stalled(
+                &server.url,
+                "POST /session HTTP/1.1\r\nHost: x\r\n\
+                 Content-Type: application/x-www-form-urlencoded\r\nContent-Length: 100\r\n\r\n",
+                b"",
+            )
+        })
+        .collect();
+    std::thread::sleep(Duration::from_millis(500));
+    probe(&server, &alice, "300 stalled sign-ins");
+
+    // Uploads that declare 900 kB and send 1 kB.
+    let uploads: Vec<_> = (0..STALLED)
+        .map(|i| {
+            stalled(
+                &server.url,
+                &format!(
+                    "PUT /v1/simulations/{sim}/snapshots/s{i} HTTP/1.1\r\nHost: x\r\n\
+                     Authorization: Bearer {alice}\r\nContent-Type: application/octet-stream\r\n\
+                     Content-Length: 900000\r\n\r\n"
+                ),
+                &[0u8; 1000],
+            )
+        })
+        .collect();
+    let incoming = data.join("incoming");
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while files_in(&incoming).is_empty() {
+        assert!(Instant::now() < deadline, "no upload started");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    probe(
+        &server,
+        &alice,
+        "300 stalled sign-ins and 300 stalled uploads",
+    );
+    drop(sign_ins);
+    probe(&server, &alice, "300 stalled uploads");
+
+    // Every upload is abandoned in turn (the class lets a limited number in at once), with a
+    // 408, and leaves nothing in incoming/.
+    let started = Instant::now();
+    let mut timed_out = 0;
+    for upload in uploads {
+        let raw = answer(upload, Duration::from_secs(120));
+        assert!(raw.starts_with("HTTP/1.1 408"), "{raw}");
+        timed_out += 1;
+    }
+    eprintln!(
+        "{timed_out} stalled uploads answered 408 within {:.1} s",
+        started.elapsed().as_secs_f64()
+    );
+    assert!(files_in(&incoming).is_empty(), "{:?}", files_in(&incoming));
+    assert_eq!(count(&data, "SELECT COUNT(*) FROM snapshots"), 0);
+    drop(client);
     server.terminate();
 }

@@ -496,3 +496,79 @@ fn an_upload_whose_simulation_is_deleted_meanwhile_is_a_404_and_leaves_nothing()
     assert_eq!(count(&data, "SELECT COUNT(*) FROM snapshots"), 0);
     server.terminate();
 }
+
+#[test]
+fn stalled_uploads_are_abandoned_and_a_token_has_a_limited_number_at_once() {
+    let (_dir, data) = data_dir();
+    let alice = token(&data, "alice", false);
+    let bob = token(&data, "bob", false);
+    let server = Server::start_with(
+        &data,
+        &["--upload-idle-timeout", "2", "--max-uploads-per-token", "2"],
+    );
+    let client = Client::with_timeout(&server, Duration::from_secs(60));
+    let alices = client.new_simulation(&alice, "a");
+    let bobs = client.new_simulation(&bob, "b");
+    let z50 = fixture("format1/snapshot_000");
+    let path = |sim: i64, label: &str| format!("/v1/simulations/{sim}/snapshots/{label}");
+
+    // Two uploads that send 1 kB of their 900 and then nothing.
+    let started = Instant::now();
+    let waiting: Vec<_> = ["s1", "s2"]
+        .iter()
+        .map(|label| {
+            stalled(
+                &server.url,
+                &upload_head(&path(alices, label), &alice, z50.len()),
+                &z50[..1000],
+            )
+        })
+        .collect();
+    wait_for_staged(&data, 2);
+    // A third from the same token is refused at once, without its body being read…
+    let raw = raw_request(
+        &server.url,
+        &upload_head(&path(alices, "s3"), &alice, z50.len()),
+        None,
+    );
+    assert!(raw.starts_with("HTTP/1.1 429"), "{raw}");
+    assert!(raw.contains("application/problem+json"), "{raw}");
+    assert!(
+        raw.to_ascii_lowercase().contains("retry-after: 5\r\n"),
+        "{raw}"
+    );
+    assert!(raw.contains("--max-uploads-per-token"), "{raw}");
+    // …while another token's goes through.
+    client.put(&path(bobs, "z50"), &bob, &z50).ok(201);
+
+    // Two seconds without a byte end the stalled ones: 408, closed, staged files gone.
+    for upload in waiting {
+        let raw = answer(upload, Duration::from_secs(30));
+        assert!(raw.starts_with("HTTP/1.1 408"), "{raw}");
+        assert!(raw.contains("application/problem+json"), "{raw}");
+        assert!(
+            raw.to_ascii_lowercase().contains("connection: close"),
+            "{raw}"
+        );
+    }
+    eprintln!(
+        "stalled uploads answered 408 after {:.1} s",
+        started.elapsed().as_secs_f64()
+    );
+    assert!(files_in(&data.join("incoming")).is_empty());
+    assert_eq!(
+        count(
+            &data,
+            "SELECT COUNT(*) FROM snapshots WHERE label IN ('s1', 's2', 's3')"
+        ),
+        0
+    );
+    // The token's slots are free again.
+    client.put(&path(alices, "z50"), &alice, &z50).ok(201);
+    let metrics = client.get("/metrics", None).body;
+    assert!(
+        metrics.contains("ttt_uploads_total{outcome=\"rejected\"} 3"),
+        "{metrics}"
+    );
+    server.terminate();
+}

@@ -27,6 +27,22 @@ pub struct ServeArgs {
     /// The largest snapshot file one upload may send, in bytes.
     #[arg(long, default_value_t = service::DEFAULT_MAX_UPLOAD_BYTES)]
     pub max_upload_bytes: u64,
+    /// Seconds an upload may go without receiving a byte before it is abandoned (408).
+    #[arg(
+        long,
+        value_name = "SECS",
+        default_value_t = service::limits::DEFAULT_UPLOAD_IDLE_TIMEOUT.as_secs(),
+        value_parser = clap::value_parser!(u64).range(1..)
+    )]
+    pub upload_idle_timeout: u64,
+    /// Uploads one token may have in progress at once; more get 429 with Retry-After.
+    #[arg(
+        long,
+        value_name = "N",
+        default_value_t = service::limits::DEFAULT_MAX_UPLOADS_PER_TOKEN,
+        value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..)
+    )]
+    pub max_uploads_per_token: usize,
 }
 
 /// Runs the service until SIGTERM or Ctrl-C. Logs go to stderr (level from `RUST_LOG`, default
@@ -46,6 +62,8 @@ pub fn run_serve(args: &ServeArgs) -> anyhow::Result<()> {
         data_dir: args.data_dir.clone(),
         workers,
         max_upload_bytes: args.max_upload_bytes,
+        upload_idle_timeout: std::time::Duration::from_secs(args.upload_idle_timeout),
+        max_uploads_per_token: args.max_uploads_per_token,
     };
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()

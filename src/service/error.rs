@@ -47,6 +47,14 @@ pub enum ApiError {
     /// The body is not JSON (415).
     #[error("{0}")]
     UnsupportedMediaType(String),
+    /// The caller has too much in progress already (429, with `Retry-After`).
+    #[error("{detail}")]
+    TooManyRequests {
+        /// What is in progress, and what limit it reached.
+        detail: String,
+        /// When to try again (seconds).
+        retry_after_secs: u64,
+    },
     /// A dependency (the database) is not available (503).
     #[error("{0}")]
     Unavailable(String),
@@ -72,6 +80,7 @@ impl ApiError {
             Self::Unprocessable { .. } => StatusCode::UNPROCESSABLE_ENTITY,
             Self::PayloadTooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
             Self::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            Self::TooManyRequests { .. } => StatusCode::TOO_MANY_REQUESTS,
             Self::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
             Self::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
         }
@@ -98,6 +107,7 @@ fn problem_kind(status: StatusCode) -> (&'static str, &'static str) {
         413 => ("payload-too-large", "Payload too large"),
         415 => ("unsupported-media-type", "Unsupported media type"),
         422 => ("invalid", "Invalid request"),
+        429 => ("too-many-requests", "Too many requests"),
         503 => ("unavailable", "Service unavailable"),
         500 => ("internal", "Internal server error"),
         s if s < 500 => ("client-error", "Client error"),
@@ -149,6 +159,14 @@ impl IntoResponse for ApiError {
                 header::WWW_AUTHENTICATE,
                 HeaderValue::from_static("Bearer realm=\"tidal-torque\""),
             );
+        }
+        if let Self::TooManyRequests {
+            retry_after_secs, ..
+        } = &self
+        {
+            response
+                .headers_mut()
+                .insert(header::RETRY_AFTER, HeaderValue::from(*retry_after_secs));
         }
         response
     }

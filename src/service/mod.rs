@@ -11,6 +11,8 @@
 //! - [`jobs`], [`results`]: analysis jobs and their results; [`worker`]: the pool that runs them.
 //! - [`snapshots`]: the upload routes and the listing of what was stored.
 //! - [`store`]: the content-addressed files of uploaded snapshots.
+//! - [`limits`]: the concurrency limit of each class of route, body deadlines, upload slots.
+//! - [`server`]: the HTTP/1 connections (header read timeout, graceful shutdown).
 //!
 //! [`Service::build`] opens the store and binds the socket, [`Service::run_until_stopped`]
 //! serves until the shutdown future resolves, then drains in-flight requests and closes the
@@ -22,8 +24,10 @@ pub mod db;
 pub mod error;
 pub mod health;
 pub mod jobs;
+pub mod limits;
 pub mod results;
 pub mod routes;
+pub mod server;
 pub mod simulations;
 pub mod snapshots;
 pub mod store;
@@ -43,12 +47,12 @@ use tower_http::limit::RequestBodyLimitLayer;
 use tower_http::timeout::TimeoutLayer;
 use tower_http::trace::{DefaultMakeSpan, DefaultOnResponse, TraceLayer};
 
+use limits::{BodyTime, RouteClass};
+
 /// The largest JSON body of a non-upload route.
 pub const JSON_BODY_LIMIT_BYTES: usize = 1 << 20;
 /// How long a non-upload request may take.
 pub const REQUEST_TIMEOUT: Duration = Duration::from_secs(30);
-/// Requests handled at once; further ones wait.
-pub const MAX_CONCURRENT_REQUESTS: usize = 256;
 /// How long a stop waits for running jobs to reach a progress check and go back to the queue.
 pub const WORKER_STOP_TIMEOUT: Duration = Duration::from_secs(20);
 /// The default upload limit: 64 GiB.
@@ -65,6 +69,10 @@ pub struct Config {
     pub workers: usize,
     /// The largest snapshot file an upload may send.
     pub max_upload_bytes: u64,
+    /// How long an upload may go without receiving a byte before it is abandoned (408).
+    pub upload_idle_timeout: Duration,
+    /// Uploads one token may have in progress at once; more get 429.
+    pub max_uploads_per_token: usize,
 }
 
 /// What every handler shares.
@@ -82,11 +90,18 @@ pub struct AppState {
 
 /// The router of [`routes::ROUTES`], with the error mapping and the tower layers.
 pub fn router(state: AppState) -> Router {
+    // One limit per class, shared by the class's routes (the layer holds one semaphore).
+    let limits: std::collections::HashMap<RouteClass, GlobalConcurrencyLimitLayer> =
+        RouteClass::ALL
+            .iter()
+            .map(|&c| (c, GlobalConcurrencyLimitLayer::new(c.concurrency())))
+            .collect();
     let mut router = Router::new();
     for route in routes::ROUTES.iter().chain(dashboard::ROUTES) {
         let handler = (route.handler)();
         // Innermost first. A JSON route gets the body limit and the timeout; an upload
-        // streams a file of up to `--max-upload-bytes` and takes as long as the transfer does.
+        // streams a file of up to `--max-upload-bytes` and takes as long as the transfer does,
+        // as long as bytes keep coming.
         let handler = if route.streams_body() {
             handler
         } else {
@@ -97,14 +112,31 @@ pub fn router(state: AppState) -> Router {
                     REQUEST_TIMEOUT,
                 ))
         };
+        // The classes whose handlers read a body get a deadline on it (JSON) or an idle limit
+        // (uploads). It starts once the request has its permit: waiting for one is the
+        // server's doing, not the client's.
+        let class = RouteClass::of(route);
+        let handler = if class.reads_body() {
+            let body_time = if route.streams_body() {
+                BodyTime::Idle(state.config.upload_idle_timeout)
+            } else {
+                BodyTime::Deadline(limits::BODY_READ_DEADLINE)
+            };
+            handler.layer::<_, Infallible>(axum::middleware::from_fn_with_state(
+                body_time,
+                limits::body_deadline,
+            ))
+        } else {
+            handler
+        };
+        let handler = handler.layer::<_, Infallible>(limits[&class].clone());
         router = router.route(route.path, handler);
     }
     router
         .fallback(|| async { StatusCode::NOT_FOUND })
         .with_state(state)
-        // All requests share the concurrency limit and are traced, and any error response
-        // that is not yet problem+json becomes one.
-        .layer(GlobalConcurrencyLimitLayer::new(MAX_CONCURRENT_REQUESTS))
+        // Every request is traced, and any error response that is not yet problem+json
+        // becomes one.
         .layer(axum::middleware::from_fn(error::problem_for_plain_errors))
         .layer(
             TraceLayer::new_for_http()
@@ -126,6 +158,10 @@ impl Service {
     /// # Errors
     /// When the store cannot be opened or migrated, or the address cannot be bound.
     pub async fn build(config: Config) -> anyhow::Result<Self> {
+        match server::raise_open_files_limit() {
+            Ok(limit) => tracing::debug!(?limit, "open files"),
+            Err(e) => tracing::warn!(error = %e, "cannot raise the open-files limit"),
+        }
         let pool = db::open(&config.data_dir).await?;
         worker::recover(&pool)
             .await
@@ -177,10 +213,7 @@ impl Service {
             self.state.workers.clone(),
         )?;
         let app = router(self.state.clone());
-        axum::serve(self.listener, app)
-            .with_graceful_shutdown(shutdown)
-            .await
-            .context("serving")?;
+        server::serve(self.listener, app, shutdown).await;
         // A running job is interrupted and queued again before the database closes.
         self.state.workers.stop();
         let workers = self.state.workers.clone();
@@ -239,6 +272,8 @@ mod tests {
             data_dir: dir.to_path_buf(),
             workers: 1,
             max_upload_bytes: DEFAULT_MAX_UPLOAD_BYTES,
+            upload_idle_timeout: limits::DEFAULT_UPLOAD_IDLE_TIMEOUT,
+            max_uploads_per_token: limits::DEFAULT_MAX_UPLOADS_PER_TOKEN,
         };
         AppState {
             pool: db::open(dir).await.unwrap(),

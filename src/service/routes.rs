@@ -5,7 +5,8 @@
 //!
 //! Routes come in two classes. `PUT` routes take a raw file as their body (a snapshot upload,
 //! up to `--max-upload-bytes`, streamed): they get neither the 1 MiB JSON body limit nor the
-//! 30 s request timeout. Every other route takes JSON, or no body, and gets both.
+//! 30 s request timeout. Every other route takes JSON, or no body, and gets both. Each route
+//! also counts against the concurrency limit of its class ([`super::limits::RouteClass`]).
 
 use axum::routing::{MethodRouter, delete, get, post, put};
 

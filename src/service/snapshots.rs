@@ -26,6 +26,7 @@ use super::AppState;
 use super::auth::Caller;
 use super::db::{self, PartRow, Recorded, SnapshotRow};
 use super::error::ApiError;
+use super::limits::UploadSlots;
 use super::simulations::check_label;
 use super::store::{PartSummary, Store, StoreError, validate_upload, validate_upload_parts};
 
@@ -40,6 +41,8 @@ pub struct Uploads {
     lock: tokio::sync::Mutex<()>,
     /// Counts for `/metrics`.
     pub stats: UploadStats,
+    /// Uploads in progress per token.
+    pub slots: Arc<UploadSlots>,
 }
 
 /// Upload bodies received since the start, by how they ended, for `/metrics`.
@@ -103,6 +106,7 @@ impl Uploads {
             store: Store::open(data_dir)?,
             lock: tokio::sync::Mutex::new(()),
             stats: UploadStats::default(),
+            slots: Arc::default(),
         })
     }
 
@@ -272,7 +276,9 @@ fn check_path_label(label: &str) -> Result<(), ApiError> {
 /// simulation is not there (or was deleted while the body arrived), 409 for other bytes
 /// under a recorded part or a `parts` that disagrees with the snapshot's, 413 over
 /// `--max-upload-bytes`, 422 for a file that is not valid Gadget (or a set of parts that is
-/// not one snapshot).
+/// not one snapshot), 429 when the token has `--max-uploads-per-token` uploads in progress
+/// (and 408, from [`super::limits::body_deadline`], after `--upload-idle-timeout` without a
+/// byte).
 pub async fn upload(
     caller: Caller,
     State(state): State<AppState>,
@@ -314,6 +320,11 @@ async fn receive(
     body: Body,
     received: &mut u64,
 ) -> Result<Response, ApiError> {
+    // Held until the request ends, however it ends.
+    let _slot = state
+        .uploads
+        .slots
+        .acquire(caller.id, state.config.max_uploads_per_token)?;
     check_path_label(label)?;
     let (part, parts) = query.resolve()?;
     let simulation = simulation_id(state, caller, id).await?;
