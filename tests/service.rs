@@ -5,7 +5,9 @@ mod common;
 
 use std::path::Path;
 
-use common::{Client, Server, data_dir, integrity, raw_request, sql, token, ttt};
+use common::{
+    Client, Server, answer, count, data_dir, integrity, raw_request, sql, stalled, token, ttt,
+};
 use serde_json::{Value, json};
 use tidal_torque::service::routes::ROUTES;
 
@@ -447,5 +449,84 @@ fn sigterm_stops_cleanly_and_a_restart_finds_the_data() {
     let client = Client::new(&server);
     assert_eq!(client.get(&location, Some(&alice)).json(), sim);
     assert_eq!(client.get("/readyz", None).status, 200);
+    server.terminate();
+}
+
+/// Ids are in URLs (and a figure at its URL is cached for an hour): a deleted simulation's or
+/// job's id is never given to a new one, even when it was the largest.
+#[test]
+fn ids_of_deleted_simulations_and_jobs_are_never_given_again() {
+    let (_dir, data) = data_dir();
+    let alice = token(&data, "alice", false);
+    let server = Server::start(&data);
+    let client = Client::new(&server);
+    let mut seen_simulations = Vec::new();
+    let mut seen_jobs = Vec::new();
+    for round in 0..3 {
+        let sim = client.new_simulation(&alice, &format!("run-{round}"));
+        // A finished job, as a worker leaves it, so that the simulation may be deleted.
+        sql(
+            &data,
+            "INSERT INTO jobs (owner, simulation, spec, status, created_at)
+             SELECT owner, id, '{}', 'succeeded', 0 FROM simulations WHERE id = ?1",
+            sim,
+        );
+        let job = count(&data, "SELECT MAX(id) FROM jobs");
+        assert_eq!(
+            client.get(&format!("/v1/jobs/{job}"), Some(&alice)).status,
+            200
+        );
+        assert_eq!(
+            client
+                .delete(&format!("/v1/simulations/{sim}"), &alice)
+                .status,
+            204
+        );
+        client
+            .get(&format!("/v1/jobs/{job}"), Some(&alice))
+            .problem(404);
+        assert!(
+            !seen_simulations.contains(&sim),
+            "simulation id {sim} given again"
+        );
+        assert!(!seen_jobs.contains(&job), "job id {job} given again");
+        seen_simulations.push(sim);
+        seen_jobs.push(job);
+    }
+    server.terminate();
+    assert_eq!(integrity(&data), "ok");
+}
+
+/// A JSON body has its own deadline, shorter than the request timeout: a client that declares
+/// a body and stops sending gets 408 and a closed connection.
+#[test]
+fn a_json_body_that_stops_arriving_is_a_408_and_the_connection_is_closed() {
+    let (_dir, data) = data_dir();
+    let alice = token(&data, "alice", false);
+    let server = Server::start(&data);
+    let started = std::time::Instant::now();
+    let connection = stalled(
+        &server.url,
+        &format!(
+            "POST /v1/simulations HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {alice}\r\n\
+             Content-Type: application/json\r\nContent-Length: 100\r\n\r\n"
+        ),
+        b"{\"name\": ",
+    );
+    let raw = answer(connection, std::time::Duration::from_secs(60));
+    eprintln!(
+        "a stalled JSON body was answered after {:.1} s",
+        started.elapsed().as_secs_f64()
+    );
+    assert!(raw.starts_with("HTTP/1.1 408"), "{raw}");
+    assert!(raw.contains("application/problem+json"), "{raw}");
+    assert!(raw.contains("urn:tidal-torque:problem:timeout"), "{raw}");
+    assert!(
+        raw.to_ascii_lowercase().contains("connection: close"),
+        "{raw}"
+    );
+    let client = Client::new(&server);
+    let listed = client.get("/v1/simulations", Some(&alice)).ok(200);
+    assert_eq!(listed["items"], json!([]));
     server.terminate();
 }

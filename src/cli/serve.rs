@@ -34,6 +34,22 @@ pub struct ServeArgs {
     /// Threads each job's analysis uses (default: the number of CPUs).
     #[arg(long, value_parser = clap::value_parser!(u16).range(1..))]
     pub job_threads: Option<u16>,
+    /// Seconds an upload may go without receiving a byte before it is abandoned (408).
+    #[arg(
+        long,
+        value_name = "SECS",
+        default_value_t = service::limits::DEFAULT_UPLOAD_IDLE_TIMEOUT.as_secs(),
+        value_parser = clap::value_parser!(u64).range(1..)
+    )]
+    pub upload_idle_timeout: u64,
+    /// Uploads one token may have in progress at once; more get 429 with Retry-After.
+    #[arg(
+        long,
+        value_name = "N",
+        default_value_t = service::limits::DEFAULT_MAX_UPLOADS_PER_TOKEN,
+        value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..)
+    )]
+    pub max_uploads_per_token: usize,
 }
 
 /// `--job-memory`: bytes, or `None` for `unlimited`.
@@ -69,6 +85,8 @@ pub fn run_serve(args: &ServeArgs) -> anyhow::Result<()> {
         max_upload_bytes: args.max_upload_bytes,
         job_memory_bytes,
         job_threads,
+        upload_idle_timeout: std::time::Duration::from_secs(args.upload_idle_timeout),
+        max_uploads_per_token: args.max_uploads_per_token,
     };
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
