@@ -20,13 +20,22 @@ fn fixture(i: usize) -> PathBuf {
 }
 
 fn put_snapshots(data: &Path, simulation: i64) -> Vec<String> {
+    let files: Vec<Vec<u8>> = (0..LABELS.len())
+        .map(|i| std::fs::read(fixture(i)).unwrap())
+        .collect();
+    let files: Vec<&[u8]> = files.iter().map(Vec::as_slice).collect();
+    put_labels(data, simulation, &files)
+}
+
+/// Stores `files[i]` as `LABELS[i]` of `simulation`, as the upload routes would; the hashes.
+fn put_labels(data: &Path, simulation: i64, files: &[&[u8]]) -> Vec<String> {
     use tidal_torque::service::store::Store;
     runtime().block_on(async {
         let store = Store::open(data).unwrap();
         let pool = connect(data).await;
         let mut shas = Vec::new();
-        for (i, label) in LABELS.iter().enumerate() {
-            let bytes = bytes::Bytes::from(std::fs::read(fixture(i)).unwrap());
+        for (label, file) in LABELS.iter().zip(files) {
+            let bytes = bytes::Bytes::copy_from_slice(file);
             let n = bytes.len() as i64;
             let body = futures_util::stream::iter(vec![Ok::<_, std::io::Error>(bytes)]);
             let staged = store.stage(body, u64::MAX).await.unwrap();
@@ -572,43 +581,6 @@ fn a_job_killed_with_the_server_is_run_again_after_a_restart() {
     server.terminate();
 }
 
-/// Stores `bytes` as every label of `simulation` (as the upload routes would).
-fn put_same_snapshot(data: &Path, simulation: i64, bytes: Vec<u8>) {
-    use tidal_torque::service::store::Store;
-    runtime().block_on(async {
-        let store = Store::open(data).unwrap();
-        let pool = connect(data).await;
-        let n = bytes.len() as i64;
-        let body =
-            futures_util::stream::iter(vec![Ok::<_, std::io::Error>(bytes::Bytes::from(bytes))]);
-        let staged = store.stage(body, u64::MAX).await.unwrap();
-        let object = store.commit(staged).unwrap();
-        for label in LABELS {
-            sqlx::query(
-                "INSERT INTO snapshots (simulation, label, parts, complete, created_at)
-                 VALUES (?1, ?2, 1, 1, 0)",
-            )
-            .bind(simulation)
-            .bind(label)
-            .execute(&pool)
-            .await
-            .unwrap();
-            sqlx::query(
-                "INSERT INTO snapshot_parts (simulation, label, part, sha256, bytes)
-                 VALUES (?1, ?2, 0, ?3, ?4)",
-            )
-            .bind(simulation)
-            .bind(label)
-            .bind(&object.sha256)
-            .bind(n)
-            .execute(&pool)
-            .await
-            .unwrap();
-        }
-        pool.close().await;
-    });
-}
-
 /// The fixture's z = 0 header over an unperturbed lattice of `side`³ particles: a valid
 /// snapshot of `side`³ · 28 bytes whose reading alone needs more than that in memory.
 fn lattice_snapshot(side: u64) -> Vec<u8> {
@@ -697,7 +669,8 @@ fn a_job_whose_process_dies_fails_alone_and_is_not_run_again() {
     let big = client.post_json("/v1/simulations", &alice, &json!({"name": "lattice"}));
     let big = big.json()["id"].as_i64().unwrap();
     // 160³ particles: 115 MB of file, read into more than 128 MiB.
-    put_same_snapshot(&data, big, lattice_snapshot(160));
+    let lattice = lattice_snapshot(160);
+    put_labels(&data, big, &[lattice.as_slice(); LABELS.len()]);
 
     // One job needs more than its limit, another beside it does not.
     let spec: Value = serde_json::from_str(SPEC).unwrap();
