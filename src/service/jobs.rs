@@ -7,7 +7,7 @@ use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
 use sqlx::{Row, SqlitePool};
-use ttt_core::analysis::spec::{JobSpec, LagrangianSpec};
+use ttt_core::analysis::spec::JobSpec;
 
 use super::AppState;
 use super::auth::Caller;
@@ -206,43 +206,16 @@ async fn complete_of_kind(
     .await
 }
 
-/// Every snapshot label the spec names, with the spec field that names it.
-fn named_labels(spec: &JobSpec) -> Vec<(String, String)> {
-    let mut named = Vec::new();
-    let roles = &spec.snapshots;
-    if let Some(l) = &roles.ic {
-        named.push(("spec.snapshots.ic".to_string(), l.clone()));
-    }
-    if let Some(l) = &roles.select {
-        named.push(("spec.snapshots.select".to_string(), l.clone()));
-    }
-    for (i, l) in roles.others.iter().flatten().enumerate() {
-        named.push((format!("spec.snapshots.others[{i}]"), l.clone()));
-    }
-    if let LagrangianSpec::Snapshot { label } = &spec.lagrangian {
-        named.push(("spec.lagrangian.label".to_string(), label.clone()));
-    }
-    if let Some(c) = &spec.correlations {
-        for (i, s) in c.selections.iter().enumerate() {
-            named.push((
-                format!("spec.correlations.selections[{i}].snapshot"),
-                s.snapshot.clone(),
-            ));
-        }
-    }
-    named
-}
-
 /// The snapshots a job loads: every complete one unless the spec lists the others, else just
 /// those it names (in the simulation's order).
 pub fn job_labels(spec: &JobSpec, complete: &[String]) -> Vec<String> {
     if spec.snapshots.others.is_none() {
         return complete.to_vec();
     }
-    let named: Vec<String> = named_labels(spec).into_iter().map(|(_, l)| l).collect();
+    let named: Vec<&str> = spec.named_labels().into_iter().map(|(_, l)| l).collect();
     complete
         .iter()
-        .filter(|l| named.contains(l))
+        .filter(|l| named.contains(&l.as_str()))
         .cloned()
         .collect()
 }
@@ -269,10 +242,10 @@ pub async fn create(
         ));
     }
     let complete = complete_snapshots(&state.pool, body.simulation).await?;
-    for (field, label) in named_labels(&spec) {
-        if !complete.contains(&label) {
+    for (field, label) in spec.named_labels() {
+        if !complete.iter().any(|c| c == label) {
             return Err(ApiError::invalid(
-                field,
+                format!("spec.{field}"),
                 format!(
                     "simulation {} has no complete snapshot {label:?}",
                     body.simulation

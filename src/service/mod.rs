@@ -230,7 +230,7 @@ impl Service {
         worker::start(
             self.state.config.workers,
             self.state.pool.clone(),
-            self.state.config.data_dir.clone(),
+            self.state.uploads.clone(),
             self.state.workers.clone(),
             self.state.executor.clone(),
         )?;

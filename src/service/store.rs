@@ -472,6 +472,11 @@ impl Store {
         self.objects.join(&sha256[..2]).join(sha256)
     }
 
+    /// The stored object's path, if `sha256` is a digest whose object is stored.
+    pub fn existing_object(&self, sha256: &str) -> Option<PathBuf> {
+        self.contains(sha256).then(|| self.object_path(sha256))
+    }
+
     /// Whether the object is stored; `false` for anything that is not a SHA-256 hex digest.
     pub fn contains(&self, sha256: &str) -> bool {
         is_sha256_hex(sha256) && self.object_path(sha256).is_file()

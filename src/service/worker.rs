@@ -9,7 +9,6 @@
 //! Workers are woken on submission and poll every [`POLL_INTERVAL`] as a fallback. On start-up
 //! [`recover`] puts jobs left `running` by a crash back in the queue (up to [`MAX_ATTEMPTS`]).
 
-use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
@@ -23,6 +22,7 @@ use super::db::now_ms;
 use super::executor::{ExecOutcome, Executor, JobEvents, JobInput, StopRequest, StoredLabel};
 use super::jobs::job_labels;
 use super::simulations::SimulationMetadata;
+use super::snapshots::Uploads;
 
 /// How often an idle worker looks for work without being woken.
 pub const POLL_INTERVAL: Duration = Duration::from_secs(2);
@@ -147,7 +147,7 @@ pub async fn recover(pool: &SqlitePool) -> Result<(), sqlx::Error> {
 pub fn start(
     n: usize,
     pool: SqlitePool,
-    data_dir: PathBuf,
+    uploads: Arc<Uploads>,
     workers: Arc<Workers>,
     executor: Arc<dyn Executor>,
 ) -> anyhow::Result<()> {
@@ -155,7 +155,7 @@ pub fn start(
     for i in 0..n {
         let ctx = WorkerCtx {
             pool: pool.clone(),
-            data_dir: data_dir.clone(),
+            uploads: uploads.clone(),
             workers: workers.clone(),
             handle: handle.clone(),
             executor: executor.clone(),
@@ -177,7 +177,8 @@ pub fn start(
 
 struct WorkerCtx {
     pool: SqlitePool,
-    data_dir: PathBuf,
+    /// The stored files jobs read (the upload store's, so that no second store is opened).
+    uploads: Arc<Uploads>,
     workers: Arc<Workers>,
     handle: Handle,
     executor: Arc<dyn Executor>,
@@ -236,10 +237,14 @@ impl WorkerCtx {
             self.handle
                 .block_on(load_inputs(&self.pool, job.simulation, &spec))?;
         let stored = |(label, shas): StoredParts| -> anyhow::Result<StoredLabel> {
-            let parts = shas
-                .iter()
-                .map(|s| object_path(&self.data_dir, s))
-                .collect::<anyhow::Result<Vec<_>>>()?;
+            let parts =
+                shas.iter()
+                    .map(|s| {
+                        self.uploads.store().existing_object(s).with_context(|| {
+                            format!("the stored file {s} is missing from the store")
+                        })
+                    })
+                    .collect::<anyhow::Result<Vec<_>>>()?;
             let sha256 = match shas.as_slice() {
                 [one] => Some(one.clone()),
                 _ => None,
@@ -261,23 +266,6 @@ impl WorkerCtx {
             catalogue: catalogue.map(stored).transpose()?,
         })
     }
-}
-
-/// Where the store keeps the object with this SHA-256 (the store is rooted at the data
-/// directory: `objects/<sha[..2]>/<sha>`).
-fn object_path(data_dir: &Path, sha256: &str) -> anyhow::Result<PathBuf> {
-    if sha256.len() != 64
-        || !sha256
-            .bytes()
-            .all(|b| matches!(b, b'0'..=b'9' | b'a'..=b'f'))
-    {
-        anyhow::bail!("stored part hash {sha256:?} is not a SHA-256 digest");
-    }
-    let path = data_dir.join("objects").join(&sha256[..2]).join(sha256);
-    if !path.is_file() {
-        anyhow::bail!("the stored file {sha256} is missing from the store");
-    }
-    Ok(path)
 }
 
 async fn claim(pool: &SqlitePool) -> Result<Option<Claimed>, sqlx::Error> {
@@ -360,7 +348,14 @@ async fn finish(pool: &SqlitePool, id: i64, outcome: ExecOutcome) -> Result<(), 
     let now = now_ms();
     match outcome {
         ExecOutcome::Succeeded { document, timings } => {
-            let parsed: serde_json::Value = serde_json::from_str(&document).unwrap_or_default();
+            // A document that does not parse cannot be served by parts: the job fails.
+            let parsed: serde_json::Value = match serde_json::from_str(&document) {
+                Ok(v) => v,
+                Err(e) => {
+                    let message = format!("the analysis wrote a result that is not JSON: {e}");
+                    return mark_failed(pool, id, &message, now).await;
+                }
+            };
             let mut tx = pool.begin().await?;
             sqlx::query("DELETE FROM job_haloes WHERE job = ?1")
                 .bind(id)
@@ -410,19 +405,25 @@ async fn finish(pool: &SqlitePool, id: i64, outcome: ExecOutcome) -> Result<(), 
             .execute(pool)
             .await?;
         }
-        ExecOutcome::Failed(message) => {
-            tracing::warn!(job = id, error = %message, "job failed");
-            sqlx::query(
-                "UPDATE jobs SET status = 'failed', error = ?2, finished_at = ?3 WHERE id = ?1",
-            )
-            .bind(id)
-            .bind(message)
-            .bind(now)
-            .execute(pool)
-            .await?;
-        }
+        ExecOutcome::Failed(message) => mark_failed(pool, id, &message, now).await?,
     }
     Ok(())
+}
+
+async fn mark_failed(
+    pool: &SqlitePool,
+    id: i64,
+    message: &str,
+    now: i64,
+) -> Result<(), sqlx::Error> {
+    tracing::warn!(job = id, error = %message, "job failed");
+    sqlx::query("UPDATE jobs SET status = 'failed', error = ?2, finished_at = ?3 WHERE id = ?1")
+        .bind(id)
+        .bind(message)
+        .bind(now)
+        .execute(pool)
+        .await
+        .map(|_| ())
 }
 
 async fn mark_cancelled(pool: &SqlitePool, id: i64, now: i64) -> Result<(), sqlx::Error> {

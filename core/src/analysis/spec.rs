@@ -692,6 +692,35 @@ impl JobSpec {
         Ok(())
     }
 
+    /// Every snapshot label the spec names, with the field naming it (`snapshots.ic`,
+    /// `snapshots.others[2]`, `lagrangian.label`, `correlations.selections[0].snapshot`, …),
+    /// in spec order: what a service must find among a simulation's snapshots.
+    pub fn named_labels(&self) -> Vec<(String, &str)> {
+        let mut named = Vec::new();
+        let roles = &self.snapshots;
+        if let Some(l) = &roles.ic {
+            named.push(("snapshots.ic".to_string(), l.as_str()));
+        }
+        if let Some(l) = &roles.select {
+            named.push(("snapshots.select".to_string(), l.as_str()));
+        }
+        for (i, l) in roles.others.iter().flatten().enumerate() {
+            named.push((format!("snapshots.others[{i}]"), l.as_str()));
+        }
+        if let LagrangianSpec::Snapshot { label } = &self.lagrangian {
+            named.push(("lagrangian.label".to_string(), label.as_str()));
+        }
+        if let Some(c) = &self.correlations {
+            for (i, s) in c.selections.iter().enumerate() {
+                named.push((
+                    format!("correlations.selections[{i}].snapshot"),
+                    s.snapshot.as_str(),
+                ));
+            }
+        }
+        named
+    }
+
     /// The most smoothing radii the grid evaluation may need at [`TophatSpec::radius_ratio`]:
     /// the log-spaced radii spanning the widest size cut of the spec (the main one and every
     /// further selection; an open cut up to [`OPEN_CUT_PARTICLES`]), plus the interpolation
