@@ -187,11 +187,13 @@ fn fifty_clients_read_while_a_job_runs_and_running_jobs_stop_on_cancel_and_sigte
         assert_eq!(job["status"], "succeeded", "{job}");
     });
     let requests = requests.into_inner();
+    let saw_running = saw_running.into_inner();
     eprintln!(
-        "{CLIENTS} clients: {requests} requests while the job ran, {} polls saw it running",
-        saw_running.into_inner()
+        "{CLIENTS} clients: {requests} requests while the job ran, {saw_running} polls saw it running"
     );
     assert!(requests >= CLIENTS * (1 + reads.len()));
+    // The reads overlapped the run: some poll found the job running.
+    assert!(saw_running > 0, "no client saw the job running");
     // Under load the job's document is still the same bytes.
     let again = client.get(&format!("{}/result", job_path(second)), Some(&alice));
     assert!(
