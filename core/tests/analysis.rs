@@ -55,9 +55,9 @@ fn analyse(snaps: &[LabelledSnapshot], spec: &JobSpec) -> AnalysisResult {
     run(snaps, spec, &RunContext::default(), &NoProgress).unwrap()
 }
 
-fn summary() -> Value {
+fn summary(selection: &str) -> Value {
     let text =
-        std::fs::read_to_string(format!("{FIXTURE}/reference/unbound/summary.json")).unwrap();
+        std::fs::read_to_string(format!("{FIXTURE}/reference/{selection}/summary.json")).unwrap();
     serde_json::from_str(&text).unwrap()
 }
 
@@ -67,25 +67,29 @@ fn same_key(a: &Value, b: &Value) -> bool {
         .all(|k| a[k] == b[k])
 }
 
-#[test]
-fn every_reference_row_is_reproduced() {
-    let result = analyse(&fixture(), &reference_spec());
-    let doc = serde_json::to_value(&result).unwrap();
-    let reference = summary();
-    assert_eq!(result.haloes.len(), 21);
+/// Every row of the reference's `summary.json` for `selection`, and its calibrated stopping
+/// fractions, in `result`.
+fn assert_reference_rows(result: &AnalysisResult, selection: &str) {
+    let doc = serde_json::to_value(result).unwrap();
+    let reference = summary(selection);
+    assert_eq!(
+        result.haloes.len() as u64,
+        reference["n_haloes"].as_u64().unwrap(),
+        "{selection}"
+    );
     for (ours, theirs) in [("amplitude", "amplitude"), ("angle", "angle_deg")] {
         let rows = doc["tables"][ours].as_array().unwrap();
         for want in reference[theirs].as_array().unwrap() {
             let got = rows
                 .iter()
                 .find(|r| same_key(r, want))
-                .unwrap_or_else(|| panic!("{ours}: no row like {want}"));
-            assert_eq!(got["n"], want["n"], "{want}");
+                .unwrap_or_else(|| panic!("{selection} {ours}: no row like {want}"));
+            assert_eq!(got["n"], want["n"], "{selection} {want}");
             for key in ["mean", "p2_5", "p15_9", "p50", "p84_1", "p97_5", "scatter"] {
                 let (a, b) = (got[key].as_f64().unwrap(), want[key].as_f64().unwrap());
                 assert!(
                     (a - b).abs() <= 2e-5 * b.abs().max(1e-3),
-                    "{ours} {} {} z={} {:?} {key}: {a} vs {b}",
+                    "{selection} {ours} {} {} z={} {:?} {key}: {a} vs {b}",
                     want["comparison"],
                     want["method"],
                     want["z"],
@@ -109,8 +113,28 @@ fn every_reference_row_is_reproduced() {
         } else {
             1.0
         };
-        assert!((ours * exact - f).abs() < 1e-6 * f, "{rule}: {ours} vs {f}");
+        assert!(
+            (ours * exact - f).abs() < 1e-6 * f,
+            "{selection} {rule}: {ours} vs {f}"
+        );
     }
+}
+
+#[test]
+fn every_reference_row_is_reproduced() {
+    let result = analyse(&fixture(), &reference_spec());
+    assert_eq!(result.haloes.len(), 21);
+    assert_reference_rows(&result, "unbound");
+}
+
+#[test]
+fn every_reference_row_without_unbinding_is_reproduced() {
+    // The same selection on the FoF groups as they are (N = N_fof): 22 haloes.
+    let mut spec = reference_spec();
+    spec.haloes.unbind = false;
+    let result = analyse(&fixture(), &spec);
+    assert_eq!(result.haloes.len(), 22);
+    assert_reference_rows(&result, "fof-only");
 }
 
 #[test]
