@@ -138,7 +138,7 @@ fn every_reference_row_without_unbinding_is_reproduced() {
 }
 
 #[test]
-fn per_halo_stopping_times_match_the_reference() {
+fn per_halo_records_match_the_reference() {
     let result = analyse(&fixture(), &reference_spec());
     let text = std::fs::read_to_string(format!("{FIXTURE}/reference/unbound/haloes.csv")).unwrap();
     let mut lines = text.lines();
@@ -179,6 +179,47 @@ fn per_halo_stopping_times_match_the_reference() {
         close(h.t_ta_over_t0.map(|t| t / exact), "t_ta/t0");
         close(h.t_1d_over_t0, "t_1D/t0");
         assert_eq!(h.n_bound, f[col("n_bound")].parse::<usize>().unwrap());
+
+        // The production record's spins, true at every snapshot and modelled by every method,
+        // against the reference's.
+        let vec3 = |name: &str| -> [f64; 3] {
+            ["x", "y", "z"].map(|c| f[col(&format!("{name}_{c}"))].parse().unwrap())
+        };
+        let rel = |a: &[f64; 3], b: &[f64; 3]| {
+            let d: f64 = (0..3).map(|i| (a[i] - b[i]).powi(2)).sum();
+            let n: f64 = b.iter().map(|v| v * v).sum();
+            (d / n).sqrt()
+        };
+        let q_bar = vec3("qbar");
+        for d in 0..3 {
+            assert!((h.q_bar[d] - q_bar[d]).abs() < 1e-9, "n_fof {n_fof}: q̄");
+        }
+        for (label, l) in &h.l_true {
+            let want = vec3(&format!("Ltrue_{label}"));
+            assert!(
+                rel(l, &want) < 1e-5,
+                "n_fof {n_fof}: L_true {label} {l:?} vs {want:?}"
+            );
+        }
+        for (method, column, tolerance) in [
+            ("tophat", "Lm1", 1e-6),
+            ("fit_total", "Lm2", 1e-5),
+            ("fit_external", "Lm3", 1e-6),
+        ] {
+            let (got, want) = (h.l_model[method], vec3(column));
+            assert!(
+                rel(&got, &want) < tolerance,
+                "n_fof {n_fof}: {method} {got:?} vs {column} {want:?}"
+            );
+        }
+        let third = h
+            .l_third
+            .expect("the default spec has the third-order term");
+        let want = vec3("Lm1_3rd");
+        assert!(
+            rel(&third, &want) < 1e-6,
+            "n_fof {n_fof}: third order {third:?} vs {want:?}"
+        );
     }
 }
 
