@@ -167,19 +167,11 @@ impl Cosmology {
     /// takes any physical model; these bounds keep stated values to ones the methods here
     /// are known to handle.
     pub fn out_of_range(omega_m: f64, omega_lambda: f64, h: f64) -> Option<(&'static str, String)> {
-        [
+        crate::numerics::first_out_of_range([
             ("omega_m", omega_m, OMEGA_M_RANGE),
             ("omega_lambda", omega_lambda, OMEGA_LAMBDA_RANGE),
             ("h", h, H_RANGE),
-        ]
-        .into_iter()
-        .find(|(_, v, range)| !range.contains(v))
-        .map(|(name, v, range)| {
-            (
-                name,
-                format!("{v} is not in [{}, {}]", range.start(), range.end()),
-            )
-        })
+        ])
     }
 
     /// Einstein–de Sitter: Ω_m = 1, Ω_Λ = 0.

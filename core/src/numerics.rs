@@ -159,6 +159,22 @@ impl Ord for Panel {
     }
 }
 
+/// The first `(name, value, range)` whose value lies outside its closed range (NaN and
+/// infinities do), as its name and what is wrong: the check of stated physical parameters.
+pub fn first_out_of_range<const N: usize>(
+    params: [(&'static str, f64, std::ops::RangeInclusive<f64>); N],
+) -> Option<(&'static str, String)> {
+    params
+        .into_iter()
+        .find(|(_, v, range)| !range.contains(v))
+        .map(|(name, v, range)| {
+            (
+                name,
+                format!("{v} is not in [{}, {}]", range.start(), range.end()),
+            )
+        })
+}
+
 /// ∫ₐᵇ f(x) dx to relative accuracy `rel_tol`, by [`integrate_with`] with default options
 /// otherwise. The bounds may be in either order; a = b gives 0.
 pub fn integrate<F: FnMut(f64) -> f64>(f: F, a: f64, b: f64, rel_tol: f64) -> Integral {

@@ -217,19 +217,11 @@ impl PowerSpectrum {
     /// succeeds for either transfer function in well under a second, so a request handler can
     /// check a spectrum by this alone and leave the normalization to the job.
     pub fn out_of_range(gamma: f64, n: f64, sigma8: f64) -> Option<(&'static str, String)> {
-        [
+        crate::numerics::first_out_of_range([
             ("gamma", gamma, GAMMA_RANGE),
             ("n", n, N_RANGE),
             ("sigma8", sigma8, SIGMA8_RANGE),
-        ]
-        .into_iter()
-        .find(|(_, v, range)| !range.contains(v))
-        .map(|(name, v, range)| {
-            (
-                name,
-                format!("{v} is not in [{}, {}]", range.start(), range.end()),
-            )
-        })
+        ])
     }
 
     /// A spectrum normalised to σ(8 Mpc/h) = `sigma8`.

@@ -68,11 +68,8 @@ fn parse_job_memory(text: &str) -> Result<JobMemory, String> {
 /// serving fails.
 pub fn run_serve(args: &ServeArgs) -> anyhow::Result<()> {
     init_tracing();
-    let workers = args.workers.map_or_else(
-        || std::thread::available_parallelism().map_or(1, std::num::NonZero::get),
-        usize::from,
-    );
     let cpus = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
+    let workers = args.workers.map_or(cpus, usize::from);
     let job_memory_bytes = args.job_memory.map_or_else(
         || service::executor::machine_memory().map(|m| m / workers as u64),
         |m| m.0,
