@@ -1,7 +1,7 @@
 //! Top-hat smoothed derivatives for a halo catalogue: the grid evaluation (all points at once)
 //! against the exact Fourier sum per point, on a 32³ Gaussian displacement field with haloes of
 //! 100 to 3000 particles. The cost of the grid mode is set by the radii and the FFTs, not the
-//! points; the hand-run `timing_128` test in `core/tests/tophat_grid.rs` times 128³.
+//! points; the hand-run `timing_128` test in `core/tests/science/tophat_grid.rs` times 128³.
 
 use std::f64::consts::PI;
 use std::hint::black_box;

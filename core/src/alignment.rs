@@ -51,7 +51,7 @@
 //! while the Wick expression must give ⟨tr T⁴⟩/⟨tr T²⟩² − 1/3 = 7/10 − 1/3 = 11/30 (tr T² is
 //! 2σ²/15 times a χ² with five degrees of freedom, and tr T⁴ = ½(tr T²)²). The form above
 //! also matches a direct quadrature of C_abcd for τCDM to 4e-9 at 0.5–15 Mpc/h
-//! (`core/tests/alignment.rs`), where the printed form is off by −45 % at 0.5 Mpc/h, −29 % at
+//! (`core/tests/science/alignment.rs`), where the printed form is off by −45 % at 0.5 Mpc/h, −29 % at
 //! 3 and +11 % at 15 (R = 0.95 Mpc/h). [`catelan_porciani`] is the verified form;
 //! [`catelan_porciani_as_printed`] keeps the printed one for comparison with the paper's
 //! figures.

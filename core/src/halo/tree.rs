@@ -28,7 +28,7 @@
 //! the exact Taylor expansion of the *softened* kernel (so tr S does not drop out as it would for
 //! a Newtonian quadrupole); the dipole vanishes about the centre of mass. Otherwise the cell is
 //! opened; leaves are summed directly. θ = 0 sums everything directly. Measured against direct
-//! summation (`core/tests/unbind.rs`) on uniform and clustered sets, the relative RMS error of ψ
+//! summation (`core/tests/science/unbind.rs`) on uniform and clustered sets, the relative RMS error of ψ
 //! is ≈ 1.5e-4 at θ = 0.7, ≈ 4e-5 at θ = 0.5 (largest single error 2e-4) and ≈ 6e-6 at θ = 0.3.
 //!
 //! Each target's terms are added in an order fixed by the tree alone, so the result does not

@@ -642,6 +642,10 @@ fn sigma_matches_brute_force_and_decreases() {
             "R = {r}: {} vs {brute}",
             ps.sigma_sq_tophat(r)
         );
+        if r == 8.0 {
+            // The normalisation, by an integral the code did not do.
+            assert!(rel(brute, 0.8 * 0.8) < 1e-8, "σ8² = {brute}");
+        }
     }
     let tau = PowerSpectrum::tau_cdm();
     let mut prev = f64::INFINITY;
@@ -707,6 +711,64 @@ fn xi_matches_brute_force_integral() {
             (xi - brute).abs() < 1e-8 * s2,
             "r = {r}, R = {big_r}: {xi} vs {brute}"
         );
+    }
+}
+
+/// J_n(r) = ∫ dk k² P(k) W²(kR) K_n(kr) / 2π² for n = 3 and 5, with the kernels
+/// K_n(x) = n ∫₀¹ t^{n−1} j₀(xt) dt written out in closed form here, against a separately
+/// coded Simpson rule in k (as for ξ_M above); the same integral at r = 0 is σ8² at R = 8.
+#[test]
+fn j_n_matches_brute_force_integral() {
+    let ps = PowerSpectrum::tau_cdm();
+    let gamma = 0.21;
+    let t = |k: f64| {
+        let (a, b, c, nu) = (6.4 / gamma, 3.0 / gamma, 1.7 / gamma, 1.13f64);
+        (1.0 + (a * k + (b * k).powf(1.5) + (c * k).powi(2)).powf(nu)).powf(-1.0 / nu)
+    };
+    // K_n(x) ≈ 1 − n x²/(6(n+2)) + n x⁴/(120(n+4)) where the closed forms cancel badly.
+    let small = |n: f64, x: f64| 1.0 - n * x * x / (6.0 * (n + 2.0)) + n * x.powi(4) / (120.0 * (n + 4.0));
+    let k3 = |x: f64| {
+        if x < 1e-2 {
+            small(3.0, x)
+        } else {
+            3.0 * (x.sin() - x * x.cos()) / x.powi(3)
+        }
+    };
+    let k5 = |x: f64| {
+        if x < 0.1 {
+            small(5.0, x)
+        } else {
+            let (s, c) = x.sin_cos();
+            5.0 * (-c / x.powi(2) + 3.0 * s / x.powi(3) + 6.0 * c / x.powi(4) - 6.0 * s / x.powi(5))
+        }
+    };
+    let brute = |kernel: &dyn Fn(f64) -> f64, r: f64, big_r: f64| {
+        let (k_max, n) = (300.0 / big_r, 1_000_000usize);
+        let h = k_max / n as f64;
+        let mut s = 0.0;
+        for i in 1..=n {
+            let k = i as f64 * h;
+            let f = k * k * ps.amplitude * k * t(k).powi(2) * k3(k * big_r).powi(2) * kernel(k * r);
+            let c = if i == n {
+                1.0
+            } else if i % 2 == 1 {
+                4.0
+            } else {
+                2.0
+            };
+            s += c * f;
+        }
+        s * h / 3.0 / (2.0 * std::f64::consts::PI.powi(2))
+    };
+    assert!(rel(brute(&|_| 1.0, 0.0, 8.0), 0.51 * 0.51) < 1e-6, "τCDM's σ8");
+    for big_r in [1.0, 2.0] {
+        let s2 = ps.sigma_sq_tophat(big_r);
+        for r in [0.5, 3.0, 12.0] {
+            for (n, kernel) in [(3, &k3 as &dyn Fn(f64) -> f64), (5, &k5)] {
+                let (j, b) = (ps.j_n(n, r, big_r), brute(kernel, r, big_r));
+                assert!((j - b).abs() < 1e-8 * s2, "J_{n}({r}) at R = {big_r}: {j} vs {b}");
+            }
+        }
     }
 }
 

@@ -1,11 +1,9 @@
 //! `ttt serve` end to end: the real binary on 127.0.0.1 with a port it picks and a temporary
 //! data directory, tokens made by `ttt token`, requests over HTTP.
 
-mod common;
-
 use std::path::Path;
 
-use common::{
+use crate::common::{
     Client, Server, answer, count, data_dir, integrity, raw_request, sql, stalled, token, ttt,
 };
 use serde_json::{Value, json};

@@ -6,26 +6,13 @@
 // Vector components are indexed alongside each other.
 #![allow(clippy::needless_range_loop)]
 
-use std::fs::File;
-use std::io::BufReader;
-
 use ttt_core::analysis::document::{AnalysisResult, CorrelationSet, HaloRecord};
 use ttt_core::analysis::spec::{JobSpec, SelectionSpec, SpectrumSpec, TophatEvaluationSpec};
 use ttt_core::analysis::{LabelledSnapshot, RunContext, run};
 use ttt_core::progress::NoProgress;
-use ttt_core::snapshot::{Snapshot, SnapshotUnits, gadget};
 use ttt_core::spectrum::{PowerSpectrum, Transfer};
 
-const FIXTURE: &str = concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/../tests/fixtures/gadget4-tcdm-32"
-);
-
-fn snapshot(name: &str) -> Snapshot {
-    let path = format!("{FIXTURE}/format1/{name}");
-    let (file, _) = gadget::read_file(&mut BufReader::new(File::open(path).unwrap())).unwrap();
-    Snapshot::from_gadget(file, &SnapshotUnits::default(), 1).unwrap()
-}
+use crate::common::snapshot;
 
 /// The IC, z = 1.2 and z = 0 snapshots of the run.
 fn fixture() -> Vec<LabelledSnapshot> {
@@ -272,13 +259,32 @@ fn the_measured_ic_spectrum_is_the_runs_input_spectrum() {
     let ps = PowerSpectrum::normalized(Transfer::Ebw, 0.21, 1.0, 0.51).unwrap();
     assert_eq!(report.analytic, Some(ps));
     let k_nyquist = std::f64::consts::PI * 32.0 / snaps[0].snapshot.box_mpc_h;
-    let mut chi2 = 0.0;
-    let mut dof = 0;
+    // |δ_k|² of each independent mode (half of the wave vectors) is exponential, so a bin's
+    // measured/analytic has variance 2/modes: weight it by modes/2.
+    let (mut chi2, mut dof, mut sum_w, mut sum_wr) = (0.0, 0, 0.0, 0.0);
     for b in &report.bins {
         assert_eq!(b.analytic, Some(ps.power(b.k)));
         if b.k > 0.5 * k_nyquist {
             continue;
         }
+        let (ratio, weight) = (b.measured / b.analytic.unwrap(), 0.5 * b.modes as f64);
+        chi2 += weight * (ratio - 1.0).powi(2);
+        (sum_w, sum_wr) = (sum_w + weight, sum_wr + weight * ratio);
+        dof += 1;
+    }
+    assert!(dof >= 5, "{dof} bins");
+    // The amplitude is measured to σ_A = 1/√Σw: P(k) 10 % off would be more than 3σ_A away.
+    let (amplitude, sigma_a) = (sum_wr / sum_w, sum_w.sqrt().recip());
+    assert!(3.0 * sigma_a < 0.1, "σ_A = {sigma_a}");
+    assert!(
+        (amplitude - 1.0).abs() < 3.0 * sigma_a,
+        "measured/analytic = {amplitude} ± {sigma_a}"
+    );
+    // The shape: χ² within 3σ of its expectation dof (variance 2·dof).
+    let bound = dof as f64 + 3.0 * (2.0 * dof as f64).sqrt();
+    assert!(chi2 < bound, "χ² = {chi2} for {dof} bins (bound {bound})");
+    eprintln!("measured/analytic = {amplitude} ± {sigma_a}, χ² = {chi2} for {dof} bins");
+}
         // |δ_k|² of each independent mode (half of the wave vectors) is exponential.
         let sigma = b.analytic.unwrap() / (0.5 * b.modes as f64).sqrt();
         chi2 += ((b.measured - b.analytic.unwrap()) / sigma).powi(2);

@@ -7,14 +7,9 @@ use std::collections::{BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+use crate::common::fixture;
 use serde_json::{Value, json};
 use ttt_core::snapshot::gadget;
-
-fn fixture(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/gadget4-tcdm-32")
-        .join(rel)
-}
 
 fn ttt(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_ttt"))

@@ -4,13 +4,11 @@
 //! rendered, saves screenshots, and checks that a wrong token is refused. `.ci/run` installs
 //! the Debian packages `chromium` and `chromium-driver` this needs.
 
-mod common;
-
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{Client, Server, data_dir, raw_request, token};
+use crate::common::{Client, Server, data_dir, raw_request, token, wait_finished};
 use serde_json::{Value, json};
 
 const LABELS: [&str; 6] = ["z50", "z3", "z1.2", "z0.6", "z0.2", "z0"];
@@ -262,11 +260,8 @@ fn the_dashboard_signs_in_and_shows_every_table_and_figure_in_chromium() {
         .ok(202)["id"]
         .as_i64()
         .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(60);
-    while client.get(&format!("/v1/jobs/{job}"), Some(&alice)).json()["status"] != "succeeded" {
-        assert!(Instant::now() < deadline, "the job did not finish");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    let done = wait_finished(&client, &alice, job);
+    assert_eq!(done["status"], "succeeded", "{done}");
     let figures = client
         .get(&format!("/v1/jobs/{job}/figures"), Some(&alice))
         .ok(200);

@@ -2,39 +2,17 @@
 //! catalogue uploaded as they are, a job taking its groups from the catalogue giving the
 //! document of a job running FoF on the same files, and a catalogue kept to its role.
 
-mod common;
+use std::time::Duration;
 
-use std::time::{Duration, Instant};
-
-use common::{Client, Server, data_dir, token};
+use crate::common::{Client, Server, data_dir, fixture_bytes, token, wait_finished};
 use serde_json::{Value, json};
-
-const FIXTURE: &str = concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/tests/fixtures/gadget4-tcdm-32/"
-);
-
-fn fixture(name: &str) -> Vec<u8> {
-    std::fs::read(format!("{FIXTURE}{name}")).expect("fixture")
-}
 
 /// Runs a job to its end; its final state.
 fn run_job(client: &Client, token: &str, sim: i64, spec: Value) -> Value {
     let reply = client.post_json("/v1/jobs", token, &json!({"simulation": sim, "spec": spec}));
     assert_eq!(reply.status, 202, "{}", reply.body);
     let id = reply.json()["id"].as_i64().unwrap();
-    let deadline = Instant::now() + Duration::from_secs(120);
-    loop {
-        let job = client.get(&format!("/v1/jobs/{id}"), Some(token)).json();
-        if matches!(
-            job["status"].as_str().unwrap(),
-            "succeeded" | "failed" | "cancelled"
-        ) {
-            return job;
-        }
-        assert!(Instant::now() < deadline, "job {id} did not finish: {job}");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    wait_finished(client, token, id)
 }
 
 fn result_of(client: &Client, token: &str, sim: i64, spec: Value) -> Value {
@@ -50,7 +28,7 @@ fn upload(client: &Client, token: &str, sim: i64, label: &str, file: &str) -> Va
         .put(
             &format!("/v1/simulations/{sim}/snapshots/{label}"),
             token,
-            &fixture(file),
+            &fixture_bytes(file),
         )
         .ok(201)
 }
@@ -181,7 +159,7 @@ fn a_catalogue_is_kept_to_its_role_and_its_own_output() {
         .put(
             &format!("/v1/simulations/{sim}/snapshots/fof_z0?part=0&parts=1"),
             &alice,
-            &fixture("format1/snapshot_004"),
+            &fixture_bytes("format1/snapshot_004"),
         )
         .problem(409);
     assert!(
@@ -189,7 +167,7 @@ fn a_catalogue_is_kept_to_its_role_and_its_own_output() {
         "{p}"
     );
     // A truncated catalogue is refused with the reader's message, and nothing is kept.
-    let whole = fixture("hdf5/fof_subhalo_tab_005.hdf5");
+    let whole = fixture_bytes("hdf5/fof_subhalo_tab_005.hdf5");
     let p = client
         .put(
             &format!("/v1/simulations/{sim}/snapshots/cut"),

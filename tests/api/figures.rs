@@ -2,10 +2,10 @@
 //! GADGET-4 fixture, and every drawn bar, point and curve is mapped back through its panel's
 //! axis transform to the value in the document.
 
-use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::OnceLock;
 
+use crate::common::fixture;
 use roxmltree::{Document, Node};
 use serde_json::Value;
 use tidal_torque::figures::{FIGURES, FigureError, render};
@@ -16,12 +16,6 @@ const SPEC: &str = r#"{"haloes": {"softening": 0.011},
 /// The same simulation with smaller haloes admitted: a second, different document.
 const SPEC_SMALL_HALOES: &str = r#"{"haloes": {"softening": 0.011, "min_particles": 50},
     "correlations": {"selections": [{"snapshot": "z1.2", "min_particles": 10}]}}"#;
-
-fn fixture(file: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/gadget4-tcdm-32/format1")
-        .join(file)
-}
 
 fn analyze(spec_text: &str) -> Value {
     let dir = tempfile::tempdir().unwrap();
@@ -35,7 +29,7 @@ fn analyze(spec_text: &str) -> Value {
     {
         cmd.arg("--snapshot").arg(format!(
             "{label}={}",
-            fixture(&format!("snapshot_{i:03}")).display()
+            fixture(&format!("format1/snapshot_{i:03}")).display()
         ));
     }
     let run = cmd

@@ -2,21 +2,10 @@
 //! one, or one with impossible values, refused with the reader's message), and a job on the HDF5
 //! pair giving the document of a job on the binary pair of the same run.
 
-mod common;
+use std::time::Duration;
 
-use std::time::{Duration, Instant};
-
-use common::{Client, Server, count, data_dir, token};
+use crate::common::{Client, Server, count, data_dir, fixture_bytes, token, wait_finished};
 use serde_json::{Value, json};
-
-const FIXTURE: &str = concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/tests/fixtures/gadget4-tcdm-32/"
-);
-
-fn fixture(name: &str) -> Vec<u8> {
-    std::fs::read(format!("{FIXTURE}{name}")).expect("fixture")
-}
 
 fn job_document(client: &Client, token: &str, sim: i64) -> Value {
     let reply = client.post_json(
@@ -26,17 +15,8 @@ fn job_document(client: &Client, token: &str, sim: i64) -> Value {
     );
     assert_eq!(reply.status, 202, "{}", reply.body);
     let id = reply.json()["id"].as_i64().unwrap();
-    let deadline = Instant::now() + Duration::from_secs(120);
-    loop {
-        let job = client.get(&format!("/v1/jobs/{id}"), Some(token)).json();
-        match job["status"].as_str().unwrap() {
-            "succeeded" => break,
-            "failed" | "cancelled" => panic!("job {id}: {job}"),
-            _ => {}
-        }
-        assert!(Instant::now() < deadline, "job {id} did not finish: {job}");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    let job = wait_finished(client, token, id);
+    assert_eq!(job["status"], "succeeded", "job {id}: {job}");
     client
         .get(&format!("/v1/jobs/{id}/result"), Some(token))
         .ok(200)
@@ -54,7 +34,7 @@ fn hdf5_uploads_are_accepted_and_a_job_on_them_matches_the_binary_files() {
         .put(
             &format!("/v1/simulations/{h5}/snapshots/z50"),
             &alice,
-            &fixture("hdf5/snapshot_000.hdf5"),
+            &fixture_bytes("hdf5/snapshot_000.hdf5"),
         )
         .ok(201);
     assert_eq!(
@@ -63,7 +43,7 @@ fn hdf5_uploads_are_accepted_and_a_job_on_them_matches_the_binary_files() {
     );
     assert_eq!(up["header"]["redshift"], 50.0);
     assert_eq!(up["header"]["npart_total"], json!([0, 32768, 0, 0, 0, 0]));
-    let z0 = fixture("hdf5/snapshot_005.hdf5");
+    let z0 = fixture_bytes("hdf5/snapshot_005.hdf5");
     client
         .put(&format!("/v1/simulations/{h5}/snapshots/z0"), &alice, &z0)
         .ok(201);
@@ -85,7 +65,7 @@ fn hdf5_uploads_are_accepted_and_a_job_on_them_matches_the_binary_files() {
             .put(
                 &format!("/v1/simulations/{bin}/snapshots/{label}"),
                 &alice,
-                &fixture(file),
+                &fixture_bytes(file),
             )
             .ok(201);
         assert_eq!(up["header"]["format"], 1);
@@ -115,7 +95,7 @@ fn hdf5_uploads_with_impossible_values_are_422_naming_the_particle_and_the_field
     let server = Server::start(&data);
     let client = Client::with_timeout(&server, Duration::from_secs(60));
     let sim = client.new_simulation(&alice, "impossible");
-    for bad in common::bad_values::bad_hdf5_files() {
+    for bad in crate::common::bad_values::bad_hdf5_files() {
         if bad.message.is_empty() {
             continue;
         }

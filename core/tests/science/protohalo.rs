@@ -1,9 +1,6 @@
 //! Proto-haloes of the real GADGET-4 run against the independent reference, halo by halo:
 //! Lagrangian centres, the true spin at z = 50, and the fit-total TTT spin.
 
-use std::fs::File;
-use std::io::BufReader;
-
 use ttt_core::cosmology::Cosmology;
 use ttt_core::halo::fof::{FofParams, LinkingLength};
 use ttt_core::halo::unbind::UnbindParams;
@@ -11,7 +8,6 @@ use ttt_core::halo::{HaloParams, SizeCut, find_haloes};
 use ttt_core::periodic::min_image;
 use ttt_core::progress::NoProgress;
 use ttt_core::snapshot::ids::IdIndex;
-use ttt_core::snapshot::{Snapshot, SnapshotUnits, gadget};
 use ttt_core::stats::{angle_deg, norm_ratio, summarize};
 use ttt_core::torque::protohalo::{
     ProtoHalo, centred, mass_weighted_mean, self_gravity_velocity, true_spin,
@@ -19,16 +15,7 @@ use ttt_core::torque::protohalo::{
 use ttt_core::torque::tensors::{fit_symmetric_deformation, spin_second_order, spin_third_order};
 use ttt_core::torque::tophat::{DisplacementField, symmetric_eigenvalues};
 
-const FIXTURE: &str = concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/../tests/fixtures/gadget4-tcdm-32"
-);
-
-fn snapshot(name: &str) -> Snapshot {
-    let path = format!("{FIXTURE}/format1/{name}");
-    let (file, _) = gadget::read_file(&mut BufReader::new(File::open(path).unwrap())).unwrap();
-    Snapshot::from_gadget(file, &SnapshotUnits::default(), 1).unwrap()
-}
+use crate::common::{FIXTURE, snapshot};
 
 struct Row {
     n_fof: usize,
@@ -44,7 +31,7 @@ struct Row {
 }
 
 fn reference() -> Vec<Row> {
-    let text = std::fs::read_to_string(format!("{FIXTURE}/reference/unbound/haloes.csv")).unwrap();
+    let text = std::fs::read_to_string(format!("{FIXTURE}reference/unbound/haloes.csv")).unwrap();
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
     let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
@@ -233,8 +220,7 @@ fn proto_haloes_match_the_reference_halo_by_halo() {
         angles_ext.push(angle_deg(&l_ext, &l_ic));
     }
     // Table rows TTT/NB at z = 50 for every method: the reference's summary.json.
-    let text =
-        std::fs::read_to_string(format!("{FIXTURE}/reference/unbound/summary.json")).unwrap();
+    let text = std::fs::read_to_string(format!("{FIXTURE}reference/unbound/summary.json")).unwrap();
     let summary: serde_json::Value = serde_json::from_str(&text).unwrap();
     for (table, method, values) in [
         ("amplitude", "fit_total", &ratios),

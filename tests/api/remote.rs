@@ -1,13 +1,11 @@
 //! `ttt remote` against the real `ttt serve` on 127.0.0.1, with the committed GADGET-4 run:
 //! the whole flow (create, upload, submit, wait, tables, get, figures) and its failures.
 
-mod common;
-
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::time::Instant;
 
-use common::{Client, Server, data_dir, token, ttt};
+use crate::common::{Client, Server, data_dir, token, ttt};
 use serde_json::Value;
 
 const LABELS: [&str; 6] = ["z50", "z3", "z1.2", "z0.6", "z0.2", "z0"];

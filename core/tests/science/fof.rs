@@ -18,10 +18,7 @@ use ttt_core::progress::{NoProgress, Progress};
 use ttt_core::snapshot::gadget;
 use ttt_core::snapshot::{ParticleMass, Snapshot, SnapshotUnits};
 
-const FIXTURE: &str = concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/../tests/fixtures/gadget4-tcdm-32/"
-);
+use crate::common::FIXTURE;
 
 fn params(l: LinkingLength, min_group: usize) -> FofParams {
     FofParams::new(l, min_group).expect("valid parameters")

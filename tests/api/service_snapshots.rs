@@ -2,22 +2,18 @@
 //! picks and a temporary data directory, files sent over HTTP, the data directory and the
 //! database inspected afterwards.
 
-mod common;
-
 use std::io::{BufReader, BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use common::{Client, Server, answer, count, data_dir, files_in, raw_request, stalled, token};
+use crate::common::{
+    Client, Server, answer, count, data_dir, files_in, fixture, fixture_bytes, raw_request,
+    stalled, token,
+};
 use serde_json::json;
 use sha2::{Digest, Sha256};
 use ttt_core::snapshot::gadget;
 use ttt_core::snapshot::{Endian, Format, Layout};
-
-const FIXTURE: &str = concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/tests/fixtures/gadget4-tcdm-32/"
-);
 
 /// Every file under `dir` except the database's, recursively, sorted.
 fn stored_files(dir: &Path) -> Vec<PathBuf> {
@@ -42,10 +38,6 @@ fn stored_files(dir: &Path) -> Vec<PathBuf> {
     out
 }
 
-fn fixture(name: &str) -> Vec<u8> {
-    std::fs::read(format!("{FIXTURE}{name}")).expect("fixture")
-}
-
 fn sha256_hex(bytes: &[u8]) -> String {
     Sha256::digest(bytes)
         .iter()
@@ -63,8 +55,8 @@ fn single_files_are_validated_stored_listed_and_deleted_with_their_simulation() 
     let sim = client.new_simulation(&alice, "run-a");
     let base = format!("/v1/simulations/{sim}/snapshots");
 
-    let z50 = fixture("format1/snapshot_000");
-    let z0 = fixture("format1/snapshot_005");
+    let z50 = fixture_bytes("format1/snapshot_000");
+    let z0 = fixture_bytes("format1/snapshot_005");
     let (sha50, sha0) = (sha256_hex(&z50), sha256_hex(&z0));
 
     let up = client.put(&format!("{base}/z50"), &alice, &z50).ok(201);
@@ -225,8 +217,7 @@ fn a_multi_file_snapshot_is_complete_after_its_last_part() {
     let sim = client.new_simulation(&alice, "split");
     let url = format!("/v1/simulations/{sim}/snapshots/z0");
 
-    let mut r =
-        BufReader::new(std::fs::File::open(format!("{FIXTURE}format1/snapshot_005")).unwrap());
+    let mut r = BufReader::new(std::fs::File::open(fixture("format1/snapshot_005")).unwrap());
     let (z0, _) = gadget::read_file(&mut r).unwrap();
     let parts = write_parts(dir.path(), &z0, 3);
 
@@ -253,7 +244,7 @@ fn a_multi_file_snapshot_is_complete_after_its_last_part() {
     // A part of this snapshot sent as a single file disagrees with its `parts`.
     client.put(&url, &alice, &parts[2][..1024]).problem(409);
     // A single file declared as one of three: its header says otherwise.
-    let single = fixture("format1/snapshot_005");
+    let single = fixture_bytes("format1/snapshot_005");
     let p = client
         .put(
             &format!("/v1/simulations/{sim}/snapshots/other?part=0&parts=3"),
@@ -298,7 +289,7 @@ fn uploads_with_impossible_values_are_422_naming_the_particle_and_the_field() {
     let client = Client::with_timeout(&server, Duration::from_secs(60));
     let sim = client.new_simulation(&alice, "impossible");
     let base = format!("/v1/simulations/{sim}/snapshots");
-    for bad in common::bad_values::bad_files() {
+    for bad in crate::common::bad_values::bad_files() {
         let p = client
             .put(&format!("{base}/{}", bad.name), &alice, &bad.bytes)
             .problem(422);
@@ -314,8 +305,7 @@ fn uploads_with_impossible_values_are_422_naming_the_particle_and_the_field() {
     assert_eq!(count(&data, "SELECT COUNT(*) FROM snapshots"), 0);
 
     // A part of a multi-file set is checked as it arrives: only the good part is kept.
-    let mut r =
-        BufReader::new(std::fs::File::open(format!("{FIXTURE}format1/snapshot_005")).unwrap());
+    let mut r = BufReader::new(std::fs::File::open(fixture("format1/snapshot_005")).unwrap());
     let (z0, _) = gadget::read_file(&mut r).unwrap();
     let mut parts = gadget::split(&z0, 2);
     parts[1].vel[3][1] = f64::NAN;
@@ -377,7 +367,7 @@ fn uploads_over_the_limit_are_413_and_leave_nothing() {
     assert!(raw.starts_with("HTTP/1.1 413"), "{raw}");
     assert!(raw.contains("application/problem+json"), "{raw}");
     // Streamed without a length: counted as it arrives.
-    let z50 = fixture("format1/snapshot_000");
+    let z50 = fixture_bytes("format1/snapshot_000");
     let mut chunked = Vec::new();
     for chunk in z50[..120_000].chunks(10_000) {
         chunked.extend_from_slice(format!("{:x}\r\n", chunk.len()).as_bytes());
@@ -416,8 +406,7 @@ fn upload_throughput() {
         .unwrap_or(256);
     let n = side.pow(3);
     let (dir, data) = data_dir();
-    let mut r =
-        BufReader::new(std::fs::File::open(format!("{FIXTURE}format1/snapshot_005")).unwrap());
+    let mut r = BufReader::new(std::fs::File::open(fixture("format1/snapshot_005")).unwrap());
     let (mut file, _) = gadget::read_file(&mut r).unwrap();
     let cell = file.header.box_size / side as f64;
     file.header.npart = [0, n as u32, 0, 0, 0, 0];
@@ -479,7 +468,7 @@ fn a_restart_removes_stored_files_no_snapshot_refers_to() {
     let server = Server::start(&data);
     let client = Client::new(&server);
     let sim = client.new_simulation(&alice, "kept");
-    let bytes = fixture("format1/snapshot_005");
+    let bytes = fixture_bytes("format1/snapshot_005");
     let kept = sha256_hex(&bytes);
     client
         .put(
@@ -535,7 +524,7 @@ fn an_upload_whose_simulation_is_deleted_meanwhile_is_a_404_and_leaves_nothing()
     let server = Server::start(&data);
     let client = Client::new(&server);
     let sim = client.new_simulation(&alice, "doomed");
-    let z50 = fixture("format1/snapshot_000");
+    let z50 = fixture_bytes("format1/snapshot_000");
     let path = format!("/v1/simulations/{sim}/snapshots/z50");
 
     // Half the body, then the delete while the server waits for the rest.
@@ -574,7 +563,7 @@ fn stalled_uploads_are_abandoned_and_a_token_has_a_limited_number_at_once() {
     let client = Client::with_timeout(&server, Duration::from_secs(60));
     let alices = client.new_simulation(&alice, "a");
     let bobs = client.new_simulation(&bob, "b");
-    let z50 = fixture("format1/snapshot_000");
+    let z50 = fixture_bytes("format1/snapshot_000");
     let path = |sim: i64, label: &str| format!("/v1/simulations/{sim}/snapshots/{label}");
 
     // Two uploads that send 1 kB of their 900 and then nothing.

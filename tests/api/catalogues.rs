@@ -3,11 +3,10 @@
 //! they index; format-2, big-endian and multi-file re-encodings; refusals; `ttt inspect`; a
 //! multi-file catalogue uploaded part by part and used by a job.
 
-mod common;
-
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use crate::common::fixture;
 use hdf5_pure::{AttrValue, FileBuilder};
 use serde_json::Value;
 use tidal_torque::catalogues::{
@@ -15,12 +14,6 @@ use tidal_torque::catalogues::{
 };
 use tidal_torque::snapfiles::open_snapshot;
 use ttt_core::halo::catalogue::GroupCatalogue;
-
-fn fixture(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/gadget4-tcdm-32")
-        .join(rel)
-}
 
 const BINARY: &str = "format1/fof_subhalo_tab_005";
 const HDF5: &str = "hdf5/fof_subhalo_tab_005.hdf5";
@@ -521,7 +514,7 @@ fn ttt_inspect_describes_both_catalogue_files() {
 
 #[test]
 fn a_multi_file_catalogue_is_uploaded_part_by_part_and_used_by_a_job() {
-    use common::{Client, Server, data_dir, token};
+    use crate::common::{Client, Server, data_dir, token};
     use serde_json::json;
     let dir = tempfile::tempdir().unwrap();
     let parts = split_binary(dir.path(), &[0, 30, 80]);
@@ -570,15 +563,7 @@ fn a_multi_file_catalogue_is_uploaded_part_by_part_and_used_by_a_job() {
     );
     assert_eq!(reply.status, 202, "{}", reply.body);
     let id = reply.json()["id"].as_i64().unwrap();
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
-    let job = loop {
-        let job = client.get(&format!("/v1/jobs/{id}"), Some(&alice)).json();
-        if job["status"] != "queued" && job["status"] != "running" {
-            break job;
-        }
-        assert!(std::time::Instant::now() < deadline, "{job}");
-        std::thread::sleep(std::time::Duration::from_millis(50));
-    };
+    let job = crate::common::wait_finished(&client, &alice, id);
     assert_eq!(job["status"], "succeeded", "{job}");
     // Without unbinding every one of the 80 groups is a halo, numbered as in the catalogue.
     let result = client

@@ -4,13 +4,13 @@
 //! during a job that a restart then finishes. And slow clients: hundreds of stalled sign-ins
 //! and uploads while health checks and reads still answer at once.
 
-mod common;
-
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
-use common::{Client, Server, answer, count, data_dir, files_in, stalled, token, ttt};
+use crate::common::{
+    Client, Server, answer, count, data_dir, files_in, finished, stalled, token, ttt, wait_job,
+};
 use serde_json::{Value, json};
 
 /// Redshift labels of the synthetic run's outputs, in file order.
@@ -63,33 +63,6 @@ fn status(client: &Client, token: &str, id: i64) -> Value {
     client.get(&job_path(id), Some(token)).ok(200)
 }
 
-/// Polls until `done(job)` holds.
-fn wait_until(
-    client: &Client,
-    token: &str,
-    id: i64,
-    timeout: Duration,
-    what: &str,
-    done: impl Fn(&Value) -> bool,
-) -> Value {
-    let deadline = Instant::now() + timeout;
-    loop {
-        let job = status(client, token, id);
-        if done(&job) {
-            return job;
-        }
-        assert!(
-            Instant::now() < deadline,
-            "job {id}: {what} timed out: {job}"
-        );
-        std::thread::sleep(Duration::from_millis(10));
-    }
-}
-
-fn finished(job: &Value) -> bool {
-    ["succeeded", "failed", "cancelled"].contains(&job["status"].as_str().unwrap())
-}
-
 /// Running and past reading its inputs: in the middle of the analysis.
 fn mid_run(job: &Value) -> bool {
     assert!(
@@ -117,26 +90,14 @@ fn fifty_clients_read_while_a_job_runs_and_running_jobs_stop_on_cancel_and_sigte
 
     // A finished job for the readers, then a second one they poll while it runs.
     let first = submit(&client, &alice, sim);
-    let done = wait_until(
-        &client,
-        &alice,
-        first,
-        Duration::from_secs(120),
-        "run",
-        finished,
-    );
+    let done = wait_job(&client, &alice, first, "run", finished);
     assert_eq!(done["status"], "succeeded", "{done}");
     let reference = client.get(&format!("{}/result", job_path(first)), Some(&alice));
     assert_eq!(reference.status, 200);
     let second = submit(&client, &alice, sim);
-    wait_until(
-        &client,
-        &alice,
-        second,
-        Duration::from_secs(60),
-        "start",
-        |j| j["status"] != "queued",
-    );
+    wait_job(&client, &alice, second, "start", |j| {
+        j["status"] != "queued"
+    });
 
     let requests = AtomicUsize::new(0);
     let saw_running = AtomicUsize::new(0);
@@ -175,14 +136,7 @@ fn fifty_clients_read_while_a_job_runs_and_running_jobs_stop_on_cancel_and_sigte
                 }
             });
         }
-        let job = wait_until(
-            &client,
-            &alice,
-            second,
-            Duration::from_secs(300),
-            "run",
-            finished,
-        );
+        let job = wait_job(&client, &alice, second, "run", finished);
         stop.store(true, Ordering::SeqCst);
         assert_eq!(job["status"], "succeeded", "{job}");
     });
@@ -203,14 +157,7 @@ fn fifty_clients_read_while_a_job_runs_and_running_jobs_stop_on_cancel_and_sigte
 
     // A cancel in the middle of a run stops it and frees the worker for the next job.
     let cancelled = submit(&client, &alice, sim);
-    wait_until(
-        &client,
-        &alice,
-        cancelled,
-        Duration::from_secs(60),
-        "mid-run",
-        mid_run,
-    );
+    wait_job(&client, &alice, cancelled, "mid-run", mid_run);
     let asked = Instant::now();
     let reply = client.request(
         "POST",
@@ -223,14 +170,7 @@ fn fifty_clients_read_while_a_job_runs_and_running_jobs_stop_on_cancel_and_sigte
         job["cancel_requested"] == true || job["status"] == "cancelled",
         "{job}"
     );
-    let job = wait_until(
-        &client,
-        &alice,
-        cancelled,
-        Duration::from_secs(60),
-        "cancel",
-        finished,
-    );
+    let job = wait_job(&client, &alice, cancelled, "cancel", finished);
     eprintln!(
         "a running job stopped {:.2} s after its cancel",
         asked.elapsed().as_secs_f64()
@@ -246,14 +186,7 @@ fn fifty_clients_read_while_a_job_runs_and_running_jobs_stop_on_cancel_and_sigte
     // SIGTERM during a job: the server exits cleanly, the job waits in the queue uncounted,
     // and the restarted server finishes it with the same document.
     let interrupted = submit(&client, &alice, sim);
-    wait_until(
-        &client,
-        &alice,
-        interrupted,
-        Duration::from_secs(60),
-        "mid-run",
-        mid_run,
-    );
+    wait_job(&client, &alice, interrupted, "mid-run", mid_run);
     let metrics = client.get("/metrics", None).body;
     assert!(
         metrics.contains(&format!(
@@ -276,14 +209,7 @@ fn fifty_clients_read_while_a_job_runs_and_running_jobs_stop_on_cancel_and_sigte
     );
     let server = Server::start(&data);
     let client = Client::with_timeout(&server, Duration::from_secs(60));
-    let job = wait_until(
-        &client,
-        &alice,
-        interrupted,
-        Duration::from_secs(120),
-        "rerun",
-        finished,
-    );
+    let job = wait_job(&client, &alice, interrupted, "rerun", finished);
     assert_eq!(job["status"], "succeeded", "{job}");
     assert_eq!(job["attempts"], 1, "{job}");
     let rerun = client.get(&format!("{}/result", job_path(interrupted)), Some(&alice));

@@ -4,20 +4,10 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use crate::common::{fixture, ttt};
 use serde_json::Value;
 
-#[path = "common/bad_values.rs"]
-mod bad_values;
-
-fn ttt() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_ttt"))
-}
-
-fn fixture(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/gadget4-tcdm-32")
-        .join(rel)
-}
+use crate::common::bad_values;
 
 fn run_ok(cmd: &mut Command) -> String {
     let out = cmd.output().expect("ttt runs");

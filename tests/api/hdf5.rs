@@ -4,7 +4,6 @@
 //! 2-file split, truncated and corrupted files, and `ttt inspect` and `ttt analyze` on them.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use hdf5_pure::{AttrValue, FileBuilder};
 use serde_json::Value;
@@ -12,25 +11,11 @@ use tidal_torque::snapfiles::{SnapshotFormat, load_snapshot, open_snapshot};
 use ttt_core::snapshot::gadget::{self, GadgetFile};
 use ttt_core::snapshot::{ParticleMass, Snapshot, SnapshotUnits, VelocityConvention};
 
-#[path = "common/bad_values.rs"]
-mod bad_values;
-
-const FIXTURE: &str = concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/tests/fixtures/gadget4-tcdm-32/"
-);
-
-fn fixture(name: &str) -> PathBuf {
-    PathBuf::from(format!("{FIXTURE}{name}"))
-}
+use crate::common::{bad_values, fixture, ttt};
 
 fn binary(name: &str) -> GadgetFile {
     let mut r = std::io::BufReader::new(std::fs::File::open(fixture(name)).unwrap());
     gadget::read_file(&mut r).unwrap().0
-}
-
-fn ttt() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_ttt"))
 }
 
 #[test]

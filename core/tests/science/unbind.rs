@@ -17,10 +17,7 @@ use ttt_core::progress::{NoProgress, Progress};
 use ttt_core::snapshot::{ParticleMass, Snapshot, SnapshotUnits, gadget};
 use ttt_core::units::G;
 
-const FIXTURE: &str = concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/../tests/fixtures/gadget4-tcdm-32/"
-);
+use crate::common::FIXTURE;
 
 /// z = 0 in an Einstein–de Sitter model: H = 100 km/s per Mpc/h.
 const TODAY: Epoch = Epoch {

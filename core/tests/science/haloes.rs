@@ -2,26 +2,18 @@
 //! implementation, and the catalogue's own physics: angular momentum, the size cut, the
 //! periodic boundary.
 
-use std::fs::File;
-use std::io::BufReader;
-
 use ttt_core::cosmology::Cosmology;
 use ttt_core::halo::fof::{FofParams, LinkingLength};
 use ttt_core::halo::unbind::UnbindParams;
 use ttt_core::halo::{Halo, HaloCatalogue, HaloParams, SizeCut, find_haloes, virial_radius};
 use ttt_core::progress::NoProgress;
-use ttt_core::snapshot::{ParticleMass, Snapshot, SnapshotUnits, gadget};
+use ttt_core::snapshot::{ParticleMass, Snapshot};
 use ttt_core::units::RHO_CRIT_MSUN_H_PER_MPC_H3;
 
-const FIXTURE: &str = concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/../tests/fixtures/gadget4-tcdm-32"
-);
+use crate::common::{FIXTURE, snapshot};
 
 fn z0_snapshot() -> Snapshot {
-    let path = format!("{FIXTURE}/format1/snapshot_005");
-    let (file, _) = gadget::read_file(&mut BufReader::new(File::open(path).unwrap())).unwrap();
-    Snapshot::from_gadget(file, &SnapshotUnits::default(), 1).unwrap()
+    snapshot("snapshot_005")
 }
 
 /// The reference's parameters: b = 0.2, groups of ≥ 20, the run's softening 11 kpc/h, Hubble
@@ -41,7 +33,7 @@ struct Reference {
 }
 
 fn reference(kind: &str) -> Vec<Reference> {
-    let text = std::fs::read_to_string(format!("{FIXTURE}/reference/{kind}/haloes.csv")).unwrap();
+    let text = std::fs::read_to_string(format!("{FIXTURE}reference/{kind}/haloes.csv")).unwrap();
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
     let col = |name: &str| header.iter().position(|h| *h == name).unwrap();

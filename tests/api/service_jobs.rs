@@ -2,21 +2,21 @@
 //! temporary data directory. Snapshots are put in the store and recorded with SQL directly, as
 //! the upload routes would.
 
-mod common;
-
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
-use common::{Client, Reply, Server, connect, count, data_dir, runtime, token, ttt};
+use crate::common::{
+    Client, Reply, Server, connect, count, data_dir, runtime, token, ttt, wait_finished,
+    wait_running,
+};
 use serde_json::{Value, json};
 
 const LABELS: [&str; 6] = ["z50", "z3", "z1.2", "z0.6", "z0.2", "z0"];
 const SPEC: &str = r#"{"haloes": {"softening": 0.011}}"#;
 
+/// The fixture's binary snapshot number `i`.
 fn fixture(i: usize) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/gadget4-tcdm-32/format1")
-        .join(format!("snapshot_{i:03}"))
+    crate::common::fixture(&format!("format1/snapshot_{i:03}"))
 }
 
 fn put_snapshots(data: &Path, simulation: i64) -> Vec<String> {
@@ -87,18 +87,6 @@ fn analyze_reference(dir: &Path, spec_text: &str) -> String {
     assert!(status.success());
     eprintln!("ttt analyze: {:.2} s", started.elapsed().as_secs_f64());
     std::fs::read_to_string(out).unwrap()
-}
-
-fn wait_for(client: &Client, token: &str, id: i64, timeout: Duration) -> Value {
-    let deadline = Instant::now() + timeout;
-    loop {
-        let job = client.get(&format!("/v1/jobs/{id}"), Some(token)).json();
-        if ["succeeded", "failed", "cancelled"].contains(&job["status"].as_str().unwrap()) {
-            return job;
-        }
-        assert!(Instant::now() < deadline, "job {id} did not finish: {job}");
-        std::thread::sleep(Duration::from_millis(20));
-    }
 }
 
 fn submit(client: &Client, token: &str, simulation: i64, spec: Value) -> Reply {
@@ -177,7 +165,7 @@ fn jobs_run_on_stored_snapshots_and_their_results_match_ttt_analyze() {
         None,
     );
     assert_eq!(cancelled.status, 200, "{}", cancelled.body);
-    let done = wait_for(&client, &alice, id, Duration::from_secs(60));
+    let done = wait_finished(&client, &alice, id);
     eprintln!(
         "service job: {:.2} s from submission",
         submitted.elapsed().as_secs_f64()
@@ -185,7 +173,7 @@ fn jobs_run_on_stored_snapshots_and_their_results_match_ttt_analyze() {
     assert_eq!(done["status"], "succeeded", "{done}");
     assert_eq!(done["uws_phase"], "COMPLETED");
     assert_eq!(done["attempts"], 1);
-    let second = wait_for(&client, &alice, second_id, Duration::from_secs(60));
+    let second = wait_finished(&client, &alice, second_id);
     assert!(
         second["status"] == "cancelled" && second["uws_phase"] == "ABORTED",
         "{second}"
@@ -290,7 +278,7 @@ fn jobs_run_on_stored_snapshots_and_their_results_match_ttt_analyze() {
     let parts = "SELECT COUNT(*) FROM job_parts";
     let stored = count(&data, parts);
     assert!(stored > 90, "{stored} parts");
-    common::sql(&data, "DELETE FROM job_parts WHERE job = ?1", id);
+    crate::common::sql(&data, "DELETE FROM job_parts WHERE job = ?1", id);
     assert_eq!(count(&data, parts), 0);
     let row = &doc["tables"]["angle"][3];
     let expected = doc["histograms"]
@@ -390,12 +378,7 @@ fn jobs_run_on_stored_snapshots_and_their_results_match_ttt_analyze() {
     let object = data.join("objects").join(&shas[3][..2]).join(&shas[3]);
     std::fs::remove_file(&object).unwrap();
     let broken = submit(&client, &alice, sim_id, spec.clone()).json();
-    let broken = wait_for(
-        &client,
-        &alice,
-        broken["id"].as_i64().unwrap(),
-        Duration::from_secs(60),
-    );
+    let broken = wait_finished(&client, &alice, broken["id"].as_i64().unwrap());
     assert_eq!(broken["status"], "failed", "{broken}");
     assert_eq!(broken["uws_phase"], "ERROR");
     assert!(
@@ -425,7 +408,7 @@ fn jobs_run_on_stored_snapshots_and_their_results_match_ttt_analyze() {
     });
     let server = Server::start(&data);
     let client = Client::new(&server);
-    let recovered = wait_for(&client, &alice, crashed, Duration::from_secs(60));
+    let recovered = wait_finished(&client, &alice, crashed);
     assert_eq!(recovered["status"], "succeeded", "{recovered}");
     assert_eq!(recovered["attempts"], 2);
     let again = client.get(&format!("/v1/jobs/{crashed}/result"), Some(&alice));
@@ -470,7 +453,7 @@ fn a_cosmology_the_headers_contradict_fails_the_job_unless_said_to_be_right() {
         let reply = submit(&client, &alice, sim, spec);
         assert_eq!(reply.status, 202, "{}", reply.body);
         let id = reply.json()["id"].as_i64().unwrap();
-        (id, wait_for(&client, &alice, id, Duration::from_secs(120)))
+        (id, wait_finished(&client, &alice, id))
     };
     // Enough to reach the top-hat table, little more.
     let spec = json!({"haloes": {"softening": 0.011}, "shear_methods": ["tophat"],
@@ -553,16 +536,7 @@ fn a_job_killed_with_the_server_is_run_again_after_a_restart() {
     let spec: Value = serde_json::from_str(SLOW_SPEC).unwrap();
     let job = submit(&client, &alice, sim_id, spec).json();
     let id = job["id"].as_i64().unwrap();
-    let deadline = Instant::now() + Duration::from_secs(30);
-    loop {
-        let job = client.get(&format!("/v1/jobs/{id}"), Some(&alice)).json();
-        if job["status"] == "running" {
-            break;
-        }
-        assert_eq!(job["status"], "queued", "{job}");
-        assert!(Instant::now() < deadline, "the job never started");
-        std::thread::sleep(Duration::from_millis(2));
-    }
+    wait_running(&client, &alice, id);
     // SIGKILL: no shutdown code runs, the row stays `running`.
     server.child.kill().unwrap();
     server.child.wait().unwrap();
@@ -570,7 +544,7 @@ fn a_job_killed_with_the_server_is_run_again_after_a_restart() {
     drop(server);
     let server = Server::start(&data);
     let client = Client::new(&server);
-    let done = wait_for(&client, &alice, id, Duration::from_secs(60));
+    let done = wait_finished(&client, &alice, id);
     assert_eq!(done["status"], "succeeded", "{done}");
     assert_eq!(done["attempts"], 2, "{done}");
     let result = client.get(&format!("/v1/jobs/{id}/result"), Some(&alice));
@@ -630,22 +604,6 @@ fn job_processes(server: &Server) -> Vec<u32> {
     pids
 }
 
-fn wait_running(client: &Client, token: &str, id: i64) {
-    let deadline = Instant::now() + Duration::from_secs(30);
-    loop {
-        let job = client.get(&format!("/v1/jobs/{id}"), Some(token)).json();
-        if job["status"] == "running" && job["stage"].is_string() {
-            return;
-        }
-        assert!(
-            ["queued", "running"].contains(&job["status"].as_str().unwrap()),
-            "{job}"
-        );
-        assert!(Instant::now() < deadline, "job {id} never started: {job}");
-        std::thread::sleep(Duration::from_millis(5));
-    }
-}
-
 #[test]
 fn a_job_whose_process_dies_fails_alone_and_is_not_run_again() {
     let (dir, data) = data_dir();
@@ -680,14 +638,14 @@ fn a_job_whose_process_dies_fails_alone_and_is_not_run_again() {
     let fine = submit(&client, &bob, small, spec.clone()).json()["id"]
         .as_i64()
         .unwrap();
-    let failed = wait_for(&client, &alice, greedy, Duration::from_secs(60));
+    let failed = wait_finished(&client, &alice, greedy);
     assert_eq!(failed["status"], "failed", "{failed}");
     assert_eq!(
         failed["error"],
         "the analysis needed more than its 128 MiB memory limit (the server's --job-memory)",
         "{failed}"
     );
-    let done = wait_for(&client, &bob, fine, Duration::from_secs(60));
+    let done = wait_finished(&client, &bob, fine);
     assert_eq!(done["status"], "succeeded", "{done}");
     let result = client.get(&format!("/v1/jobs/{fine}/result"), Some(&bob));
     assert!(
@@ -708,7 +666,7 @@ fn a_job_whose_process_dies_fails_alone_and_is_not_run_again() {
     let pids = job_processes(&server);
     assert!(!pids.is_empty(), "no job process of the server's found");
     // The slow job's process is the one still running once the quick one is done.
-    let done = wait_for(&client, &bob, beside, Duration::from_secs(60));
+    let done = wait_finished(&client, &bob, beside);
     assert_eq!(done["status"], "succeeded", "{done}");
     let pids = job_processes(&server);
     assert_eq!(pids.len(), 1, "{pids:?}");
@@ -717,7 +675,7 @@ fn a_job_whose_process_dies_fails_alone_and_is_not_run_again() {
         .status()
         .unwrap();
     assert!(status.success());
-    let failed = wait_for(&client, &bob, killed, Duration::from_secs(30));
+    let failed = wait_finished(&client, &bob, killed);
     assert_eq!(failed["status"], "failed", "{failed}");
     let error = failed["error"].as_str().unwrap();
     assert!(
@@ -738,7 +696,13 @@ fn a_job_whose_process_dies_fails_alone_and_is_not_run_again() {
     drop(server);
     let server = Server::start(&data);
     let client = Client::new(&server);
-    std::thread::sleep(Duration::from_millis(300));
+    // Jobs are claimed oldest first: once a later job has run, a re-queued one would have been
+    // claimed, and counted, before it.
+    let spec: Value = serde_json::from_str(SPEC).unwrap();
+    let later = submit(&client, &bob, small, spec).json()["id"]
+        .as_i64()
+        .unwrap();
+    assert_eq!(wait_finished(&client, &bob, later)["status"], "succeeded");
     for (id, token) in [(greedy, &alice), (killed, &bob)] {
         let job = client.get(&format!("/v1/jobs/{id}"), Some(token)).json();
         assert_eq!(job["status"], "failed", "{job}");

@@ -12,10 +12,7 @@ use ttt_core::snapshot::{
     SnapshotUnits,
 };
 
-const FIXTURE: &str = concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/../tests/fixtures/gadget4-tcdm-32/"
-);
+use crate::common::FIXTURE;
 
 /// Redshifts of format1/snapshot_000 … 005 as the fixture README gives them.
 const REDSHIFTS: [f64; 6] = [50.0, 3.01470, 1.20554, 0.59750, 0.20238, 0.0];

@@ -1,9 +1,6 @@
-//! The harness the `ttt serve` tests share: the binary, a running server, tokens, an HTTP
-//! client and its replies, raw requests, SQL on the service's database, and files with
-//! impossible values.
-
-// Each test file compiles its own copy of this module and none of them uses all of it.
-#![allow(dead_code)]
+//! The harness the end-to-end tests share: the binary, the fixture's files, a running server,
+//! tokens, an HTTP client and its replies, raw requests, SQL on the service's database, and
+//! files with impossible values.
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::path::{Path, PathBuf};
@@ -17,6 +14,18 @@ pub mod contract;
 
 pub fn ttt() -> Command {
     Command::new(env!("CARGO_BIN_EXE_ttt"))
+}
+
+/// A file (or directory) of the GADGET-4 fixture, `rel` below `tests/fixtures/gadget4-tcdm-32`.
+pub fn fixture(rel: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/gadget4-tcdm-32")
+        .join(rel)
+}
+
+/// The bytes of a fixture file.
+pub fn fixture_bytes(rel: &str) -> Vec<u8> {
+    std::fs::read(fixture(rel)).expect("fixture")
 }
 
 /// A temporary directory and the data directory inside it (not yet created).
@@ -410,5 +419,56 @@ pub fn integrity(data: &Path) -> String {
             .unwrap();
         pool.close().await;
         verdict
+    })
+}
+
+/// How long a job may show the same status, stage and fraction before a wait gives up: a wait
+/// follows the job's state, and fails on a job that stopped moving, not on one that is slow.
+const STALLED_AFTER: Duration = Duration::from_secs(300);
+
+/// Whether a job is in a final state.
+pub fn finished(job: &Value) -> bool {
+    ["succeeded", "failed", "cancelled"].contains(&job["status"].as_str().unwrap_or_default())
+}
+
+/// Polls job `id` until `done(job)` holds and returns that state. It fails when the job ends
+/// without `done` holding (a final state is final), or when the job's status, stage and
+/// fraction stay the same for [`STALLED_AFTER`].
+pub fn wait_job(
+    client: &Client,
+    token: &str,
+    id: i64,
+    what: &str,
+    done: impl Fn(&Value) -> bool,
+) -> Value {
+    let mut seen = Value::Null;
+    let mut since = Instant::now();
+    loop {
+        let job = client.get(&format!("/v1/jobs/{id}"), Some(token)).ok(200);
+        if done(&job) {
+            return job;
+        }
+        assert!(!finished(&job), "job {id} ended before {what}: {job}");
+        let state = serde_json::json!([job["status"], job["stage"], job["fraction"]]);
+        if state != seen {
+            (seen, since) = (state, Instant::now());
+        }
+        assert!(
+            since.elapsed() < STALLED_AFTER,
+            "job {id} stopped moving while waiting for {what}: {job}"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// Polls job `id` until it is in a final state, and returns that state.
+pub fn wait_finished(client: &Client, token: &str, id: i64) -> Value {
+    wait_job(client, token, id, "its end", finished)
+}
+
+/// Polls job `id` until it is running and has reported a stage: its process has started work.
+pub fn wait_running(client: &Client, token: &str, id: i64) -> Value {
+    wait_job(client, token, id, "it to run", |job| {
+        job["status"] == "running" && job["stage"].is_string()
     })
 }

@@ -1,0 +1,19 @@
+//! The science core's tests: closed forms, the real GADGET-4 fixture against an independent
+//! implementation, and invariances, one module per area in one test binary.
+
+mod common;
+
+mod alignment;
+mod analysis;
+mod correlation;
+mod cosmology;
+mod fof;
+mod gadget;
+mod haloes;
+mod protohalo;
+mod spec_schema;
+mod spin_correlations;
+mod synth;
+mod tophat_grid;
+mod torque;
+mod unbind;

@@ -1,0 +1,18 @@
+//! End-to-end tests of the `ttt` binary, one module per area, in one test binary so that the
+//! harness (`common`) and the crate are compiled and linked once.
+
+mod common;
+
+mod catalogue_haloes;
+mod catalogues;
+mod cli;
+mod dashboard;
+mod figures;
+mod hdf5;
+mod remote;
+mod service;
+mod service_catalogues;
+mod service_hdf5;
+mod service_jobs;
+mod service_load;
+mod service_snapshots;
