@@ -64,8 +64,9 @@ pub fn run_token(command: &TokenCommand) -> anyhow::Result<()> {
                 }
                 let pool = db::open(&data.data_dir).await?;
                 let token = auth::generate_token()?;
-                let inserted =
-                    db::insert_token(&pool, name, &auth::hash_token(&token), *admin).await?;
+                let inserted = pool
+                    .insert_token(name, &auth::hash_token(&token), *admin)
+                    .await?;
                 pool.close().await;
                 if inserted.is_none() {
                     bail!("a token named {name:?} exists already");
@@ -75,7 +76,7 @@ pub fn run_token(command: &TokenCommand) -> anyhow::Result<()> {
             }
             TokenCommand::List { data } => {
                 let pool = open(&data.data_dir).await?;
-                let rows = db::list_tokens(&pool).await?;
+                let rows = pool.list_tokens().await?;
                 pool.close().await;
                 let list: Vec<_> = rows
                     .iter()
@@ -92,7 +93,7 @@ pub fn run_token(command: &TokenCommand) -> anyhow::Result<()> {
             }
             TokenCommand::Revoke { name, data } => {
                 let pool = open(&data.data_dir).await?;
-                let revoked = db::revoke_token(&pool, name).await?;
+                let revoked = pool.revoke_token(name).await?;
                 pool.close().await;
                 if !revoked {
                     bail!("no active token named {name:?}");
@@ -105,7 +106,7 @@ pub fn run_token(command: &TokenCommand) -> anyhow::Result<()> {
 
 /// Opens an existing data directory's database (listing or revoking in a directory that has
 /// none is a mistake, not an empty list).
-async fn open(data_dir: &Path) -> anyhow::Result<sqlx::SqlitePool> {
+async fn open(data_dir: &Path) -> anyhow::Result<db::Db> {
     let path = db::database_path(data_dir);
     if !path.exists() {
         bail!(

@@ -14,7 +14,7 @@ use sha2::{Digest, Sha256};
 use subtle::ConstantTimeEq;
 
 use super::AppState;
-use super::db::{self, Scope};
+use super::db::Scope;
 use super::error::ApiError;
 
 /// The prefix of every token, so that a leaked one is recognisable.
@@ -111,7 +111,7 @@ pub async fn session_caller(
         return Ok(None);
     }
     let hash = hash_token(secret);
-    let Some((row, stored)) = db::session_token(&state.pool, &hash).await? else {
+    let Some((row, stored)) = state.db.session_token(&hash).await? else {
         return Ok(None);
     };
     if !bool::from(stored.as_bytes().ct_eq(hash.as_bytes())) || row.revoked_at.is_some() {
@@ -133,7 +133,7 @@ pub async fn token_caller(state: &AppState, token: &str) -> Result<Caller, ApiEr
         return Err(ApiError::Unauthorized("the token is malformed".into()));
     }
     let hash = hash_token(token);
-    let found = db::token_by_hash(&state.pool, &hash).await?;
+    let found = state.db.token_by_hash(&hash).await?;
     let Some((row, stored)) = found else {
         return Err(ApiError::Unauthorized("unknown token".into()));
     };

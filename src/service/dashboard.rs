@@ -276,7 +276,10 @@ pub async fn sign_in(
     let made = async {
         let secret = auth::generate_token()?;
         let expires = db::now_ms() + SESSION_SECONDS * 1000;
-        db::insert_session(&state.pool, &auth::hash_token(&secret), caller.id, expires).await?;
+        state
+            .db
+            .insert_session(&auth::hash_token(&secret), caller.id, expires)
+            .await?;
         Ok::<_, anyhow::Error>(secret)
     };
     match made.await {
@@ -301,7 +304,7 @@ pub async fn sign_out(State(state): State<AppState>, headers: HeaderMap, uri: Ur
         return cross_site(&why);
     }
     if let Some(secret) = auth::session_secret(&headers)
-        && let Err(e) = db::delete_session(&state.pool, &auth::hash_token(secret)).await
+        && let Err(e) = state.db.delete_session(&auth::hash_token(secret)).await
     {
         return ApiError::from(e).into_response();
     }
@@ -354,8 +357,8 @@ pub async fn index(State(state): State<AppState>, headers: HeaderMap) -> Respons
 }
 
 async fn overview(state: &AppState, caller: &Caller) -> Result<String, ApiError> {
-    let simulations = db::list_simulations(&state.pool, caller.scope(), 0, 200).await?;
-    let jobs = jobs::list_jobs(&state.pool, caller.scope(), None, 0, 200).await?;
+    let simulations = state.db.list_simulations(caller.scope(), 0, 200).await?;
+    let jobs = jobs::list_jobs(&state.db, caller.scope(), None, 0, 200).await?;
     let mut body = String::from("<h1>Simulations</h1>\n");
     if simulations.is_empty() {
         body.push_str(
@@ -420,7 +423,7 @@ pub async fn job_page(
         Ok(c) => c,
         Err(r) => return r,
     };
-    let job = match jobs::find_job(&state.pool, caller.scope(), id).await {
+    let job = match jobs::find_job(&state.db, caller.scope(), id).await {
         Ok(job) => job,
         Err(ApiError::NotFound(_)) => return not_found(&caller, &format!("There is no job {id}.")),
         Err(e) => return e.into_response(),

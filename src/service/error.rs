@@ -63,8 +63,8 @@ pub enum ApiError {
     Internal(#[from] anyhow::Error),
 }
 
-impl From<sqlx::Error> for ApiError {
-    fn from(e: sqlx::Error) -> Self {
+impl From<super::db::DbError> for ApiError {
+    fn from(e: super::db::DbError) -> Self {
         Self::Internal(anyhow::Error::new(e).context("database"))
     }
 }

@@ -5,9 +5,9 @@ use axum::http::header;
 use axum::response::IntoResponse;
 
 use super::AppState;
-use super::db;
+use super::db::RunTimes;
 use super::error::ApiError;
-use super::snapshots::UploadOutcome;
+use super::uploads::UploadOutcome;
 
 /// The OpenAPI 3.1 document of the API, as committed in `openapi/openapi.json`.
 pub const OPENAPI_JSON: &str = include_str!("../../openapi/openapi.json");
@@ -26,7 +26,7 @@ pub async fn readyz(State(state): State<AppState>) -> Result<impl IntoResponse, 
             "{exited} of {started} analysis workers have stopped"
         )));
     }
-    match db::ping(&state.pool).await {
+    match state.db.ping().await {
         Ok(()) => Ok(axum::Json(serde_json::json!({
             "status": "ready",
             "database": "ok",
@@ -52,16 +52,8 @@ pub async fn openapi() -> impl IntoResponse {
 /// requests and bytes by outcome.
 pub async fn metrics(State(state): State<AppState>) -> Result<impl IntoResponse, ApiError> {
     use std::fmt::Write as _;
-    let counts: Vec<(String, i64)> =
-        sqlx::query_as("SELECT status, COUNT(*) FROM jobs GROUP BY status")
-            .fetch_all(&state.pool)
-            .await?;
-    let (sum_ms, count): (Option<i64>, i64) = sqlx::query_as(
-        "SELECT SUM(finished_at - started_at), COUNT(*) FROM jobs
-         WHERE status = 'succeeded' AND started_at IS NOT NULL",
-    )
-    .fetch_one(&state.pool)
-    .await?;
+    let counts = state.db.job_counts().await?;
+    let RunTimes { sum_ms, count } = state.db.run_times().await?;
     let (started, exited) = state.workers.counts();
     let mut out = String::new();
     let _ = writeln!(

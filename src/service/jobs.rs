@@ -6,14 +6,13 @@ use axum::extract::{Path, Query, State};
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
-use sqlx::{Row, SqlitePool};
 use ttt_core::analysis::spec::JobSpec;
 
 use super::AppState;
 use super::auth::Caller;
-use super::db::{self, Scope};
+use super::db::{self, Db, JobRow, Scope};
 use super::error::{ApiError, AppJson, JsonBody};
-use super::simulations::{Page, PageQuery};
+use super::page::{Page, PageQuery};
 
 /// The body of `POST /v1/jobs`.
 #[derive(Debug, Clone, Deserialize)]
@@ -77,69 +76,47 @@ pub fn uws_phase(status: &str) -> &'static str {
     }
 }
 
-macro_rules! job_select {
-    ($where:literal) => {
-        concat!(
-            "SELECT j.id AS id, j.simulation AS simulation, t.name AS owner, j.status AS status,
-    j.stage AS stage, j.fraction AS fraction, j.attempts AS attempts,
-    j.cancel_requested AS cancel_requested, j.error AS error, j.timings AS timings,
-    j.spec AS spec, j.created_at AS created_at, j.started_at AS started_at,
-    j.finished_at AS finished_at FROM jobs j JOIN tokens t ON t.id = j.owner ",
-            $where
-        )
-    };
-}
+impl TryFrom<JobRow> for Job {
+    type Error = ApiError;
 
-fn job_of(row: &sqlx::sqlite::SqliteRow) -> Result<Job, ApiError> {
-    let status: String = row.try_get("status")?;
-    let spec: String = row.try_get("spec")?;
-    let timings: Option<String> = row.try_get("timings")?;
-    let started: Option<i64> = row.try_get("started_at")?;
-    let finished: Option<i64> = row.try_get("finished_at")?;
-    Ok(Job {
-        id: row.try_get("id")?,
-        simulation: row.try_get("simulation")?,
-        owner: row.try_get("owner")?,
-        uws_phase: uws_phase(&status),
-        status,
-        stage: row.try_get("stage")?,
-        fraction: row.try_get("fraction")?,
-        attempts: row.try_get("attempts")?,
-        cancel_requested: row.try_get::<i64, _>("cancel_requested")? == 1,
-        error: row.try_get("error")?,
-        timings: timings.and_then(|t| serde_json::from_str(&t).ok()),
-        spec: serde_json::from_str(&spec).map_err(anyhow::Error::from)?,
-        created_at: db::rfc3339(row.try_get("created_at")?),
-        started_at: started.map(db::rfc3339),
-        finished_at: finished.map(db::rfc3339),
-    })
+    fn try_from(row: JobRow) -> Result<Self, ApiError> {
+        Ok(Self {
+            id: row.id,
+            simulation: row.simulation,
+            owner: row.owner,
+            uws_phase: uws_phase(&row.status),
+            status: row.status,
+            stage: row.stage,
+            fraction: row.fraction,
+            attempts: row.attempts,
+            cancel_requested: row.cancel_requested == 1,
+            error: row.error,
+            timings: row.timings.and_then(|t| serde_json::from_str(&t).ok()),
+            spec: serde_json::from_str(&row.spec).map_err(anyhow::Error::from)?,
+            created_at: db::rfc3339(row.created_at),
+            started_at: row.started_at.map(db::rfc3339),
+            finished_at: row.finished_at.map(db::rfc3339),
+        })
+    }
 }
 
 /// Job `id` if the scope may see it.
 ///
 /// # Errors
 /// Database errors, or 404.
-pub async fn find_job(pool: &SqlitePool, scope: Scope, id: i64) -> Result<Job, ApiError> {
-    let row = sqlx::query(job_select!("WHERE j.id = ?1 AND (?2 OR j.owner = ?3)"))
-        .bind(id)
-        .bind(scope.admin)
-        .bind(scope.owner)
-        .fetch_optional(pool)
+pub async fn find_job(db: &Db, scope: Scope, id: i64) -> Result<Job, ApiError> {
+    db.get_job(scope, id)
         .await?
-        .ok_or_else(|| ApiError::NotFound(format!("no job {id}")))?;
-    job_of(&row)
+        .ok_or_else(|| ApiError::NotFound(format!("no job {id}")))?
+        .try_into()
 }
 
 /// The status of a job the scope may see (the result routes need no more of the row).
 ///
 /// # Errors
 /// 404 when the scope may not see the job; database errors.
-pub async fn find_job_status(pool: &SqlitePool, scope: Scope, id: i64) -> Result<String, ApiError> {
-    sqlx::query_scalar("SELECT status FROM jobs WHERE id = ?1 AND (?2 OR owner = ?3)")
-        .bind(id)
-        .bind(scope.admin)
-        .bind(scope.owner)
-        .fetch_optional(pool)
+pub async fn find_job_status(db: &Db, scope: Scope, id: i64) -> Result<String, ApiError> {
+    db.job_status(scope, id)
         .await?
         .ok_or_else(|| ApiError::NotFound(format!("no job {id}")))
 }
@@ -149,74 +126,16 @@ pub async fn find_job_status(pool: &SqlitePool, scope: Scope, id: i64) -> Result
 /// # Errors
 /// Database errors, or a stored row that cannot be read.
 pub async fn list_jobs(
-    pool: &SqlitePool,
+    db: &Db,
     scope: Scope,
     status: Option<&str>,
     after: i64,
     limit: i64,
 ) -> Result<Vec<Job>, ApiError> {
-    let rows = sqlx::query(job_select!(
-        "WHERE j.id > ?1 AND (?2 OR j.owner = ?3) AND (?4 IS NULL OR j.status = ?4)
-         ORDER BY j.id LIMIT ?5"
-    ))
-    .bind(after)
-    .bind(scope.admin)
-    .bind(scope.owner)
-    .bind(status)
-    .bind(limit)
-    .fetch_all(pool)
-    .await?;
-    rows.iter().map(job_of).collect()
-}
-
-/// The labels of the simulation's complete snapshots, in the order they were created.
-///
-/// # Errors
-/// Database errors.
-pub async fn complete_snapshots(
-    pool: &SqlitePool,
-    simulation: i64,
-) -> Result<Vec<String>, sqlx::Error> {
-    complete_of_kind(pool, simulation, "snapshot").await
-}
-
-/// The labels of a simulation's complete halo catalogues, in upload order.
-///
-/// # Errors
-/// Database errors.
-pub async fn complete_catalogues(
-    pool: &SqlitePool,
-    simulation: i64,
-) -> Result<Vec<String>, sqlx::Error> {
-    complete_of_kind(pool, simulation, "catalogue").await
-}
-
-async fn complete_of_kind(
-    pool: &SqlitePool,
-    simulation: i64,
-    kind: &str,
-) -> Result<Vec<String>, sqlx::Error> {
-    sqlx::query_scalar(
-        "SELECT label FROM snapshots WHERE simulation = ?1 AND complete = 1 AND kind = ?2
-         ORDER BY rowid",
-    )
-    .bind(simulation)
-    .bind(kind)
-    .fetch_all(pool)
-    .await
-}
-
-/// The snapshots a job loads: every complete one unless the spec lists the others, else just
-/// those it names (in the simulation's order).
-pub fn job_labels(spec: &JobSpec, complete: &[String]) -> Vec<String> {
-    if spec.snapshots.others.is_none() {
-        return complete.to_vec();
-    }
-    let named: Vec<&str> = spec.named_labels().into_iter().map(|(_, l)| l).collect();
-    complete
-        .iter()
-        .filter(|l| named.contains(&l.as_str()))
-        .cloned()
+    db.list_jobs(scope, status, after, limit)
+        .await?
+        .into_iter()
+        .map(Job::try_from)
         .collect()
 }
 
@@ -232,7 +151,9 @@ pub async fn create(
     let spec_text = spec_value.to_string();
     let spec = JobSpec::from_json(&spec_text)
         .map_err(|e| ApiError::invalid(format!("spec.{}", e.field), e.detail))?;
-    if db::get_simulation(&state.pool, caller.scope(), body.simulation)
+    if state
+        .db
+        .get_simulation(caller.scope(), body.simulation)
         .await?
         .is_none()
     {
@@ -241,7 +162,7 @@ pub async fn create(
             format!("no simulation {}", body.simulation),
         ));
     }
-    let complete = complete_snapshots(&state.pool, body.simulation).await?;
+    let complete = state.db.complete_snapshots(body.simulation).await?;
     for (field, label) in spec.named_labels() {
         if !complete.iter().any(|c| c == label) {
             return Err(ApiError::invalid(
@@ -254,7 +175,9 @@ pub async fn create(
         }
     }
     if let Some(label) = &spec.haloes.label
-        && !complete_catalogues(&state.pool, body.simulation)
+        && !state
+            .db
+            .complete_catalogues(body.simulation)
             .await?
             .contains(label)
     {
@@ -272,19 +195,12 @@ pub async fn create(
             format!("simulation {} has no complete snapshot", body.simulation),
         ));
     }
-    let id = sqlx::query(
-        "INSERT INTO jobs (owner, simulation, spec, status, created_at)
-         VALUES (?1, ?2, ?3, 'queued', ?4)",
-    )
-    .bind(caller.id)
-    .bind(body.simulation)
-    .bind(&spec_text)
-    .bind(db::now_ms())
-    .execute(&state.pool)
-    .await?
-    .last_insert_rowid();
+    let id = state
+        .db
+        .insert_job(caller.id, body.simulation, &spec_text)
+        .await?;
     state.workers.notify();
-    let job = find_job(&state.pool, caller.scope(), id).await?;
+    let job = find_job(&state.db, caller.scope(), id).await?;
     let location = HeaderValue::from_str(&format!("/v1/jobs/{id}")).map_err(anyhow::Error::from)?;
     Ok((
         StatusCode::ACCEPTED,
@@ -299,10 +215,9 @@ pub async fn create(
 pub struct JobQuery {
     /// Only jobs with this status.
     pub status: Option<String>,
-    /// The `next_cursor` of the previous page.
-    pub cursor: Option<String>,
-    /// Page size.
-    pub limit: Option<u32>,
+    /// The page.
+    #[serde(flatten)]
+    pub page: PageQuery,
 }
 
 /// `GET /v1/jobs?status=&cursor=&limit=`: the caller's jobs (an admin's: everyone's).
@@ -311,11 +226,7 @@ pub async fn list(
     State(state): State<AppState>,
     Query(query): Query<JobQuery>,
 ) -> Result<axum::Json<Page<Job>>, ApiError> {
-    let (after, limit) = PageQuery {
-        cursor: query.cursor.clone(),
-        limit: query.limit,
-    }
-    .resolve()?;
+    let (after, limit) = query.page.resolve()?;
     if let Some(s) = &query.status
         && uws_phase(s) == "UNKNOWN"
     {
@@ -324,7 +235,7 @@ pub async fn list(
         )));
     }
     let rows = list_jobs(
-        &state.pool,
+        &state.db,
         caller.scope(),
         query.status.as_deref(),
         after,
@@ -340,7 +251,7 @@ pub async fn get(
     State(state): State<AppState>,
     Path(id): Path<i64>,
 ) -> Result<axum::Json<Job>, ApiError> {
-    Ok(axum::Json(find_job(&state.pool, caller.scope(), id).await?))
+    Ok(axum::Json(find_job(&state.db, caller.scope(), id).await?))
 }
 
 /// `POST /v1/jobs/{id}/cancel`: a queued job is cancelled at once, a running one when its
@@ -351,19 +262,9 @@ pub async fn cancel(
     Path(id): Path<i64>,
 ) -> Result<axum::Json<Job>, ApiError> {
     let scope = caller.scope();
-    let job = find_job(&state.pool, scope, id).await?;
-    sqlx::query(
-        "UPDATE jobs SET
-             status = CASE WHEN status = 'queued' THEN 'cancelled' ELSE status END,
-             finished_at = CASE WHEN status = 'queued' THEN ?2 ELSE finished_at END,
-             cancel_requested = CASE WHEN status = 'running' THEN 1 ELSE cancel_requested END
-         WHERE id = ?1 AND status IN ('queued', 'running')",
-    )
-    .bind(id)
-    .bind(db::now_ms())
-    .execute(&state.pool)
-    .await?;
-    let now = find_job(&state.pool, scope, id).await?;
+    let job = find_job(&state.db, scope, id).await?;
+    state.db.request_cancel(id).await?;
+    let now = find_job(&state.db, scope, id).await?;
     if matches!(job.status.as_str(), "succeeded" | "failed" | "cancelled") {
         return Err(ApiError::Conflict(format!(
             "job {id} has finished ({})",

@@ -5,12 +5,14 @@
 //! - [`error`]: [`ApiError`](error::ApiError), the JSON body extractor and the problem+json
 //!   mapping of every error response.
 //! - [`auth`]: tokens and the [`Caller`](auth::Caller) extractor.
-//! - [`db`]: the SQLite store and its SQL.
+//! - [`db`]: [`Db`](db::Db), the SQLite store and every SQL statement.
 //! - [`simulations`], [`health`]: the handlers.
 //! - [`dashboard`]: the HTML pages at `/` (sign-in, overview, a job's tables and figures).
 //! - [`jobs`], [`results`]: analysis jobs and their results; [`worker`]: the pool that runs them;
-//!   [`executor`]: where they run (a child process each).
-//! - [`snapshots`]: the upload routes and the listing of what was stored.
+//!   [`executor`]: where they run (a child process each); [`parts`]: a result's stored parts.
+//! - [`page`]: the listings' cursor and limit, and their pages.
+//! - [`snapshots`]: the upload routes and the listing of what was stored; [`uploads`]: the
+//!   upload protocol behind them.
 //! - [`store`]: the content-addressed files of uploaded snapshots.
 //! - [`limits`]: the concurrency limit of each class of route, body deadlines, upload slots.
 //! - [`server`]: the HTTP/1 connections (header read timeout, graceful shutdown).
@@ -27,12 +29,15 @@ pub mod executor;
 pub mod health;
 pub mod jobs;
 pub mod limits;
+pub mod page;
+pub mod parts;
 pub mod results;
 pub mod routes;
 pub mod server;
 pub mod simulations;
 pub mod snapshots;
 pub mod store;
+pub mod uploads;
 pub mod worker;
 
 use std::convert::Infallible;
@@ -43,7 +48,6 @@ use std::time::Duration;
 use anyhow::Context;
 use axum::Router;
 use axum::http::StatusCode;
-use sqlx::SqlitePool;
 use tower::limit::GlobalConcurrencyLimitLayer;
 use tower_http::limit::RequestBodyLimitLayer;
 use tower_http::timeout::TimeoutLayer;
@@ -84,14 +88,14 @@ pub struct Config {
 /// What every handler shares.
 #[derive(Debug, Clone)]
 pub struct AppState {
-    /// The store.
-    pub pool: SqlitePool,
+    /// The database.
+    pub db: db::Db,
     /// The configuration the service runs with.
     pub config: std::sync::Arc<Config>,
     /// The analysis workers' wake-up signal and liveness.
     pub workers: std::sync::Arc<worker::Workers>,
     /// The uploaded files, under `DATA/objects/` (one store per data directory).
-    pub uploads: std::sync::Arc<snapshots::Uploads>,
+    pub uploads: std::sync::Arc<uploads::Uploads>,
     /// Where jobs run.
     pub executor: std::sync::Arc<dyn executor::Executor>,
 }
@@ -170,14 +174,15 @@ impl Service {
             Ok(limit) => tracing::debug!(?limit, "open files"),
             Err(e) => tracing::warn!(error = %e, "cannot raise the open-files limit"),
         }
-        let pool = db::open(&config.data_dir).await?;
-        worker::recover(&pool)
+        let db = db::open(&config.data_dir).await?;
+        worker::recover(&db)
             .await
             .context("recovering interrupted jobs")?;
-        let uploads = snapshots::Uploads::open(&config.data_dir).with_context(|| {
+        let uploads = uploads::Uploads::open(&config.data_dir).with_context(|| {
             format!("opening the upload store in {}", config.data_dir.display())
         })?;
-        let orphans = snapshots::sweep_orphans(&pool, &uploads)
+        let orphans = uploads
+            .sweep_orphans(&db)
             .await
             .map_err(|e| anyhow::anyhow!("sweeping the upload store: {e}"))?;
         if orphans > 0 {
@@ -201,7 +206,7 @@ impl Service {
         Ok(Self {
             listener,
             state: AppState {
-                pool,
+                db,
                 config: std::sync::Arc::new(config),
                 workers: std::sync::Arc::default(),
                 uploads: std::sync::Arc::new(uploads),
@@ -229,7 +234,7 @@ impl Service {
     ) -> anyhow::Result<()> {
         worker::start(
             self.state.config.workers,
-            self.state.pool.clone(),
+            self.state.db.clone(),
             self.state.uploads.clone(),
             self.state.workers.clone(),
             self.state.executor.clone(),
@@ -245,7 +250,7 @@ impl Service {
         if !joined {
             tracing::warn!("a worker did not stop in time; its job is recovered at the next start");
         }
-        self.state.pool.close().await;
+        self.state.db.close().await;
         tracing::info!("stopped");
         Ok(())
     }
@@ -306,10 +311,10 @@ mod tests {
             threads: 1,
         };
         AppState {
-            pool: db::open(dir).await.unwrap(),
+            db: db::open(dir).await.unwrap(),
             config: std::sync::Arc::new(config),
             workers: std::sync::Arc::default(),
-            uploads: std::sync::Arc::new(snapshots::Uploads::open(dir).unwrap()),
+            uploads: std::sync::Arc::new(uploads::Uploads::open(dir).unwrap()),
             executor: std::sync::Arc::new(executor),
         }
     }
@@ -326,7 +331,9 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let state = state(dir.path()).await;
         let token = auth::generate_token().unwrap();
-        db::insert_token(&state.pool, "alice", &auth::hash_token(&token), false)
+        state
+            .db
+            .insert_token("alice", &auth::hash_token(&token), false)
             .await
             .unwrap();
         // No Content-Length: the limit is found while reading, by the extractor.
@@ -354,7 +361,7 @@ mod tests {
             app.clone().oneshot(ready).await.unwrap().status(),
             StatusCode::OK
         );
-        state.pool.close().await;
+        state.db.close().await;
         let ready = Request::get("/readyz").body(Body::empty()).unwrap();
         let response = app.oneshot(ready).await.unwrap();
         assert_eq!(response.status(), StatusCode::SERVICE_UNAVAILABLE);

@@ -12,17 +12,17 @@ use axum::http::header;
 use axum::response::{IntoResponse, Response};
 use serde::Deserialize;
 use serde_json::Value;
-use sqlx::Row;
 
 use super::AppState;
 use super::auth::Caller;
 use super::error::ApiError;
 use super::jobs::find_job_status;
-use super::simulations::PageQuery;
+use super::page::PageQuery;
+use super::parts::{PARTS_VERSION, result_parts};
 
 /// 404 unless the scope may see the job, 409 unless it has succeeded.
 async fn check_succeeded(state: &AppState, caller: &Caller, id: i64) -> Result<(), ApiError> {
-    let status = find_job_status(&state.pool, caller.scope(), id).await?;
+    let status = find_job_status(&state.db, caller.scope(), id).await?;
     if status != "succeeded" {
         return Err(ApiError::Conflict(format!(
             "job {id} has no result: it is {status}"
@@ -42,89 +42,12 @@ pub(crate) async fn document_text(
 }
 
 async fn stored_document(state: &AppState, id: i64) -> Result<String, ApiError> {
-    sqlx::query_scalar("SELECT document FROM job_results WHERE job = ?1")
-        .bind(id)
-        .fetch_optional(&state.pool)
+    state
+        .db
+        .result_document(id)
         .await?
         .ok_or_else(|| anyhow::anyhow!("job {id} succeeded without a stored result").into())
 }
-
-/// The part names [`result_parts`] writes.
-const TABLE_PARTS: [(&str, &[&str]); 5] = [
-    ("tables/amplitude", &["tables", "amplitude"]),
-    ("tables/angle", &["tables", "angle"]),
-    ("evolution", &["evolution"]),
-    ("subsamples", &["subsamples"]),
-    ("unbinding", &["unbinding"]),
-];
-
-/// The parts the part routes serve, as (name, JSON text): each entry of [`TABLE_PARTS`],
-/// `correlations`, `models` (per correlation set its selection, models and direct
-/// amplitudes), `histograms/{i}` per histogram, and `histograms/rows`, which maps
-/// `{table}:{row}` to the index of that row's histogram.
-///
-/// # Errors
-/// Never in practice: a `Value` always serializes.
-pub fn result_parts(doc: &Value) -> Result<Vec<(String, String)>, serde_json::Error> {
-    let mut parts = Vec::new();
-    for (name, path) in TABLE_PARTS {
-        let part = path.iter().fold(doc, |v, k| &v[*k]);
-        parts.push((name.to_string(), serde_json::to_string(part)?));
-    }
-    parts.push((
-        "correlations".into(),
-        serde_json::to_string(&doc["correlations"])?,
-    ));
-    let models: Vec<Value> = doc["correlations"]["sets"]
-        .as_array()
-        .into_iter()
-        .flatten()
-        .map(|s| {
-            serde_json::json!({
-                "selection": s["selection"],
-                "figure": s["figure"],
-                "models": s["models"],
-                "direct": s["direct"],
-            })
-        })
-        .collect();
-    parts.push(("models".into(), serde_json::to_string(&models)?));
-    let histograms = doc["histograms"].as_array().map_or(&[][..], Vec::as_slice);
-    for (i, h) in histograms.iter().enumerate() {
-        parts.push((format!("histograms/{i}"), serde_json::to_string(h)?));
-    }
-    let mut rows = serde_json::Map::new();
-    for table in ["amplitude", "angle"] {
-        for (r, row) in doc["tables"][table]
-            .as_array()
-            .into_iter()
-            .flatten()
-            .enumerate()
-        {
-            let found = histograms
-                .iter()
-                .position(|h| h["table"] == table && ROW_KEY.iter().all(|k| h[*k] == row[*k]));
-            if let Some(i) = found {
-                rows.insert(format!("{table}:{r}"), i.into());
-            }
-        }
-    }
-    parts.push(("histograms/rows".into(), serde_json::to_string(&rows)?));
-    // Every figure the document can draw, as the job's alone; a figure it lacks the data for
-    // is simply not stored (its route then says why).
-    for info in crate::figures::FIGURES {
-        if let Ok(svg) = crate::figures::render(info.name, &[("", doc)]) {
-            parts.push((format!("figures/{}.svg", info.name), svg));
-        }
-    }
-    parts.push(("version".into(), PARTS_VERSION.into()));
-    Ok(parts)
-}
-
-/// What [`result_parts`] writes, as a `version` part: parts of an older version (or none, for
-/// results written before parts existed) are derived again from the document at the first
-/// read.
-const PARTS_VERSION: &str = "2";
 
 /// One stored part of a succeeded job, `None` if the result has no such part. A job whose
 /// parts are missing or of an older [`PARTS_VERSION`] gets them from its document now.
@@ -135,56 +58,21 @@ async fn part_text(
     name: &str,
 ) -> Result<Option<String>, ApiError> {
     check_succeeded(state, caller, id).await?;
-    let body: Option<String> =
-        sqlx::query_scalar("SELECT body FROM job_parts WHERE job = ?1 AND name = ?2")
-            .bind(id)
-            .bind(name)
-            .fetch_optional(&state.pool)
-            .await?;
+    let body = state.db.result_part(id, name).await?;
     if body.is_some() {
         return Ok(body);
     }
-    let version: Option<String> =
-        sqlx::query_scalar("SELECT body FROM job_parts WHERE job = ?1 AND name = 'version'")
-            .bind(id)
-            .fetch_optional(&state.pool)
-            .await?;
+    let version = state.db.result_part(id, "version").await?;
     if version.as_deref() == Some(PARTS_VERSION) {
         return Ok(None);
     }
     let text = stored_document(state, id).await?;
     let doc: Value = serde_json::from_str(&text)
         .map_err(|e| anyhow::anyhow!("job {id}: stored result unreadable: {e}"))?;
-    let mut tx = state.pool.begin().await?;
-    let parts = write_parts(&mut tx, id, &doc).await?;
-    tx.commit().await?;
+    let parts = result_parts(&doc)
+        .map_err(|e| anyhow::anyhow!("job {id}: the result's parts cannot be serialized: {e}"))?;
+    state.db.replace_result_parts(id, &parts).await?;
     Ok(parts.into_iter().find(|(p, _)| p == name).map(|(_, b)| b))
-}
-
-/// Replaces the job's stored parts with those of `doc` (inside the caller's transaction) and
-/// returns them.
-///
-/// # Errors
-/// Database errors.
-pub(crate) async fn write_parts(
-    conn: &mut sqlx::SqliteConnection,
-    id: i64,
-    doc: &Value,
-) -> Result<Vec<(String, String)>, sqlx::Error> {
-    let parts = result_parts(doc).map_err(|e| sqlx::Error::Encode(Box::new(e)))?;
-    sqlx::query("DELETE FROM job_parts WHERE job = ?1")
-        .bind(id)
-        .execute(&mut *conn)
-        .await?;
-    for (name, body) in &parts {
-        sqlx::query("INSERT INTO job_parts (job, name, body) VALUES (?1, ?2, ?3)")
-            .bind(id)
-            .bind(name)
-            .bind(body)
-            .execute(&mut *conn)
-            .await?;
-    }
-    Ok(parts)
 }
 
 /// A part that every result has.
@@ -216,10 +104,9 @@ pub async fn result(
 /// The query string of `/haloes`.
 #[derive(Debug, Clone, Default, Deserialize)]
 pub struct HaloQuery {
-    /// The `next_cursor` of the previous page.
-    pub cursor: Option<String>,
-    /// Page size.
-    pub limit: Option<u32>,
+    /// The page; its cursor is the document position to continue from.
+    #[serde(flatten)]
+    pub page: PageQuery,
     /// Only haloes with at least this many bound particles (a negative count is a 400).
     pub min_particles: Option<u64>,
     /// Only haloes with at most this many bound particles.
@@ -242,37 +129,28 @@ pub async fn haloes(
     // The pages come from job_haloes, their records passed on as stored.
     check_succeeded(&state, &caller, id).await?;
     // The cursor is the document position to continue from (0 for the first page).
-    let (from, limit) = PageQuery {
-        cursor: q.cursor.clone(),
-        limit: q.limit,
-    }
-    .resolve()?;
-    let rows = sqlx::query(
-        "SELECT idx, record FROM job_haloes
-         WHERE job = ?1 AND idx >= ?2 AND (?3 IS NULL OR n_bound >= ?3)
-           AND (?4 IS NULL OR n_bound <= ?4)
-         ORDER BY idx LIMIT ?5",
-    )
-    .bind(id)
-    .bind(from)
-    .bind(q.min_particles.map(saturating_i64))
-    .bind(q.max_particles.map(saturating_i64))
-    .bind(i64::from(limit) + 1)
-    .fetch_all(&state.pool)
-    .await?;
+    let (from, limit) = q.page.resolve()?;
+    let rows = state
+        .db
+        .halo_page(
+            id,
+            from,
+            q.min_particles.map(saturating_i64),
+            q.max_particles.map(saturating_i64),
+            i64::from(limit) + 1,
+        )
+        .await?;
     let more = rows.len() > limit as usize;
     // The records are JSON the worker serialized: they are joined as they are, neither
     // parsed nor re-encoded.
     let mut body = String::from("{\"items\":[");
     let mut last = None;
     for (k, row) in rows.iter().take(limit as usize).enumerate() {
-        let idx: i64 = row.try_get("idx")?;
-        let record: &str = row.try_get("record")?;
         if k > 0 {
             body.push(',');
         }
-        body.push_str(record);
-        last = Some(idx);
+        body.push_str(&row.record);
+        last = Some(row.idx);
     }
     let next_cursor = more.then(|| last.map(|i| (i + 1).to_string())).flatten();
     body.push_str("],\"next_cursor\":");
@@ -318,9 +196,6 @@ part_route!(
     /// `GET /v1/jobs/{id}/models`: per correlation set, its selection and alignment-model fits.
     models, "models"
 );
-
-/// The fields that name a table row and its histogram.
-const ROW_KEY: [&str; 5] = ["comparison", "method", "z", "z_pair", "stopping"];
 
 /// `GET /v1/jobs/{id}/histograms/{name}`: by index, or `table:row` (see the module docs).
 pub async fn histogram(
@@ -434,11 +309,7 @@ pub async fn figure_links(
 ) -> Result<Vec<FigureLink>, ApiError> {
     // Reading `version` brings the parts of an older result up to date first.
     required_part(state, caller, id, "version").await?;
-    let names: Vec<String> =
-        sqlx::query_scalar("SELECT name FROM job_parts WHERE job = ?1 AND name LIKE 'figures/%'")
-            .bind(id)
-            .fetch_all(&state.pool)
-            .await?;
+    let names = state.db.figure_part_names(id).await?;
     Ok(crate::figures::FIGURES
         .iter()
         .filter(|f| {

@@ -15,13 +15,10 @@ use super::AppState;
 use super::auth::Caller;
 use super::db::{self, Deleted, SimulationRow};
 use super::error::{ApiError, AppJson, JsonBody};
+use super::page::{Page, PageQuery};
 
 /// The longest simulation name accepted, in characters.
 pub const MAX_NAME_CHARS: usize = 200;
-/// The page size of a listing without `limit`.
-pub const DEFAULT_PAGE: u32 = 50;
-/// The largest `limit` of a listing.
-pub const MAX_PAGE: u32 = 500;
 
 /// The body of `POST /v1/simulations`. Everything but the name has a default: Gadget's units,
 /// no cosmology or spectrum (the analysis then takes them from the job spec or the headers),
@@ -253,12 +250,14 @@ pub async fn create(
 ) -> Result<Response, ApiError> {
     let (name, metadata) = body.validate()?;
     let text = serde_json::to_string(&metadata).map_err(anyhow::Error::from)?;
-    let Some(id) = db::insert_simulation(&state.pool, caller.id, &name, &text).await? else {
+    let Some(id) = state.db.insert_simulation(caller.id, &name, &text).await? else {
         return Err(ApiError::Conflict(format!(
             "you already have a simulation named {name:?}"
         )));
     };
-    let row = db::get_simulation(&state.pool, caller.scope(), id)
+    let row = state
+        .db
+        .get_simulation(caller.scope(), id)
         .await?
         .ok_or_else(|| anyhow::anyhow!("simulation {id} vanished after its insert"))?;
     let simulation = Simulation::try_from(row)?;
@@ -272,73 +271,25 @@ pub async fn create(
         .into_response())
 }
 
-/// The query string of a listing.
+/// The query string of `GET /v1/simulations`.
 #[derive(Debug, Clone, Default, Deserialize)]
-pub struct PageQuery {
-    /// The `next_cursor` of the previous page.
-    pub cursor: Option<String>,
-    /// Page size, 1 to [`MAX_PAGE`].
-    pub limit: Option<u32>,
-}
-
-impl PageQuery {
-    /// The id to continue after and the page size.
-    ///
-    /// # Errors
-    /// 400 for a cursor this service did not hand out or a limit out of range.
-    pub fn resolve(&self) -> Result<(i64, u32), ApiError> {
-        let after = match self.cursor.as_deref() {
-            None | Some("") => 0,
-            Some(c) => c
-                .parse::<i64>()
-                .ok()
-                .filter(|&v| v >= 0)
-                .ok_or_else(|| ApiError::BadRequest(format!("cursor {c:?} is not valid")))?,
-        };
-        let limit = self.limit.unwrap_or(DEFAULT_PAGE);
-        if !(1..=MAX_PAGE).contains(&limit) {
-            return Err(ApiError::BadRequest(format!(
-                "limit must be between 1 and {MAX_PAGE}, not {limit}"
-            )));
-        }
-        Ok((after, limit))
-    }
-}
-
-/// A page of a listing.
-#[derive(Debug, Clone, Serialize)]
-pub struct Page<T> {
-    /// The items, in id order.
-    pub items: Vec<T>,
-    /// Pass as `cursor` for the next page; `null` on the last.
-    pub next_cursor: Option<String>,
-}
-
-impl<T> Page<T> {
-    /// The page of `rows`, fetched with one row more than `limit` to learn whether another
-    /// page follows; the cursor is the id of the last row kept.
-    pub fn from_overfetched(mut rows: Vec<T>, limit: u32, id: impl Fn(&T) -> i64) -> Self {
-        let more = rows.len() > limit as usize;
-        rows.truncate(limit as usize);
-        let next_cursor = more
-            .then(|| rows.last().map(|r| id(r).to_string()))
-            .flatten();
-        Self {
-            items: rows,
-            next_cursor,
-        }
-    }
+pub struct SimulationQuery {
+    /// The page.
+    #[serde(flatten)]
+    pub page: PageQuery,
 }
 
 /// `GET /v1/simulations?cursor=&limit=`: the caller's simulations (an admin's: everyone's).
 pub async fn list(
     caller: Caller,
     State(state): State<AppState>,
-    Query(query): Query<PageQuery>,
+    Query(query): Query<SimulationQuery>,
 ) -> Result<axum::Json<Page<Simulation>>, ApiError> {
-    let (after, limit) = query.resolve()?;
-    let rows =
-        db::list_simulations(&state.pool, caller.scope(), after, i64::from(limit) + 1).await?;
+    let (after, limit) = query.page.resolve()?;
+    let rows = state
+        .db
+        .list_simulations(caller.scope(), after, i64::from(limit) + 1)
+        .await?;
     let page = Page::from_overfetched(rows, limit, |r| r.id);
     let items = page
         .items
@@ -357,7 +308,9 @@ pub async fn get(
     State(state): State<AppState>,
     Path(id): Path<i64>,
 ) -> Result<axum::Json<Simulation>, ApiError> {
-    let row = db::get_simulation(&state.pool, caller.scope(), id)
+    let row = state
+        .db
+        .get_simulation(caller.scope(), id)
         .await?
         .ok_or_else(|| not_found(id))?;
     Ok(axum::Json(Simulation::try_from(row)?))
@@ -370,13 +323,15 @@ pub async fn delete(
     Path(id): Path<i64>,
 ) -> Result<StatusCode, ApiError> {
     // The objects only this simulation's snapshots referred to go with it.
-    let deleted = super::snapshots::delete_with_objects(
-        &state,
-        id,
-        async { Ok(db::delete_simulation(&state.pool, caller.scope(), id).await?) },
-        |d| *d == Deleted::Deleted,
-    )
-    .await?;
+    let deleted = state
+        .uploads
+        .delete_with_objects(
+            &state.db,
+            id,
+            async { Ok(state.db.delete_simulation(caller.scope(), id).await?) },
+            |d| *d == Deleted::Deleted,
+        )
+        .await?;
     match deleted {
         Deleted::Deleted => Ok(StatusCode::NO_CONTENT),
         Deleted::NotFound => Err(not_found(id)),

@@ -14,15 +14,14 @@ use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use sqlx::{Row, SqlitePool};
 use tokio::runtime::Handle;
 use ttt_core::analysis::spec::JobSpec;
 
-use super::db::now_ms;
+use super::db::{Claimed, Db, DbError, Success, now_ms};
 use super::executor::{ExecOutcome, Executor, JobEvents, JobInput, StopRequest, StoredLabel};
-use super::jobs::job_labels;
+use super::parts::{halo_rows, result_parts};
 use super::simulations::SimulationMetadata;
-use super::snapshots::Uploads;
+use super::uploads::Uploads;
 
 /// How often an idle worker looks for work without being woken.
 pub const POLL_INTERVAL: Duration = Duration::from_secs(2);
@@ -110,26 +109,8 @@ impl Workers {
 ///
 /// # Errors
 /// Database errors.
-pub async fn recover(pool: &SqlitePool) -> Result<(), sqlx::Error> {
-    let requeued = sqlx::query(
-        "UPDATE jobs SET status = 'queued', stage = NULL, fraction = NULL, started_at = NULL
-         WHERE status = 'running' AND attempts < ?1 AND cancel_requested = 0",
-    )
-    .bind(MAX_ATTEMPTS)
-    .execute(pool)
-    .await?
-    .rows_affected();
-    let failed = sqlx::query(
-        "UPDATE jobs SET status = CASE WHEN cancel_requested = 1 THEN 'cancelled' ELSE 'failed' END,
-                error = CASE WHEN cancel_requested = 1 THEN NULL
-                        ELSE 'the service stopped during each of ' || attempts || ' attempts' END,
-                finished_at = ?1
-         WHERE status = 'running'",
-    )
-    .bind(now_ms())
-    .execute(pool)
-    .await?
-    .rows_affected();
+pub async fn recover(db: &Db) -> Result<(), DbError> {
+    let (requeued, failed) = db.recover_running(MAX_ATTEMPTS).await?;
     if requeued + failed > 0 {
         tracing::warn!(
             requeued,
@@ -146,7 +127,7 @@ pub async fn recover(pool: &SqlitePool) -> Result<(), sqlx::Error> {
 /// When a thread cannot be spawned.
 pub fn start(
     n: usize,
-    pool: SqlitePool,
+    db: Db,
     uploads: Arc<Uploads>,
     workers: Arc<Workers>,
     executor: Arc<dyn Executor>,
@@ -154,7 +135,7 @@ pub fn start(
     let handle = Handle::current();
     for i in 0..n {
         let ctx = WorkerCtx {
-            pool: pool.clone(),
+            db: db.clone(),
             uploads: uploads.clone(),
             workers: workers.clone(),
             handle: handle.clone(),
@@ -176,7 +157,7 @@ pub fn start(
 }
 
 struct WorkerCtx {
-    pool: SqlitePool,
+    db: Db,
     /// The stored files jobs read (the upload store's, so that no second store is opened).
     uploads: Arc<Uploads>,
     workers: Arc<Workers>,
@@ -184,22 +165,15 @@ struct WorkerCtx {
     executor: Arc<dyn Executor>,
 }
 
-/// A claimed job.
-struct Claimed {
-    id: i64,
-    simulation: i64,
-    spec: String,
-}
-
 impl WorkerCtx {
     fn run_loop(&self) {
         let mut seen = 0;
         while !self.workers.stop.load(Ordering::SeqCst) {
-            match self.handle.block_on(claim(&self.pool)) {
+            match self.handle.block_on(self.db.claim_job()) {
                 Ok(Some(job)) => self.execute(&job),
                 Ok(None) => seen = self.workers.wait(seen),
                 Err(e) => {
-                    if self.pool.is_closed() {
+                    if self.db.is_closed() {
                         return;
                     }
                     tracing::error!(error = %e, "claiming a job failed");
@@ -213,7 +187,7 @@ impl WorkerCtx {
         tracing::info!(job = job.id, "job started");
         let progress = JobProgress {
             handle: self.handle.clone(),
-            pool: self.pool.clone(),
+            db: self.db.clone(),
             workers: self.workers.clone(),
             id: job.id,
             last: Mutex::new(None),
@@ -223,7 +197,7 @@ impl WorkerCtx {
             Ok(input) => self.executor.execute(&input, &progress),
             Err(e) => ExecOutcome::Failed(format!("{e:#}")),
         };
-        let written = self.handle.block_on(finish(&self.pool, job.id, outcome));
+        let written = self.handle.block_on(finish(&self.db, job.id, outcome));
         if let Err(e) = written {
             tracing::error!(job = job.id, error = %e, "recording the job's outcome failed");
         }
@@ -235,7 +209,7 @@ impl WorkerCtx {
         let spec = JobSpec::from_json(&job.spec).map_err(|e| anyhow::anyhow!("spec: {e}"))?;
         let (metadata, snapshots, catalogue) =
             self.handle
-                .block_on(load_inputs(&self.pool, job.simulation, &spec))?;
+                .block_on(load_inputs(&self.db, job.simulation, &spec))?;
         let stored = |(label, shas): StoredParts| -> anyhow::Result<StoredLabel> {
             let parts =
                 shas.iter()
@@ -268,83 +242,66 @@ impl WorkerCtx {
     }
 }
 
-async fn claim(pool: &SqlitePool) -> Result<Option<Claimed>, sqlx::Error> {
-    let row = sqlx::query(
-        "UPDATE jobs SET status = 'running', attempts = attempts + 1, started_at = ?1,
-                stage = NULL, fraction = NULL
-         WHERE id = (SELECT id FROM jobs WHERE status = 'queued' ORDER BY id LIMIT 1)
-           AND status = 'queued'
-         RETURNING id, simulation, spec",
-    )
-    .bind(now_ms())
-    .fetch_optional(pool)
-    .await?;
-    row.map(|r| {
-        Ok(Claimed {
-            id: r.try_get("id")?,
-            simulation: r.try_get("simulation")?,
-            spec: r.try_get("spec")?,
-        })
-    })
-    .transpose()
-}
-
 /// A label and the hashes of its parts, in part order.
 type StoredParts = (String, Vec<String>);
 
 /// The simulation's metadata, the label and parts' hashes of each snapshot the job uses, and
 /// those of the halo catalogue it names.
 async fn load_inputs(
-    pool: &SqlitePool,
+    db: &Db,
     simulation: i64,
     spec: &JobSpec,
 ) -> anyhow::Result<(SimulationMetadata, Vec<StoredParts>, Option<StoredParts>)> {
-    let metadata: String = sqlx::query_scalar("SELECT metadata FROM simulations WHERE id = ?1")
-        .bind(simulation)
-        .fetch_optional(pool)
+    let metadata = db
+        .simulation_metadata(simulation)
         .await?
         .context("the simulation is gone")?;
     let metadata: SimulationMetadata =
         serde_json::from_str(&metadata).context("the simulation's stored metadata")?;
-    let complete = super::jobs::complete_snapshots(pool, simulation).await?;
+    let complete = db.complete_snapshots(simulation).await?;
     let labels = job_labels(spec, &complete);
     let mut out = Vec::with_capacity(labels.len());
     for label in labels {
-        let shas = part_hashes(pool, simulation, &label).await?;
+        let shas = part_hashes(db, simulation, &label).await?;
         out.push((label, shas));
     }
     let catalogue = match &spec.haloes.label {
         Some(label) => {
-            let complete = super::jobs::complete_catalogues(pool, simulation).await?;
+            let complete = db.complete_catalogues(simulation).await?;
             if !complete.contains(label) {
                 anyhow::bail!("the simulation has no complete halo catalogue {label:?}");
             }
-            Some((label.clone(), part_hashes(pool, simulation, label).await?))
+            Some((label.clone(), part_hashes(db, simulation, label).await?))
         }
         None => None,
     };
     Ok((metadata, out, catalogue))
 }
 
-async fn part_hashes(
-    pool: &SqlitePool,
-    simulation: i64,
-    label: &str,
-) -> anyhow::Result<Vec<String>> {
-    let shas: Vec<String> = sqlx::query_scalar(
-        "SELECT sha256 FROM snapshot_parts WHERE simulation = ?1 AND label = ?2 ORDER BY part",
-    )
-    .bind(simulation)
-    .bind(label)
-    .fetch_all(pool)
-    .await?;
+/// The snapshots a job loads: every complete one unless the spec lists the others, else just
+/// those it names (in the simulation's order).
+fn job_labels(spec: &JobSpec, complete: &[String]) -> Vec<String> {
+    if spec.snapshots.others.is_none() {
+        return complete.to_vec();
+    }
+    let named: Vec<&str> = spec.named_labels().into_iter().map(|(_, l)| l).collect();
+    complete
+        .iter()
+        .filter(|l| named.contains(&l.as_str()))
+        .cloned()
+        .collect()
+}
+
+async fn part_hashes(db: &Db, simulation: i64, label: &str) -> anyhow::Result<Vec<String>> {
+    let shas = db.part_hashes(simulation, label).await?;
     if shas.is_empty() {
         anyhow::bail!("{label:?} has no stored parts");
     }
     Ok(shas)
 }
 
-async fn finish(pool: &SqlitePool, id: i64, outcome: ExecOutcome) -> Result<(), sqlx::Error> {
+/// Records how a job ended. A result that cannot be stored by parts fails its job.
+async fn finish(db: &Db, id: i64, outcome: ExecOutcome) -> Result<(), DbError> {
     let now = now_ms();
     match outcome {
         ExecOutcome::Succeeded { document, timings } => {
@@ -353,94 +310,48 @@ async fn finish(pool: &SqlitePool, id: i64, outcome: ExecOutcome) -> Result<(), 
                 Ok(v) => v,
                 Err(e) => {
                     let message = format!("the analysis wrote a result that is not JSON: {e}");
-                    return mark_failed(pool, id, &message, now).await;
+                    return mark_failed(db, id, &message, now).await;
                 }
             };
-            let mut tx = pool.begin().await?;
-            sqlx::query("DELETE FROM job_haloes WHERE job = ?1")
-                .bind(id)
-                .execute(&mut *tx)
-                .await?;
-            if let Some(haloes) = parsed["haloes"].as_array() {
-                for (idx, h) in haloes.iter().enumerate() {
-                    sqlx::query(
-                        "INSERT INTO job_haloes (job, idx, n_bound, record) VALUES (?1, ?2, ?3, ?4)",
-                    )
-                    .bind(id)
-                    .bind(idx as i64)
-                    .bind(h["n_bound"].as_i64().unwrap_or(0))
-                    .bind(h.to_string())
-                    .execute(&mut *tx)
-                    .await?;
+            let parts = match result_parts(&parsed) {
+                Ok(parts) => parts,
+                Err(e) => {
+                    let message = format!("the result's parts cannot be serialized: {e}");
+                    return mark_failed(db, id, &message, now).await;
                 }
-            }
-            super::results::write_parts(&mut tx, id, &parsed).await?;
-            sqlx::query("INSERT OR REPLACE INTO job_results (job, document) VALUES (?1, ?2)")
-                .bind(id)
-                .bind(&document)
-                .execute(&mut *tx)
-                .await?;
-            sqlx::query(
-                "UPDATE jobs SET status = 'succeeded', stage = 'done', fraction = 1, error = NULL,
-                        timings = ?2, finished_at = ?3
-                 WHERE id = ?1",
-            )
-            .bind(id)
-            .bind(&timings)
-            .bind(now)
-            .execute(&mut *tx)
-            .await?;
-            tx.commit().await?;
+            };
+            let success = Success {
+                document: &document,
+                timings: &timings,
+                haloes: &halo_rows(&parsed),
+                parts: &parts,
+            };
+            db.record_success(id, success, now).await?;
             tracing::info!(job = id, "job succeeded");
         }
-        ExecOutcome::Cancelled => mark_cancelled(pool, id, now).await?,
+        ExecOutcome::Cancelled => {
+            tracing::info!(job = id, "job cancelled");
+            db.mark_cancelled(id, now).await?;
+        }
         ExecOutcome::Interrupted => {
             tracing::info!(job = id, "job interrupted by the stop; queued again");
-            sqlx::query(
-                "UPDATE jobs SET status = 'queued', attempts = MAX(attempts - 1, 0),
-                        stage = NULL, fraction = NULL, started_at = NULL
-                 WHERE id = ?1 AND status = 'running'",
-            )
-            .bind(id)
-            .execute(pool)
-            .await?;
+            db.requeue_interrupted(id).await?;
         }
-        ExecOutcome::Failed(message) => mark_failed(pool, id, &message, now).await?,
+        ExecOutcome::Failed(message) => mark_failed(db, id, &message, now).await?,
     }
     Ok(())
 }
 
-async fn mark_failed(
-    pool: &SqlitePool,
-    id: i64,
-    message: &str,
-    now: i64,
-) -> Result<(), sqlx::Error> {
+async fn mark_failed(db: &Db, id: i64, message: &str, now: i64) -> Result<(), DbError> {
     tracing::warn!(job = id, error = %message, "job failed");
-    sqlx::query("UPDATE jobs SET status = 'failed', error = ?2, finished_at = ?3 WHERE id = ?1")
-        .bind(id)
-        .bind(message)
-        .bind(now)
-        .execute(pool)
-        .await
-        .map(|_| ())
-}
-
-async fn mark_cancelled(pool: &SqlitePool, id: i64, now: i64) -> Result<(), sqlx::Error> {
-    tracing::info!(job = id, "job cancelled");
-    sqlx::query("UPDATE jobs SET status = 'cancelled', finished_at = ?2 WHERE id = ?1")
-        .bind(id)
-        .bind(now)
-        .execute(pool)
-        .await
-        .map(|_| ())
+    db.mark_failed(id, message, now).await
 }
 
 /// Writes a job's progress to its row, throttled, and learns of a cancel (or of the
 /// service stopping) on the way.
 struct JobProgress {
     handle: Handle,
-    pool: SqlitePool,
+    db: Db,
     workers: Arc<Workers>,
     id: i64,
     /// When the row was last written, and the stage it then showed.
@@ -472,30 +383,18 @@ impl JobProgress {
         );
         *last = Some((Instant::now(), stage));
         let query = async {
-            let cancel: Option<i64> = match report {
+            match report {
                 Some((stage, fraction)) => {
-                    sqlx::query_scalar(
-                        "UPDATE jobs SET stage = ?2, fraction = ?3 WHERE id = ?1
-                         RETURNING cancel_requested",
-                    )
-                    .bind(self.id)
-                    .bind(stage)
-                    .bind(fraction.clamp(0.0, 1.0))
-                    .fetch_optional(&self.pool)
-                    .await?
+                    self.db
+                        .set_progress(self.id, stage, fraction.clamp(0.0, 1.0))
+                        .await
                 }
-                None => {
-                    sqlx::query_scalar("SELECT cancel_requested FROM jobs WHERE id = ?1")
-                        .bind(self.id)
-                        .fetch_optional(&self.pool)
-                        .await?
-                }
-            };
-            Ok::<_, sqlx::Error>(cancel)
+                None => self.db.cancel_requested(self.id).await,
+            }
         };
         match self.handle.block_on(query) {
-            Ok(Some(1) | None) => self.cancelled.store(true, Ordering::SeqCst),
-            Ok(Some(_)) => {}
+            Ok(Some(true) | None) => self.cancelled.store(true, Ordering::SeqCst),
+            Ok(Some(false)) => {}
             Err(e) => tracing::warn!(job = self.id, error = %e, "writing progress failed"),
         }
     }
