@@ -726,7 +726,8 @@ fn j_n_matches_brute_force_integral() {
         (1.0 + (a * k + (b * k).powf(1.5) + (c * k).powi(2)).powf(nu)).powf(-1.0 / nu)
     };
     // K_n(x) ≈ 1 − n x²/(6(n+2)) + n x⁴/(120(n+4)) where the closed forms cancel badly.
-    let small = |n: f64, x: f64| 1.0 - n * x * x / (6.0 * (n + 2.0)) + n * x.powi(4) / (120.0 * (n + 4.0));
+    let small =
+        |n: f64, x: f64| 1.0 - n * x * x / (6.0 * (n + 2.0)) + n * x.powi(4) / (120.0 * (n + 4.0));
     let k3 = |x: f64| {
         if x < 1e-2 {
             small(3.0, x)
@@ -760,13 +761,19 @@ fn j_n_matches_brute_force_integral() {
         }
         s * h / 3.0 / (2.0 * std::f64::consts::PI.powi(2))
     };
-    assert!(rel(brute(&|_| 1.0, 0.0, 8.0), 0.51 * 0.51) < 1e-6, "τCDM's σ8");
+    assert!(
+        rel(brute(&|_| 1.0, 0.0, 8.0), 0.51 * 0.51) < 1e-6,
+        "τCDM's σ8"
+    );
     for big_r in [1.0, 2.0] {
         let s2 = ps.sigma_sq_tophat(big_r);
         for r in [0.5, 3.0, 12.0] {
             for (n, kernel) in [(3, &k3 as &dyn Fn(f64) -> f64), (5, &k5)] {
                 let (j, b) = (ps.j_n(n, r, big_r), brute(kernel, r, big_r));
-                assert!((j - b).abs() < 1e-8 * s2, "J_{n}({r}) at R = {big_r}: {j} vs {b}");
+                assert!(
+                    (j - b).abs() < 1e-8 * s2,
+                    "J_{n}({r}) at R = {big_r}: {j} vs {b}"
+                );
             }
         }
     }

@@ -285,14 +285,6 @@ fn the_measured_ic_spectrum_is_the_runs_input_spectrum() {
     assert!(chi2 < bound, "χ² = {chi2} for {dof} bins (bound {bound})");
     eprintln!("measured/analytic = {amplitude} ± {sigma_a}, χ² = {chi2} for {dof} bins");
 }
-        // |δ_k|² of each independent mode (half of the wave vectors) is exponential.
-        let sigma = b.analytic.unwrap() / (0.5 * b.modes as f64).sqrt();
-        chi2 += ((b.measured - b.analytic.unwrap()) / sigma).powi(2);
-        dof += 1;
-    }
-    assert!(dof >= 5, "{dof} bins");
-    assert!(chi2 < 3.0 * dof as f64, "χ² = {chi2} for {dof} bins");
-}
 
 #[test]
 fn the_metadata_spectrum_is_used_when_the_spec_has_none() {
