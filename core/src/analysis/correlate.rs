@@ -14,8 +14,9 @@ use super::document::{
     AlignmentModel, AmplitudeFit, CorrelationSet, CorrelationVariant, DirectEstimate, SpectrumBin,
     SpectrumReport,
 };
+use super::haloes::lagrangian_radius;
+use super::per_halo::PerHaloRecord;
 use super::spec::{CorrelationSpec, ShearMethod};
-use super::{ModelSpins, ProtoRecord, lagrangian_radius};
 
 /// A halo's position and spin.
 type Placed = ([f64; 3], [f64; 3]);
@@ -86,10 +87,9 @@ pub(super) struct Selection<'a> {
     pub(super) max_particles: Option<usize>,
     /// Snapshot index of the selection epoch.
     pub(super) at: usize,
-    pub(super) protos: &'a [ProtoRecord],
-    pub(super) models: &'a [ModelSpins],
-    /// `(method, index into ModelSpins::by_method)` for every method the records hold.
-    pub(super) methods: Vec<(ShearMethod, usize)>,
+    pub(super) records: &'a [PerHaloRecord],
+    /// Every method the records hold.
+    pub(super) methods: &'a [ShearMethod],
 }
 
 /// What is the same for every selection.
@@ -110,28 +110,23 @@ impl Common<'_> {
         let b = &spec.bins;
         let bins = Bins::log(b.r_min, b.r_max, b.count).expect("validated bins");
         let smoothing_mass = spec.smoothing_mass.unwrap_or_else(|| {
-            sel.protos
+            sel.records
                 .iter()
                 .map(|p| p.mass)
                 .fold(f64::INFINITY, f64::min)
         });
         let smoothing_radius = lagrangian_radius(smoothing_mass, self.rho_mean);
-        let k_ttt = sel
-            .methods
-            .iter()
-            .find(|(m, _)| *m == self.ttt_method)
-            .map(|(_, k)| *k)
-            .expect("the TTT method is run");
+        let ttt = self.ttt_method;
+        assert!(sel.methods.contains(&ttt), "the TTT method is run");
 
         let (ic, at) = (self.ic, sel.at);
         let true_at = |s: usize| -> Vec<Placed> {
-            sel.protos.iter().map(|p| (p.x[s], p.l_true[s])).collect()
+            sel.records.iter().map(|p| (p.x[s], p.l_true[s])).collect()
         };
-        let ttt_at = |pos: &dyn Fn(&ProtoRecord) -> [f64; 3]| -> Vec<Placed> {
-            sel.protos
+        let ttt_at = |pos: &dyn Fn(&PerHaloRecord) -> [f64; 3]| -> Vec<Placed> {
+            sel.records
                 .iter()
-                .zip(sel.models)
-                .filter_map(|(p, m)| Some((pos(p), m.by_method[k_ttt]?)))
+                .filter_map(|p| Some((pos(p), p.l_model.get(ttt)?)))
                 .collect()
         };
         let variants_input: [(&str, String, String, Vec<Placed>); 4] = [
@@ -151,7 +146,7 @@ impl Common<'_> {
                 "ttt_lagrangian",
                 "ttt".into(),
                 "lagrangian".into(),
-                ttt_at(&|p| p.proto.q_bar),
+                ttt_at(&|p| p.q_bar),
             ),
             (
                 "ttt_select",
@@ -232,19 +227,18 @@ impl Common<'_> {
         for (spins_name, spins_of) in [
             ("true_ic", SpinKind::True(ic)),
             ("true_select", SpinKind::True(at)),
-            ("ttt", SpinKind::Ttt(k_ttt)),
+            ("ttt", SpinKind::Ttt(ttt)),
         ] {
-            for &(method, k) in &sel.methods {
+            for &method in sel.methods {
                 let pairs: Vec<([f64; 3], Mat3)> = sel
-                    .protos
+                    .records
                     .iter()
-                    .zip(sel.models)
-                    .filter_map(|(p, m)| {
+                    .filter_map(|p| {
                         let l = match spins_of {
                             SpinKind::True(s) => p.l_true[s],
-                            SpinKind::Ttt(k) => m.by_method[k]?,
+                            SpinKind::Ttt(m) => p.l_model.get(m)?,
                         };
-                        Some((l, m.shear[k]?))
+                        Some((l, p.shear.get(method)?))
                     })
                     .collect();
                 let (l, t): (Vec<[f64; 3]>, Vec<Mat3>) = pairs.into_iter().unzip();
@@ -262,7 +256,7 @@ impl Common<'_> {
             figure: sel.figure.into(),
             min_particles: sel.min_particles,
             max_particles: sel.max_particles,
-            haloes: sel.protos.len(),
+            haloes: sel.records.len(),
             smoothing_mass,
             smoothing_radius,
             variants,
@@ -275,5 +269,5 @@ impl Common<'_> {
 #[derive(Clone, Copy)]
 enum SpinKind {
     True(usize),
-    Ttt(usize),
+    Ttt(ShearMethod),
 }

@@ -1,6 +1,11 @@
-//! Linear spin growth in time and the calibration of stopping fractions.
+//! Linear spin growth in time and the stopping fractions, given or calibrated.
 
 use crate::cosmology::Cosmology;
+use crate::stats::norm_ratio;
+
+use super::document::StoppingResult;
+use super::per_halo::PerHaloRecord;
+use super::spec::{Fraction, JobSpec, StoppingRule};
 
 /// Points of the a²Ḋ-against-t table outside Einstein–de Sitter.
 const TABLE_POINTS: usize = 4096;
@@ -11,6 +16,8 @@ const TABLE_POINTS: usize = 4096;
 /// because calibration evaluates it for every halo at every bisection step.
 pub(super) struct GrowthClock {
     eds: bool,
+    /// The selection snapshot's scale factor.
+    a_sel: f64,
     t_ic: f64,
     /// (ln t, ln G/G_ic), ascending in t.
     table: Vec<(f64, f64)>,
@@ -38,6 +45,7 @@ impl GrowthClock {
         };
         Self {
             eds,
+            a_sel,
             t_ic,
             table,
             cosmo: *cosmo,
@@ -129,4 +137,63 @@ pub(super) fn calibrate(
         }
     }
     Some(hi.exp())
+}
+
+/// The stopping fraction of every rule and method of the spec, in that order: given, or
+/// calibrated against the true spins at the selection snapshot `select`; a warning for each
+/// that cannot be calibrated.
+pub(super) fn stopping_fractions(
+    spec: &JobSpec,
+    records: &[PerHaloRecord],
+    (select, select_label): (usize, &str),
+    clock: &GrowthClock,
+    warnings: &mut Vec<String>,
+) -> Vec<StoppingResult> {
+    let t_sel = clock.t_over_t0(clock.a_sel);
+    let mut stopping = Vec::new();
+    for rule in &spec.stopping {
+        let t_x: Vec<Option<f64>> = records.iter().map(|r| r.stopping_time(rule.rule)).collect();
+        for &method in &spec.shear_methods {
+            let amp: Vec<Option<f64>> = records
+                .iter()
+                .map(|r| {
+                    r.l_model
+                        .get(method)
+                        .map(|l| norm_ratio(&l, &r.l_true[select]))
+                })
+                .collect();
+            let (fraction, calibrated) = match rule.fraction {
+                Fraction::Value(f) => (Some(f), false),
+                Fraction::Calibrate => (calibrate(clock, &amp, &t_x, t_sel), true),
+            };
+            if fraction.is_none() {
+                warnings.push(format!(
+                    "{} with {}: no stopping fraction brings the median of L_model/L_true at \
+                     {:?} to 1 (growth until then stays below it); its rows are left out",
+                    method.name(),
+                    rule.rule.row_name(),
+                    select_label
+                ));
+            }
+            let n_until_selection = match fraction {
+                Some(f) => t_x
+                    .iter()
+                    .filter(|t| t.is_none_or(|t| f * t >= t_sel))
+                    .count(),
+                None => 0,
+            };
+            stopping.push(StoppingResult {
+                rule: rule.rule.row_name().into(),
+                method: method.name().into(),
+                fraction,
+                calibrated,
+                z_stop: match (rule.rule, fraction) {
+                    (StoppingRule::Fixed, Some(f)) => Some(clock.redshift_at(f)),
+                    _ => None,
+                },
+                n_until_selection,
+            });
+        }
+    }
+    stopping
 }

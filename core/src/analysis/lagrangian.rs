@@ -9,17 +9,19 @@ use crate::snapshot::lattice::{
     MAX_UNWRAPPABLE_DISPLACEMENT, crossed_fraction,
 };
 use crate::snapshot::{LatticeCheck, Snapshot};
-use crate::torque::tophat::{DisplacementField, SmoothedDerivatives, TophatEvaluation, Window};
+use crate::torque::tophat::{
+    DisplacementField, SmoothedDerivatives, SmoothingPlan, TophatEvaluation, Window,
+};
 
-use super::AnalysisError;
 use super::document::LagrangianInfo;
+use super::error::AnalysisError;
 use super::spec::{TophatEvaluationSpec, TophatSpec};
 
 enum Source<'a> {
     Lattice(LatticeCheck),
     Snapshot {
         snap: &'a Snapshot,
-        index: &'a IdIndex,
+        index: IdIndex,
         label: String,
         /// (n, half_cell) when the positions are exactly the nodes of an n³ grid.
         grid: Option<(usize, bool)>,
@@ -128,7 +130,7 @@ impl<'a> LagrangianPositions<'a> {
     /// of an evolved state; a named IC or a given q with large displacements gives a warning.
     pub(super) fn new(
         ic: &'a Snapshot,
-        lagrangian: Option<(&'a Snapshot, &'a IdIndex, &str)>,
+        lagrangian: Option<(&'a Snapshot, IdIndex, &str)>,
         ic_label: &str,
         role: IcRole,
     ) -> Result<Self, AnalysisError> {
@@ -179,9 +181,10 @@ impl<'a> LagrangianPositions<'a> {
                 })
             }
             Some((snap, index, label)) => {
+                let by_id = &index;
                 let d2 = ic.ids.iter().zip(&ic.pos).map(|(&id, x)| {
                     // The caller checked that every ID is in every snapshot.
-                    let q = index.get(id).map_or(*x, |j| snap.pos[j]);
+                    let q = by_id.get(id).map_or(*x, |j| snap.pos[j]);
                     (0..3)
                         .map(|d| min_image(x[d] - q[d], box_size).powi(2))
                         .sum::<f64>()
@@ -201,7 +204,7 @@ impl<'a> LagrangianPositions<'a> {
                         let shift = if half_cell { 0.5 } else { 0.0 };
                         let crossed = crossed_fraction(n, h, || {
                             ic.ids.iter().zip(&ic.pos).filter_map(move |(&id, x)| {
-                                let q = snap.pos[index.get(id)?];
+                                let q = snap.pos[by_id.get(id)?];
                                 let g = q.map(|c| node(c, h, shift, n));
                                 let d = [0, 1, 2].map(|c| min_image(x[c] - q[c], box_size));
                                 Some(((g[0] * n + g[1]) * n + g[2], d))
@@ -377,11 +380,13 @@ impl IcField {
         third: bool,
         progress: &dyn Progress,
     ) -> Result<Vec<SmoothedDerivatives>, AnalysisError> {
-        progress.check()?;
-        let shifted: Vec<([f64; 3], f64)> = points
-            .iter()
-            .map(|(q, r)| (q.map(|c| c - self.offset), *r))
-            .collect();
+        let radii: Vec<f64> = points.iter().map(|&(_, r)| r).collect();
+        self.smoothed_planned(points, window, self.plan(tophat, &radii), third, progress)
+    }
+
+    /// How `tophat` evaluates points of these radii (all of them): see
+    /// [`DisplacementField::plan`].
+    pub(super) fn plan(&self, tophat: &TophatSpec, radii: &[f64]) -> SmoothingPlan {
         let evaluation = match tophat.evaluation {
             TophatEvaluationSpec::Auto => TophatEvaluation::Auto,
             TophatEvaluationSpec::Exact => TophatEvaluation::Exact,
@@ -389,9 +394,27 @@ impl IcField {
                 radius_ratio: tophat.radius_ratio,
             },
         };
+        self.field.plan(evaluation, radii)
+    }
+
+    /// [`IcField::smoothed_derivatives_with`] as `plan` says, so that a subset of the points
+    /// the plan was made for gives what the whole set would.
+    pub(super) fn smoothed_planned(
+        &self,
+        points: &[([f64; 3], f64)],
+        window: Window,
+        plan: SmoothingPlan,
+        third: bool,
+        progress: &dyn Progress,
+    ) -> Result<Vec<SmoothedDerivatives>, AnalysisError> {
+        progress.check()?;
+        let shifted: Vec<([f64; 3], f64)> = points
+            .iter()
+            .map(|(q, r)| (q.map(|c| c - self.offset), *r))
+            .collect();
         Ok(self
             .field
-            .smoothed_many_window(&shifted, window, evaluation, third, progress)?)
+            .smoothed_planned(&shifted, window, plan, third, progress)?)
     }
 }
 

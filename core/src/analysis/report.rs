@@ -7,7 +7,9 @@ use super::document::{
     Band, Evolution, EvolutionPoint, Histogram, LateEvolution, PowerLawFit, SubsampleRows,
     Subsamples,
 };
-use super::tables::{Inputs, Series, ic_rows};
+use super::per_halo::PerHaloRecord;
+use super::spec::ShearMethod;
+use super::tables::{Inputs, Prediction, Series, ic_rows};
 
 /// Amplitude-ratio bins: 0.1 dex from 10⁻³ to 10³.
 fn ratio_edges() -> Vec<f64> {
@@ -134,9 +136,8 @@ pub(super) fn evolution(inp: &Inputs) -> Evolution {
     let t_sel = inp.t_sel;
     let mut points = Vec::new();
     for &s in inp.timeline {
-        let per_halo = |f: &dyn Fn(&super::ProtoRecord) -> f64| -> Vec<f64> {
-            inp.protos.iter().map(f).collect()
-        };
+        let per_halo =
+            |f: &dyn Fn(&PerHaloRecord) -> f64| -> Vec<f64> { inp.records.iter().map(f).collect() };
         let t = inp.clock.t_over_t0(inp.snaps[s].snapshot.scale_factor);
         points.push(EvolutionPoint {
             label: inp.snaps[s].label.clone(),
@@ -179,13 +180,13 @@ pub(super) fn evolution(inp: &Inputs) -> Evolution {
             upto[upto.len() - 1],
         ];
         let weak = inp.spec.subsamples.weak_evolution;
-        let mag = |p: &super::ProtoRecord, s: usize| {
+        let mag = |p: &PerHaloRecord, s: usize| {
             let l = p.l_true[s];
             (l[0] * l[0] + l[1] * l[1] + l[2] * l[2]).sqrt()
         };
-        let n = inp.protos.len() as f64;
+        let n = inp.records.len() as f64;
         let (mut falling, mut rising, mut weak_n) = (Vec::new(), Vec::new(), 0usize);
-        for p in inp.protos {
+        for p in inp.records {
             let [a, b, c] = last3.map(|s| mag(p, s));
             if a > b && b > c {
                 falling.push(1.0 - c / a);
@@ -216,7 +217,7 @@ pub(super) fn evolution(inp: &Inputs) -> Evolution {
 fn subsample(
     series: &[Series],
     mask: &[bool],
-    methods: &[&str],
+    methods: &[String],
     selection: String,
 ) -> SubsampleRows {
     let n_haloes = mask.iter().filter(|m| **m).count();
@@ -245,18 +246,21 @@ fn fraction_improved(pairs: impl Iterator<Item = (f64, f64)>) -> Option<f64> {
 /// §§5–6 subsamples.
 pub(super) fn subsamples(inp: &Inputs, series: &[Series]) -> Subsamples {
     let cfg = &inp.spec.subsamples;
-    let n = inp.protos.len();
-    let methods = inp.ic_methods();
-    let all: Vec<&str> = methods.clone();
+    let n = inp.records.len();
+    let all: Vec<String> = inp.ic_predictions().iter().map(|p| p.name()).collect();
     let ic = inp.roles.ic;
-    let ic_series = |name: &str| series.iter().find(|s| s.at_ic && s.key.method == name);
+    let ic_series = |p: Prediction| {
+        let name = p.name();
+        series.iter().find(|s| s.at_ic && s.key.method == name)
+    };
+    let tophat = Prediction::Second(ShearMethod::Tophat);
     // The paper's standard TTT: the top-hat method, or the first one asked for.
-    let primary = ic_series("tophat").or_else(|| series.iter().find(|s| s.at_ic));
+    let primary = ic_series(tophat).or_else(|| series.iter().find(|s| s.at_ic));
 
     let large: Vec<bool> = inp
-        .protos
+        .records
         .iter()
-        .map(|p| p.proto.q_rel.len() >= cfg.large_min_particles)
+        .map(|p| p.n_particles >= cfg.large_min_particles)
         .collect();
     let good: Vec<bool> = (0..n)
         .map(|i| primary.is_some_and(|s| s.angle[i] <= cfg.good_angle_deg))
@@ -276,7 +280,7 @@ pub(super) fn subsamples(inp: &Inputs, series: &[Series]) -> Subsamples {
 
     // Deciles of |L_true(t_ic)| / M.
     let j: Vec<f64> = inp
-        .protos
+        .records
         .iter()
         .map(|p| {
             let l = p.l_true[ic];
@@ -307,7 +311,7 @@ pub(super) fn subsamples(inp: &Inputs, series: &[Series]) -> Subsamples {
         })
         .collect();
 
-    let (two, three) = (ic_series("tophat"), ic_series("tophat+3rd"));
+    let (two, three) = (ic_series(tophat), ic_series(Prediction::WithThird));
     let (mut severe_over, mut severe_under, mut amplitude_good) = (None, None, None);
     let (mut severe_improved, mut misaligned_improved, mut aligned_improved) = (None, None, None);
     if let (Some(two), Some(three)) = (two, three) {
@@ -319,7 +323,7 @@ pub(super) fn subsamples(inp: &Inputs, series: &[Series]) -> Subsamples {
             .iter()
             .map(|&r| (r - 1.0).abs() < cfg.good_amplitude)
             .collect();
-        let pair = ["tophat", "tophat+3rd"];
+        let pair = [tophat.name(), Prediction::WithThird.name()];
         severe_over = Some(subsample(
             series,
             &over,

@@ -4,10 +4,11 @@
 use crate::stats::{angle_deg, norm_ratio, summarize};
 
 use super::document::{Row, RowKey, StoppingResult, Tables};
-use super::growth::GrowthClock;
-use super::growth::stop_time;
-use super::spec::JobSpec;
-use super::{LabelledSnapshot, ModelSpins, ProtoRecord, Roles, add, nominal_redshift};
+use super::growth::{GrowthClock, stop_time};
+use super::inputs::LabelledSnapshot;
+use super::per_halo::PerHaloRecord;
+use super::roles::{Roles, nominal_redshift};
+use super::spec::{JobSpec, ShearMethod, StoppingRule};
 
 /// Everything the statistics need.
 pub(super) struct Inputs<'a> {
@@ -16,8 +17,7 @@ pub(super) struct Inputs<'a> {
     /// The IC, intermediate and selection snapshots in time order.
     pub timeline: &'a [usize],
     pub spec: &'a JobSpec,
-    pub protos: &'a [ProtoRecord],
-    pub models: &'a [ModelSpins],
+    pub records: &'a [PerHaloRecord],
     pub stopping: &'a [StoppingResult],
     pub clock: &'a GrowthClock,
     pub t_sel: f64,
@@ -34,33 +34,47 @@ impl Inputs<'_> {
         self.clock.growth_until(self.clock.t_over_t0(a))
     }
 
-    /// The IC-time spin of method `name` (`tophat+3rd` included) for halo i.
-    pub(super) fn model(&self, name: &str, i: usize) -> Option<[f64; 3]> {
-        let m = &self.models[i];
-        if name == "tophat+3rd" {
-            let k = self.method_index("tophat")?;
-            return Some(add(&m.by_method[k]?, &m.third?));
+    /// The IC-time spin of a prediction for halo i.
+    pub(super) fn model(&self, prediction: Prediction, i: usize) -> Option<[f64; 3]> {
+        let r = &self.records[i];
+        match prediction {
+            Prediction::Second(method) => r.l_model.get(method),
+            Prediction::WithThird => {
+                let [a, b] = [r.l_model.get(ShearMethod::Tophat)?, r.l_third?];
+                Some([a[0] + b[0], a[1] + b[1], a[2] + b[2]])
+            }
         }
-        m.by_method[self.method_index(name)?]
     }
 
-    fn method_index(&self, name: &str) -> Option<usize> {
-        self.spec
-            .shear_methods
-            .iter()
-            .position(|m| m.name() == name)
-    }
-
-    /// The IC-time methods in row order: each method, with `tophat+3rd` after `tophat`.
-    pub(super) fn ic_methods(&self) -> Vec<&'static str> {
+    /// The IC-time predictions in row order: each method, with the third-order one after the
+    /// top-hat.
+    pub(super) fn ic_predictions(&self) -> Vec<Prediction> {
         let mut out = Vec::new();
-        for m in &self.spec.shear_methods {
-            out.push(m.name());
-            if m.name() == "tophat" && self.spec.third_order {
-                out.push("tophat+3rd");
+        for &m in &self.spec.shear_methods {
+            out.push(Prediction::Second(m));
+            if m == ShearMethod::Tophat && self.spec.third_order {
+                out.push(Prediction::WithThird);
             }
         }
         out
+    }
+}
+
+/// An IC-time TTT prediction: a method's second-order spin, or the top-hat one with the
+/// third-order term.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Prediction {
+    Second(ShearMethod),
+    WithThird,
+}
+
+impl Prediction {
+    /// The name of its rows: the method's, or the top-hat's with `+3rd`.
+    pub(super) fn name(self) -> String {
+        match self {
+            Self::Second(m) => m.name().to_string(),
+            Self::WithThird => format!("{}+3rd", ShearMethod::Tophat.name()),
+        }
     }
 }
 
@@ -109,9 +123,9 @@ fn compare(
 
 /// Every comparison the snapshots and the spec allow, in the order of the paper's tables.
 pub(super) fn series(inp: &Inputs) -> Vec<Series> {
-    let n = inp.protos.len();
+    let n = inp.records.len();
     let (ic, sel) = (inp.roles.ic, inp.roles.select);
-    let l_true = |s: usize| move |i: usize| Some(inp.protos[i].l_true[s]);
+    let l_true = |s: usize| move |i: usize| Some(inp.records[i].l_true[s]);
     let mut out = Vec::new();
     let mut push = |key: RowKey,
                     figs: (Option<&'static str>, Option<&'static str>),
@@ -126,12 +140,10 @@ pub(super) fn series(inp: &Inputs) -> Vec<Series> {
             at_ic,
         });
     };
-    let ic_methods = inp.ic_methods();
-
     // TTT/NB at the IC time (Figs 1 and 7).
-    for &m in &ic_methods {
+    for m in inp.ic_predictions() {
         push(
-            key("TTT/NB", m, inp.z(ic), None, None),
+            key("TTT/NB", &m.name(), inp.z(ic), None, None),
             (Some("1"), Some("7")),
             compare(n, |_| 1.0, |i| inp.model(m, i), l_true(ic)),
             true,
@@ -139,7 +151,7 @@ pub(super) fn series(inp: &Inputs) -> Vec<Series> {
     }
     // ZA/NB and TTT/NB at each intermediate snapshot, then at the selection one, grown until
     // the snapshot (the first intermediate is the paper's z = 3: Figs 3 and 8).
-    let second_order: Vec<&'static str> = inp.spec.shear_methods.iter().map(|m| m.name()).collect();
+    let second_order = &inp.spec.shear_methods;
     for (k, &s) in inp.roles.others.iter().chain([&sel]).enumerate() {
         let g = inp.growth_to(s);
         let figs = if k == 0 && s != sel {
@@ -153,11 +165,11 @@ pub(super) fn series(inp: &Inputs) -> Vec<Series> {
             compare(n, |_| g, l_true(ic), l_true(s)),
             false,
         );
-        for &m in &second_order {
+        for &m in second_order {
             push(
-                key("TTT/NB", m, inp.z(s), None, Some("none")),
+                key("TTT/NB", m.name(), inp.z(s), None, Some("none")),
                 figs,
-                compare(n, |_| g, |i| inp.model(m, i), l_true(s)),
+                compare(n, |_| g, |i| inp.model(Prediction::Second(m), i), l_true(s)),
                 false,
             );
         }
@@ -166,16 +178,16 @@ pub(super) fn series(inp: &Inputs) -> Vec<Series> {
     for rule in &inp.spec.stopping {
         let name = rule.rule.row_name();
         let fig = match rule.rule {
-            super::spec::StoppingRule::Turnaround => "6a",
-            super::spec::StoppingRule::FirstAxis => "6b",
-            super::spec::StoppingRule::Fixed => "6c",
+            StoppingRule::Turnaround => "6a",
+            StoppingRule::FirstAxis => "6b",
+            StoppingRule::Fixed => "6c",
         };
         let results: Vec<&StoppingResult> =
             inp.stopping.iter().filter(|s| s.rule == name).collect();
-        for &m in &second_order {
+        for &m in second_order {
             let Some(f) = results
                 .iter()
-                .find(|s| s.method == m)
+                .find(|s| s.method == m.name())
                 .and_then(|s| s.fraction)
             else {
                 continue;
@@ -183,14 +195,19 @@ pub(super) fn series(inp: &Inputs) -> Vec<Series> {
             let grow = |i: usize| {
                 inp.clock.growth_until(stop_time(
                     f,
-                    inp.models[i].stopping_time(rule.rule),
+                    inp.records[i].stopping_time(rule.rule),
                     inp.t_sel,
                 ))
             };
             push(
-                key("TTT/NB", m, inp.z(sel), None, Some(name)),
+                key("TTT/NB", m.name(), inp.z(sel), None, Some(name)),
                 (Some(fig), Some("10")),
-                compare(n, grow, |i| inp.model(m, i), l_true(sel)),
+                compare(
+                    n,
+                    grow,
+                    |i| inp.model(Prediction::Second(m), i),
+                    l_true(sel),
+                ),
                 false,
             );
         }
@@ -199,7 +216,7 @@ pub(super) fn series(inp: &Inputs) -> Vec<Series> {
             let grow = |i: usize| {
                 inp.clock.growth_until(stop_time(
                     f,
-                    inp.models[i].stopping_time(rule.rule),
+                    inp.records[i].stopping_time(rule.rule),
                     inp.t_sel,
                 ))
             };
@@ -243,45 +260,45 @@ pub(super) fn series(inp: &Inputs) -> Vec<Series> {
     }
     // TTT/TTT at the IC time: methods against each other, and the third-order term alone
     // against the second order (Fig. 2).
-    let has = |m: &str| second_order.contains(&m);
-    if has("tophat") && has("fit_total") {
-        push(
-            key("TTT/TTT", "tophat/fit_total", inp.z(ic), None, None),
-            (None, None),
+    use ShearMethod::{FitExternal, FitTotal, Tophat};
+    let has = |m: ShearMethod| second_order.contains(&m);
+    let against = |a: ShearMethod, b: ShearMethod| {
+        (
+            key(
+                "TTT/TTT",
+                &format!("{}/{}", a.name(), b.name()),
+                inp.z(ic),
+                None,
+                None,
+            ),
             compare(
                 n,
                 |_| 1.0,
-                |i| inp.model("tophat", i),
-                |i| inp.model("fit_total", i),
+                |i| inp.model(Prediction::Second(a), i),
+                |i| inp.model(Prediction::Second(b), i),
             ),
-            false,
-        );
+        )
+    };
+    if has(Tophat) && has(FitTotal) {
+        let (k, values) = against(Tophat, FitTotal);
+        push(k, (None, None), values, false);
     }
-    if has("tophat") && inp.spec.third_order {
+    if has(Tophat) && inp.spec.third_order {
         push(
             key("TTT/TTT", "3rd/2nd", inp.z(ic), None, None),
             (Some("2"), Some("2")),
             compare(
                 n,
                 |_| 1.0,
-                |i| inp.models[i].third,
-                |i| inp.model("tophat", i),
+                |i| inp.records[i].l_third,
+                |i| inp.model(Prediction::Second(Tophat), i),
             ),
             false,
         );
     }
-    if has("fit_external") && has("fit_total") {
-        push(
-            key("TTT/TTT", "fit_external/fit_total", inp.z(ic), None, None),
-            (None, None),
-            compare(
-                n,
-                |_| 1.0,
-                |i| inp.model("fit_external", i),
-                |i| inp.model("fit_total", i),
-            ),
-            false,
-        );
+    if has(FitExternal) && has(FitTotal) {
+        let (k, values) = against(FitExternal, FitTotal);
+        push(k, (None, None), values, false);
     }
     out
 }
@@ -306,7 +323,11 @@ pub(super) fn tables(series: &[Series]) -> Tables {
 }
 
 /// Rows of the IC-time series restricted to the haloes with `mask[i]`.
-pub(super) fn ic_rows(series: &[Series], mask: &[bool], methods: &[&str]) -> (Vec<Row>, Vec<Row>) {
+pub(super) fn ic_rows(
+    series: &[Series],
+    mask: &[bool],
+    methods: &[String],
+) -> (Vec<Row>, Vec<Row>) {
     let pick = |v: &[f64]| -> Vec<f64> {
         v.iter()
             .zip(mask)
@@ -316,7 +337,7 @@ pub(super) fn ic_rows(series: &[Series], mask: &[bool], methods: &[&str]) -> (Ve
     };
     let chosen = series
         .iter()
-        .filter(|s| s.at_ic && methods.contains(&s.key.method.as_str()));
+        .filter(|s| s.at_ic && methods.contains(&s.key.method));
     let mut amplitude = Vec::new();
     let mut angle = Vec::new();
     for s in chosen {

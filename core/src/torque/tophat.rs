@@ -18,7 +18,10 @@
 //! division in Fourier space, so free) on a grid twice as fine, built as 8 coarse transforms
 //! shifted by half a cell — memory stays at the stored field plus 2.5 complex N³ buffers — and
 //! combined across the 8 nearest radii by Lagrange interpolation in ln R. On grid points at a
-//! radius of the set the result equals the exact sum to rounding.
+//! radius of the set the result equals the exact sum to rounding. The set starts at the
+//! smallest radius of the points; [`DisplacementField::plan`] fixes it (and resolves
+//! [`TophatEvaluation::Auto`]) for the whole set in advance, so that any subset of the points,
+//! a range of haloes, evaluates to the same bits as within the whole.
 //!
 //! Why not tricubic Lagrange on the lattice: the top-hat window falls off only as (kR)⁻², so
 //! much of the third derivatives' signal sits near Nyquist, where no local stencil on the
@@ -197,6 +200,21 @@ impl DisplacementField {
         });
         SmoothedDerivatives { gradient, hessian }
     }
+}
+
+/// A [`TophatEvaluation`] resolved for a given set of points, by
+/// [`DisplacementField::plan`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SmoothingPlan {
+    /// The exact sum per point.
+    Exact,
+    /// The grid evaluation on the radii `smallest_radius · radius_ratio^m`.
+    Grid {
+        /// Ratio of neighbouring smoothing radii (> 1).
+        radius_ratio: f64,
+        /// The smallest radius of the set (Mpc/h); infinite when no point is on the grid.
+        smallest_radius: f64,
+    },
 }
 
 /// How [`DisplacementField::smoothed_many`] evaluates the smoothed derivatives.
@@ -445,8 +463,22 @@ impl DisplacementField {
         third: bool,
         progress: &dyn Progress,
     ) -> Result<Vec<SmoothedDerivatives>, Cancelled> {
+        let radii: Vec<f64> = points.iter().map(|&(_, r)| r).collect();
+        let plan = self.plan(evaluation, &radii);
+        self.smoothed_planned(points, window, plan, third, progress)
+    }
+
+    /// How [`DisplacementField::smoothed_many_window`] would evaluate points of these radii
+    /// (all of them, non-finite ones included): [`TophatEvaluation::Auto`] resolved by their
+    /// number, and in grid mode the radius set fixed by the smallest radius of at least one
+    /// lattice spacing. [`DisplacementField::smoothed_planned`] then evaluates any subset of
+    /// the points as the whole set would, to the bit.
+    ///
+    /// # Panics
+    /// For [`TophatEvaluation::Grid`] with a ratio that is not finite and above 1.
+    pub fn plan(&self, evaluation: TophatEvaluation, radii: &[f64]) -> SmoothingPlan {
         let evaluation = match evaluation {
-            TophatEvaluation::Auto if points.len() <= TophatEvaluation::AUTO_EXACT_MAX_POINTS => {
+            TophatEvaluation::Auto if radii.len() <= TophatEvaluation::AUTO_EXACT_MAX_POINTS => {
                 TophatEvaluation::Exact
             }
             TophatEvaluation::Auto => TophatEvaluation::Grid {
@@ -460,19 +492,54 @@ impl DisplacementField {
                     radius_ratio.is_finite() && radius_ratio > 1.0,
                     "radius ratio {radius_ratio} must be finite and above 1"
                 );
-                self.smoothed_grid(
-                    points,
-                    GridScheme {
-                        ratio: radius_ratio,
-                        radius_width: RADIUS_STENCIL,
-                        width: STENCIL,
-                        oversample: OVERSAMPLE,
-                    },
-                    window,
-                    third,
-                    progress,
-                )
+                let spacing = self.box_size / self.n as f64;
+                let smallest_radius = radii
+                    .iter()
+                    .map(|r| r.abs())
+                    .filter(|r| r.is_finite() && *r >= MIN_GRID_RADIUS * spacing)
+                    .fold(f64::INFINITY, f64::min);
+                SmoothingPlan::Grid {
+                    radius_ratio,
+                    smallest_radius,
+                }
             }
+            _ => SmoothingPlan::Exact,
+        }
+    }
+
+    /// [`DisplacementField::smoothed_many_window`] as `plan` says.
+    ///
+    /// # Errors
+    /// As [`DisplacementField::smoothed_many`].
+    ///
+    /// # Panics
+    /// In grid mode, for a finite radius of at least one lattice spacing below the plan's
+    /// smallest one.
+    pub fn smoothed_planned(
+        &self,
+        points: &[([f64; 3], f64)],
+        window: Window,
+        plan: SmoothingPlan,
+        third: bool,
+        progress: &dyn Progress,
+    ) -> Result<Vec<SmoothedDerivatives>, Cancelled> {
+        match plan {
+            SmoothingPlan::Grid {
+                radius_ratio,
+                smallest_radius,
+            } => self.smoothed_grid(
+                points,
+                GridScheme {
+                    ratio: radius_ratio,
+                    radius_width: RADIUS_STENCIL,
+                    width: STENCIL,
+                    oversample: OVERSAMPLE,
+                },
+                smallest_radius,
+                window,
+                third,
+                progress,
+            ),
             _ => {
                 let tally = Tally {
                     progress,
@@ -508,6 +575,7 @@ impl DisplacementField {
         &self,
         points: &[([f64; 3], f64)],
         scheme: GridScheme,
+        r_min: f64,
         window: Window,
         third: bool,
         progress: &dyn Progress,
@@ -547,10 +615,10 @@ impl DisplacementField {
         // Radius nodes: node m is r_min·ratio^(m − below), so the smallest radius is a node
         // exactly and every point has `below` nodes under it for the stencil in ln R.
         let below = radius_width / 2 - 1;
-        let r_min = grid
-            .iter()
-            .map(|&s| points[s].1.abs())
-            .fold(f64::INFINITY, f64::min);
+        assert!(
+            grid.iter().all(|&s| points[s].1.abs() >= r_min),
+            "a radius below the smallest {r_min} of the plan"
+        );
         let h = ratio.ln();
         let mut per_radius: Vec<Vec<(usize, f64)>> = Vec::new();
         let mut located = Vec::with_capacity(grid.len());
@@ -951,10 +1019,23 @@ mod tests {
                 width,
                 oversample,
             };
+            let radii: Vec<f64> = pts.iter().map(|&(_, r)| r).collect();
+            let SmoothingPlan::Grid {
+                smallest_radius, ..
+            } = field.plan(
+                TophatEvaluation::Grid {
+                    radius_ratio: ratio,
+                },
+                &radii,
+            )
+            else {
+                unreachable!("a grid plan")
+            };
             field
                 .smoothed_grid(
                     pts,
                     scheme,
+                    smallest_radius,
                     Window::TopHat,
                     true,
                     &crate::progress::NoProgress,
