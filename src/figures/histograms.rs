@@ -2,6 +2,7 @@
 //! paper figure each histogram is tagged with.
 
 use serde_json::Value;
+use ttt_core::analysis::spec::ShearMethod;
 
 use super::plot::{Axis, LegendEntry, Mark, Panel, Role, Scale, Series, Style};
 use super::{Doc, FigureError, FigureInfo, Sample, Variants, num, short, text};
@@ -68,12 +69,25 @@ fn panel_key(h: &Histogram<'_>) -> String {
     )
 }
 
+/// The legend of a histogram; a method's rows are told by parsing their name into
+/// [`ShearMethod`], so no method's name is spelled here.
 fn variant_label(comparison: &str, method: &str) -> String {
+    let tophat = ShearMethod::Tophat.name();
+    let shear = match serde_json::from_value::<ShearMethod>(Value::from(method)) {
+        Ok(ShearMethod::Tophat) => Some("top-hat shear"),
+        Ok(ShearMethod::FitTotal) => Some("fitted total shear"),
+        Ok(ShearMethod::FitExternal) => Some("fitted external shear"),
+        Err(_) => None,
+    };
+    if comparison == "TTT/NB" {
+        if let Some(shear) = shear {
+            return format!("TTT, {shear}");
+        }
+        if method.strip_suffix("+3rd") == Some(tophat) {
+            return "TTT + third order, top-hat shear".into();
+        }
+    }
     match (comparison, method) {
-        ("TTT/NB", "tophat") => "TTT, top-hat shear".into(),
-        ("TTT/NB", "tophat+3rd") => "TTT + third order, top-hat shear".into(),
-        ("TTT/NB", "fit_total") => "TTT, fitted total shear".into(),
-        ("TTT/NB", "fit_external") => "TTT, fitted external shear".into(),
         ("ZA/NB", _) => "Zel'dovich velocities".into(),
         ("NB/NB", _) => "N-body".into(),
         ("TTT/TTT", "3rd/2nd") => "third- versus second-order TTT".into(),
@@ -116,7 +130,8 @@ fn panel_title(doc: &Doc<'_>, first: &Histogram<'_>) -> String {
                 .flatten()
                 .and_then(|rules| {
                     rules.iter().find(|r| {
-                        text(r, "rule") == Some(rule) && text(r, "method") == Some("tophat")
+                        text(r, "rule") == Some(rule)
+                            && text(r, "method") == Some(ShearMethod::Tophat.name())
                     })
                 })
                 .and_then(|r| num(r, "fraction"));
