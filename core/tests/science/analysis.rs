@@ -5,43 +5,16 @@
 // Vector components are indexed alongside their shifts and references.
 #![allow(clippy::needless_range_loop)]
 
-use std::fs::File;
-use std::io::BufReader;
-
 use serde_json::Value;
 use ttt_core::analysis::spec::{CosmologySpec, HeaderCosmology, JobSpec, TophatEvaluationSpec};
 use ttt_core::analysis::{AnalysisResult, LabelledSnapshot, RunContext, run};
 use ttt_core::progress::NoProgress;
-use ttt_core::snapshot::{Snapshot, SnapshotUnits, gadget};
+use ttt_core::snapshot::Snapshot;
 
-const FIXTURE: &str = concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/../tests/fixtures/gadget4-tcdm-32"
-);
-
-const LABELS: [(&str, &str); 6] = [
-    ("z50", "snapshot_000"),
-    ("z3", "snapshot_001"),
-    ("z1.2", "snapshot_002"),
-    ("z0.6", "snapshot_003"),
-    ("z0.2", "snapshot_004"),
-    ("z0", "snapshot_005"),
-];
-
-fn snapshot(name: &str) -> Snapshot {
-    let path = format!("{FIXTURE}/format1/{name}");
-    let (file, _) = gadget::read_file(&mut BufReader::new(File::open(path).unwrap())).unwrap();
-    Snapshot::from_gadget(file, &SnapshotUnits::default(), 1).unwrap()
-}
+use crate::common::{FIXTURE, LABELS, labelled};
 
 fn fixture() -> Vec<LabelledSnapshot> {
-    LABELS
-        .iter()
-        .map(|(label, name)| LabelledSnapshot {
-            label: (*label).into(),
-            snapshot: snapshot(name),
-        })
-        .collect()
+    labelled(&LABELS)
 }
 
 fn reference_spec() -> JobSpec {
@@ -57,7 +30,7 @@ fn analyse(snaps: &[LabelledSnapshot], spec: &JobSpec) -> AnalysisResult {
 
 fn summary(selection: &str) -> Value {
     let text =
-        std::fs::read_to_string(format!("{FIXTURE}/reference/{selection}/summary.json")).unwrap();
+        std::fs::read_to_string(format!("{FIXTURE}reference/{selection}/summary.json")).unwrap();
     serde_json::from_str(&text).unwrap()
 }
 
@@ -140,7 +113,7 @@ fn every_reference_row_without_unbinding_is_reproduced() {
 #[test]
 fn per_halo_records_match_the_reference() {
     let result = analyse(&fixture(), &reference_spec());
-    let text = std::fs::read_to_string(format!("{FIXTURE}/reference/unbound/haloes.csv")).unwrap();
+    let text = std::fs::read_to_string(format!("{FIXTURE}reference/unbound/haloes.csv")).unwrap();
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
     let col = |name: &str| header.iter().position(|h| *h == name).unwrap();

@@ -3,6 +3,7 @@
 use std::fs::File;
 use std::io::BufReader;
 
+use ttt_core::analysis::LabelledSnapshot;
 use ttt_core::snapshot::gadget;
 use ttt_core::snapshot::{Snapshot, SnapshotUnits};
 
@@ -18,4 +19,25 @@ pub fn snapshot(name: &str) -> Snapshot {
     let path = format!("{FIXTURE}format1/{name}");
     let (file, _) = gadget::read_file(&mut BufReader::new(File::open(path).unwrap())).unwrap();
     Snapshot::from_gadget(file, &SnapshotUnits::default(), 1).unwrap()
+}
+
+/// The six snapshots of the run, labelled by their nominal redshifts.
+pub const LABELS: [(&str, &str); 6] = [
+    ("z50", "snapshot_000"),
+    ("z3", "snapshot_001"),
+    ("z1.2", "snapshot_002"),
+    ("z0.6", "snapshot_003"),
+    ("z0.2", "snapshot_004"),
+    ("z0", "snapshot_005"),
+];
+
+/// The snapshots `(label, file)` of `names`, read with [`snapshot`].
+pub fn labelled(names: &[(&str, &str)]) -> Vec<LabelledSnapshot> {
+    names
+        .iter()
+        .map(|(label, name)| LabelledSnapshot {
+            label: (*label).into(),
+            snapshot: snapshot(name),
+        })
+        .collect()
 }

@@ -13,6 +13,7 @@ mod haloes;
 mod protohalo;
 mod spec_schema;
 mod spin_correlations;
+mod stages;
 mod synth;
 mod tophat_grid;
 mod torque;

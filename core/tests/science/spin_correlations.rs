@@ -12,21 +12,15 @@ use ttt_core::analysis::{LabelledSnapshot, RunContext, run};
 use ttt_core::progress::NoProgress;
 use ttt_core::spectrum::{PowerSpectrum, Transfer};
 
-use crate::common::snapshot;
+use crate::common::labelled;
 
 /// The IC, z = 1.2 and z = 0 snapshots of the run.
 fn fixture() -> Vec<LabelledSnapshot> {
-    [
+    labelled(&[
         ("z50", "snapshot_000"),
         ("z1.2", "snapshot_002"),
         ("z0", "snapshot_005"),
-    ]
-    .iter()
-    .map(|(label, name)| LabelledSnapshot {
-        label: (*label).into(),
-        snapshot: snapshot(name),
-    })
-    .collect()
+    ])
 }
 
 /// The run's own spectrum (its parameter file: EBW, Γ = 0.21, σ8 = 0.51).

@@ -4,9 +4,6 @@
 //! order, calibrated stopping, a second collapse window and correlations with a further
 //! selection.
 
-use std::fs::File;
-use std::io::BufReader;
-
 use ttt_core::analysis::spec::{
     CollapseMass, CollapseSpec, CollapseWindow, JobSpec, SelectionSpec, TophatEvaluationSpec,
 };
@@ -14,32 +11,11 @@ use ttt_core::analysis::{
     LabelledSnapshot, PerHaloRecord, RunContext, combine, per_halo, prepare, run,
 };
 use ttt_core::progress::NoProgress;
-use ttt_core::snapshot::{Snapshot, SnapshotUnits, gadget};
 
-const FIXTURE: &str = concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/../tests/fixtures/gadget4-tcdm-32"
-);
+use crate::common::{LABELS, labelled};
 
 fn fixture() -> Vec<LabelledSnapshot> {
-    [
-        ("z50", "snapshot_000"),
-        ("z3", "snapshot_001"),
-        ("z1.2", "snapshot_002"),
-        ("z0.6", "snapshot_003"),
-        ("z0.2", "snapshot_004"),
-        ("z0", "snapshot_005"),
-    ]
-    .iter()
-    .map(|(label, name)| {
-        let path = format!("{FIXTURE}/format1/{name}");
-        let (file, _) = gadget::read_file(&mut BufReader::new(File::open(path).unwrap())).unwrap();
-        LabelledSnapshot {
-            label: (*label).into(),
-            snapshot: Snapshot::from_gadget(file, &SnapshotUnits::default(), 1).unwrap(),
-        }
-    })
-    .collect()
+    labelled(&LABELS)
 }
 
 /// The default spec (every method, third order, every stopping rule calibrated,
