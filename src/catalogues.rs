@@ -9,9 +9,10 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use ttt_core::halo::catalogue::GroupCatalogue;
+use ttt_core::snapshot::Format;
 use ttt_core::snapshot::fof_tab::{self, CataloguePart};
-use ttt_core::snapshot::{Format, SnapshotError};
 
+use crate::filekind::sniff;
 use crate::hdf5;
 use crate::snapfiles::PartNames;
 
@@ -38,23 +39,13 @@ pub struct CatalogueInfo {
     pub bytes: u64,
 }
 
-/// Whether the file at `path` is a group catalogue: HDF5 with a `Group` group and
-/// `Header/Ngroups_Total`, or Gadget binary whose header record marker says 80 bytes (a
-/// snapshot's says 256). A catalogue that is corrupt past that marker still counts, so that
-/// reading it says what is wrong.
+/// Whether the file at `path` is a group catalogue, binary or HDF5, as [`sniff`] tells it
+/// apart from a snapshot.
 ///
 /// # Errors
 /// A file that cannot be read, named.
 pub fn is_catalogue(path: &Path) -> Result<bool> {
-    if crate::snapfiles::is_hdf5(path)? {
-        return Ok(hdf5::looks_like_catalogue(path));
-    }
-    match fof_tab::starts_as_catalogue(&mut open_reader(path)?) {
-        Ok(yes) => Ok(yes),
-        Err(SnapshotError::Io { offset, source }) => Err(anyhow::Error::new(source)
-            .context(format!("reading byte {offset} of {}", path.display()))),
-        Err(e) => Err(anyhow::Error::new(e).context(format!("reading {}", path.display()))),
-    }
+    Ok(sniff(path)?.is_catalogue())
 }
 
 /// Whether `path` names a catalogue: a file that [`is_catalogue`], or a multi-file base whose
@@ -158,7 +149,7 @@ fn read_part(path: &Path) -> Result<(CataloguePart, String, u64)> {
     let bytes = std::fs::metadata(path)
         .with_context(|| format!("reading {}", path.display()))?
         .len();
-    if crate::snapfiles::is_hdf5(path)? {
+    if sniff(path)?.is_hdf5() {
         let part = hdf5::read_catalogue_part(path)?;
         return Ok((part, "hdf5".to_string(), bytes));
     }
@@ -178,7 +169,7 @@ fn open_reader(path: &Path) -> Result<BufReader<File>> {
 
 /// The file count the catalogue at `path` says it has (its header only).
 fn num_files(path: &Path) -> Result<usize> {
-    let n = if crate::snapfiles::is_hdf5(path)? {
+    let n = if sniff(path)?.is_hdf5() {
         hdf5::catalogue_num_files(path)?
     } else {
         fof_tab::read_catalogue_header(&mut open_reader(path)?)

@@ -31,6 +31,8 @@ use ttt_core::snapshot::gadget::{self, GadgetFile, Header};
 use ttt_core::snapshot::values::{self, BadValue};
 use ttt_core::snapshot::{Endian, SnapshotError, SnapshotUnits, VelocityConvention};
 
+use crate::filekind::FileKind;
+
 /// The 8-byte signature an HDF5 superblock starts with.
 pub const SIGNATURE: [u8; 8] = *b"\x89HDF\r\n\x1a\n";
 
@@ -157,11 +159,11 @@ pub enum Hdf5Error {
 }
 
 /// Whether the file at `path` is HDF5: its signature at byte 0, or at 512, 1024, 2048 … (after
-/// a user block), as the format allows. Decided by content, never by name.
+/// a user block), as the format allows. Callers ask [`crate::filekind::sniff`].
 ///
 /// # Errors
 /// When the file cannot be opened or read.
-pub fn is_hdf5(path: &Path) -> std::io::Result<bool> {
+pub(crate) fn is_hdf5(path: &Path) -> std::io::Result<bool> {
     let mut f = std::fs::File::open(path)?;
     let len = f.metadata()?.len();
     let mut offset = 0u64;
@@ -177,22 +179,22 @@ pub fn is_hdf5(path: &Path) -> std::io::Result<bool> {
     Ok(false)
 }
 
-/// Whether an HDF5 file has a snapshot's header (`Header/NumPart_ThisFile`), as a halo
-/// catalogue, which shares the format, has not.
-pub fn looks_like_snapshot(path: &Path) -> bool {
-    File::open_streaming(path)
-        .ok()
-        .and_then(|f| group_attrs(&f, "Header"))
-        .is_some_and(|h| h.contains_key("NumPart_ThisFile"))
-}
-
-/// Whether an HDF5 file is a FoF/SUBFIND group catalogue: a `Group` group and
-/// `Header/Ngroups_Total`.
-pub fn looks_like_catalogue(path: &Path) -> bool {
-    File::open_streaming(path).ok().is_some_and(|f| {
-        f.group("Group").is_ok()
-            && group_attrs(&f, "Header").is_some_and(|h| h.contains_key("Ngroups_Total"))
-    })
+/// What an HDF5 file holds, from its groups and header attributes (one open, metadata only): a
+/// catalogue (a `Group` group and `Header/Ngroups_Total`), else a snapshot
+/// (`Header/NumPart_ThisFile`), else neither. Callers ask [`crate::filekind::sniff`].
+pub(crate) fn kind_of(path: &Path) -> FileKind {
+    let Ok(file) = File::open_streaming(path) else {
+        return FileKind::Hdf5Other;
+    };
+    let header = group_attrs(&file, "Header");
+    let has = |key: &str| header.as_ref().is_some_and(|h| h.contains_key(key));
+    if file.group("Group").is_ok() && has("Ngroups_Total") {
+        FileKind::Hdf5Catalogue
+    } else if has("NumPart_ThisFile") {
+        FileKind::Hdf5Snapshot
+    } else {
+        FileKind::Hdf5Other
+    }
 }
 
 /// Why a file whose header lacks `Ngroups_Total` is not a catalogue.

@@ -8,6 +8,7 @@
 //! - [`cli`]: the `ttt` subcommands (`synth`, `demo`, `inspect`, …, `serve`, `token`, and
 //!   `remote`, the service's command-line client).
 //! - [`service`]: the HTTP batch-analysis service (`ttt serve`) and its SQLite store.
+//! - [`filekind`]: what a file is (snapshot or catalogue, binary or HDF5), by content.
 //! - [`snapfiles`]: opening snapshot files and multi-file sets from paths, Gadget binary or HDF5.
 //! - [`catalogues`]: opening GADGET-4 FoF/SUBFIND catalogues (binary or HDF5, multi-file) from paths.
 //! - [`hdf5`]: the HDF5 snapshot reader (GADGET-4, SWIFT, AREPO/TNG layouts) and catalogue reader.
@@ -18,6 +19,7 @@
 pub mod catalogues;
 pub mod cli;
 pub mod figures;
+pub mod filekind;
 pub mod hdf5;
 pub mod inspect;
 pub mod service;

@@ -11,6 +11,7 @@ use anyhow::{Context, Result, bail};
 use ttt_core::snapshot::gadget;
 use ttt_core::snapshot::{GadgetFile, Layout, Snapshot, SnapshotUnits};
 
+use crate::filekind::sniff;
 use crate::hdf5::{self, FileUnits, Hdf5Info, Types};
 
 /// Read buffer per file: big enough that the record-by-record reads stream.
@@ -44,12 +45,9 @@ impl SnapshotFormat {
     }
 }
 
-/// Whether the file at `path` is HDF5 (by its signature).
-///
-/// # Errors
-/// A file that cannot be read, named.
-pub fn is_hdf5(path: &Path) -> Result<bool> {
-    hdf5::is_hdf5(path).with_context(|| format!("reading {}", path.display()))
+/// Whether the file at `path` is HDF5, as [`sniff`] says.
+fn is_hdf5(path: &Path) -> Result<bool> {
+    Ok(sniff(path)?.is_hdf5())
 }
 
 /// A halo catalogue ready for the analysis: its length unit is that of the loaded snapshot of
@@ -317,6 +315,11 @@ impl PartNames {
             .find(|n| n.path(0).is_file())
     }
 
+    /// The set's base path (`snap_005` of `snap_005.3.hdf5`).
+    pub(crate) fn base(&self) -> &Path {
+        &self.base
+    }
+
     pub(crate) fn path(&self, i: usize) -> PathBuf {
         let mut s = OsString::from(self.base.as_os_str());
         s.push(format!(".{i}"));
@@ -345,17 +348,34 @@ impl PartNames {
 
 /// The naming of a path `base.<digits>` or `base.<digits>.<ext>` (ext not all digits).
 fn part_names(path: &Path) -> Option<PartNames> {
+    split_part(path).map(|(names, _)| names)
+}
+
+/// The naming of a part `base.<digits>` or `base.<digits>.<ext>` and its index (as the
+/// multi-file readers find parts); `None` for any other name, or an index beyond `u64`.
+pub(crate) fn part_of(path: &Path) -> Option<(PartNames, u64)> {
+    let (names, digits) = split_part(path)?;
+    Some((names, digits.parse().ok()?))
+}
+
+/// A part's naming and the digits of its index.
+fn split_part(path: &Path) -> Option<(PartNames, String)> {
     let digits = |p: &Path| {
         p.extension()
             .and_then(|e| e.to_str())
-            .is_some_and(|e| !e.is_empty() && e.bytes().all(|b| b.is_ascii_digit()))
+            .filter(|e| !e.is_empty() && e.bytes().all(|b| b.is_ascii_digit()))
+            .map(str::to_string)
     };
-    if digits(path) {
-        return Some(PartNames::new(&path.with_extension(""), ""));
+    if let Some(k) = digits(path) {
+        return Some((PartNames::new(&path.with_extension(""), ""), k));
     }
     let ext = path.extension()?.to_str()?;
     let stem = path.with_extension("");
-    digits(&stem).then(|| PartNames::new(&stem.with_extension(""), &format!(".{ext}")))
+    let k = digits(&stem)?;
+    Some((
+        PartNames::new(&stem.with_extension(""), &format!(".{ext}")),
+        k,
+    ))
 }
 
 fn open_reader(path: &Path) -> Result<BufReader<File>> {

@@ -19,6 +19,9 @@ use ttt_core::snapshot::gadget;
 use ureq::http::Response;
 use ureq::{Agent, Body, SendBody};
 
+use crate::filekind::{FileKind, sniff};
+use crate::snapfiles::part_of;
+
 /// Where the service is and who is calling.
 #[derive(Debug, Args)]
 pub struct RemoteArgs {
@@ -469,15 +472,17 @@ struct Part {
     bytes: u64,
 }
 
-/// The header of `path` (Gadget binary, or HDF5 as a Gadget header), or `None` if it is not a
-/// snapshot at all (an HDF5 halo catalogue has no `NumPart_ThisFile`).
-fn header_of(path: &Path) -> Result<Option<gadget::Header>> {
-    if crate::hdf5::is_hdf5(path).with_context(|| format!("reading {}", path.display()))? {
-        if !crate::hdf5::looks_like_snapshot(path) {
-            return Ok(None);
+/// The header of the snapshot `path` of `kind` (Gadget binary, or HDF5 as a Gadget header), or
+/// `None` if it is not a snapshot at all (an HDF5 file without `NumPart_ThisFile`, a file that
+/// is no Gadget file).
+fn header_of(path: &Path, kind: FileKind) -> Result<Option<gadget::Header>> {
+    match kind {
+        FileKind::Hdf5Snapshot => {
+            let snap = crate::hdf5::Hdf5Snapshot::open(path, 1)?;
+            return Ok(Some(snap.info().header.clone()));
         }
-        let snap = crate::hdf5::Hdf5Snapshot::open(path, 1)?;
-        return Ok(Some(snap.info().header.clone()));
+        FileKind::Hdf5Catalogue | FileKind::Hdf5Other => return Ok(None),
+        FileKind::GadgetSnapshot | FileKind::GadgetCatalogue => {}
     }
     let file = File::open(path).with_context(|| format!("opening {}", path.display()))?;
     let mut reader = std::io::BufReader::new(file);
@@ -486,16 +491,6 @@ fn header_of(path: &Path) -> Result<Option<gadget::Header>> {
         Err(ttt_core::snapshot::SnapshotError::NotGadget(_)) => Ok(None),
         Err(e) => Err(e).with_context(|| format!("reading {}", path.display())),
     }
-}
-
-/// `k` and `base` for a file named `base.k` or `base.k.hdf5` (any non-numeric extension).
-fn part_index(path: &Path) -> Option<(u64, PathBuf)> {
-    let numeric = |p: &Path| p.extension()?.to_str()?.parse::<u64>().ok();
-    if let Some(k) = numeric(path) {
-        return Some((k, path.with_extension("")));
-    }
-    let stem = path.with_extension("");
-    numeric(&stem).map(|k| (k, stem.with_extension("")))
 }
 
 /// The files to upload, with their labels and parts: snapshots labelled by redshift, halo
@@ -527,11 +522,12 @@ fn collect_parts(paths: &[PathBuf], label: Option<&str>) -> Result<Vec<Part>> {
     let mut owners: HashMap<String, PathBuf> = HashMap::new();
     for (path, in_dir) in files {
         // A halo catalogue goes up like a snapshot, labelled `fof_` and its redshift's label.
-        let header = if crate::catalogues::is_catalogue(&path)? {
+        let kind = sniff(&path)?;
+        let header = if kind.is_catalogue() {
             let info = crate::catalogues::validate_catalogue_part(&path)?;
             Some((info.num_files, info.redshift, "fof_"))
         } else {
-            header_of(&path)?.map(|h| (h.num_files.max(1).unsigned_abs(), h.redshift, ""))
+            header_of(&path, kind)?.map(|h| (h.num_files.max(1).unsigned_abs(), h.redshift, ""))
         };
         let Some((num_files, redshift, prefix)) = header else {
             if in_dir {
@@ -548,12 +544,13 @@ fn collect_parts(paths: &[PathBuf], label: Option<&str>) -> Result<Vec<Part>> {
         };
         let parts = u64::from(num_files.max(1));
         let (part, owner) = if parts > 1 {
-            part_index(&path).with_context(|| {
+            let (names, k) = part_of(&path).with_context(|| {
                 format!(
                     "{} says it is one of {parts} files, but its name does not end in .<part>",
                     path.display()
                 )
-            })?
+            })?;
+            (k, names.base().to_path_buf())
         } else {
             (0, path.clone())
         };

@@ -1,0 +1,105 @@
+//! What a file on disk is — a Gadget binary snapshot, an HDF5 snapshot, or a GADGET-4
+//! FoF/SUBFIND catalogue in either format — decided by content, never by name, in one place:
+//! [`sniff`]. Every reader (snapshots, catalogues, `ttt inspect`, `ttt remote upload`, the
+//! service's validation of uploads) asks it, so they cannot disagree about a file.
+
+use std::fs::File;
+use std::io::BufReader;
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use ttt_core::snapshot::SnapshotError;
+use ttt_core::snapshot::fof_tab;
+
+use crate::hdf5;
+
+/// The kind of a file, from its first bytes and (for HDF5) its groups and header attributes.
+/// Only what tells the readers apart is looked at; whether the file is sound is the reader's to
+/// say, with a message naming what is wrong.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FileKind {
+    /// Not HDF5, and its first record is not a catalogue's 80-byte header: a Gadget binary
+    /// snapshot (format 1 or 2), or no Gadget file at all, which the snapshot reader refuses.
+    GadgetSnapshot,
+    /// A binary (format 1 or 2) catalogue: the header record's marker says 80 bytes (a
+    /// snapshot's says 256), directly or after a format-2 label. One corrupt past that marker
+    /// still counts, so that reading it says what is wrong.
+    GadgetCatalogue,
+    /// HDF5 with a snapshot's header (`Header/NumPart_ThisFile`) and no catalogue's.
+    Hdf5Snapshot,
+    /// An HDF5 catalogue: a `Group` group and `Header/Ngroups_Total`.
+    Hdf5Catalogue,
+    /// HDF5 that is neither (or whose metadata cannot be read): the snapshot reader says why.
+    Hdf5Other,
+}
+
+impl FileKind {
+    /// Whether the file is HDF5 (by its signature).
+    pub fn is_hdf5(self) -> bool {
+        matches!(
+            self,
+            FileKind::Hdf5Snapshot | FileKind::Hdf5Catalogue | FileKind::Hdf5Other
+        )
+    }
+
+    /// Whether the file is a FoF/SUBFIND group catalogue, binary or HDF5.
+    pub fn is_catalogue(self) -> bool {
+        matches!(self, FileKind::GadgetCatalogue | FileKind::Hdf5Catalogue)
+    }
+}
+
+/// The kind of the file at `path`: HDF5 when its signature is at byte 0, 512, 1024, … (after a
+/// user block, as the format allows), then a catalogue or a snapshot by its header.
+///
+/// # Errors
+/// A file that cannot be read, named.
+pub fn sniff(path: &Path) -> Result<FileKind> {
+    if hdf5::is_hdf5(path).with_context(|| format!("reading {}", path.display()))? {
+        return Ok(hdf5::kind_of(path));
+    }
+    let f = File::open(path).with_context(|| format!("opening {}", path.display()))?;
+    match fof_tab::starts_as_catalogue(&mut BufReader::new(f)) {
+        Ok(true) => Ok(FileKind::GadgetCatalogue),
+        Ok(false) => Ok(FileKind::GadgetSnapshot),
+        Err(SnapshotError::Io { offset, source }) => Err(anyhow::Error::new(source)
+            .context(format!("reading byte {offset} of {}", path.display()))),
+        Err(e) => Err(anyhow::Error::new(e).context(format!("reading {}", path.display()))),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const FIXTURE: &str = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/gadget4-tcdm-32/"
+    );
+
+    fn kind(name: &str) -> FileKind {
+        sniff(Path::new(&format!("{FIXTURE}{name}"))).expect("fixture")
+    }
+
+    #[test]
+    fn the_fixtures_are_told_apart_by_content() {
+        assert_eq!(kind("format1/snapshot_000"), FileKind::GadgetSnapshot);
+        assert_eq!(kind("format2/snapshot_005"), FileKind::GadgetSnapshot);
+        assert_eq!(
+            kind("format1/fof_subhalo_tab_005"),
+            FileKind::GadgetCatalogue
+        );
+        assert_eq!(kind("hdf5/snapshot_005.hdf5"), FileKind::Hdf5Snapshot);
+        assert_eq!(
+            kind("hdf5/fof_subhalo_tab_005.hdf5"),
+            FileKind::Hdf5Catalogue
+        );
+        // Text is no Gadget file, but only the snapshot reader says so.
+        assert_eq!(kind("parameters-usedvalues.txt"), FileKind::GadgetSnapshot);
+    }
+
+    #[test]
+    fn a_missing_file_is_named() {
+        let msg = format!("{:#}", sniff(Path::new("/nonexistent/snap")).unwrap_err());
+        assert!(msg.starts_with("reading /nonexistent/snap: "), "{msg}");
+    }
+}
