@@ -11,7 +11,8 @@
 //! - [`jobs`], [`results`]: analysis jobs and their results; [`worker`]: the pool that runs them;
 //!   [`executor`]: where they run (a child process each).
 //! - [`snapshots`]: the upload routes and the listing of what was stored.
-//! - [`store`]: the content-addressed files of uploaded snapshots.
+//! - [`store`]: the content-addressed files of uploaded snapshots; [`validate`]: the checks an
+//!   upload passes before it is stored.
 //! - [`limits`]: the concurrency limit of each class of route, body deadlines, upload slots.
 //! - [`server`]: the HTTP/1 connections (header read timeout, graceful shutdown).
 //!
@@ -33,6 +34,7 @@ pub mod server;
 pub mod simulations;
 pub mod snapshots;
 pub mod store;
+pub mod validate;
 pub mod worker;
 
 use std::convert::Infallible;
