@@ -16,22 +16,24 @@
 //! box, finite velocities, positive masses; a(1+z) = 1 and a single file's counts equal to its
 //! totals in the header), and a file shorter than its superblock says is refused.
 //!
-//! GADGET-4's FoF/SUBFIND catalogues (`fof_subhalo_tab_NNN.hdf5`) are read here too, into the
-//! core's [`CataloguePart`] ([`read_catalogue_part`]), checked as the binary reader checks its
-//! blocks.
+//! GADGET-4's FoF/SUBFIND catalogues (`fof_subhalo_tab_NNN.hdf5`) are read by the sibling
+//! `catalogue` module, into the core's
+//! [`CataloguePart`](ttt_core::snapshot::fof_tab::CataloguePart) ([`read_catalogue_part`]),
+//! checked as the binary reader checks its blocks.
 
 use std::collections::HashMap;
 use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 
 use hdf5_pure::{AttrValue, Dataset, Datatype, DatatypeByteOrder, File};
-use ttt_core::halo::catalogue::CatalogueObject;
-use ttt_core::snapshot::fof_tab::{self, CatalogueHeader, CataloguePart};
 use ttt_core::snapshot::gadget::{self, GadgetFile, Header};
 use ttt_core::snapshot::values::{self, BadValue};
 use ttt_core::snapshot::{Endian, SnapshotError, SnapshotUnits, VelocityConvention};
 
 use crate::filekind::FileKind;
+
+mod catalogue;
+pub use catalogue::{catalogue_num_files, read_catalogue_part};
 
 /// The 8-byte signature an HDF5 superblock starts with.
 pub const SIGNATURE: [u8; 8] = *b"\x89HDF\r\n\x1a\n";
@@ -197,259 +199,6 @@ pub(crate) fn kind_of(path: &Path) -> FileKind {
     }
 }
 
-/// Why a file whose header lacks `Ngroups_Total` is not a catalogue.
-fn not_a_catalogue(header: &Attrs) -> String {
-    if header.contains_key("NumPart_ThisFile") {
-        "the header has NumPart_ThisFile and no Ngroups_Total: a snapshot, not a group catalogue"
-            .to_string()
-    } else {
-        "the header has no Ngroups_Total: not a FoF/SUBFIND group catalogue".to_string()
-    }
-}
-
-/// The file count a catalogue file's header states (`Header/NumFiles`), reading nothing else.
-///
-/// # Errors
-/// [`Hdf5Error::Invalid`] for a file without a readable, non-negative `Header/NumFiles`.
-pub fn catalogue_num_files(path: &Path) -> Result<u32, Hdf5Error> {
-    let name = path.display().to_string();
-    let invalid = |detail: String| Hdf5Error::Invalid {
-        path: name.clone(),
-        detail,
-    };
-    let file = File::open_streaming(path).map_err(|e| lib_error(&name, "opening", e))?;
-    let header = group_attrs(&file, "Header")
-        .ok_or_else(|| invalid("no readable Header group: not a group catalogue".to_string()))?;
-    if !header.contains_key("Ngroups_Total") {
-        return Err(invalid(not_a_catalogue(&header)));
-    }
-    let v = header
-        .get("NumFiles")
-        .ok_or_else(|| invalid("the header has no NumFiles".to_string()))?;
-    match ints(v).map(|(x, _)| x).as_deref() {
-        Some([n]) => u32::try_from(*n)
-            .map_err(|_| invalid(format!("Header/NumFiles = {n} is not a file count"))),
-        _ => Err(invalid(format!(
-            "Header/NumFiles is {v:?}, expected an integer"
-        ))),
-    }
-}
-
-/// Reads one file of a GADGET-4 FoF/SUBFIND catalogue in HDF5: the header's counts, totals and
-/// cosmology, and the groups' and subhaloes' lengths, offsets, positions, masses and group
-/// numbers, with their shapes checked against the counts, lengths and offsets not negative, each
-/// object's per-type lengths summing to its length, and then [`fof_tab::check_part`].
-///
-/// # Errors
-/// [`Hdf5Error::Invalid`] naming the attribute or dataset for a file that is not a catalogue,
-/// is truncated, or holds values that cannot be right; [`Hdf5Error::Io`] for a disk error.
-pub fn read_catalogue_part(path: &Path) -> Result<CataloguePart, Hdf5Error> {
-    let name = path.display().to_string();
-    let invalid = |detail: String| Hdf5Error::Invalid {
-        path: name.clone(),
-        detail,
-    };
-    let file = File::open_streaming(path).map_err(|e| lib_error(&name, "opening", e))?;
-    let sb = file.superblock();
-    let end = sb.base_address.get().saturating_add(sb.eof_address);
-    if file.file_size() < end {
-        return Err(invalid(format!(
-            "truncated: the superblock says the file ends at byte {end}, it holds {} bytes",
-            file.file_size()
-        )));
-    }
-    let header = file.group("Header").and_then(|g| g.attrs()).map_err(|e| {
-        invalid(format!(
-            "no readable Header group ({e}): not a FoF/SUBFIND group catalogue"
-        ))
-    })?;
-    if !header.contains_key("Ngroups_Total") {
-        return Err(invalid(not_a_catalogue(&header)));
-    }
-    let count = |key: &str| -> Result<u64, Hdf5Error> {
-        let v = header
-            .get(key)
-            .ok_or_else(|| invalid(format!("the header has no {key}")))?;
-        match ints(v).map(|(x, _)| x).as_deref() {
-            Some([n]) => {
-                u64::try_from(*n).map_err(|_| invalid(format!("Header/{key} = {n} is negative")))
-            }
-            _ => Err(invalid(format!(
-                "Header/{key} is {v:?}, expected an integer"
-            ))),
-        }
-    };
-    let number = |key: &str| -> Result<f64, Hdf5Error> {
-        let v = header
-            .get(key)
-            .ok_or_else(|| invalid(format!("the header has no {key}")))?;
-        match floats(v).as_deref() {
-            Some([x]) => Ok(*x),
-            _ => Err(invalid(format!(
-                "Header/{key} is {v:?}, expected one number"
-            ))),
-        }
-    };
-    let num_files = count("NumFiles")?;
-    let h = CatalogueHeader {
-        n_groups: count("Ngroups_ThisFile")?,
-        n_subhaloes: count("Nsubhalos_ThisFile")?,
-        n_ids: count("Nids_ThisFile")?,
-        n_groups_total: count("Ngroups_Total")?,
-        n_subhaloes_total: count("Nsubhalos_Total")?,
-        n_ids_total: count("Nids_Total")?,
-        num_files: u32::try_from(num_files)
-            .map_err(|_| invalid(format!("Header/NumFiles = {num_files} is too large")))?,
-        time: number("Time")?,
-        redshift: number("Redshift")?,
-        box_size: number("BoxSize")?,
-    };
-    h.validate().map_err(|e| invalid(format!("header: {e}")))?;
-    let groups = catalogue_objects(&file, &invalid, "Group", h.n_groups, "Ngroups_ThisFile")?;
-    let subhaloes = catalogue_objects(
-        &file,
-        &invalid,
-        "Subhalo",
-        h.n_subhaloes,
-        "Nsubhalos_ThisFile",
-    )?;
-    let part = h.into_part(groups, subhaloes, None);
-    fof_tab::check_part(&part).map_err(|f| {
-        let (table, kind) = if f.field.starts_with("Subhalo") {
-            ("Subhalo", "subhalo")
-        } else {
-            ("Group", "group")
-        };
-        match f.index {
-            Some(i) => invalid(format!("{table}/{}: {kind} {i}: {}", f.field, f.detail)),
-            None => invalid(format!("{table}/{}: {}", f.field, f.detail)),
-        }
-    })?;
-    Ok(part)
-}
-
-/// The objects of one table (`Group` or `Subhalo`) of a catalogue file, `n` of them as the
-/// header's `count_key` says. A table with no rows may have no datasets at all: GADGET-4 writes
-/// none for an empty table.
-fn catalogue_objects(
-    file: &File,
-    invalid: &dyn Fn(String) -> Hdf5Error,
-    table: &str,
-    n: u64,
-    count_key: &str,
-) -> Result<Vec<CatalogueObject>, Hdf5Error> {
-    let open = |field: &str, width: u64| -> Result<Option<Dataset>, Hdf5Error> {
-        let full = format!("{table}/{table}{field}");
-        let d = match file.dataset(&full) {
-            Ok(d) => d,
-            Err(_) if n == 0 => return Ok(None),
-            Err(e) => {
-                return Err(invalid(format!(
-                    "Header/{count_key} = {n}, but {full} cannot be opened: {e}"
-                )));
-            }
-        };
-        let shape = d
-            .shape()
-            .map_err(|e| invalid(format!("{full}: cannot read its shape: {e}")))?;
-        let ok = if width == 1 {
-            shape == [n] || shape == [n, 1]
-        } else {
-            shape == [n, width]
-        };
-        if !ok {
-            return Err(invalid(format!(
-                "{full} has shape {shape:?}, but Header/{count_key} = {n} implies [{n}{}]",
-                if width == 1 {
-                    String::new()
-                } else {
-                    format!(", {width}")
-                }
-            )));
-        }
-        Ok(Some(d))
-    };
-    let read_err = |field: &str, e: hdf5_pure::Error| {
-        invalid(format!("{table}/{table}{field}: cannot be read: {e}"))
-    };
-    // A dataset read whole must hold what its checked shape says.
-    let counted = |field: &str, width: u64, read: usize| {
-        let want = n.saturating_mul(width);
-        if read as u64 == want {
-            Ok(())
-        } else {
-            Err(invalid(format!(
-                "{table}/{table}{field}: read {read} values, expected {want}"
-            )))
-        }
-    };
-    let ints = |field: &str, width: u64| -> Result<Option<Vec<i64>>, Hdf5Error> {
-        let Some(d) = open(field, width)? else {
-            return Ok(None);
-        };
-        let v = d.read_i64().map_err(|e| read_err(field, e))?;
-        counted(field, width, v.len())?;
-        if let Some(i) = v.iter().position(|&x| x < 0) {
-            return Err(invalid(format!(
-                "{table}/{table}{field}: {} {}: negative value {}",
-                table.to_ascii_lowercase(),
-                i as u64 / width,
-                v[i]
-            )));
-        }
-        Ok(Some(v))
-    };
-    let reals = |field: &str, width: u64| -> Result<Option<Vec<f64>>, Hdf5Error> {
-        let Some(d) = open(field, width)? else {
-            return Ok(None);
-        };
-        let v = d.read_f64().map_err(|e| read_err(field, e))?;
-        counted(field, width, v.len())?;
-        Ok(Some(v))
-    };
-    let len = ints("Len", 1)?;
-    let len_type = ints("LenType", 6)?;
-    let offset_type = ints("OffsetType", 6)?;
-    let pos = reals("Pos", 3)?;
-    let mass = reals("Mass", 1)?;
-    let group_nr = if table == "Subhalo" {
-        ints("GroupNr", 1)?
-    } else {
-        None
-    };
-    let (Some(len), Some(len_type), Some(offset_type), Some(pos), Some(mass)) =
-        (len, len_type, offset_type, pos, mass)
-    else {
-        if n == 0 {
-            return Ok(Vec::new());
-        }
-        // `open` refuses a missing dataset when there are rows.
-        return Err(invalid(format!("{table}: datasets missing")));
-    };
-    let n = n as usize;
-    let mut out = Vec::with_capacity(n);
-    for i in 0..n {
-        let lt: [u64; 6] = std::array::from_fn(|t| len_type[6 * i + t] as u64);
-        let sum: u64 = lt.iter().sum();
-        if sum != len[i] as u64 {
-            return Err(invalid(format!(
-                "{table}/{table}LenType: {} {i}: the lengths per type {lt:?} sum to {sum}, \
-                 {table}/{table}Len says {}",
-                table.to_ascii_lowercase(),
-                len[i]
-            )));
-        }
-        out.push(CatalogueObject {
-            len_type: lt,
-            offset_type: std::array::from_fn(|t| offset_type[6 * i + t] as u64),
-            pos: [pos[3 * i], pos[3 * i + 1], pos[3 * i + 2]],
-            mass: mass[i],
-            group: group_nr.as_ref().map(|g| g[i] as u64),
-        });
-    }
-    Ok(out)
-}
-
 /// An open HDF5 snapshot file with its header.
 pub struct Hdf5Snapshot {
     path: String,
@@ -511,38 +260,53 @@ impl Hdf5Snapshot {
         let group = format!("PartType{t}");
         let box_size = self.info.header.box_size;
         let coords = format!("{group}/Coordinates");
-        self.read_triples(t, &coords, n, &mut out.pos, |v| {
-            values::check_positions(v, box_size)
+        self.read_rows(&coords, n, 3, Dataset::read_f64_rows, |start, v| {
+            values::check_positions(&v, box_size)
+                .map_err(|b| self.bad_particle(t, &coords, start, b))?;
+            out.pos
+                .extend(v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]));
+            Ok(())
         })?;
-        self.read_triples(
-            t,
-            &format!("{group}/Velocities"),
-            n,
-            &mut out.vel,
-            values::check_velocities,
-        )?;
-        let ids_name = format!("{group}/ParticleIDs");
-        let ids = self.dataset(&ids_name)?;
+        let vel = format!("{group}/Velocities");
+        self.read_rows(&vel, n, 3, Dataset::read_f64_rows, |start, v| {
+            values::check_velocities(&v).map_err(|b| self.bad_particle(t, &vel, start, b))?;
+            out.vel
+                .extend(v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]));
+            Ok(())
+        })?;
+        let ids = format!("{group}/ParticleIDs");
+        self.read_rows(&ids, n, 1, Dataset::read_u64_rows, |_, v| {
+            out.ids.extend_from_slice(&v);
+            Ok(())
+        })?;
+        if self.info.header.mass[t] == 0.0 {
+            let masses = format!("{group}/Masses");
+            self.read_rows(&masses, n, 1, Dataset::read_f64_rows, |start, v| {
+                values::check_masses(&v).map_err(|b| self.bad_particle(t, &masses, start, b))?;
+                out.masses.extend_from_slice(&v);
+                Ok(())
+            })?;
+        }
+        Ok(())
+    }
+
+    /// Reads the `n` rows of `width` values of dataset `name` in windows of [`WINDOW_ROWS`]
+    /// rows with `read`, checking each window holds what it should, and hands each to `each`
+    /// with its first row.
+    fn read_rows<T>(
+        &self,
+        name: &str,
+        n: u64,
+        width: u64,
+        read: impl Fn(&Dataset, u64, u64) -> Result<Vec<T>, hdf5_pure::Error>,
+        mut each: impl FnMut(u64, Vec<T>) -> Result<(), Hdf5Error>,
+    ) -> Result<(), Hdf5Error> {
+        let d = self.dataset(name)?;
         for start in (0..n).step_by(WINDOW_ROWS as usize) {
             let rows = WINDOW_ROWS.min(n - start);
-            let v = ids
-                .read_u64_rows(start, rows)
-                .map_err(|e| lib_error(&self.path, &ids_name, e))?;
-            self.check_len(&ids_name, start, rows, v.len() as u64)?;
-            out.ids.extend_from_slice(&v);
-        }
-        if self.info.header.mass[t] == 0.0 {
-            let name = format!("{group}/Masses");
-            let d = self.dataset(&name)?;
-            for start in (0..n).step_by(WINDOW_ROWS as usize) {
-                let rows = WINDOW_ROWS.min(n - start);
-                let v = d
-                    .read_f64_rows(start, rows)
-                    .map_err(|e| lib_error(&self.path, &name, e))?;
-                self.check_len(&name, start, rows, v.len() as u64)?;
-                values::check_masses(&v).map_err(|b| self.bad_particle(t, &name, start, b))?;
-                out.masses.extend_from_slice(&v);
-            }
+            let v = read(&d, start, rows).map_err(|e| lib_error(&self.path, name, e))?;
+            self.check_len(name, start, width * rows, v.len() as u64)?;
+            each(start, v)?;
         }
         Ok(())
     }
@@ -575,27 +339,6 @@ impl Hdf5Snapshot {
             detail: bad.detail,
         };
         self.invalid(e.to_string())
-    }
-
-    fn read_triples(
-        &self,
-        t: usize,
-        name: &str,
-        n: u64,
-        out: &mut Vec<[f64; 3]>,
-        check: impl Fn(&[f64]) -> Result<(), BadValue>,
-    ) -> Result<(), Hdf5Error> {
-        let d = self.dataset(name)?;
-        for start in (0..n).step_by(WINDOW_ROWS as usize) {
-            let rows = WINDOW_ROWS.min(n - start);
-            let v = d
-                .read_f64_rows(start, rows)
-                .map_err(|e| lib_error(&self.path, name, e))?;
-            self.check_len(name, start, 3 * rows, v.len() as u64)?;
-            check(&v).map_err(|b| self.bad_particle(t, name, start, b))?;
-            out.extend(v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]));
-        }
-        Ok(())
     }
 
     /// Reads every dataset of every type present, in windows, and drops the values: the check an
@@ -808,13 +551,23 @@ struct TypeMeta {
     masses: Option<Attrs>,
 }
 
-/// The attributes of `Header` and `Parameters`.
+/// The attributes of `Header`, `Parameters` and `Cosmology` of the file at `path`, read as a
+/// Gadget header's fields, with errors naming the attribute.
 struct Meta<'a> {
+    path: &'a str,
     header: &'a Attrs,
     params: &'a Attrs,
+    cosmology: &'a Attrs,
 }
 
 impl<'a> Meta<'a> {
+    fn invalid(&self, detail: String) -> Hdf5Error {
+        Hdf5Error::Invalid {
+            path: self.path.to_string(),
+            detail,
+        }
+    }
+
     /// `Header` first, then `Parameters` (GADGET-4 keeps cosmology and units there), with where
     /// the value was found.
     fn lookup(&self, key: &str) -> Option<(&'a AttrValue, String)> {
@@ -827,13 +580,191 @@ impl<'a> Meta<'a> {
                     .map(|v| (v, format!("Parameters/{key}")))
             })
     }
+
+    /// One number under `key`, if it is there.
+    fn float(&self, key: &str) -> Result<Option<f64>, Hdf5Error> {
+        match self.lookup(key) {
+            None => Ok(None),
+            Some((v, at)) => match floats(v).as_deref() {
+                Some([x]) => Ok(Some(*x)),
+                _ => Err(self.invalid(format!("{at} is {v:?}, expected one number"))),
+            },
+        }
+    }
+
+    /// One number under `key`, which must be there.
+    fn need(&self, key: &str) -> Result<f64, Hdf5Error> {
+        self.float(key)?
+            .ok_or_else(|| self.invalid(format!("the header has no {key}")))
+    }
+
+    /// The six per-type counts of `Header/{key}`, if it is there, with whether they are stored
+    /// 64 bits wide.
+    fn counts(&self, key: &str) -> Result<Option<(Vec<u64>, bool)>, Hdf5Error> {
+        let Some(v) = self.header.get(key) else {
+            return Ok(None);
+        };
+        let (vals, wide) = ints(v).filter(|(x, _)| x.len() >= 6).ok_or_else(|| {
+            self.invalid(format!(
+                "Header/{key} is {v:?}, expected 6 or more integers"
+            ))
+        })?;
+        let vals = vals
+            .iter()
+            .take(6)
+            .map(|&x| u64::try_from(x))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|_| self.invalid(format!("Header/{key} holds a negative count: {v:?}")))?;
+        Ok(Some((vals, wide)))
+    }
+
+    /// A cosmological parameter: GADGET-4's or AREPO's name in `Header` or `Parameters`, else
+    /// SWIFT's in `Cosmology`.
+    fn cosmo(&self, gadget_key: &str, swift_key: &str) -> Result<f64, Hdf5Error> {
+        if let Some(x) = self.float(gadget_key)? {
+            return Ok(x);
+        }
+        match self.cosmology.get(swift_key).and_then(floats).as_deref() {
+            Some([x]) => Ok(*x),
+            _ => Err(self.invalid(format!(
+                "no {gadget_key} in Header or Parameters, nor Cosmology/{swift_key}"
+            ))),
+        }
+    }
+
+    /// `NumPart_ThisFile`, each count fitting a Gadget header's 32 bits.
+    fn npart_this_file(&self) -> Result<[u32; 6], Hdf5Error> {
+        let (this_file, _) = self.counts("NumPart_ThisFile")?.ok_or_else(|| {
+            self.invalid(if self.header.contains_key("Ngroups_Total") {
+                "the header has no NumPart_ThisFile but Ngroups_Total: a FoF/SUBFIND group \
+                 catalogue, not a snapshot"
+                    .to_string()
+            } else {
+                "the header has no NumPart_ThisFile".to_string()
+            })
+        })?;
+        let mut npart = [0u32; 6];
+        for t in 0..6 {
+            npart[t] = u32::try_from(this_file[t]).map_err(|_| {
+                self.invalid(format!(
+                    "Header/NumPart_ThisFile[{t}] = {} is more than one file can hold",
+                    this_file[t]
+                ))
+            })?;
+        }
+        Ok(npart)
+    }
+
+    /// `NumPart_Total`, with AREPO's `NumPart_Total_HighWord` when the totals are 32-bit.
+    fn npart_total(&self) -> Result<[u64; 6], Hdf5Error> {
+        let (total, wide) = self
+            .counts("NumPart_Total")?
+            .ok_or_else(|| self.invalid("the header has no NumPart_Total".to_string()))?;
+        let high = if wide {
+            None
+        } else {
+            self.counts("NumPart_Total_HighWord")?.map(|(h, _)| h)
+        };
+        Ok(std::array::from_fn(|t| {
+            let lo = total[t] & u64::from(u32::MAX);
+            match &high {
+                Some(h) if !wide => lo | (h[t] << 32),
+                _ => total[t],
+            }
+        }))
+    }
+
+    fn mass_table(&self) -> Result<[f64; 6], Hdf5Error> {
+        match self.lookup("MassTable") {
+            None => Ok([0.0; 6]),
+            Some((v, at)) => match floats(v) {
+                Some(m) if m.len() >= 6 => Ok(std::array::from_fn(|t| m[t])),
+                _ => Err(self.invalid(format!("{at} is {v:?}, expected 6 or more numbers"))),
+            },
+        }
+    }
+
+    /// The scale factor: SWIFT's `Time` is the time in internal units, its scale factor
+    /// `Scale-factor`.
+    fn scale_factor(&self) -> Result<f64, Hdf5Error> {
+        match self.header.get("Scale-factor") {
+            Some(v) => match floats(v).as_deref() {
+                Some([x]) => Ok(*x),
+                _ => Err(self.invalid(format!("Header/Scale-factor is {v:?}"))),
+            },
+            None => self.need("Time"),
+        }
+    }
+
+    /// The side of a cubic box (SWIFT writes three).
+    fn box_size(&self) -> Result<f64, Hdf5Error> {
+        match self.lookup("BoxSize") {
+            None => Err(self.invalid("the header has no BoxSize".to_string())),
+            Some((v, at)) => match floats(v).as_deref() {
+                Some([l]) => Ok(*l),
+                Some([l, m, n]) if l == m && m == n => Ok(*l),
+                _ => Err(self.invalid(format!(
+                    "{at} is {v:?}: only a cubic box (one side) can be analysed"
+                ))),
+            },
+        }
+    }
+
+    fn num_files(&self) -> Result<i32, Hdf5Error> {
+        match self.lookup("NumFilesPerSnapshot") {
+            None => Ok(1),
+            Some((v, at)) => match ints(v).map(|(x, _)| x).as_deref() {
+                Some([n]) => i32::try_from(*n)
+                    .ok()
+                    .filter(|&n| n >= 0)
+                    .ok_or_else(|| self.invalid(format!("{at} = {n} is not a file count"))),
+                _ => Err(self.invalid(format!("{at} is {v:?}, expected an integer"))),
+            },
+        }
+    }
+
+    /// The header as a Gadget header (file units; flags and tail zero), checked as a binary
+    /// file's is (a(1+z) = 1 among the rest).
+    fn gadget_header(&self) -> Result<Header, Hdf5Error> {
+        let npart = self.npart_this_file()?;
+        let npart_total = self.npart_total()?;
+        let mass = self.mass_table()?;
+        let time = self.scale_factor()?;
+        let redshift = self.need("Redshift")?;
+        let box_size = self.box_size()?;
+        let omega0 = self.cosmo("Omega0", "Omega_m")?;
+        let omega_lambda = self.cosmo("OmegaLambda", "Omega_lambda")?;
+        let hubble_param = self.cosmo("HubbleParam", "h")?;
+        let num_files = self.num_files()?;
+        let header = Header {
+            npart,
+            mass,
+            time,
+            redshift,
+            flag_sfr: 0,
+            flag_feedback: 0,
+            npart_total,
+            flag_cooling: 0,
+            num_files,
+            box_size,
+            omega0,
+            omega_lambda,
+            hubble_param,
+            tail: vec![0; gadget::TAIL_BYTES],
+        };
+        header
+            .validate()
+            .and_then(|()| values::check_single_file_counts(&header))
+            .map_err(|e| self.invalid(format!("header: {e}")))?;
+        Ok(header)
+    }
 }
 
-fn read_info(path: &str, file: &File, want_type: usize) -> Result<Hdf5Info, Hdf5Error> {
-    let invalid = |detail: String| Hdf5Error::Invalid {
-        path: path.to_string(),
-        detail,
-    };
+/// Refuses a file shorter than its superblock says it is.
+fn check_not_truncated(
+    file: &File,
+    invalid: &dyn Fn(String) -> Hdf5Error,
+) -> Result<(), Hdf5Error> {
     let sb = file.superblock();
     let end = sb.base_address.get().saturating_add(sb.eof_address);
     let size = file.file_size();
@@ -842,6 +773,115 @@ fn read_info(path: &str, file: &File, want_type: usize) -> Result<Hdf5Info, Hdf5
             "truncated: the superblock says the file ends at byte {end}, it holds {size} bytes"
         )));
     }
+    Ok(())
+}
+
+/// Which code's layout the file follows: SWIFT by its `Code` or its `Units` group, AREPO by a
+/// cosmology in `Header`, GADGET-4 otherwise.
+fn detect_layout(code: &str, units_group: Option<&Attrs>, header: &Attrs) -> Hdf5Layout {
+    if code.to_ascii_uppercase().contains("SWIFT")
+        || units_group.is_some_and(|u| u.contains_key("Unit length in cgs (U_L)"))
+    {
+        Hdf5Layout::Swift
+    } else if header.contains_key("Omega0") || header.contains_key("HubbleParam") {
+        Hdf5Layout::Arepo
+    } else {
+        Hdf5Layout::Gadget4
+    }
+}
+
+/// The datasets of particle type `t` (`n` of them, `mass` its mass-table entry) that a reader
+/// would touch, each shape checked against the header's count, with their element sizes, byte
+/// order and attributes.
+fn type_meta(
+    path: &str,
+    file: &File,
+    invalid: &dyn Fn(String) -> Hdf5Error,
+    t: usize,
+    n: u64,
+    mass: f64,
+) -> Result<TypeMeta, Hdf5Error> {
+    let g = format!("PartType{t}");
+    let open = |name: &str, width: Option<u64>| -> Result<Dataset, Hdf5Error> {
+        let full = format!("{g}/{name}");
+        let d = file.dataset(&full).map_err(|e| {
+            invalid(format!(
+                "NumPart_ThisFile[{t}] = {n}, but {full} cannot be opened: {e}"
+            ))
+        })?;
+        let shape = d.shape().map_err(|e| lib_error(path, &full, e))?;
+        let ok = match width {
+            Some(w) => shape == [n, w],
+            None => shape == [n] || shape == [n, 1],
+        };
+        if !ok {
+            return Err(invalid(format!(
+                "{full} has shape {shape:?}, but Header/NumPart_ThisFile[{t}] = {n} implies [{n}{}]",
+                width.map_or(String::new(), |w| format!(", {w}"))
+            )));
+        }
+        Ok(d)
+    };
+    let coords = open("Coordinates", Some(3))?;
+    let vel = open("Velocities", Some(3))?;
+    let ids = open("ParticleIDs", None)?;
+    let masses = if mass == 0.0 {
+        Some(open("Masses", None)?)
+    } else {
+        None
+    };
+    let size = |d: &Dataset, name: &str| -> Result<u8, Hdf5Error> {
+        let s = d
+            .element_size()
+            .map_err(|e| lib_error(path, &format!("{g}/{name}"), e))?;
+        u8::try_from(s)
+            .ok()
+            .filter(|s| matches!(s, 4 | 8))
+            .ok_or_else(|| invalid(format!("{g}/{name} has {s}-byte elements, expected 4 or 8")))
+    };
+    let float_bytes = size(&coords, "Coordinates")?;
+    size(&vel, "Velocities")?;
+    let id_bytes = size(&ids, "ParticleIDs")?;
+    if let Some(m) = &masses {
+        size(m, "Masses")?;
+    }
+    let endian = match coords.datatype() {
+        Ok(
+            Datatype::FloatingPoint { byte_order, .. } | Datatype::FixedPoint { byte_order, .. },
+        ) if byte_order == DatatypeByteOrder::BigEndian => Endian::Big,
+        _ => Endian::Little,
+    };
+    let attrs = |d: &Dataset| d.attrs().unwrap_or_default();
+    Ok(TypeMeta {
+        float_bytes,
+        id_bytes,
+        endian,
+        coords: attrs(&coords),
+        vel: attrs(&vel),
+        masses: masses.as_ref().map(attrs),
+    })
+}
+
+/// The type whose units the file's are taken to be: the type asked for, else the most
+/// populous.
+fn units_type(npart: &[u32; 6], want_type: usize) -> Option<usize> {
+    if npart[want_type.min(5)] > 0 {
+        Some(want_type.min(5))
+    } else {
+        (0..6).filter(|&t| npart[t] > 0).max_by_key(|&t| npart[t])
+    }
+}
+
+/// What the file at `path` says about itself: the header, the layout, and the storage and units
+/// of `want_type` (see [`units_type`]). Every dataset a reader of a present type would touch is
+/// shape-checked here, so a file whose datasets disagree with its header is refused before
+/// anything is allocated.
+fn read_info(path: &str, file: &File, want_type: usize) -> Result<Hdf5Info, Hdf5Error> {
+    let invalid = |detail: String| Hdf5Error::Invalid {
+        path: path.to_string(),
+        detail,
+    };
+    check_not_truncated(file, &invalid)?;
     let header = file.group("Header").and_then(|g| g.attrs()).map_err(|e| {
         invalid(format!(
             "no readable Header group ({e}): not a GADGET-4, SWIFT or AREPO snapshot"
@@ -851,241 +891,31 @@ fn read_info(path: &str, file: &File, want_type: usize) -> Result<Hdf5Info, Hdf5
     let units_group = group_attrs(file, "Units");
     let cosmology = group_attrs(file, "Cosmology").unwrap_or_default();
     let code = header.get("Code").and_then(string).unwrap_or_default();
-    let layout = if code.to_ascii_uppercase().contains("SWIFT")
-        || units_group
-            .as_ref()
-            .is_some_and(|u| u.contains_key("Unit length in cgs (U_L)"))
-    {
-        Hdf5Layout::Swift
-    } else if header.contains_key("Omega0") || header.contains_key("HubbleParam") {
-        Hdf5Layout::Arepo
-    } else {
-        Hdf5Layout::Gadget4
-    };
+    let layout = detect_layout(&code, units_group.as_ref(), &header);
     let meta = Meta {
+        path,
         header: &header,
         params: &params,
+        cosmology: &cosmology,
     };
-    let lookup = |key: &str| meta.lookup(key);
-    let float = |key: &str| -> Result<Option<f64>, Hdf5Error> {
-        match lookup(key) {
-            None => Ok(None),
-            Some((v, at)) => match floats(v).as_deref() {
-                Some([x]) => Ok(Some(*x)),
-                _ => Err(invalid(format!("{at} is {v:?}, expected one number"))),
-            },
+    let gadget_header = meta.gadget_header()?;
+    let mut types: [Option<TypeMeta>; 6] = Default::default();
+    for (t, slot) in types.iter_mut().enumerate() {
+        let n = u64::from(gadget_header.npart[t]);
+        if n > 0 {
+            *slot = Some(type_meta(
+                path,
+                file,
+                &invalid,
+                t,
+                n,
+                gadget_header.mass[t],
+            )?);
         }
-    };
-    let need =
-        |key: &str, v: Option<f64>| v.ok_or_else(|| invalid(format!("the header has no {key}")));
-    let counts = |key: &str| -> Result<Option<(Vec<u64>, bool)>, Hdf5Error> {
-        let Some(v) = header.get(key) else {
-            return Ok(None);
-        };
-        let (vals, wide) = ints(v).filter(|(x, _)| x.len() >= 6).ok_or_else(|| {
-            invalid(format!(
-                "Header/{key} is {v:?}, expected 6 or more integers"
-            ))
-        })?;
-        let vals = vals
-            .iter()
-            .take(6)
-            .map(|&x| u64::try_from(x))
-            .collect::<Result<Vec<_>, _>>()
-            .map_err(|_| invalid(format!("Header/{key} holds a negative count: {v:?}")))?;
-        Ok(Some((vals, wide)))
-    };
-
-    let (this_file, _) = counts("NumPart_ThisFile")?.ok_or_else(|| {
-        invalid(if header.contains_key("Ngroups_Total") {
-            "the header has no NumPart_ThisFile but Ngroups_Total: a FoF/SUBFIND group \
-             catalogue, not a snapshot"
-                .to_string()
-        } else {
-            "the header has no NumPart_ThisFile".to_string()
-        })
-    })?;
-    let mut npart = [0u32; 6];
-    for t in 0..6 {
-        npart[t] = u32::try_from(this_file[t]).map_err(|_| {
-            invalid(format!(
-                "Header/NumPart_ThisFile[{t}] = {} is more than one file can hold",
-                this_file[t]
-            ))
-        })?;
     }
-    let (total, wide) = counts("NumPart_Total")?
-        .ok_or_else(|| invalid("the header has no NumPart_Total".to_string()))?;
-    let high = if wide {
-        None
-    } else {
-        counts("NumPart_Total_HighWord")?.map(|(h, _)| h)
-    };
-    let npart_total: [u64; 6] = std::array::from_fn(|t| {
-        let lo = total[t] & u64::from(u32::MAX);
-        match &high {
-            Some(h) if !wide => lo | (h[t] << 32),
-            _ => total[t],
-        }
-    });
-
-    let mass = match lookup("MassTable") {
-        None => [0.0; 6],
-        Some((v, at)) => match floats(v) {
-            Some(m) if m.len() >= 6 => std::array::from_fn(|t| m[t]),
-            _ => {
-                return Err(invalid(format!(
-                    "{at} is {v:?}, expected 6 or more numbers"
-                )));
-            }
-        },
-    };
-    // SWIFT's `Time` is the time in internal units; its scale factor is `Scale-factor`.
-    let a = match header.get("Scale-factor") {
-        Some(v) => match floats(v).as_deref() {
-            Some([x]) => *x,
-            _ => return Err(invalid(format!("Header/Scale-factor is {v:?}"))),
-        },
-        None => need("Time", float("Time")?)?,
-    };
-    // a(1+z) = 1 is checked with the rest of the header, as for a binary file.
-    let redshift = need("Redshift", float("Redshift")?)?;
-    let box_size = match lookup("BoxSize") {
-        None => return Err(invalid("the header has no BoxSize".to_string())),
-        Some((v, at)) => match floats(v).as_deref() {
-            Some([l]) => *l,
-            Some([l, m, n]) if l == m && m == n => *l,
-            _ => {
-                return Err(invalid(format!(
-                    "{at} is {v:?}: only a cubic box (one side) can be analysed"
-                )));
-            }
-        },
-    };
-    let cosmo = |gadget_key: &str, swift_key: &str| -> Result<f64, Hdf5Error> {
-        if let Some(x) = float(gadget_key)? {
-            return Ok(x);
-        }
-        match cosmology.get(swift_key).and_then(floats).as_deref() {
-            Some([x]) => Ok(*x),
-            _ => Err(invalid(format!(
-                "no {gadget_key} in Header or Parameters, nor Cosmology/{swift_key}"
-            ))),
-        }
-    };
-    let omega0 = cosmo("Omega0", "Omega_m")?;
-    let omega_lambda = cosmo("OmegaLambda", "Omega_lambda")?;
-    let hubble_param = cosmo("HubbleParam", "h")?;
-    let num_files = match lookup("NumFilesPerSnapshot") {
-        None => 1,
-        Some((v, at)) => match ints(v).map(|(x, _)| x).as_deref() {
-            Some([n]) => i32::try_from(*n)
-                .ok()
-                .filter(|&n| n >= 0)
-                .ok_or_else(|| invalid(format!("{at} = {n} is not a file count")))?,
-            _ => return Err(invalid(format!("{at} is {v:?}, expected an integer"))),
-        },
-    };
-    let header_out = Header {
-        npart,
-        mass,
-        time: a,
-        redshift,
-        flag_sfr: 0,
-        flag_feedback: 0,
-        npart_total,
-        flag_cooling: 0,
-        num_files,
-        box_size,
-        omega0,
-        omega_lambda,
-        hubble_param,
-        tail: vec![0; gadget::TAIL_BYTES],
-    };
-    header_out
-        .validate()
-        .and_then(|()| values::check_single_file_counts(&header_out))
-        .map_err(|e| invalid(format!("header: {e}")))?;
-
-    // Every dataset a reader of a present type would touch, shape-checked now, so a file whose
-    // datasets disagree with its header is refused before anything is allocated.
-    let mut shapes: [Option<TypeMeta>; 6] = Default::default();
-    for t in 0..6 {
-        let n = u64::from(npart[t]);
-        if n == 0 {
-            continue;
-        }
-        let g = format!("PartType{t}");
-        let open = |name: &str, width: Option<u64>| -> Result<Dataset, Hdf5Error> {
-            let full = format!("{g}/{name}");
-            let d = file.dataset(&full).map_err(|e| {
-                invalid(format!(
-                    "NumPart_ThisFile[{t}] = {n}, but {full} cannot be opened: {e}"
-                ))
-            })?;
-            let shape = d.shape().map_err(|e| lib_error(path, &full, e))?;
-            let ok = match width {
-                Some(w) => shape == [n, w],
-                None => shape == [n] || shape == [n, 1],
-            };
-            if !ok {
-                return Err(invalid(format!(
-                    "{full} has shape {shape:?}, but Header/NumPart_ThisFile[{t}] = {n} implies [{n}{}]",
-                    width.map_or(String::new(), |w| format!(", {w}"))
-                )));
-            }
-            Ok(d)
-        };
-        let coords = open("Coordinates", Some(3))?;
-        let vel = open("Velocities", Some(3))?;
-        let ids = open("ParticleIDs", None)?;
-        let masses = if mass[t] == 0.0 {
-            Some(open("Masses", None)?)
-        } else {
-            None
-        };
-        let size = |d: &Dataset, name: &str| -> Result<u8, Hdf5Error> {
-            let s = d
-                .element_size()
-                .map_err(|e| lib_error(path, &format!("{g}/{name}"), e))?;
-            u8::try_from(s)
-                .ok()
-                .filter(|s| matches!(s, 4 | 8))
-                .ok_or_else(|| {
-                    invalid(format!("{g}/{name} has {s}-byte elements, expected 4 or 8"))
-                })
-        };
-        let float_bytes = size(&coords, "Coordinates")?;
-        size(&vel, "Velocities")?;
-        let id_bytes = size(&ids, "ParticleIDs")?;
-        if let Some(m) = &masses {
-            size(m, "Masses")?;
-        }
-        let endian = match coords.datatype() {
-            Ok(
-                Datatype::FloatingPoint { byte_order, .. }
-                | Datatype::FixedPoint { byte_order, .. },
-            ) if byte_order == DatatypeByteOrder::BigEndian => Endian::Big,
-            _ => Endian::Little,
-        };
-        let attrs = |d: &Dataset| d.attrs().unwrap_or_default();
-        shapes[t] = Some(TypeMeta {
-            float_bytes,
-            id_bytes,
-            endian,
-            coords: attrs(&coords),
-            vel: attrs(&vel),
-            masses: masses.as_ref().map(attrs),
-        });
-    }
-    // Units are those of the type asked for, else of the most populous type.
-    let chosen = if npart[want_type.min(5)] > 0 {
-        Some(want_type.min(5))
-    } else {
-        (0..6).filter(|&t| npart[t] > 0).max_by_key(|&t| npart[t])
-    };
+    let chosen = units_type(&gadget_header.npart, want_type);
     let (float_bytes, id_bytes, endian, units) =
-        match chosen.and_then(|t| shapes[t].take().map(|s| (t, s))) {
+        match chosen.and_then(|t| types[t].take().map(|s| (t, s))) {
             Some((t, m)) => {
                 let units = file_units(
                     &invalid,
@@ -1093,7 +923,7 @@ fn read_info(path: &str, file: &File, want_type: usize) -> Result<Hdf5Info, Hdf5
                     &code,
                     units_group.as_ref(),
                     &meta,
-                    hubble_param,
+                    gadget_header.hubble_param,
                     t,
                     (&m.coords, &m.vel, m.masses.as_ref()),
                 )?;
@@ -1102,7 +932,7 @@ fn read_info(path: &str, file: &File, want_type: usize) -> Result<Hdf5Info, Hdf5
             None => (4, 4, Endian::Little, FileUnits::default()),
         };
     Ok(Hdf5Info {
-        header: header_out,
+        header: gadget_header,
         layout,
         float_bytes,
         id_bytes,
