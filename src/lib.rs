@@ -12,6 +12,7 @@
 //! - [`snapfiles`]: opening snapshot files and multi-file sets from paths, Gadget binary or HDF5.
 //! - [`catalogues`]: opening GADGET-4 FoF/SUBFIND catalogues (binary or HDF5, multi-file) from paths.
 //! - [`hdf5`]: the HDF5 snapshot reader (GADGET-4, SWIFT, AREPO/TNG layouts) and catalogue reader.
+//! - [`inputs`]: an analysis's inputs loaded from files, for `ttt analyze` and the service's jobs.
 //! - [`inspect`]: the JSON summary of snapshot files printed by `ttt inspect`.
 //! - [`figures`]: the paper's figures drawn as SVG from result documents.
 //! - [`tables`]: Tables 1 and 2 laid out as the paper does, for the CLI and the dashboard.
@@ -21,6 +22,7 @@ pub mod cli;
 pub mod figures;
 pub mod filekind;
 pub mod hdf5;
+pub mod inputs;
 pub mod inspect;
 pub mod service;
 pub mod snapfiles;

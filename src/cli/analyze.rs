@@ -6,15 +6,15 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 use clap::Args;
-use rayon::prelude::*;
-use ttt_core::analysis::document::{Correlations, InputInfo};
+use ttt_core::analysis::document::Correlations;
 use ttt_core::analysis::spec::JobSpec;
-use ttt_core::analysis::{AnalysisResult, LabelledSnapshot, RunContext, run};
+use ttt_core::analysis::{AnalysisResult, run};
 use ttt_core::correlation::ErrorEstimate;
+use ttt_core::progress::NoProgress;
 
 use super::UnitArgs;
-use super::haloes::{TerminalProgress, load_snapshot};
-use crate::snapfiles::{labelled_catalogue, sha256_of, sidecar_manifest, snapshot_parts};
+use super::haloes::TerminalProgress;
+use crate::inputs::{Files, InputSet, Inputs, Labelled};
 
 /// Parameters of `ttt analyze`.
 #[derive(Debug, Clone, Args)]
@@ -74,64 +74,34 @@ pub fn read_spec(path: &Path) -> anyhow::Result<JobSpec> {
 /// # Errors
 /// Unreadable snapshots, an invalid spec, or an analysis error (all named).
 pub fn analyze(mut spec: JobSpec, args: &AnalyzeArgs) -> anyhow::Result<AnalysisResult> {
-    let snapshots = &args.snapshots;
     if let Some(eps) = args.softening {
         spec.haloes.softening = Some(eps);
     }
     spec.validate()?;
     let progress = TerminalProgress::new();
     let started = std::time::Instant::now();
-    let mut loaded = Vec::with_capacity(snapshots.len());
-    let mut softening = None;
-    let mut spectrum = None;
-    let mut units_read = Vec::with_capacity(snapshots.len());
-    for (label, path) in snapshots {
-        if spectrum.is_none() {
-            spectrum = sidecar_manifest(path)?.map(|m| m.params.spectrum);
-        }
-        let snap = load_snapshot(path, &args.units, args.particle_type, None)
-            .with_context(|| format!("snapshot {label:?}"))?;
-        if snap.softening_source == "manifest.json" {
-            softening = Some(snap.softening);
-        }
-        units_read.push((snap.snap.scale_factor, snap.units));
-        loaded.push(LabelledSnapshot {
-            label: label.clone(),
-            snapshot: snap.snap,
-        });
-    }
-    let fallback = args.units.to_units(Default::default())?;
-    let catalogues = args
-        .catalogues
-        .iter()
-        .map(|(label, path)| {
-            let (cat, _) = crate::catalogues::open_catalogue(path)
-                .with_context(|| format!("halo catalogue {label:?}"))?;
-            Ok(labelled_catalogue(label, cat, &units_read, &fallback))
-        })
-        .collect::<anyhow::Result<Vec<_>>>()?;
-    let read_s = started.elapsed().as_secs_f64();
-    let hashing = std::time::Instant::now();
-    let inputs: Vec<InputInfo> = snapshots
-        .iter()
-        .chain(&args.catalogues)
-        .collect::<Vec<_>>()
-        .par_iter()
-        .map(|(label, path)| {
-            Ok(InputInfo {
+    let labelled = |list: &[(String, PathBuf)]| -> Vec<Labelled> {
+        list.iter()
+            .map(|(label, path)| Labelled {
                 label: label.clone(),
-                sha256: Some(sha256_of(&snapshot_parts(path))?),
+                files: Files::Path(path.clone()),
             })
-        })
-        .collect::<anyhow::Result<_>>()?;
-    let hash_s = hashing.elapsed().as_secs_f64();
-    let context = RunContext {
-        softening,
-        code_version: env!("CARGO_PKG_VERSION").into(),
-        inputs,
-        spectrum,
-        catalogues,
+            .collect()
     };
+    let (snapshots, catalogues) = (labelled(&args.snapshots), labelled(&args.catalogues));
+    let set = InputSet {
+        snapshots: &snapshots,
+        catalogues: &catalogues,
+        particle_type: args.particle_type,
+        units: &|base| args.units.to_units(base),
+    };
+    // Reading is timed apart (`read`, `sha256`), not as a stage of the analysis.
+    let Inputs {
+        snapshots: loaded,
+        context,
+        read_s,
+        hash_s,
+    } = crate::inputs::load(&set, &NoProgress)?;
     let analysing = std::time::Instant::now();
     let result = run(&loaded, &spec, &context, &progress)?;
     if args.timings {

@@ -11,7 +11,7 @@ use ttt_core::halo::{HaloParams, SizeCut, find_haloes};
 use ttt_core::progress::NoProgress;
 
 use super::UnitArgs;
-use super::haloes::{LoadedSnapshot, load_snapshot};
+use crate::inputs::{LoadedSnapshot, load_named_snapshot};
 
 /// Parameters of `ttt bench`.
 #[derive(Debug, Clone, Args)]
@@ -40,7 +40,12 @@ pub fn run_bench(args: &BenchArgs) -> anyhow::Result<serde_json::Value> {
         cosmo,
         softening,
         ..
-    } = load_snapshot(&args.snapshot, &UnitArgs::default(), 1, None)?;
+    } = load_named_snapshot(
+        &args.snapshot,
+        &|base| UnitArgs::default().to_units(base),
+        1,
+        None,
+    )?;
     if !args.unbind {
         // FoF needs positions and IDs only: free the velocities so that the process's peak
         // memory measures the group finder, not the rest of the snapshot.

@@ -7,18 +7,14 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
 use serde_json::{Value, json};
-use ttt_core::cosmology::Cosmology;
 use ttt_core::halo::catalogue::{CatalogueObjects, member_groups};
 use ttt_core::halo::fof::{FofParams, LinkingLength};
 use ttt_core::halo::unbind::UnbindParams;
-use ttt_core::halo::{
-    HaloCatalogue, HaloParams, SizeCut, default_softening, find_haloes, haloes_from_groups,
-};
+use ttt_core::halo::{HaloCatalogue, HaloParams, SizeCut, find_haloes, haloes_from_groups};
 use ttt_core::progress::Progress;
-use ttt_core::snapshot::{Snapshot, SnapshotUnits};
 
 use super::UnitArgs;
-use crate::snapfiles::sidecar_manifest;
+use crate::inputs::{LoadedSnapshot, load_named_snapshot};
 
 /// Parameters of `ttt haloes`; the defaults are the paper's.
 #[derive(Debug, Clone, Args)]
@@ -214,52 +210,6 @@ pub fn run_haloes(args: &HaloArgs) -> anyhow::Result<()> {
     }
 }
 
-/// A snapshot in internal units with the metadata an analysis needs: units and cosmology from
-/// a `manifest.json` beside it when there is one (else Gadget's defaults and the header), and
-/// the softening from the command line, else the manifest, else a tenth of the mean spacing.
-pub(crate) struct LoadedSnapshot {
-    pub snap: Snapshot,
-    pub units: SnapshotUnits,
-    pub cosmo: Cosmology,
-    pub softening: f64,
-    pub softening_source: &'static str,
-}
-
-pub(crate) fn load_snapshot(
-    path: &Path,
-    unit_args: &UnitArgs,
-    particle_type: usize,
-    softening: Option<f64>,
-) -> anyhow::Result<LoadedSnapshot> {
-    let manifest = sidecar_manifest(path)?;
-    let base_units = manifest
-        .as_ref()
-        .map_or_else(SnapshotUnits::default, |m| m.units);
-    // An HDF5 file's own unit attributes win over these; the metadata is the fallback.
-    let fallback = unit_args.to_units(base_units)?;
-    let (snap, units) = crate::snapfiles::load_snapshot(path, &fallback, particle_type)?;
-    let cosmo = match &manifest {
-        Some(m) => m.params.cosmology,
-        None => Cosmology::new(snap.omega_m, snap.omega_lambda, snap.h)
-            .with_context(|| format!("{}: the header's cosmology", path.display()))?,
-    };
-    let (softening, softening_source) = match (softening, &manifest) {
-        (Some(s), _) => (s, "command line"),
-        (None, Some(m)) => (m.softening_mpc_h, "manifest.json"),
-        (None, None) => (
-            default_softening(snap.box_mpc_h, snap.n_particles()),
-            "0.1 of the mean spacing",
-        ),
-    };
-    Ok(LoadedSnapshot {
-        snap,
-        units,
-        cosmo,
-        softening,
-        softening_source,
-    })
-}
-
 pub(crate) fn haloes_of(path: &Path, args: &HaloArgs) -> anyhow::Result<SnapshotHaloes> {
     let LoadedSnapshot {
         snap,
@@ -267,7 +217,12 @@ pub(crate) fn haloes_of(path: &Path, args: &HaloArgs) -> anyhow::Result<Snapshot
         cosmo,
         softening,
         softening_source,
-    } = load_snapshot(path, &args.units, args.particle_type, args.softening)?;
+    } = load_named_snapshot(
+        path,
+        &|base| args.units.to_units(base),
+        args.particle_type,
+        args.softening,
+    )?;
     let linking = match args.linking_length {
         Some(l) => LinkingLength::Absolute(l),
         None => LinkingLength::Relative(args.b),

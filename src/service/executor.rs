@@ -10,8 +10,8 @@
 //! SIGKILL after [`KILL_GRACE`]). However the child ends (an error, a panic, an allocation
 //! failure, a signal), only its own job is affected.
 //!
-//! The child side is [`run_child`]: it reads the inputs, runs
-//! [`ttt_core::analysis::run`] and writes the document. A cluster backend adds another
+//! The child side is [`run_child`]: it loads the inputs (through [`crate::inputs::load`], as
+//! `ttt analyze` does), runs [`ttt_core::analysis::run`] and writes the document. A cluster backend adds another
 //! [`Executor`] that runs the same entry point elsewhere.
 
 use std::io::{BufRead, BufReader, Read, Write};
@@ -23,12 +23,12 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
-use ttt_core::analysis::document::InputInfo;
+use ttt_core::analysis::run;
 use ttt_core::analysis::spec::{JobSpec, LagrangianSpec};
-use ttt_core::analysis::{LabelledSnapshot, RunContext, run};
 use ttt_core::progress::Progress;
 
 use super::simulations::SimulationMetadata;
+use crate::inputs::{Files, InputSet, Inputs, Labelled};
 
 /// How long a child may take to exit after SIGTERM before it gets SIGKILL.
 pub const KILL_GRACE: Duration = Duration::from_secs(5);
@@ -622,50 +622,34 @@ pub fn analyse(
     if spec.lagrangian == LagrangianSpec::default() {
         spec.lagrangian = metadata.lagrangian.clone();
     }
-    progress.report("reading", 0.0);
-    let mut loaded = Vec::with_capacity(input.snapshots.len());
-    let mut inputs = Vec::with_capacity(input.snapshots.len());
-    let mut units_read = Vec::with_capacity(input.snapshots.len());
-    for (i, stored) in input.snapshots.iter().enumerate() {
-        let label = &stored.label;
-        // An HDF5 file's own units win over the simulation's metadata.
-        let (snapshot, units) =
-            crate::snapfiles::load_part_files(&stored.parts, &metadata.units, PARTICLE_TYPE)
-                .with_context(|| format!("snapshot {label:?}"))?;
-        units_read.push((snapshot.scale_factor, units));
-        inputs.push(input_info(stored)?);
-        loaded.push(LabelledSnapshot {
-            label: label.clone(),
-            snapshot,
-        });
-        progress.report("reading", (i + 1) as f64 / input.snapshots.len() as f64);
-    }
-    let mut catalogues = Vec::new();
-    if let Some(stored) = &input.catalogue {
-        let label = &stored.label;
-        let (cat, _) = crate::catalogues::load_catalogue_files(&stored.parts)
-            .with_context(|| format!("halo catalogue {label:?}"))?;
-        inputs.push(input_info(stored)?);
-        catalogues.push(crate::snapfiles::labelled_catalogue(
-            label,
-            cat,
-            &units_read,
-            &metadata.units,
-        ));
-    }
-    let read_s = started.elapsed().as_secs_f64();
-    let spectrum = metadata
+    let labelled = |stored: &StoredLabel| Labelled {
+        label: stored.label.clone(),
+        files: Files::Parts {
+            parts: stored.parts.clone(),
+            sha256: stored.sha256.clone(),
+        },
+    };
+    let snapshots: Vec<Labelled> = input.snapshots.iter().map(labelled).collect();
+    let catalogues: Vec<Labelled> = input.catalogue.iter().map(labelled).collect();
+    let set = InputSet {
+        snapshots: &snapshots,
+        catalogues: &catalogues,
+        particle_type: PARTICLE_TYPE,
+        units: &|_| Ok(metadata.units),
+    };
+    let Inputs {
+        snapshots: loaded,
+        mut context,
+        read_s,
+        hash_s,
+    } = crate::inputs::load(&set, progress)?;
+    let read_s = read_s + hash_s;
+    context.softening = metadata.softening;
+    context.spectrum = metadata
         .spectrum
         .map(|p| ttt_core::spectrum::PowerSpectrum::normalized(p.transfer, p.gamma, p.n, p.sigma8))
         .transpose()
         .map_err(|e| anyhow::anyhow!("the simulation's spectrum: {e}"))?;
-    let context = RunContext {
-        softening: metadata.softening,
-        code_version: env!("CARGO_PKG_VERSION").into(),
-        inputs,
-        spectrum,
-        catalogues,
-    };
     let analysing = Instant::now();
     let result = run(&loaded, &spec, &context, progress)?;
     let document = serde_json::to_string_pretty(&result)? + "\n";
@@ -675,19 +659,6 @@ pub fn analyse(
         "total_s": started.elapsed().as_secs_f64(),
     });
     Ok((document, timings))
-}
-
-/// A label's identity for the provenance: one part's SHA-256 is the file's, several parts'
-/// that of their concatenation, as `ttt analyze`'s.
-fn input_info(stored: &StoredLabel) -> anyhow::Result<InputInfo> {
-    let sha256 = match (&stored.sha256, stored.parts.as_slice()) {
-        (Some(sha), [_]) => sha.clone(),
-        _ => crate::snapfiles::sha256_of(&stored.parts)?,
-    };
-    Ok(InputInfo {
-        label: stored.label.clone(),
-        sha256: Some(sha256),
-    })
 }
 
 #[cfg(test)]
