@@ -13,7 +13,8 @@
 //! - [`page`]: the listings' cursor and limit, and their pages.
 //! - [`snapshots`]: the upload routes and the listing of what was stored; [`uploads`]: the
 //!   upload protocol behind them.
-//! - [`store`]: the content-addressed files of uploaded snapshots.
+//! - [`store`]: the content-addressed files of uploaded snapshots; [`validate`]: the checks an
+//!   upload passes before it is stored.
 //! - [`limits`]: the concurrency limit of each class of route, body deadlines, upload slots.
 //! - [`server`]: the HTTP/1 connections (header read timeout, graceful shutdown).
 //!
@@ -38,6 +39,7 @@ pub mod simulations;
 pub mod snapshots;
 pub mod store;
 pub mod uploads;
+pub mod validate;
 pub mod worker;
 
 use std::convert::Infallible;
