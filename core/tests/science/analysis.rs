@@ -11,7 +11,7 @@ use ttt_core::analysis::{AnalysisResult, LabelledSnapshot, RunContext, run};
 use ttt_core::progress::NoProgress;
 use ttt_core::snapshot::Snapshot;
 
-use crate::common::{FIXTURE, LABELS, labelled};
+use crate::common::{FIXTURE, LABELS, labelled, read_snapshot};
 
 fn fixture() -> Vec<LabelledSnapshot> {
     labelled(&LABELS)
@@ -770,11 +770,7 @@ fn stopping_candidates() {
         serde_json::from_str(&std::fs::read_to_string(format!("{dir}/manifest.json")).unwrap())
             .unwrap();
     let softening = manifest["softening_mpc_h"].as_f64().unwrap();
-    let load = |name: &str| {
-        let path = format!("{dir}/{name}");
-        let (file, _) = gadget::read_file(&mut BufReader::new(File::open(path).unwrap())).unwrap();
-        Snapshot::from_gadget(file, &SnapshotUnits::default(), 1).unwrap()
-    };
+    let load = |name: &str| read_snapshot(&format!("{dir}/{name}"));
     let ic = load("snapshot_000");
     let sel = load("snapshot_005");
     let cosmo = ttt_core::cosmology::Cosmology::einstein_de_sitter(ic.h);

@@ -16,7 +16,11 @@ pub const FIXTURE: &str = concat!(
 /// A binary format-1 snapshot of the fixture (`snapshot_000` … `snapshot_005`), dark matter, in
 /// Gadget's default units.
 pub fn snapshot(name: &str) -> Snapshot {
-    let path = format!("{FIXTURE}format1/{name}");
+    read_snapshot(&format!("{FIXTURE}format1/{name}"))
+}
+
+/// A Gadget binary snapshot at `path`, dark matter, in Gadget's default units.
+pub fn read_snapshot(path: &str) -> Snapshot {
     let (file, _) = gadget::read_file(&mut BufReader::new(File::open(path).unwrap())).unwrap();
     Snapshot::from_gadget(file, &SnapshotUnits::default(), 1).unwrap()
 }
