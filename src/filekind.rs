@@ -71,10 +71,7 @@ pub fn sniff(path: &Path) -> Result<FileKind> {
 mod tests {
     use super::*;
 
-    const FIXTURE: &str = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/tests/fixtures/gadget4-tcdm-32/"
-    );
+    use crate::test_fixture::FIXTURE;
 
     fn kind(name: &str) -> FileKind {
         sniff(Path::new(&format!("{FIXTURE}{name}"))).expect("fixture")

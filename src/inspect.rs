@@ -222,10 +222,7 @@ fn summarise(s: &Snapshot, doc: &mut Value) -> Result<()> {
 mod tests {
     use super::*;
 
-    const FIXTURE: &str = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/tests/fixtures/gadget4-tcdm-32/"
-    );
+    use crate::test_fixture::FIXTURE;
 
     #[test]
     fn describes_the_fixture() {

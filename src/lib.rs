@@ -27,3 +27,5 @@ pub mod inspect;
 pub mod service;
 pub mod snapfiles;
 pub mod tables;
+#[cfg(test)]
+mod test_fixture;

@@ -415,10 +415,7 @@ mod tests {
     use super::*;
     use ttt_core::snapshot::{Endian, Format};
 
-    const FIXTURE: &str = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/tests/fixtures/gadget4-tcdm-32/"
-    );
+    use crate::test_fixture::FIXTURE;
 
     fn write_parts(dir: &Path, name: &str, file: &GadgetFile, k: usize) -> PathBuf {
         let layout = Layout {

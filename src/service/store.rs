@@ -418,14 +418,7 @@ mod tests {
     use std::sync::atomic::AtomicUsize;
     use ttt_core::snapshot::Endian;
 
-    const FIXTURE: &str = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/tests/fixtures/gadget4-tcdm-32/"
-    );
-
-    fn fixture(name: &str) -> Vec<u8> {
-        fs::read(format!("{FIXTURE}{name}")).expect("fixture")
-    }
+    use crate::test_fixture::fixture;
 
     fn sha256_hex(bytes: &[u8]) -> String {
         hex(&Sha256::digest(bytes))

@@ -434,6 +434,7 @@ fn summarise(h: &Header, layout: PartLayout, npart: [u64; 6], bytes: u64) -> Sna
         bytes,
     }
 }
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -441,14 +442,7 @@ mod tests {
     use std::io::{BufWriter, Write};
     use ttt_core::snapshot::GadgetFile;
 
-    const FIXTURE: &str = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/tests/fixtures/gadget4-tcdm-32/"
-    );
-
-    fn fixture(name: &str) -> Vec<u8> {
-        fs::read(format!("{FIXTURE}{name}")).expect("fixture")
-    }
+    use crate::test_fixture::{FIXTURE, fixture};
 
     fn invalid_message(r: Result<SnapshotSummary, StoreError>) -> String {
         match r {
