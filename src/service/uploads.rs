@@ -344,41 +344,28 @@ impl Uploads {
                 complete_header.as_deref(),
             )
             .await;
-        match recorded {
-            Ok(Recorded::Inserted(snapshot)) => Ok(Accepted {
-                outcome: UploadOutcome::Stored,
-                snapshot,
-                part,
-                sha256,
-                part_header,
-                bytes: file.bytes,
-            }),
+        let refused = match recorded {
+            Ok(Recorded::Inserted(snapshot)) => {
+                return Ok(Accepted {
+                    outcome: UploadOutcome::Stored,
+                    snapshot,
+                    part,
+                    sha256,
+                    part_header,
+                    bytes: file.bytes,
+                });
+            }
             // Checked under the lock above; only another process on the same database gets here.
-            Ok(Recorded::PartsDiffer(stored)) => {
-                self.remove_unreferenced(db, &[sha256]).await?;
-                Err(parts_conflict(label, stored, parts))
-            }
-            Ok(Recorded::PartExists(existing)) => {
-                self.remove_unreferenced(db, std::slice::from_ref(&sha256))
-                    .await?;
-                Err(part_conflict(label, part, &existing))
-            }
-            Ok(Recorded::KindDiffers(stored)) => {
-                self.remove_unreferenced(db, std::slice::from_ref(&sha256))
-                    .await?;
-                Err(kind_conflict(label, &stored, kind))
-            }
+            Ok(Recorded::PartsDiffer(stored)) => parts_conflict(label, stored, parts),
+            Ok(Recorded::PartExists(existing)) => part_conflict(label, part, &existing),
+            Ok(Recorded::KindDiffers(stored)) => kind_conflict(label, &stored, kind),
             // Another process deleted it after the check above.
-            Ok(Recorded::NoSimulation) => {
-                self.remove_unreferenced(db, std::slice::from_ref(&sha256))
-                    .await?;
-                Err(simulation_gone(id))
-            }
-            Err(e) => {
-                self.remove_unreferenced(db, &[sha256]).await?;
-                Err(e.into())
-            }
-        }
+            Ok(Recorded::NoSimulation) => simulation_gone(id),
+            Err(e) => e.into(),
+        };
+        // The committed object is kept only if another record already refers to it.
+        self.remove_unreferenced(db, &[sha256]).await?;
+        Err(refused)
     }
 
     /// Removes the objects among `hashes` that no snapshot part refers to. Call it with the upload
