@@ -47,13 +47,7 @@ fn bench(c: &mut Criterion) {
         .measurement_time(Duration::from_secs(10));
     for (name, evaluation, count) in [
         ("exact", TophatEvaluation::Exact, 50),
-        (
-            "grid",
-            TophatEvaluation::Grid {
-                radius_ratio: TophatEvaluation::DEFAULT_RADIUS_RATIO,
-            },
-            2000,
-        ),
+        ("grid", TophatEvaluation::Grid, 2000),
     ] {
         let points = haloes(n, count);
         group.throughput(Throughput::Elements(count as u64));

@@ -127,17 +127,17 @@ fn jobs_run_on_stored_snapshots_and_their_results_match_ttt_analyze() {
             .contains("spec.haloes.linkin_length"),
         "{p}"
     );
-    // A spec whose cost has no bound once aborted the server: refused, naming the field.
+    // Work without a bound is refused, naming the field.
     let costly = submit(
         &client,
         &alice,
         sim_id,
-        json!({"tophat": {"evaluation": "grid", "radius_ratio": 1.0000000000000002}}),
+        json!({"correlations": {"errors": {"method": "bootstrap", "samples": 1_000_000_000, "seed": 1}}}),
     );
     let p = costly.problem(422);
     let detail = p["detail"].as_str().unwrap();
     assert!(
-        detail.contains("spec.tophat.radius_ratio") && detail.contains("at most 400"),
+        detail.contains("spec.correlations.errors.samples") && detail.contains("[2, 10000]"),
         "{p}"
     );
     let missing = submit(&client, &alice, sim_id, json!({"snapshots": {"ic": "z99"}}));
@@ -520,8 +520,12 @@ fn put_back(data: &Path, object: &Path, i: usize) {
 }
 
 /// Slow enough (exact top-hat sums for every small halo) to be caught running.
+/// About 1.5 s on the fixture (most of it 10 000 bootstrap samples of three selections'
+/// correlations), so that a test can act while it runs.
 const SLOW_SPEC: &str = r#"{"haloes": {"softening": 0.011, "min_particles": 20},
-    "tophat": {"evaluation": "exact"}, "third_order": true}"#;
+    "tophat": {"evaluation": "exact"}, "third_order": true,
+    "correlations": {"errors": {"method": "bootstrap", "samples": 10000, "seed": 1},
+        "selections": [{"snapshot": "z0.6", "min_particles": 5}, {"snapshot": "z1.2", "min_particles": 5}]}}"#;
 
 #[test]
 fn a_job_killed_with_the_server_is_run_again_after_a_restart() {
@@ -654,8 +658,7 @@ fn a_job_whose_process_dies_fails_alone_and_is_not_run_again() {
     );
 
     // A job process killed by a signal fails its job, not the server or the job beside it.
-    let slow: Value = json!({"haloes": {"softening": 0.011},
-        "tophat": {"evaluation": "grid", "radius_ratio": 1.01}});
+    let slow: Value = serde_json::from_str(SLOW_SPEC).unwrap();
     let killed = submit(&client, &bob, small, slow).json()["id"]
         .as_i64()
         .unwrap();

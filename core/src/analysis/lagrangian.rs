@@ -381,20 +381,19 @@ impl IcField {
         progress: &dyn Progress,
     ) -> Result<Vec<SmoothedDerivatives>, AnalysisError> {
         let radii: Vec<f64> = points.iter().map(|&(_, r)| r).collect();
-        self.smoothed_planned(points, window, self.plan(tophat, &radii), third, progress)
+        let plan = self.plan(tophat, &radii, window);
+        self.smoothed_planned(points, window, plan, third, progress)
     }
 
-    /// How `tophat` evaluates points of these radii (all of them): see
-    /// [`DisplacementField::plan`].
-    pub(super) fn plan(&self, tophat: &TophatSpec, radii: &[f64]) -> SmoothingPlan {
+    /// How `tophat` evaluates points of these radii (all of them) with `window`: see
+    /// [`DisplacementField::plan_window`].
+    pub(super) fn plan(&self, tophat: &TophatSpec, radii: &[f64], window: Window) -> SmoothingPlan {
         let evaluation = match tophat.evaluation {
             TophatEvaluationSpec::Auto => TophatEvaluation::Auto,
             TophatEvaluationSpec::Exact => TophatEvaluation::Exact,
-            TophatEvaluationSpec::Grid => TophatEvaluation::Grid {
-                radius_ratio: tophat.radius_ratio,
-            },
+            TophatEvaluationSpec::Grid => TophatEvaluation::Grid,
         };
-        self.field.plan(evaluation, radii)
+        self.field.plan_window(evaluation, radii, window)
     }
 
     /// [`IcField::smoothed_derivatives_with`] as `plan` says, so that a subset of the points

@@ -167,7 +167,7 @@ pub fn prepare<'a>(
     let ic_field = needs_field.then(|| lag.displacement_field(progress));
     progress.check()?;
     let smoothing = match &ic_field {
-        Some(f) if needs_smoothing => Some(f.plan(&spec.tophat, &radii)),
+        Some(f) if needs_smoothing => Some(f.plan(&spec.tophat, &radii, Window::TopHat)),
         _ => None,
     };
     let collapse = match &ic_field {
@@ -191,7 +191,7 @@ pub fn prepare<'a>(
                 .collect();
             Collapse::Window {
                 window,
-                plan: f.plan(&spec.tophat, &radii),
+                plan: f.plan(&spec.tophat, &radii, window),
                 radii,
             }
         }

@@ -9,13 +9,6 @@ use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 pub use crate::halo::catalogue::CatalogueObjects;
 
-/// The most smoothing radii a spec may imply for the grid evaluation ([`JobSpec::grid_radii`]).
-pub const MAX_GRID_RADII: usize = 400;
-
-/// The particles an open size cut (`max_particles: null`) is taken to reach when bounding the
-/// radii: 2³⁶, more than any simulation's halo.
-pub const OPEN_CUT_PARTICLES: f64 = 68_719_476_736.0;
-
 /// The most further halo selections of the correlations.
 pub const MAX_SELECTIONS: usize = 8;
 
@@ -318,33 +311,28 @@ pub enum CollapseMass {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum TophatEvaluationSpec {
-    /// Exact Fourier sums for small jobs, interpolation on smoothed grids otherwise.
+    /// The grid for the many small haloes and exact sums for the few large ones (or all exact),
+    /// split where a cost model says the job is fastest.
     #[default]
     Auto,
     /// An exact Fourier sum per halo: O(N³) each.
     Exact,
-    /// Smoothed grids at log-spaced radii, interpolated in space and radius.
+    /// The grid evaluation: the window interpolated at Chebyshev radii, each term evaluated at
+    /// the haloes by a non-uniform FFT (see [`crate::torque::tophat::grid`]).
     Grid,
 }
 
 /// Top-hat options.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TophatSpec {
     /// How the smoothed derivatives are evaluated.
     pub evaluation: TophatEvaluationSpec,
-    /// Ratio of neighbouring smoothing radii on the grid (1.05: relative errors below 2e-4 on
-    /// the deformation tensor and 3e-3 on the third derivatives).
-    pub radius_ratio: f64,
-}
-
-impl Default for TophatSpec {
-    fn default() -> Self {
-        Self {
-            evaluation: TophatEvaluationSpec::Auto,
-            radius_ratio: crate::torque::tophat::TophatEvaluation::DEFAULT_RADIUS_RATIO,
-        }
-    }
+    /// Deprecated, without effect: the ratio of neighbouring smoothing radii of an earlier grid
+    /// evaluation, whose accuracy it set. Still accepted (in (1, 2]) so that specs written for
+    /// it run; never written back.
+    #[serde(skip_serializing)]
+    pub radius_ratio: Option<f64>,
 }
 
 /// A Friedmann model with matter and Λ.
@@ -721,22 +709,6 @@ impl JobSpec {
         named
     }
 
-    /// The most smoothing radii the grid evaluation may need at [`TophatSpec::radius_ratio`]:
-    /// the log-spaced radii spanning the widest size cut of the spec (the main one and every
-    /// further selection; an open cut up to [`OPEN_CUT_PARTICLES`]), plus the interpolation
-    /// stencil. Each radius costs dozens of FFTs, so a ratio barely above 1 is refused.
-    pub fn grid_radii(&self) -> f64 {
-        let cut = |min: usize, max: Option<usize>| {
-            let max = max.map_or(OPEN_CUT_PARTICLES, |m| m as f64);
-            (max / (min as f64 + 1.0)).max(1.0).ln() / 3.0
-        };
-        let mut span = cut(self.haloes.min_particles, self.haloes.max_particles);
-        for s in self.correlations.iter().flat_map(|c| &c.selections) {
-            span = span.max(cut(s.min_particles, s.max_particles));
-        }
-        (span / self.tophat.radius_ratio.ln()).ceil() + crate::torque::tophat::RADIUS_STENCIL as f64
-    }
-
     /// Checks every value's range and the consistency of the lists.
     ///
     /// # Errors
@@ -824,23 +796,12 @@ impl JobSpec {
                 return Err(invalid(format!("snapshots.others[{i}]"), "is empty"));
             }
         }
-        let ratio = self.tophat.radius_ratio;
-        if !(ratio > 1.0 && ratio <= 2.0) {
+        if let Some(ratio) = self.tophat.radius_ratio
+            && !(ratio > 1.0 && ratio <= 2.0)
+        {
             return Err(invalid(
                 "tophat.radius_ratio",
                 format!("{ratio} is not in (1, 2]"),
-            ));
-        }
-        let radii = self.grid_radii();
-        // NaN (no finite count) is refused too.
-        let bounded = radii <= MAX_GRID_RADII as f64;
-        if !bounded {
-            return Err(invalid(
-                "tophat.radius_ratio",
-                format!(
-                    "{ratio} implies {radii:.2e} smoothing radii for the haloes' size range; \
-                     at most {MAX_GRID_RADII}"
-                ),
             ));
         }
         if self.shear_methods.is_empty() {
@@ -1013,40 +974,24 @@ mod tests {
 
     #[test]
     fn work_that_multiplies_is_bounded_at_submission() {
-        // The paper's cut at the default ratio: ln(3000/101)/(3 ln 1.05) → 24 radii + 8.
-        assert_eq!(JobSpec::default().grid_radii(), 32.0);
-        // A ratio a rounding step above 1 once sized a radius list of 8e16 entries.
-        let err = JobSpec::from_json(
-            r#"{"tophat": {"evaluation": "grid", "radius_ratio": 1.0000000000000002}}"#,
-        )
-        .unwrap_err()
-        .to_string();
+        // The deprecated radius ratio is still range-checked, and never written back.
+        let err = JobSpec::from_json(r#"{"tophat": {"evaluation": "grid", "radius_ratio": 1.0}}"#)
+            .unwrap_err()
+            .to_string();
         assert!(
-            err.contains("tophat.radius_ratio")
-                && err.contains("1.0000000000000002 implies")
-                && err.contains("at most 400"),
+            err.contains("tophat.radius_ratio") && err.contains("not in (1, 2]"),
             "{err}"
         );
-        // An open cut counts as 2³⁶ particles: 1.05 is fine, 1.01 is not.
-        let open = |ratio: f64| {
-            let mut spec = JobSpec::default();
-            spec.haloes.max_particles = None;
-            spec.tophat.radius_ratio = ratio;
-            spec.validate()
-        };
-        assert!(open(1.05).is_ok());
-        assert!(open(1.01).unwrap_err().to_string().contains("at most 400"));
-        // A further selection's wider cut counts too.
-        let mut spec = JobSpec::default();
-        spec.tophat.radius_ratio = 1.01;
-        assert!(spec.validate().is_ok());
+        let old = JobSpec::from_json(r#"{"tophat": {"evaluation": "grid", "radius_ratio": 1.05}}"#)
+            .unwrap();
+        assert_eq!(old.tophat.radius_ratio, Some(1.05));
+        let written = serde_json::to_string(&old).unwrap();
+        assert!(!written.contains("radius_ratio"), "{written}");
         let selection = SelectionSpec {
             snapshot: "z1".into(),
             min_particles: 3,
             max_particles: None,
         };
-        spec.correlations.as_mut().unwrap().selections = vec![selection.clone()];
-        assert!(spec.validate().is_err());
         // Selections are counted.
         let mut spec = JobSpec::default();
         let c = spec.correlations.as_mut().unwrap();

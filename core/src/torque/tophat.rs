@@ -4,56 +4,32 @@
 //! The displacement S(q) = x_IC − q of every lattice particle is transformed once; the
 //! smoothed derivatives at any point q̄ are then exact Fourier sums,
 //! ∂_j S_i(q̄) = N⁻³ Re Σ_k W(kR) (i k_j) S_i(k) e^{ik·q̄}, and likewise the second derivatives.
-//! Every mode but k = 0 is summed, Nyquist ones included, and the real part taken. The gradient
-//! is symmetrised (the deformation tensor of a potential flow is symmetric) and the second
-//! derivatives symmetrised over all three indices (those of a potential's third derivatives).
+//! Every mode but k = 0 is summed, Nyquist ones included (at frequency −N/2), and the real part
+//! taken. The gradient is symmetrised (the deformation tensor of a potential flow is symmetric)
+//! and the second derivatives symmetrised over all three indices (those of a potential's third
+//! derivatives).
 //!
-//! [`DisplacementField::smoothed_at`] evaluates that sum directly: O(N³) per point, the
-//! reference. [`DisplacementField::smoothed_many`] serves a whole halo catalogue at once; its
-//! [`TophatEvaluation::Grid`] mode smooths on the grid instead, one radius of a log-spaced set
-//! at a time: the 16 real fields (6 gradient, 10 third-derivative components) are packed two per
-//! complex inverse FFT, each Hermitian-projected first (the real part of the exact sum is the
-//! inverse FFT of (F(k) + F*(−k))/2; without the projection the Nyquist planes would leak one
-//! packed field into the other). Points are sampled with quintic B-splines (the prefilter is a
-//! division in Fourier space, so free) on a grid twice as fine, built as 8 coarse transforms
-//! shifted by half a cell — memory stays at the stored field plus 2.5 complex N³ buffers — and
-//! combined across the 8 nearest radii by Lagrange interpolation in ln R. On grid points at a
-//! radius of the set the result equals the exact sum to rounding. The set starts at the
-//! smallest radius of the points; [`DisplacementField::plan`] fixes it (and resolves
-//! [`TophatEvaluation::Auto`]) for the whole set in advance, so that any subset of the points,
-//! a range of haloes, evaluates to the same bits as within the whole.
+//! [`DisplacementField::smoothed_at`] evaluates that sum term by term: the reference.
+//! [`DisplacementField::smoothed_many`] serves a whole halo catalogue at once, in one of two
+//! ways:
+//! - **exact** ([`exact`]): the same sum over half the spectrum, row by row, O(N³) per halo
+//!   (about 100 ms a halo on one core at 256³); equal to the reference to rounding.
+//! - **grid** ([`grid`]): the window separated from the mode by Chebyshev interpolation in R
+//!   over the haloes' band of radii, and each of its terms evaluated at every halo by a
+//!   non-uniform FFT, oversampled in x and y and exact in z. Its cost is set by the number of
+//!   terms, which grows with k_max (R_hi − R_lo), so [`DisplacementField::plan`] puts the
+//!   smallest haloes, the many, on the grid and sums the few large ones exactly, choosing the
+//!   split by a cost model. Measured against the reference (the `grid_error_table` test): see
+//!   [`grid`].
 //!
-//! Why not tricubic Lagrange on the lattice: the top-hat window falls off only as (kR)⁻², so
-//! much of the third derivatives' signal sits near Nyquist, where no local stencil on the
-//! lattice works (4³ Lagrange: errors 6e-3 on the gradient, 6e-2 on the third derivatives,
-//! median; 8³ B-splines without oversampling are barely better). With oversampling the spatial
-//! error drops to ≲1e-4 and the radius spacing dominates.
-//!
-//! Errors of the default scheme versus the ratio (τCDM on 64³ in a 37.5 Mpc/h box, the lattice
-//! spacing of 256³ in 150 Mpc/h; 400 random points with R log-uniform in 2.9–8.9 spacings;
-//! ‖grid − exact‖ / ‖exact‖ per tensor, median / 99th percentile / maximum; the
-//! `grid_error_table` test prints them):
-//!
-//! | ratio | gradient | third derivatives |
-//! |---|---|---|
-//! | 1.03 | 7e-6 / 3e-5 / 6e-5 | 7e-5 / 2e-4 / 3e-4 |
-//! | 1.05 | 1e-5 / 9e-5 / 1.4e-4 | 1e-4 / 1.3e-3 / 2.1e-3 |
-//! | 1.1 | 2e-4 / 3.5e-3 / 5e-3 | 2e-3 / 4e-2 / 8e-2 |
-//! | 1.2 | 4e-3 / 3e-2 / 4e-2 | 4e-2 / 0.25 / 0.3 |
-//! | 1.3 | 1.2e-2 / 6e-2 / 0.1 | 0.1 / 0.4 / 0.6 |
-//!
-//! The ln R interpolation fails fast above 1.05 because W(kR) oscillates with period 2π/k in R:
-//! near Nyquist that is two lattice spacings, so the radius step must stay below about half a
-//! spacing at the largest radius.
-//!
-//! Costs on 2 cores: the exact sum takes 80 ns per point and mode. The grid mode costs 64
-//! FFTs per radius (8 pairs × 8 shifts), whatever the number of points: 151 s and 187 MB peak
-//! for 2000 haloes of 100–3000 particles on 128³ (31 radii; exact: 340 s); for 256³ about
-//! 25 min and 1.5 GB, against about 2 h exact for 5000 haloes.
+//! The plan is made once for all haloes; a subset of them, a range of haloes, then evaluates to
+//! the same bits as within the whole.
+
+// Explicit indices mirror the tensor formulas.
+#![allow(clippy::needless_range_loop)]
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use rayon::prelude::*;
 use rustfft::num_complex::Complex64;
 
 use crate::field::{Fft3, frequency};
@@ -61,6 +37,9 @@ use crate::progress::{Cancelled, Progress};
 use crate::spectrum::tophat_window;
 
 use super::tensors::{Mat3, Tensor3};
+
+pub mod exact;
+pub mod grid;
 
 /// The smoothing window W(kR) of the derivatives.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -202,176 +181,170 @@ impl DisplacementField {
     }
 }
 
-/// A [`TophatEvaluation`] resolved for a given set of points, by
-/// [`DisplacementField::plan`].
+/// A [`TophatEvaluation`] resolved for a given set of radii, by [`DisplacementField::plan`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum SmoothingPlan {
     /// The exact sum per point.
     Exact,
-    /// The grid evaluation on the radii `smallest_radius · radius_ratio^m`.
+    /// Radii in [`smallest_radius`, `largest_radius`] on the grid with `terms` Chebyshev
+    /// radii, every other radius summed exactly.
     Grid {
-        /// Ratio of neighbouring smoothing radii (> 1).
-        radius_ratio: f64,
-        /// The smallest radius of the set (Mpc/h); infinite when no point is on the grid.
+        /// The smallest radius on the grid (Mpc/h).
         smallest_radius: f64,
+        /// The largest radius on the grid (Mpc/h).
+        largest_radius: f64,
+        /// Chebyshev radii of the band.
+        terms: usize,
     },
 }
 
 /// How [`DisplacementField::smoothed_many`] evaluates the smoothed derivatives.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum TophatEvaluation {
-    /// [`DisplacementField::smoothed_at`] per point: O(N³) each, the reference.
+    /// The exact sum per point: O(N³) each.
     Exact,
-    /// Smoothing on the grid for log-spaced radii with this ratio between neighbours, then
-    /// interpolation in space and ln R (see the module documentation for the errors).
-    ///
-    /// # Panics
-    /// [`DisplacementField::smoothed_many`] panics unless the ratio is finite and above 1.
-    Grid {
-        /// Ratio of neighbouring smoothing radii (> 1); smaller is more accurate and slower.
-        radius_ratio: f64,
-    },
-    /// [`TophatEvaluation::Exact`] for at most [`TophatEvaluation::AUTO_EXACT_MAX_POINTS`]
-    /// points, else [`TophatEvaluation::Grid`] with [`TophatEvaluation::DEFAULT_RADIUS_RATIO`]:
-    /// whichever is cheaper, preferring the exact sum.
+    /// The grid for every radius of at least a lattice spacing (up to the largest band that
+    /// [`grid::MAX_TERMS`] Chebyshev terms cover; exact sums beyond it).
+    Grid,
+    /// The grid for the band of the smallest radii and exact sums above it, split where the
+    /// cost model says the whole is cheapest (all exact when that is).
     Auto,
 }
 
-impl TophatEvaluation {
-    /// The radius ratio of [`TophatEvaluation::Auto`]: relative errors below 2e-4 on the
-    /// gradient and 3e-3 on the third derivatives for a τCDM field (module documentation).
-    pub const DEFAULT_RADIUS_RATIO: f64 = 1.05;
-
-    /// Points up to which [`TophatEvaluation::Auto`] sums exactly. Both costs scale as N³ (the
-    /// grid's with a log): on 2 cores the exact sum took 25 ns per point and mode (734 haloes on
-    /// 128³ in 38 s) and the grid 95–151 s on 128³ (depending on the range of radii, not on the
-    /// number of points), so they cross near 2000–3000 points.
-    pub const AUTO_EXACT_MAX_POINTS: usize = 2500;
-}
-
-/// Nodes per axis of the spatial B-spline stencil (degree STENCIL − 1) on the oversampled grid.
-const STENCIL: usize = 6;
-
-/// Spatial oversampling of the grid evaluation (1 or 2).
-const OVERSAMPLE: usize = 2;
-
-/// Nodes of the Lagrange stencil in ln R (also what bounds a spec's radius count).
-pub const RADIUS_STENCIL: usize = 8;
-
-/// The widest spatial stencil the grid code supports (wider ones were measured, see above).
-const MAX_STENCIL: usize = 8;
-
-/// Radii below this many lattice spacings are summed exactly even in grid mode: such windows
-/// hardly smooth, so the spatial interpolation of the grid would not be accurate.
+/// Radii below this many lattice spacings are summed exactly: the window hardly smooths them.
 const MIN_GRID_RADIUS: f64 = 1.0;
 
-/// The 16 independent real components: 6 of the symmetric gradient, 10 of the fully symmetric
-/// third derivatives.
-const GRADIENT_PAIRS: [(usize, usize); 6] = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)];
-const HESSIAN_TRIPLES: [(usize, usize, usize); 10] = [
-    (0, 0, 0),
-    (0, 0, 1),
-    (0, 0, 2),
-    (0, 1, 1),
-    (0, 1, 2),
-    (0, 2, 2),
-    (1, 1, 1),
-    (1, 1, 2),
-    (1, 2, 2),
-    (2, 2, 2),
-];
-const COMPONENTS: usize = GRADIENT_PAIRS.len() + HESSIAN_TRIPLES.len();
+/// The cost model of the plan, in nanoseconds on one core (measured at 256³, see
+/// [`DisplacementField::plan`]): an exact sum per mode of the half spectrum and halo, and per
+/// grid term the FFT work per fine node and plane and the contraction per halo and plane.
+const COST_EXACT_MODE: f64 = 12.0;
+const COST_TERM_NODE: f64 = 2.0;
+const COST_TERM_HALO_PLANE: f64 = 1300.0;
 
-/// Component `c` of the Fourier factor (without the window) at wavevector `kv` for the
-/// displacement modes `s`: i(k_b S_a + k_a S_b)/2 for the gradient, −(k_b k_c S_a + k_a k_c S_b
-/// + k_a k_b S_c)/3 for the third derivatives (the symmetrisations of `smoothed_at`).
-#[inline]
-fn component_factor(c: usize, kv: &[f64; 3], s: &[Complex64; 3]) -> Complex64 {
-    if c < GRADIENT_PAIRS.len() {
-        let (a, b) = GRADIENT_PAIRS[c];
-        let v = (s[a] * kv[b] + s[b] * kv[a]) * 0.5;
-        Complex64::new(-v.im, v.re)
-    } else {
-        let (a, b, d) = HESSIAN_TRIPLES[c - GRADIENT_PAIRS.len()];
-        -(s[a] * (kv[b] * kv[d]) + s[b] * (kv[a] * kv[d]) + s[d] * (kv[a] * kv[b])) / 3.0
-    }
+/// The 6 index pairs (b ≤ c) of the second derivatives, in storage order.
+const PAIRS: [(usize, usize); 6] = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)];
+
+/// ∂_b S_a and ∂_b∂_c S_a (pairs as [`PAIRS`]) before symmetrisation, as the evaluations
+/// accumulate them.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct RawDerivatives {
+    g: [[f64; 3]; 3],
+    h: [[f64; 6]; 3],
 }
 
-/// Index into the 16 components of gradient element (a, b).
-fn gradient_component(a: usize, b: usize) -> usize {
-    let (a, b) = (a.min(b), a.max(b));
-    GRADIENT_PAIRS
-        .iter()
-        .position(|&p| p == (a, b))
-        .expect("every pair is listed")
-}
-
-/// Index into the 16 components of third-derivative element (a, b, c).
-fn hessian_component(a: usize, b: usize, c: usize) -> usize {
-    let mut t = [a, b, c];
-    t.sort_unstable();
-    GRADIENT_PAIRS.len()
-        + HESSIAN_TRIPLES
-            .iter()
-            .position(|&p| p == (t[0], t[1], t[2]))
-            .expect("every triple is listed")
-}
-
-fn from_components(v: &[f64; COMPONENTS]) -> SmoothedDerivatives {
-    SmoothedDerivatives {
-        gradient: std::array::from_fn(|a| std::array::from_fn(|b| v[gradient_component(a, b)])),
-        hessian: std::array::from_fn(|a| {
-            std::array::from_fn(|b| std::array::from_fn(|c| v[hessian_component(a, b, c)]))
-        }),
-    }
-}
-
-/// Lagrange weights at fraction `f` ∈ [0, 1) for the `width` (even) nodes −(width/2 − 1), …,
-/// width/2; entries from `width` on are zero. At f = 0 the weights are exactly (0, …, 1, …, 0),
-/// so grid points and radii of the set are reproduced bit for bit.
-fn lagrange_weights(width: usize, f: f64) -> [f64; MAX_STENCIL] {
-    let lo = 1 - (width as i64) / 2;
-    std::array::from_fn(|o| {
-        if o >= width {
-            return 0.0;
+impl RawDerivatives {
+    /// Adds one mode's z_a = S_a W e^{ik·q} (per component a) at wavevector `k`.
+    #[inline]
+    fn add_mode(&mut self, k: &[f64; 3], z: &[Complex64; 3], third: bool) {
+        for a in 0..3 {
+            for b in 0..3 {
+                // Re(i k_b z) = −k_b Im z.
+                self.g[a][b] -= k[b] * z[a].im;
+            }
+            if third {
+                for (p, &(b, c)) in PAIRS.iter().enumerate() {
+                    // Re(−k_b k_c z).
+                    self.h[a][p] -= k[b] * k[c] * z[a].re;
+                }
+            }
         }
-        let xo = (lo + o as i64) as f64;
-        (0..width)
-            .filter(|&p| p != o)
-            .map(|p| {
-                let xp = (lo + p as i64) as f64;
-                (f - xp) / (xo - xp)
+    }
+
+    /// Adds a row's sums [Σ Re z, Σ kz Re z, Σ kz² Re z, Σ Im z, Σ kz Im z] for component `a`
+    /// at the row's kx, ky.
+    #[inline]
+    fn add_row(&mut self, a: usize, kx: f64, ky: f64, s: &[f64; 5], third: bool) {
+        self.g[a][0] -= kx * s[3];
+        self.g[a][1] -= ky * s[3];
+        self.g[a][2] -= s[4];
+        if third {
+            let h = &mut self.h[a];
+            h[0] -= kx * kx * s[0];
+            h[1] -= kx * ky * s[0];
+            h[2] -= kx * s[1];
+            h[3] -= ky * ky * s[0];
+            h[4] -= ky * s[1];
+            h[5] -= s[2];
+        }
+    }
+
+    /// Adds a plane's contractions c (see [`grid`]) for component `a`, times `factor` (the
+    /// plane's e^{i kz z} and the term's coefficient), at the plane's `kz`.
+    #[inline]
+    fn add_plane(&mut self, a: usize, c: &[Complex64; 6], factor: Complex64, kz: f64, third: bool) {
+        let f: [Complex64; 6] = c.map(|v| v * factor);
+        // ∂_z multiplies by i kz: Re(i kz v) = −kz Im v.
+        self.g[a][0] += f[1].re;
+        self.g[a][1] += f[2].re;
+        self.g[a][2] -= kz * f[0].im;
+        if third {
+            let h = &mut self.h[a];
+            h[0] += f[3].re;
+            h[1] += f[4].re;
+            h[2] -= kz * f[1].im;
+            h[3] += f[5].re;
+            h[4] -= kz * f[2].im;
+            h[5] -= kz * kz * f[0].re;
+        }
+    }
+
+    fn accumulate(&mut self, other: &Self) {
+        for a in 0..3 {
+            for b in 0..3 {
+                self.g[a][b] += other.g[a][b];
+            }
+            for p in 0..6 {
+                self.h[a][p] += other.h[a][p];
+            }
+        }
+    }
+
+    /// Symmetrised and scaled by `norm`; the third derivatives NaN unless `third`.
+    fn smoothed(&self, norm: f64, third: bool) -> SmoothedDerivatives {
+        let pair = |b: usize, c: usize| {
+            PAIRS
+                .iter()
+                .position(|&p| p == (b.min(c), b.max(c)))
+                .expect("every pair is listed")
+        };
+        let gradient: Mat3 = std::array::from_fn(|a| {
+            std::array::from_fn(|b| 0.5 * (self.g[a][b] + self.g[b][a]) * norm)
+        });
+        let hessian: Tensor3 = std::array::from_fn(|a| {
+            std::array::from_fn(|b| {
+                std::array::from_fn(|c| {
+                    if third {
+                        (self.h[a][pair(b, c)] + self.h[b][pair(a, c)] + self.h[c][pair(a, b)])
+                            / 3.0
+                            * norm
+                    } else {
+                        f64::NAN
+                    }
+                })
             })
-            .product()
-    })
+        });
+        SmoothedDerivatives { gradient, hessian }
+    }
+
+    fn nan() -> SmoothedDerivatives {
+        SmoothedDerivatives {
+            gradient: [[f64::NAN; 3]; 3],
+            hessian: [[[f64::NAN; 3]; 3]; 3],
+        }
+    }
 }
 
-/// One point's share of the grid evaluation: where it sits among the grid nodes.
-struct GridPoint {
-    /// Output slot.
-    slot: usize,
-    /// Per axis and node class (the parity of an oversampled node): the first coarse node
-    /// (periodic index) and the weights of the consecutive nodes of that class.
-    base: [[usize; 2]; 3],
-    weights: [[[f64; MAX_STENCIL]; 2]; 3],
-}
-
-/// Parameters of the grid evaluation.
-#[derive(Debug, Clone, Copy)]
-struct GridScheme {
-    /// Log-spacing of the radii.
-    ratio: f64,
-    /// Nodes of the Lagrange stencil in ln R (even).
-    radius_width: usize,
-    /// Nodes per axis of the B-spline stencil (even; degree `width − 1`).
-    width: usize,
-    /// Spatial oversampling (1 or 2): 2 evaluates the band-limited field on a grid twice as fine,
-    /// as 8 coarse transforms shifted by half a cell, so memory does not grow.
-    oversample: usize,
+/// W(|k|R) per squared integer wavenumber m² = 0 … 3(N/2)² of an N³ lattice (|k| = kf·√m²):
+/// every mode's window is a lookup in it.
+fn shell_windows(window: Window, kf: f64, n: usize, r: f64) -> Vec<f64> {
+    let hn = n / 2;
+    (0..=3 * hn * hn)
+        .map(|m2| window.at(kf * (m2 as f64).sqrt() * r))
+        .collect()
 }
 
 /// Counts finished work units and reports the fraction at most ~1000 times.
-struct Tally<'a> {
+pub(crate) struct Tally<'a> {
     progress: &'a dyn Progress,
     done: AtomicUsize,
     total: usize,
@@ -407,16 +380,11 @@ impl DisplacementField {
     /// [`DisplacementField::smoothed_at`] for many `(q, R)` at once, in input order, reporting
     /// stage `"tophat"`.
     ///
-    /// Radii are used as |R| (the window is even); R = 0 gives the unsmoothed derivatives. In
-    /// grid mode, radii below one lattice spacing are summed exactly (the grid cannot
-    /// interpolate such barely smoothed fields accurately) and a non-finite q or R gives NaN,
-    /// as the exact sum would. An empty slice gives an empty result.
+    /// Radii are used as |R| (the window is even); R = 0 gives the unsmoothed derivatives; a
+    /// non-finite q or R gives NaN. An empty slice gives an empty result.
     ///
     /// # Errors
-    /// [`Cancelled`] when `progress` asks to stop (checked per point and per FFT).
-    ///
-    /// # Panics
-    /// For [`TophatEvaluation::Grid`] with a ratio that is not finite and above 1.
+    /// [`Cancelled`] when `progress` asks to stop.
     pub fn smoothed_many(
         &self,
         points: &[([f64; 3], f64)],
@@ -427,14 +395,9 @@ impl DisplacementField {
     }
 
     /// [`DisplacementField::smoothed_many`], with the third derivatives only when `third`
-    /// (else they are NaN): the gradients alone take 3 of the 8 transforms per radius and node
-    /// class on the grid, and about a third of each exact sum. The gradients are the same to
-    /// the bit either way.
+    /// (else they are NaN, and cheaper). The gradients are the same to the bit either way.
     ///
     /// # Errors
-    /// As [`DisplacementField::smoothed_many`].
-    ///
-    /// # Panics
     /// As [`DisplacementField::smoothed_many`].
     pub fn smoothed_many_with(
         &self,
@@ -446,14 +409,9 @@ impl DisplacementField {
         self.smoothed_many_window(points, Window::TopHat, evaluation, third, progress)
     }
 
-    /// [`DisplacementField::smoothed_many_with`] with any [`Window`]. The grid scheme's errors
-    /// were measured for the top-hat; the Gaussian, smooth in R and free of the top-hat's
-    /// (kR)⁻² tail, interpolates at least as well.
+    /// [`DisplacementField::smoothed_many_with`] with any [`Window`].
     ///
     /// # Errors
-    /// As [`DisplacementField::smoothed_many`].
-    ///
-    /// # Panics
     /// As [`DisplacementField::smoothed_many`].
     pub fn smoothed_many_window(
         &self,
@@ -464,57 +422,105 @@ impl DisplacementField {
         progress: &dyn Progress,
     ) -> Result<Vec<SmoothedDerivatives>, Cancelled> {
         let radii: Vec<f64> = points.iter().map(|&(_, r)| r).collect();
-        let plan = self.plan(evaluation, &radii);
+        let plan = self.plan_window(evaluation, &radii, window);
         self.smoothed_planned(points, window, plan, third, progress)
     }
 
-    /// How [`DisplacementField::smoothed_many_window`] would evaluate points of these radii
-    /// (all of them, non-finite ones included): [`TophatEvaluation::Auto`] resolved by their
-    /// number, and in grid mode the radius set fixed by the smallest radius of at least one
-    /// lattice spacing. [`DisplacementField::smoothed_planned`] then evaluates any subset of
-    /// the points as the whole set would, to the bit.
-    ///
-    /// # Panics
-    /// For [`TophatEvaluation::Grid`] with a ratio that is not finite and above 1.
+    /// How [`DisplacementField::smoothed_many`] would evaluate points of these radii (all of
+    /// them) with the top-hat; see [`DisplacementField::plan_window`].
     pub fn plan(&self, evaluation: TophatEvaluation, radii: &[f64]) -> SmoothingPlan {
-        let evaluation = match evaluation {
-            TophatEvaluation::Auto if radii.len() <= TophatEvaluation::AUTO_EXACT_MAX_POINTS => {
-                TophatEvaluation::Exact
-            }
-            TophatEvaluation::Auto => TophatEvaluation::Grid {
-                radius_ratio: TophatEvaluation::DEFAULT_RADIUS_RATIO,
-            },
-            e => e,
-        };
-        match evaluation {
-            TophatEvaluation::Grid { radius_ratio } => {
-                assert!(
-                    radius_ratio.is_finite() && radius_ratio > 1.0,
-                    "radius ratio {radius_ratio} must be finite and above 1"
-                );
-                let spacing = self.box_size / self.n as f64;
-                let smallest_radius = radii
-                    .iter()
-                    .map(|r| r.abs())
-                    .filter(|r| r.is_finite() && *r >= MIN_GRID_RADIUS * spacing)
-                    .fold(f64::INFINITY, f64::min);
-                SmoothingPlan::Grid {
-                    radius_ratio,
-                    smallest_radius,
-                }
-            }
-            _ => SmoothingPlan::Exact,
-        }
+        self.plan_window(evaluation, radii, Window::TopHat)
     }
 
-    /// [`DisplacementField::smoothed_many_window`] as `plan` says.
+    /// How [`DisplacementField::smoothed_many_window`] would evaluate points of these radii
+    /// (all of them, non-finite ones included). The grid band starts at the smallest radius of
+    /// at least one lattice spacing; its end is chosen among radii 10% apart: the largest that
+    /// [`grid::MAX_TERMS`] terms cover for [`TophatEvaluation::Grid`], the cheapest by the cost
+    /// model (terms × (FFT work + contractions) + exact sums above the band) for
+    /// [`TophatEvaluation::Auto`].
+    /// [`DisplacementField::smoothed_planned`] then evaluates any subset of the points as the
+    /// whole set would, to the bit.
+    pub fn plan_window(
+        &self,
+        evaluation: TophatEvaluation,
+        radii: &[f64],
+        window: Window,
+    ) -> SmoothingPlan {
+        if evaluation == TophatEvaluation::Exact {
+            return SmoothingPlan::Exact;
+        }
+        let n = self.n;
+        let spacing = self.box_size / n as f64;
+        let mut on_grid: Vec<f64> = radii
+            .iter()
+            .map(|r| r.abs())
+            .filter(|r| r.is_finite() && *r >= MIN_GRID_RADIUS * spacing)
+            .collect();
+        on_grid.sort_by(f64::total_cmp);
+        let Some(&lo) = on_grid.first() else {
+            return SmoothingPlan::Exact;
+        };
+        let largest = *on_grid.last().expect("not empty");
+        let kf = 2.0 * std::f64::consts::PI / self.box_size;
+        let k_max = kf * (n / 2) as f64 * 3f64.sqrt();
+        let nz = (n / 2 + 1) as f64;
+        let m_side = grid::fine_side(n, grid::SCHEME.sigma) as f64;
+        let exact_halo = COST_EXACT_MODE * (n * n) as f64 * nz;
+        let term = |in_band: usize| {
+            3.0 * nz * (COST_TERM_NODE * m_side * m_side * m_side.log2())
+                + COST_TERM_HALO_PLANE * nz * in_band as f64
+        };
+        let plan = |hi: f64, terms: usize| SmoothingPlan::Grid {
+            smallest_radius: lo,
+            largest_radius: hi,
+            terms,
+        };
+        // The band ends tried: radii of the set 10% apart, up to the largest.
+        let mut ends = vec![lo];
+        while let Some(&last) = ends.last()
+            && last < largest
+        {
+            let from = on_grid.partition_point(|&r| r <= last);
+            ends.push(
+                on_grid[from..]
+                    .iter()
+                    .copied()
+                    .find(|&r| r >= last * 1.1)
+                    .unwrap_or(largest),
+            );
+        }
+        // Term counts grow with the band, so each search starts from the last count.
+        let mut last = 2;
+        let feasible = ends.iter().map_while(|&hi| {
+            let terms = grid::terms_from(lo, hi, k_max, window, last)?;
+            last = terms;
+            Some((hi, terms))
+        });
+        if evaluation == TophatEvaluation::Grid {
+            let (hi, terms) = feasible.last().expect("one radius is always feasible");
+            return plan(hi, terms);
+        }
+        let mut best = (on_grid.len() as f64 * exact_halo, SmoothingPlan::Exact);
+        for (hi, terms) in feasible {
+            let in_band = on_grid.partition_point(|&r| r <= hi);
+            let grid_cost = terms as f64 * term(in_band);
+            if grid_cost >= best.0 {
+                // Larger bands only cost more on the grid.
+                break;
+            }
+            let cost = grid_cost + (on_grid.len() - in_band) as f64 * exact_halo;
+            if cost < best.0 {
+                best = (cost, plan(hi, terms));
+            }
+        }
+        best.1
+    }
+
+    /// [`DisplacementField::smoothed_many_window`] as `plan` says: points whose radius lies in
+    /// the plan's grid band on the grid, all others summed exactly.
     ///
     /// # Errors
     /// As [`DisplacementField::smoothed_many`].
-    ///
-    /// # Panics
-    /// In grid mode, for a finite radius of at least one lattice spacing below the plan's
-    /// smallest one.
     pub fn smoothed_planned(
         &self,
         points: &[([f64; 3], f64)],
@@ -523,351 +529,60 @@ impl DisplacementField {
         third: bool,
         progress: &dyn Progress,
     ) -> Result<Vec<SmoothedDerivatives>, Cancelled> {
-        match plan {
+        let finite = |(q, r): &([f64; 3], f64)| r.is_finite() && q.iter().all(|x| x.is_finite());
+        let (band, exact): (Vec<usize>, Vec<usize>) = match plan {
             SmoothingPlan::Grid {
-                radius_ratio,
                 smallest_radius,
-            } => self.smoothed_grid(
-                points,
-                GridScheme {
-                    ratio: radius_ratio,
-                    radius_width: RADIUS_STENCIL,
-                    width: STENCIL,
-                    oversample: OVERSAMPLE,
-                },
-                smallest_radius,
-                window,
-                third,
-                progress,
-            ),
-            _ => {
-                let tally = Tally {
-                    progress,
-                    done: AtomicUsize::new(0),
-                    total: points.len(),
-                };
-                self.smoothed_exact(points, window, third, &tally)
-            }
-        }
-    }
-
-    fn smoothed_exact(
-        &self,
-        points: &[([f64; 3], f64)],
-        window: Window,
-        third: bool,
-        tally: &Tally<'_>,
-    ) -> Result<Vec<SmoothedDerivatives>, Cancelled> {
-        points
-            .par_iter()
-            .with_max_len(1)
-            .map(|(q, r)| {
-                tally.progress.check()?;
-                let d = self.smoothed_at_window(q, *r, window, third);
-                tally.step();
-                Ok(d)
-            })
-            .collect()
-    }
-
-    /// The grid evaluation.
-    fn smoothed_grid(
-        &self,
-        points: &[([f64; 3], f64)],
-        scheme: GridScheme,
-        r_min: f64,
-        window: Window,
-        third: bool,
-        progress: &dyn Progress,
-    ) -> Result<Vec<SmoothedDerivatives>, Cancelled> {
-        // Components are transformed in pairs; the gradient's six come first.
-        let pairs = if third {
-            COMPONENTS / 2
-        } else {
-            GRADIENT_PAIRS.len() / 2
+                largest_radius,
+                ..
+            } => (0..points.len()).partition(|&i| {
+                let r = points[i].1.abs();
+                finite(&points[i]) && r >= smallest_radius && r <= largest_radius
+            }),
+            SmoothingPlan::Exact => (Vec::new(), (0..points.len()).collect()),
         };
-        let GridScheme {
-            ratio,
-            radius_width,
-            width,
-            oversample,
-        } = scheme;
-        debug_assert!(width.is_multiple_of(2) && (2..=MAX_STENCIL).contains(&width));
-        debug_assert!(radius_width.is_multiple_of(2) && (2..=MAX_STENCIL).contains(&radius_width));
-        debug_assert!(oversample == 1 || oversample == 2);
-        let n = self.n;
-        let spacing = self.box_size / n as f64;
-        let nan = from_components(&[f64::NAN; COMPONENTS]);
-        let mut out = vec![nan; points.len()];
-        let (mut exact, mut grid) = (Vec::new(), Vec::new());
-        for (slot, (q, r)) in points.iter().enumerate() {
-            let r = r.abs();
-            if !(r.is_finite() && q.iter().all(|x| x.is_finite())) {
-                continue;
-            }
-            if r < MIN_GRID_RADIUS * spacing {
-                exact.push(slot);
-            } else {
-                grid.push(slot);
-            }
-        }
-
-        // Radius nodes: node m is r_min·ratio^(m − below), so the smallest radius is a node
-        // exactly and every point has `below` nodes under it for the stencil in ln R.
-        let below = radius_width / 2 - 1;
-        assert!(
-            grid.iter().all(|&s| points[s].1.abs() >= r_min),
-            "a radius below the smallest {r_min} of the plan"
-        );
-        let h = ratio.ln();
-        let mut per_radius: Vec<Vec<(usize, f64)>> = Vec::new();
-        let mut located = Vec::with_capacity(grid.len());
-        let fine = n * oversample;
-        let per_class = width / oversample;
-        for (g, &slot) in grid.iter().enumerate() {
-            let (q, r) = points[slot];
-            let t = (r.abs() / r_min).ln() / h;
-            let j = t.floor();
-            let w = lagrange_weights(radius_width, t - j);
-            for (o, &wo) in w.iter().take(radius_width).enumerate() {
-                if wo != 0.0 {
-                    let m = j as usize + o;
-                    if per_radius.len() <= m {
-                        per_radius.resize_with(m + 1, Vec::new);
-                    }
-                    per_radius[m].push((g, wo));
-                }
-            }
-            let mut base = [[0; 2]; 3];
-            let mut weights = [[[0.0; MAX_STENCIL]; 2]; 3];
-            for d in 0..3 {
-                let u = (q[d] * oversample as f64 / spacing).rem_euclid(fine as f64);
-                let fl = u.floor();
-                // rem_euclid can round up to exactly `fine` for tiny negative inputs.
-                let first = ((fl as usize) % fine + fine - (width / 2 - 1)) % fine;
-                let all = bspline_weights(width, u - fl);
-                for (o, &wo) in all.iter().take(width).enumerate() {
-                    let node = (first + o) % fine;
-                    let class = node % oversample;
-                    if o < oversample {
-                        base[d][class] = node / oversample;
-                    }
-                    weights[d][class][o / oversample] = wo;
-                }
-            }
-            located.push(GridPoint {
-                slot,
-                base,
-                weights,
-            });
-        }
-        let radii: Vec<usize> = (0..per_radius.len())
-            .filter(|&m| !per_radius[m].is_empty())
-            .collect();
-        let shifts = oversample.pow(3);
+        let planes = if band.is_empty() { 0 } else { self.n / 2 + 1 };
         let tally = Tally {
             progress,
             done: AtomicUsize::new(0),
-            total: radii.len() * pairs * shifts + exact.len(),
+            total: planes + exact.len(),
         };
-
-        let fft = Fft3::new(n);
-        let kf = 2.0 * std::f64::consts::PI / self.box_size;
-        let norm = 1.0 / (n * n * n) as f64;
-        // The B-spline prefilter per axis, on the (possibly oversampled) grid.
-        let prefilter: Vec<f64> = (0..n)
-            .map(|i| {
-                let theta = 2.0 * std::f64::consts::PI * frequency(i, n) as f64 / fine as f64;
-                1.0 / bspline_symbol(width, theta)
-            })
-            .collect();
-        let mut acc = vec![[0.0; COMPONENTS]; located.len()];
-        let mut weights = Vec::new();
-        let mut buf = Vec::new();
-        let mut lines = Vec::new();
-        for &m in &radii {
-            progress.check()?;
-            let radius = r_min * ratio.powi(m as i32 - below as i32);
-            weights.resize(n * n * n, 0.0);
-            weights
-                .par_chunks_mut(n * n)
-                .enumerate()
-                .for_each(|(i, plane)| {
-                    let fi = frequency(i, n) as f64;
-                    for j in 0..n {
-                        let fj = frequency(j, n) as f64;
-                        for k in 0..n {
-                            let fk = frequency(k, n) as f64;
-                            let kmag = kf * (fi * fi + fj * fj + fk * fk).sqrt();
-                            plane[j * n + k] = window.at(kmag * radius)
-                                * prefilter[i]
-                                * prefilter[j]
-                                * prefilter[k];
-                        }
-                    }
-                });
-            for shift in 0..shifts {
-                let class = [shift / 4 % 2, shift / 2 % 2, shift % 2].map(|c| c % oversample);
-                // The field at the nodes of this class: the transform of the Hermitian projection
-                // of F(k) e^{ik·δ}, δ the class's offset, with the exact sum's own frequencies
-                // (−N/2 on the Nyquist planes), so that even off the lattice the nodes carry the
-                // exact sum's real part.
-                let phases: [Vec<Complex64>; 3] = class.map(|c| {
-                    (0..n)
-                        .map(|i| {
-                            let x =
-                                2.0 * std::f64::consts::PI * (frequency(i, n) * c as i64) as f64
-                                    / fine as f64;
-                            Complex64::from_polar(1.0, x)
-                        })
-                        .collect()
-                });
-                let samplers: Vec<&GridPoint> =
-                    per_radius[m].iter().map(|&(g, _)| &located[g]).collect();
-                for pair in 0..pairs {
-                    progress.check()?;
-                    let (c0, c1) = (2 * pair, 2 * pair + 1);
-                    buf.resize(n * n * n, Complex64::default());
-                    self.fill_packed(&mut buf, &weights, &phases, c0, c1);
-                    fft.inverse_with_buffer(&mut buf, &mut lines);
-                    let samples: Vec<Complex64> = samplers
-                        .par_iter()
-                        .map(|p| sample(&buf, n, per_class, class, p))
-                        .collect();
-                    for (&(g, w), v) in per_radius[m].iter().zip(samples) {
-                        acc[g][c0] += w * v.re * norm;
-                        acc[g][c1] += w * v.im * norm;
-                    }
-                    tally.step();
-                }
-            }
+        let mut out = vec![RawDerivatives::nan(); points.len()];
+        if points.is_empty() {
+            return Ok(Vec::new());
         }
-        for (p, a) in located.iter().zip(&mut acc) {
-            if !third {
-                a[GRADIENT_PAIRS.len()..].fill(f64::NAN);
-            }
-            out[p.slot] = from_components(a);
-        }
-        drop((weights, buf, lines));
-        let sub: Vec<([f64; 3], f64)> = exact.iter().map(|&s| points[s]).collect();
-        for (&slot, d) in exact
-            .iter()
-            .zip(self.smoothed_exact(&sub, window, third, &tally)?)
+        let half = exact::HalfModes::new(self);
+        if let SmoothingPlan::Grid {
+            smallest_radius,
+            largest_radius,
+            terms,
+        } = plan
+            && !band.is_empty()
         {
-            out[slot] = d;
+            let sub: Vec<([f64; 3], f64)> = band.iter().map(|&i| points[i]).collect();
+            let raw = grid::smoothed(
+                self,
+                &half,
+                &sub,
+                (smallest_radius, largest_radius, terms),
+                grid::SCHEME,
+                window,
+                third,
+                &tally,
+            )?;
+            for (&i, r) in band.iter().zip(raw) {
+                out[i] = r.smoothed(1.0, third);
+            }
+        }
+        let sub: Vec<([f64; 3], f64)> = exact.iter().map(|&i| points[i]).collect();
+        for (&i, d) in exact
+            .iter()
+            .zip(exact::sums(self, &half, &sub, window, third, &tally)?)
+        {
+            out[i] = d;
         }
         Ok(out)
     }
-
-    /// Fills `buf` with (A_h + i B_h)·window for components `c0` (A) and `c1` (B) shifted by
-    /// `phases`, where F_h(k) = (F(k) + F*(−k))/2 is the Hermitian projection of the shifted
-    /// field (−k modulo N, so the Nyquist planes map to themselves): its inverse transform is
-    /// real and equals the real part of the exact sum at the shifted nodes. Without it the
-    /// packing would mix A and B on the Nyquist planes.
-    fn fill_packed(
-        &self,
-        buf: &mut [Complex64],
-        window: &[f64],
-        phases: &[Vec<Complex64>; 3],
-        c0: usize,
-        c1: usize,
-    ) {
-        let n = self.n;
-        let kf = 2.0 * std::f64::consts::PI / self.box_size;
-        let modes = &self.modes;
-        buf.par_chunks_mut(n * n)
-            .enumerate()
-            .for_each(|(i, plane)| {
-                let mi = (n - i) % n;
-                for j in 0..n {
-                    let mj = (n - j) % n;
-                    let phase_ij = phases[0][i] * phases[1][j];
-                    let mirror_ij = phases[0][mi] * phases[1][mj];
-                    for k in 0..n {
-                        let mk = (n - k) % n;
-                        let idx = (i * n + j) * n + k;
-                        let midx = (mi * n + mj) * n + mk;
-                        let kv = [i, j, k].map(|x| frequency(x, n) as f64 * kf);
-                        let mkv = [mi, mj, mk].map(|x| frequency(x, n) as f64 * kf);
-                        let s = [0, 1, 2].map(|a| modes[a][idx]);
-                        let ms = [0, 1, 2].map(|a| modes[a][midx]);
-                        let (phase, mirror) = (phase_ij * phases[2][k], mirror_ij * phases[2][mk]);
-                        let project = |c| {
-                            (component_factor(c, &kv, &s) * phase
-                                + (component_factor(c, &mkv, &ms) * mirror).conj())
-                                * 0.5
-                        };
-                        let (a, b) = (project(c0), project(c1));
-                        plane[j * n + k] = Complex64::new(a.re - b.im, a.im + b.re) * window[idx];
-                    }
-                }
-            });
-    }
-}
-
-/// The B-spline interpolation of one node class of the (prefiltered) grid `buf` at a located
-/// point: `count` consecutive coarse nodes per axis, periodic.
-fn sample(
-    buf: &[Complex64],
-    n: usize,
-    count: usize,
-    class: [usize; 3],
-    p: &GridPoint,
-) -> Complex64 {
-    let (base, w) = (
-        [0, 1, 2].map(|d| p.base[d][class[d]]),
-        [0, 1, 2].map(|d| &p.weights[d][class[d]]),
-    );
-    let mut total = Complex64::default();
-    for a in 0..count {
-        let i = (base[0] + a) % n;
-        let mut plane = Complex64::default();
-        for b in 0..count {
-            let j = (base[1] + b) % n;
-            let row = &buf[(i * n + j) * n..(i * n + j + 1) * n];
-            let mut line = Complex64::default();
-            for c in 0..count {
-                line += row[(base[2] + c) % n] * w[2][c];
-            }
-            plane += line * w[1][b];
-        }
-        total += plane * w[0][a];
-    }
-    total
-}
-
-/// The cardinal B-spline of degree `p`, supported on [0, p + 1] (Cox–de Boor recursion).
-fn cardinal_bspline(p: usize, x: f64) -> f64 {
-    if p == 0 {
-        return if (0.0..1.0).contains(&x) { 1.0 } else { 0.0 };
-    }
-    let pf = p as f64;
-    (x * cardinal_bspline(p - 1, x) + (pf + 1.0 - x) * cardinal_bspline(p - 1, x - 1.0)) / pf
-}
-
-/// Weights of the `width` nodes −(width/2 − 1), …, width/2 for the B-spline of degree
-/// width − 1 at fraction `f` ∈ [0, 1); entries from `width` on are zero.
-fn bspline_weights(width: usize, f: f64) -> [f64; MAX_STENCIL] {
-    std::array::from_fn(|o| {
-        if o >= width {
-            0.0
-        } else {
-            cardinal_bspline(width - 1, f + (width - 1 - o) as f64)
-        }
-    })
-}
-
-/// The DFT Σ_m β(m) cos(θm) of the degree-(width − 1) B-spline sampled on the integers: the
-/// interpolation prefilter is its inverse, per axis (positive for odd degrees).
-fn bspline_symbol(width: usize, theta: f64) -> f64 {
-    let p = width - 1;
-    (0..=p)
-        .map(|j| {
-            // Node offset m = j − (p − 1)/2 … sampled at the integer m + (p + 1)/2 = j + 1.
-            let m = j as f64 - (p as f64 - 1.0) / 2.0;
-            cardinal_bspline(p, j as f64 + 1.0) * (theta * m).cos()
-        })
-        .sum()
 }
 
 /// Eigenvalues of a symmetric 3×3 matrix, descending (the trigonometric closed form).
@@ -924,7 +639,7 @@ mod tests {
                     .smoothed_many_window(
                         &[(q, r)],
                         window,
-                        TophatEvaluation::Grid { radius_ratio: 1.05 },
+                        TophatEvaluation::Grid,
                         false,
                         &crate::progress::NoProgress,
                     )
@@ -971,108 +686,248 @@ mod tests {
         format!("{:.1e} / {:.1e} / {:.1e}", at(0.5), at(0.99), at(1.0))
     }
 
-    /// The error table of the module documentation (run by hand:
-    /// `cargo test --release -p ttt-core tophat::tests::grid_error_table -- --ignored --nocapture`).
-    #[test]
-    #[ignore = "a measurement, ~1 min"]
-    fn grid_error_table() {
+    /// A τCDM displacement on 64³ in a 37.5 Mpc/h box (the lattice spacing of 256³ in 150
+    /// Mpc/h).
+    fn tau_cdm_field(n: usize, box_size: f64, seed: u64) -> DisplacementField {
         use crate::synth::ic::{displacement_from_density, gaussian_field_k};
-        use rand::{Rng, SeedableRng};
-        let (n, box_size) = (64, 37.5);
         let spectrum = crate::spectrum::PowerSpectrum::tau_cdm();
-        let delta = gaussian_field_k(n, box_size, 7, |k| spectrum.power(k));
+        let delta = gaussian_field_k(n, box_size, seed, |k| spectrum.power(k));
         let s = displacement_from_density(&delta, n, box_size);
         let disp: Vec<[f64; 3]> = (0..n * n * n)
             .map(|i| [s[0][i], s[1][i], s[2][i]])
             .collect();
-        let field = DisplacementField::new(&disp, n, box_size);
+        DisplacementField::new(&disp, n, box_size)
+    }
+
+    fn reference(
+        field: &DisplacementField,
+        points: &[([f64; 3], f64)],
+        window: Window,
+    ) -> Vec<SmoothedDerivatives> {
+        use rayon::prelude::*;
+        points
+            .par_iter()
+            .map(|(q, r)| field.smoothed_at_window(q, *r, window, true))
+            .collect()
+    }
+
+    /// The error table of [`grid`]'s documentation (run by hand:
+    /// `cargo test --release -p ttt-core tophat::tests::grid_error_table -- --ignored --nocapture`).
+    #[test]
+    #[ignore = "a measurement, ~1 min"]
+    fn grid_error_table() {
+        use rand::{Rng, SeedableRng};
+        let (n, box_size) = (64, 37.5);
+        let field = tau_cdm_field(n, box_size, 7);
         let spacing = box_size / n as f64;
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-        let count = 400;
-        let radius = |rng: &mut rand_chacha::ChaCha8Rng| {
-            spacing * (2.9f64.ln() + rng.random::<f64>() * (8.9f64 / 2.9).ln()).exp()
-        };
-        let random: Vec<([f64; 3], f64)> = (0..count)
-            .map(|_| {
-                (
-                    [0; 3].map(|_| rng.random::<f64>() * box_size),
-                    radius(&mut rng),
-                )
-            })
-            .collect();
-        let on_nodes: Vec<([f64; 3], f64)> = (0..count)
-            .map(|_| {
-                let q = [0; 3].map(|_| rng.random_range(0..n) as f64 * spacing);
-                (q, radius(&mut rng))
-            })
-            .collect();
-        let exact = |pts: &[([f64; 3], f64)]| {
-            field
-                .smoothed_many(pts, TophatEvaluation::Exact, &crate::progress::NoProgress)
-                .unwrap()
-        };
-        let (exact_random, exact_nodes) = (exact(&random), exact(&on_nodes));
-        let grid = |pts: &[([f64; 3], f64)], ratio, radius_width, width, oversample| {
-            let scheme = GridScheme {
-                ratio,
-                radius_width,
-                width,
-                oversample,
-            };
-            let radii: Vec<f64> = pts.iter().map(|&(_, r)| r).collect();
-            let SmoothingPlan::Grid {
-                smallest_radius, ..
-            } = field.plan(
-                TophatEvaluation::Grid {
-                    radius_ratio: ratio,
-                },
-                &radii,
-            )
-            else {
-                unreachable!("a grid plan")
-            };
-            field
-                .smoothed_grid(
-                    pts,
-                    scheme,
-                    smallest_radius,
-                    Window::TopHat,
-                    true,
+        for (lo, hi) in [(2.9f64, 8.9f64), (2.9, 30.0)] {
+            let points: Vec<([f64; 3], f64)> = (0..400)
+                .map(|_| {
+                    let r = spacing * (lo.ln() + rng.random::<f64>() * (hi / lo).ln()).exp();
+                    ([0; 3].map(|_| rng.random::<f64>() * box_size), r)
+                })
+                .collect();
+            let t = std::time::Instant::now();
+            let want = reference(&field, &points, Window::TopHat);
+            println!("R {lo}–{hi}: reference {:.1} s", t.elapsed().as_secs_f64());
+            let t = std::time::Instant::now();
+            let exact = field
+                .smoothed_many(
+                    &points,
+                    TophatEvaluation::Exact,
                     &crate::progress::NoProgress,
                 )
-                .unwrap()
-        };
-        println!("radius interpolation only (grid-point q), 8-node Lagrange in ln R:");
-        for ratio in [1.03, 1.05, 1.1, 1.2, 1.3] {
-            let (g, h) = relative_errors(&grid(&on_nodes, ratio, 8, 6, 1), &exact_nodes);
+                .unwrap();
+            let (g, h) = relative_errors(&exact, &want);
+            let secs = t.elapsed().as_secs_f64();
             println!(
-                "  ratio {ratio}: grad {} | third {}",
+                "  exact ({secs:.2} s): grad {} | third {}",
                 summary(g),
                 summary(h)
             );
-        }
-        println!("spatial interpolation only (one radius per run):");
-        for (oversample, width) in [(1, 4), (1, 8), (2, 4), (2, 6), (2, 8)] {
-            for r in [2.9, 8.9] {
-                let pts: Vec<([f64; 3], f64)> =
-                    random.iter().map(|(q, _)| (*q, r * spacing)).collect();
-                let (g, h) = relative_errors(&grid(&pts, 1.1, 8, width, oversample), &exact(&pts));
+            let (rlo, rhi) = points.iter().fold((f64::INFINITY, 0.0f64), |(a, b), p| {
+                (a.min(p.1), b.max(p.1))
+            });
+            let k_max = 2.0 * std::f64::consts::PI / box_size * (n / 2) as f64 * 3f64.sqrt();
+            let terms = grid::terms_from(rlo, rhi, k_max, Window::TopHat, 2).unwrap();
+            let half = exact::HalfModes::new(&field);
+            for (sigma, width) in [
+                (1.25, 8),
+                (1.25, 10),
+                (1.25, 12),
+                (1.25, 14),
+                (1.5, 8),
+                (1.5, 10),
+                (2.0, 8),
+            ] {
+                let t = std::time::Instant::now();
+                let tally = Tally {
+                    progress: &crate::progress::NoProgress,
+                    done: AtomicUsize::new(0),
+                    total: 1,
+                };
+                let raw = grid::smoothed(
+                    &field,
+                    &half,
+                    &points,
+                    (rlo, rhi, terms),
+                    grid::Scheme { sigma, width },
+                    Window::TopHat,
+                    true,
+                    &tally,
+                )
+                .unwrap();
+                let got: Vec<SmoothedDerivatives> =
+                    raw.iter().map(|r| r.smoothed(1.0, true)).collect();
+                let (g, h) = relative_errors(&got, &want);
+                let secs = t.elapsed().as_secs_f64();
                 println!(
-                    "  oversample {oversample}, width {width}, R = {r}: grad {} | third {}",
+                    "  grid σ {sigma} w {width}, {terms} terms ({secs:.2} s): grad {} | third {}",
                     summary(g),
                     summary(h)
                 );
             }
         }
-        println!("the default scheme (random q and R):");
-        for ratio in [1.03, 1.05, 1.1, 1.2, 1.3] {
-            let (g, h) = relative_errors(&grid(&random, ratio, 8, 6, 2), &exact_random);
-            println!(
-                "  ratio {ratio}: grad {} | third {}",
-                summary(g),
-                summary(h)
+    }
+
+    /// The fast exact sums are the reference's sum, reordered: equal to rounding, on even and
+    /// odd lattices, for both windows, with points across the periodic boundary.
+    #[test]
+    fn the_fast_exact_sums_are_the_reference() {
+        use rand::{Rng, SeedableRng};
+        for (n, box_size) in [(16, 10.0), (15, 9.0)] {
+            let field = tau_cdm_field(n, box_size, 5);
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+            let mut points: Vec<([f64; 3], f64)> = (0..9)
+                .map(|_| {
+                    (
+                        [0; 3].map(|_| rng.random_range(-box_size..2.0 * box_size)),
+                        rng.random_range(0.0..4.0),
+                    )
+                })
+                .collect();
+            points.push(([0.0; 3], 0.0));
+            for window in [Window::TopHat, Window::Gaussian] {
+                let want = reference(&field, &points, window);
+                let got = field
+                    .smoothed_many_window(
+                        &points,
+                        window,
+                        TophatEvaluation::Exact,
+                        true,
+                        &crate::progress::NoProgress,
+                    )
+                    .unwrap();
+                let (g, h) = relative_errors(&got, &want);
+                let worst = g.iter().chain(&h).fold(0.0f64, |a, &b| a.max(b));
+                assert!(worst < 1e-12, "n = {n}, {window:?}: {worst:e}");
+            }
+        }
+    }
+
+    /// The grid meets the bar against the reference at random points and radii, on an
+    /// even and an odd lattice, with the third derivatives; the gradients alone are the same
+    /// bits.
+    #[test]
+    fn the_grid_matches_the_reference() {
+        use rand::{Rng, SeedableRng};
+        for (n, box_size) in [(32, 18.75), (27, 15.0)] {
+            let field = tau_cdm_field(n, box_size, 11);
+            let spacing = box_size / n as f64;
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+            let points: Vec<([f64; 3], f64)> = (0..40)
+                .map(|_| {
+                    let r = spacing * rng.random_range(2.9..6.0);
+                    (
+                        [0; 3].map(|_| rng.random_range(-box_size..2.0 * box_size)),
+                        r,
+                    )
+                })
+                .collect();
+            // The whole band on the grid (the cost model alone would sum most of it exactly).
+            let (lo, hi) = points.iter().fold((f64::INFINITY, 0.0f64), |(a, b), p| {
+                (a.min(p.1), b.max(p.1))
+            });
+            let k_max = 2.0 * std::f64::consts::PI / box_size * (n / 2) as f64 * 3f64.sqrt();
+            let terms = grid::terms_from(lo, hi, k_max, Window::TopHat, 2).unwrap();
+            assert!(terms > 4, "{terms}");
+            let plan = SmoothingPlan::Grid {
+                smallest_radius: lo,
+                largest_radius: hi,
+                terms,
+            };
+            let run = |third| {
+                field
+                    .smoothed_planned(
+                        &points,
+                        Window::TopHat,
+                        plan,
+                        third,
+                        &crate::progress::NoProgress,
+                    )
+                    .unwrap()
+            };
+            let want = reference(&field, &points, Window::TopHat);
+            let got = run(true);
+            let (g, h) = relative_errors(&got, &want);
+            let max = |e: &[f64]| e.iter().fold(0.0f64, |a, &b| a.max(b));
+            assert!(
+                max(&g) < 1e-7 && max(&h) < 1e-5,
+                "n = {n}: {} | {}",
+                max(&g),
+                max(&h)
+            );
+            for (a, b) in run(false).iter().zip(&got) {
+                assert_eq!(a.gradient, b.gradient);
+                assert!(a.hessian.iter().flatten().flatten().all(|v| v.is_nan()));
+            }
+        }
+    }
+
+    /// The kernel's closed-form transform is its Fourier integral, and φ′, φ″ its derivatives.
+    #[test]
+    fn the_kernel_transform_and_derivatives_are_right() {
+        let k = grid::Kernel::new(12, 1.25);
+        let (x, w) = crate::numerics::gauss_legendre(200);
+        let half = k.width as f64 / 2.0;
+        for xi in [0.0, 0.7, 2.0, 2.5] {
+            let integral: f64 = x
+                .iter()
+                .zip(&w)
+                .map(|(t, wt)| wt * half * k.at(half * t)[0] * (xi * half * t).cos())
+                .sum();
+            let closed = k.transform(xi);
+            assert!(
+                (integral - closed).abs() < 1e-12 * closed.abs().max(1e-3),
+                "{xi}"
             );
         }
+        for t in [-5.9, -3.1, 0.0, 0.4, 2.2, 5.99] {
+            let h = 1e-5;
+            let [_, d1, d2] = k.at(t);
+            let fd1 = (k.at(t + h)[0] - k.at(t - h)[0]) / (2.0 * h);
+            let fd2 = (k.at(t + h)[1] - k.at(t - h)[1]) / (2.0 * h);
+            assert!((d1 - fd1).abs() < 1e-7, "{t}: {d1} {fd1}");
+            assert!((d2 - fd2).abs() < 1e-6, "{t}: {d2} {fd2}");
+        }
+        assert_eq!(k.at(6.01), [0.0; 3]);
+    }
+
+    /// The Chebyshev interpolation reproduces a polynomial of lower degree and hits its nodes.
+    #[test]
+    fn chebyshev_interpolation_is_exact_for_polynomials() {
+        let (lo, hi, m) = (2.0, 7.0, 6);
+        let nodes = grid::chebyshev_radii(lo, hi, m);
+        let p = |r: f64| 1.0 - 0.3 * r + 0.02 * r.powi(3) - 1e-3 * r.powi(5);
+        for r in [2.0, 3.3, 5.0, 7.0] {
+            let l = grid::lagrange_at(lo, hi, m, r);
+            let v: f64 = l.iter().zip(&nodes).map(|(a, x)| a * p(*x)).sum();
+            assert!((v - p(r)).abs() < 1e-12, "{r}");
+        }
+        let l = grid::lagrange_at(lo, hi, m, nodes[2]);
+        assert_eq!(l[2], 1.0);
+        assert!(grid::terms_from(3.0, 3.0, 10.0, Window::TopHat, 2) == Some(1));
     }
 
     #[test]

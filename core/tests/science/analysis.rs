@@ -849,32 +849,22 @@ fn stopping_candidates() {
         "the same × 3/5 (growing mode of a Hubble-flow start)".into(),
         baseline.iter().map(|(d, l)| (0.6 * d, 0.6 * l)).collect(),
     ));
-    let smoothed =
-        |name: &str, window: Window, ratio: f64, point: &dyn Fn(usize) -> ([f64; 3], f64)| {
-            let t = std::time::Instant::now();
-            let points: Vec<_> = (0..doc.haloes.len()).map(point).collect();
-            let out = field
-                .smoothed_many_window(
-                    &points,
-                    window,
-                    TophatEvaluation::Grid {
-                        radius_ratio: ratio,
-                    },
-                    false,
-                    &NoProgress,
-                )
-                .unwrap();
-            eprintln!("{name}: {:.0} s", t.elapsed().as_secs_f64());
-            (
-                name.to_string(),
-                out.iter().map(|s| from_gradient(&s.gradient)).collect(),
-            )
-        };
+    let smoothed = |name: &str, window: Window, point: &dyn Fn(usize) -> ([f64; 3], f64)| {
+        let t = std::time::Instant::now();
+        let points: Vec<_> = (0..doc.haloes.len()).map(point).collect();
+        let out = field
+            .smoothed_many_window(&points, window, TophatEvaluation::Grid, false, &NoProgress)
+            .unwrap();
+        eprintln!("{name}: {:.0} s", t.elapsed().as_secs_f64());
+        (
+            name.to_string(),
+            out.iter().map(|s| from_gradient(&s.gradient)).collect(),
+        )
+    };
     let h = &doc.haloes;
     candidates.push(smoothed(
         "top-hat, FoF mass, at q̄",
         Window::TopHat,
-        1.05,
         &|i| {
             let r = &h[i];
             (
@@ -886,7 +876,6 @@ fn stopping_candidates() {
     candidates.push(smoothed(
         "top-hat, bound mass, at the IC centre of mass x̄(z_ic)",
         Window::TopHat,
-        1.05,
         &|i| {
             (
                 h[i].x[&doc.snapshots.iter().find(|s| s.role == "ic").unwrap().label],
@@ -897,7 +886,6 @@ fn stopping_candidates() {
     candidates.push(smoothed(
         "Gaussian of the same mass (0.643 R), at q̄",
         Window::Gaussian,
-        1.1,
         &|i| {
             (
                 h[i].q_bar,
@@ -908,7 +896,6 @@ fn stopping_candidates() {
     candidates.push(smoothed(
         "Gaussian of dispersion R, at q̄",
         Window::Gaussian,
-        1.1,
         &|i| (h[i].q_bar, h[i].tophat_radius),
     ));
 

@@ -665,13 +665,6 @@ fn known_differences() -> Vec<(&'static str, Value, bool, bool, &'static str)> {
             "cross-parameter rule (the model expands from a = 0): only in the description",
         ),
         (
-            "a radius ratio implying too many radii",
-            json!({"tophat": {"evaluation": "grid", "radius_ratio": 1.0000000000000002}}),
-            true,
-            false,
-            "cross-field bound on the radii the size cut implies: only in the description",
-        ),
-        (
             "max_particles not above min_particles",
             json!({"haloes": {"min_particles": 200, "max_particles": 150}}),
             true,
@@ -771,7 +764,7 @@ fn rich_spec() -> JobSpec {
         },
         tophat: TophatSpec {
             evaluation: TophatEvaluationSpec::Grid,
-            radius_ratio: 1.1,
+            radius_ratio: None,
         },
         cosmology: Some(CosmologySpec {
             omega_m: 0.3,
@@ -925,12 +918,14 @@ fn every_object_is_closed_and_every_optional_field_has_a_default() {
         for (key, sub) in object["properties"].as_object().unwrap() {
             let is_const = sub.get("const").is_some();
             let has_default = sub.get("default").is_some();
+            // A deprecated field, accepted but never written, has no default to state.
+            let deprecated = sub.get("deprecated") == Some(&Value::Bool(true));
             assert!(
                 sub["description"].is_string() || is_const,
                 "{path}.{key} has no description"
             );
             assert_eq!(
-                has_default,
+                has_default || deprecated,
                 !required.contains(key.as_str()),
                 "{path}.{key}: exactly the optional fields have a default"
             );
@@ -945,6 +940,13 @@ fn check_defaults(schema: &Value, value: &Value, path: &str, checked: &mut usize
     };
     for (key, sub) in props {
         let here = format!("{path}.{key}");
+        if sub.get("deprecated") == Some(&Value::Bool(true)) {
+            assert!(
+                sub.get("default").is_none(),
+                "{here}: deprecated, so without a default"
+            );
+            continue;
+        }
         let actual = value
             .get(key)
             .unwrap_or_else(|| panic!("{here}: not in the Rust default"));
@@ -967,9 +969,9 @@ fn the_schema_defaults_are_the_rust_defaults() {
     let default = serde_json::to_value(JobSpec::default()).unwrap();
     let mut checked = 0;
     check_defaults(&schema, &default, "spec", &mut checked);
-    // 11 top-level fields, 3 roles, 10 halo fields, 2 collapse fields, 2 top-hat fields,
+    // 11 top-level fields, 3 roles, 10 halo fields, 2 collapse fields, 1 top-hat field,
     // 6 thresholds, 7 correlation fields and 3 bin fields.
-    assert_eq!(checked, 44);
+    assert_eq!(checked, 43);
     assert_eq!(
         schema["properties"]["haloes"]["properties"]["linking_length"]["default"],
         0.2
@@ -1025,7 +1027,12 @@ fn check_keys(schema: &Value, value: &Value, path: &str, checked: &mut usize) {
             let props = schema["properties"]
                 .as_object()
                 .unwrap_or_else(|| panic!("{path}: the schema has no properties"));
-            let in_schema: BTreeSet<&String> = props.keys().collect();
+            // Deprecated fields are read, never written.
+            let in_schema: BTreeSet<&String> = props
+                .iter()
+                .filter(|(_, p)| p.get("deprecated") != Some(&Value::Bool(true)))
+                .map(|(k, _)| k)
+                .collect();
             let in_rust: BTreeSet<&String> = map.keys().collect();
             assert_eq!(in_schema, in_rust, "{path}: schema vs Rust field names");
             *checked += 1;

@@ -68,9 +68,13 @@ fn relative_errors(a: &SmoothedDerivatives, b: &SmoothedDerivatives) -> (f64, f6
 }
 
 fn grid() -> TophatEvaluation {
-    TophatEvaluation::Grid {
-        radius_ratio: TophatEvaluation::DEFAULT_RADIUS_RATIO,
-    }
+    TophatEvaluation::Grid
+}
+
+/// The exact evaluation is the reference's sum in another order: equal to rounding.
+fn assert_rounding(a: &SmoothedDerivatives, b: &SmoothedDerivatives) {
+    let (g, h) = relative_errors(a, b);
+    assert!(g < 1e-12 && h < 1e-12, "{g:e} {h:e}");
 }
 
 #[test]
@@ -92,42 +96,48 @@ fn grid_matches_the_exact_sum_at_random_points() {
     let approx = field.smoothed_many(&points, grid(), &NoProgress).unwrap();
     let (mut worst_g, mut worst_h) = (0.0f64, 0.0f64);
     for ((a, b), (q, r)) in approx.iter().zip(&exact).zip(&points) {
-        assert_eq!(*b, field.smoothed_at(q, *r));
+        assert_rounding(b, &field.smoothed_at(q, *r));
         let (g, h) = relative_errors(a, b);
         worst_g = worst_g.max(g);
         worst_h = worst_h.max(h);
     }
-    // The documented bounds of the default scheme (measured here: 8e-5 and 1.4e-3).
-    assert!(worst_g < 3e-4, "gradient: worst relative error {worst_g:e}");
+    // The documented bounds of the scheme.
+    assert!(worst_g < 1e-6, "gradient: worst relative error {worst_g:e}");
     assert!(
-        worst_h < 4e-3,
+        worst_h < 1e-5,
         "third derivatives: worst relative error {worst_h:e}"
     );
 }
 
 #[test]
-fn grid_is_exact_on_grid_points_at_radii_of_the_set() {
-    // White-noise displacements: every Nyquist plane is populated, so a packing without the
-    // Hermitian projection would mix the two packed fields there.
-    let (n, box_size) = (16, 32.0);
-    let spacing = box_size / n as f64;
-    let mut rng = ChaCha8Rng::seed_from_u64(2);
-    let disp: Vec<[f64; 3]> = (0..n * n * n)
-        .map(|_| [0; 3].map(|_| rng.sample::<f64, _>(StandardNormal)))
-        .collect();
-    let field = DisplacementField::new(&disp, n, box_size);
-    let ratio = TophatEvaluation::DEFAULT_RADIUS_RATIO;
-    let r0 = 3.1 * spacing;
-    let points: Vec<([f64; 3], f64)> = (0..40)
-        .map(|p| {
-            let q = [0; 3].map(|_| rng.random_range(0..n) as f64 * spacing);
-            (q, r0 * ratio.powi(if p % 2 == 0 { 0 } else { 3 }))
-        })
-        .collect();
-    let approx = field.smoothed_many(&points, grid(), &NoProgress).unwrap();
-    for (a, (q, r)) in approx.iter().zip(&points) {
-        let (g, h) = relative_errors(a, &field.smoothed_at(q, *r));
-        assert!(g < 1e-12 && h < 1e-12, "{g:e} {h:e} at {q:?}");
+fn grid_keeps_the_exact_sums_nyquist_modes() {
+    // White-noise displacements: every Nyquist plane is as populated as any other, so a mirror
+    // placed at −N/2 instead of +N/2 (or a Nyquist plane summed twice) would show at once.
+    for n in [16, 15] {
+        let box_size = 2.0 * n as f64;
+        let spacing = box_size / n as f64;
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let disp: Vec<[f64; 3]> = (0..n * n * n)
+            .map(|_| [0; 3].map(|_| rng.sample::<f64, _>(StandardNormal)))
+            .collect();
+        let field = DisplacementField::new(&disp, n, box_size);
+        let points: Vec<([f64; 3], f64)> = (0..40)
+            .map(|p| {
+                let q = [0; 3].map(|_| rng.random_range(0.0..box_size));
+                // Half of them on lattice points.
+                let q = if p % 2 == 0 {
+                    q.map(|x| (x / spacing).floor() * spacing)
+                } else {
+                    q
+                };
+                (q, spacing * rng.random_range(1.5..4.0))
+            })
+            .collect();
+        let approx = field.smoothed_many(&points, grid(), &NoProgress).unwrap();
+        for (a, (q, r)) in approx.iter().zip(&points) {
+            let (g, h) = relative_errors(a, &field.smoothed_at(q, *r));
+            assert!(g < 1e-6 && h < 1e-5, "n = {n}: {g:e} {h:e} at {q:?}");
+        }
     }
 }
 
@@ -207,10 +217,15 @@ fn edge_cases_follow_the_documentation() {
     ];
     let got = field.smoothed_many(&points, grid(), &NoProgress).unwrap();
     // R = 0 and radii below a spacing are summed exactly; negative radii act as |R|.
-    assert_eq!(got[0], field.smoothed_at(&q, 0.0));
-    assert_eq!(got[2], field.smoothed_at(&q, 0.4));
+    let exact = field
+        .smoothed_many(&points, TophatEvaluation::Exact, &NoProgress)
+        .unwrap();
+    assert_eq!(got[0], exact[0]);
+    assert_eq!(got[2], exact[2]);
+    assert_rounding(&got[0], &field.smoothed_at(&q, 0.0));
+    assert_rounding(&got[2], &field.smoothed_at(&q, 0.4));
     let (g, h) = relative_errors(&got[1], &field.smoothed_at(&q, 3.0));
-    assert!(g < 1e-3 && h < 5e-3, "{g:e} {h:e}");
+    assert!(g < 1e-6 && h < 1e-5, "{g:e} {h:e}");
     for d in &got[3..] {
         assert!(d.gradient.iter().flatten().all(|v| v.is_nan()));
         assert!(d.hessian.iter().flatten().flatten().all(|v| v.is_nan()));
@@ -219,9 +234,7 @@ fn edge_cases_follow_the_documentation() {
     let auto = field
         .smoothed_many(&points[..3], TophatEvaluation::Auto, &NoProgress)
         .unwrap();
-    for (a, (q, r)) in auto.iter().zip(&points) {
-        assert_eq!(*a, field.smoothed_at(q, *r));
-    }
+    assert_eq!(auto, exact[..3]);
 }
 
 /// Counts reports and cancels after `limit` of them.
