@@ -54,7 +54,15 @@ pub struct InputSet<'a> {
     pub particle_type: usize,
     /// The units of a file that states none, over a base (a manifest's units, else Gadget's
     /// defaults): the command line's flags, or the simulation's metadata.
-    pub units: &'a dyn Fn(SnapshotUnits) -> Result<SnapshotUnits>,
+    pub units: &'a (dyn Fn(SnapshotUnits) -> Result<SnapshotUnits> + Sync),
+}
+
+/// One snapshot as read, with what its manifest states.
+struct ReadSnapshot {
+    snapshot: Snapshot,
+    units: SnapshotUnits,
+    softening: Option<f64>,
+    spectrum: Option<ttt_core::spectrum::PowerSpectrum>,
 }
 
 /// The loaded inputs, ready for [`ttt_core::analysis::run`].
@@ -80,36 +88,67 @@ pub fn load(set: &InputSet<'_>, progress: &dyn Progress) -> Result<Inputs> {
     let started = Instant::now();
     progress.report("reading", 0.0);
     let n = set.snapshots.len();
-    let mut snapshots = Vec::with_capacity(n);
-    let mut units_read = Vec::with_capacity(n);
-    let mut softening = None;
-    let mut spectrum = None;
-    for (i, Labelled { label, files }) in set.snapshots.iter().enumerate() {
-        let (snapshot, units) = match files {
+    // The files are read two at a time: decoding is CPU work, and each file is independent.
+    // Results are taken in label order, errors too, so the outcome is that of a serial read.
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let read_one = |Labelled { label, files }: &Labelled| -> Result<ReadSnapshot> {
+        let read = match files {
             Files::Path(path) => {
-                if spectrum.is_none() {
-                    spectrum = sidecar_manifest(path)?.map(|m| m.params.spectrum);
-                }
+                let spectrum = sidecar_manifest(path)?.map(|m| m.params.spectrum);
                 let snap = load_named_snapshot(path, set.units, set.particle_type, None)
                     .with_context(|| format!("snapshot {label:?}"))?;
-                if snap.softening_source == "manifest.json" {
-                    softening = Some(snap.softening);
+                let softening =
+                    (snap.softening_source == "manifest.json").then_some(snap.softening);
+                ReadSnapshot {
+                    snapshot: snap.snap,
+                    units: snap.units,
+                    softening,
+                    spectrum,
                 }
-                (snap.snap, snap.units)
             }
             // An HDF5 file's own units win over the simulation's metadata.
             Files::Parts { parts, .. } => {
                 let fallback = (set.units)(SnapshotUnits::default())?;
-                crate::snapfiles::load_part_files(parts, &fallback, set.particle_type)
-                    .with_context(|| format!("snapshot {label:?}"))?
+                let (snapshot, units) =
+                    crate::snapfiles::load_part_files(parts, &fallback, set.particle_type)
+                        .with_context(|| format!("snapshot {label:?}"))?;
+                ReadSnapshot {
+                    snapshot,
+                    units,
+                    softening: None,
+                    spectrum: None,
+                }
             }
         };
-        units_read.push((snapshot.scale_factor, units));
+        let finished = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+        progress.report("reading", finished as f64 / n as f64);
+        Ok(read)
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(rayon::current_num_threads().min(2))
+        .build()
+        .context("starting the reading threads")?;
+    let read: Vec<Result<ReadSnapshot>> = pool.install(|| {
+        set.snapshots
+            .par_iter()
+            .with_max_len(1)
+            .map(read_one)
+            .collect()
+    });
+    let mut snapshots = Vec::with_capacity(n);
+    let mut units_read = Vec::with_capacity(n);
+    let mut softening = None;
+    let mut spectrum = None;
+    for (labelled, r) in set.snapshots.iter().zip(read) {
+        let r = r?;
+        // The first manifest that states them, in label order, as a serial read would.
+        spectrum = spectrum.or(r.spectrum);
+        softening = r.softening.or(softening);
+        units_read.push((r.snapshot.scale_factor, r.units));
         snapshots.push(LabelledSnapshot {
-            label: label.clone(),
-            snapshot,
+            label: labelled.label.clone(),
+            snapshot: r.snapshot,
         });
-        progress.report("reading", (i + 1) as f64 / n as f64);
     }
     let fallback = (set.units)(SnapshotUnits::default())?;
     let catalogues = set
@@ -194,7 +233,7 @@ pub struct LoadedSnapshot {
 /// An unreadable snapshot or manifest, bad units, or a header cosmology that is none.
 pub fn load_named_snapshot(
     path: &Path,
-    units: &dyn Fn(SnapshotUnits) -> Result<SnapshotUnits>,
+    units: &(dyn Fn(SnapshotUnits) -> Result<SnapshotUnits> + Sync),
     particle_type: usize,
     softening: Option<f64>,
 ) -> Result<LoadedSnapshot> {

@@ -69,11 +69,50 @@ pub fn read_spec(path: &Path) -> anyhow::Result<JobSpec> {
     JobSpec::from_json(&text).with_context(|| format!("{}", path.display()))
 }
 
-/// Loads the snapshots of `args`, runs the analysis, and returns the document.
+/// Seconds spent reading and in each stage of one analysis.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Timings {
+    /// Reading the snapshots and catalogues.
+    pub read_seconds: f64,
+    /// Their SHA-256 (the provenance).
+    pub sha256_seconds: f64,
+    /// Each stage's seconds, from its first to its last progress report, in order.
+    pub stages: Vec<(String, f64)>,
+    /// The analysis after reading.
+    pub analysis_seconds: f64,
+    /// Everything.
+    pub total_seconds: f64,
+}
+
+/// Loads the snapshots of `args`, runs the analysis, and returns the document (printing the
+/// timings to stderr with `--timings`).
 ///
 /// # Errors
 /// Unreadable snapshots, an invalid spec, or an analysis error (all named).
-pub fn analyze(mut spec: JobSpec, args: &AnalyzeArgs) -> anyhow::Result<AnalysisResult> {
+pub fn analyze(spec: JobSpec, args: &AnalyzeArgs) -> anyhow::Result<AnalysisResult> {
+    let (result, t) = analyze_timed(spec, args)?;
+    if args.timings {
+        eprintln!("read {:.2} s", t.read_seconds);
+        eprintln!("sha256 {:.2} s", t.sha256_seconds);
+        for (stage, s) in &t.stages {
+            eprintln!("{stage} {s:.2} s");
+        }
+        eprintln!(
+            "analysis {:.2} s, total {:.2} s",
+            t.analysis_seconds, t.total_seconds
+        );
+    }
+    Ok(result)
+}
+
+/// [`analyze`], returning the timings.
+///
+/// # Errors
+/// As [`analyze`].
+pub fn analyze_timed(
+    mut spec: JobSpec,
+    args: &AnalyzeArgs,
+) -> anyhow::Result<(AnalysisResult, Timings)> {
     if let Some(eps) = args.softening {
         spec.haloes.softening = Some(eps);
     }
@@ -104,19 +143,14 @@ pub fn analyze(mut spec: JobSpec, args: &AnalyzeArgs) -> anyhow::Result<Analysis
     } = crate::inputs::load(&set, &NoProgress)?;
     let analysing = std::time::Instant::now();
     let result = run(&loaded, &spec, &context, &progress)?;
-    if args.timings {
-        eprintln!("read {read_s:.2} s");
-        eprintln!("sha256 {hash_s:.2} s");
-        for (stage, s) in progress.timings() {
-            eprintln!("{stage} {s:.2} s");
-        }
-        eprintln!(
-            "analysis {:.2} s, total {:.2} s",
-            analysing.elapsed().as_secs_f64(),
-            started.elapsed().as_secs_f64()
-        );
-    }
-    Ok(result)
+    let timings = Timings {
+        read_seconds: read_s,
+        sha256_seconds: hash_s,
+        stages: progress.timings(),
+        analysis_seconds: analysing.elapsed().as_secs_f64(),
+        total_seconds: started.elapsed().as_secs_f64(),
+    };
+    Ok((result, timings))
 }
 
 /// Runs `ttt analyze`.

@@ -487,3 +487,68 @@ fn demo_runs_the_whole_analysis_and_prints_both_tables() {
     assert_eq!(sets[1]["selection"], "z1.2");
     assert!(sets[2]["haloes"].as_u64() > sets[1]["haloes"].as_u64());
 }
+
+#[test]
+fn bench_pipeline_times_a_whole_job_on_a_synth_directory() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("u");
+    synth_small(&dir, &[]);
+    let spec = tmp.path().join("spec.json");
+    std::fs::write(&spec, r#"{"haloes": {"min_particles": 10}}"#).unwrap();
+    let out = run_ok(
+        ttt()
+            .args(["bench", "pipeline"])
+            .arg(&dir)
+            .arg("--spec")
+            .arg(&spec),
+    );
+    let v: Value = serde_json::from_str(&out).unwrap();
+    // The same job as `ttt analyze` on the manifest's files, labelled by redshift.
+    let mut analyze = ttt();
+    analyze.arg("analyze").arg("--spec").arg(&spec);
+    for (i, z) in ["50", "3", "1.2", "0.6", "0.2", "0"].iter().enumerate() {
+        analyze.arg("--snapshot").arg(format!(
+            "z{z}={}",
+            dir.join(format!("snapshot_00{i}")).display()
+        ));
+    }
+    let doc: Value = serde_json::from_str(&run_ok(&mut analyze)).unwrap();
+    assert_eq!(v["haloes"], doc["haloes"].as_array().unwrap().len(), "{v}");
+    assert!(v["haloes"].as_u64().unwrap() > 0, "{v}");
+    assert_eq!(v["snapshots"], 6);
+    assert_eq!(v["particles_per_snapshot"], 4096);
+    for stage in ["fof", "unbind", "proto_haloes", "tophat"] {
+        assert!(
+            v["stage_seconds"][stage].as_f64().unwrap() >= 0.0,
+            "{stage}: {v}"
+        );
+    }
+    assert!(v["total_seconds"].as_f64().unwrap() >= v["analysis_seconds"].as_f64().unwrap());
+    assert!(v["peak_rss_bytes"].as_u64().unwrap() > 1 << 20, "{v}");
+
+    // A manifest may only name files beside it.
+    let manifest = dir.join("manifest.json");
+    let text = std::fs::read_to_string(&manifest).unwrap();
+    std::fs::write(
+        &manifest,
+        text.replace("\"snapshot_000\"", "\"../snapshot_000\""),
+    )
+    .unwrap();
+    let out = ttt()
+        .args(["bench", "pipeline"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("not a plain file name"), "{err}");
+    // The halo finder's benchmark still takes a snapshot.
+    let out = run_ok(
+        ttt()
+            .arg("bench")
+            .arg(dir.join("snapshot_005"))
+            .args(["--repeat", "1"]),
+    );
+    let v: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["n_particles"], 4096, "{v}");
+}
