@@ -24,22 +24,25 @@
 //! another code's length to the bit.
 //!
 //! # Algorithm
-//! - The box is cut into n³ cubic cells of side s = L/n, stored as n² columns (x, y) whose
-//!   particles are sorted by z; a cell is a run of one column. Two stable counting passes put
-//!   the particles into x slabs, then each slab into its columns, then each column is sorted
-//!   by z. Only the n² column offsets and the occupied cells are stored, so fine cells cost no
-//!   memory where the box is empty.
-//! - Normally s ≤ ℓ/√3 (with a safety margin for rounding): every pair inside one cell is within
-//!   ℓ, so a cell starts as one set, and two cells need at most one pair test to be joined —
-//!   none once they are already in the same set. This keeps dense halo cores, with hundreds of
-//!   particles inside ℓ of each other, cheap. Cells up to two apart on each axis can hold
-//!   friends; each unordered pair of cells is visited once (a half stencil of 62 offsets), the
-//!   nearest offsets for the whole box first, so that by the time the far ones are visited most
-//!   pairs of cells in dense regions are already joined and skipped. Columns averaging at most
-//!   two particles per cell (the bulk of them) instead visit all their offsets in the first
-//!   phase, one walk per neighbour column.
-//! - When ℓ is so small that cells of side ℓ/√3 would need too many columns, cells are made at
-//!   least ℓ wide instead and every candidate pair is tested.
+//! - The box is cut into n³ coarse cubic cells at least ℓ wide (with a safety margin for
+//!   rounding), so friends are at most one cell apart on each axis, and each unordered pair of
+//!   neighbouring cells is visited once through 13 of the 26 neighbours. The cells are stored
+//!   as n² columns (x, y) whose particles are sorted by z cell and, within a cell, by fine
+//!   sub-cell: two stable counting passes put the particles into x slabs, then each slab into
+//!   its columns, then each column is sorted by that key. Only the n² column offsets and the
+//!   occupied cells are stored, so cells cost no memory where the box is empty. With ℓ = 0.2
+//!   of the mean spacing most occupied cells hold a single particle, and a pair of such cells
+//!   is one test.
+//! - Normally (from about seven cells per side) the cells are less than 2ℓ/√3 wide, and each
+//!   is split into 2³ fine cells whose diagonal is within ℓ: every pair inside a fine cell is
+//!   friends, so a fine cell starts as one set, and two fine cells need at most one pair test to
+//!   be joined — none once they are in the same set, and none when a table of the fine cells
+//!   of two neighbouring cells says they are too far apart. This keeps dense halo cores, with
+//!   hundreds of particles inside ℓ of each other, cheap. Every cell is first linked within
+//!   itself, touching fine cells before farther ones, and the same order is used between two
+//!   cells; a pair of cells that are each one set is done once they share a root.
+//! - When ℓ is so large (few cells per side) or so small (the columns would need too much
+//!   memory) that fine cells cannot be used, every candidate pair is tested.
 //! - The sets form a lock-free disjoint-set forest over the sorted particles (atomic parent
 //!   indices; a root is always linked under the smaller root, with path halving), so slabs of
 //!   constant x are processed in parallel. Whatever the interleaving, the forest ends up with
@@ -49,8 +52,8 @@
 //!   does not depend on the input order.
 //!
 //! Memory beyond the input: about 44 bytes per particle at the peak (a 32-byte sorted copy of
-//! the wrapped positions with the input index, a 4-byte parent, and up to 8 bytes per occupied
-//! cell), plus the output.
+//! the wrapped positions with the input index and cell key, a 4-byte parent, and up to 9 bytes
+//! per occupied cell), plus the output.
 
 use std::ops::Range;
 use std::sync::atomic::{AtomicU32, AtomicU64, AtomicUsize, Ordering::Relaxed};
@@ -257,7 +260,7 @@ pub fn find_groups(
     progress.report("fof", 0.1);
     progress.check()?;
 
-    let forest = Forest::new(n_part, &cells, grid.one_set_per_cell);
+    let forest = Forest::new(&parts, &cells, grid.one_set_per_cell);
     link_all(&parts, &cells, &grid, &forest, progress)?;
     drop(cells);
     let order: Vec<u32> = parts.par_iter().map(|p| p.index).collect();
@@ -303,130 +306,113 @@ fn check_unique(ids: &[u64]) -> Result<(), FofError> {
     }
 }
 
-/// A particle in the sorted working copy: wrapped position and index into the input.
+/// A particle in the sorted working copy: wrapped position, index into the input, and its
+/// [`Grid::key`].
 #[derive(Debug, Clone, Copy, Default)]
 struct Particle {
     p: [f64; 3],
     index: u32,
+    key: u32,
 }
 
-/// One stencil entry: the column offset (dx, dy) and the range of z offsets.
-#[derive(Debug, Clone, Copy)]
-struct Offset {
-    dx: i64,
-    dy: i64,
-    dz: (i64, i64),
+/// [`Grid::pairs`] flag: the two fine cells can hold a pair of friends.
+const MAY_LINK: u8 = 1;
+/// [`Grid::pairs`] flag: the two fine cells touch.
+const TOUCH: u8 = 2;
+
+/// Index into [`Grid::pairs`] of the coarse cell offset d ∈ {−1, 0, 1}³.
+#[inline]
+fn offset_index(d: [i64; 3]) -> usize {
+    ((d[0] + 1) * 9 + (d[1] + 1) * 3 + (d[2] + 1)) as usize
 }
 
 /// The cell grid and the friendship rule.
 #[derive(Debug)]
 struct Grid {
-    /// Cells per side.
+    /// Coarse cells per side.
     n: usize,
-    /// n / L: a coordinate times this, floored, is its cell index.
+    /// Fine cells per coarse cell and axis: 2, or 1 when the fine cells are not sets.
+    f: usize,
+    /// f·n / L: a coordinate times this, floored, is its fine cell index.
     scale: f64,
     box_size: f64,
     half_box: f64,
     ell2: f64,
-    /// Every pair inside one cell is within ℓ.
+    /// Every pair inside one fine cell is within ℓ.
     one_set_per_cell: bool,
-    /// Half stencils: near cells first (all offsets ≤ 1), then the rest.
-    phases: [Vec<Offset>; 2],
-    /// The same half stencil in one phase, one entry per column offset.
-    merged: Vec<Offset>,
+    /// For each coarse offset ([`offset_index`]) and pair of sub-cells a, b (the three bits
+    /// of [`Grid::key`]), at `[a * 8 + b]`: [`MAY_LINK`] and [`TOUCH`].
+    pairs: Vec<[u8; 64]>,
 }
 
 impl Grid {
     fn new(n_part: usize, box_size: f64, ell: f64) -> Self {
         // Cell assignment and distances carry rounding errors of a few ulps of L; this margin
-        // (far larger) keeps both cell-level shortcuts below on the safe side of ℓ.
+        // (far larger) keeps every cell-level shortcut below on the safe side of ℓ.
         let margin = 1e-6 * ell + 16.0 * f64::EPSILON * box_size;
         // The column offsets cost 4 bytes per column: keep them within a few bytes per particle.
         let max_n = ((4.0 * n_part as f64 + 65536.0).sqrt() as usize).clamp(1, 65535);
-        let fine = if ell > margin {
-            (3f64.sqrt() * box_size / (ell - margin)).ceil()
-        } else {
-            f64::INFINITY
-        };
-        let (n, one_set_per_cell) = if fine <= max_n as f64 {
-            (fine as usize, true)
-        } else {
-            (
-                ((box_size / (ell + margin)) as usize).clamp(1, max_n),
-                false,
-            )
-        };
+        // Coarse cells at least ℓ wide: friends are at most one cell apart on each axis.
+        let n = ((box_size / (ell + margin)) as usize).clamp(1, max_n);
         let side = box_size / n as f64;
-        // Cells whose gap (in cells, per axis, max(|d| − 1, 0)) is too wide cannot hold friends.
-        let reach = (ell + margin) / side;
+        // Halved, they make fine cells whose diagonal is within ℓ when they are less than
+        // 2ℓ/√3 wide (true from about seven cells per side; three or more also keep the 26
+        // neighbours of a cell distinct, which the pair table relies on).
+        let one_set_per_cell = n >= 3 && 3f64.sqrt() * (0.5 * side) <= ell - margin;
+        let f = if one_set_per_cell { 2 } else { 1 };
+        // Fine cells whose gap (in fine cells, per axis, max(|o| − 1, 0)) is too wide cannot
+        // hold friends.
+        let reach = (ell + margin) / (side / f as f64);
         let bound = reach * reach;
-        let r = 1 + reach.floor() as i64;
-        let gap = |d: i64| (d.abs() - 1).max(0) as f64;
-        let mut phases = [Vec::new(), Vec::new()];
-        let mut merged = Vec::new();
-        for dx in 0..=r {
-            for dy in -r..=r {
-                if dx == 0 && dy < 0 {
-                    continue;
+        let bits = |s: usize| [(s >> 2) & 1, (s >> 1) & 1, s & 1].map(|b| b as i64);
+        let mut pairs = vec![[0u8; 64]; 27];
+        for (d, table) in pairs.iter_mut().enumerate() {
+            let dd = [d / 9, d / 3 % 3, d % 3].map(|k| k as i64 - 1);
+            for (ab, flags) in table.iter_mut().enumerate() {
+                let (a, b) = (bits(ab / 8), bits(ab % 8));
+                let o = [0, 1, 2].map(|k| f as i64 * dd[k] + b[k] - a[k]);
+                let g2: f64 = o
+                    .iter()
+                    .map(|&o| ((o.abs() - 1).max(0) as f64).powi(2))
+                    .sum();
+                if g2 <= bound {
+                    *flags |= MAY_LINK;
                 }
-                let g2 = gap(dx).powi(2) + gap(dy).powi(2);
-                if g2 > bound {
-                    continue;
-                }
-                let m = (0..=r)
-                    .rev()
-                    .find(|&k| g2 + gap(k).powi(2) <= bound)
-                    .unwrap_or(0);
-                let near_column = dx <= 1 && dy.abs() <= 1;
-                // The self column (0, 0) only looks upwards in z: each unordered pair once.
-                let lo = if dx == 0 && dy == 0 { 1 } else { -m };
-                if lo <= m {
-                    merged.push(Offset {
-                        dx,
-                        dy,
-                        dz: (lo, m),
-                    });
-                }
-                let near = (lo.max(-1), m.min(1));
-                if near_column && near.0 <= near.1 {
-                    phases[0].push(Offset { dx, dy, dz: near });
-                }
-                if near_column {
-                    if m >= 2 {
-                        if lo < 0 {
-                            phases[1].push(Offset {
-                                dx,
-                                dy,
-                                dz: (-m, -2),
-                            });
-                        }
-                        phases[1].push(Offset { dx, dy, dz: (2, m) });
-                    }
-                } else if lo <= m {
-                    phases[1].push(Offset {
-                        dx,
-                        dy,
-                        dz: (lo, m),
-                    });
+                if o.iter().all(|o| o.abs() <= 1) {
+                    *flags |= TOUCH;
                 }
             }
         }
         Self {
             n,
-            scale: n as f64 / box_size,
+            f,
+            scale: (f * n) as f64 / box_size,
             box_size,
             half_box: 0.5 * box_size,
             ell2: ell * ell,
             one_set_per_cell,
-            phases,
-            merged,
+            pairs,
         }
     }
 
     #[inline]
-    fn cell(&self, x: f64) -> usize {
-        // x ≥ 0, so the cast floors; x·scale can round up to n just below L.
-        ((x * self.scale) as usize).min(self.n - 1)
+    fn fine(&self, x: f64) -> usize {
+        // x ≥ 0, so the cast floors; x·scale can round up to f·n just below L.
+        ((x * self.scale) as usize).min(self.f * self.n - 1)
+    }
+
+    /// The coarse cell index of a wrapped coordinate.
+    #[inline]
+    fn coarse(&self, x: f64) -> usize {
+        self.fine(x) / self.f
+    }
+
+    /// The order within a column: the coarse z cell, then the fine sub-cell (x, y, z bits).
+    #[inline]
+    fn key(&self, p: &[f64; 3]) -> u32 {
+        let g = p.map(|x| self.fine(x));
+        let m = self.f - 1;
+        ((g[2] / self.f) << 3 | (g[0] & m) << 2 | (g[1] & m) << 1 | (g[2] & m)) as u32
     }
 
     #[inline]
@@ -480,8 +466,8 @@ fn even_range(len: usize, k: usize, parts: usize) -> Range<usize> {
     len * k / parts..len * (k + 1) / parts
 }
 
-/// Sorts the particles into columns (x slowest), then each column by z. Returns the particles
-/// and the n² + 1 column starts.
+/// Sorts the particles into columns (x slowest), then each column by [`Grid::key`]. Returns the
+/// particles and the n² + 1 column starts.
 ///
 /// Two stable counting passes: first into x slabs (n destinations, so the scattered writes stay
 /// within a few cache lines per slab and mostly hit the cache), then each slab on its own into
@@ -494,7 +480,7 @@ fn sort_into_columns(pos: &[[f64; 3]], grid: &Grid) -> (Vec<Particle>, Vec<u32>)
     // n ≤ 65535 (see `Grid::new`), so a slab index fits in 16 bits.
     let slab: Vec<u16> = pos
         .par_iter()
-        .map(|p| grid.cell(grid.wrap(p[0])) as u16)
+        .map(|p| grid.coarse(grid.wrap(p[0])) as u16)
         .collect();
     let counts = slab
         .par_chunks(1 << 16)
@@ -548,9 +534,11 @@ fn sort_into_columns(pos: &[[f64; 3]], grid: &Grid) -> (Vec<Particle>, Vec<u32>)
             let s = s as usize;
             if (s0..s1).contains(&s) {
                 let slot = &mut next[s - s0];
+                let p = p.map(|x| grid.wrap(x));
                 dest[*slot as usize] = Particle {
-                    p: p.map(|x| grid.wrap(x)),
+                    p,
                     index: i as u32,
+                    key: grid.key(&p),
                 };
                 *slot += 1;
             }
@@ -558,7 +546,7 @@ fn sort_into_columns(pos: &[[f64; 3]], grid: &Grid) -> (Vec<Particle>, Vec<u32>)
     });
     drop(slab);
     // Within each slab: column counts (into `start`, made cumulative below), a stable counting
-    // pass through the scratch buffer, then each column by z.
+    // pass through the scratch buffer, then each column by key.
     let mut start = vec![0u32; n_col + 1];
     let slabs = split_lengths(
         &mut parts,
@@ -569,7 +557,7 @@ fn sort_into_columns(pos: &[[f64; 3]], grid: &Grid) -> (Vec<Particle>, Vec<u32>)
         .zip(start[1..].par_chunks_mut(n))
         .for_each_init(Vec::new, |scratch: &mut Vec<Particle>, (slab, counts)| {
             for q in slab.iter() {
-                counts[grid.cell(q.p[1])] += 1;
+                counts[grid.coarse(q.p[1])] += 1;
             }
             let mut next = Vec::with_capacity(n);
             let mut acc = 0u32;
@@ -580,7 +568,7 @@ fn sort_into_columns(pos: &[[f64; 3]], grid: &Grid) -> (Vec<Particle>, Vec<u32>)
             scratch.clear();
             scratch.resize(slab.len(), Particle::default());
             for q in slab.iter() {
-                let slot = &mut next[grid.cell(q.p[1])];
+                let slot = &mut next[grid.coarse(q.p[1])];
                 scratch[*slot as usize] = *q;
                 *slot += 1;
             }
@@ -588,7 +576,7 @@ fn sort_into_columns(pos: &[[f64; 3]], grid: &Grid) -> (Vec<Particle>, Vec<u32>)
             let mut lo = 0usize;
             for &c in counts.iter() {
                 let hi = lo + c as usize;
-                slab[lo..hi].sort_unstable_by(|a, b| a.p[2].total_cmp(&b.p[2]));
+                slab[lo..hi].sort_unstable_by_key(|q| q.key);
                 lo = hi;
             }
         });
@@ -598,7 +586,8 @@ fn sort_into_columns(pos: &[[f64; 3]], grid: &Grid) -> (Vec<Particle>, Vec<u32>)
     (parts, start)
 }
 
-/// The occupied cells: runs of equal z cell within each column.
+/// The occupied coarse cells: runs of equal z cell within each column. A cell's particles are
+/// sorted by fine sub-cell.
 #[derive(Debug)]
 struct Cells {
     /// First particle of each cell, plus a final entry equal to the number of particles.
@@ -616,7 +605,7 @@ impl Cells {
         let runs = |c: usize, f: &mut dyn FnMut(u32, u32)| {
             let mut last = u32::MAX;
             for k in col_start[c]..col_start[c + 1] {
-                let iz = grid.cell(parts[k as usize].p[2]) as u32;
+                let iz = parts[k as usize].key >> 3;
                 if iz != last {
                     f(k, iz);
                     last = iz;
@@ -682,15 +671,16 @@ struct Forest {
 }
 
 impl Forest {
-    fn new(n: usize, cells: &Cells, one_set_per_cell: bool) -> Self {
-        let parent: Vec<AtomicU32> = (0..n as u32).map(AtomicU32::new).collect();
+    fn new(parts: &[Particle], cells: &Cells, one_set_per_cell: bool) -> Self {
+        let parent: Vec<AtomicU32> = (0..parts.len() as u32).map(AtomicU32::new).collect();
         if one_set_per_cell {
-            // Every pair in a cell is friends: start each cell as one set, rooted at its first
+            // Every pair in a fine cell is friends: start each as one set, rooted at its first
             // particle.
             (0..cells.iz.len()).into_par_iter().for_each(|k| {
-                let r = cells.particles(k);
-                for p in &parent[r.start + 1..r.end] {
-                    p.store(r.start as u32, Relaxed);
+                for run in fine_runs(parts, cells.particles(k)).iter() {
+                    for p in &parent[run.start + 1..run.end] {
+                        p.store(run.start as u32, Relaxed);
+                    }
                 }
             });
         }
@@ -742,6 +732,43 @@ impl Forest {
     }
 }
 
+/// The fine cells of one coarse cell: runs of equal key, at most eight.
+struct Runs {
+    sub: [u8; 8],
+    start: [u32; 9],
+    len: usize,
+}
+
+impl Runs {
+    fn get(&self, r: usize) -> Range<usize> {
+        self.start[r] as usize..self.start[r + 1] as usize
+    }
+
+    fn iter(&self) -> impl Iterator<Item = Range<usize>> + '_ {
+        (0..self.len).map(|r| self.get(r))
+    }
+}
+
+#[inline]
+fn fine_runs(parts: &[Particle], cell: Range<usize>) -> Runs {
+    let mut runs = Runs {
+        sub: [0; 8],
+        start: [cell.end as u32; 9],
+        len: 0,
+    };
+    let mut last = u32::MAX;
+    for (i, q) in parts[cell.clone()].iter().enumerate() {
+        if q.key != last {
+            last = q.key;
+            runs.sub[runs.len] = (q.key & 7) as u8;
+            runs.start[runs.len] = (cell.start + i) as u32;
+            runs.len += 1;
+        }
+    }
+    runs.start[runs.len] = cell.end as u32;
+    runs
+}
+
 fn link_all(
     parts: &[Particle],
     cells: &Cells,
@@ -751,159 +778,245 @@ fn link_all(
 ) -> Result<(), FofError> {
     let n = grid.n;
     let done = AtomicUsize::new(0);
-    // Columns of cells with about one or two particles (most columns: cells are far smaller
-    // than the mean spacing) gain little from the near-first order, which saves tests between
-    // populous cells, so they walk each neighbour column once, in the first phase, instead of
-    // paying the walk twice.
-    let passes: [(&[Offset], &[Offset]); 2] =
-        [(&grid.merged, &grid.phases[0]), (&[], &grid.phases[1])];
-    for (sparse, dense) in passes {
-        if sparse.is_empty() && dense.is_empty() {
-            continue;
-        }
-        (0..n).into_par_iter().try_for_each(|ix| {
+    let report = || {
+        let d = done.fetch_add(1, Relaxed) + 1;
+        progress.report("fof", 0.1 + 0.8 * d as f64 / (2 * n) as f64);
+    };
+    // Every cell with itself first, then with its neighbours: in dense regions most pairs of
+    // fine cells are then joined through the nearer ones before they are visited, and skipped.
+    let whole: Vec<Vec<bool>> = (0..n)
+        .into_par_iter()
+        .map(|ix| {
             progress.check()?;
-            link_slab(ix, sparse, dense, parts, cells, grid, forest);
-            let d = done.fetch_add(1, Relaxed) + 1;
-            progress.report("fof", 0.1 + 0.8 * d as f64 / (2 * n) as f64);
-            Ok::<(), Cancelled>(())
-        })?;
-    }
+            let slab = cells.of_column(ix * n).start..cells.of_column(ix * n + n - 1).end;
+            let whole = slab
+                .map(|k| link_within(cells.particles(k), parts, grid, forest))
+                .collect();
+            report();
+            Ok(whole)
+        })
+        .collect::<Result<_, Cancelled>>()?;
+    let whole: Vec<bool> = whole.into_iter().flatten().collect();
+    (0..n).into_par_iter().try_for_each(|ix| {
+        progress.check()?;
+        link_slab(ix, parts, cells, &whole, grid, forest);
+        report();
+        Ok::<(), Cancelled>(())
+    })?;
     Ok(())
 }
 
-/// Links every cell of slab `ix` with its neighbours at the given offsets: `sparse` for columns
-/// whose cells all hold one particle, `dense` for the others.
+/// Column offsets (dx, dy) of the neighbour columns visited: with the cell above in its own
+/// column and the cells at dz ∈ {−1, 0, 1} in these, 13 of the 26 neighbours, which see each
+/// unordered pair of neighbouring cells once.
+const COLUMNS: [(i64, i64); 4] = [(0, 1), (1, -1), (1, 0), (1, 1)];
+
+/// Links every cell of slab `ix` with its forward neighbours. With fewer than three cells per
+/// side neighbours coincide and some pairs are visited twice, or a cell with itself, which
+/// changes nothing.
 fn link_slab(
     ix: usize,
-    sparse: &[Offset],
-    dense: &[Offset],
     parts: &[Particle],
     cells: &Cells,
+    whole: &[bool],
     grid: &Grid,
     forest: &Forest,
 ) {
-    let n = grid.n as i64;
-    let pair = |a: Range<usize>, b: Range<usize>| {
-        if grid.one_set_per_cell {
-            // Each cell is one set: one friendly pair joins them, and none is needed once they
-            // share a root. The root test costs two finds, so skip it for tiny cells.
-            if a.len() * b.len() > 4 && forest.find(a.start as u32) == forest.find(b.start as u32) {
-                return;
-            }
-            for i in a {
-                for j in b.clone() {
-                    if grid.friends(&parts[i].p, &parts[j].p) {
-                        forest.union(i as u32, j as u32);
-                        return;
-                    }
-                }
-            }
-        } else {
-            for i in a {
-                for j in b.clone() {
-                    if grid.friends(&parts[i].p, &parts[j].p) {
-                        forest.union(i as u32, j as u32);
-                    }
-                }
-            }
-        }
-    };
-    // (i + d) mod n for |d| ≤ 2 without a division, but correct for any n ≥ 1.
+    let n = grid.n;
     let shift = |i: usize, d: i64| {
         let j = i as i64 + d;
-        if (0..n).contains(&j) {
+        if (0..n as i64).contains(&j) {
             j as usize
         } else {
-            j.rem_euclid(n) as usize
+            j.rem_euclid(n as i64) as usize
         }
     };
-    for iy in 0..grid.n {
-        let own = cells.of_column(ix * grid.n + iy);
+    let link = |ka: usize, kb: usize, d: [i64; 3]| {
+        link_between(
+            (cells.particles(ka), whole[ka]),
+            (cells.particles(kb), whole[kb]),
+            offset_index(d),
+            parts,
+            grid,
+            forest,
+        );
+    };
+    for iy in 0..n {
+        let own = cells.of_column(ix * n + iy);
         if own.is_empty() {
             continue;
         }
-        if !grid.one_set_per_cell {
-            for ka in own.clone() {
-                let r = cells.particles(ka);
-                for i in r.clone() {
-                    for j in i + 1..r.end {
-                        if grid.friends(&parts[i].p, &parts[j].p) {
-                            forest.union(i as u32, j as u32);
-                        }
-                    }
-                }
+        let own_iz = &cells.iz[own.clone()];
+        let (own_lo, own_hi) = (own_iz[0] as usize, own_iz[own_iz.len() - 1] as usize);
+        for (k, &z) in own_iz.iter().enumerate() {
+            let up = (z as usize + 1) % n;
+            if up == z as usize {
+                continue;
+            }
+            if own_iz.get(k + 1).is_some_and(|&u| u as usize == up) {
+                link(own.start + k, own.start + k + 1, [0, 0, 1]);
+            } else if up == 0 && own_iz[0] == 0 {
+                link(own.start + k, own.start, [0, 0, 1]);
             }
         }
-        let singles = (cells.start[own.end] - cells.start[own.start]) as usize <= 2 * own.len();
-        let offsets = if singles { sparse } else { dense };
-        for o in offsets {
-            let jx = shift(ix, o.dx);
-            let jy = shift(iy, o.dy);
-            let other = cells.of_column(jx * grid.n + jy);
+        for (dx, dy) in COLUMNS {
+            let other = cells.of_column(shift(ix, dx) * n + shift(iy, dy));
             if other.is_empty() {
                 continue;
             }
             let other_iz = &cells.iz[other.clone()];
             let len = other_iz.len();
-            // Nothing to do when no window can reach the other column's z extent (the usual case
-            // in sparse regions); windows that wrap through z = 0 or L are left to the scan.
-            let (lo, hi) = (
-                i64::from(cells.iz[own.start]) + o.dz.0,
-                i64::from(cells.iz[own.end - 1]) + o.dz.1,
-            );
-            if lo >= 0
-                && hi < n
-                && (i64::from(other_iz[len - 1]) < lo || i64::from(other_iz[0]) > hi)
-            {
+            let (other_lo, other_hi) = (other_iz[0] as usize, other_iz[len - 1] as usize);
+            // Nothing to do when the z extents are more than a cell apart (the usual case in
+            // sparse regions), unless the own column reaches through z = 0 or z = L.
+            if own_lo > 0 && own_hi + 1 < n && (other_hi + 1 < own_lo || other_lo > own_hi + 1) {
                 continue;
             }
-            let visit = |a: &Range<usize>, kb: usize| {
-                pair(a.clone(), cells.particles(other.start + kb));
-            };
-            // Cells of `own` come in increasing z, so the start of the window in `other` only
-            // moves forward; the parts that wrap through z = 0 or z = L are scanned from the
-            // column's ends, and only for the few cells within reach of them. Once the window
-            // has passed the other column's last cell, only a wrap through z = L can still
-            // find cells, and only if the own column reaches that far.
-            let wraps_high = i64::from(cells.iz[own.end - 1]) + o.dz.1 >= n;
+            // Own cells come in increasing z, so the window in `other` only moves forward;
+            // with three or more cells per side the wrap through z = 0 or z = L adds the
+            // other column's last or first cell.
             let mut first = 0;
-            for ka in own.clone() {
-                let z = i64::from(cells.iz[ka]);
-                let (lo, hi) = (z + o.dz.0, z + o.dz.1);
-                let a = cells.particles(ka);
-                if hi - lo + 1 >= n {
-                    (0..len).for_each(|kb| visit(&a, kb));
-                    continue;
-                }
-                while first < len && i64::from(other_iz[first]) < lo {
+            for (k, &z) in own_iz.iter().enumerate() {
+                let (ka, z) = (own.start + k, i64::from(z));
+                while first < len && i64::from(other_iz[first]) < z - 1 {
                     first += 1;
                 }
-                if first == len && lo >= 0 && !wraps_high {
+                if first == len && own_hi + 1 < n {
                     break;
                 }
                 let mut kb = first;
-                while kb < len && i64::from(other_iz[kb]) <= hi {
-                    visit(&a, kb);
+                while kb < len && i64::from(other_iz[kb]) <= z + 1 {
+                    link(ka, other.start + kb, [dx, dy, i64::from(other_iz[kb]) - z]);
                     kb += 1;
                 }
-                if lo < 0 {
-                    let mut kb = len;
-                    while kb > 0 && i64::from(other_iz[kb - 1]) >= lo + n {
-                        kb -= 1;
-                        visit(&a, kb);
+                if n > 2 {
+                    if z == 0 && other_hi == n - 1 {
+                        link(ka, other.start + len - 1, [dx, dy, -1]);
                     }
-                }
-                if hi >= n {
-                    let mut kb = 0;
-                    while kb < len && i64::from(other_iz[kb]) <= hi - n {
-                        visit(&a, kb);
-                        kb += 1;
+                    if z as usize == n - 1 && other_lo == 0 {
+                        link(ka, other.start, [dx, dy, 1]);
                     }
                 }
             }
         }
     }
+}
+
+/// Links the friends within one coarse cell; returns whether it has become one set (which it
+/// then stays).
+fn link_within(a: Range<usize>, parts: &[Particle], grid: &Grid, forest: &Forest) -> bool {
+    if !grid.one_set_per_cell {
+        for i in a.clone() {
+            for j in i + 1..a.end {
+                if grid.friends(&parts[i].p, &parts[j].p) {
+                    forest.union(i as u32, j as u32);
+                }
+            }
+        }
+        return false;
+    }
+    let runs = fine_runs(parts, a.clone());
+    if runs.len < 2 {
+        return true;
+    }
+    let table = &grid.pairs[offset_index([0, 0, 0])];
+    let mut later = Vec::new();
+    for (x, ra) in runs.iter().enumerate() {
+        for (y, rb) in runs.iter().enumerate().skip(x + 1) {
+            let flags = table[usize::from(runs.sub[x]) * 8 + usize::from(runs.sub[y])];
+            if flags & TOUCH != 0 {
+                link_sets(ra.clone(), rb, parts, grid, forest);
+            } else if flags & MAY_LINK != 0 {
+                later.push((ra.clone(), rb));
+            }
+        }
+    }
+    for (ra, rb) in later {
+        link_sets(ra, rb, parts, grid, forest);
+    }
+    let root = forest.find(a.start as u32);
+    runs.iter().all(|r| forest.find(r.start as u32) == root)
+}
+
+/// Links the friends between two neighbouring coarse cells, `b` at offset `d`
+/// ([`offset_index`]) from `a`, each given with whether it is known to be one set.
+#[inline]
+fn link_between(
+    (a, a_whole): (Range<usize>, bool),
+    (b, b_whole): (Range<usize>, bool),
+    d: usize,
+    parts: &[Particle],
+    grid: &Grid,
+    forest: &Forest,
+) {
+    // Few pairs (most cells hold one particle): test them all.
+    if !grid.one_set_per_cell || a.len() * b.len() <= 4 {
+        for i in a {
+            for j in b.clone() {
+                if grid.friends(&parts[i].p, &parts[j].p) {
+                    forest.union(i as u32, j as u32);
+                }
+            }
+        }
+        return;
+    }
+    // Two cells that are each one set (the rule in dense regions) need one friendly pair
+    // between any of their fine cells, and none once they share a root.
+    let both_whole = a_whole && b_whole;
+    if both_whole && forest.find(a.start as u32) == forest.find(b.start as u32) {
+        return;
+    }
+    let (runs_a, runs_b) = (fine_runs(parts, a), fine_runs(parts, b));
+    let table = &grid.pairs[d];
+    let mut later = [(0u8, 0u8); 64];
+    let mut n_later = 0;
+    for (x, ra) in runs_a.iter().enumerate() {
+        let row = &table[usize::from(runs_a.sub[x]) * 8..][..8];
+        for (y, rb) in runs_b.iter().enumerate() {
+            let flags = row[usize::from(runs_b.sub[y])];
+            if flags & TOUCH != 0 {
+                if link_sets(ra.clone(), rb, parts, grid, forest) && both_whole {
+                    return;
+                }
+            } else if flags & MAY_LINK != 0 {
+                later[n_later] = (x as u8, y as u8);
+                n_later += 1;
+            }
+        }
+    }
+    for &(x, y) in &later[..n_later] {
+        let ra = runs_a.get(usize::from(x));
+        let rb = runs_b.get(usize::from(y));
+        if link_sets(ra, rb, parts, grid, forest) && both_whole {
+            return;
+        }
+    }
+}
+
+/// Joins two fine cells, each one set, if they hold a pair of friends; returns whether they
+/// are joined.
+#[inline]
+fn link_sets(
+    a: Range<usize>,
+    b: Range<usize>,
+    parts: &[Particle],
+    grid: &Grid,
+    forest: &Forest,
+) -> bool {
+    // One friendly pair joins them, and none is needed once they share a root. The root test
+    // costs two finds, so skip it for tiny cells.
+    if a.len() * b.len() > 4 && forest.find(a.start as u32) == forest.find(b.start as u32) {
+        return true;
+    }
+    for i in a {
+        for j in b.clone() {
+            if grid.friends(&parts[i].p, &parts[j].p) {
+                forest.union(i as u32, j as u32);
+                return true;
+            }
+        }
+    }
+    false
 }
 
 /// Consecutive ranges of groups (given by their `offsets`) holding about equal numbers of
