@@ -5,17 +5,18 @@
 //! line read the same files the same way.
 
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
 use anyhow::{Context, Result};
 use rayon::prelude::*;
 use ttt_core::analysis::document::InputInfo;
-use ttt_core::analysis::{LabelledSnapshot, RunContext};
+use ttt_core::analysis::{AnalysisError, LabelledMeta, RunContext, SnapshotSource};
 use ttt_core::cosmology::Cosmology;
 use ttt_core::halo::catalogue::GroupCatalogue;
 use ttt_core::halo::default_softening;
 use ttt_core::progress::Progress;
-use ttt_core::snapshot::{Snapshot, SnapshotUnits};
+use ttt_core::snapshot::{Snapshot, SnapshotMeta, SnapshotUnits};
 
 use crate::snapfiles::{labelled_catalogue, sha256_of, sidecar_manifest, snapshot_parts};
 
@@ -57,99 +58,138 @@ pub struct InputSet<'a> {
     pub units: &'a (dyn Fn(SnapshotUnits) -> Result<SnapshotUnits> + Sync),
 }
 
-/// One snapshot as read, with what its manifest states.
-struct ReadSnapshot {
-    snapshot: Snapshot,
+/// One snapshot's header, with what its manifest states and the units a read takes.
+struct SnapshotHeader {
+    meta: SnapshotMeta,
+    /// The units its file states over the fallback: those the snapshot is read with.
     units: SnapshotUnits,
+    /// The units given where the file states none.
+    fallback: SnapshotUnits,
     softening: Option<f64>,
     spectrum: Option<ttt_core::spectrum::PowerSpectrum>,
 }
 
 /// The loaded inputs, ready for [`ttt_core::analysis::run`].
-pub struct Inputs {
-    /// The snapshots in internal units.
-    pub snapshots: Vec<LabelledSnapshot>,
+pub struct Inputs<'a> {
+    /// The snapshots, read as the analysis asks for them.
+    pub snapshots: SnapshotFiles<'a>,
     /// The provenance, catalogues, and the softening and spectrum of the manifests (the caller
     /// may put the simulation's own in their place).
     pub context: RunContext,
-    /// Seconds spent reading the files.
+    /// Seconds spent reading the headers and the catalogues.
     pub read_s: f64,
-    /// Seconds spent hashing them.
+    /// Seconds spent hashing the files.
     pub hash_s: f64,
 }
 
-/// Loads `set`: every snapshot (the file's own units over [`InputSet::units`]), then every
-/// catalogue (its length unit that of the snapshot it indexes), then the SHA-256 of every
-/// label, in parallel. Reports `reading` after each snapshot.
+/// An analysis's snapshots on disk: their headers, read up front, and their particles, read
+/// when the analysis asks ([`SnapshotSource`]), each snapshot once.
+pub struct SnapshotFiles<'a> {
+    set: &'a InputSet<'a>,
+    headers: Vec<SnapshotHeader>,
+    /// Nanoseconds spent reading particles.
+    read_ns: AtomicU64,
+}
+
+impl SnapshotFiles<'_> {
+    /// Seconds spent reading particles so far.
+    pub fn read_seconds(&self) -> f64 {
+        self.read_ns.load(Ordering::Relaxed) as f64 * 1e-9
+    }
+}
+
+impl SnapshotSource for SnapshotFiles<'_> {
+    fn headers(&self) -> Result<Vec<LabelledMeta>, AnalysisError> {
+        Ok(self
+            .set
+            .snapshots
+            .iter()
+            .zip(&self.headers)
+            .map(|(l, h)| LabelledMeta {
+                label: l.label.clone(),
+                meta: h.meta,
+            })
+            .collect())
+    }
+
+    fn read(&self, i: usize) -> Result<Snapshot, AnalysisError> {
+        let started = Instant::now();
+        let Labelled { label, files } = &self.set.snapshots[i];
+        let fallback = &self.headers[i].fallback;
+        let read = match files {
+            Files::Path(path) => {
+                crate::snapfiles::load_snapshot(path, fallback, self.set.particle_type)
+            }
+            Files::Parts { parts, .. } => {
+                crate::snapfiles::load_part_files(parts, fallback, self.set.particle_type)
+            }
+        };
+        let elapsed = u64::try_from(started.elapsed().as_nanos()).unwrap_or(u64::MAX);
+        self.read_ns.fetch_add(elapsed, Ordering::Relaxed);
+        let (snapshot, _) = read
+            .with_context(|| format!("snapshot {label:?}"))
+            .map_err(|e| AnalysisError::Input(format!("{e:#}")))?;
+        Ok(snapshot)
+    }
+}
+
+/// Loads `set`: every snapshot's header (the file's own units over [`InputSet::units`]), then
+/// every catalogue (its length unit that of the snapshot it indexes), then the SHA-256 of
+/// every label, in parallel. The particles are read later, as the analysis asks for them.
 ///
 /// # Errors
 /// A file that cannot be read, named with its label (`snapshot "z0"`, `halo catalogue "fof"`).
-pub fn load(set: &InputSet<'_>, progress: &dyn Progress) -> Result<Inputs> {
+pub fn load<'a>(set: &'a InputSet<'a>, progress: &dyn Progress) -> Result<Inputs<'a>> {
     let started = Instant::now();
     progress.report("reading", 0.0);
-    let n = set.snapshots.len();
-    // The files are read two at a time: decoding is CPU work, and each file is independent.
-    // Results are taken in label order, errors too, so the outcome is that of a serial read.
-    let done = std::sync::atomic::AtomicUsize::new(0);
-    let read_one = |Labelled { label, files }: &Labelled| -> Result<ReadSnapshot> {
-        let read = match files {
+    let header = |Labelled { label, files }: &Labelled| -> Result<SnapshotHeader> {
+        match files {
             Files::Path(path) => {
-                let spectrum = sidecar_manifest(path)?.map(|m| m.params.spectrum);
-                let snap = load_named_snapshot(path, set.units, set.particle_type, None)
-                    .with_context(|| format!("snapshot {label:?}"))?;
-                let softening =
-                    (snap.softening_source == "manifest.json").then_some(snap.softening);
-                ReadSnapshot {
-                    snapshot: snap.snap,
-                    units: snap.units,
-                    softening,
-                    spectrum,
-                }
+                let manifest = sidecar_manifest(path)?;
+                let base = manifest
+                    .as_ref()
+                    .map_or_else(SnapshotUnits::default, |m| m.units);
+                // An HDF5 file's own unit attributes win over these; the metadata is the fallback.
+                let fallback = (set.units)(base)?;
+                let (meta, units) =
+                    crate::snapfiles::read_headers(path, &fallback, set.particle_type)
+                        .with_context(|| format!("snapshot {label:?}"))?;
+                Ok(SnapshotHeader {
+                    meta,
+                    units,
+                    fallback,
+                    softening: manifest.as_ref().map(|m| m.softening_mpc_h),
+                    spectrum: manifest.map(|m| m.params.spectrum),
+                })
             }
             // An HDF5 file's own units win over the simulation's metadata.
             Files::Parts { parts, .. } => {
                 let fallback = (set.units)(SnapshotUnits::default())?;
-                let (snapshot, units) =
-                    crate::snapfiles::load_part_files(parts, &fallback, set.particle_type)
+                let (meta, units) =
+                    crate::snapfiles::read_part_headers(parts, &fallback, set.particle_type)
                         .with_context(|| format!("snapshot {label:?}"))?;
-                ReadSnapshot {
-                    snapshot,
+                Ok(SnapshotHeader {
+                    meta,
                     units,
+                    fallback,
                     softening: None,
                     spectrum: None,
-                }
+                })
             }
-        };
-        let finished = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
-        progress.report("reading", finished as f64 / n as f64);
-        Ok(read)
+        }
     };
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(rayon::current_num_threads().min(2))
-        .build()
-        .context("starting the reading threads")?;
-    let read: Vec<Result<ReadSnapshot>> = pool.install(|| {
-        set.snapshots
-            .par_iter()
-            .with_max_len(1)
-            .map(read_one)
-            .collect()
-    });
-    let mut snapshots = Vec::with_capacity(n);
-    let mut units_read = Vec::with_capacity(n);
-    let mut softening = None;
-    let mut spectrum = None;
-    for (labelled, r) in set.snapshots.iter().zip(read) {
-        let r = r?;
-        // The first manifest that states them, in label order, as a serial read would.
-        spectrum = spectrum.or(r.spectrum);
-        softening = r.softening.or(softening);
-        units_read.push((r.snapshot.scale_factor, r.units));
-        snapshots.push(LabelledSnapshot {
-            label: labelled.label.clone(),
-            snapshot: r.snapshot,
-        });
-    }
+    let headers = set
+        .snapshots
+        .iter()
+        .map(header)
+        .collect::<Result<Vec<_>>>()?;
+    // The first manifest that states them, in label order.
+    let spectrum = headers.iter().find_map(|h| h.spectrum);
+    let softening = headers.iter().rev().find_map(|h| h.softening);
+    let units_read: Vec<(f64, SnapshotUnits)> = headers
+        .iter()
+        .map(|h| (h.meta.scale_factor, h.units))
+        .collect();
     let fallback = (set.units)(SnapshotUnits::default())?;
     let catalogues = set
         .catalogues
@@ -159,6 +199,7 @@ pub fn load(set: &InputSet<'_>, progress: &dyn Progress) -> Result<Inputs> {
             Ok(labelled_catalogue(label, cat, &units_read, &fallback))
         })
         .collect::<Result<Vec<_>>>()?;
+    progress.report("reading", 1.0);
     let read_s = started.elapsed().as_secs_f64();
     let hashing = Instant::now();
     let inputs = set
@@ -176,7 +217,11 @@ pub fn load(set: &InputSet<'_>, progress: &dyn Progress) -> Result<Inputs> {
         .collect::<Result<_>>()?;
     let hash_s = hashing.elapsed().as_secs_f64();
     Ok(Inputs {
-        snapshots,
+        snapshots: SnapshotFiles {
+            set,
+            headers,
+            read_ns: AtomicU64::new(0),
+        },
         context: RunContext {
             softening,
             code_version: env!("CARGO_PKG_VERSION").into(),

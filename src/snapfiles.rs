@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use ttt_core::snapshot::gadget;
-use ttt_core::snapshot::{GadgetFile, Layout, Snapshot, SnapshotUnits};
+use ttt_core::snapshot::{GadgetFile, Header, Layout, Snapshot, SnapshotMeta, SnapshotUnits};
 
 use crate::filekind::sniff;
 use crate::hdf5::{self, FileUnits, Hdf5Info, Types};
@@ -117,6 +117,68 @@ pub fn load_part_files(
     let snap = Snapshot::from_gadget(file, &units, particle_type)
         .with_context(|| format!("reading particle type {particle_type}"))?;
     Ok((snap, units))
+}
+
+/// What [`load_part_files`] would give of the snapshot in `paths`, from the headers alone (no
+/// particle is read): its header values in internal units, the number of particles of the type
+/// over every part, and the units it would be read with.
+///
+/// # Errors
+/// When there are no paths, or a header cannot be read (the file named).
+pub fn read_part_headers(
+    paths: &[PathBuf],
+    fallback: &SnapshotUnits,
+    particle_type: usize,
+) -> Result<(SnapshotMeta, SnapshotUnits)> {
+    let Some(first) = paths.first() else {
+        bail!("a snapshot needs at least one part file");
+    };
+    let (headers, units): (Vec<Header>, SnapshotUnits) = if is_hdf5(first)? {
+        let infos = paths
+            .iter()
+            .map(|p| Ok(hdf5::Hdf5Snapshot::open(p, particle_type)?.info().clone()))
+            .collect::<Result<Vec<Hdf5Info>>>()?;
+        let units = infos[0].units.resolve(fallback);
+        (infos.into_iter().map(|i| i.header).collect(), units)
+    } else {
+        let headers = paths
+            .iter()
+            .map(|p| {
+                Ok(gadget::read_header(&mut open_reader(p)?)
+                    .with_context(|| format!("reading {}", p.display()))?
+                    .0)
+            })
+            .collect::<Result<Vec<Header>>>()?;
+        (headers, *fallback)
+    };
+    let h = &headers[0];
+    let t = particle_type.min(5);
+    let n: u64 = headers.iter().map(|h| u64::from(h.npart[t])).sum();
+    Ok((
+        SnapshotMeta {
+            redshift: h.redshift,
+            scale_factor: h.time,
+            box_mpc_h: h.box_size * units.length_mpc_h,
+            omega_m: h.omega0,
+            omega_lambda: h.omega_lambda,
+            h: h.hubble_param,
+            particle_type,
+            n_particles: usize::try_from(n)?,
+        },
+        units,
+    ))
+}
+
+/// [`read_part_headers`] of the snapshot at `path`, as [`load_snapshot`] finds its parts.
+///
+/// # Errors
+/// As [`read_part_headers`], or nothing found at `path`.
+pub fn read_headers(
+    path: &Path,
+    fallback: &SnapshotUnits,
+    particle_type: usize,
+) -> Result<(SnapshotMeta, SnapshotUnits)> {
+    read_part_headers(&locate(path)?, fallback, particle_type)
 }
 
 /// Reads a snapshot from its part files given in part order (as the service stores them); one

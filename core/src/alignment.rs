@@ -72,6 +72,7 @@
 //! |k| only, so compressing the modes to one entry per distinct integer |n|² loses nothing.
 
 use rayon::prelude::*;
+use rustfft::num_complex::Complex64;
 
 use crate::field::frequency;
 use crate::spectrum::{PowerSpectrum, j_n_kernel, sinc, tophat_window};
@@ -132,54 +133,58 @@ fn planes_per_block(n: usize) -> usize {
     n.div_ceil(16)
 }
 
+/// The power of δ per |m|² (m the integer frequencies) and the number of modes, from
+/// k·S(k)/kf = Σ_a m_a S_a(k) on the whole grid (index (i·N + j)·N + k): the shells of
+/// [`MeasuredSpectrum::from_displacement`].
+pub(crate) fn delta_power(m_dot_s: &[Complex64], n: usize, box_size: f64) -> Vec<(f64, usize)> {
+    let kf = 2.0 * std::f64::consts::PI / box_size;
+    let half = (n / 2) as i64;
+    let max_m2 = (3 * half * half) as usize;
+    let cells = (n * n * n) as f64;
+    let norm = box_size.powi(3) / (cells * cells);
+    let block = planes_per_block(n);
+    // One histogram (power sum, mode count) per block of planes, summed in plane order.
+    let partial: Vec<Vec<(f64, usize)>> = (0..n.div_ceil(block))
+        .into_par_iter()
+        .map(|b| {
+            let mut hist = vec![(0.0, 0usize); max_m2 + 1];
+            for i in b * block..((b + 1) * block).min(n) {
+                let fi = frequency(i, n);
+                for j in 0..n {
+                    let fj = frequency(j, n);
+                    for k in 0..n {
+                        let fk = frequency(k, n);
+                        let m2 = (fi * fi + fj * fj + fk * fk) as usize;
+                        if m2 == 0 {
+                            continue;
+                        }
+                        // |k·S_k|² = |δ_k|².
+                        let d = m_dot_s[(i * n + j) * n + k];
+                        let e = &mut hist[m2];
+                        e.0 += d.norm_sqr() * kf * kf * norm;
+                        e.1 += 1;
+                    }
+                }
+            }
+            hist
+        })
+        .collect();
+    let mut total = vec![(0.0, 0usize); max_m2 + 1];
+    for hist in &partial {
+        for (t, h) in total.iter_mut().zip(hist) {
+            t.0 += h.0;
+            t.1 += h.1;
+        }
+    }
+    total
+}
+
 impl MeasuredSpectrum {
     /// The spectrum of δ = −∇·S for the displacement `field`, at the field's own epoch.
     pub fn from_displacement(field: &DisplacementField) -> Self {
-        let n = field.n();
         let box_size = field.box_size();
         let kf = 2.0 * std::f64::consts::PI / box_size;
-        let [sx, sy, sz] = field.modes();
-        let half = (n / 2) as i64;
-        let max_m2 = (3 * half * half) as usize;
-        let cells = (n * n * n) as f64;
-        let norm = box_size.powi(3) / (cells * cells);
-        let block = planes_per_block(n);
-        // One histogram (power sum, mode count) per block of planes, summed in plane order.
-        let partial: Vec<Vec<(f64, usize)>> = (0..n.div_ceil(block))
-            .into_par_iter()
-            .map(|b| {
-                let mut hist = vec![(0.0, 0usize); max_m2 + 1];
-                for i in b * block..((b + 1) * block).min(n) {
-                    let fi = frequency(i, n);
-                    for j in 0..n {
-                        let fj = frequency(j, n);
-                        for k in 0..n {
-                            let fk = frequency(k, n);
-                            let m2 = (fi * fi + fj * fj + fk * fk) as usize;
-                            if m2 == 0 {
-                                continue;
-                            }
-                            let idx = (i * n + j) * n + k;
-                            // |k·S_k|² = |δ_k|².
-                            let d = sx[idx] * (fi as f64)
-                                + sy[idx] * (fj as f64)
-                                + sz[idx] * (fk as f64);
-                            let e = &mut hist[m2];
-                            e.0 += d.norm_sqr() * kf * kf * norm;
-                            e.1 += 1;
-                        }
-                    }
-                }
-                hist
-            })
-            .collect();
-        let mut total = vec![(0.0, 0usize); max_m2 + 1];
-        for hist in &partial {
-            for (t, h) in total.iter_mut().zip(hist) {
-                t.0 += h.0;
-                t.1 += h.1;
-            }
-        }
+        let total = field.delta_power();
         let shells = total
             .iter()
             .enumerate()

@@ -134,20 +134,22 @@ pub fn analyze_timed(
         particle_type: args.particle_type,
         units: &|base| args.units.to_units(base),
     };
-    // Reading is timed apart (`read`, `sha256`), not as a stage of the analysis.
+    // Reading is timed apart (`read`, `sha256`), not as a stage of the analysis, though the
+    // analysis reads the particles as it goes.
     let Inputs {
-        snapshots: loaded,
+        snapshots,
         context,
         read_s,
         hash_s,
     } = crate::inputs::load(&set, &NoProgress)?;
     let analysing = std::time::Instant::now();
-    let result = run(&loaded, &spec, &context, &progress)?;
+    let result = run(&snapshots, &spec, &context, &progress)?;
+    let particles_s = snapshots.read_seconds();
     let timings = Timings {
-        read_seconds: read_s,
+        read_seconds: read_s + particles_s,
         sha256_seconds: hash_s,
         stages: progress.timings(),
-        analysis_seconds: analysing.elapsed().as_secs_f64(),
+        analysis_seconds: analysing.elapsed().as_secs_f64() - particles_s,
         total_seconds: started.elapsed().as_secs_f64(),
     };
     Ok((result, timings))

@@ -638,12 +638,11 @@ pub fn analyse(
         units: &|_| Ok(metadata.units),
     };
     let Inputs {
-        snapshots: loaded,
+        snapshots,
         mut context,
         read_s,
         hash_s,
     } = crate::inputs::load(&set, progress)?;
-    let read_s = read_s + hash_s;
     context.softening = metadata.softening;
     context.spectrum = metadata
         .spectrum
@@ -651,11 +650,13 @@ pub fn analyse(
         .transpose()
         .map_err(|e| anyhow::anyhow!("the simulation's spectrum: {e}"))?;
     let analysing = Instant::now();
-    let result = run(&loaded, &spec, &context, progress)?;
+    let result = run(&snapshots, &spec, &context, progress)?;
     let document = serde_json::to_string_pretty(&result)? + "\n";
+    // The particles are read as the analysis goes; their reading is counted as reading.
+    let particles_s = snapshots.read_seconds();
     let timings = serde_json::json!({
-        "read_s": read_s,
-        "analysis_s": analysing.elapsed().as_secs_f64(),
+        "read_s": read_s + hash_s + particles_s,
+        "analysis_s": analysing.elapsed().as_secs_f64() - particles_s,
         "total_s": started.elapsed().as_secs_f64(),
     });
     Ok((document, timings))

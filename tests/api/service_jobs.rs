@@ -559,11 +559,11 @@ fn a_job_killed_with_the_server_is_run_again_after_a_restart() {
     server.terminate();
 }
 
-/// The fixture's z = 0 header over an unperturbed lattice of `side`³ particles: a valid
-/// snapshot of `side`³ · 28 bytes whose reading alone needs more than that in memory.
-fn lattice_snapshot(side: u64) -> Vec<u8> {
+/// The header of the fixture's snapshot `at` over an unperturbed lattice of `side`³ particles:
+/// a valid snapshot of `side`³ · 28 bytes whose reading alone needs more than that in memory.
+fn lattice_snapshot(side: u64, at: usize) -> Vec<u8> {
     use ttt_core::snapshot::gadget;
-    let mut file = std::fs::File::open(fixture(5)).unwrap();
+    let mut file = std::fs::File::open(fixture(at)).unwrap();
     let (mut snap, layout) = gadget::read_file(&mut file).unwrap();
     let n = side * side * side;
     let box_size = snap.header.box_size;
@@ -631,8 +631,11 @@ fn a_job_whose_process_dies_fails_alone_and_is_not_run_again() {
     let big = client.post_json("/v1/simulations", &alice, &json!({"name": "lattice"}));
     let big = big.json()["id"].as_i64().unwrap();
     // 160³ particles: 115 MB of file, read into more than 128 MiB.
-    let lattice = lattice_snapshot(160);
-    put_labels(&data, big, &[lattice.as_slice(); LABELS.len()]);
+    // The IC at the fixture's z = 50, every later label at its z = 0 (stored once).
+    let (ic, later) = (lattice_snapshot(160, 0), lattice_snapshot(160, 5));
+    let mut lattices = vec![later.as_slice(); LABELS.len()];
+    lattices[0] = ic.as_slice();
+    put_labels(&data, big, &lattices);
 
     // One job needs more than its limit, another beside it does not.
     let spec: Value = serde_json::from_str(SPEC).unwrap();

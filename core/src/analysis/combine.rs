@@ -40,7 +40,7 @@ pub fn combine(
             r.index
         )));
     }
-    let (spec, snaps, roles) = (prep.spec, prep.snaps, &prep.roles);
+    let (spec, snaps, roles) = (prep.spec, &prep.metas[..], &prep.roles);
     let mut warnings = prep.warnings.clone();
     for &method in &spec.shear_methods {
         let missing = records
@@ -57,7 +57,7 @@ pub fn combine(
     }
 
     // Times and growth.
-    let a_sel = snaps[roles.select].snapshot.scale_factor;
+    let a_sel = snaps[roles.select].meta.scale_factor;
     let clock = GrowthClock::new(&prep.cosmo, prep.gravity.a_ic, a_sel);
     let t_sel = clock.t_over_t0(a_sel);
 
@@ -126,13 +126,13 @@ pub fn combine(
 
 /// The snapshots used, in time order, with the Lagrangian one last.
 fn snapshot_info(prep: &Prepared) -> Vec<SnapshotInfo> {
-    let (snaps, roles) = (prep.snaps, &prep.roles);
+    let (snaps, roles) = (&prep.metas, &prep.roles);
     prep.timeline
         .iter()
         .copied()
         .chain(roles.lagrangian)
         .map(|s| {
-            let snap = &snaps[s].snapshot;
+            let snap = &snaps[s].meta;
             SnapshotInfo {
                 label: snaps[s].label.clone(),
                 role: roles.name(s).into(),
@@ -140,7 +140,7 @@ fn snapshot_info(prep: &Prepared) -> Vec<SnapshotInfo> {
                 z_header: snap.redshift,
                 scale_factor: snap.scale_factor,
                 t_over_t0: prep.cosmo.time_over_t0(snap.scale_factor),
-                n_particles: snap.n_particles(),
+                n_particles: snap.n_particles,
             }
         })
         .collect()
@@ -148,7 +148,7 @@ fn snapshot_info(prep: &Prepared) -> Vec<SnapshotInfo> {
 
 /// The document's per-halo records; their ratios and angles are the table series' own values.
 fn halo_records(prep: &Prepared, records: &[PerHaloRecord], series: &[Series]) -> Vec<HaloRecord> {
-    let snaps = prep.snaps;
+    let snaps = &prep.metas;
     prep.catalogue
         .haloes
         .iter()

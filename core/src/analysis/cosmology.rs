@@ -4,13 +4,13 @@
 use crate::cosmology::Cosmology;
 
 use super::error::{AnalysisError, input_error};
-use super::inputs::LabelledSnapshot;
+use super::inputs::LabelledMeta;
 use super::roles::Roles;
 use super::spec::{CosmologySpec, HEADER_COSMOLOGY_RTOL, HeaderCosmology, JobSpec};
 
 /// The cosmology and where it came from (`spec` or `header`).
 pub(super) fn cosmology_of(
-    snaps: &[LabelledSnapshot],
+    snaps: &[LabelledMeta],
     roles: &Roles,
     spec: &JobSpec,
 ) -> Result<(Cosmology, &'static str), AnalysisError> {
@@ -29,9 +29,9 @@ pub(super) fn cosmology_of(
         }
         return Ok((Cosmology::new(c.omega_m, c.omega_lambda, c.h)?, "spec"));
     }
-    let ic = &snaps[roles.ic].snapshot;
+    let ic = &snaps[roles.ic].meta;
     for s in snaps {
-        let t = &s.snapshot;
+        let t = &s.meta;
         if (t.omega_m - ic.omega_m).abs() > 1e-6
             || (t.omega_lambda - ic.omega_lambda).abs() > 1e-6
             || (t.h - ic.h).abs() > 1e-6
@@ -71,9 +71,9 @@ pub(super) fn cosmology_of(
 /// without one (Omega0 = 0, as non-cosmological runs write, or h = 0) is not compared.
 fn check_header_cosmology(
     stated: &CosmologySpec,
-    snap: &LabelledSnapshot,
+    snap: &LabelledMeta,
 ) -> Result<(), AnalysisError> {
-    let t = &snap.snapshot;
+    let t = &snap.meta;
     if t.omega_m.is_nan() || t.omega_m <= 0.0 {
         return Ok(());
     }
@@ -107,17 +107,13 @@ fn check_header_cosmology(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::snapshot::{ParticleMass, Snapshot};
+    use crate::snapshot::SnapshotMeta;
 
-    /// A one-particle snapshot whose header says (Ω_m, Ω_Λ, h).
-    fn labelled(
-        label: &str,
-        a: f64,
-        (omega_m, omega_lambda, h): (f64, f64, f64),
-    ) -> LabelledSnapshot {
-        LabelledSnapshot {
+    /// A one-particle snapshot's header saying (Ω_m, Ω_Λ, h).
+    fn labelled(label: &str, a: f64, (omega_m, omega_lambda, h): (f64, f64, f64)) -> LabelledMeta {
+        LabelledMeta {
             label: label.into(),
-            snapshot: Snapshot {
+            meta: SnapshotMeta {
                 redshift: 1.0 / a - 1.0,
                 scale_factor: a,
                 box_mpc_h: 10.0,
@@ -125,10 +121,7 @@ mod tests {
                 omega_lambda,
                 h,
                 particle_type: 1,
-                pos: vec![[1.0; 3]],
-                vel: vec![[0.0; 3]],
-                ids: vec![1],
-                mass: ParticleMass::Uniform(1e10),
+                n_particles: 1,
             },
         }
     }

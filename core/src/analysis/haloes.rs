@@ -31,18 +31,17 @@ pub(super) fn halo_params(spec: &JobSpec, softening: f64) -> Result<HaloParams, 
     })
 }
 
-/// The haloes of the selection snapshot `snaps[select]` that pass the size cut; an error when
+/// The haloes of the selection snapshot that pass the size cut; an error when
 /// none does.
 pub(super) fn select_haloes(
-    snaps: &[LabelledSnapshot],
-    select: usize,
+    selection: &LabelledSnapshot,
     spec: &JobSpec,
     context: &RunContext,
     cosmo: &Cosmology,
     params: &HaloParams,
     progress: &dyn Progress,
 ) -> Result<HaloCatalogue, AnalysisError> {
-    let sel = &snaps[select].snapshot;
+    let sel = &selection.snapshot;
     let catalogue: HaloCatalogue = match spec.haloes.source {
         HaloSource::Fof => find_haloes(sel, cosmo, params, progress)?,
         HaloSource::Catalogue => {
@@ -69,7 +68,7 @@ pub(super) fn select_haloes(
             .map_err(|e| {
                 input_error(format!(
                     "catalogue {label:?} and selection snapshot {:?}: {e}",
-                    snaps[select].label
+                    selection.label
                 ))
             })?;
             progress.report("catalogue", 1.0);
@@ -89,7 +88,7 @@ pub(super) fn select_haloes(
             "no halo passes the size cut {} < N ≤ {:?} at {:?} ({} FoF groups)",
             spec.haloes.min_particles,
             spec.haloes.max_particles,
-            snaps[select].label,
+            selection.label,
             catalogue.summary.n_fof_groups
         )));
     }

@@ -1,6 +1,8 @@
 //! Lagrangian positions q of the particles, verified against the initial conditions, and the
 //! linear displacement field S = x_IC − q on a grid for the top-hat method.
 
+use std::borrow::Cow;
+
 use crate::periodic::min_image;
 use crate::progress::Progress;
 use crate::snapshot::ids::IdIndex;
@@ -20,7 +22,9 @@ use super::spec::{TophatEvaluationSpec, TophatSpec};
 enum Source<'a> {
     Lattice(LatticeCheck),
     Snapshot {
-        snap: &'a Snapshot,
+        /// The pre-initial snapshot: whole while q is checked and the field made, then only
+        /// the particles the haloes need (see [`LagrangianPositions::retain`]).
+        snap: Cow<'a, Snapshot>,
         index: IdIndex,
         label: String,
         /// (n, half_cell) when the positions are exactly the nodes of an n³ grid.
@@ -30,8 +34,9 @@ enum Source<'a> {
 
 pub(super) struct LagrangianPositions<'a> {
     source: Source<'a>,
-    ic: &'a Snapshot,
     box_size: f64,
+    /// The side of the displacement grid.
+    side: usize,
     stats: DisplacementStats,
     /// Why the displacements deserve a look, when they are unusually large for ICs.
     warning: Option<String>,
@@ -129,8 +134,8 @@ impl<'a> LagrangianPositions<'a> {
     /// be unwrapped, and (for an IC snapshot only taken as the earliest) an rms displacement
     /// of an evolved state; a named IC or a given q with large displacements gives a warning.
     pub(super) fn new(
-        ic: &'a Snapshot,
-        lagrangian: Option<(&'a Snapshot, IdIndex, &str)>,
+        ic: &Snapshot,
+        lagrangian: Option<(Cow<'a, Snapshot>, IdIndex, &str)>,
         ic_label: &str,
         role: IcRole,
     ) -> Result<Self, AnalysisError> {
@@ -175,16 +180,17 @@ impl<'a> LagrangianPositions<'a> {
                     warning: crossing_warning(check.crossed_fraction, &stats, &what)
                         .or_else(|| large_displacement_warning(&stats, &what)),
                     stats,
+                    side: check.convention.n_side as usize,
                     source: Source::Lattice(check),
-                    ic,
                     box_size,
                 })
             }
             Some((snap, index, label)) => {
+                let q_snap: &Snapshot = &snap;
                 let by_id = &index;
                 let d2 = ic.ids.iter().zip(&ic.pos).map(|(&id, x)| {
                     // The caller checked that every ID is in every snapshot.
-                    let q = by_id.get(id).map_or(*x, |j| snap.pos[j]);
+                    let q = by_id.get(id).map_or(*x, |j| q_snap.pos[j]);
                     (0..3)
                         .map(|d| min_image(x[d] - q[d], box_size).powi(2))
                         .sum::<f64>()
@@ -195,7 +201,7 @@ impl<'a> LagrangianPositions<'a> {
                 if let Some(e) = ambiguity(&stats, &what, cause) {
                     return Err(e);
                 }
-                let grid = grid_of(&snap.pos, box_size);
+                let grid = grid_of(&q_snap.pos, box_size);
                 // On a pre-initial grid, crossing is judged as for the lattice; a glass has no
                 // neighbours to count, so only its rms is.
                 let warning = match grid {
@@ -204,7 +210,7 @@ impl<'a> LagrangianPositions<'a> {
                         let shift = if half_cell { 0.5 } else { 0.0 };
                         let crossed = crossed_fraction(n, h, || {
                             ic.ids.iter().zip(&ic.pos).filter_map(move |(&id, x)| {
-                                let q = snap.pos[by_id.get(id)?];
+                                let q = q_snap.pos[by_id.get(id)?];
                                 let g = q.map(|c| node(c, h, shift, n));
                                 let d = [0, 1, 2].map(|c| min_image(x[c] - q[c], box_size));
                                 Some(((g[0] * n + g[1]) * n + g[2], d))
@@ -215,6 +221,10 @@ impl<'a> LagrangianPositions<'a> {
                     }
                     None => large_displacement_warning(&stats, &what),
                 };
+                let side = match grid {
+                    Some((n, _)) => n,
+                    None => ((q_snap.n_particles() as f64).cbrt().round() as usize).max(2),
+                };
                 Ok(Self {
                     source: Source::Snapshot {
                         snap,
@@ -222,7 +232,7 @@ impl<'a> LagrangianPositions<'a> {
                         label: label.to_string(),
                         grid,
                     },
-                    ic,
+                    side,
                     box_size,
                     warning,
                     stats,
@@ -250,23 +260,40 @@ impl<'a> LagrangianPositions<'a> {
         }
     }
 
-    fn grid_side(&self) -> usize {
-        match &self.source {
-            Source::Lattice(c) => c.convention.n_side as usize,
-            Source::Snapshot {
-                grid: Some((n, _)), ..
-            } => *n,
-            Source::Snapshot { snap, .. } => {
-                ((snap.n_particles() as f64).cbrt().round() as usize).max(2)
-            }
+    /// Keeps of a pre-initial snapshot only the particles whose IDs `keep` holds: those whose
+    /// q the haloes need, once the field is made.
+    ///
+    /// # Errors
+    /// None in practice: the kept IDs were indexed before.
+    pub(super) fn retain(
+        &mut self,
+        keep: &(dyn Fn(u64) -> bool + Sync),
+    ) -> Result<(), AnalysisError> {
+        if let Source::Snapshot { snap, index, .. } = &mut self.source {
+            let flags: Vec<bool> = snap.ids.iter().map(|&id| keep(id)).collect();
+            let snap = snap.to_mut();
+            snap.retain(&flags);
+            *index = IdIndex::new(&snap.ids)?;
         }
+        Ok(())
+    }
+
+    /// The particles of the pre-initial snapshot held (none for the ID lattice).
+    pub(super) fn particles_held(&self) -> usize {
+        match &self.source {
+            Source::Lattice(_) => 0,
+            Source::Snapshot { snap, .. } => snap.n_particles(),
+        }
+    }
+
+    fn grid_side(&self) -> usize {
+        self.side
     }
 
     /// The displacement field on the grid, site (i·n + j)·n + k at q = (i, j, k)·L/n + offset,
     /// and that offset (half a cell for cell-centred lattices).
-    fn displacement_grid(&self) -> (Vec<[f64; 3]>, usize, f64) {
+    fn displacement_grid(&self, ic: &Snapshot) -> (Vec<[f64; 3]>, usize, f64) {
         let l = self.box_size;
-        let ic = self.ic;
         let n = self.grid_side();
         let h = l / n as f64;
         match &self.source {
@@ -340,14 +367,37 @@ impl<'a> LagrangianPositions<'a> {
         (disp, n, 0.0)
     }
 
-    /// The IC displacement field S = x − q, transformed once for the top-hat derivatives and
-    /// the measured spectrum.
-    pub(super) fn displacement_field(&self, progress: &dyn Progress) -> IcField {
+    /// The IC displacement field S = x − q on its grid, from the IC snapshot whole, to be
+    /// transformed by [`DisplacementGrid::transform`] (which needs the snapshot no more).
+    pub(super) fn displacement(&self, ic: &Snapshot, progress: &dyn Progress) -> DisplacementGrid {
         progress.report("tophat_field", 0.0);
-        let (disp, n, offset) = self.displacement_grid();
-        let field = DisplacementField::new(&disp, n, self.box_size);
+        let (disp, n, offset) = self.displacement_grid(ic);
+        DisplacementGrid {
+            disp,
+            n,
+            offset,
+            box_size: self.box_size,
+        }
+    }
+}
+
+/// The IC displacement on the grid, site (i·n + j)·n + k at q = (i, j, k)·L/n + offset.
+pub(super) struct DisplacementGrid {
+    disp: Vec<[f64; 3]>,
+    n: usize,
+    offset: f64,
+    box_size: f64,
+}
+
+impl DisplacementGrid {
+    /// The field transformed once, for the top-hat derivatives and the measured spectrum.
+    pub(super) fn transform(self, progress: &dyn Progress) -> IcField {
+        let field = DisplacementField::new(&self.disp, self.n, self.box_size);
         progress.report("tophat_field", 1.0);
-        IcField { field, offset }
+        IcField {
+            field,
+            offset: self.offset,
+        }
     }
 }
 

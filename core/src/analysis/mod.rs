@@ -52,7 +52,7 @@ pub use by_method::ByMethod;
 pub use combine::combine;
 pub use document::AnalysisResult;
 pub use error::AnalysisError;
-pub use inputs::{LabelledCatalogue, LabelledSnapshot, RunContext};
+pub use inputs::{LabelledCatalogue, LabelledMeta, LabelledSnapshot, RunContext, SnapshotSource};
 pub use per_halo::{PerHaloRecord, per_halo};
 pub use prepare::{Prepared, prepare};
 
@@ -80,7 +80,7 @@ pub fn check_lagrangian(
         &ic.snapshot,
         lagrangian
             .zip(index)
-            .map(|(l, i)| (&l.snapshot, i, l.label.as_str())),
+            .map(|(l, i)| (std::borrow::Cow::Borrowed(&l.snapshot), i, l.label.as_str())),
         &ic.label,
         if ic_named {
             lagrangian::IcRole::Named
@@ -97,8 +97,8 @@ pub fn check_lagrangian(
 /// # Errors
 /// An invalid spec, snapshots that do not match (labels, particles, IDs, box), ICs whose IDs
 /// do not give Lagrangian positions, halo-finding errors, or cancellation.
-pub fn run(
-    snaps: &[LabelledSnapshot],
+pub fn run<S: SnapshotSource + ?Sized>(
+    snaps: &S,
     spec: &spec::JobSpec,
     context: &RunContext,
     progress: &dyn Progress,

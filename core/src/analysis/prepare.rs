@@ -3,21 +3,24 @@
 //! displacement field and the smoothing plan, fixed for all haloes so that any range of them
 //! evaluates as within the whole run.
 
+use std::borrow::Cow;
+
 use rayon::prelude::*;
 
 use crate::cosmology::Cosmology;
 use crate::halo::{HaloCatalogue, HaloParams, default_softening};
 use crate::progress::Progress;
 use crate::snapshot::ids::IdIndex;
+use crate::snapshot::{ParticleMass, Snapshot, SnapshotError};
 use crate::torque::tophat::{SmoothingPlan, Window};
 
 use super::cosmology::cosmology_of;
 use super::error::{AnalysisError, input_error};
 use super::haloes::{halo_params, lagrangian_radius, select_haloes};
-use super::inputs::{LabelledSnapshot, RunContext};
+use super::inputs::{LabelledMeta, LabelledSnapshot, RunContext, SnapshotSource};
 use super::lagrangian::{IcField, IcRole, LagrangianPositions};
 use super::per_halo::HaloStage;
-use super::roles::{Roles, check_consistent, resolve_roles};
+use super::roles::{Roles, check_consistent, check_read, resolve_roles};
 use super::shear::{self, SelfGravity};
 use super::spec::{CollapseMass, CollapseSpec, CollapseWindow, JobSpec, StoppingRule};
 
@@ -37,7 +40,11 @@ pub(super) enum Collapse {
 
 /// A run prepared for its per-halo stage: what every range of haloes shares.
 pub struct Prepared<'a> {
-    pub(super) snaps: &'a [LabelledSnapshot],
+    /// The snapshots as the run keeps them: the selected haloes' members only, or whole when
+    /// the correlations find haloes of their own (the Lagrangian one's particles are in `lag`).
+    pub(super) snaps: Vec<LabelledSnapshot>,
+    /// Every snapshot's header, as read before its particles.
+    pub(super) metas: Vec<LabelledMeta>,
     pub(super) spec: &'a JobSpec,
     pub(super) context: &'a RunContext,
     pub(super) roles: Roles,
@@ -53,7 +60,7 @@ pub struct Prepared<'a> {
     pub(super) halo_params: HaloParams,
     pub(super) catalogue: HaloCatalogue,
     pub(super) indices: Vec<IdIndex>,
-    pub(super) lag: LagrangianPositions<'a>,
+    pub(super) lag: LagrangianPositions<'static>,
     pub(super) ic_field: Option<IcField>,
     /// The top-hat radius of every halo.
     pub(super) radii: Vec<f64>,
@@ -70,10 +77,26 @@ impl Prepared<'_> {
         self.catalogue.haloes.len()
     }
 
+    /// The particles the run holds of each snapshot, by label: the selected haloes' members
+    /// of every snapshot it has cut, all of those it keeps whole, none of those it has not read.
+    pub fn particles_held(&self) -> Vec<(String, usize)> {
+        self.snaps
+            .iter()
+            .enumerate()
+            .map(|(i, s)| {
+                let held = match (Some(i) == self.roles.lagrangian, &self.lag) {
+                    (true, lag) => lag.particles_held(),
+                    (false, _) => s.snapshot.n_particles(),
+                };
+                (s.label.clone(), held)
+            })
+            .collect()
+    }
+
     /// The per-halo computations of the spec's methods.
     pub(super) fn halo_stage(&self) -> HaloStage<'_> {
         HaloStage {
-            snaps: self.snaps,
+            snaps: &self.snaps,
             indices: &self.indices,
             lag: &self.lag,
             ic: self.roles.ic,
@@ -86,55 +109,171 @@ impl Prepared<'_> {
     }
 }
 
-/// Prepares the analysis of `snaps` as `spec` says: everything before the per-halo stage.
+/// Which particles of the snapshots the run keeps once they have served whole.
+struct Keeper {
+    /// The selection snapshot's IDs, every other snapshot's checked against them.
+    selection: IdIndex,
+    n_selection: usize,
+    /// Per particle of the selection snapshot: whether it is a selected halo's member; `None`
+    /// keeps every particle.
+    member: Option<Vec<bool>>,
+}
+
+impl Keeper {
+    /// Checks that `snap` holds the selection's IDs: each once, and none other (the counts
+    /// are equal, checked from the headers).
+    fn check_ids(
+        &self,
+        snap: &Snapshot,
+        label: &str,
+        selection_label: &str,
+    ) -> Result<(), AnalysisError> {
+        let mut seen = vec![false; self.n_selection];
+        for &id in &snap.ids {
+            let Some(j) = self.selection.get(id) else {
+                return Err(input_error(format!(
+                    "particle ID {id} of {label:?} is not in {selection_label:?}: the \
+                     snapshots must hold the same particle IDs"
+                )));
+            };
+            if std::mem::replace(&mut seen[j], true) {
+                return Err(SnapshotError::Invalid(format!(
+                    "particle ID {id} occurs more than once"
+                ))
+                .into());
+            }
+        }
+        Ok(())
+    }
+
+    /// Whether the run keeps the particle `id`.
+    fn keeps(&self, id: u64) -> bool {
+        match &self.member {
+            None => true,
+            Some(member) => self.selection.get(id).is_some_and(|j| member[j]),
+        }
+    }
+
+    /// Drops the particles of `snap` the run does not keep, and indexes the others.
+    fn cut(&self, snap: &mut Snapshot) -> Result<IdIndex, AnalysisError> {
+        if self.member.is_some() {
+            let flags: Vec<bool> = snap.ids.par_iter().map(|&id| self.keeps(id)).collect();
+            snap.retain(&flags);
+        }
+        Ok(IdIndex::new(&snap.ids)?)
+    }
+}
+
+/// A snapshot without particles, standing for one whose particles are held elsewhere.
+fn without_particles(meta: &LabelledMeta) -> LabelledSnapshot {
+    let m = &meta.meta;
+    LabelledSnapshot {
+        label: meta.label.clone(),
+        snapshot: Snapshot {
+            redshift: m.redshift,
+            scale_factor: m.scale_factor,
+            box_mpc_h: m.box_mpc_h,
+            omega_m: m.omega_m,
+            omega_lambda: m.omega_lambda,
+            h: m.h,
+            particle_type: m.particle_type,
+            pos: Vec::new(),
+            vel: Vec::new(),
+            ids: Vec::new(),
+            mass: ParticleMass::Uniform(0.0),
+        },
+    }
+}
+
+/// Prepares the analysis of the snapshots of `source` as `spec` says: everything before the
+/// per-halo stage. Each snapshot is read once: the selection one first (the haloes), then the
+/// IC and Lagrangian ones (q and the IC field), then the others; each is cut to the selected
+/// haloes' members once it has served whole, so that the run holds at most three snapshots
+/// whole and of the rest only what the haloes need.
 ///
 /// # Errors
 /// As [`super::run`], for everything but the per-halo stage and the statistics.
-pub fn prepare<'a>(
-    snaps: &'a [LabelledSnapshot],
+pub fn prepare<'a, S: SnapshotSource + ?Sized>(
+    source: &S,
     spec: &'a JobSpec,
     context: &'a RunContext,
     progress: &dyn Progress,
 ) -> Result<Prepared<'a>, AnalysisError> {
     spec.validate()?;
-    let roles = resolve_roles(snaps, spec)?;
-    check_consistent(snaps, &roles)?;
-    let (cosmo, cosmo_source) = cosmology_of(snaps, &roles, spec)?;
+    let metas = source.headers()?;
+    let roles = resolve_roles(&metas, spec)?;
+    check_consistent(&metas, &roles)?;
+    let (cosmo, cosmo_source) = cosmology_of(&metas, &roles, spec)?;
     let mut warnings = Vec::new();
-    let ic = &snaps[roles.ic].snapshot;
-    let sel = &snaps[roles.select].snapshot;
-    let box_size = sel.box_mpc_h;
-    let timeline = roles.timeline(snaps);
+    let read = |i: usize| -> Result<LabelledSnapshot, AnalysisError> {
+        let snapshot = source.read(i)?;
+        check_read(&metas[i], &snapshot)?;
+        Ok(LabelledSnapshot {
+            label: metas[i].label.clone(),
+            snapshot,
+        })
+    };
+    let box_size = metas[roles.select].meta.box_mpc_h;
+    let timeline = roles.timeline(&metas);
+    let mut snaps: Vec<LabelledSnapshot> = metas.iter().map(without_particles).collect();
+    let mut indices: Vec<IdIndex> = Vec::with_capacity(metas.len());
+    for _ in &metas {
+        indices.push(IdIndex::new(&[])?);
+    }
 
+    // The haloes, at the selection snapshot whole.
+    let mut sel = read(roles.select)?;
     let softening = spec
         .haloes
         .softening
         .or(context.softening)
-        .unwrap_or_else(|| default_softening(box_size, sel.n_particles()));
+        .unwrap_or_else(|| default_softening(box_size, sel.snapshot.n_particles()));
     let halo_params = halo_params(spec, softening)?;
-    let catalogue = select_haloes(
-        snaps,
-        roles.select,
-        spec,
-        context,
-        &cosmo,
-        &halo_params,
-        progress,
-    )?;
-    let mut indices = match_particles(snaps, roles.select, progress)?;
-
-    // Lagrangian positions; the Lagrangian snapshot's index is theirs alone.
-    let lag_source = match roles.lagrangian {
-        Some(l) => {
-            let index = std::mem::replace(&mut indices[l], IdIndex::new(&[])?);
-            Some((&snaps[l].snapshot, index, snaps[l].label.as_str()))
+    let catalogue = select_haloes(&sel, spec, context, &cosmo, &halo_params, progress)?;
+    let rho_mean = sel.snapshot.total_mass() / box_size.powi(3);
+    progress.report("match", 0.0);
+    let selection = IdIndex::new(&sel.snapshot.ids)?;
+    // Further selections of the correlations find haloes of their own: keep everything.
+    let keep_all = spec
+        .correlations
+        .as_ref()
+        .is_some_and(|c| !c.selections.is_empty());
+    let member = (!keep_all).then(|| {
+        let mut member = vec![false; sel.snapshot.n_particles()];
+        for id in catalogue.haloes.iter().flat_map(|h| &h.members) {
+            if let Some(j) = selection.get(*id) {
+                member[j] = true;
+            }
         }
-        None => None,
+        member
+    });
+    let keeper = Keeper {
+        selection,
+        n_selection: sel.snapshot.n_particles(),
+        member,
     };
-    let lag = LagrangianPositions::new(
-        ic,
-        lag_source,
-        &snaps[roles.ic].label,
+    let select_label = sel.label.clone();
+    indices[roles.select] = keeper.cut(&mut sel.snapshot)?;
+    snaps[roles.select] = sel;
+
+    // Lagrangian positions and the IC field, from the IC (and Lagrangian) snapshot whole.
+    let mut ic = read(roles.ic)?;
+    keeper.check_ids(&ic.snapshot, &ic.label, &select_label)?;
+    let (lag_source, lag_label) = match roles.lagrangian {
+        Some(l) => {
+            let lag = read(l)?;
+            keeper.check_ids(&lag.snapshot, &lag.label, &select_label)?;
+            let index = IdIndex::new(&lag.snapshot.ids)?;
+            (Some((lag.snapshot, index)), Some(lag.label))
+        }
+        None => (None, None),
+    };
+    let mut lag = LagrangianPositions::new(
+        &ic.snapshot,
+        lag_source
+            .zip(lag_label.as_deref())
+            .map(|((snap, index), label)| (Cow::Owned(snap), index, label)),
+        &ic.label,
         if spec.snapshots.ic.is_some() {
             IcRole::Named
         } else {
@@ -144,15 +283,12 @@ pub fn prepare<'a>(
     warnings.extend(lag.warning().map(str::to_string));
     progress.check()?;
 
-    let a_ic = ic.scale_factor;
+    let a_ic = ic.snapshot.scale_factor;
     let gravity = SelfGravity {
         a_ic,
         softening,
         per_g: 2.0 * cosmo.growth_rate(a_ic) / (3.0 * cosmo.omega_m_at(a_ic) * cosmo.hubble(a_ic)),
     };
-    let rho_mean = sel.total_mass() / box_size.powi(3);
-    let radii = tophat_radii(snaps, roles.ic, &indices[roles.ic], &catalogue, rho_mean)?;
-
     // The top-hat displacement field, transformed once, and how it is smoothed.
     let want_field_shear = spec
         .shear_methods
@@ -164,8 +300,30 @@ pub fn prepare<'a>(
     let needs_smoothing = want_field_shear || (needs_collapse && collapse_is_tophat);
     // The correlations' measured spectrum needs the field even without top-hat smoothing.
     let needs_field = needs_smoothing || spec.correlations.is_some();
-    let ic_field = needs_field.then(|| lag.displacement_field(progress));
+    let displacement = needs_field.then(|| lag.displacement(&ic.snapshot, progress));
+    // Of the IC and Lagrangian snapshots, only the haloes' members from here on: cut before
+    // the transform, which needs the most memory.
+    indices[roles.ic] = keeper.cut(&mut ic.snapshot)?;
+    lag.retain(&|id| keeper.keeps(id))?;
+    let ic_field = displacement.map(|d| d.transform(progress));
     progress.check()?;
+    let radii = tophat_radii(&ic, &indices[roles.ic], &catalogue, rho_mean)?;
+    snaps[roles.ic] = ic;
+
+    // Every other snapshot a role or a correlation selection needs, one at a time: each is
+    // whole only until it is cut.
+    for s in 0..metas.len() {
+        let read_already = s == roles.select || s == roles.ic || Some(s) == roles.lagrangian;
+        if read_already || !(keep_all || roles.others.contains(&s)) {
+            continue;
+        }
+        let mut other = read(s)?;
+        keeper.check_ids(&other.snapshot, &other.label, &select_label)?;
+        indices[s] = keeper.cut(&mut other.snapshot)?;
+        snaps[s] = other;
+        progress.check()?;
+    }
+    progress.report("match", 1.0);
     let smoothing = match &ic_field {
         Some(f) if needs_smoothing => Some(f.plan(&spec.tophat, &radii, Window::TopHat)),
         _ => None,
@@ -200,6 +358,7 @@ pub fn prepare<'a>(
 
     Ok(Prepared {
         snaps,
+        metas,
         spec,
         context,
         roles,
@@ -222,46 +381,20 @@ pub fn prepare<'a>(
     })
 }
 
-/// One index by ID per snapshot; every snapshot must hold every ID of the selection one.
-fn match_particles(
-    snaps: &[LabelledSnapshot],
-    select: usize,
-    progress: &dyn Progress,
-) -> Result<Vec<IdIndex>, AnalysisError> {
-    progress.report("match", 0.0);
-    let sel = &snaps[select].snapshot;
-    let indices: Vec<IdIndex> = snaps
-        .par_iter()
-        .map(|s| IdIndex::new(&s.snapshot.ids))
-        .collect::<Result<_, _>>()?;
-    for (s, index) in snaps.iter().zip(&indices) {
-        if let Some(missing) = sel.ids.iter().find(|&&id| index.get(id).is_none()) {
-            return Err(input_error(format!(
-                "particle ID {missing} of {:?} is not in {:?}: the snapshots must hold the \
-                 same particle IDs",
-                snaps[select].label, s.label
-            )));
-        }
-    }
-    progress.report("match", 1.0);
-    Ok(indices)
-}
-
 /// The top-hat radius of every halo, from its members' IC masses summed in member order, as
 /// the per-halo stage sums them.
 fn tophat_radii(
-    snaps: &[LabelledSnapshot],
-    ic: usize,
+    ic: &LabelledSnapshot,
     index: &IdIndex,
     catalogue: &HaloCatalogue,
     rho_mean: f64,
 ) -> Result<Vec<f64>, AnalysisError> {
-    let snap = &snaps[ic].snapshot;
+    let snap = &ic.snapshot;
     catalogue
         .haloes
         .par_iter()
         .map(|h| {
-            let idx = index.indices_of(&h.members, &snaps[ic].label)?;
+            let idx = index.indices_of(&h.members, &ic.label)?;
             let mass: f64 = idx.iter().map(|&i| snap.particle_mass(i)).sum();
             Ok(lagrangian_radius(mass, rho_mean))
         })

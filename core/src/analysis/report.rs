@@ -138,7 +138,7 @@ pub(super) fn evolution(inp: &Inputs) -> Evolution {
     for &s in inp.timeline {
         let per_halo =
             |f: &dyn Fn(&PerHaloRecord) -> f64| -> Vec<f64> { inp.records.iter().map(f).collect() };
-        let t = inp.clock.t_over_t0(inp.snaps[s].snapshot.scale_factor);
+        let t = inp.clock.t_over_t0(inp.snaps[s].meta.scale_factor);
         points.push(EvolutionPoint {
             label: inp.snaps[s].label.clone(),
             z: inp.z(s),

@@ -2,10 +2,10 @@
 //! factors where the spec leaves them out, and the check that every snapshot holds the same
 //! particles in the same box.
 
-use crate::snapshot::{ParticleMass, Snapshot};
+use crate::snapshot::{ParticleMass, Snapshot, SnapshotMeta};
 
 use super::error::{AnalysisError, input_error};
-use super::inputs::LabelledSnapshot;
+use super::inputs::LabelledMeta;
 use super::spec::{JobSpec, LagrangianSpec};
 
 /// Indices of the snapshots by role.
@@ -20,15 +20,15 @@ pub(super) struct Roles {
 impl Roles {
     /// Every snapshot but the Lagrangian one in time order, the IC first and the selection
     /// last among those up to it.
-    pub(super) fn timeline(&self, snaps: &[LabelledSnapshot]) -> Vec<usize> {
+    pub(super) fn timeline(&self, snaps: &[LabelledMeta]) -> Vec<usize> {
         let mut timeline: Vec<usize> = vec![self.ic];
         timeline.extend(&self.others);
         timeline.push(self.select);
         timeline.sort_by(|a, b| {
             snaps[*a]
-                .snapshot
+                .meta
                 .scale_factor
-                .total_cmp(&snaps[*b].snapshot.scale_factor)
+                .total_cmp(&snaps[*b].meta.scale_factor)
         });
         timeline
     }
@@ -48,7 +48,7 @@ impl Roles {
 }
 
 /// The nominal redshift of a snapshot: from a `z<number>` label, else the header's to 2 decimals.
-pub(super) fn nominal_redshift(label: &str, snap: &Snapshot) -> f64 {
+pub(super) fn nominal_redshift(label: &str, snap: &SnapshotMeta) -> f64 {
     label
         .strip_prefix('z')
         .and_then(|s| s.parse::<f64>().ok())
@@ -58,7 +58,7 @@ pub(super) fn nominal_redshift(label: &str, snap: &Snapshot) -> f64 {
 
 /// The roles the spec names, the others inferred from the scale factors.
 pub(super) fn resolve_roles(
-    snaps: &[LabelledSnapshot],
+    snaps: &[LabelledMeta],
     spec: &JobSpec,
 ) -> Result<Roles, AnalysisError> {
     if snaps.is_empty() {
@@ -86,9 +86,9 @@ pub(super) fn resolve_roles(
     };
     let by_time = |a: &usize, b: &usize| {
         snaps[*a]
-            .snapshot
+            .meta
             .scale_factor
-            .total_cmp(&snaps[*b].snapshot.scale_factor)
+            .total_cmp(&snaps[*b].meta.scale_factor)
     };
     let mut candidates: Vec<usize> = (0..snaps.len())
         .filter(|&i| Some(i) != lagrangian)
@@ -110,10 +110,7 @@ pub(super) fn resolve_roles(
             snaps[ic].label
         )));
     }
-    let (a_ic, a_sel) = (
-        snaps[ic].snapshot.scale_factor,
-        snaps[select].snapshot.scale_factor,
-    );
+    let (a_ic, a_sel) = (snaps[ic].meta.scale_factor, snaps[select].meta.scale_factor);
     if a_ic >= a_sel {
         return Err(input_error(format!(
             "the IC snapshot {:?} (a = {a_ic}) is not earlier than the selection snapshot {:?} \
@@ -130,7 +127,7 @@ pub(super) fn resolve_roles(
         None => candidates
             .iter()
             .copied()
-            .filter(|&i| i != ic && i != select && snaps[i].snapshot.scale_factor > a_ic)
+            .filter(|&i| i != ic && i != select && snaps[i].meta.scale_factor > a_ic)
             .collect(),
     };
     for (k, &o) in others.iter().enumerate() {
@@ -140,10 +137,10 @@ pub(super) fn resolve_roles(
                 snaps[o].label
             )));
         }
-        if snaps[o].snapshot.scale_factor <= a_ic {
+        if snaps[o].meta.scale_factor <= a_ic {
             return Err(input_error(format!(
                 "job spec: snapshots.others[{k}]: {:?} (a = {}) is not after the IC snapshot",
-                snaps[o].label, snaps[o].snapshot.scale_factor
+                snaps[o].label, snaps[o].meta.scale_factor
             )));
         }
     }
@@ -163,51 +160,60 @@ pub(super) fn resolve_roles(
     })
 }
 
-/// Checks that every snapshot holds the same particles in the same box.
-pub(super) fn check_consistent(
-    snaps: &[LabelledSnapshot],
-    roles: &Roles,
-) -> Result<(), AnalysisError> {
+/// Checks from their headers that every snapshot holds as many particles in the same box.
+pub(super) fn check_consistent(snaps: &[LabelledMeta], roles: &Roles) -> Result<(), AnalysisError> {
     let reference = &snaps[roles.select];
     for s in snaps {
-        let t = &s.snapshot;
-        let n_mass = match &t.mass {
-            ParticleMass::Uniform(_) => t.ids.len(),
-            ParticleMass::PerParticle(m) => m.len(),
-        };
-        if t.pos.len() != t.ids.len() || t.vel.len() != t.ids.len() || n_mass != t.ids.len() {
-            return Err(input_error(format!(
-                "snapshot {:?} has {} positions, {} velocities, {} masses and {} IDs",
-                s.label,
-                t.pos.len(),
-                t.vel.len(),
-                n_mass,
-                t.ids.len()
-            )));
-        }
+        let t = &s.meta;
         if !(t.scale_factor.is_finite() && t.scale_factor > 0.0) {
             return Err(input_error(format!(
                 "snapshot {:?} has scale factor {}",
                 s.label, t.scale_factor
             )));
         }
-        let (l0, l1) = (reference.snapshot.box_mpc_h, s.snapshot.box_mpc_h);
+        let (l0, l1) = (reference.meta.box_mpc_h, t.box_mpc_h);
         if (l0 - l1).abs() > 1e-6 * l0 {
             return Err(input_error(format!(
                 "snapshot {:?} has box {l1} Mpc/h but {:?} has {l0} Mpc/h",
                 s.label, reference.label
             )));
         }
-        if s.snapshot.n_particles() != reference.snapshot.n_particles() {
+        if t.n_particles != reference.meta.n_particles {
             return Err(input_error(format!(
                 "snapshot {:?} has {} particles but {:?} has {}: the snapshots must hold the \
                  same particles (matched by ID)",
-                s.label,
-                s.snapshot.n_particles(),
-                reference.label,
-                reference.snapshot.n_particles()
+                s.label, t.n_particles, reference.label, reference.meta.n_particles
             )));
         }
+    }
+    Ok(())
+}
+
+/// Checks a snapshot as read against its header: arrays of one length, that of the header's
+/// count, and the header's values unchanged since the headers were read.
+pub(super) fn check_read(header: &LabelledMeta, t: &Snapshot) -> Result<(), AnalysisError> {
+    let n_mass = match &t.mass {
+        ParticleMass::Uniform(_) => t.ids.len(),
+        ParticleMass::PerParticle(m) => m.len(),
+    };
+    if t.pos.len() != t.ids.len() || t.vel.len() != t.ids.len() || n_mass != t.ids.len() {
+        return Err(input_error(format!(
+            "snapshot {:?} has {} positions, {} velocities, {} masses and {} IDs",
+            header.label,
+            t.pos.len(),
+            t.vel.len(),
+            n_mass,
+            t.ids.len()
+        )));
+    }
+    if t.meta() != header.meta {
+        return Err(input_error(format!(
+            "snapshot {:?} as read ({:?}) is not what its header said ({:?}): the file changed \
+             while the analysis ran",
+            header.label,
+            t.meta(),
+            header.meta
+        )));
     }
     Ok(())
 }

@@ -27,7 +27,7 @@ pub(super) fn correlations(
     warnings: &mut Vec<String>,
     progress: &dyn Progress,
 ) -> Result<Option<Correlations>, AnalysisError> {
-    let (spec, snaps, roles) = (prep.spec, prep.snaps, &prep.roles);
+    let (spec, snaps, roles) = (prep.spec, &prep.snaps, &prep.roles);
     let Some(cspec) = &spec.correlations else {
         return Ok(None);
     };
@@ -117,7 +117,7 @@ impl ExtraSelection<'_> {
         progress: &dyn Progress,
     ) -> Result<Option<CorrelationSet>, AnalysisError> {
         let (prep, sel) = (self.prep, self.selection);
-        let (spec, snaps, roles) = (prep.spec, prep.snaps, &prep.roles);
+        let (spec, snaps, roles) = (prep.spec, &prep.snaps, &prep.roles);
         let field = format!("correlations.selections[{}]", self.index);
         let at = snaps
             .iter()

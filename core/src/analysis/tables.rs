@@ -5,14 +5,14 @@ use crate::stats::{angle_deg, norm_ratio, summarize};
 
 use super::document::{Row, RowKey, StoppingResult, Tables};
 use super::growth::{GrowthClock, stop_time};
-use super::inputs::LabelledSnapshot;
+use super::inputs::LabelledMeta;
 use super::per_halo::PerHaloRecord;
 use super::roles::{Roles, nominal_redshift};
 use super::spec::{JobSpec, ShearMethod, StoppingRule};
 
 /// Everything the statistics need.
 pub(super) struct Inputs<'a> {
-    pub snaps: &'a [LabelledSnapshot],
+    pub snaps: &'a [LabelledMeta],
     pub roles: &'a Roles,
     /// The IC, intermediate and selection snapshots in time order.
     pub timeline: &'a [usize],
@@ -25,12 +25,12 @@ pub(super) struct Inputs<'a> {
 
 impl Inputs<'_> {
     pub(super) fn z(&self, s: usize) -> f64 {
-        nominal_redshift(&self.snaps[s].label, &self.snaps[s].snapshot)
+        nominal_redshift(&self.snaps[s].label, &self.snaps[s].meta)
     }
 
     /// Linear growth a²Ḋ from the IC time to snapshot s.
     pub(super) fn growth_to(&self, s: usize) -> f64 {
-        let a = self.snaps[s].snapshot.scale_factor;
+        let a = self.snaps[s].meta.scale_factor;
         self.clock.growth_until(self.clock.t_over_t0(a))
     }
 

@@ -176,6 +176,28 @@ pub struct Snapshot {
     pub mass: ParticleMass,
 }
 
+/// What a snapshot's header says, without its particles: enough to give every snapshot its role
+/// and check the snapshots against each other before any particle is read.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SnapshotMeta {
+    /// Redshift from the header.
+    pub redshift: f64,
+    /// Scale factor from the header.
+    pub scale_factor: f64,
+    /// Comoving box side, Mpc/h.
+    pub box_mpc_h: f64,
+    /// Ω_m from the header.
+    pub omega_m: f64,
+    /// Ω_Λ from the header.
+    pub omega_lambda: f64,
+    /// h from the header.
+    pub h: f64,
+    /// The particle type selected.
+    pub particle_type: usize,
+    /// The number of particles of that type in the whole snapshot (every part).
+    pub n_particles: usize,
+}
+
 impl SnapshotUnits {
     /// Checks that every factor is finite and positive.
     ///
@@ -334,6 +356,45 @@ impl Snapshot {
             vel: self.vel.iter().map(|v| v.map(|u| u / vf)).collect(),
             ids: self.ids.clone(),
             masses,
+        }
+    }
+
+    /// The header's values and the number of particles held.
+    pub fn meta(&self) -> SnapshotMeta {
+        SnapshotMeta {
+            redshift: self.redshift,
+            scale_factor: self.scale_factor,
+            box_mpc_h: self.box_mpc_h,
+            omega_m: self.omega_m,
+            omega_lambda: self.omega_lambda,
+            h: self.h,
+            particle_type: self.particle_type,
+            n_particles: self.n_particles(),
+        }
+    }
+
+    /// Keeps the particles `i` with `keep[i]`, in order, and frees the memory of the others.
+    ///
+    /// # Panics
+    /// When `keep` is not one flag per particle, or the arrays disagree in length.
+    pub fn retain(&mut self, keep: &[bool]) {
+        fn retain_vec<T: Copy>(v: &mut Vec<T>, keep: &[bool]) {
+            assert_eq!(v.len(), keep.len(), "one flag per particle");
+            let mut k = 0;
+            for i in 0..v.len() {
+                if keep[i] {
+                    v[k] = v[i];
+                    k += 1;
+                }
+            }
+            v.truncate(k);
+            v.shrink_to_fit();
+        }
+        retain_vec(&mut self.pos, keep);
+        retain_vec(&mut self.vel, keep);
+        retain_vec(&mut self.ids, keep);
+        if let ParticleMass::PerParticle(m) = &mut self.mass {
+            retain_vec(m, keep);
         }
     }
 

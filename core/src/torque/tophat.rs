@@ -30,6 +30,7 @@
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 
+use rayon::prelude::*;
 use rustfft::num_complex::Complex64;
 
 use crate::field::{Fft3, frequency};
@@ -78,7 +79,12 @@ impl Window {
 pub struct DisplacementField {
     n: usize,
     box_size: f64,
-    modes: [Vec<Complex64>; 3],
+    /// The modes of the half spectrum kz ∈ [0, N/2]; those of kz > N/2 are their mirrors'
+    /// conjugates (the displacement is real).
+    half: exact::HalfModes,
+    /// The power of δ = −∇·S per |m|² (m the integer frequencies), with its mode count: see
+    /// [`crate::alignment::MeasuredSpectrum::from_displacement`].
+    delta_power: Vec<(f64, usize)>,
 }
 
 /// Smoothed derivatives of the displacement at one point (dimensionless and per Mpc/h).
@@ -99,12 +105,70 @@ impl DisplacementField {
     pub fn new(s: &[[f64; 3]], n: usize, box_size: f64) -> Self {
         assert_eq!(s.len(), n * n * n, "one displacement per lattice site");
         let fft = Fft3::new(n);
-        let modes = [0, 1, 2].map(|d| {
-            let mut c: Vec<Complex64> = s.iter().map(|v| Complex64::new(v[d], 0.0)).collect();
-            fft.forward(&mut c);
-            c
-        });
-        Self { n, box_size, modes }
+        let nz = n / 2 + 1;
+        let mut half = exact::HalfModes {
+            nz,
+            re: [Vec::new(), Vec::new(), Vec::new()],
+            im: [Vec::new(), Vec::new(), Vec::new()],
+        };
+        // One component's whole spectrum at a time: its half is kept, and its part of
+        // k·S(k) = Σ_a k_a S_a(k) (for the spectrum of δ) added in the order a = x, y, z.
+        let mut k_dot_s: Vec<Complex64> = Vec::new();
+        let mut buffer = Vec::new();
+        for a in 0..3 {
+            let mut c: Vec<Complex64> = s.iter().map(|v| Complex64::new(v[a], 0.0)).collect();
+            fft.forward_with_buffer(&mut c, &mut buffer);
+            let split = |part: fn(&Complex64) -> f64| -> Vec<f64> {
+                let mut out = vec![0.0; n * n * nz];
+                out.par_chunks_mut(nz).enumerate().for_each(|(row, line)| {
+                    for (kz, v) in line.iter_mut().enumerate() {
+                        *v = part(&c[row * n + kz]);
+                    }
+                });
+                out
+            };
+            half.re[a] = split(|c| c.re);
+            half.im[a] = split(|c| c.im);
+            let f_a = |idx: usize| frequency([idx / (n * n), (idx / n) % n, idx % n][a], n) as f64;
+            if a == 0 {
+                c.par_iter_mut()
+                    .enumerate()
+                    .for_each(|(idx, v)| *v *= f_a(idx));
+                k_dot_s = c;
+            } else {
+                k_dot_s
+                    .par_iter_mut()
+                    .zip(&c)
+                    .enumerate()
+                    .for_each(|(idx, (d, v))| *d += *v * f_a(idx));
+            }
+        }
+        drop(buffer);
+        let delta_power = crate::alignment::delta_power(&k_dot_s, n, box_size);
+        Self {
+            n,
+            box_size,
+            half,
+            delta_power,
+        }
+    }
+
+    /// Mode (i, j, k) of displacement component `a`, index (i·N + j)·N + k as in
+    /// [`crate::field`]: from the half spectrum, or as its mirror's conjugate.
+    pub fn mode(&self, a: usize, i: usize, j: usize, k: usize) -> Complex64 {
+        let (n, nz) = (self.n, self.half.nz);
+        if k < nz {
+            let idx = (i * n + j) * nz + k;
+            Complex64::new(self.half.re[a][idx], self.half.im[a][idx])
+        } else {
+            let idx = (((n - i) % n) * n + (n - j) % n) * nz + (n - k);
+            Complex64::new(self.half.re[a][idx], -self.half.im[a][idx])
+        }
+    }
+
+    /// The power of δ per |m|² and its mode count, for the measured spectrum.
+    pub(crate) fn delta_power(&self) -> &[(f64, usize)] {
+        &self.delta_power
     }
 
     /// The derivatives at `q` after top-hat smoothing with radius `radius` (Mpc/h).
@@ -142,11 +206,10 @@ impl DisplacementField {
                     let kv = [fi as f64 * kf, fj as f64 * kf, fk as f64 * kf];
                     let k2 = kv[0] * kv[0] + kv[1] * kv[1] + kv[2] * kv[2];
                     let w = window.at(k2.sqrt() * radius);
-                    let idx = (i * n + j) * n + k;
                     let phase =
                         Complex64::from_polar(1.0, kv[0] * q[0] + kv[1] * q[1] + kv[2] * q[2]);
                     for a in 0..3 {
-                        let s = self.modes[a][idx] * phase * w;
+                        let s = self.mode(a, i, j, k) * phase * w;
                         for b in 0..3 {
                             // (i k_b) S_a, real part.
                             grad[a][b] += -kv[b] * s.im;
@@ -371,10 +434,13 @@ impl DisplacementField {
         self.box_size
     }
 
-    /// The unnormalised forward transforms of the three displacement components (Mpc/h),
-    /// index (i·N + j)·N + k as in [`crate::field`].
-    pub fn modes(&self) -> &[Vec<Complex64>; 3] {
-        &self.modes
+    /// The unnormalised forward transform of displacement component `a` (Mpc/h), index
+    /// (i·N + j)·N + k as in [`crate::field`], the modes of kz > N/2 made from their mirrors.
+    pub fn full_modes(&self, a: usize) -> Vec<Complex64> {
+        let n = self.n;
+        (0..n * n * n)
+            .map(|idx| self.mode(a, idx / (n * n), (idx / n) % n, idx % n))
+            .collect()
     }
 
     /// [`DisplacementField::smoothed_at`] for many `(q, R)` at once, in input order, reporting
@@ -551,7 +617,7 @@ impl DisplacementField {
         if points.is_empty() {
             return Ok(Vec::new());
         }
-        let half = exact::HalfModes::new(self);
+        let half = &self.half;
         if let SmoothingPlan::Grid {
             smallest_radius,
             largest_radius,
@@ -562,7 +628,7 @@ impl DisplacementField {
             let sub: Vec<([f64; 3], f64)> = band.iter().map(|&i| points[i]).collect();
             let raw = grid::smoothed(
                 self,
-                &half,
+                half,
                 &sub,
                 (smallest_radius, largest_radius, terms),
                 grid::SCHEME,
@@ -577,7 +643,7 @@ impl DisplacementField {
         let sub: Vec<([f64; 3], f64)> = exact.iter().map(|&i| points[i]).collect();
         for (&i, d) in exact
             .iter()
-            .zip(exact::sums(self, &half, &sub, window, third, &tally)?)
+            .zip(exact::sums(self, half, &sub, window, third, &tally)?)
         {
             out[i] = d;
         }
@@ -751,7 +817,7 @@ mod tests {
             });
             let k_max = 2.0 * std::f64::consts::PI / box_size * (n / 2) as f64 * 3f64.sqrt();
             let terms = grid::terms_from(rlo, rhi, k_max, Window::TopHat, 2).unwrap();
-            let half = exact::HalfModes::new(&field);
+            let half = &field.half;
             for (sigma, width) in [
                 (1.25, 8),
                 (1.25, 10),
@@ -769,7 +835,7 @@ mod tests {
                 };
                 let raw = grid::smoothed(
                     &field,
-                    &half,
+                    half,
                     &points,
                     (rlo, rhi, terms),
                     grid::Scheme { sigma, width },

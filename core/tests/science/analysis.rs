@@ -918,7 +918,7 @@ fn stopping_candidates() {
     let mut mean_strain = vec![[[0.0f64; 3]; 3]; sites.len()];
     for i in 0..3 {
         for j in i..3 {
-            let mut c = field.modes()[i].clone();
+            let mut c = field.full_modes(i);
             for (idx, v) in c.iter_mut().enumerate() {
                 let g = [idx / (n * n), (idx / n) % n, idx % n];
                 let k = kf * fft.derivative_factor(g[j]);

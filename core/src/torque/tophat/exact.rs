@@ -25,32 +25,11 @@ const BLOCK: usize = 4;
 
 /// The displacement modes of the half spectrum kz ∈ [0, N/2] as separate real and imaginary
 /// arrays, index (i·N + j)·nz + kz.
+#[derive(Debug, Clone)]
 pub(super) struct HalfModes {
     pub(super) nz: usize,
     pub(super) re: [Vec<f64>; 3],
     pub(super) im: [Vec<f64>; 3],
-}
-
-impl HalfModes {
-    pub(super) fn new(field: &DisplacementField) -> Self {
-        let n = field.n;
-        let nz = n / 2 + 1;
-        let split = |a: usize, part: fn(&Complex64) -> f64| -> Vec<f64> {
-            let modes = &field.modes[a];
-            let mut out = vec![0.0; n * n * nz];
-            out.par_chunks_mut(nz).enumerate().for_each(|(row, line)| {
-                for (kz, v) in line.iter_mut().enumerate() {
-                    *v = part(&modes[row * n + kz]);
-                }
-            });
-            out
-        };
-        Self {
-            nz,
-            re: [0, 1, 2].map(|a| split(a, |c| c.re)),
-            im: [0, 1, 2].map(|a| split(a, |c| c.im)),
-        }
-    }
 }
 
 /// e^{i f kf x} for the frequencies f = −N/2 … N/2, index f + N/2.
