@@ -34,6 +34,7 @@
 //! Each target's terms are added in an order fixed by the tree alone, so the result does not
 //! depend on the number of threads.
 
+use std::ops::Range;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use rayon::prelude::*;
@@ -578,32 +579,62 @@ pub fn direct_potentials(
     let eps2 = softening * softening;
     // Chunks shrink with N so that a chunk is roughly the same amount of work.
     let chunk = (1 << 24) / n.max(1);
-    let chunk = chunk.clamp(1, 4096);
+    let chunk = chunk.clamp(1, 4096).next_multiple_of(TARGETS);
     let n_chunks = n.div_ceil(chunk);
     let done = AtomicUsize::new(0);
     let chunks: Vec<Vec<f64>> = (0..n_chunks)
         .into_par_iter()
         .map(|c| {
             progress.check()?;
-            let out = (c * chunk..((c + 1) * chunk).min(n))
-                .map(|i| {
-                    let x = pos[i];
-                    let mut sum = 0.0;
-                    for (j, (p, m)) in pos.iter().zip(mass).enumerate() {
-                        if j != i {
-                            let r2 = (x[0] - p[0]).powi(2)
-                                + (x[1] - p[1]).powi(2)
-                                + (x[2] - p[2]).powi(2);
-                            sum += m / (r2 + eps2).sqrt();
-                        }
-                    }
-                    -G * sum
-                })
-                .collect();
+            let targets = c * chunk..((c + 1) * chunk).min(n);
+            let mut out = vec![0.0; targets.len()];
+            for (b, block) in out.chunks_mut(TARGETS).enumerate() {
+                direct_block(pos, mass, eps2, targets.start + b * TARGETS, block);
+            }
             let k = done.fetch_add(1, Ordering::Relaxed) + 1;
             progress.report("direct potentials", k as f64 / n_chunks as f64);
             Ok(out)
         })
         .collect::<Result<_, Cancelled>>()?;
     Ok(chunks.into_iter().flatten().collect())
+}
+
+/// Targets summed together by [`direct_potentials`]. Each has its own sum, added to in the same
+/// order as alone, so the results are the same; the lanes let the compiler use vector
+/// instructions and overlap the square roots, divisions and additions of different targets.
+const TARGETS: usize = 8;
+
+/// `out[k]` = ψ of target `first + k` (`out` holds at most [`TARGETS`]), each sum over the
+/// other particles in index order.
+fn direct_block(pos: &[[f64; 3]], mass: &[f64], eps2: f64, first: usize, out: &mut [f64]) {
+    let n = pos.len();
+    // Lanes past the end repeat the last particle; their sums are dropped.
+    let x: [[f64; TARGETS]; 3] =
+        std::array::from_fn(|d| std::array::from_fn(|k| pos[(first + k).min(n - 1)][d]));
+    let mut sum = [0.0f64; TARGETS];
+    let term = |k: usize, p: &[f64; 3], m: f64| {
+        let r2 = (x[0][k] - p[0]).powi(2) + (x[1][k] - p[1]).powi(2) + (x[2][k] - p[2]).powi(2);
+        m / (r2 + eps2).sqrt()
+    };
+    // The block's own particles are the only ones that skip a lane.
+    let own = first..(first + TARGETS).min(n);
+    let add_all = |sum: &mut [f64; TARGETS], sources: Range<usize>| {
+        for (p, &m) in pos[sources.clone()].iter().zip(&mass[sources]) {
+            for (k, s) in sum.iter_mut().enumerate() {
+                *s += term(k, p, m);
+            }
+        }
+    };
+    add_all(&mut sum, 0..own.start);
+    for j in own.clone() {
+        for (k, s) in sum.iter_mut().enumerate() {
+            if first + k != j {
+                *s += term(k, &pos[j], mass[j]);
+            }
+        }
+    }
+    add_all(&mut sum, own.end..n);
+    for (o, s) in out.iter_mut().zip(sum) {
+        *o = -G * s;
+    }
 }
