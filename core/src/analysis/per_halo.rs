@@ -143,7 +143,7 @@ pub fn per_halo(
 #[derive(Clone, Copy)]
 pub(super) struct HaloStage<'a> {
     pub(super) snaps: &'a [LabelledSnapshot],
-    pub(super) indices: &'a [IdIndex],
+    pub(super) indices: &'a [std::sync::Arc<IdIndex>],
     pub(super) lag: &'a LagrangianPositions<'a>,
     pub(super) ic: usize,
     pub(super) box_size: f64,

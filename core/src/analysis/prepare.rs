@@ -4,6 +4,7 @@
 //! evaluates as within the whole run.
 
 use std::borrow::Cow;
+use std::sync::Arc;
 
 use rayon::prelude::*;
 
@@ -59,7 +60,8 @@ pub struct Prepared<'a> {
     pub(super) gravity: SelfGravity,
     pub(super) halo_params: HaloParams,
     pub(super) catalogue: HaloCatalogue,
-    pub(super) indices: Vec<IdIndex>,
+    /// Each snapshot's index by ID (one shared by every snapshot cut to the members).
+    pub(super) indices: Vec<Arc<IdIndex>>,
     pub(super) lag: LagrangianPositions<'static>,
     pub(super) ic_field: Option<IcField>,
     /// The top-hat radius of every halo.
@@ -109,17 +111,58 @@ impl Prepared<'_> {
     }
 }
 
-/// Which particles of the snapshots the run keeps once they have served whole.
+/// Which particles of the snapshots the run keeps once they have served whole, and where.
 struct Keeper {
     /// The selection snapshot's IDs, every other snapshot's checked against them.
     selection: IdIndex,
     n_selection: usize,
-    /// Per particle of the selection snapshot: whether it is a selected halo's member; `None`
-    /// keeps every particle.
-    member: Option<Vec<bool>>,
+    /// Per particle of the selection snapshot: its place among the selected haloes' members
+    /// (in selection order), `u32::MAX` if it is none; `None` keeps every particle in place.
+    rank: Option<Vec<u32>>,
+    /// The members' IDs by that place: the index of every cut snapshot, which holds them in
+    /// that order.
+    members: Arc<IdIndex>,
+    n_members: usize,
 }
 
 impl Keeper {
+    fn new(
+        selection: IdIndex,
+        sel: &Snapshot,
+        catalogue: &HaloCatalogue,
+        keep_all: bool,
+    ) -> Result<Self, AnalysisError> {
+        let n_selection = sel.n_particles();
+        if keep_all {
+            return Ok(Self {
+                selection,
+                n_selection,
+                rank: None,
+                members: Arc::new(IdIndex::new(&[])?),
+                n_members: n_selection,
+            });
+        }
+        let mut is_member = vec![false; n_selection];
+        for id in catalogue.haloes.iter().flat_map(|h| &h.members) {
+            if let Some(j) = selection.get(*id) {
+                is_member[j] = true;
+            }
+        }
+        let mut rank = vec![u32::MAX; n_selection];
+        let mut ids = Vec::new();
+        for (j, _) in is_member.iter().enumerate().filter(|(_, m)| **m) {
+            rank[j] = ids.len() as u32;
+            ids.push(sel.ids[j]);
+        }
+        Ok(Self {
+            selection,
+            n_selection,
+            rank: Some(rank),
+            members: Arc::new(IdIndex::new(&ids)?),
+            n_members: ids.len(),
+        })
+    }
+
     /// Checks that `snap` holds the selection's IDs: each once, and none other (the counts
     /// are equal, checked from the headers).
     fn check_ids(
@@ -148,19 +191,25 @@ impl Keeper {
 
     /// Whether the run keeps the particle `id`.
     fn keeps(&self, id: u64) -> bool {
-        match &self.member {
+        match &self.rank {
             None => true,
-            Some(member) => self.selection.get(id).is_some_and(|j| member[j]),
+            Some(rank) => self.selection.get(id).is_some_and(|j| rank[j] != u32::MAX),
         }
     }
 
-    /// Drops the particles of `snap` the run does not keep, and indexes the others.
-    fn cut(&self, snap: &mut Snapshot) -> Result<IdIndex, AnalysisError> {
-        if self.member.is_some() {
-            let flags: Vec<bool> = snap.ids.par_iter().map(|&id| self.keeps(id)).collect();
-            snap.retain(&flags);
-        }
-        Ok(IdIndex::new(&snap.ids)?)
+    /// Drops the particles of `snap` the run does not keep and puts the others in members'
+    /// order, so that one index serves every cut snapshot; returns that index.
+    fn cut(&self, snap: &mut Snapshot) -> Result<Arc<IdIndex>, AnalysisError> {
+        let Some(rank) = &self.rank else {
+            return Ok(Arc::new(IdIndex::new(&snap.ids)?));
+        };
+        let slots: Vec<u32> = snap
+            .ids
+            .par_iter()
+            .map(|&id| self.selection.get(id).map_or(u32::MAX, |j| rank[j]))
+            .collect();
+        snap.gather(&slots, self.n_members);
+        Ok(Arc::clone(&self.members))
     }
 }
 
@@ -216,10 +265,8 @@ pub fn prepare<'a, S: SnapshotSource + ?Sized>(
     let box_size = metas[roles.select].meta.box_mpc_h;
     let timeline = roles.timeline(&metas);
     let mut snaps: Vec<LabelledSnapshot> = metas.iter().map(without_particles).collect();
-    let mut indices: Vec<IdIndex> = Vec::with_capacity(metas.len());
-    for _ in &metas {
-        indices.push(IdIndex::new(&[])?);
-    }
+    let none = Arc::new(IdIndex::new(&[])?);
+    let mut indices: Vec<Arc<IdIndex>> = vec![none; metas.len()];
 
     // The haloes, at the selection snapshot whole.
     let mut sel = read(roles.select)?;
@@ -238,20 +285,7 @@ pub fn prepare<'a, S: SnapshotSource + ?Sized>(
         .correlations
         .as_ref()
         .is_some_and(|c| !c.selections.is_empty());
-    let member = (!keep_all).then(|| {
-        let mut member = vec![false; sel.snapshot.n_particles()];
-        for id in catalogue.haloes.iter().flat_map(|h| &h.members) {
-            if let Some(j) = selection.get(*id) {
-                member[j] = true;
-            }
-        }
-        member
-    });
-    let keeper = Keeper {
-        selection,
-        n_selection: sel.snapshot.n_particles(),
-        member,
-    };
+    let keeper = Keeper::new(selection, &sel.snapshot, &catalogue, keep_all)?;
     let select_label = sel.label.clone();
     indices[roles.select] = keeper.cut(&mut sel.snapshot)?;
     snaps[roles.select] = sel;

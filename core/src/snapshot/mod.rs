@@ -373,6 +373,30 @@ impl Snapshot {
         }
     }
 
+    /// Keeps the particles `i` with `slots[i] < k`, moved to position `slots[i]`, and frees
+    /// the memory of the others. The kept slots must be 0..k, each once.
+    ///
+    /// # Panics
+    /// When `slots` is not one entry per particle, or the arrays disagree in length.
+    pub fn gather(&mut self, slots: &[u32], k: usize) {
+        fn gather_vec<T: Copy + Default + Send + Sync>(v: &mut Vec<T>, slots: &[u32], k: usize) {
+            assert_eq!(v.len(), slots.len(), "one slot per particle");
+            let mut out = vec![T::default(); k];
+            for (x, &slot) in v.iter().zip(slots) {
+                if let Some(o) = out.get_mut(slot as usize) {
+                    *o = *x;
+                }
+            }
+            *v = out;
+        }
+        gather_vec(&mut self.pos, slots, k);
+        gather_vec(&mut self.vel, slots, k);
+        gather_vec(&mut self.ids, slots, k);
+        if let ParticleMass::PerParticle(m) = &mut self.mass {
+            gather_vec(m, slots, k);
+        }
+    }
+
     /// Keeps the particles `i` with `keep[i]`, in order, and frees the memory of the others.
     ///
     /// # Panics
