@@ -34,7 +34,6 @@
 //! Each target's terms are added in an order fixed by the tree alone, so the result does not
 //! depend on the number of threads.
 
-use std::ops::Range;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use rayon::prelude::*;
@@ -612,29 +611,38 @@ fn direct_block(pos: &[[f64; 3]], mass: &[f64], eps2: f64, first: usize, out: &m
     let x: [[f64; TARGETS]; 3] =
         std::array::from_fn(|d| std::array::from_fn(|k| pos[(first + k).min(n - 1)][d]));
     let mut sum = [0.0f64; TARGETS];
-    let term = |k: usize, p: &[f64; 3], m: f64| {
-        let r2 = (x[0][k] - p[0]).powi(2) + (x[1][k] - p[1]).powi(2) + (x[2][k] - p[2]).powi(2);
-        m / (r2 + eps2).sqrt()
-    };
     // The block's own particles are the only ones that skip a lane.
     let own = first..(first + TARGETS).min(n);
-    let add_all = |sum: &mut [f64; TARGETS], sources: Range<usize>| {
-        for (p, &m) in pos[sources.clone()].iter().zip(&mass[sources]) {
-            for (k, s) in sum.iter_mut().enumerate() {
-                *s += term(k, p, m);
-            }
-        }
-    };
-    add_all(&mut sum, 0..own.start);
+    add_sources(&mut sum, &x, &pos[..own.start], &mass[..own.start], eps2);
     for j in own.clone() {
+        let p = pos[j];
         for (k, s) in sum.iter_mut().enumerate() {
             if first + k != j {
-                *s += term(k, &pos[j], mass[j]);
+                let r2 =
+                    (x[0][k] - p[0]).powi(2) + (x[1][k] - p[1]).powi(2) + (x[2][k] - p[2]).powi(2);
+                *s += mass[j] / (r2 + eps2).sqrt();
             }
         }
     }
-    add_all(&mut sum, own.end..n);
+    add_sources(&mut sum, &x, &pos[own.end..], &mass[own.end..], eps2);
     for (o, s) in out.iter_mut().zip(sum) {
         *o = -G * s;
+    }
+}
+
+/// Adds every source's term to each lane's sum, sources in order.
+#[inline(always)]
+fn add_sources(
+    sum: &mut [f64; TARGETS],
+    x: &[[f64; TARGETS]; 3],
+    pos: &[[f64; 3]],
+    mass: &[f64],
+    eps2: f64,
+) {
+    for (p, &m) in pos.iter().zip(mass) {
+        for k in 0..TARGETS {
+            let r2 = (x[0][k] - p[0]).powi(2) + (x[1][k] - p[1]).powi(2) + (x[2][k] - p[2]).powi(2);
+            sum[k] += m / (r2 + eps2).sqrt();
+        }
     }
 }

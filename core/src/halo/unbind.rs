@@ -195,6 +195,9 @@ impl Unbound {
 /// depend on the number of threads.
 const CHUNK: usize = 4096;
 
+/// Energies computed before each scan in the O(N) passes.
+const ENERGY_BLOCK: usize = 64;
+
 /// Below this many members the O(N) passes run on the calling thread: the work per pass is
 /// smaller than the cost of waking the pool.
 const PARALLEL_MIN: usize = 4 * CHUNK;
@@ -291,8 +294,30 @@ pub fn unbind_group(
     // Positions relative to one member keep the centre-of-mass sums well conditioned.
     let origin = pos[0];
 
+    // Positions by axis, so that the per-change sweep below runs on vectors.
+    let axes: [Vec<f64>; 3] = std::array::from_fn(|d| pos.iter().map(|p| p[d]).collect());
+    let vel_axes: [Vec<f64>; 3] = std::array::from_fn(|d| vel.iter().map(|v| v[d]).collect());
+
     let mut in_b = vec![true; n];
     let mut n_b = n;
+    // Each chunk's partial sums for the centre of mass. A pass changes one or a few members,
+    // so only their chunks are summed again, each exactly as in a full sum.
+    let chunk_sums = |r: Range<usize>, in_b: &[bool]| {
+        let mut s = [0.0; 7];
+        for i in r {
+            if in_b[i] {
+                let m = mass[i];
+                s[0] += m;
+                for d in 0..3 {
+                    s[1 + d] += m * (pos[i][d] - origin[d]);
+                    s[4 + d] += m * vel[i][d];
+                }
+            }
+        }
+        s
+    };
+    let mut partial = over_chunks(n, |r| chunk_sums(r, &in_b));
+    let mut stale: Vec<usize> = Vec::new();
     // Contributions ±G m_j of the previous pass's changes, not yet in `psi`.
     let mut pending: Vec<(usize, f64)> = Vec::new();
     let mut changes = Vec::new();
@@ -313,20 +338,12 @@ pub fn unbind_group(
         }
 
         // Centre of mass and bulk velocity of B.
-        let partial = over_chunks(n, |r| {
-            let mut s = [0.0; 7];
-            for i in r {
-                if in_b[i] {
-                    let m = mass[i];
-                    s[0] += m;
-                    for d in 0..3 {
-                        s[1 + d] += m * (pos[i][d] - origin[d]);
-                        s[4 + d] += m * vel[i][d];
-                    }
-                }
-            }
-            s
-        });
+        stale.sort_unstable();
+        stale.dedup();
+        for &c in &stale {
+            partial[c] = chunk_sums(c * CHUNK..((c + 1) * CHUNK).min(n), &in_b);
+        }
+        stale.clear();
         let mut s = [0.0; 7];
         for p in &partial {
             for k in 0..7 {
@@ -348,36 +365,43 @@ pub fn unbind_group(
                     worst: None,
                 };
                 let first = c * CHUNK;
-                let xs = &pos[first..first + psi.len()];
-                let vs = &vel[first..first + psi.len()];
+                let [ax, ay, az] = [0, 1, 2].map(|d| &axes[d][first..first + psi.len()]);
                 for &(j, sign_gm) in pending {
                     let y = pos[j];
                     // j gets no term of its own: keep its value aside rather than branch in
                     // the loop.
                     let own = j.checked_sub(first).filter(|&k| k < psi.len());
                     let kept = own.map(|k| psi[k]);
-                    for (x, p) in xs.iter().zip(psi.iter_mut()) {
-                        let r2 =
-                            (x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2) + (x[2] - y[2]).powi(2);
+                    for (((p, &x0), &x1), &x2) in psi.iter_mut().zip(ax).zip(ay).zip(az) {
+                        let r2 = (x0 - y[0]).powi(2) + (x1 - y[1]).powi(2) + (x2 - y[2]).powi(2);
                         *p += sign_gm / (r2 + eps2).sqrt();
                     }
                     if let (Some(k), Some(v)) = (own, kept) {
                         psi[k] = v;
                     }
                 }
-                for (k, ((x, v), &p)) in xs.iter().zip(vs).zip(psi.iter()).enumerate() {
-                    let i = first + k;
-                    let w0 = v[0] - v_cm[0] + hubble * (x[0] - x_cm[0]);
-                    let w1 = v[1] - v_cm[1] + hubble * (x[1] - x_cm[1]);
-                    let w2 = v[2] - v_cm[2] + hubble * (x[2] - x_cm[2]);
-                    let e = 0.5 * (w0 * w0 + w1 * w1 + w2 * w2) + p * inv_a;
-                    if in_b[i] {
-                        // Strictly larger, so the lowest index wins a tie.
-                        if e > 0.0 && scan.worst.is_none_or(|(ew, _)| e > ew) {
-                            scan.worst = Some((e, i));
+                // Energies a block at a time (vector instructions), then the scan in order.
+                let [vx, vy, vz] = [0, 1, 2].map(|d| &vel_axes[d][first..first + psi.len()]);
+                let mut energy = [0.0; ENERGY_BLOCK];
+                for b in (0..psi.len()).step_by(ENERGY_BLOCK) {
+                    let r = b..(b + ENERGY_BLOCK).min(psi.len());
+                    let es = &mut energy[..r.len()];
+                    for (k, e) in r.clone().zip(es.iter_mut()) {
+                        let w0 = vx[k] - v_cm[0] + hubble * (ax[k] - x_cm[0]);
+                        let w1 = vy[k] - v_cm[1] + hubble * (ay[k] - x_cm[1]);
+                        let w2 = vz[k] - v_cm[2] + hubble * (az[k] - x_cm[2]);
+                        *e = 0.5 * (w0 * w0 + w1 * w1 + w2 * w2) + psi[k] * inv_a;
+                    }
+                    for (k, &e) in r.zip(es.iter()) {
+                        let i = first + k;
+                        if in_b[i] {
+                            // Strictly larger, so the lowest index wins a tie.
+                            if e > 0.0 && scan.worst.is_none_or(|(ew, _)| e > ew) {
+                                scan.worst = Some((e, i));
+                            }
+                        } else if e < 0.0 {
+                            scan.reenter.push(i);
                         }
-                    } else if e < 0.0 {
-                        scan.reenter.push(i);
                     }
                 }
                 scan
@@ -411,6 +435,7 @@ pub fn unbind_group(
         for &i in &reenter {
             pending.push((i, -G * mass[i]));
             in_b[i] = true;
+            stale.push(i / CHUNK);
             n_b += 1;
             changes.push(Change::Reentered {
                 pass: iterations,
@@ -420,6 +445,7 @@ pub fn unbind_group(
         if let Some((_, i)) = worst {
             pending.push((i, G * mass[i]));
             in_b[i] = false;
+            stale.push(i / CHUNK);
             n_b -= 1;
             changes.push(Change::Left {
                 pass: iterations,
