@@ -199,7 +199,6 @@ pub fn load<'a>(set: &'a InputSet<'a>, progress: &dyn Progress) -> Result<Inputs
             Ok(labelled_catalogue(label, cat, &units_read, &fallback))
         })
         .collect::<Result<Vec<_>>>()?;
-    progress.report("reading", 1.0);
     let read_s = started.elapsed().as_secs_f64();
     let hashing = Instant::now();
     let inputs = set

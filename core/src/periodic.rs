@@ -31,6 +31,10 @@ pub fn unwrap_around(pos: &[[f64; 3]], reference: &[f64; 3], box_size: f64) -> V
 /// `x` wrapped into [0, L), guarding against `rem_euclid` rounding up to L.
 #[inline]
 pub fn wrap(x: f64, box_size: f64) -> f64 {
+    // The common case, inside the box already, without the division: the same value.
+    if (0.0..box_size).contains(&x) {
+        return x;
+    }
     let r = x.rem_euclid(box_size);
     if r >= box_size { 0.0 } else { r }
 }

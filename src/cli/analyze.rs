@@ -148,7 +148,12 @@ pub fn analyze_timed(
     let timings = Timings {
         read_seconds: read_s + particles_s,
         sha256_seconds: hash_s,
-        stages: progress.timings(),
+        // `reading` is reported as the analysis reads, between its stages: timed apart.
+        stages: progress
+            .timings()
+            .into_iter()
+            .filter(|(stage, _)| stage != "reading")
+            .collect(),
         analysis_seconds: analysing.elapsed().as_secs_f64() - particles_s,
         total_seconds: started.elapsed().as_secs_f64(),
     };

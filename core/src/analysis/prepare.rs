@@ -254,8 +254,24 @@ pub fn prepare<'a, S: SnapshotSource + ?Sized>(
     check_consistent(&metas, &roles)?;
     let (cosmo, cosmo_source) = cosmology_of(&metas, &roles, spec)?;
     let mut warnings = Vec::new();
+    // Those a role or a correlation selection needs, each read once; reported as `reading`.
+    let keep_all = spec
+        .correlations
+        .as_ref()
+        .is_some_and(|c| !c.selections.is_empty());
+    let needed = |s: usize| {
+        s == roles.select
+            || s == roles.ic
+            || Some(s) == roles.lagrangian
+            || roles.others.contains(&s)
+            || keep_all
+    };
+    let to_read = (0..metas.len()).filter(|&s| needed(s)).count();
+    let done = std::sync::atomic::AtomicUsize::new(0);
     let read = |i: usize| -> Result<LabelledSnapshot, AnalysisError> {
         let snapshot = source.read(i)?;
+        let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+        progress.report("reading", k as f64 / to_read as f64);
         check_read(&metas[i], &snapshot)?;
         Ok(LabelledSnapshot {
             label: metas[i].label.clone(),
@@ -278,13 +294,8 @@ pub fn prepare<'a, S: SnapshotSource + ?Sized>(
     let halo_params = halo_params(spec, softening)?;
     let catalogue = select_haloes(&sel, spec, context, &cosmo, &halo_params, progress)?;
     let rho_mean = sel.snapshot.total_mass() / box_size.powi(3);
-    progress.report("match", 0.0);
     let selection = IdIndex::new(&sel.snapshot.ids)?;
     // Further selections of the correlations find haloes of their own: keep everything.
-    let keep_all = spec
-        .correlations
-        .as_ref()
-        .is_some_and(|c| !c.selections.is_empty());
     let keeper = Keeper::new(selection, &sel.snapshot, &catalogue, keep_all)?;
     let select_label = sel.label.clone();
     indices[roles.select] = keeper.cut(&mut sel.snapshot)?;
@@ -348,7 +359,7 @@ pub fn prepare<'a, S: SnapshotSource + ?Sized>(
     // whole only until it is cut.
     for s in 0..metas.len() {
         let read_already = s == roles.select || s == roles.ic || Some(s) == roles.lagrangian;
-        if read_already || !(keep_all || roles.others.contains(&s)) {
+        if read_already || !needed(s) {
             continue;
         }
         let mut other = read(s)?;
@@ -357,7 +368,6 @@ pub fn prepare<'a, S: SnapshotSource + ?Sized>(
         snaps[s] = other;
         progress.check()?;
     }
-    progress.report("match", 1.0);
     let smoothing = match &ic_field {
         Some(f) if needs_smoothing => Some(f.plan(&spec.tophat, &radii, Window::TopHat)),
         _ => None,

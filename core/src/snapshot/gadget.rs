@@ -6,6 +6,8 @@
 
 use std::io::{Read, Seek, Write};
 
+use rayon::prelude::*;
+
 use super::SnapshotError;
 use super::records::{Span, Stream};
 use super::values;
@@ -114,6 +116,7 @@ const HIGH_WORDS_IN_TAIL: usize = 168 - TAIL_START;
 const MIN_BYTES_PER_PARTICLE: u64 = 3 * 4 + 3 * 4 + 4;
 
 impl Endian {
+    #[inline]
     pub(crate) fn u32(self, b: [u8; 4]) -> u32 {
         match self {
             Endian::Little => u32::from_le_bytes(b),
@@ -128,6 +131,7 @@ impl Endian {
         }
     }
 
+    #[inline]
     fn u64(self, b: [u8; 8]) -> u64 {
         match self {
             Endian::Little => u64::from_le_bytes(b),
@@ -143,12 +147,14 @@ impl Endian {
     }
 }
 
+#[inline]
 fn arr4(b: &[u8], o: usize) -> [u8; 4] {
     let mut a = [0; 4];
     a.copy_from_slice(&b[o..o + 4]);
     a
 }
 
+#[inline]
 fn arr8(b: &[u8], o: usize) -> [u8; 8] {
     let mut a = [0; 8];
     a.copy_from_slice(&b[o..o + 8]);
@@ -583,15 +589,8 @@ pub fn read_file<R: Read + Seek>(r: &mut R) -> Result<(GadgetFile, Layout), Snap
     let mut s = Stream::new(r)?;
     let (header, layout, blocks) = scan(&mut s)?;
     let (pos, vel, masses) = particle_values(&mut s, &header, layout, &blocks, true)?;
-    let e = layout.endian;
     let idb = s.payload(blocks.id, "ID")?;
-    let ids = if layout.id_bytes == 4 {
-        idb.chunks_exact(4)
-            .map(|c| u64::from(e.u32(arr4(c, 0))))
-            .collect()
-    } else {
-        idb.chunks_exact(8).map(|c| e.u64(arr8(c, 0))).collect()
-    };
+    let ids = decode_ids(&idb, layout);
     Ok((
         GadgetFile {
             header,
@@ -617,8 +616,53 @@ pub fn check_file<R: Read + Seek>(r: &mut R) -> Result<(Header, Layout), Snapsho
 }
 
 /// Floats decoded per window of a block: a multiple of 3, so that a window holds whole
-/// triples, and at most 1.5 MiB of f64, nothing beside the particle arrays.
-const WINDOW_VALUES: usize = 3 << 16;
+/// triples, and at most 6 MiB of f64, nothing beside the particle arrays.
+const WINDOW_VALUES: usize = 3 << 18;
+
+/// Values decoded per task: enough to outweigh a task's cost.
+const DECODE_CHUNK: usize = 1 << 15;
+
+/// Decodes 4- or 8-byte floats of byte order `e` into `out` (one per `fb` bytes), in parallel.
+fn decode_floats(bytes: &[u8], fb: usize, e: Endian, out: &mut [f64]) {
+    out.par_chunks_mut(DECODE_CHUNK)
+        .zip(bytes.par_chunks(DECODE_CHUNK * fb))
+        .for_each(|(out, bytes)| {
+            let words = bytes.chunks_exact(fb);
+            match (fb, e) {
+                (4, Endian::Little) => out.iter_mut().zip(words).for_each(|(v, c)| {
+                    *v = f64::from(f32::from_le_bytes([c[0], c[1], c[2], c[3]]));
+                }),
+                (4, Endian::Big) => out.iter_mut().zip(words).for_each(|(v, c)| {
+                    *v = f64::from(f32::from_be_bytes([c[0], c[1], c[2], c[3]]));
+                }),
+                (_, e) => out
+                    .iter_mut()
+                    .zip(words)
+                    .for_each(|(v, c)| *v = f64::from_bits(e.u64(arr8(c, 0)))),
+            }
+        });
+}
+
+/// The IDs of an ID record's payload, in parallel.
+fn decode_ids(bytes: &[u8], layout: Layout) -> Vec<u64> {
+    let (e, ib) = (layout.endian, usize::from(layout.id_bytes));
+    let mut ids = vec![0u64; bytes.len() / ib];
+    ids.par_chunks_mut(DECODE_CHUNK)
+        .zip(bytes.par_chunks(DECODE_CHUNK * ib))
+        .for_each(|(out, bytes)| {
+            let words = bytes.chunks_exact(ib);
+            if ib == 4 {
+                out.iter_mut()
+                    .zip(words)
+                    .for_each(|(v, c)| *v = u64::from(e.u32(arr4(c, 0))));
+            } else {
+                out.iter_mut()
+                    .zip(words)
+                    .for_each(|(v, c)| *v = e.u64(arr8(c, 0)));
+            }
+        });
+    ids
+}
 
 /// Why a walk over a block stopped: the stream failed, or a value is bad (the particle's index
 /// in the block, and what is wrong).
@@ -633,40 +677,61 @@ impl From<SnapshotError> for Stop {
     }
 }
 
-/// Decodes the floats of record `span` window by window, handing each window to `each` with the
-/// index of its first value.
+/// Decodes the floats of record `span` window by window into `out` (all of them, when given)
+/// or into a window of scratch space, checking each window with `check` (in parallel, the
+/// first bad value in file order reported): `per` floats a particle.
 fn walk_floats<R: Read + Seek>(
     s: &mut Stream<'_, R>,
     span: Span,
     block: &str,
     layout: Layout,
-    mut each: impl FnMut(u64, &[f64]) -> Result<(), Stop>,
+    mut out: Option<&mut [f64]>,
+    per: usize,
+    check: impl Fn(&[f64]) -> Result<(), values::BadValue> + Sync,
 ) -> Result<(), Stop> {
     let e = layout.endian;
     let fb = usize::from(layout.float_bytes);
     // `scan` checked the payload against the stream's length and the element size.
     let total = span.payload as usize / fb;
+    if out.as_ref().is_some_and(|o| o.len() != total) {
+        return Err(Stop::Read(SnapshotError::Corrupt {
+            block: block.to_string(),
+            offset: span.data(),
+            detail: format!(
+                "{total} values where the header's counts need {}",
+                out.map_or(0, |o| o.len())
+            ),
+        }));
+    }
     let window = WINDOW_VALUES.min(total);
     let mut bytes = vec![0u8; window * fb];
-    let mut vals: Vec<f64> = Vec::with_capacity(window);
+    let mut scratch: Vec<f64> = if out.is_some() {
+        Vec::new()
+    } else {
+        vec![0.0; window]
+    };
     let mut done = 0;
     while done < total {
         let k = window.min(total - done);
         let buf = &mut bytes[..k * fb];
         s.read_at(span.data() + (done * fb) as u64, buf, block)?;
-        vals.clear();
-        if fb == 4 {
-            vals.extend(
-                buf.chunks_exact(4)
-                    .map(|c| f64::from(f32::from_bits(e.u32(arr4(c, 0))))),
-            );
-        } else {
-            vals.extend(
-                buf.chunks_exact(8)
-                    .map(|c| f64::from_bits(e.u64(arr8(c, 0)))),
-            );
+        let vals = match out.as_deref_mut() {
+            Some(out) => &mut out[done..done + k],
+            None => &mut scratch[..k],
+        };
+        decode_floats(buf, fb, e, vals);
+        // Chunks of whole particles, so that a bad value's particle is the chunk's plus its own.
+        let chunk = DECODE_CHUNK - DECODE_CHUNK % per;
+        let bad = vals
+            .par_chunks(chunk)
+            .enumerate()
+            .find_map_first(|(c, part)| check(part).err().map(|b| (c, b)));
+        if let Some((c, b)) = bad {
+            return Err(Stop::Bad(
+                ((done + c * chunk) / per + b.index) as u64,
+                b.detail,
+            ));
         }
-        each(done as u64, &vals)?;
         done += k;
     }
     Ok(())
@@ -691,40 +756,39 @@ fn particle_values<R: Read + Seek>(
     } else {
         0
     };
-    let (mut pos, mut vel, mut masses) = (
-        Vec::with_capacity(n),
-        Vec::with_capacity(n),
-        Vec::with_capacity(nm),
-    );
-    let triples = |v: &[f64], out: &mut Vec<[f64; 3]>| {
-        if keep {
-            out.extend(v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]));
-        }
-    };
-    let bad = |first: u64, per: u64| {
-        move |b: values::BadValue| Stop::Bad(first / per + b.index as u64, b.detail)
-    };
+    // Zeroed by the allocator, page by page as they are first written: no pass of its own.
+    let (mut pos, mut vel, mut masses) = (vec![[0.0; 3]; n], vec![[0.0; 3]; n], vec![0.0; nm]);
     let box_size = h.box_size;
-    let walked = walk_floats(s, blocks.pos, "POS", layout, |first, v| {
-        values::check_positions(v, box_size).map_err(bad(first, 3))?;
-        triples(v, &mut pos);
-        Ok(())
-    });
+    let walked = walk_floats(
+        s,
+        blocks.pos,
+        "POS",
+        layout,
+        keep.then_some(pos.as_flattened_mut()),
+        3,
+        |v| values::check_positions(v, box_size),
+    );
     stopped(s, blocks, layout, "POS", walked, |i| i)?;
-    let walked = walk_floats(s, blocks.vel, "VEL", layout, |first, v| {
-        values::check_velocities(v).map_err(bad(first, 3))?;
-        triples(v, &mut vel);
-        Ok(())
-    });
+    let walked = walk_floats(
+        s,
+        blocks.vel,
+        "VEL",
+        layout,
+        keep.then_some(vel.as_flattened_mut()),
+        3,
+        values::check_velocities,
+    );
     stopped(s, blocks, layout, "VEL", walked, |i| i)?;
     if let Some(span) = blocks.mass {
-        let walked = walk_floats(s, span, "MASS", layout, |first, v| {
-            values::check_masses(v).map_err(bad(first, 1))?;
-            if keep {
-                masses.extend_from_slice(v);
-            }
-            Ok(())
-        });
+        let walked = walk_floats(
+            s,
+            span,
+            "MASS",
+            layout,
+            keep.then_some(&mut masses[..]),
+            1,
+            values::check_masses,
+        );
         stopped(s, blocks, layout, "MASS", walked, |k| {
             mass_entry_particle(h, k)
         })?;

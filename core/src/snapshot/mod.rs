@@ -12,6 +12,7 @@ pub mod lattice;
 mod records;
 pub mod values;
 
+use rayon::prelude::*;
 use thiserror::Error;
 
 use crate::periodic::wrap;
@@ -273,11 +274,11 @@ impl Snapshot {
         } = file;
         let h = &header;
         let take = |v: Vec<[f64; 3]>| if whole { v } else { v[range.clone()].to_vec() };
-        let pos: Vec<[f64; 3]> = take(pos)
-            .into_iter()
-            .map(|p| p.map(|x| wrap(x * lf, box_mpc_h)))
-            .collect();
-        let vel: Vec<[f64; 3]> = take(vel).into_iter().map(|v| v.map(|u| u * vf)).collect();
+        let mut pos = take(pos);
+        pos.par_iter_mut()
+            .for_each(|p| *p = p.map(|x| wrap(x * lf, box_mpc_h)));
+        let mut vel = take(vel);
+        vel.par_iter_mut().for_each(|v| *v = v.map(|u| u * vf));
         let ids = if whole {
             ids
         } else {
