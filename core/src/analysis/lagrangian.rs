@@ -2,6 +2,7 @@
 //! linear displacement field S = x_IC − q on a grid for the top-hat method.
 
 use std::borrow::Cow;
+use std::sync::Arc;
 
 use crate::periodic::min_image;
 use crate::progress::Progress;
@@ -23,9 +24,9 @@ enum Source<'a> {
     Lattice(LatticeCheck),
     Snapshot {
         /// The pre-initial snapshot: whole while q is checked and the field made, then only
-        /// the particles the haloes need (see [`LagrangianPositions::retain`]).
+        /// the particles the haloes need (see [`LagrangianPositions::cut`]).
         snap: Cow<'a, Snapshot>,
-        index: IdIndex,
+        index: Arc<IdIndex>,
         label: String,
         /// (n, half_cell) when the positions are exactly the nodes of an n³ grid.
         grid: Option<(usize, bool)>,
@@ -228,7 +229,7 @@ impl<'a> LagrangianPositions<'a> {
                 Ok(Self {
                     source: Source::Snapshot {
                         snap,
-                        index,
+                        index: Arc::new(index),
                         label: label.to_string(),
                         grid,
                     },
@@ -260,20 +261,17 @@ impl<'a> LagrangianPositions<'a> {
         }
     }
 
-    /// Keeps of a pre-initial snapshot only the particles whose IDs `keep` holds: those whose
-    /// q the haloes need, once the field is made.
+    /// Cuts a pre-initial snapshot with `cut` to the particles whose q the haloes need, once
+    /// the field is made; `cut` returns the index of what it kept.
     ///
     /// # Errors
-    /// None in practice: the kept IDs were indexed before.
-    pub(super) fn retain(
+    /// Those of `cut`.
+    pub(super) fn cut(
         &mut self,
-        keep: &(dyn Fn(u64) -> bool + Sync),
+        cut: impl FnOnce(&mut Snapshot) -> Result<Arc<IdIndex>, AnalysisError>,
     ) -> Result<(), AnalysisError> {
         if let Source::Snapshot { snap, index, .. } = &mut self.source {
-            let flags: Vec<bool> = snap.ids.iter().map(|&id| keep(id)).collect();
-            let snap = snap.to_mut();
-            snap.retain(&flags);
-            *index = IdIndex::new(&snap.ids)?;
+            *index = cut(snap.to_mut())?;
         }
         Ok(())
     }

@@ -12,7 +12,7 @@ use crate::cosmology::Cosmology;
 use crate::halo::{HaloCatalogue, HaloParams, default_softening};
 use crate::progress::Progress;
 use crate::snapshot::ids::IdIndex;
-use crate::snapshot::{ParticleMass, Snapshot, SnapshotError};
+use crate::snapshot::{Snapshot, SnapshotError};
 use crate::torque::tophat::{SmoothingPlan, Window};
 
 use super::cosmology::cosmology_of;
@@ -86,9 +86,10 @@ impl Prepared<'_> {
             .iter()
             .enumerate()
             .map(|(i, s)| {
-                let held = match (Some(i) == self.roles.lagrangian, &self.lag) {
-                    (true, lag) => lag.particles_held(),
-                    (false, _) => s.snapshot.n_particles(),
+                let held = if Some(i) == self.roles.lagrangian {
+                    self.lag.particles_held()
+                } else {
+                    s.snapshot.n_particles()
                 };
                 (s.label.clone(), held)
             })
@@ -189,14 +190,6 @@ impl Keeper {
         Ok(())
     }
 
-    /// Whether the run keeps the particle `id`.
-    fn keeps(&self, id: u64) -> bool {
-        match &self.rank {
-            None => true,
-            Some(rank) => self.selection.get(id).is_some_and(|j| rank[j] != u32::MAX),
-        }
-    }
-
     /// Drops the particles of `snap` the run does not keep and puts the others in members'
     /// order, so that one index serves every cut snapshot; returns that index.
     fn cut(&self, snap: &mut Snapshot) -> Result<Arc<IdIndex>, AnalysisError> {
@@ -210,27 +203,6 @@ impl Keeper {
             .collect();
         snap.gather(&slots, self.n_members);
         Ok(Arc::clone(&self.members))
-    }
-}
-
-/// A snapshot without particles, standing for one whose particles are held elsewhere.
-fn without_particles(meta: &LabelledMeta) -> LabelledSnapshot {
-    let m = &meta.meta;
-    LabelledSnapshot {
-        label: meta.label.clone(),
-        snapshot: Snapshot {
-            redshift: m.redshift,
-            scale_factor: m.scale_factor,
-            box_mpc_h: m.box_mpc_h,
-            omega_m: m.omega_m,
-            omega_lambda: m.omega_lambda,
-            h: m.h,
-            particle_type: m.particle_type,
-            pos: Vec::new(),
-            vel: Vec::new(),
-            ids: Vec::new(),
-            mass: ParticleMass::Uniform(0.0),
-        },
     }
 }
 
@@ -267,11 +239,11 @@ pub fn prepare<'a, S: SnapshotSource + ?Sized>(
             || keep_all
     };
     let to_read = (0..metas.len()).filter(|&s| needed(s)).count();
-    let done = std::sync::atomic::AtomicUsize::new(0);
+    let done = std::cell::Cell::new(0);
     let read = |i: usize| -> Result<LabelledSnapshot, AnalysisError> {
         let snapshot = source.read(i)?;
-        let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
-        progress.report("reading", k as f64 / to_read as f64);
+        done.set(done.get() + 1);
+        progress.report("reading", done.get() as f64 / to_read as f64);
         check_read(&metas[i], &snapshot)?;
         Ok(LabelledSnapshot {
             label: metas[i].label.clone(),
@@ -280,7 +252,14 @@ pub fn prepare<'a, S: SnapshotSource + ?Sized>(
     };
     let box_size = metas[roles.select].meta.box_mpc_h;
     let timeline = roles.timeline(&metas);
-    let mut snaps: Vec<LabelledSnapshot> = metas.iter().map(without_particles).collect();
+    // Snapshots not read (yet) stand as their headers, without particles.
+    let mut snaps: Vec<LabelledSnapshot> = metas
+        .iter()
+        .map(|m| LabelledSnapshot {
+            label: m.label.clone(),
+            snapshot: Snapshot::without_particles(&m.meta),
+        })
+        .collect();
     let none = Arc::new(IdIndex::new(&[])?);
     let mut indices: Vec<Arc<IdIndex>> = vec![none; metas.len()];
 
@@ -349,7 +328,7 @@ pub fn prepare<'a, S: SnapshotSource + ?Sized>(
     // Of the IC and Lagrangian snapshots, only the haloes' members from here on: cut before
     // the transform, which needs the most memory.
     indices[roles.ic] = keeper.cut(&mut ic.snapshot)?;
-    lag.retain(&|id| keeper.keeps(id))?;
+    lag.cut(|snap| keeper.cut(snap))?;
     let ic_field = displacement.map(|d| d.transform(progress));
     progress.check()?;
     let radii = tophat_radii(&ic, &indices[roles.ic], &catalogue, rho_mean)?;

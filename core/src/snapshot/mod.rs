@@ -374,6 +374,24 @@ impl Snapshot {
         }
     }
 
+    /// A snapshot of the header `meta` holding no particle: one whose particles are not read,
+    /// or are held elsewhere.
+    pub fn without_particles(meta: &SnapshotMeta) -> Snapshot {
+        Snapshot {
+            redshift: meta.redshift,
+            scale_factor: meta.scale_factor,
+            box_mpc_h: meta.box_mpc_h,
+            omega_m: meta.omega_m,
+            omega_lambda: meta.omega_lambda,
+            h: meta.h,
+            particle_type: meta.particle_type,
+            pos: Vec::new(),
+            vel: Vec::new(),
+            ids: Vec::new(),
+            mass: ParticleMass::Uniform(0.0),
+        }
+    }
+
     /// Keeps the particles `i` with `slots[i] < k`, moved to position `slots[i]`, and frees
     /// the memory of the others. The kept slots must be 0..k, each once.
     ///
@@ -395,31 +413,6 @@ impl Snapshot {
         gather_vec(&mut self.ids, slots, k);
         if let ParticleMass::PerParticle(m) = &mut self.mass {
             gather_vec(m, slots, k);
-        }
-    }
-
-    /// Keeps the particles `i` with `keep[i]`, in order, and frees the memory of the others.
-    ///
-    /// # Panics
-    /// When `keep` is not one flag per particle, or the arrays disagree in length.
-    pub fn retain(&mut self, keep: &[bool]) {
-        fn retain_vec<T: Copy>(v: &mut Vec<T>, keep: &[bool]) {
-            assert_eq!(v.len(), keep.len(), "one flag per particle");
-            let mut k = 0;
-            for i in 0..v.len() {
-                if keep[i] {
-                    v[k] = v[i];
-                    k += 1;
-                }
-            }
-            v.truncate(k);
-            v.shrink_to_fit();
-        }
-        retain_vec(&mut self.pos, keep);
-        retain_vec(&mut self.vel, keep);
-        retain_vec(&mut self.ids, keep);
-        if let ParticleMass::PerParticle(m) = &mut self.mass {
-            retain_vec(m, keep);
         }
     }
 
