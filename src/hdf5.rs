@@ -25,7 +25,8 @@ use std::collections::HashMap;
 use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 
-use hdf5_pure::{AttrValue, Dataset, Datatype, DatatypeByteOrder, File};
+use hdf5_pure::{AttrValue, Dataset, Datatype, DatatypeByteOrder, File, FloatingPointLayout};
+use rayon::prelude::*;
 use ttt_core::snapshot::gadget::{self, GadgetFile, Header};
 use ttt_core::snapshot::values::{self, BadValue};
 use ttt_core::snapshot::{Endian, SnapshotError, SnapshotUnits, VelocityConvention};
@@ -260,55 +261,147 @@ impl Hdf5Snapshot {
         let group = format!("PartType{t}");
         let box_size = self.info.header.box_size;
         let coords = format!("{group}/Coordinates");
-        self.read_rows(&coords, n, 3, Dataset::read_f64_rows, |start, v| {
-            values::check_positions(&v, box_size)
-                .map_err(|b| self.bad_particle(t, &coords, start, b))?;
-            out.pos
-                .extend(v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]));
-            Ok(())
+        let pos = self.grow(&coords, &mut out.pos, n, [0.0; 3])?;
+        self.read_floats(&coords, 3, pos.as_flattened_mut(), |start, v| {
+            values::check_positions(v, box_size)
+                .map_err(|b| self.bad_particle(t, &coords, start, b))
         })?;
         let vel = format!("{group}/Velocities");
-        self.read_rows(&vel, n, 3, Dataset::read_f64_rows, |start, v| {
-            values::check_velocities(&v).map_err(|b| self.bad_particle(t, &vel, start, b))?;
-            out.vel
-                .extend(v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]));
-            Ok(())
+        let vels = self.grow(&vel, &mut out.vel, n, [0.0; 3])?;
+        self.read_floats(&vel, 3, vels.as_flattened_mut(), |start, v| {
+            values::check_velocities(v).map_err(|b| self.bad_particle(t, &vel, start, b))
         })?;
         let ids = format!("{group}/ParticleIDs");
-        self.read_rows(&ids, n, 1, Dataset::read_u64_rows, |_, v| {
-            out.ids.extend_from_slice(&v);
-            Ok(())
-        })?;
+        let id_out = self.grow(&ids, &mut out.ids, n, 0)?;
+        self.read_ids(&ids, id_out)?;
         if self.info.header.mass[t] == 0.0 {
             let masses = format!("{group}/Masses");
-            self.read_rows(&masses, n, 1, Dataset::read_f64_rows, |start, v| {
-                values::check_masses(&v).map_err(|b| self.bad_particle(t, &masses, start, b))?;
-                out.masses.extend_from_slice(&v);
-                Ok(())
+            let m_out = self.grow(&masses, &mut out.masses, n, 0.0)?;
+            self.read_floats(&masses, 1, m_out, |start, v| {
+                values::check_masses(v).map_err(|b| self.bad_particle(t, &masses, start, b))
             })?;
         }
         Ok(())
     }
 
-    /// Reads the `n` rows of `width` values of dataset `name` in windows of [`WINDOW_ROWS`]
-    /// rows with `read`, checking each window holds what it should, and hands each to `each`
-    /// with its first row.
-    fn read_rows<T>(
+    /// Lengthens `v` by `n` copies of `zero`, written in parallel (so that the pages are first
+    /// touched by as many threads as read into them), and returns the new part; a length the
+    /// machine cannot hold is an error naming dataset `name`, not an abort.
+    fn grow<'v, U: Clone + Send + Sync>(
         &self,
         name: &str,
+        v: &'v mut Vec<U>,
         n: u64,
-        width: u64,
-        read: impl Fn(&Dataset, u64, u64) -> Result<Vec<T>, hdf5_pure::Error>,
-        mut each: impl FnMut(u64, Vec<T>) -> Result<(), Hdf5Error>,
+        zero: U,
+    ) -> Result<&'v mut [U], Hdf5Error> {
+        let start = v.len();
+        let held = usize::try_from(n).map_err(|e| e.to_string()).and_then(|n| {
+            v.try_reserve_exact(n)
+                .map(|()| n)
+                .map_err(|e| e.to_string())
+        });
+        let n = held.map_err(|e| self.invalid(format!("{name}: cannot hold {n} rows: {e}")))?;
+        v.par_extend(rayon::iter::repeat_n(zero, n));
+        Ok(&mut v[start..])
+    }
+
+    /// Reads the floats of dataset `name` (`width` to a row) into `out`, one window of
+    /// [`WINDOW_ROWS`] rows per task, and checks each window with `check` (given its first
+    /// row). IEEE floats are decoded from the window's bytes straight into `out`; any other
+    /// float or integer type goes through the library's conversion. The error reported is that
+    /// of the first bad window in file order, as a sequential read would report.
+    fn read_floats(
+        &self,
+        name: &str,
+        width: usize,
+        out: &mut [f64],
+        check: impl Fn(u64, &[f64]) -> Result<(), Hdf5Error> + Sync,
     ) -> Result<(), Hdf5Error> {
         let d = self.dataset(name)?;
-        for start in (0..n).step_by(WINDOW_ROWS as usize) {
-            let rows = WINDOW_ROWS.min(n - start);
-            let v = read(&d, start, rows).map_err(|e| lib_error(&self.path, name, e))?;
-            self.check_len(name, start, width * rows, v.len() as u64)?;
-            each(start, v)?;
-        }
-        Ok(())
+        let wire = d.datatype().ok().and_then(|dt| wire(&dt, false));
+        self.each_window(
+            name,
+            &d,
+            width,
+            out,
+            |start, raw, out| {
+                match (wire, raw) {
+                    (Some(w), Some(raw)) => gadget::decode_floats(raw, w.bytes, w.endian, out),
+                    _ => {
+                        let rows = (out.len() / width) as u64;
+                        let v = d
+                            .read_f64_rows(start, rows)
+                            .map_err(|e| lib_error(&self.path, name, e))?;
+                        self.check_len(name, start, out.len() as u64, v.len() as u64)?;
+                        out.copy_from_slice(&v);
+                    }
+                }
+                check(start, out)
+            },
+            wire.map(|w| w.bytes),
+        )
+    }
+
+    /// Reads the IDs of dataset `name` into `out`, as [`Self::read_floats`] reads floats:
+    /// unsigned integers straight from the window's bytes, anything else through the library.
+    fn read_ids(&self, name: &str, out: &mut [u64]) -> Result<(), Hdf5Error> {
+        let d = self.dataset(name)?;
+        let wire = d.datatype().ok().and_then(|dt| wire(&dt, true));
+        self.each_window(
+            name,
+            &d,
+            1,
+            out,
+            |start, raw, out| {
+                match (wire, raw) {
+                    (Some(w), Some(raw)) => gadget::decode_ids_into(raw, w.bytes, w.endian, out),
+                    _ => {
+                        let v = d
+                            .read_u64_rows(start, out.len() as u64)
+                            .map_err(|e| lib_error(&self.path, name, e))?;
+                        self.check_len(name, start, out.len() as u64, v.len() as u64)?;
+                        out.copy_from_slice(&v);
+                    }
+                }
+                Ok(())
+            },
+            wire.map(|w| w.bytes),
+        )
+    }
+
+    /// Splits `out` (`width` values to a row) into windows of [`WINDOW_ROWS`] rows and runs
+    /// `fill` on each in parallel, with its first row and, when the values are `bytes` wide on
+    /// disk, the window's raw bytes (checked to be exactly the window's). Returns the first
+    /// failure in file order.
+    fn each_window<U: Send>(
+        &self,
+        name: &str,
+        d: &Dataset,
+        width: usize,
+        out: &mut [U],
+        fill: impl Fn(u64, Option<&[u8]>, &mut [U]) -> Result<(), Hdf5Error> + Sync,
+        bytes: Option<usize>,
+    ) -> Result<(), Hdf5Error> {
+        let results: Vec<Result<(), Hdf5Error>> = out
+            .par_chunks_mut(WINDOW_ROWS as usize * width)
+            .enumerate()
+            .map(|(w, out)| {
+                let start = w as u64 * WINDOW_ROWS;
+                let raw = match bytes {
+                    Some(b) => {
+                        let rows = (out.len() / width) as u64;
+                        let raw = d
+                            .read_raw_rows(start, rows)
+                            .map_err(|e| lib_error(&self.path, name, e))?;
+                        self.check_len(name, start, (out.len() * b) as u64, raw.len() as u64)?;
+                        Some(raw)
+                    }
+                    None => None,
+                };
+                fill(start, raw.as_deref(), out)
+            })
+            .collect();
+        results.into_iter().collect()
     }
 
     fn check_len(&self, name: &str, start: u64, rows: u64, got: u64) -> Result<(), Hdf5Error> {
@@ -360,6 +453,57 @@ impl Hdf5Snapshot {
         }
         Ok(())
     }
+}
+
+/// How a dataset's values lie on disk when they can be decoded without the library: IEEE
+/// floats, or unsigned integers, of 4 or 8 bytes.
+#[derive(Clone, Copy)]
+struct Wire {
+    bytes: usize,
+    endian: Endian,
+}
+
+/// The [`Wire`] of datatype `dt`: floats (`integer` false) or unsigned integers (`integer`
+/// true) of the standard 4- or 8-byte layouts; `None` for anything the library must convert.
+fn wire(dt: &Datatype, integer: bool) -> Option<Wire> {
+    let order = |o: DatatypeByteOrder| match o {
+        DatatypeByteOrder::LittleEndian => Some(Endian::Little),
+        DatatypeByteOrder::BigEndian => Some(Endian::Big),
+        _ => None,
+    };
+    let (size, endian) = match (dt, integer) {
+        (
+            Datatype::FloatingPoint {
+                size,
+                byte_order,
+                layout,
+            },
+            false,
+        ) if (*size == 4 && *layout == FloatingPointLayout::IEEE754_BINARY32)
+            || (*size == 8 && *layout == FloatingPointLayout::IEEE754_BINARY64) =>
+        {
+            (*size, order(*byte_order)?)
+        }
+        (
+            Datatype::FixedPoint {
+                size,
+                byte_order,
+                layout,
+            },
+            true,
+        ) if matches!(size, 4 | 8)
+            && !layout.signed
+            && layout.bit_offset == 0
+            && u32::from(layout.bit_precision) == 8 * size =>
+        {
+            (*size, order(*byte_order)?)
+        }
+        _ => return None,
+    };
+    Some(Wire {
+        bytes: size as usize,
+        endian,
+    })
 }
 
 /// Which particle types to read.

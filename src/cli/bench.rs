@@ -57,7 +57,7 @@ pub struct FofBenchArgs {
     /// Also time the whole catalogue (FoF plus the unbinding of every group).
     #[arg(long)]
     pub unbind: bool,
-    /// Repeat the FoF this many times and report each.
+    /// Repeat the FoF this many times and report each (0 times the reading alone).
     #[arg(long, default_value_t = 3)]
     pub repeat: usize,
 }
@@ -163,12 +163,12 @@ fn run_fof(args: &FofBenchArgs) -> anyhow::Result<serde_json::Value> {
     let read_s = started.elapsed().as_secs_f64();
     let fof = FofParams::new(LinkingLength::Relative(args.b), 20)?;
     let mut fof_s = Vec::new();
-    let mut n_groups = 0;
-    for _ in 0..args.repeat.max(1) {
+    let mut n_groups = None;
+    for _ in 0..args.repeat {
         let t = Instant::now();
         let groups = find_groups(&snap.pos, &snap.ids, snap.box_mpc_h, &fof, &NoProgress)?;
         fof_s.push(t.elapsed().as_secs_f64());
-        n_groups = groups.len();
+        n_groups = Some(groups.len());
     }
     let mut doc = json!({
         "snapshot": snapshot.display().to_string(),

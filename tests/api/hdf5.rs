@@ -70,6 +70,11 @@ fn the_hdf5_and_binary_fixtures_hold_identical_particles_and_headers() {
 /// 3-vector box, `Scale-factor` beside a `Time` in internal units. `parts` files, each chunked,
 /// shuffled and deflated; returns the path of each.
 fn write_swift(dir: &Path, name: &str, parts: usize) -> Vec<PathBuf> {
+    write_swift_ids(dir, name, parts, false)
+}
+
+/// [`write_swift`], with the IDs stored as signed 64-bit integers when `signed_ids`.
+fn write_swift_ids(dir: &Path, name: &str, parts: usize, signed_ids: bool) -> Vec<PathBuf> {
     let b = binary("format1/snapshot_005");
     let h = &b.header;
     let hub = h.hubble_param;
@@ -139,8 +144,14 @@ fn write_swift(dir: &Path, name: &str, parts: usize) -> Vec<PathBuf> {
             .with_deflate(4)
             .set_attr("a-scale exponent", AttrValue::F32(0.0))
             .set_attr("h-scale exponent", AttrValue::F32(0.0));
-        pt.create_dataset("ParticleIDs")
-            .with_u64_data(&ids)
+        let id_data = pt.create_dataset("ParticleIDs");
+        let id_data = if signed_ids {
+            let signed: Vec<i64> = ids.iter().map(|&i| i as i64).collect();
+            id_data.with_i64_data(&signed)
+        } else {
+            id_data.with_u64_data(&ids)
+        };
+        id_data
             .with_shape(&[k])
             .with_chunks(&[4096])
             .with_shuffle()
@@ -242,6 +253,17 @@ fn a_swift_file_reads_back_to_the_binary_files_physics_and_a_split_reads_as_one(
         msg.contains("swift_005.1.hdf5") && msg.contains("missing"),
         "{msg}"
     );
+}
+
+#[test]
+fn signed_ids_which_the_library_converts_read_as_unsigned_ones_do() {
+    let dir = tempfile::tempdir().unwrap();
+    let unsigned = write_swift_ids(dir.path(), "unsigned", 1, false);
+    let signed = write_swift_ids(dir.path(), "signed", 1, true);
+    let units = SnapshotUnits::default();
+    let (a, _) = load_snapshot(&unsigned[0], &units, 1).unwrap();
+    let (b, _) = load_snapshot(&signed[0], &units, 1).unwrap();
+    assert!(a == b, "signed IDs read differently");
 }
 
 #[test]
@@ -413,6 +435,28 @@ fn impossible_values_are_refused_as_in_a_binary_file_naming_the_particle_and_the
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(err.contains(&want), "{}: {err}", bad.name);
     }
+}
+
+#[test]
+fn of_bad_values_in_several_read_windows_the_first_in_the_file_is_named() {
+    // 20 copies of 32³ particles: three windows of 2¹⁸ rows, read in parallel.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("tiled.hdf5");
+    let (first, later) = (300_000, 600_000);
+    std::fs::write(&path, bad_values::tiled_hdf5_with_nans(20, &[later, first])).unwrap();
+    let msg = format!(
+        "{:#}",
+        load_snapshot(&path, &SnapshotUnits::default(), 1).unwrap_err()
+    );
+    let want = format!(
+        "PartType1/Coordinates: particle {first} (ID {}): position x is NaN",
+        first + 1
+    );
+    assert!(msg.contains(&want), "{msg}");
+    std::fs::write(&path, bad_values::tiled_hdf5_with_nans(20, &[])).unwrap();
+    let (snap, _) = load_snapshot(&path, &SnapshotUnits::default(), 1).unwrap();
+    assert_eq!(snap.ids.len(), 20 << 15);
+    assert_eq!(snap.ids[later], later as u64 + 1);
 }
 
 #[test]

@@ -622,8 +622,9 @@ const WINDOW_VALUES: usize = 3 << 18;
 /// Values decoded per task: enough to outweigh a task's cost.
 const DECODE_CHUNK: usize = 1 << 15;
 
-/// Decodes 4- or 8-byte floats of byte order `e` into `out` (one per `fb` bytes), in parallel.
-fn decode_floats(bytes: &[u8], fb: usize, e: Endian, out: &mut [f64]) {
+/// Decodes 4- or 8-byte floats (`fb` bytes each) of byte order `e` into `out`, one per `fb`
+/// bytes, in parallel. The HDF5 reader decodes its raw windows with it too.
+pub fn decode_floats(bytes: &[u8], fb: usize, e: Endian, out: &mut [f64]) {
     out.par_chunks_mut(DECODE_CHUNK)
         .zip(bytes.par_chunks(DECODE_CHUNK * fb))
         .for_each(|(out, bytes)| {
@@ -643,11 +644,10 @@ fn decode_floats(bytes: &[u8], fb: usize, e: Endian, out: &mut [f64]) {
         });
 }
 
-/// The IDs of an ID record's payload, in parallel.
-fn decode_ids(bytes: &[u8], layout: Layout) -> Vec<u64> {
-    let (e, ib) = (layout.endian, usize::from(layout.id_bytes));
-    let mut ids = vec![0u64; bytes.len() / ib];
-    ids.par_chunks_mut(DECODE_CHUNK)
+/// Decodes unsigned 4- or 8-byte integers (`ib` bytes each) of byte order `e` into `out`, in
+/// parallel.
+pub fn decode_ids_into(bytes: &[u8], ib: usize, e: Endian, out: &mut [u64]) {
+    out.par_chunks_mut(DECODE_CHUNK)
         .zip(bytes.par_chunks(DECODE_CHUNK * ib))
         .for_each(|(out, bytes)| {
             let words = bytes.chunks_exact(ib);
@@ -661,6 +661,13 @@ fn decode_ids(bytes: &[u8], layout: Layout) -> Vec<u64> {
                     .for_each(|(v, c)| *v = e.u64(arr8(c, 0)));
             }
         });
+}
+
+/// The IDs of an ID record's payload, in parallel.
+fn decode_ids(bytes: &[u8], layout: Layout) -> Vec<u64> {
+    let ib = usize::from(layout.id_bytes);
+    let mut ids = vec![0u64; bytes.len() / ib];
+    decode_ids_into(bytes, ib, layout.endian, &mut ids);
     ids
 }
 

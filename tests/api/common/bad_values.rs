@@ -174,6 +174,35 @@ fn hdf5_bytes(p: &Hdf5Parts) -> Vec<u8> {
     f.finish().expect("HDF5 bytes")
 }
 
+/// An HDF5 file of the fixture's z = 50 particles repeated `copies` times (IDs 1, 2, …, so
+/// that they stay unique) with a NaN x position at each of the particles `nan_at`: a file of
+/// several read windows, for the rule that the first bad value in file order is the one named.
+pub fn tiled_hdf5_with_nans(copies: usize, nan_at: &[usize]) -> Vec<u8> {
+    let good = std::fs::read(FIXTURE).expect("fixture");
+    let (f, _) = gadget::read_file(&mut Cursor::new(&good)).expect("fixture");
+    let n = f.ids.len() * copies;
+    let tile = |v: &[[f64; 3]]| -> Vec<f32> {
+        (0..copies)
+            .flat_map(|_| v.iter().flatten().map(|&x| x as f32))
+            .collect()
+    };
+    let mut pos = tile(&f.pos);
+    for &i in nan_at {
+        pos[3 * i] = f32::NAN;
+    }
+    hdf5_bytes(&Hdf5Parts {
+        pos,
+        vel: tile(&f.vel),
+        ids: (1..=n as u32).collect(),
+        masses: None,
+        mass_table: f.header.mass[1],
+        time: f.header.time,
+        redshift: f.header.redshift,
+        total: n as u64,
+        box_size: f.header.box_size,
+    })
+}
+
 /// The same impossible values as [`bad_files`] in HDF5 files (GADGET-4 layout), refused in the
 /// same words, naming the dataset where the binary reader names the block; and, first, the
 /// file with nothing wrong (message empty).
