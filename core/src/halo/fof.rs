@@ -517,7 +517,9 @@ fn sort_into_columns(pos: &[[f64; 3]], grid: &Grid) -> (Vec<Particle>, Vec<u32>)
             }
         })
         .collect();
-    let mut parts = vec![Particle::default(); pos.len()];
+    // Written in parallel: first touching 32 bytes a particle costs as much as the scatter.
+    let mut parts: Vec<Particle> = Vec::new();
+    parts.par_extend(rayon::iter::repeat_n(Particle::default(), pos.len()));
     split_lengths(
         &mut parts,
         bounds
