@@ -36,6 +36,7 @@
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 
+use multiversion::multiversion;
 use rayon::prelude::*;
 use thiserror::Error;
 
@@ -411,7 +412,7 @@ impl PotentialTree {
         let own = leaf.start as usize..leaf.end as usize;
         for t in own.clone() {
             let x = self.pos[t];
-            let mut sum = walk.cell_sum(&x, eps2) + walk.particle_sum(&x, eps2);
+            let mut sum = cell_sum(&walk.cells, &x, eps2) + particle_sum(&walk.particles, &x, eps2);
             for j in own.clone() {
                 if j != t {
                     let p = self.pos[j];
@@ -476,39 +477,41 @@ impl Walk {
             self.particles.push([0.0; 4]);
         }
     }
+}
 
-    /// Σ over the cells of the softened kernel expanded to second order about each centre of
-    /// mass: M/D + ½(3 dᵀS d/D⁵ − tr S/D³), D² = |x − c|² + ε².
-    fn cell_sum(&self, x: &[f64; 3], eps2: f64) -> f64 {
-        let mut acc = [0.0; LANES];
-        for group in self.cells.chunks_exact(LANES) {
-            for (a, c) in acc.iter_mut().zip(group) {
-                let (dx, dy, dz) = (x[0] - c[0], x[1] - c[1], x[2] - c[2]);
-                let inv = 1.0 / (dx * dx + dy * dy + dz * dz + eps2).sqrt();
-                let inv2 = inv * inv;
-                let dsd = c[4] * dx * dx
-                    + c[5] * dy * dy
-                    + c[6] * dz * dz
-                    + c[7] * dx * dy
-                    + c[8] * dx * dz
-                    + c[9] * dy * dz;
-                *a += c[3] * inv + inv * inv2 * (3.0 * dsd * inv2 - c[10]);
-            }
+/// Σ over the cells of the softened kernel expanded to second order about each centre of
+/// mass: M/D + ½(3 dᵀS d/D⁵ − tr S/D³), D² = |x − c|² + ε².
+#[multiversion(targets("x86_64+avx512f+avx2+avx", "x86_64+avx2+avx"))]
+fn cell_sum(cells: &[[f64; 11]], x: &[f64; 3], eps2: f64) -> f64 {
+    let mut acc = [0.0; LANES];
+    for group in cells.chunks_exact(LANES) {
+        for (a, c) in acc.iter_mut().zip(group) {
+            let (dx, dy, dz) = (x[0] - c[0], x[1] - c[1], x[2] - c[2]);
+            let inv = 1.0 / (dx * dx + dy * dy + dz * dz + eps2).sqrt();
+            let inv2 = inv * inv;
+            let dsd = c[4] * dx * dx
+                + c[5] * dy * dy
+                + c[6] * dz * dz
+                + c[7] * dx * dy
+                + c[8] * dx * dz
+                + c[9] * dy * dz;
+            *a += c[3] * inv + inv * inv2 * (3.0 * dsd * inv2 - c[10]);
         }
-        (acc[0] + acc[1]) + (acc[2] + acc[3])
     }
+    (acc[0] + acc[1]) + (acc[2] + acc[3])
+}
 
-    /// Σ m_j / sqrt(|x − x_j|² + ε²) over the particles.
-    fn particle_sum(&self, x: &[f64; 3], eps2: f64) -> f64 {
-        let mut acc = [0.0; LANES];
-        for group in self.particles.chunks_exact(LANES) {
-            for (a, p) in acc.iter_mut().zip(group) {
-                let (dx, dy, dz) = (x[0] - p[0], x[1] - p[1], x[2] - p[2]);
-                *a += p[3] / (dx * dx + dy * dy + dz * dz + eps2).sqrt();
-            }
+/// Σ m_j / sqrt(|x − x_j|² + ε²) over the particles.
+#[multiversion(targets("x86_64+avx512f+avx2+avx", "x86_64+avx2+avx"))]
+fn particle_sum(particles: &[[f64; 4]], x: &[f64; 3], eps2: f64) -> f64 {
+    let mut acc = [0.0; LANES];
+    for group in particles.chunks_exact(LANES) {
+        for (a, p) in acc.iter_mut().zip(group) {
+            let (dx, dy, dz) = (x[0] - p[0], x[1] - p[1], x[2] - p[2]);
+            *a += p[3] / (dx * dx + dy * dy + dz * dz + eps2).sqrt();
         }
-        (acc[0] + acc[1]) + (acc[2] + acc[3])
     }
+    (acc[0] + acc[1]) + (acc[2] + acc[3])
 }
 
 /// Mass, centre of mass and second moment about it of the particles `items`. The centre of mass
@@ -601,10 +604,16 @@ pub fn direct_potentials(
 /// Targets summed together by [`direct_potentials`]. Each has its own sum, added to in the same
 /// order as alone, so the results are the same; the lanes let the compiler use vector
 /// instructions and overlap the square roots, divisions and additions of different targets.
+///
+/// The sums are also compiled for wider vectors (AVX2, AVX-512), chosen at run time when the
+/// processor has them. The bits do not change: the operations and their order are the same,
+/// square roots and divisions are correctly rounded at any width, and nothing is fused into a
+/// multiply-add (Rust never contracts floating-point expressions).
 const TARGETS: usize = 8;
 
 /// `out[k]` = ψ of target `first + k` (`out` holds at most [`TARGETS`]), each sum over the
 /// other particles in index order.
+#[multiversion(targets("x86_64+avx512f+avx2+avx", "x86_64+avx2+avx"))]
 fn direct_block(pos: &[[f64; 3]], mass: &[f64], eps2: f64, first: usize, out: &mut [f64]) {
     let n = pos.len();
     // Lanes past the end repeat the last particle; their sums are dropped.

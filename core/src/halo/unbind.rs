@@ -38,6 +38,7 @@
 
 use std::ops::Range;
 
+use multiversion::multiversion;
 use rayon::prelude::*;
 use thiserror::Error;
 
@@ -212,6 +213,16 @@ fn over_chunks<T: Send>(n: usize, f: impl Fn(Range<usize>) -> T + Sync + Send) -
     }
 }
 
+/// Adds `sign_gm / sqrt(|x − y|² + ε²)` to `psi` at every position `x` (given by axis). Compiled
+/// for wider vectors too, with the same bits (see [`super::tree`]'s direct sums).
+#[multiversion(targets("x86_64+avx512f+avx2+avx", "x86_64+avx2+avx"))]
+fn add_term(psi: &mut [f64], [ax, ay, az]: [&[f64]; 3], y: [f64; 3], sign_gm: f64, eps2: f64) {
+    for (((p, &x0), &x1), &x2) in psi.iter_mut().zip(ax).zip(ay).zip(az) {
+        let r2 = (x0 - y[0]).powi(2) + (x1 - y[1]).powi(2) + (x2 - y[2]).powi(2);
+        *p += sign_gm / (r2 + eps2).sqrt();
+    }
+}
+
 /// What one chunk of a pass found: removed members to re-admit, and the most unbound member
 /// of B (energy, index).
 struct ChunkScan {
@@ -372,10 +383,7 @@ pub fn unbind_group(
                     // the loop.
                     let own = j.checked_sub(first).filter(|&k| k < psi.len());
                     let kept = own.map(|k| psi[k]);
-                    for (((p, &x0), &x1), &x2) in psi.iter_mut().zip(ax).zip(ay).zip(az) {
-                        let r2 = (x0 - y[0]).powi(2) + (x1 - y[1]).powi(2) + (x2 - y[2]).powi(2);
-                        *p += sign_gm / (r2 + eps2).sqrt();
-                    }
+                    add_term(psi, [ax, ay, az], y, sign_gm, eps2);
                     if let (Some(k), Some(v)) = (own, kept) {
                         psi[k] = v;
                     }

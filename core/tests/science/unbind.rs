@@ -145,6 +145,23 @@ fn test_sets() -> Vec<NamedSet> {
 }
 
 #[test]
+fn direct_sums_are_bit_for_bit_the_plain_loop_in_index_order() {
+    // The sums run eight targets at a time and, where the processor has them, on AVX2 or
+    // AVX-512 vectors: none of that may change a bit of any potential.
+    for (name, pos, mass) in test_sets() {
+        for eps in [0.005, 0.3] {
+            let plain = brute_force(&pos, &mass, eps);
+            let direct = tree::direct_potentials(&pos, &mass, eps, &NoProgress).unwrap();
+            let differ = plain
+                .iter()
+                .zip(&direct)
+                .filter(|(a, b)| a.to_bits() != b.to_bits());
+            assert_eq!(differ.count(), 0, "{name}, ε = {eps}");
+        }
+    }
+}
+
+#[test]
 fn tree_potentials_match_direct_summation() {
     let eps = 0.005;
     for (name, pos, mass) in test_sets() {
