@@ -44,6 +44,7 @@
 //! against them the spins L = a ε 𝒟 I differ by at most 2.2e-7 (relative, per halo), the
 //! third-order terms by 1.2e-5, δ0 and λ1 by 2e-8, and every table entry by 1e-6.
 
+use multiversion::multiversion;
 use rayon::prelude::*;
 use rustfft::num_complex::Complex64;
 use rustfft::{Fft, FftPlanner};
@@ -362,10 +363,7 @@ pub(super) fn smoothed(
                 for (m, wm) in windows.iter().enumerate() {
                     tally.progress.check()?;
                     for (a, buf) in bufs.iter_mut().enumerate() {
-                        buf.fill(Complex64::default());
-                        for e in &placed {
-                            buf[e.node] += e.c[a] * wm[e.n2];
-                        }
+                        spread(buf, &placed, a, wm);
                         // Rows fx ∈ [−N/2, N/2] hold the modes: transform those along fy.
                         let low = (hn as usize + 1) * m_side;
                         let high = (m_side - hn as usize) * m_side;
@@ -450,6 +448,17 @@ fn place_plane(
     out
 }
 
+/// `buf` = component `a` of the plane's modes `placed`, each times the term's window `wm` at its
+/// |k|². Compiled for wider vectors too: the same operations in the same order, so the same
+/// bits (as the unbinding's sums, see [`crate::halo::tree`]).
+#[multiversion(targets("x86_64+avx512f+avx2+avx", "x86_64+avx2+avx"))]
+fn spread(buf: &mut [Complex64], placed: &[Placed], a: usize, wm: &[f64]) {
+    buf.fill(Complex64::default());
+    for e in placed {
+        buf[e.node] += e.c[a] * wm[e.n2];
+    }
+}
+
 /// `dst` = `src` transposed, both m × m.
 fn transpose(src: &[Complex64], dst: &mut [Complex64], m: usize) {
     const TILE: usize = 16;
@@ -465,8 +474,8 @@ fn transpose(src: &[Complex64], dst: &mut [Complex64], m: usize) {
 }
 
 /// Σ_XY φ^(dx)(x − X) φ^(dy)(y − Y) g[Y][X] for (dx, dy) = (0,0), (1,0), (0,1), (2,0),
-/// (1,1), (0,2).
-#[inline]
+/// (1,1), (0,2). Compiled for wider vectors too, with the same bits (see [`spread`]).
+#[multiversion(targets("x86_64+avx512f+avx2+avx", "x86_64+avx2+avx"))]
 fn contract(g: &[Complex64], m: usize, loc: &Located) -> [Complex64; 6] {
     let [wx, wy] = &loc.weights;
     let mut c = [Complex64::default(); 6];
