@@ -36,6 +36,7 @@ pub mod results;
 pub mod routes;
 pub mod server;
 pub mod simulations;
+pub mod slurm;
 pub mod snapshots;
 pub mod store;
 pub mod uploads;

@@ -16,3 +16,4 @@ mod service_hdf5;
 mod service_jobs;
 mod service_load;
 mod service_snapshots;
+mod slurm;

@@ -11,6 +11,7 @@ use serde_json::Value;
 
 pub mod bad_values;
 pub mod contract;
+pub mod slurm;
 
 pub fn ttt() -> Command {
     Command::new(env!("CARGO_BIN_EXE_ttt"))
