@@ -50,6 +50,30 @@ pub struct ServeArgs {
         value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..)
     )]
     pub max_uploads_per_token: usize,
+    /// Where jobs run: `local` (a child process of the server) or `slurm` (a Slurm batch job
+    /// each, through `sbatch`; the job directory must be on a filesystem the nodes share).
+    #[arg(long, value_enum, default_value_t = ExecutorArg::Local)]
+    pub executor: ExecutorArg,
+    /// With `--executor slurm`: the partition to submit to (default: Slurm's default).
+    #[arg(long, value_name = "PARTITION")]
+    pub slurm_partition: Option<String>,
+    /// With `--executor slurm`: a further `sbatch` option, one argument each (repeatable),
+    /// e.g. `--slurm-arg=--account=astro`.
+    #[arg(long, value_name = "ARG", allow_hyphen_values = true)]
+    pub slurm_arg: Vec<String>,
+    /// Where job directories are made (default: `DATA/jobs`); with `--executor slurm`, on a
+    /// filesystem the compute nodes share.
+    #[arg(long, value_name = "DIR")]
+    pub job_dir: Option<PathBuf>,
+}
+
+/// `--executor`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ExecutorArg {
+    /// A child process of the server.
+    Local,
+    /// A Slurm batch job.
+    Slurm,
 }
 
 /// `--job-memory`: bytes, or `None` for `unlimited`.
@@ -70,10 +94,27 @@ pub fn run_serve(args: &ServeArgs) -> anyhow::Result<()> {
     init_tracing();
     let cpus = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
     let workers = args.workers.map_or(cpus, usize::from);
-    let job_memory_bytes = args.job_memory.map_or_else(
-        || service::executor::machine_memory().map(|m| m / workers as u64),
-        |m| m.0,
-    );
+    // A Slurm job asks for `--job-memory` only when given: the server's own memory says
+    // nothing of the nodes'.
+    let job_memory_bytes = match (args.job_memory, args.executor) {
+        (Some(m), _) => m.0,
+        (None, ExecutorArg::Local) => {
+            service::executor::machine_memory().map(|m| m / workers as u64)
+        }
+        (None, ExecutorArg::Slurm) => None,
+    };
+    let executor = match args.executor {
+        ExecutorArg::Local => service::ExecutorKind::Local,
+        ExecutorArg::Slurm => service::ExecutorKind::Slurm {
+            partition: args.slurm_partition.clone(),
+            args: args.slurm_arg.clone(),
+        },
+    };
+    if args.executor == ExecutorArg::Local
+        && (args.slurm_partition.is_some() || !args.slurm_arg.is_empty())
+    {
+        anyhow::bail!("--slurm-partition and --slurm-arg need --executor slurm");
+    }
     let job_threads = args.job_threads.map_or(cpus, usize::from);
     let config = Config {
         bind: args.bind,
@@ -84,6 +125,8 @@ pub fn run_serve(args: &ServeArgs) -> anyhow::Result<()> {
         job_threads,
         upload_idle_timeout: std::time::Duration::from_secs(args.upload_idle_timeout),
         max_uploads_per_token: args.max_uploads_per_token,
+        executor,
+        job_dir: args.job_dir.clone(),
     };
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()

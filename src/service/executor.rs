@@ -135,7 +135,7 @@ pub trait JobEvents {
 /// Limits and identity of an executor, for `/readyz` and `/metrics`.
 #[derive(Debug, Clone, Serialize)]
 pub struct ExecutorInfo {
-    /// `"local-process"`.
+    /// `"local-process"` or `"slurm"`.
     pub kind: &'static str,
     /// Each job's address-space limit in bytes (`null`: none).
     pub job_memory_bytes: Option<u64>,
@@ -165,7 +165,9 @@ pub struct LocalProcess {
 }
 
 impl LocalProcess {
-    /// Removes job directories a previous run left behind (no child runs at start-up).
+    /// Removes job directories a previous run left behind (no child runs at start-up): only
+    /// directories named by a job id, since `--job-dir` may be a directory that holds other
+    /// things too.
     ///
     /// # Errors
     /// When the directory cannot be listed or cleared.
@@ -175,8 +177,14 @@ impl LocalProcess {
             Ok(entries) => {
                 for entry in entries {
                     let entry = entry?;
-                    std::fs::remove_dir_all(entry.path())?;
-                    removed += 1;
+                    let is_job = entry
+                        .file_name()
+                        .to_str()
+                        .is_some_and(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()));
+                    if is_job && entry.file_type()?.is_dir() {
+                        std::fs::remove_dir_all(entry.path())?;
+                        removed += 1;
+                    }
                 }
             }
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
@@ -343,7 +351,7 @@ impl Executor for LocalProcess {
     }
 }
 
-fn write_input(dir: &Path, input: &JobInput) -> anyhow::Result<()> {
+pub(super) fn write_input(dir: &Path, input: &JobInput) -> anyhow::Result<()> {
     if dir.exists() {
         std::fs::remove_dir_all(dir).with_context(|| format!("clearing {}", dir.display()))?;
     }
@@ -374,7 +382,7 @@ fn terminate(child: &mut Child) -> std::io::Result<std::process::ExitStatus> {
 }
 
 /// The last [`STDERR_TAIL_BYTES`] of a stream, read to its end.
-fn tail(mut stream: impl Read) -> String {
+pub(super) fn tail(mut stream: impl Read) -> String {
     let mut kept: Vec<u8> = Vec::new();
     let mut buf = [0u8; 4096];
     loop {

@@ -86,6 +86,24 @@ pub struct Config {
     pub upload_idle_timeout: Duration,
     /// Uploads one token may have in progress at once; more get 429.
     pub max_uploads_per_token: usize,
+    /// Where jobs run.
+    pub executor: ExecutorKind,
+    /// Where job directories are made (`None`: `DATA/jobs`).
+    pub job_dir: Option<PathBuf>,
+}
+
+/// Where jobs run (`ttt serve --executor`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ExecutorKind {
+    /// A child process of the server ([`executor::LocalProcess`]).
+    Local,
+    /// A Slurm batch job each ([`slurm::SlurmExecutor`]).
+    Slurm {
+        /// `--partition`, else Slurm's default.
+        partition: Option<String>,
+        /// Further `sbatch` options.
+        args: Vec<String>,
+    },
 }
 
 /// What every handler shares.
@@ -191,18 +209,44 @@ impl Service {
         if orphans > 0 {
             tracing::warn!(orphans, "removed stored files no snapshot refers to");
         }
+        let program =
+            std::env::current_exe().context("finding the ttt binary for job processes")?;
+        let jobs_dir = config
+            .job_dir
+            .clone()
+            .unwrap_or_else(|| config.data_dir.join("jobs"));
         let local = executor::LocalProcess {
-            program: std::env::current_exe().context("finding the ttt binary for job processes")?,
-            jobs_dir: config.data_dir.join("jobs"),
+            program: program.clone(),
+            jobs_dir: jobs_dir.clone(),
             memory_bytes: config.job_memory_bytes,
             threads: config.job_threads,
         };
+        // No job runs at start-up (interrupted ones went back to the queue), so any job
+        // directory left behind is stale, for either executor.
         let stale = local
             .sweep()
             .with_context(|| format!("clearing {}", local.jobs_dir.display()))?;
         if stale > 0 {
             tracing::warn!(stale, "removed job directories of interrupted jobs");
         }
+        let executor: std::sync::Arc<dyn executor::Executor> = match &config.executor {
+            ExecutorKind::Local => std::sync::Arc::new(local),
+            ExecutorKind::Slurm { partition, args } => {
+                std::fs::create_dir_all(&jobs_dir)
+                    .with_context(|| format!("creating {}", jobs_dir.display()))?;
+                std::sync::Arc::new(slurm::SlurmExecutor {
+                    slurm: slurm::Slurm {
+                        conf: None,
+                        partition: partition.clone(),
+                        extra_args: args.clone(),
+                    },
+                    program,
+                    jobs_dir,
+                    memory_bytes: config.job_memory_bytes,
+                    threads: config.job_threads,
+                })
+            }
+        };
         let listener = tokio::net::TcpListener::bind(config.bind)
             .await
             .with_context(|| format!("binding {}", config.bind))?;
@@ -213,7 +257,7 @@ impl Service {
                 config: std::sync::Arc::new(config),
                 workers: std::sync::Arc::default(),
                 uploads: std::sync::Arc::new(uploads),
-                executor: std::sync::Arc::new(local),
+                executor,
             },
         })
     }
@@ -306,6 +350,8 @@ mod tests {
             job_threads: 1,
             upload_idle_timeout: limits::DEFAULT_UPLOAD_IDLE_TIMEOUT,
             max_uploads_per_token: limits::DEFAULT_MAX_UPLOADS_PER_TOKEN,
+            executor: ExecutorKind::Local,
+            job_dir: None,
         };
         let executor = executor::LocalProcess {
             program: std::path::PathBuf::from("ttt"),

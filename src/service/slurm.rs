@@ -14,8 +14,15 @@
 //! left in its directory.
 
 use std::ffi::OsString;
+use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
+use std::time::{Duration, Instant};
+
+use super::executor::{
+    ChildMessage, ExecOutcome, Executor, ExecutorInfo, JobEvents, JobInput, RESULT_FILE,
+    StopRequest, tail, write_input,
+};
 
 /// A job's state as Slurm names it (`JobState` of `scontrol show job`, `%T` of `squeue`).
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -319,6 +326,221 @@ impl Slurm {
                 command: format!("scancel {id}"),
                 detail: stderr.trim().to_string(),
             })
+        }
+    }
+}
+
+/// How often a running Slurm job's state and output are looked at.
+const POLL: Duration = Duration::from_millis(500);
+/// How long `scontrol` may keep failing before the job is given up as lost.
+const LOST_AFTER: Duration = Duration::from_secs(120);
+/// How long a cancelled job may take to leave Slurm's running states.
+const CANCEL_WAIT: Duration = Duration::from_secs(30);
+/// The batch script's output (the child's JSON lines and its stderr) in the job directory.
+pub const OUTPUT_FILE: &str = "slurm-out.txt";
+
+/// Each job as a Slurm batch job running `ttt job run DIR`, the local executor's entry point,
+/// on a compute node. The job directory (`--job-dir`, on a filesystem the nodes share) holds
+/// `input.json`, the batch script `run.sh`, the child's output and finally `result.json`; the
+/// server reads progress and the result from there, so the nodes need neither the database
+/// nor a network path to the server.
+#[derive(Debug, Clone)]
+pub struct SlurmExecutor {
+    /// How to reach Slurm, and the submission options.
+    pub slurm: Slurm,
+    /// The `ttt` binary (the same path on the nodes).
+    pub program: PathBuf,
+    /// Where job directories are made.
+    pub jobs_dir: PathBuf,
+    /// Memory each job asks for (`--mem`), bytes; `None`: the partition's default.
+    pub memory_bytes: Option<u64>,
+    /// CPUs each job asks for (`--cpus-per-task`) and its analysis' threads.
+    pub threads: usize,
+}
+
+/// `text` quoted for `sh`.
+fn shell_quote(text: &str) -> String {
+    format!("'{}'", text.replace('\'', "'\\''"))
+}
+
+/// The complete lines added to `path` since `offset` (which moves past them).
+fn new_lines(path: &Path, offset: &mut u64) -> Vec<String> {
+    let Ok(mut f) = std::fs::File::open(path) else {
+        return Vec::new();
+    };
+    let mut buf = Vec::new();
+    if f.seek(SeekFrom::Start(*offset)).is_err() || f.read_to_end(&mut buf).is_err() {
+        return Vec::new();
+    }
+    let Some(end) = buf.iter().rposition(|&b| b == b'\n') else {
+        return Vec::new();
+    };
+    *offset += end as u64 + 1;
+    String::from_utf8_lossy(&buf[..end])
+        .lines()
+        .map(str::to_string)
+        .collect()
+}
+
+impl SlurmExecutor {
+    fn run_in(&self, dir: &Path, input: &JobInput, events: &dyn JobEvents) -> ExecOutcome {
+        if let Err(e) = write_input(dir, input) {
+            return ExecOutcome::Failed(format!("preparing the job's directory: {e:#}"));
+        }
+        let script = dir.join("run.sh");
+        let body = format!(
+            "#!/bin/sh\nexec {} job run {} --threads {}\n",
+            shell_quote(&self.program.display().to_string()),
+            shell_quote(&dir.display().to_string()),
+            self.threads
+        );
+        if let Err(e) = std::fs::write(&script, body) {
+            return ExecOutcome::Failed(format!("writing the job's batch script: {e}"));
+        }
+        let mut options = vec![
+            format!("--job-name=ttt-job-{}", input.job),
+            format!("--cpus-per-task={}", self.threads),
+        ];
+        if let Some(bytes) = self.memory_bytes {
+            options.push(format!("--mem={}M", bytes.div_ceil(1 << 20)));
+        }
+        let id = match self.slurm.submit(&script, dir, &options) {
+            Ok(id) => id,
+            Err(e) => return ExecOutcome::Failed(e.to_string()),
+        };
+        tracing::info!(job = input.job, slurm_job = id, "submitted to Slurm");
+        let output = dir.join(OUTPUT_FILE);
+        let mut offset = 0;
+        let mut verdict: Option<ChildMessage> = None;
+        let mut read_output = |verdict: &mut Option<ChildMessage>| {
+            for line in new_lines(&output, &mut offset) {
+                match serde_json::from_str::<ChildMessage>(&line) {
+                    Ok(ChildMessage::Progress { stage, fraction }) => {
+                        events.progress(&stage, fraction);
+                    }
+                    Ok(message) => *verdict = Some(message),
+                    Err(_) => {}
+                }
+            }
+        };
+        let mut failing_since: Option<Instant> = None;
+        loop {
+            let record = match self.slurm.job(id) {
+                Ok(record) => {
+                    failing_since = None;
+                    record
+                }
+                Err(e) => {
+                    let since = *failing_since.get_or_insert_with(Instant::now);
+                    if since.elapsed() > LOST_AFTER {
+                        return ExecOutcome::Failed(format!("lost track of Slurm job {id}: {e}"));
+                    }
+                    std::thread::sleep(POLL);
+                    continue;
+                }
+            };
+            // Said on every poll while it waits (the worker writes it at most so often), and
+            // before the cancel check, whose own write would otherwise keep a new stage out.
+            if let Some(r) = &record
+                && r.state.is_waiting()
+            {
+                let why = r
+                    .reason
+                    .as_deref()
+                    .map(|w| format!(": {w}"))
+                    .unwrap_or_default();
+                events.progress(&format!("waiting in Slurm (job {id}){why}"), 0.0);
+            }
+            read_output(&mut verdict);
+            if let Some(request) = events.stop_requested() {
+                if let Err(e) = self.slurm.cancel(id) {
+                    tracing::warn!(job = input.job, slurm_job = id, error = %e, "scancel failed");
+                }
+                let deadline = Instant::now() + CANCEL_WAIT;
+                while Instant::now() < deadline
+                    && matches!(self.slurm.job(id), Ok(Some(r)) if !r.state.is_final())
+                {
+                    std::thread::sleep(POLL);
+                }
+                return match request {
+                    StopRequest::Cancel => ExecOutcome::Cancelled,
+                    StopRequest::Shutdown => ExecOutcome::Interrupted,
+                };
+            }
+            match record {
+                Some(r) if r.state.is_final() => {
+                    read_output(&mut verdict);
+                    return self.conclude(dir, id, Some(&r), verdict);
+                }
+                Some(_) => {}
+                // Slurm no longer knows it: ended long enough ago to be purged.
+                None => {
+                    read_output(&mut verdict);
+                    return self.conclude(dir, id, None, verdict);
+                }
+            }
+            std::thread::sleep(POLL);
+        }
+    }
+
+    /// The outcome of Slurm job `id` that has ended: the child's verdict when it gave one, else
+    /// Slurm's account of the end.
+    fn conclude(
+        &self,
+        dir: &Path,
+        id: u64,
+        record: Option<&JobRecord>,
+        verdict: Option<ChildMessage>,
+    ) -> ExecOutcome {
+        let completed = record.is_none_or(|r| r.state == SlurmState::Completed);
+        match verdict {
+            Some(ChildMessage::Succeeded { timings }) if completed => {
+                match std::fs::read_to_string(dir.join(RESULT_FILE)) {
+                    Ok(document) => ExecOutcome::Succeeded {
+                        document,
+                        timings: timings.to_string(),
+                    },
+                    Err(e) => ExecOutcome::Failed(format!(
+                        "the analysis process wrote no result document: {e}"
+                    )),
+                }
+            }
+            Some(ChildMessage::Failed { error }) => ExecOutcome::Failed(error),
+            _ => {
+                let why = record.and_then(JobRecord::failure).unwrap_or_else(|| {
+                    format!("Slurm job {id} ended without the analysis' verdict")
+                });
+                let output = std::fs::File::open(dir.join(OUTPUT_FILE))
+                    .map(tail)
+                    .unwrap_or_default();
+                let output = output.trim();
+                if output.is_empty() {
+                    ExecOutcome::Failed(why)
+                } else {
+                    ExecOutcome::Failed(format!("{why}; its output ended with: {output}"))
+                }
+            }
+        }
+    }
+}
+
+impl Executor for SlurmExecutor {
+    fn execute(&self, input: &JobInput, events: &dyn JobEvents) -> ExecOutcome {
+        let dir = self.jobs_dir.join(input.job.to_string());
+        let outcome = self.run_in(&dir, input, events);
+        if let Err(e) = std::fs::remove_dir_all(&dir)
+            && e.kind() != std::io::ErrorKind::NotFound
+        {
+            tracing::warn!(job = input.job, error = %e, "removing the job's directory failed");
+        }
+        outcome
+    }
+
+    fn info(&self) -> ExecutorInfo {
+        ExecutorInfo {
+            kind: "slurm",
+            job_memory_bytes: self.memory_bytes,
+            job_threads: self.threads,
         }
     }
 }

@@ -12,14 +12,14 @@ use crate::common::{
 use serde_json::{Value, json};
 
 const LABELS: [&str; 6] = ["z50", "z3", "z1.2", "z0.6", "z0.2", "z0"];
-const SPEC: &str = r#"{"haloes": {"softening": 0.011}}"#;
+pub(crate) const SPEC: &str = r#"{"haloes": {"softening": 0.011}}"#;
 
 /// The fixture's binary snapshot number `i`.
 fn fixture(i: usize) -> PathBuf {
     crate::common::fixture(&format!("format1/snapshot_{i:03}"))
 }
 
-fn put_snapshots(data: &Path, simulation: i64) -> Vec<String> {
+pub(crate) fn put_snapshots(data: &Path, simulation: i64) -> Vec<String> {
     let files: Vec<Vec<u8>> = (0..LABELS.len())
         .map(|i| std::fs::read(fixture(i)).unwrap())
         .collect();
@@ -68,7 +68,7 @@ fn put_labels(data: &Path, simulation: i64, files: &[&[u8]]) -> Vec<String> {
 }
 
 /// `ttt analyze --out` on the fixture with `spec_text`: the reference document.
-fn analyze_reference(dir: &Path, spec_text: &str) -> String {
+pub(crate) fn analyze_reference(dir: &Path, spec_text: &str) -> String {
     let spec = dir.join("spec.json");
     std::fs::write(&spec, spec_text).unwrap();
     let out = dir.join("doc.json");
@@ -89,7 +89,7 @@ fn analyze_reference(dir: &Path, spec_text: &str) -> String {
     std::fs::read_to_string(out).unwrap()
 }
 
-fn submit(client: &Client, token: &str, simulation: i64, spec: Value) -> Reply {
+pub(crate) fn submit(client: &Client, token: &str, simulation: i64, spec: Value) -> Reply {
     client.post_json(
         "/v1/jobs",
         token,

@@ -1,13 +1,17 @@
-//! What the service reads from Slurm, read from a live single-node cluster: a submitted job's
-//! id, its states from pending to completed, a failing job's exit code, a refusal in Slurm's
-//! own words, and a cancel.
+//! Slurm, live, on a single-node cluster the test starts: what the service reads from it (a
+//! submitted job's id, its states from pending to completed, a failing job's exit code, a
+//! refusal in Slurm's own words, a cancel), and jobs run through `ttt serve --executor slurm`.
 
 use std::path::Path;
+use std::process::Command;
 use std::time::{Duration, Instant};
 
+use serde_json::json;
 use tidal_torque::service::slurm::{JobRecord, Slurm, SlurmError, SlurmState};
 
 use crate::common::slurm::Cluster;
+use crate::common::{Client, Server, data_dir, token, wait_finished, wait_job};
+use crate::service_jobs::{SPEC, analyze_reference, put_snapshots, submit};
 
 fn script(dir: &Path, name: &str, body: &str) -> std::path::PathBuf {
     use std::os::unix::fs::PermissionsExt;
@@ -103,4 +107,93 @@ fn jobs_on_a_live_cluster_are_read_from_submission_to_their_end() {
 
     // An id Slurm never had.
     assert_eq!(slurm.job(999_999).unwrap(), None);
+}
+
+/// Jobs in Slurm's queue (any state), as `squeue` lists them.
+fn queued(cluster: &Cluster) -> String {
+    let out = Command::new("squeue")
+        .args(["-h", "-o", "%i %T"])
+        .env("SLURM_CONF", cluster.conf())
+        .output()
+        .unwrap();
+    String::from_utf8_lossy(&out.stdout).trim().to_string()
+}
+
+#[test]
+fn a_job_run_through_slurm_gives_the_local_executors_bytes_and_cancels() {
+    let cluster = Cluster::start();
+    let (dir, data) = data_dir();
+    let alice = token(&data, "alice", false);
+    let reference = analyze_reference(dir.path(), SPEC);
+    let conf = cluster.conf();
+    let server = Server::start_with_env(
+        &data,
+        &[
+            "--executor",
+            "slurm",
+            "--slurm-partition",
+            "debug",
+            "--slurm-arg=--job-name=ignored-for-ours",
+            "--job-memory",
+            "2GiB",
+            "--job-threads",
+            "1",
+        ],
+        &[("SLURM_CONF", conf.as_path())],
+    );
+    let client = Client::new(&server);
+    let ready = client.get("/readyz", None).ok(200);
+    assert_eq!(ready["executor"]["kind"], "slurm", "{ready}");
+    let sim = client.post_json("/v1/simulations", &alice, &json!({"name": "tcdm-32"}));
+    let sim_id = sim.ok(201)["id"].as_i64().unwrap();
+    put_snapshots(&data, sim_id);
+    let spec: serde_json::Value = serde_json::from_str(SPEC).unwrap();
+
+    let id = submit(&client, &alice, sim_id, spec.clone()).ok(202)["id"]
+        .as_i64()
+        .unwrap();
+    let done = wait_finished(&client, &alice, id);
+    assert_eq!(done["status"], "succeeded", "{done}\n{}", cluster.logs());
+    let result = client.get(&format!("/v1/jobs/{id}/result"), Some(&alice));
+    assert_eq!(result.status, 200);
+    assert!(
+        result.body == reference,
+        "the Slurm job's document differs from ttt analyze's"
+    );
+
+    // While the node is taken, a job waits in Slurm and says why; cancelled, its Slurm job
+    // goes too.
+    let slurm = Slurm {
+        conf: Some(cluster.conf()),
+        ..Slurm::default()
+    };
+    let work = cluster.work_dir("blocker");
+    let sleeps = script(&work, "sleeps.sh", "sleep 300");
+    let most = format!("--mem={}", cluster.memory_mb - 1024);
+    let blocker = slurm
+        .submit(&sleeps, &work, std::slice::from_ref(&most))
+        .unwrap();
+    wait_for(&slurm, blocker, |r| r.state == SlurmState::Running);
+    let id = submit(&client, &alice, sim_id, spec).ok(202)["id"]
+        .as_i64()
+        .unwrap();
+    let waiting = wait_job(&client, &alice, id, "Slurm's reason", |j| {
+        j["stage"]
+            .as_str()
+            .is_some_and(|s| s.starts_with("waiting in Slurm") && s.contains(": "))
+    });
+    assert_eq!(waiting["status"], "running", "{waiting}");
+    assert_eq!(queued(&cluster).lines().count(), 2, "{}", queued(&cluster));
+    client
+        .request("POST", &format!("/v1/jobs/{id}/cancel"), Some(&alice), None)
+        .ok(200);
+    let done = wait_finished(&client, &alice, id);
+    assert_eq!(done["status"], "cancelled", "{done}");
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while queued(&cluster) != format!("{blocker} RUNNING") {
+        assert!(Instant::now() < deadline, "in Slurm: {}", queued(&cluster));
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    slurm.cancel(blocker).unwrap();
+    server.terminate();
 }

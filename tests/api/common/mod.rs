@@ -50,6 +50,11 @@ impl Server {
 
     /// Starts with `extra` arguments after the usual ones (one worker unless they say).
     pub fn start_with(data: &Path, extra: &[&str]) -> Self {
+        Self::start_with_env(data, extra, &[])
+    }
+
+    /// [`Server::start_with`], with these environment variables set for the server.
+    pub fn start_with_env(data: &Path, extra: &[&str], env: &[(&str, &Path)]) -> Self {
         let workers: &[&str] = if extra.contains(&"--workers") {
             &[]
         } else {
@@ -61,6 +66,7 @@ impl Server {
             .arg("--data")
             .arg(data)
             .args(extra)
+            .envs(env.iter().copied())
             .env("RUST_LOG", "warn")
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
