@@ -314,15 +314,7 @@ impl LocalProcess {
         };
         match last {
             Some(ChildMessage::Succeeded { timings }) if status.success() => {
-                match std::fs::read_to_string(dir.join(RESULT_FILE)) {
-                    Ok(document) => ExecOutcome::Succeeded {
-                        document,
-                        timings: timings.to_string(),
-                    },
-                    Err(e) => ExecOutcome::Failed(format!(
-                        "the analysis process wrote no result document: {e}"
-                    )),
-                }
+                succeeded(dir, &timings)
             }
             Some(ChildMessage::Failed { error }) => ExecOutcome::Failed(error),
             _ => ExecOutcome::Failed(abnormal_end(status, &stderr, self.memory_bytes)),
@@ -330,16 +322,41 @@ impl LocalProcess {
     }
 }
 
+/// Runs `run` on job `job`'s directory under `jobs_dir`, then removes the directory, however
+/// the job ended.
+pub(super) fn in_job_dir(
+    jobs_dir: &Path,
+    job: i64,
+    run: impl FnOnce(&Path) -> ExecOutcome,
+) -> ExecOutcome {
+    let dir = jobs_dir.join(job.to_string());
+    let outcome = run(&dir);
+    if let Err(e) = std::fs::remove_dir_all(&dir)
+        && e.kind() != std::io::ErrorKind::NotFound
+    {
+        tracing::warn!(job, error = %e, "removing the job's directory failed");
+    }
+    outcome
+}
+
+/// A child's success: the document it wrote into `dir`, with its `timings`.
+pub(super) fn succeeded(dir: &Path, timings: &serde_json::Value) -> ExecOutcome {
+    match std::fs::read_to_string(dir.join(RESULT_FILE)) {
+        Ok(document) => ExecOutcome::Succeeded {
+            document,
+            timings: timings.to_string(),
+        },
+        Err(e) => ExecOutcome::Failed(format!(
+            "the analysis process wrote no result document: {e}"
+        )),
+    }
+}
+
 impl Executor for LocalProcess {
     fn execute(&self, input: &JobInput, events: &dyn JobEvents) -> ExecOutcome {
-        let dir = self.jobs_dir.join(input.job.to_string());
-        let outcome = self.run_in(&dir, input, events);
-        if let Err(e) = std::fs::remove_dir_all(&dir)
-            && e.kind() != std::io::ErrorKind::NotFound
-        {
-            tracing::warn!(job = input.job, error = %e, "removing the job's directory failed");
-        }
-        outcome
+        in_job_dir(&self.jobs_dir, input.job, |dir| {
+            self.run_in(dir, input, events)
+        })
     }
 
     fn info(&self) -> ExecutorInfo {

@@ -20,8 +20,8 @@ use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
 use super::executor::{
-    ChildMessage, ExecOutcome, Executor, ExecutorInfo, JobEvents, JobInput, RESULT_FILE,
-    StopRequest, tail, write_input,
+    ChildMessage, ExecOutcome, Executor, ExecutorInfo, JobEvents, JobInput, StopRequest,
+    in_job_dir, succeeded, tail, write_input,
 };
 
 /// A job's state as Slurm names it (`JobState` of `scontrol show job`, `%T` of `squeue`).
@@ -494,17 +494,7 @@ impl SlurmExecutor {
     ) -> ExecOutcome {
         let completed = record.is_none_or(|r| r.state == SlurmState::Completed);
         match verdict {
-            Some(ChildMessage::Succeeded { timings }) if completed => {
-                match std::fs::read_to_string(dir.join(RESULT_FILE)) {
-                    Ok(document) => ExecOutcome::Succeeded {
-                        document,
-                        timings: timings.to_string(),
-                    },
-                    Err(e) => ExecOutcome::Failed(format!(
-                        "the analysis process wrote no result document: {e}"
-                    )),
-                }
-            }
+            Some(ChildMessage::Succeeded { timings }) if completed => succeeded(dir, &timings),
             Some(ChildMessage::Failed { error }) => ExecOutcome::Failed(error),
             _ => {
                 let why = record.and_then(JobRecord::failure).unwrap_or_else(|| {
@@ -526,14 +516,9 @@ impl SlurmExecutor {
 
 impl Executor for SlurmExecutor {
     fn execute(&self, input: &JobInput, events: &dyn JobEvents) -> ExecOutcome {
-        let dir = self.jobs_dir.join(input.job.to_string());
-        let outcome = self.run_in(&dir, input, events);
-        if let Err(e) = std::fs::remove_dir_all(&dir)
-            && e.kind() != std::io::ErrorKind::NotFound
-        {
-            tracing::warn!(job = input.job, error = %e, "removing the job's directory failed");
-        }
-        outcome
+        in_job_dir(&self.jobs_dir, input.job, |dir| {
+            self.run_in(dir, input, events)
+        })
     }
 
     fn info(&self) -> ExecutorInfo {
