@@ -305,11 +305,8 @@ impl Hdf5Snapshot {
         Ok(&mut v[start..])
     }
 
-    /// Reads the floats of dataset `name` (`width` to a row) into `out`, one window of
-    /// [`WINDOW_ROWS`] rows per task, and checks each window with `check` (given its first
-    /// row). IEEE floats are decoded from the window's bytes straight into `out`; any other
-    /// float or integer type goes through the library's conversion. The error reported is that
-    /// of the first bad window in file order, as a sequential read would report.
+    /// Reads the floats of dataset `name` (`width` to a row) into `out`, checking each window
+    /// with `check` (given its first row); see [`Self::read_windows`].
     fn read_floats(
         &self,
         name: &str,
@@ -317,88 +314,71 @@ impl Hdf5Snapshot {
         out: &mut [f64],
         check: impl Fn(u64, &[f64]) -> Result<(), Hdf5Error> + Sync,
     ) -> Result<(), Hdf5Error> {
-        let d = self.dataset(name)?;
-        let wire = d.datatype().ok().and_then(|dt| wire(&dt, false));
-        self.each_window(
+        self.read_windows(
             name,
-            &d,
             width,
             out,
-            |start, raw, out| {
-                match (wire, raw) {
-                    (Some(w), Some(raw)) => gadget::decode_floats(raw, w.bytes, w.endian, out),
-                    _ => {
-                        let rows = (out.len() / width) as u64;
-                        let v = d
-                            .read_f64_rows(start, rows)
-                            .map_err(|e| lib_error(&self.path, name, e))?;
-                        self.check_len(name, start, out.len() as u64, v.len() as u64)?;
-                        out.copy_from_slice(&v);
-                    }
-                }
-                check(start, out)
-            },
-            wire.map(|w| w.bytes),
+            false,
+            |raw, w, out| gadget::decode_floats(raw, w.bytes, w.endian, out),
+            Dataset::read_f64_rows,
+            check,
         )
     }
 
-    /// Reads the IDs of dataset `name` into `out`, as [`Self::read_floats`] reads floats:
-    /// unsigned integers straight from the window's bytes, anything else through the library.
+    /// Reads the IDs of dataset `name` into `out`; see [`Self::read_windows`].
     fn read_ids(&self, name: &str, out: &mut [u64]) -> Result<(), Hdf5Error> {
-        let d = self.dataset(name)?;
-        let wire = d.datatype().ok().and_then(|dt| wire(&dt, true));
-        self.each_window(
+        self.read_windows(
             name,
-            &d,
             1,
             out,
-            |start, raw, out| {
-                match (wire, raw) {
-                    (Some(w), Some(raw)) => gadget::decode_ids_into(raw, w.bytes, w.endian, out),
-                    _ => {
-                        let v = d
-                            .read_u64_rows(start, out.len() as u64)
-                            .map_err(|e| lib_error(&self.path, name, e))?;
-                        self.check_len(name, start, out.len() as u64, v.len() as u64)?;
-                        out.copy_from_slice(&v);
-                    }
-                }
-                Ok(())
-            },
-            wire.map(|w| w.bytes),
+            true,
+            |raw, w, out| gadget::decode_ids_into(raw, w.bytes, w.endian, out),
+            Dataset::read_u64_rows,
+            |_, _| Ok(()),
         )
     }
 
-    /// Splits `out` (`width` values to a row) into windows of [`WINDOW_ROWS`] rows and runs
-    /// `fill` on each in parallel, with its first row and, when the values are `bytes` wide on
-    /// disk, the window's raw bytes (checked to be exactly the window's). Returns the first
-    /// failure in file order.
-    fn each_window<U: Send>(
+    /// Reads dataset `name` (`width` values to a row, one row per `width` elements of `out`)
+    /// into `out`, one window of [`WINDOW_ROWS`] rows per task, in parallel. Values of a
+    /// [`Wire`] layout (IEEE floats, or unsigned integers when `integer`) are decoded from the
+    /// window's raw bytes by `decode`, straight into `out`; any other type goes through the
+    /// library's conversion `convert`. Each window is checked to hold what it should, then by
+    /// `check` (given its first row). The error reported is that of the first bad window in
+    /// file order, as a sequential read would report.
+    #[allow(clippy::too_many_arguments)]
+    fn read_windows<U: Copy + Send>(
         &self,
         name: &str,
-        d: &Dataset,
         width: usize,
         out: &mut [U],
-        fill: impl Fn(u64, Option<&[u8]>, &mut [U]) -> Result<(), Hdf5Error> + Sync,
-        bytes: Option<usize>,
+        integer: bool,
+        decode: impl Fn(&[u8], Wire, &mut [U]) + Sync,
+        convert: impl Fn(&Dataset, u64, u64) -> Result<Vec<U>, hdf5_pure::Error> + Sync,
+        check: impl Fn(u64, &[U]) -> Result<(), Hdf5Error> + Sync,
     ) -> Result<(), Hdf5Error> {
+        let d = self.dataset(name)?;
+        let wire = d.datatype().ok().and_then(|dt| wire(&dt, integer));
         let results: Vec<Result<(), Hdf5Error>> = out
             .par_chunks_mut(WINDOW_ROWS as usize * width)
             .enumerate()
             .map(|(w, out)| {
                 let start = w as u64 * WINDOW_ROWS;
-                let raw = match bytes {
-                    Some(b) => {
-                        let rows = (out.len() / width) as u64;
-                        let raw = d
-                            .read_raw_rows(start, rows)
-                            .map_err(|e| lib_error(&self.path, name, e))?;
-                        self.check_len(name, start, (out.len() * b) as u64, raw.len() as u64)?;
-                        Some(raw)
+                let rows = (out.len() / width) as u64;
+                let lib = |e| lib_error(&self.path, name, e);
+                match wire {
+                    Some(wire) => {
+                        let raw = d.read_raw_rows(start, rows).map_err(lib)?;
+                        let want = (out.len() * wire.bytes) as u64;
+                        self.check_len(name, start, want, raw.len() as u64)?;
+                        decode(&raw, wire, out);
                     }
-                    None => None,
-                };
-                fill(start, raw.as_deref(), out)
+                    None => {
+                        let v = convert(&d, start, rows).map_err(lib)?;
+                        self.check_len(name, start, out.len() as u64, v.len() as u64)?;
+                        out.copy_from_slice(&v);
+                    }
+                }
+                check(start, out)
             })
             .collect();
         results.into_iter().collect()

@@ -164,35 +164,35 @@ pub struct LocalProcess {
     pub threads: usize,
 }
 
-impl LocalProcess {
-    /// Removes job directories a previous run left behind (no child runs at start-up): only
-    /// directories named by a job id, since `--job-dir` may be a directory that holds other
-    /// things too.
-    ///
-    /// # Errors
-    /// When the directory cannot be listed or cleared.
-    pub fn sweep(&self) -> std::io::Result<usize> {
-        let mut removed = 0;
-        match std::fs::read_dir(&self.jobs_dir) {
-            Ok(entries) => {
-                for entry in entries {
-                    let entry = entry?;
-                    let is_job = entry
-                        .file_name()
-                        .to_str()
-                        .is_some_and(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()));
-                    if is_job && entry.file_type()?.is_dir() {
-                        std::fs::remove_dir_all(entry.path())?;
-                        removed += 1;
-                    }
+/// Removes the job directories under `jobs_dir` a previous run left behind (no job runs at
+/// start-up, for either executor): only directories named by a job id, since `--job-dir` may
+/// be a directory that holds other things too. Returns how many.
+///
+/// # Errors
+/// When the directory cannot be listed or cleared.
+pub fn sweep_job_dirs(jobs_dir: &Path) -> std::io::Result<usize> {
+    let mut removed = 0;
+    match std::fs::read_dir(jobs_dir) {
+        Ok(entries) => {
+            for entry in entries {
+                let entry = entry?;
+                let is_job = entry
+                    .file_name()
+                    .to_str()
+                    .is_some_and(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()));
+                if is_job && entry.file_type()?.is_dir() {
+                    std::fs::remove_dir_all(entry.path())?;
+                    removed += 1;
                 }
             }
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
-            Err(e) => return Err(e),
         }
-        Ok(removed)
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+        Err(e) => return Err(e),
     }
+    Ok(removed)
+}
 
+impl LocalProcess {
     fn spawn(&self, dir: &Path) -> std::io::Result<Child> {
         let mut command = Command::new(&self.program);
         command

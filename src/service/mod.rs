@@ -215,22 +215,20 @@ impl Service {
             .job_dir
             .clone()
             .unwrap_or_else(|| config.data_dir.join("jobs"));
-        let local = executor::LocalProcess {
-            program: program.clone(),
-            jobs_dir: jobs_dir.clone(),
-            memory_bytes: config.job_memory_bytes,
-            threads: config.job_threads,
-        };
         // No job runs at start-up (interrupted ones went back to the queue), so any job
         // directory left behind is stale, for either executor.
-        let stale = local
-            .sweep()
-            .with_context(|| format!("clearing {}", local.jobs_dir.display()))?;
+        let stale = executor::sweep_job_dirs(&jobs_dir)
+            .with_context(|| format!("clearing {}", jobs_dir.display()))?;
         if stale > 0 {
             tracing::warn!(stale, "removed job directories of interrupted jobs");
         }
         let executor: std::sync::Arc<dyn executor::Executor> = match &config.executor {
-            ExecutorKind::Local => std::sync::Arc::new(local),
+            ExecutorKind::Local => std::sync::Arc::new(executor::LocalProcess {
+                program,
+                jobs_dir,
+                memory_bytes: config.job_memory_bytes,
+                threads: config.job_threads,
+            }),
             ExecutorKind::Slurm { partition, args } => {
                 std::fs::create_dir_all(&jobs_dir)
                     .with_context(|| format!("creating {}", jobs_dir.display()))?;

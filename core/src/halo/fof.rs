@@ -415,15 +415,6 @@ impl Grid {
         ((g[2] / self.f) << 3 | (g[0] & m) << 2 | (g[1] & m) << 1 | (g[2] & m)) as u32
     }
 
-    #[inline]
-    fn wrap(&self, x: f64) -> f64 {
-        if (0.0..self.box_size).contains(&x) {
-            x
-        } else {
-            periodic::wrap(x, self.box_size)
-        }
-    }
-
     /// The friendship rule of the module documentation.
     #[inline]
     fn friends(&self, a: &[f64; 3], b: &[f64; 3]) -> bool {
@@ -480,7 +471,7 @@ fn sort_into_columns(pos: &[[f64; 3]], grid: &Grid) -> (Vec<Particle>, Vec<u32>)
     // n ≤ 65535 (see `Grid::new`), so a slab index fits in 16 bits.
     let slab: Vec<u16> = pos
         .par_iter()
-        .map(|p| grid.coarse(grid.wrap(p[0])) as u16)
+        .map(|p| grid.coarse(periodic::wrap(p[0], grid.box_size)) as u16)
         .collect();
     let counts = slab
         .par_chunks(1 << 16)
@@ -536,7 +527,7 @@ fn sort_into_columns(pos: &[[f64; 3]], grid: &Grid) -> (Vec<Particle>, Vec<u32>)
             let s = s as usize;
             if (s0..s1).contains(&s) {
                 let slot = &mut next[s - s0];
-                let p = p.map(|x| grid.wrap(x));
+                let p = p.map(|x| periodic::wrap(x, grid.box_size));
                 dest[*slot as usize] = Particle {
                     p,
                     index: i as u32,
