@@ -425,23 +425,19 @@ impl SlurmExecutor {
         };
         let mut failing_since: Option<Instant> = None;
         loop {
-            let record = match self.slurm.job(id) {
-                Ok(record) => {
-                    failing_since = None;
-                    record
-                }
+            let polled = self.slurm.job(id);
+            match &polled {
+                Ok(_) => failing_since = None,
                 Err(e) => {
                     let since = *failing_since.get_or_insert_with(Instant::now);
                     if since.elapsed() > LOST_AFTER {
                         return ExecOutcome::Failed(format!("lost track of Slurm job {id}: {e}"));
                     }
-                    std::thread::sleep(POLL);
-                    continue;
                 }
-            };
+            }
             // Said on every poll while it waits (the worker writes it at most so often), and
             // before the cancel check, whose own write would otherwise keep a new stage out.
-            if let Some(r) = &record
+            if let Ok(Some(r)) = &polled
                 && r.state.is_waiting()
             {
                 let why = r
@@ -467,17 +463,18 @@ impl SlurmExecutor {
                     StopRequest::Shutdown => ExecOutcome::Interrupted,
                 };
             }
-            match record {
-                Some(r) if r.state.is_final() => {
+            match polled {
+                Ok(Some(r)) if r.state.is_final() => {
                     read_output(&mut verdict);
                     return self.conclude(dir, id, Some(&r), verdict);
                 }
-                Some(_) => {}
                 // Slurm no longer knows it: ended long enough ago to be purged.
-                None => {
+                Ok(None) => {
                     read_output(&mut verdict);
                     return self.conclude(dir, id, None, verdict);
                 }
+                // Running or waiting; or `scontrol` failing, tried again until LOST_AFTER.
+                Ok(Some(_)) | Err(_) => {}
             }
             std::thread::sleep(POLL);
         }
