@@ -113,6 +113,10 @@ pub enum ExecOutcome {
     Cancelled,
     /// The service is stopping: the job goes back to the queue.
     Interrupted,
+    /// The service is stopping and the job runs on without it (in Slurm, under the id given
+    /// to [`JobEvents::submitted`]): it goes back to the queue with its directory, for the
+    /// restarted server to re-attach to.
+    Detached,
 }
 
 /// Why a running job is to be stopped.
@@ -130,6 +134,12 @@ pub trait JobEvents {
     fn progress(&self, stage: &str, fraction: f64);
     /// Whether the job should stop, and why.
     fn stop_requested(&self) -> Option<StopRequest>;
+    /// The job now runs outside the server, in Slurm, as job `slurm_job_id`: recorded, so
+    /// that a restarted server re-attaches to it. An error when it could not be recorded.
+    ///
+    /// # Errors
+    /// When the id could not be stored.
+    fn submitted(&self, slurm_job_id: &str) -> Result<(), String>;
 }
 
 /// Limits and identity of an executor, for `/readyz` and `/metrics`.
@@ -145,8 +155,14 @@ pub struct ExecutorInfo {
 
 /// Runs jobs somewhere other than the server's own process.
 pub trait Executor: Send + Sync + std::fmt::Debug {
-    /// Runs one job to its end, blocking the calling worker thread.
-    fn execute(&self, input: &JobInput, events: &dyn JobEvents) -> ExecOutcome;
+    /// Runs one job to its end, blocking the calling worker thread. `attach` is the Slurm job
+    /// it was submitted as before a restart, to follow instead of starting the job again.
+    fn execute(
+        &self,
+        input: &JobInput,
+        attach: Option<&str>,
+        events: &dyn JobEvents,
+    ) -> ExecOutcome;
     /// What `/readyz` and `/metrics` show.
     fn info(&self) -> ExecutorInfo;
 }
@@ -165,22 +181,25 @@ pub struct LocalProcess {
 }
 
 /// Removes the job directories under `jobs_dir` a previous run left behind (no job runs at
-/// start-up, for either executor): only directories named by a job id, since `--job-dir` may
-/// be a directory that holds other things too. Returns how many.
+/// start-up, for either executor), except those of the jobs in `keep` (they run on in Slurm):
+/// only directories named by a job id, since `--job-dir` may be a directory that holds other
+/// things too. Returns how many.
 ///
 /// # Errors
 /// When the directory cannot be listed or cleared.
-pub fn sweep_job_dirs(jobs_dir: &Path) -> std::io::Result<usize> {
+pub fn sweep_job_dirs(jobs_dir: &Path, keep: &[i64]) -> std::io::Result<usize> {
     let mut removed = 0;
     match std::fs::read_dir(jobs_dir) {
         Ok(entries) => {
             for entry in entries {
                 let entry = entry?;
-                let is_job = entry
-                    .file_name()
+                let name = entry.file_name();
+                let job = name
                     .to_str()
-                    .is_some_and(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()));
-                if is_job && entry.file_type()?.is_dir() {
+                    .filter(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()))
+                    .and_then(|n| n.parse::<i64>().ok());
+                let stale = job.is_some_and(|j| !keep.contains(&j));
+                if stale && entry.file_type()?.is_dir() {
                     std::fs::remove_dir_all(entry.path())?;
                     removed += 1;
                 }
@@ -323,7 +342,7 @@ impl LocalProcess {
 }
 
 /// Runs `run` on job `job`'s directory under `jobs_dir`, then removes the directory, however
-/// the job ended.
+/// the job ended, unless it runs on without the server ([`ExecOutcome::Detached`]).
 pub(super) fn in_job_dir(
     jobs_dir: &Path,
     job: i64,
@@ -331,6 +350,9 @@ pub(super) fn in_job_dir(
 ) -> ExecOutcome {
     let dir = jobs_dir.join(job.to_string());
     let outcome = run(&dir);
+    if outcome == ExecOutcome::Detached {
+        return outcome;
+    }
     if let Err(e) = std::fs::remove_dir_all(&dir)
         && e.kind() != std::io::ErrorKind::NotFound
     {
@@ -353,7 +375,21 @@ pub(super) fn succeeded(dir: &Path, timings: &serde_json::Value) -> ExecOutcome 
 }
 
 impl Executor for LocalProcess {
-    fn execute(&self, input: &JobInput, events: &dyn JobEvents) -> ExecOutcome {
+    /// A local child never outlives the server, so there is nothing to attach to: a job left
+    /// in Slurm by a server that now runs jobs locally runs again here.
+    fn execute(
+        &self,
+        input: &JobInput,
+        attach: Option<&str>,
+        events: &dyn JobEvents,
+    ) -> ExecOutcome {
+        if let Some(slurm_job) = attach {
+            tracing::warn!(
+                job = input.job,
+                slurm_job,
+                "not re-attaching to a Slurm job: this server runs jobs locally"
+            );
+        }
         in_job_dir(&self.jobs_dir, input.job, |dir| {
             self.run_in(dir, input, events)
         })

@@ -62,6 +62,9 @@ pub struct Job {
     pub started_at: Option<String>,
     /// RFC 3339, UTC.
     pub finished_at: Option<String>,
+    /// The id Slurm gave the job (`--executor slurm`), for `squeue -j`, `scontrol show job`
+    /// and `sacct`.
+    pub slurm_job_id: Option<String>,
 }
 
 /// The UWS phase of a status.
@@ -96,6 +99,7 @@ impl TryFrom<JobRow> for Job {
             created_at: db::rfc3339(row.created_at),
             started_at: row.started_at.map(db::rfc3339),
             finished_at: row.finished_at.map(db::rfc3339),
+            slurm_job_id: row.slurm_job_id,
         })
     }
 }

@@ -215,9 +215,13 @@ impl Service {
             .job_dir
             .clone()
             .unwrap_or_else(|| config.data_dir.join("jobs"));
-        // No job runs at start-up (interrupted ones went back to the queue), so any job
-        // directory left behind is stale, for either executor.
-        let stale = executor::sweep_job_dirs(&jobs_dir)
+        // No job runs here at start-up (interrupted ones went back to the queue), so a job
+        // directory left behind is stale, unless its job runs on in Slurm.
+        let in_slurm = db
+            .jobs_left_in_slurm()
+            .await
+            .context("listing the jobs left in Slurm")?;
+        let stale = executor::sweep_job_dirs(&jobs_dir, &in_slurm)
             .with_context(|| format!("clearing {}", jobs_dir.display()))?;
         if stale > 0 {
             tracing::warn!(stale, "removed job directories of interrupted jobs");

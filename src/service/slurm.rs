@@ -383,9 +383,44 @@ fn new_lines(path: &Path, offset: &mut u64) -> Vec<String> {
 }
 
 impl SlurmExecutor {
-    fn run_in(&self, dir: &Path, input: &JobInput, events: &dyn JobEvents) -> ExecOutcome {
+    fn run_in(
+        &self,
+        dir: &Path,
+        input: &JobInput,
+        attach: Option<&str>,
+        events: &dyn JobEvents,
+    ) -> ExecOutcome {
+        let id = match attach {
+            Some(recorded) => match recorded.parse::<u64>() {
+                Ok(id) => {
+                    tracing::info!(job = input.job, slurm_job = id, "re-attached to Slurm");
+                    id
+                }
+                Err(_) => {
+                    return ExecOutcome::Failed(format!(
+                        "the recorded Slurm job id {recorded:?} is not one Slurm gives"
+                    ));
+                }
+            },
+            None => match self.submit(dir, input, events) {
+                Ok(id) => id,
+                Err(outcome) => return outcome,
+            },
+        };
+        self.follow(dir, input, id, events)
+    }
+
+    /// Writes the job's directory and submits its batch script; Slurm's job id, recorded.
+    fn submit(
+        &self,
+        dir: &Path,
+        input: &JobInput,
+        events: &dyn JobEvents,
+    ) -> Result<u64, ExecOutcome> {
         if let Err(e) = write_input(dir, input) {
-            return ExecOutcome::Failed(format!("preparing the job's directory: {e:#}"));
+            return Err(ExecOutcome::Failed(format!(
+                "preparing the job's directory: {e:#}"
+            )));
         }
         let script = dir.join("run.sh");
         let body = format!(
@@ -395,7 +430,9 @@ impl SlurmExecutor {
             self.threads
         );
         if let Err(e) = std::fs::write(&script, body) {
-            return ExecOutcome::Failed(format!("writing the job's batch script: {e}"));
+            return Err(ExecOutcome::Failed(format!(
+                "writing the job's batch script: {e}"
+            )));
         }
         let mut options = vec![
             format!("--job-name=ttt-job-{}", input.job),
@@ -404,11 +441,26 @@ impl SlurmExecutor {
         if let Some(bytes) = self.memory_bytes {
             options.push(format!("--mem={}M", bytes.div_ceil(1 << 20)));
         }
-        let id = match self.slurm.submit(&script, dir, &options) {
-            Ok(id) => id,
-            Err(e) => return ExecOutcome::Failed(e.to_string()),
-        };
+        let id = self
+            .slurm
+            .submit(&script, dir, &options)
+            .map_err(|e| ExecOutcome::Failed(e.to_string()))?;
+        // Unrecorded, the Slurm job would run on unseen after a restart: it goes.
+        if let Err(e) = events.submitted(&id.to_string()) {
+            if let Err(c) = self.slurm.cancel(id) {
+                tracing::warn!(job = input.job, slurm_job = id, error = %c, "scancel failed");
+            }
+            return Err(ExecOutcome::Failed(format!(
+                "recording Slurm's job id {id} failed, so the job was cancelled: {e}"
+            )));
+        }
         tracing::info!(job = input.job, slurm_job = id, "submitted to Slurm");
+        Ok(id)
+    }
+
+    /// Follows Slurm job `id` to its end: its waiting reason and the analysis' progress as
+    /// the job's stage, a cancel passed on to Slurm, and the outcome from the job directory.
+    fn follow(&self, dir: &Path, input: &JobInput, id: u64, events: &dyn JobEvents) -> ExecOutcome {
         let output = dir.join(OUTPUT_FILE);
         let mut offset = 0;
         let mut verdict: Option<ChildMessage> = None;
@@ -449,6 +501,11 @@ impl SlurmExecutor {
             }
             read_output(&mut verdict);
             if let Some(request) = events.stop_requested() {
+                // The job runs on in Slurm; the restarted server re-attaches to it.
+                if request == StopRequest::Shutdown {
+                    tracing::info!(job = input.job, slurm_job = id, "left running in Slurm");
+                    return ExecOutcome::Detached;
+                }
                 if let Err(e) = self.slurm.cancel(id) {
                     tracing::warn!(job = input.job, slurm_job = id, error = %e, "scancel failed");
                 }
@@ -458,10 +515,7 @@ impl SlurmExecutor {
                 {
                     std::thread::sleep(POLL);
                 }
-                return match request {
-                    StopRequest::Cancel => ExecOutcome::Cancelled,
-                    StopRequest::Shutdown => ExecOutcome::Interrupted,
-                };
+                return ExecOutcome::Cancelled;
             }
             match polled {
                 Ok(Some(r)) if r.state.is_final() => {
@@ -512,9 +566,14 @@ impl SlurmExecutor {
 }
 
 impl Executor for SlurmExecutor {
-    fn execute(&self, input: &JobInput, events: &dyn JobEvents) -> ExecOutcome {
+    fn execute(
+        &self,
+        input: &JobInput,
+        attach: Option<&str>,
+        events: &dyn JobEvents,
+    ) -> ExecOutcome {
         in_job_dir(&self.jobs_dir, input.job, |dir| {
-            self.run_in(dir, input, events)
+            self.run_in(dir, input, attach, events)
         })
     }
 

@@ -7,7 +7,8 @@
 //! transaction. However a job ends, only that job is affected.
 //!
 //! Workers are woken on submission and poll every [`POLL_INTERVAL`] as a fallback. On start-up
-//! [`recover`] puts jobs left `running` by a crash back in the queue (up to [`MAX_ATTEMPTS`]).
+//! [`recover`] puts jobs left `running` by a crash back in the queue (up to [`MAX_ATTEMPTS`]);
+//! those that run on in Slurm are claimed first and re-attached to by their Slurm job id.
 
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
@@ -61,7 +62,8 @@ impl Workers {
     }
 
     /// Asks the workers to stop: a running job is interrupted at its next progress check and
-    /// goes back to the queue (not counted as an attempt), so a restart runs it again.
+    /// goes back to the queue (not counted as an attempt), so a restart runs it again; one
+    /// in Slurm runs on there, and a restart re-attaches to it.
     pub fn stop(&self) {
         self.stop.store(true, Ordering::SeqCst);
         self.notify();
@@ -194,7 +196,9 @@ impl WorkerCtx {
             cancelled: AtomicBool::new(false),
         };
         let outcome = match self.prepare(job) {
-            Ok(input) => self.executor.execute(&input, &progress),
+            Ok(input) => self
+                .executor
+                .execute(&input, job.slurm_job_id.as_deref(), &progress),
             Err(e) => ExecOutcome::Failed(format!("{e:#}")),
         };
         let written = self.handle.block_on(finish(&self.db, job.id, outcome));
@@ -337,6 +341,11 @@ async fn finish(db: &Db, id: i64, outcome: ExecOutcome) -> Result<(), DbError> {
             tracing::info!(job = id, "job interrupted by the stop; queued again");
             db.requeue_interrupted(id).await?;
         }
+        // Queued again with its Slurm job id, which the next claim re-attaches to.
+        ExecOutcome::Detached => {
+            tracing::info!(job = id, "job left running in Slurm; queued to re-attach");
+            db.requeue_interrupted(id).await?;
+        }
         ExecOutcome::Failed(message) => mark_failed(db, id, &message, now).await?,
     }
     Ok(())
@@ -416,5 +425,11 @@ impl JobEvents for JobProgress {
         } else {
             None
         }
+    }
+
+    fn submitted(&self, slurm_job_id: &str) -> Result<(), String> {
+        self.handle
+            .block_on(self.db.set_slurm_job_id(self.id, slurm_job_id))
+            .map_err(|e| e.to_string())
     }
 }

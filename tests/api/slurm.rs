@@ -197,3 +197,137 @@ fn a_job_run_through_slurm_gives_the_local_executors_bytes_and_cancels() {
     slurm.cancel(blocker).unwrap();
     server.terminate();
 }
+
+/// The Slurm jobs named `name`, in any state Slurm still shows.
+fn named(cluster: &Cluster, name: &str) -> Vec<String> {
+    let out = Command::new("squeue")
+        .args(["-h", "-t", "all", "-o", "%i", "-n", name])
+        .env("SLURM_CONF", cluster.conf())
+        .output()
+        .unwrap();
+    String::from_utf8_lossy(&out.stdout)
+        .split_whitespace()
+        .map(str::to_string)
+        .collect()
+}
+
+#[test]
+fn a_restarted_server_re_attaches_to_its_slurm_jobs_instead_of_running_them_again() {
+    let cluster = Cluster::start();
+    let (dir, data) = data_dir();
+    let alice = token(&data, "alice", false);
+    let reference = analyze_reference(dir.path(), SPEC);
+    let conf = cluster.conf();
+    let jobs_dir = cluster.work_dir("service-jobs");
+    let jobs_arg = jobs_dir.display().to_string();
+    let args = [
+        "--executor",
+        "slurm",
+        "--job-memory",
+        "2GiB",
+        "--job-threads",
+        "1",
+        "--job-dir",
+        &jobs_arg,
+    ];
+    let env = [("SLURM_CONF", conf.as_path())];
+    let server = Server::start_with_env(&data, &args, &env);
+    let client = Client::new(&server);
+    let sim_id = client.new_simulation(&alice, "tcdm-32");
+    put_snapshots(&data, sim_id);
+    let spec: serde_json::Value = serde_json::from_str(SPEC).unwrap();
+
+    // The node is taken, so the job waits in Slurm while the server dies.
+    let slurm = Slurm {
+        conf: Some(cluster.conf()),
+        ..Slurm::default()
+    };
+    let work = cluster.work_dir("blocker");
+    let sleeps = script(&work, "sleeps.sh", "sleep 300");
+    let most = format!("--mem={}", cluster.memory_mb - 1024);
+    let blocker = slurm.submit(&sleeps, &work, &[most]).unwrap();
+    wait_for(&slurm, blocker, |r| r.state == SlurmState::Running);
+    let id = submit(&client, &alice, sim_id, spec.clone()).ok(202)["id"]
+        .as_i64()
+        .unwrap();
+    let waiting = wait_job(&client, &alice, id, "waiting in Slurm", |j| {
+        j["stage"]
+            .as_str()
+            .is_some_and(|s| s.starts_with("waiting in Slurm"))
+    });
+    let slurm_id = waiting["slurm_job_id"].as_str().unwrap().to_string();
+    assert!(
+        waiting["stage"].as_str().unwrap().contains(&slurm_id),
+        "{waiting}"
+    );
+    let name = format!("ttt-job-{id}");
+    assert_eq!(named(&cluster, &name), [slurm_id.clone()]);
+
+    // SIGKILL: nothing of the server's shutdown runs; the Slurm job waits on regardless.
+    let mut server = server;
+    server.child.kill().unwrap();
+    server.child.wait().unwrap();
+    let server = Server::start_with_env(&data, &args, &env);
+    let client = Client::new(&server);
+    let again = wait_job(&client, &alice, id, "re-attached", |j| {
+        j["status"] == "running"
+            && j["stage"]
+                .as_str()
+                .is_some_and(|s| s.starts_with("waiting in Slurm"))
+    });
+    assert_eq!(again["slurm_job_id"], slurm_id.as_str(), "{again}");
+    assert_eq!(
+        again["attempts"], 1,
+        "a re-attach is not another attempt: {again}"
+    );
+    assert!(jobs_dir.join(id.to_string()).join("input.json").is_file());
+
+    // A clean stop leaves it running in Slurm too, and its directory in place.
+    server.terminate();
+    assert_eq!(named(&cluster, &name), [slurm_id.clone()]);
+    assert!(jobs_dir.join(id.to_string()).join("run.sh").is_file());
+    let server = Server::start_with_env(&data, &args, &env);
+    let client = Client::new(&server);
+
+    // The node freed, the one Slurm job runs, and its result is ttt analyze's.
+    slurm.cancel(blocker).unwrap();
+    let done = wait_finished(&client, &alice, id);
+    assert_eq!(done["status"], "succeeded", "{done}\n{}", cluster.logs());
+    assert_eq!(done["slurm_job_id"], slurm_id.as_str(), "{done}");
+    assert_eq!(named(&cluster, &name), [slurm_id.clone()]);
+    let result = client.get(&format!("/v1/jobs/{id}/result"), Some(&alice));
+    assert!(
+        result.body == reference,
+        "the re-attached job's document differs"
+    );
+    assert!(!jobs_dir.join(id.to_string()).exists());
+
+    // Cancelled just after a restart, the re-attached job is cancelled in Slurm too.
+    let blocker = slurm
+        .submit(
+            &sleeps,
+            &work,
+            &[format!("--mem={}", cluster.memory_mb - 1024)],
+        )
+        .unwrap();
+    wait_for(&slurm, blocker, |r| r.state == SlurmState::Running);
+    let id = submit(&client, &alice, sim_id, spec).ok(202)["id"]
+        .as_i64()
+        .unwrap();
+    let waiting = wait_job(&client, &alice, id, "submitted", |j| {
+        j["slurm_job_id"].is_string()
+    });
+    let slurm_id: u64 = waiting["slurm_job_id"].as_str().unwrap().parse().unwrap();
+    server.terminate();
+    let server = Server::start_with_env(&data, &args, &env);
+    let client = Client::new(&server);
+    client
+        .request("POST", &format!("/v1/jobs/{id}/cancel"), Some(&alice), None)
+        .ok(200);
+    let done = wait_finished(&client, &alice, id);
+    assert_eq!(done["status"], "cancelled", "{done}");
+    let ended = wait_for(&slurm, slurm_id, |r| r.state.is_final());
+    assert_eq!(ended.state, SlurmState::Cancelled, "{ended:?}");
+    slurm.cancel(blocker).unwrap();
+    server.terminate();
+}

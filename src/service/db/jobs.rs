@@ -36,6 +36,8 @@ pub struct JobRow {
     pub started_at: Option<i64>,
     /// Unix ms.
     pub finished_at: Option<i64>,
+    /// The id Slurm gave it, once submitted there.
+    pub slurm_job_id: Option<String>,
 }
 
 /// A job a worker has just claimed.
@@ -47,6 +49,9 @@ pub struct Claimed {
     pub simulation: i64,
     /// The spec (JSON text).
     pub spec: String,
+    /// Set when the job was submitted to Slurm before a restart: the executor re-attaches to
+    /// this Slurm job instead of running the job again.
+    pub slurm_job_id: Option<String>,
 }
 
 /// The summed run time and the count of succeeded jobs, for `/metrics`.
@@ -65,7 +70,7 @@ macro_rules! job_select {
     j.stage AS stage, j.fraction AS fraction, j.attempts AS attempts,
     j.cancel_requested AS cancel_requested, j.error AS error, j.timings AS timings,
     j.spec AS spec, j.created_at AS created_at, j.started_at AS started_at,
-    j.finished_at AS finished_at FROM jobs j JOIN tokens t ON t.id = j.owner ",
+    j.finished_at AS finished_at, j.slurm_job_id AS slurm_job_id FROM jobs j JOIN tokens t ON t.id = j.owner ",
             $where
         )
     };
@@ -150,16 +155,20 @@ impl Db {
     }
 
     /// Cancels job `id` if it is queued, or asks its worker to stop it if it is running; a
-    /// finished job is left as it is.
+    /// finished job is left as it is. A queued job that runs on in Slurm (queued again by a
+    /// restart) is only marked: the worker that re-attaches to it cancels it in Slurm.
     ///
     /// # Errors
     /// Database errors.
     pub async fn request_cancel(&self, id: i64) -> Result<(), DbError> {
         sqlx::query(
             "UPDATE jobs SET
-                 status = CASE WHEN status = 'queued' THEN 'cancelled' ELSE status END,
-                 finished_at = CASE WHEN status = 'queued' THEN ?2 ELSE finished_at END,
-                 cancel_requested = CASE WHEN status = 'running' THEN 1 ELSE cancel_requested END
+                 status = CASE WHEN status = 'queued' AND slurm_job_id IS NULL THEN 'cancelled'
+                          ELSE status END,
+                 finished_at = CASE WHEN status = 'queued' AND slurm_job_id IS NULL THEN ?2
+                               ELSE finished_at END,
+                 cancel_requested = CASE WHEN status = 'running' OR slurm_job_id IS NOT NULL
+                                    THEN 1 ELSE cancel_requested END
              WHERE id = ?1 AND status IN ('queued', 'running')",
         )
         .bind(id)
@@ -170,7 +179,8 @@ impl Db {
     }
 
     /// Claims the oldest queued job for a worker, in one statement (so two workers never
-    /// claim the same job), counting the attempt.
+    /// claim the same job), counting the attempt. Jobs that run on in Slurm come first: they
+    /// take no resources of the server's, and their owners see them as running.
     ///
     /// # Errors
     /// Database errors.
@@ -178,9 +188,10 @@ impl Db {
         Ok(sqlx::query_as(
             "UPDATE jobs SET status = 'running', attempts = attempts + 1, started_at = ?1,
                     stage = NULL, fraction = NULL
-             WHERE id = (SELECT id FROM jobs WHERE status = 'queued' ORDER BY id LIMIT 1)
+             WHERE id = (SELECT id FROM jobs WHERE status = 'queued'
+                         ORDER BY slurm_job_id IS NULL, id LIMIT 1)
                AND status = 'queued'
-             RETURNING id, simulation, spec",
+             RETURNING id, simulation, spec, slurm_job_id",
         )
         .bind(now_ms())
         .fetch_optional(&self.pool)
@@ -189,12 +200,22 @@ impl Db {
 
     /// Puts jobs left `running` (by a crash) back in the queue if they were started fewer
     /// than `max_attempts` times and no cancel was asked; fails (or cancels) the others.
+    /// Jobs submitted to Slurm run on without the server: they are queued again, the attempt
+    /// not counted, for a worker to re-attach to (and to cancel, if that was asked).
     /// Returns how many were queued again and how many finished.
     ///
     /// # Errors
     /// Database errors.
     pub async fn recover_running(&self, max_attempts: i64) -> Result<(u64, u64), DbError> {
-        let requeued = sqlx::query(
+        let in_slurm = sqlx::query(
+            "UPDATE jobs SET status = 'queued', attempts = MAX(attempts - 1, 0),
+                    stage = NULL, fraction = NULL, started_at = NULL
+             WHERE status = 'running' AND slurm_job_id IS NOT NULL",
+        )
+        .execute(&self.pool)
+        .await?
+        .rows_affected();
+        let requeued = in_slurm + sqlx::query(
             "UPDATE jobs SET status = 'queued', stage = NULL, fraction = NULL, started_at = NULL
              WHERE status = 'running' AND attempts < ?1 AND cancel_requested = 0",
         )
@@ -250,6 +271,33 @@ impl Db {
                 .fetch_optional(&self.pool)
                 .await?;
         Ok(cancel.map(|c| c == 1))
+    }
+
+    /// Records the id Slurm gave running job `id`.
+    ///
+    /// # Errors
+    /// Database errors.
+    pub async fn set_slurm_job_id(&self, id: i64, slurm_job_id: &str) -> Result<(), DbError> {
+        sqlx::query("UPDATE jobs SET slurm_job_id = ?2 WHERE id = ?1")
+            .bind(id)
+            .bind(slurm_job_id)
+            .execute(&self.pool)
+            .await?;
+        Ok(())
+    }
+
+    /// The jobs that run on in Slurm for a worker to re-attach to (their job directories
+    /// must stay).
+    ///
+    /// # Errors
+    /// Database errors.
+    pub async fn jobs_left_in_slurm(&self) -> Result<Vec<i64>, DbError> {
+        Ok(sqlx::query_scalar(
+            "SELECT id FROM jobs WHERE status IN ('queued', 'running')
+               AND slurm_job_id IS NOT NULL ORDER BY id",
+        )
+        .fetch_all(&self.pool)
+        .await?)
     }
 
     /// Marks job `id` failed with `message` at `now`.

@@ -285,4 +285,70 @@ mod tests {
         assert_eq!(db.insert_simulation(1, "e", "{}").await.unwrap(), Some(7));
         pool.close().await;
     }
+
+    /// A job that runs on in Slurm survives a crash of the server as a queued job with its
+    /// Slurm id (the attempt not counted), is claimed before older jobs, and a cancel asked
+    /// while it is queued waits for the worker that can cancel it in Slurm.
+    #[tokio::test]
+    async fn jobs_in_slurm_are_recovered_for_re_attaching() {
+        let dir = tempfile::tempdir().unwrap();
+        let db = open(dir.path()).await.unwrap();
+        let pool = db.pool.clone();
+        exec(
+            &pool,
+            "INSERT INTO tokens (id, name, hash, created_at) VALUES (1, 'alice', 'h1', 0);
+             INSERT INTO simulations (id, owner, name, metadata, created_at)
+                 VALUES (1, 1, 'a', '{}', 0);",
+        )
+        .await;
+        let old = db.insert_job(1, 1, "{}").await.unwrap();
+        let slurm = db.insert_job(1, 1, "{}").await.unwrap();
+        let plain = db.insert_job(1, 1, "{}").await.unwrap();
+        for expected in [old, slurm] {
+            let claimed = db.claim_job().await.unwrap().unwrap();
+            assert_eq!((claimed.id, claimed.slurm_job_id), (expected, None));
+        }
+        db.set_slurm_job_id(slurm, "4242").await.unwrap();
+        // The server dies: both were running, attempt 1.
+        assert_eq!(db.recover_running(3).await.unwrap(), (2, 0));
+        assert_eq!(db.jobs_left_in_slurm().await.unwrap(), [slurm]);
+        let attempts = |id| {
+            let pool = pool.clone();
+            async move {
+                sqlx::query_scalar::<_, i64>("SELECT attempts FROM jobs WHERE id = ?1")
+                    .bind(id)
+                    .fetch_one(&pool)
+                    .await
+                    .unwrap()
+            }
+        };
+        assert_eq!((attempts(old).await, attempts(slurm).await), (1, 0));
+
+        db.request_cancel(slurm).await.unwrap();
+        db.request_cancel(plain).await.unwrap();
+        let scope = Scope {
+            owner: 1,
+            admin: false,
+        };
+        let row = db.get_job(scope, slurm).await.unwrap().unwrap();
+        assert_eq!(
+            (
+                row.status.as_str(),
+                row.cancel_requested,
+                row.slurm_job_id.as_deref()
+            ),
+            ("queued", 1, Some("4242"))
+        );
+        let row = db.get_job(scope, plain).await.unwrap().unwrap();
+        assert_eq!(row.status, "cancelled");
+
+        let first = db.claim_job().await.unwrap().unwrap();
+        assert_eq!(
+            (first.id, first.slurm_job_id.as_deref()),
+            (slurm, Some("4242"))
+        );
+        assert_eq!(db.cancel_requested(slurm).await.unwrap(), Some(true));
+        assert_eq!(db.claim_job().await.unwrap().unwrap().id, old);
+        pool.close().await;
+    }
 }
