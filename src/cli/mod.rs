@@ -95,6 +95,15 @@ pub enum JobCommand {
         /// Threads of the analysis.
         #[arg(long)]
         threads: Option<usize>,
+        /// Of a split job: run this task's share of the per-halo stage (0-based).
+        #[arg(long, requires = "tasks")]
+        task: Option<u32>,
+        /// Of a split job: the number of tasks.
+        #[arg(long)]
+        tasks: Option<u32>,
+        /// Of a split job: combine every task's records into the document.
+        #[arg(long, requires = "tasks", conflicts_with = "task")]
+        combine: bool,
     },
 }
 
@@ -125,8 +134,18 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Token { command } => token::run_token(&command),
         Command::Remote(args) => remote::run_remote(&args),
         Command::Job {
-            command: JobCommand::Run { dir, threads },
-        } => crate::service::executor::run_child(&dir, threads),
+            command:
+                JobCommand::Run {
+                    dir,
+                    threads,
+                    task,
+                    tasks,
+                    combine,
+                },
+        } => {
+            let step = crate::service::executor::JobStep::from_flags(task, tasks, combine)?;
+            crate::service::executor::run_child(&dir, threads, step)
+        }
     }
 }
 

@@ -60,6 +60,25 @@ pub enum RemoteCommand {
         #[arg(long)]
         label: Option<String>,
     },
+    /// Register snapshots (or halo catalogues) where they lie, under one of the server's import
+    /// roots (`ttt serve --import-root`), without uploading them. Each PATH is relative to a
+    /// root: a file, one part of a multi-file set, or the set's base name. The label is the
+    /// file's name without `.hdf5` and part number (`snap_005` for `snapdir_005/snap_005.3`)
+    /// unless --label gives it. Prints the snapshots; the server checks and hashes the files in
+    /// the background (--wait waits for that).
+    Register {
+        /// The simulation's id.
+        simulation: i64,
+        /// Paths relative to an import root of the server.
+        #[arg(required = true)]
+        paths: Vec<String>,
+        /// The label (only for a single path).
+        #[arg(long)]
+        label: Option<String>,
+        /// Wait until the server has checked the files; fails if it refused them.
+        #[arg(long)]
+        wait: bool,
+    },
     /// Submit a job: `ttt analyze`'s job spec (a JSON file) on a simulation. Prints the job.
     Submit {
         /// The simulation's id.
@@ -151,6 +170,12 @@ pub fn run_remote(args: &RemoteArgs) -> Result<()> {
             paths,
             label,
         } => upload(&remote, *simulation, paths, label.as_deref()),
+        RemoteCommand::Register {
+            simulation,
+            paths,
+            label,
+            wait,
+        } => register(&remote, *simulation, paths, label.as_deref(), *wait),
         RemoteCommand::Submit { simulation, spec } => {
             let text = std::fs::read_to_string(spec)
                 .with_context(|| format!("cannot read {}", spec.display()))?;
@@ -335,6 +360,87 @@ impl Remote {
             .with_context(|| format!("POST {route}: reading the answer"))?;
         serde_json::from_str(&text).with_context(|| format!("POST {route}: unexpected answer"))
     }
+}
+
+/// The label a registered path gets by default: its file name without `.hdf5` and without a
+/// part number, with characters a label cannot hold as `_`.
+pub fn register_label(path: &str) -> String {
+    let path = Path::new(path);
+    let base = part_of(path).map_or_else(
+        || path.to_path_buf(),
+        |(names, _)| names.base().to_path_buf(),
+    );
+    let name = base
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let stem = name
+        .strip_suffix(".hdf5")
+        .or_else(|| name.strip_suffix(".h5"))
+        .unwrap_or(&name);
+    stem.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-') {
+                c
+            } else {
+                '_'
+            }
+        })
+        .take(100)
+        .collect()
+}
+
+/// Registers each path in place under its label; with `wait`, until the server has checked
+/// them. Prints the snapshots as a JSON array.
+fn register(
+    remote: &Remote,
+    simulation: i64,
+    paths: &[String],
+    label: Option<&str>,
+    wait: bool,
+) -> Result<()> {
+    if label.is_some() && paths.len() > 1 {
+        bail!("--label names one snapshot: register several paths without it");
+    }
+    let mut labels = Vec::with_capacity(paths.len());
+    for path in paths {
+        let label = label.map_or_else(|| register_label(path), str::to_string);
+        if labels.contains(&label) {
+            bail!(
+                "two paths would both be labelled {label}; register them separately with --label"
+            );
+        }
+        labels.push(label);
+    }
+    let mut registered = Vec::with_capacity(paths.len());
+    for (path, label) in paths.iter().zip(&labels) {
+        let route = format!("/v1/simulations/{simulation}/snapshots/{label}");
+        registered.push(remote.post_json(&route, &json!({ "path": path }))?);
+    }
+    if wait {
+        for (snapshot, label) in registered.iter_mut().zip(&labels) {
+            let route = format!("/v1/simulations/{simulation}/snapshots/{label}");
+            loop {
+                let state = snapshot["registration"]["state"]
+                    .as_str()
+                    .unwrap_or("ready");
+                match state {
+                    "ready" => break,
+                    "failed" => {
+                        let error = snapshot["registration"]["error"]
+                            .as_str()
+                            .unwrap_or("no error recorded");
+                        bail!("{label}: the server refused the files: {error}");
+                    }
+                    _ => {
+                        std::thread::sleep(Duration::from_millis(500));
+                        *snapshot = remote.get_json(&route)?;
+                    }
+                }
+            }
+        }
+    }
+    super::print_json(&Value::Array(registered))
 }
 
 /// Whether bars are drawn: only on a terminal, so logs and pipes get none.
@@ -587,7 +693,8 @@ fn collect_parts(paths: &[PathBuf], label: Option<&str>) -> Result<Vec<Part>> {
 #[derive(Deserialize)]
 struct StoredFile {
     part: u64,
-    sha256: String,
+    /// `null` while a file registered in place is being checked.
+    sha256: Option<String>,
 }
 
 #[derive(Deserialize)]
@@ -630,7 +737,7 @@ fn upload(remote: &Remote, simulation: i64, paths: &[PathBuf], label: Option<&st
             let label = s.label;
             s.files
                 .into_iter()
-                .map(move |f| ((label.clone(), f.part), f.sha256))
+                .map(move |f| ((label.clone(), f.part), f.sha256.unwrap_or_default()))
         })
         .collect();
 
@@ -806,6 +913,23 @@ fn figures(remote: &Remote, job: i64, dir: &Path) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_registered_path_is_labelled_by_its_file_or_set_name() {
+        for (path, label) in [
+            ("run7/snapdir_005/snap_005", "snap_005"),
+            ("run7/snapdir_005/snap_005.3", "snap_005"),
+            ("run7/snap_005.3.hdf5", "snap_005"),
+            ("snapshot_005.hdf5", "snapshot_005"),
+            (
+                "groups_005/fof_subhalo_tab_005.0.hdf5",
+                "fof_subhalo_tab_005",
+            ),
+            ("odd name+1", "odd_name_1"),
+        ] {
+            assert_eq!(register_label(path), label, "{path}");
+        }
+    }
 
     #[test]
     fn labels_as_the_demo_names_them() {

@@ -28,10 +28,13 @@ pub struct ServeArgs {
     #[arg(long, default_value_t = service::DEFAULT_MAX_UPLOAD_BYTES)]
     pub max_upload_bytes: u64,
     /// Each job's memory (address-space) limit, e.g. `6GiB`, `512M` or `unlimited` (default: the
-    /// machine's memory divided among the workers). A job that needs more fails alone.
+    /// machine's memory divided among the workers). A job that needs more fails alone. With
+    /// `--executor slurm`, the `--mem` of a job whose spec states none (default: the estimate
+    /// from its size).
     #[arg(long, value_parser = parse_job_memory)]
     pub job_memory: Option<JobMemory>,
-    /// Threads each job's analysis uses (default: the number of CPUs).
+    /// Threads each job's analysis uses (default: the number of CPUs); with `--executor slurm`,
+    /// the `--cpus-per-task` of a job whose spec states none.
     #[arg(long, value_parser = clap::value_parser!(u16).range(1..))]
     pub job_threads: Option<u16>,
     /// Seconds an upload may go without receiving a byte before it is abandoned (408).
@@ -50,6 +53,10 @@ pub struct ServeArgs {
         value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..)
     )]
     pub max_uploads_per_token: usize,
+    /// A directory whose files users may register in place, without uploading them
+    /// (repeatable; paths are given relative to it, and nothing outside it can be reached).
+    #[arg(long, value_name = "DIR")]
+    pub import_root: Vec<PathBuf>,
     /// Where jobs run: `local` (a child process of the server) or `slurm` (a Slurm batch job
     /// each, through `sbatch`; the job directory must be on a filesystem the nodes share).
     #[arg(long, value_enum, default_value_t = ExecutorArg::Local)]
@@ -94,8 +101,8 @@ pub fn run_serve(args: &ServeArgs) -> anyhow::Result<()> {
     init_tracing();
     let cpus = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
     let workers = args.workers.map_or(cpus, usize::from);
-    // A Slurm job asks for `--job-memory` only when given: the server's own memory says
-    // nothing of the nodes'.
+    // A Slurm job asks for `--job-memory` only when given, else for its estimate: the
+    // server's own memory says nothing of the nodes'.
     let job_memory_bytes = match (args.job_memory, args.executor) {
         (Some(m), _) => m.0,
         (None, ExecutorArg::Local) => {
@@ -127,6 +134,7 @@ pub fn run_serve(args: &ServeArgs) -> anyhow::Result<()> {
         max_uploads_per_token: args.max_uploads_per_token,
         executor,
         job_dir: args.job_dir.clone(),
+        import_roots: args.import_root.clone(),
     };
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()

@@ -24,6 +24,9 @@ pub enum ApiError {
     /// No usable credentials (401, with `WWW-Authenticate: Bearer`).
     #[error("{0}")]
     Unauthorized(String),
+    /// The caller's token may not do this (403).
+    #[error("{0}")]
+    Forbidden(String),
     /// The resource does not exist, or belongs to someone else (404).
     #[error("{0}")]
     NotFound(String),
@@ -74,6 +77,7 @@ impl ApiError {
     pub fn status(&self) -> StatusCode {
         match self {
             Self::Unauthorized(_) => StatusCode::UNAUTHORIZED,
+            Self::Forbidden(_) => StatusCode::FORBIDDEN,
             Self::NotFound(_) => StatusCode::NOT_FOUND,
             Self::Conflict(_) => StatusCode::CONFLICT,
             Self::BadRequest(_) => StatusCode::BAD_REQUEST,
@@ -100,6 +104,7 @@ fn problem_kind(status: StatusCode) -> (&'static str, &'static str) {
     match status.as_u16() {
         400 => ("bad-request", "Bad request"),
         401 => ("unauthorized", "Unauthorized"),
+        403 => ("forbidden", "Forbidden"),
         404 => ("not-found", "Not found"),
         405 => ("method-not-allowed", "Method not allowed"),
         408 | 504 => ("timeout", "Request timed out"),

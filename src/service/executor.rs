@@ -23,10 +23,12 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
-use ttt_core::analysis::run;
-use ttt_core::analysis::spec::{JobSpec, LagrangianSpec};
+use ttt_core::analysis::resources::{self, JobSize};
+use ttt_core::analysis::spec::{JobSpec, LagrangianSpec, task_range};
+use ttt_core::analysis::{PerHaloRecord, combine, per_halo, prepare, run};
 use ttt_core::progress::Progress;
 
+use super::in_place::{Expected, check_unchanged};
 use super::simulations::SimulationMetadata;
 use crate::inputs::{Files, InputSet, Inputs, Labelled};
 
@@ -39,11 +41,72 @@ const CHILD_PROGRESS_INTERVAL: Duration = Duration::from_millis(100);
 /// How much of the child's stderr is kept to explain an abnormal end.
 const STDERR_TAIL_BYTES: usize = 8 << 10;
 /// The Gadget particle type analysed (dark matter), as `ttt analyze` by default.
-const PARTICLE_TYPE: usize = 1;
+pub const PARTICLE_TYPE: usize = 1;
 /// The file the server writes into a job directory, and the one the child writes back.
 pub const INPUT_FILE: &str = "input.json";
 /// The result document a child writes into its job directory.
 pub const RESULT_FILE: &str = "result.json";
+
+/// The per-halo records task `task` of a split job writes into its job directory.
+pub fn records_file(task: u32) -> String {
+    format!("records-{task}.json")
+}
+
+/// What one job process does: `ttt job run DIR`, with `--task T --tasks K` or `--combine
+/// --tasks K` for a job split over K tasks (`"execution": {"split": K}`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum JobStep {
+    /// The whole analysis, to the document.
+    Whole,
+    /// The per-halo records of task `task`'s haloes, of `tasks`.
+    Task {
+        /// This task, 0-based.
+        task: u32,
+        /// The tasks of the split.
+        tasks: u32,
+    },
+    /// The document, from the records of every task.
+    Combine {
+        /// The tasks of the split.
+        tasks: u32,
+    },
+}
+
+impl JobStep {
+    /// The arguments after `ttt job run DIR` that select this step.
+    pub fn args(self) -> Vec<String> {
+        match self {
+            Self::Whole => Vec::new(),
+            Self::Task { task, tasks } => vec![
+                "--task".into(),
+                task.to_string(),
+                "--tasks".into(),
+                tasks.to_string(),
+            ],
+            Self::Combine { tasks } => {
+                vec!["--combine".into(), "--tasks".into(), tasks.to_string()]
+            }
+        }
+    }
+
+    /// The step `ttt job run`'s flags select.
+    ///
+    /// # Errors
+    /// Flags that name no step: a task without the tasks, a task beyond them, a combine
+    /// without them.
+    pub fn from_flags(
+        task: Option<u32>,
+        tasks: Option<u32>,
+        combine: bool,
+    ) -> anyhow::Result<Self> {
+        match (task, tasks, combine) {
+            (None, None, false) => Ok(Self::Whole),
+            (Some(task), Some(tasks), false) if task < tasks => Ok(Self::Task { task, tasks }),
+            (None, Some(tasks), true) if tasks >= 1 => Ok(Self::Combine { tasks }),
+            _ => anyhow::bail!("give --task T --tasks K (T < K), --combine --tasks K, or neither"),
+        }
+    }
+}
 
 /// Everything a job reads, resolved by the server from the database: the child needs no
 /// database and no network.
@@ -60,6 +123,8 @@ pub struct JobInput {
     pub snapshots: Vec<StoredLabel>,
     /// The halo catalogue the spec names, if any.
     pub catalogue: Option<StoredLabel>,
+    /// What the job's size is known to be before it runs, for the resources it asks for.
+    pub size: JobSize,
 }
 
 /// A label and the stored files of its parts, in part order.
@@ -72,6 +137,9 @@ pub struct StoredLabel {
     pub parts: Vec<PathBuf>,
     /// The SHA-256 of its one part, as stored (several parts' is computed by the child).
     pub sha256: Option<String>,
+    /// For each part registered in place, what it was when registered (checked before it is
+    /// read); `None` for an uploaded part.
+    pub expected: Vec<Option<Expected>>,
 }
 
 /// One line a child writes on stdout.
@@ -212,7 +280,7 @@ pub fn sweep_job_dirs(jobs_dir: &Path, keep: &[i64]) -> std::io::Result<usize> {
 }
 
 impl LocalProcess {
-    fn spawn(&self, dir: &Path) -> std::io::Result<Child> {
+    fn spawn(&self, dir: &Path, step: JobStep) -> std::io::Result<Child> {
         let mut command = Command::new(&self.program);
         command
             .arg("job")
@@ -220,6 +288,7 @@ impl LocalProcess {
             .arg(dir)
             .arg("--threads")
             .arg(self.threads.to_string())
+            .args(step.args())
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
@@ -257,14 +326,47 @@ impl LocalProcess {
         command.spawn()
     }
 
+    /// The job in one child, or split over its tasks' children one after another and a
+    /// combining one.
     fn run_in(&self, dir: &Path, input: &JobInput, events: &dyn JobEvents) -> ExecOutcome {
         if let Err(e) = write_input(dir, input) {
             return ExecOutcome::Failed(format!("preparing the job's directory: {e:#}"));
         }
-        let mut child = match self.spawn(dir) {
+        let tasks = JobSpec::from_json(&input.spec).map_or(1, |s| s.split());
+        let ended = if tasks <= 1 {
+            self.run_step(dir, input, JobStep::Whole, events)
+        } else {
+            (0..tasks)
+                .try_for_each(|task| {
+                    let events = Prefixed::new(events, format!("task {} of {tasks}: ", task + 1));
+                    self.run_step(dir, input, JobStep::Task { task, tasks }, &events)
+                        .map(drop)
+                })
+                .and_then(|()| {
+                    let events = Prefixed::new(events, "combining: ".into());
+                    self.run_step(dir, input, JobStep::Combine { tasks }, &events)
+                })
+        };
+        match ended {
+            Ok(timings) => succeeded(dir, &timings),
+            Err(outcome) => outcome,
+        }
+    }
+
+    /// One child running `step`: its timings once it succeeded, else how the job ends.
+    fn run_step(
+        &self,
+        dir: &Path,
+        input: &JobInput,
+        step: JobStep,
+        events: &dyn JobEvents,
+    ) -> Result<serde_json::Value, ExecOutcome> {
+        let mut child = match self.spawn(dir, step) {
             Ok(c) => c,
             Err(e) => {
-                return ExecOutcome::Failed(format!("starting the analysis process failed: {e}"));
+                return Err(ExecOutcome::Failed(format!(
+                    "starting the analysis process failed: {e}"
+                )));
             }
         };
         let (lines, messages) = mpsc::channel();
@@ -323,21 +425,48 @@ impl LocalProcess {
         }
         let stderr = stderr.and_then(|t| t.join().ok()).unwrap_or_default();
         match stopped {
-            Some(StopRequest::Cancel) => return ExecOutcome::Cancelled,
-            Some(StopRequest::Shutdown) => return ExecOutcome::Interrupted,
+            Some(StopRequest::Cancel) => return Err(ExecOutcome::Cancelled),
+            Some(StopRequest::Shutdown) => return Err(ExecOutcome::Interrupted),
             None => {}
         }
-        let status = match status {
-            Ok(s) => s,
-            Err(e) => return ExecOutcome::Failed(format!("waiting for the analysis process: {e}")),
-        };
+        let status = status
+            .map_err(|e| ExecOutcome::Failed(format!("waiting for the analysis process: {e}")))?;
         match last {
-            Some(ChildMessage::Succeeded { timings }) if status.success() => {
-                succeeded(dir, &timings)
-            }
-            Some(ChildMessage::Failed { error }) => ExecOutcome::Failed(error),
-            _ => ExecOutcome::Failed(abnormal_end(status, &stderr, self.memory_bytes)),
+            Some(ChildMessage::Succeeded { timings }) if status.success() => Ok(timings),
+            Some(ChildMessage::Failed { error }) => Err(ExecOutcome::Failed(error)),
+            _ => Err(ExecOutcome::Failed(abnormal_end(
+                status,
+                &stderr,
+                self.memory_bytes,
+            ))),
         }
+    }
+}
+
+/// A job's events with every stage prefixed (`task 2 of 3: proto_haloes`).
+pub(super) struct Prefixed<'a> {
+    inner: &'a dyn JobEvents,
+    prefix: String,
+}
+
+impl<'a> Prefixed<'a> {
+    pub(super) fn new(inner: &'a dyn JobEvents, prefix: String) -> Self {
+        Self { inner, prefix }
+    }
+}
+
+impl JobEvents for Prefixed<'_> {
+    fn progress(&self, stage: &str, fraction: f64) {
+        self.inner
+            .progress(&format!("{}{stage}", self.prefix), fraction);
+    }
+
+    fn stop_requested(&self) -> Option<StopRequest> {
+        self.inner.stop_requested()
+    }
+
+    fn submitted(&self, slurm_job_id: &str) -> Result<(), String> {
+        self.inner.submitted(slurm_job_id)
     }
 }
 
@@ -523,36 +652,15 @@ pub fn format_bytes(bytes: u64) -> String {
     }
 }
 
-/// Parses `--job-memory`: bytes, or a number with `K`, `M`, `G`, `T` (powers of 1024, with or
-/// without `iB`), or `unlimited`.
+/// Parses `--job-memory`: a size as [`resources::parse_memory`] takes it, or `unlimited`.
 ///
 /// # Errors
 /// Anything else, and limits under 64 MiB (too small to start the analysis at all).
 pub fn parse_memory(text: &str) -> Result<Option<u64>, String> {
-    let t = text.trim();
-    if t.eq_ignore_ascii_case("unlimited") {
+    if text.trim().eq_ignore_ascii_case("unlimited") {
         return Ok(None);
     }
-    let split = t
-        .find(|c: char| !(c.is_ascii_digit() || c == '.'))
-        .unwrap_or(t.len());
-    let (number, unit) = t.split_at(split);
-    let number: f64 = number
-        .parse()
-        .map_err(|_| format!("{text:?} is not a size such as 6GiB, 512M or unlimited"))?;
-    let scale: u64 = match unit.trim().to_ascii_lowercase().as_str() {
-        "" | "b" => 1,
-        "k" | "kib" | "kb" => 1 << 10,
-        "m" | "mib" | "mb" => 1 << 20,
-        "g" | "gib" | "gb" => 1 << 30,
-        "t" | "tib" | "tb" => 1 << 40,
-        _ => return Err(format!("{text:?}: unknown unit {unit:?} (K, M, G, T)")),
-    };
-    let bytes = number * scale as f64;
-    if !(bytes.is_finite() && bytes >= (64u64 << 20) as f64 && bytes < 2f64.powi(62)) {
-        return Err(format!("{text:?}: a job memory limit is at least 64 MiB"));
-    }
-    Ok(Some(bytes as u64))
+    resources::parse_memory(text).map(Some)
 }
 
 /// The memory this process may use: the physical memory, or the cgroup's limit when lower.
@@ -620,14 +728,14 @@ fn emit(message: &ChildMessage) {
 ///
 /// # Errors
 /// When the job fails (after its [`ChildMessage::Failed`] line).
-pub fn run_child(dir: &Path, threads: Option<usize>) -> anyhow::Result<()> {
+pub fn run_child(dir: &Path, threads: Option<usize>, step: JobStep) -> anyhow::Result<()> {
     if let Some(n) = threads {
         rayon::ThreadPoolBuilder::new()
             .num_threads(n)
             .build_global()
             .context("starting the analysis threads")?;
     }
-    let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| analyse_dir(dir)))
+    let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| analyse_dir(dir, step)))
         .unwrap_or_else(|panic| {
             let msg = panic
                 .downcast_ref::<&str>()
@@ -651,29 +759,58 @@ pub fn run_child(dir: &Path, threads: Option<usize>) -> anyhow::Result<()> {
     }
 }
 
-fn analyse_dir(dir: &Path) -> anyhow::Result<serde_json::Value> {
+fn analyse_dir(dir: &Path, step: JobStep) -> anyhow::Result<serde_json::Value> {
     let text = std::fs::read_to_string(dir.join(INPUT_FILE))
         .with_context(|| format!("reading {}", dir.join(INPUT_FILE).display()))?;
     let input: JobInput = serde_json::from_str(&text).context("the job's inputs")?;
     let progress = StdoutProgress {
         last: Mutex::new(None),
     };
-    let (document, timings) = analyse(&input, &progress)?;
-    let path = dir.join(RESULT_FILE);
-    let partial = dir.join(format!("{RESULT_FILE}.partial"));
-    std::fs::write(&partial, document).context("writing the result document")?;
-    std::fs::rename(&partial, &path).context("writing the result document")?;
-    Ok(timings)
+    analyse(&input, step, dir, &progress)
 }
 
-/// The analysis of one job from its resolved inputs: the document (JSON text) and timings.
+/// Writes `bytes` to `dir/name` whole or not at all (a rename of a partial file).
+fn write_whole(dir: &Path, name: &str, bytes: &[u8]) -> anyhow::Result<()> {
+    let partial = dir.join(format!("{name}.partial"));
+    std::fs::write(&partial, bytes).with_context(|| format!("writing {name}"))?;
+    std::fs::rename(&partial, dir.join(name)).with_context(|| format!("writing {name}"))?;
+    Ok(())
+}
+
+/// The records task `task` of `tasks` wrote, checked to be those of its haloes.
+fn read_records(
+    dir: &Path,
+    task: u32,
+    tasks: u32,
+    n_haloes: usize,
+) -> anyhow::Result<Vec<PerHaloRecord>> {
+    let name = records_file(task);
+    let bytes = std::fs::read(dir.join(&name))
+        .with_context(|| format!("task {task} of {tasks} left no records ({name})"))?;
+    let records: Vec<PerHaloRecord> =
+        serde_json::from_slice(&bytes).with_context(|| format!("reading {name}"))?;
+    let range = task_range(n_haloes, task, tasks);
+    let indices: Vec<usize> = records.iter().map(|r| r.index).collect();
+    if indices != range.clone().collect::<Vec<_>>() {
+        anyhow::bail!(
+            "{name} holds the records of other haloes than task {task}'s {range:?} of {n_haloes}"
+        );
+    }
+    Ok(records)
+}
+
+/// One step of a job from its resolved inputs, its output written into `dir`: the whole
+/// analysis's document ([`RESULT_FILE`]), one task's per-halo records
+/// ([`records_file`]), or the document combined from every task's records. The timings.
 ///
 /// # Errors
 /// Unreadable inputs, a spec the inputs do not fit, and the analysis's own refusals.
 pub fn analyse(
     input: &JobInput,
+    step: JobStep,
+    dir: &Path,
     progress: &dyn Progress,
-) -> anyhow::Result<(String, serde_json::Value)> {
+) -> anyhow::Result<serde_json::Value> {
     let started = Instant::now();
     let metadata = &input.metadata;
     let mut spec = JobSpec::from_json(&input.spec).map_err(|e| anyhow::anyhow!("spec: {e}"))?;
@@ -682,6 +819,14 @@ pub fn analyse(
     }
     if spec.lagrangian == LagrangianSpec::default() {
         spec.lagrangian = metadata.lagrangian.clone();
+    }
+    // In-place files must be what was registered; uploaded ones cannot change.
+    for stored in input.snapshots.iter().chain(&input.catalogue) {
+        for (path, expected) in stored.parts.iter().zip(&stored.expected) {
+            if let Some(expected) = expected {
+                check_unchanged(path, expected).map_err(anyhow::Error::msg)?;
+            }
+        }
     }
     let labelled = |stored: &StoredLabel| Labelled {
         label: stored.label.clone(),
@@ -711,8 +856,28 @@ pub fn analyse(
         .transpose()
         .map_err(|e| anyhow::anyhow!("the simulation's spectrum: {e}"))?;
     let analysing = Instant::now();
-    let result = run(&snapshots, &spec, &context, progress)?;
-    let document = serde_json::to_string_pretty(&result)? + "\n";
+    let document = |result: &ttt_core::analysis::AnalysisResult| -> anyhow::Result<()> {
+        let text = serde_json::to_string_pretty(result)? + "\n";
+        write_whole(dir, RESULT_FILE, text.as_bytes())
+    };
+    match step {
+        JobStep::Whole => document(&run(&snapshots, &spec, &context, progress)?)?,
+        JobStep::Task { task, tasks } => {
+            let prepared = prepare(&snapshots, &spec, &context, progress)?;
+            let range = task_range(prepared.n_haloes(), task, tasks);
+            let records = per_halo(&prepared, range, progress)?;
+            write_whole(dir, &records_file(task), &serde_json::to_vec(&records)?)?;
+        }
+        JobStep::Combine { tasks } => {
+            let prepared = prepare(&snapshots, &spec, &context, progress)?;
+            let n = prepared.n_haloes();
+            let mut records = Vec::with_capacity(n);
+            for task in 0..tasks {
+                records.extend(read_records(dir, task, tasks, n)?);
+            }
+            document(&combine(&prepared, &records, progress)?)?;
+        }
+    }
     // The particles are read as the analysis goes; their reading is counted as reading.
     let particles_s = snapshots.read_seconds();
     let timings = serde_json::json!({
@@ -720,7 +885,7 @@ pub fn analyse(
         "analysis_s": analysing.elapsed().as_secs_f64() - particles_s,
         "total_s": started.elapsed().as_secs_f64(),
     });
-    Ok((document, timings))
+    Ok(timings)
 }
 
 #[cfg(test)]

@@ -166,9 +166,11 @@ pub async fn create(
             format!("no simulation {}", body.simulation),
         ));
     }
-    let complete = state.db.complete_snapshots(body.simulation).await?;
+    // Files registered in place and still being checked count: the job waits for them.
+    let mut usable = state.db.complete_snapshots(body.simulation).await?;
+    usable.extend(state.db.pending_labels(body.simulation, "snapshot").await?);
     for (field, label) in spec.named_labels() {
-        if !complete.iter().any(|c| c == label) {
+        if !usable.iter().any(|c| c == label) {
             return Err(ApiError::invalid(
                 format!("spec.{field}"),
                 format!(
@@ -178,22 +180,25 @@ pub async fn create(
             ));
         }
     }
-    if let Some(label) = &spec.haloes.label
-        && !state
-            .db
-            .complete_catalogues(body.simulation)
-            .await?
-            .contains(label)
-    {
-        return Err(ApiError::invalid(
-            "spec.haloes.label",
-            format!(
-                "simulation {} has no complete halo catalogue {label:?}",
-                body.simulation
-            ),
-        ));
+    if let Some(label) = &spec.haloes.label {
+        let mut catalogues = state.db.complete_catalogues(body.simulation).await?;
+        catalogues.extend(
+            state
+                .db
+                .pending_labels(body.simulation, "catalogue")
+                .await?,
+        );
+        if !catalogues.contains(label) {
+            return Err(ApiError::invalid(
+                "spec.haloes.label",
+                format!(
+                    "simulation {} has no complete halo catalogue {label:?}",
+                    body.simulation
+                ),
+            ));
+        }
     }
-    if complete.is_empty() {
+    if usable.is_empty() {
         return Err(ApiError::invalid(
             "simulation",
             format!("simulation {} has no complete snapshot", body.simulation),

@@ -28,6 +28,7 @@ pub mod db;
 pub mod error;
 pub mod executor;
 pub mod health;
+pub mod in_place;
 pub mod jobs;
 pub mod limits;
 pub mod page;
@@ -90,6 +91,8 @@ pub struct Config {
     pub executor: ExecutorKind,
     /// Where job directories are made (`None`: `DATA/jobs`).
     pub job_dir: Option<PathBuf>,
+    /// Directories whose files may be registered in place (`--import-root`).
+    pub import_roots: Vec<PathBuf>,
 }
 
 /// Where jobs run (`ttt serve --executor`).
@@ -119,6 +122,8 @@ pub struct AppState {
     pub uploads: std::sync::Arc<uploads::Uploads>,
     /// Where jobs run.
     pub executor: std::sync::Arc<dyn executor::Executor>,
+    /// The directories files are registered from in place.
+    pub import_roots: std::sync::Arc<in_place::ImportRoots>,
 }
 
 /// The router of [`routes::ROUTES`], with the error mapping and the tower layers.
@@ -249,6 +254,15 @@ impl Service {
                 })
             }
         };
+        let import_roots = std::sync::Arc::new(
+            in_place::ImportRoots::new(&config.import_roots).context("--import-root")?,
+        );
+        let resumed = in_place::resume_checks(&db, &import_roots)
+            .await
+            .context("resuming the checks of registered files")?;
+        if resumed > 0 {
+            tracing::info!(resumed, "checking registered files again after a restart");
+        }
         let listener = tokio::net::TcpListener::bind(config.bind)
             .await
             .with_context(|| format!("binding {}", config.bind))?;
@@ -260,6 +274,7 @@ impl Service {
                 workers: std::sync::Arc::default(),
                 uploads: std::sync::Arc::new(uploads),
                 executor,
+                import_roots,
             },
         })
     }
@@ -287,6 +302,7 @@ impl Service {
             self.state.uploads.clone(),
             self.state.workers.clone(),
             self.state.executor.clone(),
+            self.state.import_roots.clone(),
         )?;
         let app = router(self.state.clone());
         server::serve(self.listener, app, shutdown).await;
@@ -354,6 +370,7 @@ mod tests {
             max_uploads_per_token: limits::DEFAULT_MAX_UPLOADS_PER_TOKEN,
             executor: ExecutorKind::Local,
             job_dir: None,
+            import_roots: Vec::new(),
         };
         let executor = executor::LocalProcess {
             program: std::path::PathBuf::from("ttt"),
@@ -367,6 +384,7 @@ mod tests {
             workers: std::sync::Arc::default(),
             uploads: std::sync::Arc::new(uploads::Uploads::open(dir).unwrap()),
             executor: std::sync::Arc::new(executor),
+            import_roots: std::sync::Arc::new(in_place::ImportRoots::new(&[]).unwrap()),
         }
     }
 

@@ -10,7 +10,7 @@
 
 use axum::routing::{MethodRouter, delete, get, post, put};
 
-use super::{AppState, health, jobs, results, simulations, snapshots};
+use super::{AppState, health, in_place, jobs, results, simulations, snapshots};
 
 /// One route.
 #[derive(Debug, Clone, Copy)]
@@ -184,6 +184,18 @@ pub const ROUTES: &[Route] = &[
         path: "/v1/simulations/{id}/snapshots/{label}",
         auth: true,
         handler: || get(snapshots::get),
+    },
+    Route {
+        method: "POST",
+        path: "/v1/simulations/{id}/snapshots/{label}",
+        auth: true,
+        handler: || post(in_place::register),
+    },
+    Route {
+        method: "GET",
+        path: "/v1/import-roots",
+        auth: true,
+        handler: || get(in_place::roots),
     },
     Route {
         method: "GET",

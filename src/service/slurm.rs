@@ -19,9 +19,12 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
+use ttt_core::analysis::resources::{self, Request};
+use ttt_core::analysis::spec::JobSpec;
+
 use super::executor::{
     ChildMessage, ExecOutcome, Executor, ExecutorInfo, JobEvents, JobInput, StopRequest,
-    in_job_dir, succeeded, tail, write_input,
+    format_bytes, in_job_dir, succeeded, tail, write_input,
 };
 
 /// A job's state as Slurm names it (`JobState` of `scontrol show job`, `%T` of `squeue`).
@@ -352,10 +355,22 @@ pub struct SlurmExecutor {
     pub program: PathBuf,
     /// Where job directories are made.
     pub jobs_dir: PathBuf,
-    /// Memory each job asks for (`--mem`), bytes; `None`: the partition's default.
+    /// Memory each job asks for (`--mem`) unless its spec says, bytes; `None`: the estimate
+    /// from the job's size.
     pub memory_bytes: Option<u64>,
-    /// CPUs each job asks for (`--cpus-per-task`) and its analysis' threads.
+    /// CPUs each job asks for (`--cpus-per-task`) and its analysis' threads, unless its spec
+    /// says.
     pub threads: usize,
+}
+
+/// `--mem`, `--cpus-per-task` and `--time` in words: `3.6 GiB, 2 CPUs, 0-00:11:22`.
+fn describe(request: &Request) -> String {
+    format!(
+        "{}, {} CPUs, {}",
+        format_bytes(request.memory_bytes),
+        request.cpus,
+        resources::format_time(request.time_seconds)
+    )
 }
 
 /// `text` quoted for `sh`.
@@ -382,6 +397,75 @@ fn new_lines(path: &Path, offset: &mut u64) -> Vec<String> {
         .collect()
 }
 
+/// The Slurm jobs of one service job: the job that writes the document and, for a split job,
+/// the job array of its tasks that it depends on. Stored as `"combine"` or `"array,combine"`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Submission {
+    /// The job array of the per-halo tasks, for a split job.
+    pub array: Option<u64>,
+    /// The job that writes the document (the whole analysis, or the combine step).
+    pub main: u64,
+}
+
+impl Submission {
+    /// The ids as stored and shown (`squeue -j` takes the list as it is).
+    pub fn text(&self) -> String {
+        match self.array {
+            Some(array) => format!("{array},{}", self.main),
+            None => self.main.to_string(),
+        }
+    }
+
+    /// The submission stored as `text`.
+    ///
+    /// # Errors
+    /// Text that is not one or two job ids.
+    pub fn parse(text: &str) -> Result<Self, String> {
+        let id = |t: &str| t.trim().parse::<u64>().ok().filter(|&id| id > 0);
+        let ids: Option<Vec<u64>> = text.split(',').map(id).collect();
+        match ids.as_deref() {
+            Some([main]) => Ok(Self {
+                array: None,
+                main: *main,
+            }),
+            Some([array, main]) => Ok(Self {
+                array: Some(*array),
+                main: *main,
+            }),
+            _ => Err(format!(
+                "the recorded Slurm job id {text:?} is not one Slurm gives"
+            )),
+        }
+    }
+
+    /// Every job id, array first.
+    pub fn ids(&self) -> Vec<u64> {
+        self.array.into_iter().chain([self.main]).collect()
+    }
+}
+
+/// Whether a pending job's reason says it will never start as asked: a request beyond its
+/// partition's configuration or time limit, constraints no node meets, an account or QOS that
+/// does not exist or whose per-job limits it exceeds, a dependency that failed. Slurm keeps
+/// such jobs pending (unless `EnforcePartLimits` refused them at submission).
+pub fn never_starts(reason: &str) -> bool {
+    matches!(
+        reason,
+        "PartitionConfig"
+            | "PartitionTimeLimit"
+            | "BadConstraints"
+            | "InvalidAccount"
+            | "InvalidQOS"
+            | "DependencyNeverSatisfied"
+    ) || ((reason.starts_with("QOSMax") || reason.starts_with("AssocMax"))
+        && reason.contains("PerJob"))
+}
+
+/// The output file of task `task` of a split job's array (`%a` of `sbatch --output`).
+fn task_output(task: u32) -> String {
+    format!("slurm-out-{task}.txt")
+}
+
 impl SlurmExecutor {
     fn run_in(
         &self,
@@ -390,88 +474,187 @@ impl SlurmExecutor {
         attach: Option<&str>,
         events: &dyn JobEvents,
     ) -> ExecOutcome {
-        let id = match attach {
-            Some(recorded) => match recorded.parse::<u64>() {
-                Ok(id) => {
-                    tracing::info!(job = input.job, slurm_job = id, "re-attached to Slurm");
-                    id
+        let submission = match attach {
+            Some(recorded) => match Submission::parse(recorded) {
+                Ok(s) => {
+                    tracing::info!(
+                        job = input.job,
+                        slurm_job = recorded,
+                        "re-attached to Slurm"
+                    );
+                    s
                 }
-                Err(_) => {
-                    return ExecOutcome::Failed(format!(
-                        "the recorded Slurm job id {recorded:?} is not one Slurm gives"
-                    ));
-                }
+                Err(e) => return ExecOutcome::Failed(e),
             },
             None => match self.submit(dir, input, events) {
-                Ok(id) => id,
+                Ok(s) => s,
                 Err(outcome) => return outcome,
             },
         };
-        self.follow(dir, input, id, events)
+        let tasks = JobSpec::from_json(&input.spec).map_or(1, |s| s.split());
+        self.follow(dir, input, submission, tasks, events)
     }
 
-    /// Writes the job's directory and submits its batch script; Slurm's job id, recorded.
+    fn cancel_all(&self, job: i64, ids: &[u64]) {
+        for &id in ids {
+            if let Err(e) = self.slurm.cancel(id) {
+                tracing::warn!(job, slurm_job = id, error = %e, "scancel failed");
+            }
+        }
+    }
+
+    /// Writes the job's directory and submits its batch script (for a split job, the job array
+    /// of its tasks first, and the combine step depending on it); Slurm's job ids, recorded.
     fn submit(
         &self,
         dir: &Path,
         input: &JobInput,
         events: &dyn JobEvents,
-    ) -> Result<u64, ExecOutcome> {
+    ) -> Result<Submission, ExecOutcome> {
         if let Err(e) = write_input(dir, input) {
             return Err(ExecOutcome::Failed(format!(
                 "preparing the job's directory: {e:#}"
             )));
         }
-        let script = dir.join("run.sh");
-        let body = format!(
-            "#!/bin/sh\nexec {} job run {} --threads {}\n",
-            shell_quote(&self.program.display().to_string()),
-            shell_quote(&dir.display().to_string()),
-            self.threads
-        );
-        if let Err(e) = std::fs::write(&script, body) {
-            return Err(ExecOutcome::Failed(format!(
-                "writing the job's batch script: {e}"
-            )));
-        }
-        let mut options = vec![
+        let request = match self.request(input) {
+            Ok(r) => r,
+            Err(e) => return Err(ExecOutcome::Failed(format!("spec: resources: {e}"))),
+        };
+        let tasks = JobSpec::from_json(&input.spec).map_or(1, |s| s.split());
+        let program = shell_quote(&self.program.display().to_string());
+        let job_dir = shell_quote(&dir.display().to_string());
+        let write_script = |name: &str, step: &str| -> Result<std::path::PathBuf, ExecOutcome> {
+            let path = dir.join(name);
+            let body = format!(
+                "#!/bin/sh\n# Asked of Slurm: {}\nexec {program} job run {job_dir} --threads {}{step}\n",
+                describe(&request),
+                request.cpus
+            );
+            std::fs::write(&path, body)
+                .map_err(|e| ExecOutcome::Failed(format!("writing the job's batch script: {e}")))?;
+            Ok(path)
+        };
+        let options = vec![
             format!("--job-name=ttt-job-{}", input.job),
-            format!("--cpus-per-task={}", self.threads),
+            format!("--cpus-per-task={}", request.cpus),
+            format!("--mem={}M", request.memory_bytes.div_ceil(1 << 20)),
+            format!("--time={}", resources::format_time(request.time_seconds)),
         ];
-        if let Some(bytes) = self.memory_bytes {
-            options.push(format!("--mem={}M", bytes.div_ceil(1 << 20)));
-        }
-        let id = self
-            .slurm
-            .submit(&script, dir, &options)
-            .map_err(|e| ExecOutcome::Failed(e.to_string()))?;
-        // Unrecorded, the Slurm job would run on unseen after a restart: it goes.
-        if let Err(e) = events.submitted(&id.to_string()) {
-            if let Err(c) = self.slurm.cancel(id) {
-                tracing::warn!(job = input.job, slurm_job = id, error = %c, "scancel failed");
+        let submitted = |script: &Path, options: &[String]| {
+            self.slurm
+                .submit(script, dir, options)
+                .map_err(|e| ExecOutcome::Failed(e.to_string()))
+        };
+        let submission = if tasks > 1 {
+            let task_script = write_script(
+                "task.sh",
+                &format!(" --task \"$SLURM_ARRAY_TASK_ID\" --tasks {tasks}"),
+            )?;
+            let script = write_script("run.sh", &format!(" --combine --tasks {tasks}"))?;
+            let mut array_options = options.clone();
+            array_options.extend([
+                format!("--job-name=ttt-job-{}-tasks", input.job),
+                format!("--array=0-{}", tasks - 1),
+                format!("--output={}", dir.join("slurm-out-%a.txt").display()),
+            ]);
+            let array = submitted(&task_script, &array_options)?;
+            let mut combine_options = options;
+            combine_options.extend([
+                format!("--dependency=afterok:{array}"),
+                "--kill-on-invalid-dep=yes".to_string(),
+            ]);
+            let main = submitted(&script, &combine_options).inspect_err(|_| {
+                self.cancel_all(input.job, &[array]);
+            })?;
+            Submission {
+                array: Some(array),
+                main,
             }
+        } else {
+            let script = write_script("run.sh", "")?;
+            Submission {
+                array: None,
+                main: submitted(&script, &options)?,
+            }
+        };
+        // Unrecorded, the Slurm jobs would run on unseen after a restart: they go.
+        let text = submission.text();
+        if let Err(e) = events.submitted(&text) {
+            self.cancel_all(input.job, &submission.ids());
             return Err(ExecOutcome::Failed(format!(
-                "recording Slurm's job id {id} failed, so the job was cancelled: {e}"
+                "recording Slurm's job id {text} failed, so the job was cancelled: {e}"
             )));
         }
-        tracing::info!(job = input.job, slurm_job = id, "submitted to Slurm");
-        Ok(id)
+        tracing::info!(
+            job = input.job,
+            slurm_job = text,
+            asked = %describe(&request),
+            "submitted to Slurm"
+        );
+        Ok(submission)
     }
 
-    /// Follows Slurm job `id` to its end: its waiting reason and the analysis' progress as
-    /// the job's stage, a cancel passed on to Slurm, and the outcome from the job directory.
-    fn follow(&self, dir: &Path, input: &JobInput, id: u64, events: &dyn JobEvents) -> ExecOutcome {
-        let output = dir.join(OUTPUT_FILE);
-        let mut offset = 0;
+    /// What the job asks Slurm for: its spec's `resources`, else the server's `--job-memory`
+    /// and `--job-threads`, else the estimate from its size.
+    fn request(&self, input: &JobInput) -> Result<Request, String> {
+        let spec = JobSpec::from_json(&input.spec).map_err(|e| e.to_string())?;
+        let cpus = u32::try_from(self.threads).unwrap_or(u32::MAX);
+        resources::request(
+            spec.resources.as_ref(),
+            &input.size,
+            self.memory_bytes,
+            cpus,
+        )
+    }
+
+    /// Follows the job's Slurm jobs to their end: the waiting reason and the analysis' progress
+    /// (each task's, for a split job) as the job's stage, a cancel passed on to Slurm, and the
+    /// outcome from the job directory.
+    fn follow(
+        &self,
+        dir: &Path,
+        input: &JobInput,
+        submission: Submission,
+        tasks: u32,
+        events: &dyn JobEvents,
+    ) -> ExecOutcome {
+        let id = submission.main;
+        let split = submission.array.is_some();
+        // The main job's output, then each task's, with the prefix of its stages.
+        let mut outputs: Vec<(std::path::PathBuf, String, u64)> = vec![(
+            dir.join(OUTPUT_FILE),
+            if split {
+                "combining: ".into()
+            } else {
+                String::new()
+            },
+            0,
+        )];
+        if split {
+            outputs.extend((0..tasks).map(|t| {
+                (
+                    dir.join(task_output(t)),
+                    format!("task {} of {tasks}: ", t + 1),
+                    0,
+                )
+            }));
+        }
         let mut verdict: Option<ChildMessage> = None;
-        let mut read_output = |verdict: &mut Option<ChildMessage>| {
-            for line in new_lines(&output, &mut offset) {
-                match serde_json::from_str::<ChildMessage>(&line) {
-                    Ok(ChildMessage::Progress { stage, fraction }) => {
-                        events.progress(&stage, fraction);
+        let mut task_failure: Option<String> = None;
+        let mut read_outputs = |verdict: &mut Option<ChildMessage>,
+                                task_failure: &mut Option<String>| {
+            for (k, (path, prefix, offset)) in outputs.iter_mut().enumerate() {
+                for line in new_lines(path, offset) {
+                    match serde_json::from_str::<ChildMessage>(&line) {
+                        Ok(ChildMessage::Progress { stage, fraction }) => {
+                            events.progress(&format!("{prefix}{stage}"), fraction);
+                        }
+                        Ok(ChildMessage::Failed { error }) if k > 0 => {
+                            task_failure.get_or_insert(format!("{prefix}{error}"));
+                        }
+                        Ok(message) if k == 0 => *verdict = Some(message),
+                        Ok(_) | Err(_) => {}
                     }
-                    Ok(message) => *verdict = Some(message),
-                    Err(_) => {}
                 }
             }
         };
@@ -488,27 +671,42 @@ impl SlurmExecutor {
                 }
             }
             // Said on every poll while it waits (the worker writes it at most so often), and
-            // before the cancel check, whose own write would otherwise keep a new stage out.
+            // before the cancel check, whose own write would otherwise keep a new stage out. A
+            // combine step waiting for its tasks says how they wait, or lets their progress show.
             if let Ok(Some(r)) = &polled
                 && r.state.is_waiting()
             {
-                let why = r
-                    .reason
-                    .as_deref()
-                    .map(|w| format!(": {w}"))
-                    .unwrap_or_default();
-                events.progress(&format!("waiting in Slurm (job {id}){why}"), 0.0);
+                let waiting = match submission.array {
+                    Some(array) if r.reason.as_deref() == Some("Dependency") => {
+                        match self.slurm.job(array) {
+                            Ok(Some(a)) if a.state.is_waiting() => Some((array, a.reason)),
+                            _ => None,
+                        }
+                    }
+                    _ => Some((id, r.reason.clone())),
+                };
+                if let Some((waiting_id, reason)) = waiting {
+                    if let Some(hopeless) = reason.as_deref().filter(|r| never_starts(r)) {
+                        self.cancel_all(input.job, &submission.ids());
+                        return ExecOutcome::Failed(format!(
+                            "Slurm will never start job {waiting_id} as it was asked for (its \
+                             reason: {hopeless}, a request beyond what the partition, account \
+                             or QOS allows): ask for less in the spec's \"resources\", or \
+                             submit elsewhere"
+                        ));
+                    }
+                    let why = reason.map(|w| format!(": {w}")).unwrap_or_default();
+                    events.progress(&format!("waiting in Slurm (job {waiting_id}){why}"), 0.0);
+                }
             }
-            read_output(&mut verdict);
+            read_outputs(&mut verdict, &mut task_failure);
             if let Some(request) = events.stop_requested() {
                 // The job runs on in Slurm; the restarted server re-attaches to it.
                 if request == StopRequest::Shutdown {
-                    tracing::info!(job = input.job, slurm_job = id, "left running in Slurm");
+                    tracing::info!(job = input.job, slurm_job = %submission.text(), "left running in Slurm");
                     return ExecOutcome::Detached;
                 }
-                if let Err(e) = self.slurm.cancel(id) {
-                    tracing::warn!(job = input.job, slurm_job = id, error = %e, "scancel failed");
-                }
+                self.cancel_all(input.job, &submission.ids());
                 let deadline = Instant::now() + CANCEL_WAIT;
                 while Instant::now() < deadline
                     && matches!(self.slurm.job(id), Ok(Some(r)) if !r.state.is_final())
@@ -517,40 +715,55 @@ impl SlurmExecutor {
                 }
                 return ExecOutcome::Cancelled;
             }
-            match polled {
-                Ok(Some(r)) if r.state.is_final() => {
-                    read_output(&mut verdict);
-                    return self.conclude(dir, id, Some(&r), verdict);
-                }
+            let ended = match polled {
+                Ok(Some(r)) if r.state.is_final() => Some(Some(r)),
                 // Slurm no longer knows it: ended long enough ago to be purged.
-                Ok(None) => {
-                    read_output(&mut verdict);
-                    return self.conclude(dir, id, None, verdict);
-                }
+                Ok(None) => Some(None),
                 // Running or waiting; or `scontrol` failing, tried again until LOST_AFTER.
-                Ok(Some(_)) | Err(_) => {}
+                Ok(Some(_)) | Err(_) => None,
+            };
+            if let Some(record) = ended {
+                read_outputs(&mut verdict, &mut task_failure);
+                if verdict.is_none()
+                    && let Some(failure) = task_failure
+                {
+                    // The combine step never ran: a task failed.
+                    self.cancel_all(input.job, &submission.ids());
+                    return ExecOutcome::Failed(failure);
+                }
+                return self.conclude(dir, &submission, record.as_ref(), verdict);
             }
             std::thread::sleep(POLL);
         }
     }
 
-    /// The outcome of Slurm job `id` that has ended: the child's verdict when it gave one, else
-    /// Slurm's account of the end.
+    /// The outcome of the job's Slurm jobs once its main one has ended: the child's verdict
+    /// when it gave one, else Slurm's account of the end.
     fn conclude(
         &self,
         dir: &Path,
-        id: u64,
+        submission: &Submission,
         record: Option<&JobRecord>,
         verdict: Option<ChildMessage>,
     ) -> ExecOutcome {
+        let id = submission.main;
         let completed = record.is_none_or(|r| r.state == SlurmState::Completed);
         match verdict {
             Some(ChildMessage::Succeeded { timings }) if completed => succeeded(dir, &timings),
             Some(ChildMessage::Failed { error }) => ExecOutcome::Failed(error),
             _ => {
-                let why = record.and_then(JobRecord::failure).unwrap_or_else(|| {
-                    format!("Slurm job {id} ended without the analysis' verdict")
-                });
+                let dependency = record
+                    .and_then(|r| r.reason.as_deref())
+                    .is_some_and(|r| r.contains("Dependency"));
+                let why = match submission.array {
+                    Some(array) if dependency => format!(
+                        "a task of the job array {array} ended without finishing its haloes, so \
+                         the combine step never ran (sacct -j {array} says how)"
+                    ),
+                    _ => record.and_then(JobRecord::failure).unwrap_or_else(|| {
+                        format!("Slurm job {id} ended without the analysis' verdict")
+                    }),
+                };
                 let output = std::fs::File::open(dir.join(OUTPUT_FILE))
                     .map(tail)
                     .unwrap_or_default();
@@ -596,6 +809,46 @@ mod tests {
         JobState=TIMEOUT Reason=TimeLimit Dependency=(null)\n   Requeue=1 Restarts=0 \
         BatchFlag=1 Reboot=0 ExitCode=0:15\n   RunTime=00:01:07 TimeLimit=00:01:00\n   \
         Command=/data/jobs/3/run.sh --flag with spaces\n";
+
+    #[test]
+    fn a_reason_that_never_resolves_is_told_from_one_that_does() {
+        for hopeless in [
+            "PartitionConfig",
+            "PartitionTimeLimit",
+            "DependencyNeverSatisfied",
+            "QOSMaxCpuPerJobLimit",
+            "AssocMaxWallDurationPerJobLimit",
+        ] {
+            assert!(never_starts(hopeless), "{hopeless}");
+        }
+        for waits in [
+            "Priority",
+            "Resources",
+            "Dependency",
+            "ReqNodeNotAvail",
+            "QOSMaxCpuPerUserLimit",
+            "AssocGrpCpuLimit",
+            "PartitionDown",
+        ] {
+            assert!(!never_starts(waits), "{waits}");
+        }
+    }
+
+    #[test]
+    fn a_split_jobs_slurm_ids_are_stored_array_first() {
+        let split = Submission {
+            array: Some(41),
+            main: 42,
+        };
+        assert_eq!(split.text(), "41,42");
+        assert_eq!(Submission::parse("41,42"), Ok(split));
+        assert_eq!(split.ids(), [41, 42]);
+        let whole = Submission::parse("42").unwrap();
+        assert_eq!((whole.array, whole.main), (None, 42));
+        for bad in ["", "x", "1,2,3", "0", "1,", "-4"] {
+            assert!(Submission::parse(bad).is_err(), "{bad:?}");
+        }
+    }
 
     #[test]
     fn states_are_read_as_slurm_writes_them() {

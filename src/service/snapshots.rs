@@ -4,7 +4,8 @@
 //!
 //! `PUT …/snapshots/{label}` takes the raw file as its body (`?part=k&parts=n` for part k of a
 //! snapshot split into n files); [`Uploads::accept`] does the rest, and the handler answers
-//! with what it says.
+//! with what it says. `POST …/snapshots/{label}` registers files where they lie instead
+//! ([`super::in_place`]).
 
 use axum::body::Body;
 use axum::extract::{Path, Query, State};
@@ -16,6 +17,7 @@ use super::AppState;
 use super::auth::Caller;
 use super::db::{self, SnapshotRow};
 use super::error::ApiError;
+use super::in_place::ImportRoots;
 use super::simulations::check_label;
 use super::store::PartSummary;
 use super::uploads::{Accepted, PartQuery, Refused, Upload, UploadOutcome};
@@ -25,10 +27,24 @@ use super::uploads::{Accepted, PartQuery, Refused, Upload, UploadOutcome};
 pub struct SnapshotFile {
     /// Index, 0 ≤ part < parts.
     pub part: u32,
-    /// SHA-256 of its bytes, lowercase hex.
-    pub sha256: String,
+    /// SHA-256 of its bytes, lowercase hex; `null` while a registered file is being checked.
+    pub sha256: Option<String>,
     /// Size (bytes).
     pub bytes: u64,
+    /// For a file registered in place, its path relative to its import root; `null` for an
+    /// uploaded one.
+    pub path: Option<String>,
+}
+
+/// How far the background check of files registered in place is.
+#[derive(Debug, Clone, Serialize)]
+pub struct RegistrationView {
+    /// `checking` (reading the files as an upload's are), `hashing`, `ready` or `failed`.
+    pub state: String,
+    /// The fraction of the current state's work done.
+    pub fraction: f64,
+    /// Why it failed, else `null`.
+    pub error: Option<String>,
 }
 
 /// A snapshot as the API shows it.
@@ -53,6 +69,8 @@ pub struct Snapshot {
     pub bytes: u64,
     /// RFC 3339, UTC.
     pub created_at: String,
+    /// For files registered in place (`POST`), their check; `null` for uploads.
+    pub registration: Option<RegistrationView>,
 }
 
 /// The answer to an upload: the snapshot, and the header of the file just sent.
@@ -69,10 +87,12 @@ pub struct Uploaded {
     pub part_header: PartSummary,
 }
 
-impl TryFrom<SnapshotRow> for Snapshot {
-    type Error = ApiError;
-
-    fn try_from(row: SnapshotRow) -> Result<Self, ApiError> {
+impl Snapshot {
+    /// The API's view of a row; in-place paths are shown relative to their root.
+    ///
+    /// # Errors
+    /// A stored header that does not parse.
+    pub fn from_row(row: SnapshotRow, roots: &ImportRoots) -> Result<Self, ApiError> {
         let header = row
             .header
             .as_deref()
@@ -89,8 +109,11 @@ impl TryFrom<SnapshotRow> for Snapshot {
                 .into_iter()
                 .map(|f| SnapshotFile {
                     part: f.part,
-                    sha256: f.sha256,
+                    sha256: Some(f.sha256).filter(|s| !s.is_empty()),
                     bytes: f.bytes,
+                    path: f
+                        .in_place
+                        .map(|p| roots.shown(std::path::Path::new(&p.path))),
                 })
                 .collect(),
             label: row.label,
@@ -99,6 +122,11 @@ impl TryFrom<SnapshotRow> for Snapshot {
             complete: row.complete,
             header,
             created_at: db::rfc3339(row.created_at),
+            registration: row.registration.map(|r| RegistrationView {
+                state: r.state,
+                fraction: r.fraction,
+                error: r.error,
+            }),
         })
     }
 }
@@ -150,7 +178,7 @@ pub async fn upload(
     let (answer, received) = match accepted {
         Ok(accepted) => {
             let bytes = accepted.bytes;
-            (respond(accepted), bytes)
+            (respond(accepted, &state.import_roots), bytes)
         }
         Err(Refused { error, received }) => (Err(error), received),
     };
@@ -164,13 +192,13 @@ pub async fn upload(
 }
 
 /// 201 with a new part, 200 with one that was there already.
-fn respond(accepted: Accepted) -> Result<Response, ApiError> {
+fn respond(accepted: Accepted, roots: &ImportRoots) -> Result<Response, ApiError> {
     let status = match accepted.outcome {
         UploadOutcome::Stored => StatusCode::CREATED,
         _ => StatusCode::OK,
     };
     let uploaded = Uploaded {
-        snapshot: Snapshot::try_from(accepted.snapshot)?,
+        snapshot: Snapshot::from_row(accepted.snapshot, roots)?,
         part: accepted.part,
         sha256: accepted.sha256,
         part_header: accepted.part_header,
@@ -190,7 +218,7 @@ pub async fn list(
         .list_snapshots(simulation)
         .await?
         .into_iter()
-        .map(Snapshot::try_from)
+        .map(|row| Snapshot::from_row(row, &state.import_roots))
         .collect::<Result<Vec<_>, _>>()?;
     Ok(axum::Json(serde_json::json!({ "items": items })))
 }
@@ -208,5 +236,5 @@ pub async fn get(
         .get_snapshot(simulation, &label)
         .await?
         .ok_or_else(|| ApiError::NotFound(format!("no snapshot {label:?} in simulation {id}")))?;
-    Ok(axum::Json(Snapshot::try_from(row)?))
+    Ok(axum::Json(Snapshot::from_row(row, &state.import_roots)?))
 }

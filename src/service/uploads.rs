@@ -286,6 +286,7 @@ impl Uploads {
             part,
             sha256: sha256.clone(),
             bytes: staged.bytes(),
+            in_place: None,
         };
 
         let _guard = self.lock.lock().await;

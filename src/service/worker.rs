@@ -10,19 +10,25 @@
 //! [`recover`] puts jobs left `running` by a crash back in the queue (up to [`MAX_ATTEMPTS`]);
 //! those that run on in Slurm are claimed first and re-attached to by their Slurm job id.
 
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use tokio::runtime::Handle;
-use ttt_core::analysis::spec::JobSpec;
+use ttt_core::analysis::resources::JobSize;
+use ttt_core::analysis::spec::{CatalogueObjects, JobSpec, TophatEvaluationSpec};
 
-use super::db::{Claimed, Db, DbError, Success, now_ms};
-use super::executor::{ExecOutcome, Executor, JobEvents, JobInput, StopRequest, StoredLabel};
+use super::db::{Claimed, Db, DbError, PartRow, Success, now_ms};
+use super::executor::{
+    ExecOutcome, Executor, JobEvents, JobInput, PARTICLE_TYPE, StopRequest, StoredLabel,
+};
+use super::in_place::{Expected, ImportRoots};
 use super::parts::{halo_rows, result_parts};
 use super::simulations::SimulationMetadata;
 use super::uploads::Uploads;
+use super::validate::PartSummary;
 
 /// How often an idle worker looks for work without being woken.
 pub const POLL_INTERVAL: Duration = Duration::from_secs(2);
@@ -30,6 +36,8 @@ pub const POLL_INTERVAL: Duration = Duration::from_secs(2);
 pub const PROGRESS_INTERVAL: Duration = Duration::from_millis(500);
 /// The shortest time between two writes of one job when its stage changes.
 pub const STAGE_INTERVAL: Duration = Duration::from_millis(50);
+/// How often a job waiting for the check of in-place files looks again.
+pub const REGISTRATION_POLL: Duration = Duration::from_millis(500);
 /// A job interrupted this many times (by crashes) is failed instead of run again.
 pub const MAX_ATTEMPTS: i64 = 3;
 
@@ -133,6 +141,7 @@ pub fn start(
     uploads: Arc<Uploads>,
     workers: Arc<Workers>,
     executor: Arc<dyn Executor>,
+    import_roots: Arc<ImportRoots>,
 ) -> anyhow::Result<()> {
     let handle = Handle::current();
     for i in 0..n {
@@ -142,6 +151,7 @@ pub fn start(
             workers: workers.clone(),
             handle: handle.clone(),
             executor: executor.clone(),
+            import_roots: import_roots.clone(),
         };
         workers.started.fetch_add(1, Ordering::SeqCst);
         let thread = std::thread::Builder::new()
@@ -165,6 +175,8 @@ struct WorkerCtx {
     workers: Arc<Workers>,
     handle: Handle,
     executor: Arc<dyn Executor>,
+    /// The import roots in-place files must still lie under.
+    import_roots: Arc<ImportRoots>,
 }
 
 impl WorkerCtx {
@@ -195,11 +207,14 @@ impl WorkerCtx {
             last: Mutex::new(None),
             cancelled: AtomicBool::new(false),
         };
-        let outcome = match self.prepare(job) {
-            Ok(input) => self
-                .executor
-                .execute(&input, job.slurm_job_id.as_deref(), &progress),
-            Err(e) => ExecOutcome::Failed(format!("{e:#}")),
+        let outcome = match self.wait_for_registrations(job, &progress) {
+            Err(outcome) => outcome,
+            Ok(()) => match self.prepare(job) {
+                Ok(input) => self
+                    .executor
+                    .execute(&input, job.slurm_job_id.as_deref(), &progress),
+                Err(e) => ExecOutcome::Failed(format!("{e:#}")),
+            },
         };
         let written = self.handle.block_on(finish(&self.db, job.id, outcome));
         if let Err(e) = written {
@@ -207,30 +222,121 @@ impl WorkerCtx {
         }
     }
 
+    /// Waits while a snapshot or catalogue the job reads, registered in place, is being
+    /// checked, with the check's state as the job's stage; a refused one fails the job.
+    fn wait_for_registrations(
+        &self,
+        job: &Claimed,
+        progress: &JobProgress,
+    ) -> Result<(), ExecOutcome> {
+        // A spec that no longer parses fails in `prepare`.
+        let Ok(spec) = JobSpec::from_json(&job.spec) else {
+            return Ok(());
+        };
+        let failed = |e: DbError| ExecOutcome::Failed(format!("database: {e}"));
+        let mut waited: Vec<String> = Vec::new();
+        loop {
+            let pending = self
+                .handle
+                .block_on(awaited_labels(&self.db, job.simulation, &spec))
+                .map_err(failed)?;
+            let Some(label) = pending.first() else {
+                break;
+            };
+            for l in &pending {
+                if !waited.contains(l) {
+                    waited.push(l.clone());
+                }
+            }
+            let row = self
+                .handle
+                .block_on(self.db.get_snapshot(job.simulation, label))
+                .map_err(failed)?;
+            let (state, fraction) = row
+                .and_then(|r| r.registration)
+                .map_or(("checking".to_string(), 0.0), |r| (r.state, r.fraction));
+            progress.progress(
+                &format!("waiting for the {state} of the in-place files of {label:?}"),
+                fraction,
+            );
+            match progress.stop_requested() {
+                Some(StopRequest::Cancel) => return Err(ExecOutcome::Cancelled),
+                Some(StopRequest::Shutdown) => return Err(ExecOutcome::Interrupted),
+                None => std::thread::sleep(REGISTRATION_POLL),
+            }
+        }
+        for label in waited {
+            let row = self
+                .handle
+                .block_on(self.db.get_snapshot(job.simulation, &label))
+                .map_err(failed)?;
+            let refusal = row.and_then(|r| r.registration).and_then(|r| r.error);
+            if let Some(error) = refusal {
+                return Err(ExecOutcome::Failed(format!(
+                    "the in-place files of {label:?} were refused: {error}"
+                )));
+            }
+        }
+        Ok(())
+    }
+
     /// The job's inputs as the executor takes them: its spec and the stored files of the
     /// labels it uses. A spec or input that no longer resolves fails the job here.
     fn prepare(&self, job: &Claimed) -> anyhow::Result<JobInput> {
         let spec = JobSpec::from_json(&job.spec).map_err(|e| anyhow::anyhow!("spec: {e}"))?;
-        let (metadata, snapshots, catalogue) =
-            self.handle
-                .block_on(load_inputs(&self.db, job.simulation, &spec))?;
-        let stored = |(label, shas): StoredParts| -> anyhow::Result<StoredLabel> {
-            let parts =
-                shas.iter()
-                    .map(|s| {
-                        self.uploads.store().existing_object(s).with_context(|| {
-                            format!("the stored file {s} is missing from the store")
-                        })
-                    })
-                    .collect::<anyhow::Result<Vec<_>>>()?;
-            let sha256 = match shas.as_slice() {
-                [one] => Some(one.clone()),
+        let LoadedInputs {
+            metadata,
+            snapshots,
+            catalogue,
+            size,
+        } = self
+            .handle
+            .block_on(load_inputs(&self.db, job.simulation, &spec))?;
+        let stored = |(label, rows): StoredParts| -> anyhow::Result<StoredLabel> {
+            let mut parts = Vec::with_capacity(rows.len());
+            let mut expected = Vec::with_capacity(rows.len());
+            for row in &rows {
+                match &row.in_place {
+                    Some(file) => {
+                        let path = PathBuf::from(&file.path);
+                        let shown = self.import_roots.shown(&path);
+                        // A root dropped from the server's flags takes its files with it.
+                        if self.import_roots.root_of(&path).is_none() {
+                            anyhow::bail!(
+                                "the in-place file {shown} of {label:?} is not under an import \
+                                 root of this server (any more)"
+                            );
+                        }
+                        parts.push(path);
+                        expected.push(Some(Expected {
+                            bytes: row.bytes,
+                            mtime_ns: file.mtime_ns,
+                            sha256: row.sha256.clone(),
+                            shown,
+                        }));
+                    }
+                    None => {
+                        let object = self
+                            .uploads
+                            .store()
+                            .existing_object(&row.sha256)
+                            .with_context(|| {
+                                format!("the stored file {} is missing from the store", row.sha256)
+                            })?;
+                        parts.push(object);
+                        expected.push(None);
+                    }
+                }
+            }
+            let sha256 = match rows.as_slice() {
+                [one] => Some(one.sha256.clone()),
                 _ => None,
             };
             Ok(StoredLabel {
                 label,
                 parts,
                 sha256,
+                expected,
             })
         };
         Ok(JobInput {
@@ -242,20 +348,25 @@ impl WorkerCtx {
                 .map(stored)
                 .collect::<anyhow::Result<_>>()?,
             catalogue: catalogue.map(stored).transpose()?,
+            size,
         })
     }
 }
 
-/// A label and the hashes of its parts, in part order.
-type StoredParts = (String, Vec<String>);
+/// A label and its recorded parts, in part order.
+type StoredParts = (String, Vec<PartRow>);
 
-/// The simulation's metadata, the label and parts' hashes of each snapshot the job uses, and
-/// those of the halo catalogue it names.
-async fn load_inputs(
-    db: &Db,
-    simulation: i64,
-    spec: &JobSpec,
-) -> anyhow::Result<(SimulationMetadata, Vec<StoredParts>, Option<StoredParts>)> {
+/// What a job reads, as the database records it.
+struct LoadedInputs {
+    metadata: SimulationMetadata,
+    snapshots: Vec<StoredParts>,
+    catalogue: Option<StoredParts>,
+    size: JobSize,
+}
+
+/// The simulation's metadata, the label and parts' hashes of each snapshot the job uses and
+/// of the halo catalogue it names, and the job's size from their recorded headers.
+async fn load_inputs(db: &Db, simulation: i64, spec: &JobSpec) -> anyhow::Result<LoadedInputs> {
     let metadata = db
         .simulation_metadata(simulation)
         .await?
@@ -264,22 +375,103 @@ async fn load_inputs(
         serde_json::from_str(&metadata).context("the simulation's stored metadata")?;
     let complete = db.complete_snapshots(simulation).await?;
     let labels = job_labels(spec, &complete);
-    let mut out = Vec::with_capacity(labels.len());
+    let mut snapshots = Vec::with_capacity(labels.len());
+    let mut headers = Vec::with_capacity(labels.len());
     for label in labels {
-        let shas = part_hashes(db, simulation, &label).await?;
-        out.push((label, shas));
+        let (rows, header) = recorded(db, simulation, &label).await?;
+        headers.push(header);
+        snapshots.push((label, rows));
     }
-    let catalogue = match &spec.haloes.label {
+    let (catalogue, catalogue_header) = match &spec.haloes.label {
         Some(label) => {
             let complete = db.complete_catalogues(simulation).await?;
             if !complete.contains(label) {
                 anyhow::bail!("the simulation has no complete halo catalogue {label:?}");
             }
-            Some((label.clone(), part_hashes(db, simulation, label).await?))
+            let (rows, header) = recorded(db, simulation, label).await?;
+            (Some((label.clone(), rows)), header)
         }
-        None => None,
+        None => (None, None),
     };
-    Ok((metadata, out, catalogue))
+    let size = job_size(spec, &headers, catalogue_header.as_ref());
+    Ok(LoadedInputs {
+        metadata,
+        snapshots,
+        catalogue,
+        size,
+    })
+}
+
+/// A label's recorded parts, and the header summary recorded when its files were validated.
+async fn recorded(
+    db: &Db,
+    simulation: i64,
+    label: &str,
+) -> anyhow::Result<(Vec<PartRow>, Option<PartSummary>)> {
+    let row = db
+        .get_snapshot(simulation, label)
+        .await?
+        .with_context(|| format!("{label:?} is gone"))?;
+    if row.files.is_empty() {
+        anyhow::bail!("{label:?} has no stored parts");
+    }
+    let header = row.header.and_then(|h| serde_json::from_str(&h).ok());
+    Ok((row.files, header))
+}
+
+/// The labels the job reads whose in-place files are still being checked.
+async fn awaited_labels(db: &Db, simulation: i64, spec: &JobSpec) -> Result<Vec<String>, DbError> {
+    let named: Vec<&str> = spec.named_labels().into_iter().map(|(_, l)| l).collect();
+    let every_snapshot = spec.snapshots.others.is_none();
+    let mut out: Vec<String> = db
+        .pending_labels(simulation, "snapshot")
+        .await?
+        .into_iter()
+        .filter(|l| every_snapshot || named.contains(&l.as_str()))
+        .collect();
+    if let Some(label) = &spec.haloes.label
+        && db
+            .pending_labels(simulation, "catalogue")
+            .await?
+            .contains(label)
+    {
+        out.push(label.clone());
+    }
+    Ok(out)
+}
+
+/// What the resource estimate knows of a job before it runs: the analysed particles of its
+/// largest snapshot, how many snapshots it reads and keeps, and its catalogue's groups.
+fn job_size(
+    spec: &JobSpec,
+    snapshots: &[Option<PartSummary>],
+    catalogue: Option<&PartSummary>,
+) -> JobSize {
+    let particles = snapshots
+        .iter()
+        .filter_map(|h| match h {
+            Some(PartSummary::Snapshot(s)) => Some(s.npart_total[PARTICLE_TYPE]),
+            _ => None,
+        })
+        .max()
+        .unwrap_or(0);
+    let groups = match catalogue {
+        Some(PartSummary::Catalogue(c)) => Some(match spec.haloes.objects {
+            CatalogueObjects::Groups => c.n_groups,
+            CatalogueObjects::Subhaloes => c.n_subhaloes,
+        }),
+        _ => None,
+    };
+    JobSize {
+        particles,
+        snapshots: snapshots.len() as u64,
+        whole_snapshots: spec
+            .correlations
+            .as_ref()
+            .is_some_and(|c| !c.selections.is_empty()),
+        groups,
+        exact_tophat: spec.tophat.evaluation == TophatEvaluationSpec::Exact,
+    }
 }
 
 /// The snapshots a job loads: every complete one unless the spec lists the others, else just
@@ -294,14 +486,6 @@ fn job_labels(spec: &JobSpec, complete: &[String]) -> Vec<String> {
         .filter(|l| named.contains(&l.as_str()))
         .cloned()
         .collect()
-}
-
-async fn part_hashes(db: &Db, simulation: i64, label: &str) -> anyhow::Result<Vec<String>> {
-    let shas = db.part_hashes(simulation, label).await?;
-    if shas.is_empty() {
-        anyhow::bail!("{label:?} has no stored parts");
-    }
-    Ok(shas)
 }
 
 /// Records how a job ended. A result that cannot be stored by parts fails its job.

@@ -9,6 +9,7 @@ mod cli;
 mod dashboard;
 mod figures;
 mod hdf5;
+mod in_place;
 mod remote;
 mod service;
 mod service_catalogues;

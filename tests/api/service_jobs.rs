@@ -716,3 +716,49 @@ fn a_job_whose_process_dies_fails_alone_and_is_not_run_again() {
     }
     server.terminate();
 }
+
+#[test]
+fn a_job_split_over_three_tasks_gives_the_unsplit_document() {
+    let (dir, data) = data_dir();
+    let alice = token(&data, "alice", false);
+    let reference = analyze_reference(dir.path(), SPEC);
+    let server = Server::start(&data);
+    let client = Client::new(&server);
+    let sim = client.new_simulation(&alice, "tcdm-32");
+    put_snapshots(&data, sim);
+    let mut spec: Value = serde_json::from_str(SPEC).unwrap();
+    spec["execution"] = json!({"split": 3});
+    let id = submit(&client, &alice, sim, spec).ok(202)["id"]
+        .as_i64()
+        .unwrap();
+    let mut stages = std::collections::BTreeSet::new();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+    let done = loop {
+        let job = client.get(&format!("/v1/jobs/{id}"), Some(&alice)).ok(200);
+        if let Some(stage) = job["stage"].as_str() {
+            stages.insert(stage.split(':').next().unwrap_or_default().to_string());
+        }
+        if crate::common::finished(&job) {
+            break job;
+        }
+        assert!(std::time::Instant::now() < deadline, "{job}");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    };
+    assert_eq!(done["status"], "succeeded", "{done}");
+    let result = client.get(&format!("/v1/jobs/{id}/result"), Some(&alice));
+    assert!(
+        result.body == reference,
+        "the split job's document differs from the unsplit one's"
+    );
+    // Its stages came from the tasks and the combine step.
+    assert!(
+        stages.iter().any(|s| s.starts_with("task ")) && stages.contains("combining"),
+        "{stages:?}"
+    );
+    // A split that is no number of tasks is refused at submission.
+    let mut bad: Value = serde_json::from_str(SPEC).unwrap();
+    bad["execution"] = json!({"split": 0});
+    let p = submit(&client, &alice, sim, bad).problem(422);
+    assert!(p.to_string().contains("execution.split"), "{p}");
+    server.terminate();
+}

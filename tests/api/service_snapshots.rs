@@ -73,9 +73,10 @@ fn single_files_are_validated_stored_listed_and_deleted_with_their_simulation() 
     assert_eq!(up["sha256"], sha50.as_str());
     assert_eq!(
         up["files"],
-        json!([{"part": 0, "sha256": sha50, "bytes": z50.len()}])
+        json!([{"part": 0, "sha256": sha50, "bytes": z50.len(), "path": null}])
     );
     assert_eq!(up["bytes"], z50.len());
+    assert_eq!(up["registration"], json!(null));
     let object = data.join("objects").join(&sha50[..2]).join(&sha50);
     assert_eq!(std::fs::read(&object).unwrap(), z50);
 

@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 
 use serde_json::json;
 use tidal_torque::service::slurm::{JobRecord, Slurm, SlurmError, SlurmState};
+use ttt_core::analysis::resources::{self, JobSize};
 
 use crate::common::slurm::Cluster;
 use crate::common::{Client, Server, data_dir, token, wait_finished, wait_job};
@@ -261,7 +262,7 @@ fn a_restarted_server_re_attaches_to_its_slurm_jobs_instead_of_running_them_agai
         "{waiting}"
     );
     let name = format!("ttt-job-{id}");
-    assert_eq!(named(&cluster, &name), [slurm_id.clone()]);
+    assert_eq!(named(&cluster, &name), std::slice::from_ref(&slurm_id));
 
     // SIGKILL: nothing of the server's shutdown runs; the Slurm job waits on regardless.
     let mut server = server;
@@ -284,7 +285,7 @@ fn a_restarted_server_re_attaches_to_its_slurm_jobs_instead_of_running_them_agai
 
     // A clean stop leaves it running in Slurm too, and its directory in place.
     server.terminate();
-    assert_eq!(named(&cluster, &name), [slurm_id.clone()]);
+    assert_eq!(named(&cluster, &name), std::slice::from_ref(&slurm_id));
     assert!(jobs_dir.join(id.to_string()).join("run.sh").is_file());
     let server = Server::start_with_env(&data, &args, &env);
     let client = Client::new(&server);
@@ -294,7 +295,7 @@ fn a_restarted_server_re_attaches_to_its_slurm_jobs_instead_of_running_them_agai
     let done = wait_finished(&client, &alice, id);
     assert_eq!(done["status"], "succeeded", "{done}\n{}", cluster.logs());
     assert_eq!(done["slurm_job_id"], slurm_id.as_str(), "{done}");
-    assert_eq!(named(&cluster, &name), [slurm_id.clone()]);
+    assert_eq!(named(&cluster, &name), std::slice::from_ref(&slurm_id));
     let result = client.get(&format!("/v1/jobs/{id}/result"), Some(&alice));
     assert!(
         result.body == reference,
@@ -329,5 +330,158 @@ fn a_restarted_server_re_attaches_to_its_slurm_jobs_instead_of_running_them_agai
     let ended = wait_for(&slurm, slurm_id, |r| r.state.is_final());
     assert_eq!(ended.state, SlurmState::Cancelled, "{ended:?}");
     slurm.cancel(blocker).unwrap();
+    server.terminate();
+}
+
+/// Field `key` of `scontrol show job id`.
+fn job_field(cluster: &Cluster, id: &str, key: &str) -> String {
+    let out = Command::new("scontrol")
+        .args(["show", "job", id])
+        .env("SLURM_CONF", cluster.conf())
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    text.split_whitespace()
+        .find_map(|kv| kv.strip_prefix(key)?.strip_prefix('='))
+        .unwrap_or_else(|| panic!("no {key} in {text}"))
+        .to_string()
+}
+
+/// What Slurm gave job `id`: memory (bytes), CPUs, time limit (seconds).
+fn granted(cluster: &Cluster, id: &str) -> (u64, u32, u64) {
+    let memory = resources::parse_memory(&job_field(cluster, id, "MinMemoryNode")).unwrap();
+    let cpus = job_field(cluster, id, "NumCPUs").parse().unwrap();
+    let time = resources::parse_time(&job_field(cluster, id, "TimeLimit")).unwrap();
+    (memory, cpus, time)
+}
+
+#[test]
+fn a_job_asks_slurm_for_what_its_spec_states_or_else_for_its_estimate() {
+    let cluster = Cluster::start();
+    let (_dir, data) = data_dir();
+    let alice = token(&data, "alice", false);
+    let conf = cluster.conf();
+    let server = Server::start_with_env(
+        &data,
+        &["--executor", "slurm", "--job-threads", "2"],
+        &[("SLURM_CONF", conf.as_path())],
+    );
+    let client = Client::new(&server);
+    let sim = client.new_simulation(&alice, "tcdm-32");
+    // Uploaded through the API, so that their headers are recorded: two snapshots.
+    for (label, file) in [("z50", "snapshot_000"), ("z0", "snapshot_005")] {
+        let bytes = crate::common::fixture_bytes(&format!("format1/{file}"));
+        client
+            .put(
+                &format!("/v1/simulations/{sim}/snapshots/{label}"),
+                &alice,
+                &bytes,
+            )
+            .ok(201);
+    }
+    let run = |spec: serde_json::Value| {
+        let id = submit(&client, &alice, sim, spec).ok(202)["id"]
+            .as_i64()
+            .unwrap();
+        wait_finished(&client, &alice, id)
+    };
+
+    // Stated in the spec.
+    let done = run(json!({
+        "haloes": {"softening": 0.011},
+        "resources": {"memory": "700M", "cpus": 1, "time": "1-02:03"}
+    }));
+    assert_eq!(done["status"], "succeeded", "{done}\n{}", cluster.logs());
+    let id = done["slurm_job_id"].as_str().unwrap();
+    assert_eq!(granted(&cluster, id), (700 << 20, 1, 93_780));
+
+    // Unstated: the estimate from the recorded headers (32³ particles, two snapshots) and the
+    // server's --job-threads.
+    let done = run(json!({"haloes": {"softening": 0.011}}));
+    assert_eq!(done["status"], "succeeded", "{done}\n{}", cluster.logs());
+    let size = JobSize {
+        particles: 32 * 32 * 32,
+        snapshots: 2,
+        whole_snapshots: false,
+        groups: None,
+        exact_tophat: false,
+    };
+    let memory = resources::estimate_memory(&size).div_ceil(1 << 20) << 20;
+    let id = done["slurm_job_id"].as_str().unwrap();
+    assert_eq!(
+        granted(&cluster, id),
+        (memory, 2, resources::estimate_seconds(&size, 2))
+    );
+
+    // More than the node has: refused by sbatch, or held by Slurm for ever (this cluster does
+    // not enforce partition limits at submission); either way the job fails in Slurm's words.
+    let done = run(json!({"haloes": {"softening": 0.011}, "resources": {"cpus": 64}}));
+    assert_eq!(done["status"], "failed", "{done}");
+    let error = done["error"].as_str().unwrap();
+    assert!(
+        error.contains("Slurm refused the job") || error.contains("Slurm will never start"),
+        "{error}"
+    );
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while !queued(&cluster).is_empty() {
+        assert!(
+            Instant::now() < deadline,
+            "left in Slurm: {}",
+            queued(&cluster)
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+
+    // A resource that is not one is refused at submission, naming the field.
+    let refused = submit(&client, &alice, sim, json!({"resources": {"time": "soon"}}));
+    let problem = refused.problem(422);
+    assert!(problem.to_string().contains("resources.time"), "{problem}");
+    server.terminate();
+}
+
+#[test]
+fn a_job_split_into_a_slurm_job_array_gives_the_unsplit_document() {
+    let cluster = Cluster::start();
+    let (dir, data) = data_dir();
+    let alice = token(&data, "alice", false);
+    let reference = analyze_reference(dir.path(), SPEC);
+    let conf = cluster.conf();
+    let server = Server::start_with_env(
+        &data,
+        &[
+            "--executor",
+            "slurm",
+            "--job-memory",
+            "1GiB",
+            "--job-threads",
+            "1",
+        ],
+        &[("SLURM_CONF", conf.as_path())],
+    );
+    let client = Client::new(&server);
+    let sim = client.new_simulation(&alice, "tcdm-32");
+    put_snapshots(&data, sim);
+    let mut spec: serde_json::Value = serde_json::from_str(SPEC).unwrap();
+    spec["execution"] = json!({"split": 3});
+    let id = submit(&client, &alice, sim, spec).ok(202)["id"]
+        .as_i64()
+        .unwrap();
+    let done = wait_finished(&client, &alice, id);
+    assert_eq!(done["status"], "succeeded", "{done}\n{}", cluster.logs());
+    let result = client.get(&format!("/v1/jobs/{id}/result"), Some(&alice));
+    assert!(
+        result.body == reference,
+        "the job array's document differs from the unsplit one's"
+    );
+    // The array of three tasks, then the combine step that depended on it.
+    let ids = done["slurm_job_id"].as_str().unwrap();
+    let (array, combine) = ids.split_once(',').expect("an array and a combine job");
+    assert_eq!(named(&cluster, &format!("ttt-job-{id}")), [combine]);
+    let tasks = named(&cluster, &format!("ttt-job-{id}-tasks"));
+    assert_eq!(tasks.len(), 3, "{tasks:?}");
+    assert!(
+        tasks.iter().all(|t| t.starts_with(&format!("{array}_"))),
+        "{tasks:?}"
+    );
     server.terminate();
 }

@@ -117,7 +117,7 @@ pub fn combine(
         correlations,
         warnings,
         provenance: Provenance {
-            spec: spec.clone(),
+            spec: spec.recorded(),
             code_version: prep.context.code_version.clone(),
             inputs: prep.context.inputs.clone(),
         },

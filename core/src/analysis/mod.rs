@@ -39,6 +39,7 @@ mod lagrangian;
 mod per_halo;
 mod prepare;
 mod report;
+pub mod resources;
 mod roles;
 mod selections;
 mod shear;

@@ -7,6 +7,7 @@
 
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
+pub use super::resources::ResourceSpec;
 pub use crate::halo::catalogue::CatalogueObjects;
 
 /// The most further halo selections of the correlations.
@@ -38,6 +39,60 @@ pub struct JobSpec {
     pub subsamples: SubsampleSpec,
     /// Spin–spin correlations and the alignment models (§§7–8); `null` skips them.
     pub correlations: Option<CorrelationSpec>,
+    /// What the job asks a batch scheduler (Slurm) for; `null`, or an unset field, takes the
+    /// server's setting or the estimate from the job's size. No effect on the results, so not
+    /// written when `null` and never into a result document ([`JobSpec::recorded`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub resources: Option<ResourceSpec>,
+    /// How the service spreads the job over processes; `null` runs it as one. No effect on
+    /// the results, written as `resources` is.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub execution: Option<ExecutionSpec>,
+}
+
+/// The most tasks a job's per-halo stage may be split into.
+pub const MAX_SPLIT: u32 = 1024;
+
+/// How the service spreads a job over processes (or Slurm tasks).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ExecutionSpec {
+    /// Tasks the per-halo stage runs as, each over a contiguous range of haloes, before one
+    /// more combines their records into the document.
+    pub split: u32,
+}
+
+impl Default for ExecutionSpec {
+    fn default() -> Self {
+        Self { split: 1 }
+    }
+}
+
+impl JobSpec {
+    /// The spec as a result document records it: without what says only how and where the
+    /// job ran (`resources`, `execution`), so that a job split over tasks, or given other
+    /// resources, has the same document byte for byte.
+    pub fn recorded(&self) -> Self {
+        Self {
+            resources: None,
+            execution: None,
+            ..self.clone()
+        }
+    }
+
+    /// The tasks the per-halo stage is split into (1: not split).
+    pub fn split(&self) -> u32 {
+        self.execution.map_or(1, |e| e.split)
+    }
+}
+
+/// The haloes task `task` of `tasks` takes of `n`: contiguous ranges, in order, covering
+/// 0..n, their sizes differing by at most one.
+pub fn task_range(n: usize, task: u32, tasks: u32) -> std::ops::Range<usize> {
+    let tasks = tasks.max(1) as usize;
+    let task = (task as usize).min(tasks);
+    let bound = |t: usize| (n as u128 * t as u128 / tasks as u128) as usize;
+    bound(task)..bound((task + 1).min(tasks))
 }
 
 impl Default for JobSpec {
@@ -71,6 +126,8 @@ impl Default for JobSpec {
             cosmology: None,
             subsamples: SubsampleSpec::default(),
             correlations: Some(CorrelationSpec::default()),
+            resources: None,
+            execution: None,
         }
     }
 }
@@ -714,6 +771,18 @@ impl JobSpec {
     /// # Errors
     /// The first invalid field.
     pub fn validate(&self) -> Result<(), SpecError> {
+        if let Some(e) = &self.execution
+            && !(1..=MAX_SPLIT).contains(&e.split)
+        {
+            return Err(invalid(
+                "execution.split",
+                format!("{} is not in 1 … {MAX_SPLIT}", e.split),
+            ));
+        }
+        if let Some(r) = &self.resources {
+            r.validate()
+                .map_err(|(field, e)| invalid(format!("resources.{field}"), e))?;
+        }
         let h = &self.haloes;
         match (h.source, &h.label) {
             (HaloSource::Catalogue, None) => {

@@ -9,9 +9,9 @@ use std::collections::BTreeSet;
 use serde_json::{Value, json};
 use ttt_core::analysis::spec::{
     BinSpec, CatalogueObjects, CollapseMass, CollapseSpec, CollapseWindow, CorrelationSpec,
-    CosmologySpec, Fraction, HaloSource, HaloSpec, HeaderCosmology, JobSpec, LagrangianSpec,
-    SelectionSpec, ShearMethod, SnapshotRoles, SpectrumSpec, StoppingRule, StoppingSpec,
-    SubsampleSpec, TophatEvaluationSpec, TophatSpec,
+    CosmologySpec, ExecutionSpec, Fraction, HaloSource, HaloSpec, HeaderCosmology, JobSpec,
+    LagrangianSpec, ResourceSpec, SelectionSpec, ShearMethod, SnapshotRoles, SpectrumSpec,
+    StoppingRule, StoppingSpec, SubsampleSpec, TophatEvaluationSpec, TophatSpec,
 };
 use ttt_core::correlation::ErrorEstimate;
 use ttt_core::spectrum::Transfer;
@@ -77,6 +77,20 @@ fn valid_specs() -> Vec<(&'static str, Value)> {
             json!({"snapshots": {"others": ["z3", "z1.2"]}}),
         ),
         ("no others", json!({"snapshots": {"others": []}})),
+        ("no resources stated", json!({"resources": null})),
+        ("empty resources", json!({"resources": {}})),
+        (
+            "every resource",
+            json!({"resources": {"memory": "24GiB", "cpus": 8, "time": "1-12:00:00"}}),
+        ),
+        (
+            "memory in bytes and minutes",
+            json!({"resources": {"memory": "134217728", "time": "90"}}),
+        ),
+        ("hours of time", json!({"resources": {"time": "12:00:00"}})),
+        ("split in three", json!({"execution": {"split": 3}})),
+        ("not split", json!({"execution": {}})),
+        ("no execution stated", json!({"execution": null})),
         (
             "null roles",
             json!({"snapshots": {"ic": null, "select": null, "others": null}}),
@@ -264,6 +278,29 @@ fn invalid_specs() -> Vec<(&'static str, Value)> {
             json!({"lagrangian": {"kind": "lattice", "label": "ic"}}),
         ),
         ("a list for the spec", json!([])),
+        (
+            "an unknown resource",
+            json!({"resources": {"memory": "4G", "gpus": 1}}),
+        ),
+        ("no CPUs", json!({"resources": {"cpus": 0}})),
+        ("a split into no tasks", json!({"execution": {"split": 0}})),
+        ("a split too fine", json!({"execution": {"split": 1025}})),
+        ("a fractional split", json!({"execution": {"split": 1.5}})),
+        (
+            "an unknown execution option",
+            json!({"execution": {"nodes": 4}}),
+        ),
+        ("CPUs as a string", json!({"resources": {"cpus": "8"}})),
+        (
+            "memory in parsecs",
+            json!({"resources": {"memory": "6 parsecs"}}),
+        ),
+        ("memory as a number", json!({"resources": {"memory": 4096}})),
+        ("a time of words", json!({"resources": {"time": "soon"}})),
+        (
+            "a time with four fields",
+            json!({"resources": {"time": "1:2:3:4"}}),
+        ),
         (
             "a list for the cosmology",
             json!({"cosmology": [0.3, 0.7, 0.7]}),
@@ -658,6 +695,27 @@ fn invalid_specs() -> Vec<(&'static str, Value)> {
 fn known_differences() -> Vec<(&'static str, Value, bool, bool, &'static str)> {
     vec![
         (
+            "memory under 64 MiB",
+            json!({"resources": {"memory": "1M"}}),
+            true,
+            false,
+            "the 64 MiB floor of a size: only in the description",
+        ),
+        (
+            "a time limit of zero",
+            json!({"resources": {"time": "0:00"}}),
+            true,
+            false,
+            "a positive time limit: only in the description",
+        ),
+        (
+            "sixty seconds in a minute field",
+            json!({"resources": {"time": "1:60"}}),
+            true,
+            false,
+            "the range of each clock field: only Slurm's rules",
+        ),
+        (
             "a model that bounces",
             json!({"cosmology": {"omega_m": 0.1, "omega_lambda": 2, "h": 0.7}}),
             true,
@@ -805,6 +863,12 @@ fn rich_spec() -> JobSpec {
                 max_particles: Some(1000),
             }],
         }),
+        resources: Some(ResourceSpec {
+            memory: Some("24GiB".into()),
+            cpus: Some(8),
+            time: Some("1-12:00:00".into()),
+        }),
+        execution: Some(ExecutionSpec { split: 3 }),
     }
 }
 
@@ -947,8 +1011,11 @@ fn check_defaults(schema: &Value, value: &Value, path: &str, checked: &mut usize
             );
             continue;
         }
+        // serde leaves out a field that is null by default and null (`skip_serializing_if`).
+        let null_default = sub.get("default") == Some(&Value::Null);
         let actual = value
             .get(key)
+            .or(null_default.then_some(&Value::Null))
             .unwrap_or_else(|| panic!("{here}: not in the Rust default"));
         if let Some(default) = sub.get("default") {
             assert!(
@@ -969,9 +1036,9 @@ fn the_schema_defaults_are_the_rust_defaults() {
     let default = serde_json::to_value(JobSpec::default()).unwrap();
     let mut checked = 0;
     check_defaults(&schema, &default, "spec", &mut checked);
-    // 11 top-level fields, 3 roles, 10 halo fields, 2 collapse fields, 1 top-hat field,
+    // 13 top-level fields, 3 roles, 10 halo fields, 2 collapse fields, 1 top-hat field,
     // 6 thresholds, 7 correlation fields and 3 bin fields.
-    assert_eq!(checked, 43);
+    assert_eq!(checked, 45);
     assert_eq!(
         schema["properties"]["haloes"]["properties"]["linking_length"]["default"],
         0.2
@@ -1033,7 +1100,16 @@ fn check_keys(schema: &Value, value: &Value, path: &str, checked: &mut usize) {
                 .filter(|(_, p)| p.get("deprecated") != Some(&Value::Bool(true)))
                 .map(|(k, _)| k)
                 .collect();
-            let in_rust: BTreeSet<&String> = map.keys().collect();
+            // A field null by default may be left out when null (`skip_serializing_if`).
+            let in_rust: BTreeSet<&String> = props
+                .iter()
+                .filter(|(k, p)| {
+                    map.contains_key(*k)
+                        || (p.get("default") == Some(&Value::Null) && in_schema.contains(k))
+                })
+                .map(|(k, _)| k)
+                .chain(map.keys().filter(|k| !props.contains_key(*k)))
+                .collect();
             assert_eq!(in_schema, in_rust, "{path}: schema vs Rust field names");
             *checked += 1;
             for (key, v) in map {
@@ -1059,11 +1135,11 @@ fn the_schema_names_exactly_the_rust_fields() {
     // correlations, bins, errors.
     assert_eq!(checked, 13);
     // The parts the default leaves out: a cosmology, a Lagrangian snapshot, a spectrum, a
-    // selection, bootstrap errors.
+    // selection, bootstrap errors, resources, an execution.
     let rich = serde_json::to_value(rich_spec()).unwrap();
     checked = 0;
     check_keys(&schema, &rich, "spec", &mut checked);
-    assert_eq!(checked, 15);
+    assert_eq!(checked, 17);
     assert!(validator().is_valid(&rich));
 }
 

@@ -26,7 +26,9 @@ use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, S
 pub use jobs::{Claimed, JobRow, RunTimes};
 pub use results::{HaloRow, Success};
 pub use simulations::{Deleted, SimulationRow};
-pub use snapshots::{PartRow, Recorded, SnapshotRow};
+pub use snapshots::{
+    InPlaceFile, NewInPlacePart, PartRow, Recorded, Registered, Registration, SnapshotRow,
+};
 pub use tokens::TokenRow;
 
 /// The database file's name inside the data directory.
@@ -95,6 +97,14 @@ async fn connect(path: &Path) -> anyhow::Result<SqlitePool> {
 }
 
 impl Db {
+    /// A transaction that holds the write lock from its start (`BEGIN IMMEDIATE`). A deferred
+    /// one that reads before it writes fails at once with `database is locked` when another
+    /// connection commits in between (WAL's snapshot cannot be upgraded); this one waits for
+    /// the lock, up to the busy timeout, before its first read.
+    async fn begin_write(&self) -> Result<sqlx::Transaction<'static, sqlx::Sqlite>, sqlx::Error> {
+        self.pool.begin_with("BEGIN IMMEDIATE").await
+    }
+
     /// `SELECT 1`: is the database answering?
     ///
     /// # Errors

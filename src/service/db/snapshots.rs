@@ -6,7 +6,7 @@ use sqlx::SqliteConnection;
 use super::{Db, DbError, now_ms};
 
 /// A snapshot's row with its parts.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct SnapshotRow {
     /// The user's label, unique per simulation.
     pub label: String,
@@ -22,6 +22,35 @@ pub struct SnapshotRow {
     pub created_at: i64,
     /// The recorded parts, in part order.
     pub files: Vec<PartRow>,
+    /// For files registered in place, how far their background check is; `None` for uploads.
+    pub registration: Option<Registration>,
+}
+
+/// How far the background check of a snapshot registered in place is.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Registration {
+    /// `checking` (validating the files), `hashing`, `ready` or `failed`.
+    pub state: String,
+    /// The fraction of the current state's work done, in [0, 1].
+    pub fraction: f64,
+    /// Why it failed.
+    pub error: Option<String>,
+}
+
+impl Registration {
+    /// Whether the check is still running.
+    pub fn pending(&self) -> bool {
+        matches!(self.state.as_str(), "checking" | "hashing")
+    }
+}
+
+/// The file of a part registered in place.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct InPlaceFile {
+    /// The absolute, resolved path.
+    pub path: String,
+    /// Its modification time when registered, ns since the epoch.
+    pub mtime_ns: i64,
 }
 
 /// One recorded file of a snapshot.
@@ -33,10 +62,12 @@ pub struct PartRow {
     pub sha256: String,
     /// Size (bytes).
     pub bytes: u64,
+    /// Where the file lies, when it was registered in place instead of uploaded.
+    pub in_place: Option<InPlaceFile>,
 }
 
 /// What recording a part did.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum Recorded {
     /// The part is new; the snapshot as it now is.
     Inserted(SnapshotRow),
@@ -50,6 +81,26 @@ pub enum Recorded {
     NoSimulation,
 }
 
+/// What registering files in place did.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Registered {
+    /// Recorded, its check to run; the snapshot as it now is.
+    Inserted(SnapshotRow),
+    /// The label holds files already (uploaded, or registered and not failed); nothing changed.
+    LabelTaken,
+    /// The simulation is gone; nothing changed.
+    NoSimulation,
+}
+
+/// One file to register in place.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct NewInPlacePart {
+    /// Its size (bytes).
+    pub bytes: u64,
+    /// Where it lies, and its modification time.
+    pub file: InPlaceFile,
+}
+
 /// A `snapshots` row as stored.
 #[derive(sqlx::FromRow)]
 struct StoredSnapshot {
@@ -59,6 +110,9 @@ struct StoredSnapshot {
     complete: bool,
     header: Option<String>,
     created_at: i64,
+    registration: Option<String>,
+    registration_fraction: Option<f64>,
+    registration_error: Option<String>,
 }
 
 /// A `snapshot_parts` row as stored.
@@ -67,6 +121,8 @@ struct StoredPart {
     part: i64,
     sha256: String,
     bytes: i64,
+    path: Option<String>,
+    mtime_ns: Option<i64>,
 }
 
 async fn snapshot_parts_of(
@@ -75,7 +131,7 @@ async fn snapshot_parts_of(
     label: &str,
 ) -> Result<Vec<PartRow>, sqlx::Error> {
     let rows: Vec<StoredPart> = sqlx::query_as(
-        "SELECT part, sha256, bytes FROM snapshot_parts
+        "SELECT part, sha256, bytes, path, mtime_ns FROM snapshot_parts
          WHERE simulation = ?1 AND label = ?2 ORDER BY part",
     )
     .bind(simulation)
@@ -88,6 +144,10 @@ async fn snapshot_parts_of(
             part: r.part as u32,
             sha256: r.sha256,
             bytes: r.bytes as u64,
+            in_place: r.path.map(|path| InPlaceFile {
+                path,
+                mtime_ns: r.mtime_ns.unwrap_or_default(),
+            }),
         })
         .collect())
 }
@@ -98,7 +158,8 @@ async fn snapshot_in(
     label: &str,
 ) -> Result<Option<SnapshotRow>, sqlx::Error> {
     let Some(row) = sqlx::query_as::<_, StoredSnapshot>(
-        "SELECT label, parts, kind, complete, header, created_at FROM snapshots
+        "SELECT label, parts, kind, complete, header, created_at, registration,
+                registration_fraction, registration_error FROM snapshots
          WHERE simulation = ?1 AND label = ?2",
     )
     .bind(simulation)
@@ -116,6 +177,11 @@ async fn snapshot_in(
         header: row.header,
         created_at: row.created_at,
         files: snapshot_parts_of(conn, simulation, label).await?,
+        registration: row.registration.map(|state| Registration {
+            state,
+            fraction: row.registration_fraction.unwrap_or_default(),
+            error: row.registration_error,
+        }),
     }))
 }
 
@@ -172,7 +238,7 @@ impl Db {
         file: &PartRow,
         complete_header: Option<&str>,
     ) -> Result<Recorded, DbError> {
-        let mut tx = self.pool.begin().await?;
+        let mut tx = self.begin_write().await?;
         let exists: bool =
             sqlx::query_scalar("SELECT EXISTS (SELECT 1 FROM simulations WHERE id = ?1)")
                 .bind(simulation)
@@ -287,41 +353,247 @@ impl Db {
         .await?)
     }
 
-    /// The content addresses of every part of a simulation's snapshots.
+    /// The content addresses of every stored (uploaded) part of a simulation's snapshots.
     ///
     /// # Errors
     /// Database errors.
     pub async fn simulation_part_hashes(&self, simulation: i64) -> Result<Vec<String>, DbError> {
-        Ok(
-            sqlx::query_scalar("SELECT DISTINCT sha256 FROM snapshot_parts WHERE simulation = ?1")
-                .bind(simulation)
-                .fetch_all(&self.pool)
-                .await?,
+        Ok(sqlx::query_scalar(
+            "SELECT DISTINCT sha256 FROM snapshot_parts
+                 WHERE simulation = ?1 AND path IS NULL",
         )
+        .bind(simulation)
+        .fetch_all(&self.pool)
+        .await?)
     }
 
-    /// Every object hash a snapshot part refers to.
+    /// Every object hash an uploaded snapshot part refers to.
     ///
     /// # Errors
     /// Database errors.
     pub async fn referenced_objects(&self) -> Result<Vec<String>, DbError> {
         Ok(
-            sqlx::query_scalar("SELECT DISTINCT sha256 FROM snapshot_parts")
+            sqlx::query_scalar("SELECT DISTINCT sha256 FROM snapshot_parts WHERE path IS NULL")
                 .fetch_all(&self.pool)
                 .await?,
         )
     }
 
-    /// Whether any part of any snapshot refers to the object `sha256`.
+    /// Whether any uploaded part of any snapshot refers to the object `sha256`.
     ///
     /// # Errors
     /// Database errors.
     pub async fn object_referenced(&self, sha256: &str) -> Result<bool, DbError> {
-        Ok(
-            sqlx::query_scalar("SELECT EXISTS (SELECT 1 FROM snapshot_parts WHERE sha256 = ?1)")
-                .bind(sha256)
-                .fetch_one(&self.pool)
-                .await?,
+        Ok(sqlx::query_scalar(
+            "SELECT EXISTS (SELECT 1 FROM snapshot_parts WHERE sha256 = ?1 AND path IS NULL)",
         )
+        .bind(sha256)
+        .fetch_one(&self.pool)
+        .await?)
+    }
+    /// Records `files` as the parts of `label`, registered in place, their check to run
+    /// (`registration = checking`). A label whose earlier registration failed is replaced;
+    /// any other label that exists is [`Registered::LabelTaken`].
+    ///
+    /// # Errors
+    /// Database errors.
+    pub async fn register_in_place(
+        &self,
+        simulation: i64,
+        label: &str,
+        kind: &str,
+        files: &[NewInPlacePart],
+    ) -> Result<Registered, DbError> {
+        let mut tx = self.begin_write().await?;
+        let exists: bool =
+            sqlx::query_scalar("SELECT EXISTS (SELECT 1 FROM simulations WHERE id = ?1)")
+                .bind(simulation)
+                .fetch_one(&mut *tx)
+                .await?;
+        if !exists {
+            return Ok(Registered::NoSimulation);
+        }
+        let current: Option<Option<String>> = sqlx::query_scalar(
+            "SELECT registration FROM snapshots WHERE simulation = ?1 AND label = ?2",
+        )
+        .bind(simulation)
+        .bind(label)
+        .fetch_optional(&mut *tx)
+        .await?;
+        match current {
+            None => {}
+            Some(Some(state)) if state == "failed" => {
+                sqlx::query("DELETE FROM snapshots WHERE simulation = ?1 AND label = ?2")
+                    .bind(simulation)
+                    .bind(label)
+                    .execute(&mut *tx)
+                    .await?;
+            }
+            Some(_) => return Ok(Registered::LabelTaken),
+        }
+        sqlx::query(
+            "INSERT INTO snapshots (simulation, label, parts, kind, created_at, registration,
+                                    registration_fraction)
+             VALUES (?1, ?2, ?3, ?4, ?5, 'checking', 0)",
+        )
+        .bind(simulation)
+        .bind(label)
+        .bind(files.len() as i64)
+        .bind(kind)
+        .bind(now_ms())
+        .execute(&mut *tx)
+        .await?;
+        for (part, f) in files.iter().enumerate() {
+            sqlx::query(
+                "INSERT INTO snapshot_parts (simulation, label, part, sha256, bytes, path, mtime_ns)
+                 VALUES (?1, ?2, ?3, '', ?4, ?5, ?6)",
+            )
+            .bind(simulation)
+            .bind(label)
+            .bind(part as i64)
+            .bind(i64::try_from(f.bytes).unwrap_or(i64::MAX))
+            .bind(&f.file.path)
+            .bind(f.file.mtime_ns)
+            .execute(&mut *tx)
+            .await?;
+        }
+        let row = snapshot_in(&mut tx, simulation, label)
+            .await?
+            .ok_or(sqlx::Error::RowNotFound)?;
+        tx.commit().await?;
+        Ok(Registered::Inserted(row))
+    }
+
+    /// Moves a pending registration on: its state (`checking`, `hashing`) and fraction.
+    ///
+    /// # Errors
+    /// Database errors.
+    pub async fn registration_progress(
+        &self,
+        simulation: i64,
+        label: &str,
+        state: &str,
+        fraction: f64,
+    ) -> Result<(), DbError> {
+        sqlx::query(
+            "UPDATE snapshots SET registration = ?3, registration_fraction = ?4
+             WHERE simulation = ?1 AND label = ?2 AND registration IN ('checking', 'hashing')",
+        )
+        .bind(simulation)
+        .bind(label)
+        .bind(state)
+        .bind(fraction.clamp(0.0, 1.0))
+        .execute(&self.pool)
+        .await?;
+        Ok(())
+    }
+
+    /// Ends a pending registration that passed: the parts' hashes (in part order), the whole
+    /// set's header, and the snapshot complete.
+    ///
+    /// # Errors
+    /// Database errors.
+    pub async fn registration_ready(
+        &self,
+        simulation: i64,
+        label: &str,
+        header: &str,
+        hashes: &[String],
+    ) -> Result<(), DbError> {
+        let mut tx = self.pool.begin().await?;
+        let updated = sqlx::query(
+            "UPDATE snapshots SET registration = 'ready', registration_fraction = 1,
+                    complete = 1, header = ?3
+             WHERE simulation = ?1 AND label = ?2 AND registration IN ('checking', 'hashing')",
+        )
+        .bind(simulation)
+        .bind(label)
+        .bind(header)
+        .execute(&mut *tx)
+        .await?;
+        if updated.rows_affected() == 1 {
+            for (part, sha256) in hashes.iter().enumerate() {
+                sqlx::query(
+                    "UPDATE snapshot_parts SET sha256 = ?4
+                     WHERE simulation = ?1 AND label = ?2 AND part = ?3",
+                )
+                .bind(simulation)
+                .bind(label)
+                .bind(part as i64)
+                .bind(sha256)
+                .execute(&mut *tx)
+                .await?;
+            }
+        }
+        tx.commit().await?;
+        Ok(())
+    }
+
+    /// Ends a pending registration that did not pass, with the reason.
+    ///
+    /// # Errors
+    /// Database errors.
+    pub async fn registration_failed(
+        &self,
+        simulation: i64,
+        label: &str,
+        error: &str,
+    ) -> Result<(), DbError> {
+        sqlx::query(
+            "UPDATE snapshots SET registration = 'failed', registration_error = ?3
+             WHERE simulation = ?1 AND label = ?2 AND registration IN ('checking', 'hashing')",
+        )
+        .bind(simulation)
+        .bind(label)
+        .bind(error)
+        .execute(&self.pool)
+        .await?;
+        Ok(())
+    }
+
+    /// Every registration whose check has not ended (a stopped server's), to run again.
+    ///
+    /// # Errors
+    /// Database errors.
+    pub async fn pending_registrations(&self) -> Result<Vec<(i64, String)>, DbError> {
+        Ok(sqlx::query_as(
+            "SELECT simulation, label FROM snapshots
+             WHERE registration IN ('checking', 'hashing') ORDER BY rowid",
+        )
+        .fetch_all(&self.pool)
+        .await?)
+    }
+
+    /// The labels of `kind` of a simulation whose registration is still being checked.
+    ///
+    /// # Errors
+    /// Database errors.
+    pub async fn pending_labels(
+        &self,
+        simulation: i64,
+        kind: &str,
+    ) -> Result<Vec<String>, DbError> {
+        Ok(sqlx::query_scalar(
+            "SELECT label FROM snapshots WHERE simulation = ?1 AND kind = ?2
+             AND registration IN ('checking', 'hashing') ORDER BY rowid",
+        )
+        .bind(simulation)
+        .bind(kind)
+        .fetch_all(&self.pool)
+        .await?)
+    }
+
+    /// How many registrations of the simulations `owner` owns are being checked.
+    ///
+    /// # Errors
+    /// Database errors.
+    pub async fn pending_registrations_of(&self, owner: i64) -> Result<i64, DbError> {
+        Ok(sqlx::query_scalar(
+            "SELECT COUNT(*) FROM snapshots s JOIN simulations m ON m.id = s.simulation
+             WHERE m.owner = ?1 AND s.registration IN ('checking', 'hashing')",
+        )
+        .bind(owner)
+        .fetch_one(&self.pool)
+        .await?)
     }
 }
