@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use serde_json::{Value, json};
 
-use crate::common::{Client, Server, data_dir, token, ttt, wait_finished};
+use crate::common::{Client, Server, data_dir, sql, token, ttt, wait_finished, wait_job};
 use crate::service_jobs::{SPEC, analyze_reference, submit};
 
 /// The fixture's snapshots and the labels the job reference gives them.
@@ -123,6 +123,47 @@ fn snapshots_registered_in_place_are_analysed_where_they_lie() {
     assert_eq!(z0["header"]["npart_total"][1], 32768, "{z0}");
     // Nothing was copied into the store.
     assert!(crate::common::files_in(&data.join("objects")).is_empty());
+
+    // A job that starts while a snapshot it reads is still being hashed waits for it, saying
+    // so; the check refusing the files then fails the job with its words. (The fixture hashes
+    // in an instant, so the database is set back to the middle of a check.)
+    sql(
+        &data,
+        "UPDATE snapshots SET registration = 'hashing', registration_fraction = 0.5
+         WHERE simulation = ?1 AND label = 'z0'",
+        sim,
+    );
+    let id = submit(&client, &alice, sim, spec.clone()).ok(202)["id"]
+        .as_i64()
+        .unwrap();
+    let waiting = wait_job(&client, &alice, id, "waiting for the hash", |j| {
+        j["stage"]
+            .as_str()
+            .is_some_and(|s| s.starts_with("waiting for the hashing"))
+    });
+    assert_eq!(waiting["status"], "running", "{waiting}");
+    assert!(
+        waiting["stage"].as_str().unwrap().contains("\"z0\""),
+        "{waiting}"
+    );
+    sql(
+        &data,
+        "UPDATE snapshots SET registration = 'failed', registration_error = 'a test says no'
+         WHERE simulation = ?1 AND label = 'z0'",
+        sim,
+    );
+    let done = wait_finished(&client, &alice, id);
+    assert_eq!(done["status"], "failed", "{done}");
+    assert!(
+        done["error"].as_str().unwrap().contains("a test says no"),
+        "{done}"
+    );
+    sql(
+        &data,
+        "UPDATE snapshots SET registration = 'ready', registration_error = NULL
+         WHERE simulation = ?1 AND label = 'z0'",
+        sim,
+    );
 
     // Only an admin sees where the roots are.
     let roots = client.get("/v1/import-roots", Some(&admin)).ok(200);
