@@ -110,6 +110,16 @@ fn jobs_on_a_live_cluster_are_read_from_submission_to_their_end() {
     assert_eq!(slurm.job(999_999).unwrap(), None);
 }
 
+/// `ttt serve --executor slurm` with `extra` arguments, on the test's cluster.
+fn serve_with_slurm(cluster: &Cluster, data: &Path, extra: &[&str]) -> Server {
+    let conf = cluster.conf();
+    let args: Vec<&str> = ["--executor", "slurm"]
+        .into_iter()
+        .chain(extra.iter().copied())
+        .collect();
+    Server::start_with_env(data, &args, &[("SLURM_CONF", conf.as_path())])
+}
+
 /// Jobs in Slurm's queue (any state), as `squeue` lists them.
 fn queued(cluster: &Cluster) -> String {
     let out = Command::new("squeue")
@@ -126,12 +136,10 @@ fn a_job_run_through_slurm_gives_the_local_executors_bytes_and_cancels() {
     let (dir, data) = data_dir();
     let alice = token(&data, "alice", false);
     let reference = analyze_reference(dir.path(), SPEC);
-    let conf = cluster.conf();
-    let server = Server::start_with_env(
+    let server = serve_with_slurm(
+        &cluster,
         &data,
         &[
-            "--executor",
-            "slurm",
             "--slurm-partition",
             "debug",
             "--slurm-arg=--job-name=ignored-for-ours",
@@ -140,7 +148,6 @@ fn a_job_run_through_slurm_gives_the_local_executors_bytes_and_cancels() {
             "--job-threads",
             "1",
         ],
-        &[("SLURM_CONF", conf.as_path())],
     );
     let client = Client::new(&server);
     let ready = client.get("/readyz", None).ok(200);
@@ -360,12 +367,7 @@ fn a_job_asks_slurm_for_what_its_spec_states_or_else_for_its_estimate() {
     let cluster = Cluster::start();
     let (_dir, data) = data_dir();
     let alice = token(&data, "alice", false);
-    let conf = cluster.conf();
-    let server = Server::start_with_env(
-        &data,
-        &["--executor", "slurm", "--job-threads", "2"],
-        &[("SLURM_CONF", conf.as_path())],
-    );
+    let server = serve_with_slurm(&cluster, &data, &["--job-threads", "2"]);
     let client = Client::new(&server);
     let sim = client.new_simulation(&alice, "tcdm-32");
     // Uploaded through the API, so that their headers are recorded: two snapshots.
@@ -445,18 +447,10 @@ fn a_job_split_into_a_slurm_job_array_gives_the_unsplit_document() {
     let (dir, data) = data_dir();
     let alice = token(&data, "alice", false);
     let reference = analyze_reference(dir.path(), SPEC);
-    let conf = cluster.conf();
-    let server = Server::start_with_env(
+    let server = serve_with_slurm(
+        &cluster,
         &data,
-        &[
-            "--executor",
-            "slurm",
-            "--job-memory",
-            "1GiB",
-            "--job-threads",
-            "1",
-        ],
-        &[("SLURM_CONF", conf.as_path())],
+        &["--job-memory", "1GiB", "--job-threads", "1"],
     );
     let client = Client::new(&server);
     let sim = client.new_simulation(&alice, "tcdm-32");

@@ -10,6 +10,7 @@ pub mod gadget;
 pub mod ids;
 pub mod lattice;
 mod records;
+pub mod rockstar;
 pub mod values;
 
 use rayon::prelude::*;
@@ -46,6 +47,9 @@ pub enum SnapshotError {
     /// The stream is not a Gadget format 1 or 2 file.
     #[error("not a Gadget snapshot: {0}")]
     NotGadget(String),
+    /// The stream is not a Rockstar binary halo file, or one that lies about its contents.
+    #[error("not a readable Rockstar halo file: {0}")]
+    NotRockstar(String),
     /// The stream is not a GADGET-4 FoF/SUBFIND catalogue (`fof_subhalo_tab`).
     #[error("not a GADGET-4 group catalogue: {0}")]
     NotCatalogue(String),

@@ -11,6 +11,7 @@ mod fof;
 mod gadget;
 mod haloes;
 mod protohalo;
+mod rockstar;
 mod spec_schema;
 mod spin_correlations;
 mod stages;

@@ -391,6 +391,7 @@ impl Db {
         .fetch_one(&self.pool)
         .await?)
     }
+
     /// Records `files` as the parts of `label`, registered in place, their check to run
     /// (`registration = checking`). A label whose earlier registration failed is replaced;
     /// any other label that exists is [`Registered::LabelTaken`].

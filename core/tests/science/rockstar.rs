@@ -1,0 +1,121 @@
+//! Rockstar's own binary output on the fixture's z = 0 snapshot, read halo by halo against the
+//! ASCII catalogue Rockstar wrote beside it and against the snapshot's particles.
+
+use std::collections::{HashMap, HashSet};
+
+use ttt_core::periodic::separation;
+use ttt_core::snapshot::rockstar::{self, RockstarChunk};
+
+use crate::common::{FIXTURE, snapshot};
+
+fn chunk() -> RockstarChunk {
+    let bytes = std::fs::read(format!("{FIXTURE}rockstar/halos_005.0.bin")).unwrap();
+    rockstar::read_chunk(&mut &bytes[..], bytes.len() as u64).unwrap()
+}
+
+/// The ASCII catalogue's rows: id num_p mvir mbound_vir rvir vmax rvmax vrms x y z vx vy vz ….
+fn ascii_rows() -> Vec<Vec<f64>> {
+    std::fs::read_to_string(format!("{FIXTURE}rockstar/halos_005.0.ascii"))
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
+        .map(|l| l.split_whitespace().map(|v| v.parse().unwrap()).collect())
+        .collect()
+}
+
+/// Equal to the ASCII file's printed digits: `rel` relative, or `abs` absolute.
+fn close(a: f64, b: f64, rel: f64, abs: f64) -> bool {
+    (a - b).abs() <= abs.max(rel * b.abs())
+}
+
+#[test]
+fn the_binary_header_is_the_runs() {
+    let h = chunk().header;
+    assert_eq!((h.snap, h.chunk), (0, 0));
+    assert_eq!(h.version, "0.99.9-RC3");
+    assert_eq!(
+        (h.scale_factor, h.omega_m, h.omega_lambda, h.h),
+        (1.0, 1.0, 0.0, 0.5)
+    );
+    assert_eq!((h.num_halos, h.num_particles), (113, 12_367));
+    assert!(close(h.box_size, 10.568_75, 1e-6, 0.0), "{}", h.box_size);
+    assert!(
+        close(h.particle_mass, 9.996_43e9, 1e-5, 0.0),
+        "{}",
+        h.particle_mass
+    );
+}
+
+#[test]
+fn every_halo_is_the_one_the_ascii_catalogue_lists() {
+    let chunk = chunk();
+    let rows = ascii_rows();
+    assert_eq!(rows.len(), chunk.halos.len());
+    for (h, row) in chunk.halos.iter().zip(&rows) {
+        let id = h.id;
+        assert_eq!(id as f64, row[0]);
+        assert_eq!(h.num_p as f64, row[1], "halo {id}: num_p");
+        assert!(
+            close(h.mass, row[2], 1e-3, 0.0),
+            "halo {id}: mvir {} vs {}",
+            h.mass,
+            row[2]
+        );
+        assert!(close(h.bound_mass, row[3], 1e-3, 0.0), "halo {id}: mbound");
+        assert!(close(h.radius_kpc, row[4], 1e-6, 1e-5), "halo {id}: rvir");
+        assert!(close(h.vmax, row[5], 1e-6, 1e-5), "halo {id}: vmax");
+        for k in 0..3 {
+            assert!(
+                close(h.pos[k], row[8 + k], 0.0, 1e-6),
+                "halo {id}: pos[{k}]"
+            );
+            assert!(
+                close(h.vel[k], row[11 + k], 1e-6, 1e-5),
+                "halo {id}: vel[{k}]"
+            );
+        }
+    }
+}
+
+#[test]
+fn every_member_is_a_particle_of_the_snapshot_near_its_halo() {
+    let chunk = chunk();
+    let snap = snapshot("snapshot_005");
+    let index: HashMap<u64, usize> = snap
+        .ids
+        .iter()
+        .enumerate()
+        .map(|(i, &id)| (id, i))
+        .collect();
+    // No particle is listed twice.
+    let distinct: HashSet<u64> = chunk.ids.iter().copied().collect();
+    assert_eq!(distinct.len(), chunk.ids.len());
+    let l = snap.box_mpc_h;
+    for (i, h) in chunk.halos.iter().enumerate() {
+        let members = chunk.members(i);
+        assert_eq!(members.len() as u64, h.num_p);
+        assert!(
+            members.len() >= 10,
+            "halo {}: {} members",
+            h.id,
+            members.len()
+        );
+        let mut offset = [0.0; 3];
+        for id in members {
+            let p = index[id];
+            let d = separation(&snap.pos[p], &h.pos, l);
+            for k in 0..3 {
+                offset[k] += d[k] / members.len() as f64;
+            }
+        }
+        let cm_off = offset.iter().map(|d| d * d).sum::<f64>().sqrt();
+        // Rockstar's position is its core's, but the members' centre of mass lies within rvir
+        // (a member list shifted onto another halo's particles would not).
+        assert!(
+            cm_off < h.radius_kpc * 1e-3,
+            "halo {}: members' centre {cm_off} Mpc/h from it, rvir {} kpc/h",
+            h.id,
+            h.radius_kpc
+        );
+    }
+}
