@@ -1,7 +1,8 @@
-//! Opening GADGET-4 FoF/SUBFIND catalogues (`fof_subhalo_tab_NNN`) on disk — binary format 1
-//! or 2, or HDF5 — told apart from snapshots and from each other by content, never by name: a
-//! single file, or a multi-file set `base.0`, `base.1`, … (`base.0.hdf5`, …) named by its base
-//! path or by any of its parts.
+//! Opening halo catalogues on disk — GADGET-4's FoF/SUBFIND (`fof_subhalo_tab_NNN`, binary
+//! format 1 or 2, or HDF5) and Rockstar's binary halo files (`halos_NNN.<chunk>.bin`) — told
+//! apart from snapshots and from each other by content, never by name: a single file, or a
+//! multi-file set `base.0`, `base.1`, … (`base.0.hdf5`, `base.0.bin`, …) named by its base path
+//! or by any of its parts.
 
 use std::fs::File;
 use std::io::BufReader;
@@ -11,8 +12,9 @@ use anyhow::{Context, Result, bail};
 use ttt_core::halo::catalogue::GroupCatalogue;
 use ttt_core::snapshot::Format;
 use ttt_core::snapshot::fof_tab::{self, CataloguePart};
+use ttt_core::snapshot::rockstar;
 
-use crate::filekind::sniff;
+use crate::filekind::{FileKind, sniff};
 use crate::hdf5;
 use crate::snapfiles::PartNames;
 
@@ -91,6 +93,9 @@ pub fn load_catalogue_files(paths: &[PathBuf]) -> Result<(GroupCatalogue, Catalo
     if paths.is_empty() {
         bail!("a catalogue needs at least one part file");
     }
+    if sniff(&paths[0])? == FileKind::RockstarCatalogue {
+        return load_rockstar(paths);
+    }
     let mut parts = Vec::with_capacity(paths.len());
     let mut format0: Option<String> = None;
     let mut bytes = 0;
@@ -120,6 +125,13 @@ pub fn load_catalogue_files(paths: &[PathBuf]) -> Result<(GroupCatalogue, Catalo
 /// # Errors
 /// What is wrong with the file, naming it and the block or dataset.
 pub fn validate_catalogue_part(path: &Path) -> Result<CatalogueInfo> {
+    if sniff(path)? == FileKind::RockstarCatalogue {
+        let (chunk, bytes) = read_rockstar_chunk(path)?;
+        // A chunk alone must be chunk 0 of a one-writer run to be whole.
+        let cat = rockstar::to_catalogue(std::slice::from_ref(&chunk))
+            .with_context(|| format!("checking {}", path.display()))?;
+        return Ok(rockstar_info(&cat, &[chunk], bytes));
+    }
     let (part, format, bytes) = read_part(path)?;
     if part.num_files == 1 {
         // A single-file catalogue must be whole by itself.
@@ -140,6 +152,56 @@ fn info_of(p: &CataloguePart, format: String, bytes: u64) -> CatalogueInfo {
         scale_factor: c.scale_factor,
         redshift: c.redshift,
         box_file_units: c.box_size,
+        bytes,
+    }
+}
+
+/// One Rockstar binary file, and its size in bytes.
+fn read_rockstar_chunk(path: &Path) -> Result<(rockstar::RockstarChunk, u64)> {
+    let bytes = std::fs::metadata(path)
+        .with_context(|| format!("reading {}", path.display()))?
+        .len();
+    let chunk = rockstar::read_chunk(&mut open_reader(path)?, bytes)
+        .with_context(|| format!("reading {}", path.display()))?;
+    Ok((chunk, bytes))
+}
+
+/// A Rockstar catalogue from its chunk files (hosts as groups, subhaloes below them).
+fn load_rockstar(paths: &[PathBuf]) -> Result<(GroupCatalogue, CatalogueInfo)> {
+    let mut chunks = Vec::with_capacity(paths.len());
+    let mut bytes = 0;
+    for p in paths {
+        if sniff(p)? != FileKind::RockstarCatalogue {
+            bail!(
+                "{} is not a Rockstar halo file, but {} is: the parts of a catalogue are of one finder",
+                p.display(),
+                paths[0].display()
+            );
+        }
+        let (chunk, size) = read_rockstar_chunk(p)?;
+        bytes += size;
+        chunks.push(chunk);
+    }
+    let cat = rockstar::to_catalogue(&chunks)
+        .with_context(|| format!("combining the chunks of {}", paths[0].display()))?;
+    let info = rockstar_info(&cat, &chunks, bytes);
+    Ok((cat, info))
+}
+
+fn rockstar_info(
+    cat: &GroupCatalogue,
+    chunks: &[rockstar::RockstarChunk],
+    bytes: u64,
+) -> CatalogueInfo {
+    CatalogueInfo {
+        format: "rockstar".to_string(),
+        num_files: u32::try_from(chunks.len()).unwrap_or(u32::MAX),
+        n_groups: cat.groups.len() as u64,
+        n_subhaloes: cat.subhaloes.len() as u64,
+        n_ids: chunks.iter().map(|c| c.ids.len() as u64).sum(),
+        scale_factor: cat.scale_factor,
+        redshift: cat.redshift,
+        box_file_units: cat.box_size,
         bytes,
     }
 }
@@ -169,7 +231,12 @@ fn open_reader(path: &Path) -> Result<BufReader<File>> {
 
 /// The file count the catalogue at `path` says it has (its header only).
 fn num_files(path: &Path) -> Result<usize> {
-    let n = if sniff(path)?.is_hdf5() {
+    let kind = sniff(path)?;
+    if kind == FileKind::RockstarCatalogue {
+        // Rockstar's headers do not say: the chunks present, 0, 1, … in a row.
+        return Ok(crate::snapfiles::snapshot_parts(path).len().max(1));
+    }
+    let n = if kind.is_hdf5() {
         hdf5::catalogue_num_files(path)?
     } else {
         fof_tab::read_catalogue_header(&mut open_reader(path)?)

@@ -9,7 +9,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use ttt_core::snapshot::SnapshotError;
-use ttt_core::snapshot::fof_tab;
+use ttt_core::snapshot::{fof_tab, rockstar};
 
 use crate::hdf5;
 
@@ -31,6 +31,8 @@ pub enum FileKind {
     Hdf5Catalogue,
     /// HDF5 that is neither (or whose metadata cannot be read): the snapshot reader says why.
     Hdf5Other,
+    /// A Rockstar binary halo file (`halos_<snap>.<chunk>.bin`), by its magic number.
+    RockstarCatalogue,
 }
 
 impl FileKind {
@@ -42,9 +44,13 @@ impl FileKind {
         )
     }
 
-    /// Whether the file is a FoF/SUBFIND group catalogue, binary or HDF5.
+    /// Whether the file is a halo catalogue: GADGET-4's FoF/SUBFIND (binary or HDF5) or
+    /// Rockstar's.
     pub fn is_catalogue(self) -> bool {
-        matches!(self, FileKind::GadgetCatalogue | FileKind::Hdf5Catalogue)
+        matches!(
+            self,
+            FileKind::GadgetCatalogue | FileKind::Hdf5Catalogue | FileKind::RockstarCatalogue
+        )
     }
 }
 
@@ -57,7 +63,14 @@ pub fn sniff(path: &Path) -> Result<FileKind> {
     if hdf5::is_hdf5(path).with_context(|| format!("reading {}", path.display()))? {
         return Ok(hdf5::kind_of(path));
     }
-    let f = File::open(path).with_context(|| format!("opening {}", path.display()))?;
+    let mut f = File::open(path).with_context(|| format!("opening {}", path.display()))?;
+    let mut head = [0u8; 8];
+    let read = std::io::Read::read(&mut f, &mut head)
+        .with_context(|| format!("reading {}", path.display()))?;
+    if rockstar::is_rockstar(&head[..read]) {
+        return Ok(FileKind::RockstarCatalogue);
+    }
+    std::io::Seek::rewind(&mut f).with_context(|| format!("reading {}", path.display()))?;
     match fof_tab::starts_as_catalogue(&mut BufReader::new(f)) {
         Ok(true) => Ok(FileKind::GadgetCatalogue),
         Ok(false) => Ok(FileKind::GadgetSnapshot),

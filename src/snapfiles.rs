@@ -369,9 +369,10 @@ impl PartNames {
         }
     }
 
-    /// The naming whose part 0 exists beside a base path that is not a file itself.
+    /// The naming whose part 0 exists beside a base path that is not a file itself (`.bin`:
+    /// Rockstar's `halos_005.0.bin`).
     pub(crate) fn for_base(base: &Path) -> Option<Self> {
-        ["", ".hdf5", ".h5"]
+        ["", ".hdf5", ".h5", ".bin"]
             .into_iter()
             .map(|s| Self::new(base, s))
             .find(|n| n.path(0).is_file())

@@ -23,8 +23,9 @@ pub struct AnalyzeArgs {
     /// Labels of the form `z<number>` give the tables their nominal redshifts.
     #[arg(long = "snapshot", value_name = "LABEL=PATH", required = true, value_parser = parse_labelled)]
     pub snapshots: Vec<(String, PathBuf)>,
-    /// A labelled halo catalogue of the simulation code, `LABEL=PATH` (a GADGET-4
-    /// `fof_subhalo_tab`, format 1, 2 or HDF5), for a spec with `haloes.source = "catalogue"`.
+    /// A labelled halo catalogue, `LABEL=PATH` (a GADGET-4 `fof_subhalo_tab`, format 1, 2 or
+    /// HDF5, or Rockstar's binary `halos_<snap>.<chunk>.bin`), for a spec with
+    /// `haloes.source = "catalogue"`.
     #[arg(long = "catalogue", value_name = "LABEL=PATH", value_parser = parse_labelled)]
     pub catalogues: Vec<(String, PathBuf)>,
     /// The job spec (JSON; `openapi/job-spec.schema.json`); the paper's analysis without it.

@@ -587,7 +587,9 @@ fn header_of(path: &Path, kind: FileKind) -> Result<Option<gadget::Header>> {
             let snap = crate::hdf5::Hdf5Snapshot::open(path, 1)?;
             return Ok(Some(snap.info().header.clone()));
         }
-        FileKind::Hdf5Catalogue | FileKind::Hdf5Other => return Ok(None),
+        FileKind::Hdf5Catalogue | FileKind::Hdf5Other | FileKind::RockstarCatalogue => {
+            return Ok(None);
+        }
         FileKind::GadgetSnapshot | FileKind::GadgetCatalogue => {}
     }
     let file = File::open(path).with_context(|| format!("opening {}", path.display()))?;

@@ -131,6 +131,7 @@ impl CatalogueSummary {
             "1" => SummaryFormat::Gadget(1),
             "2" => SummaryFormat::Gadget(2),
             "hdf5" => SummaryFormat::Hdf5(Hdf5Tag::Hdf5),
+            "rockstar" => SummaryFormat::Rockstar(RockstarTag::Rockstar),
             other => {
                 return Err(StoreError::Invalid(format!(
                     "unknown catalogue format {other:?}"
@@ -218,6 +219,16 @@ pub enum SummaryFormat {
     Gadget(u8),
     /// HDF5.
     Hdf5(Hdf5Tag),
+    /// Rockstar's binary halo files.
+    Rockstar(RockstarTag),
+}
+
+/// The one value `"rockstar"`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RockstarTag {
+    /// Rockstar.
+    Rockstar,
 }
 
 /// The one value `"hdf5"`.

@@ -2,6 +2,7 @@
 //! `ttt haloes --catalogue` and `ttt analyze --catalogue` give the haloes FoF gives, SUBFIND's
 //! subhaloes lie inside the groups, the fixture tiled 2³ times gives every group once per tile
 //! by either route, and a catalogue paired with a snapshot it does not index is refused.
+//! Rockstar's haloes are its own member lists, hosts with their subhaloes'.
 
 use std::collections::{BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
@@ -473,4 +474,95 @@ fn write_tiled(dir: &Path, tiles: usize) {
         ng * copies,
         dir.display()
     );
+}
+
+/// Each halo's member-ID list in a Rockstar binary file, read straight from its layout (the
+/// 256-byte header, 264-byte halo records with num_p at +200 and p_start at +216, then the IDs).
+fn rockstar_lists(rel: &str) -> Vec<BTreeSet<u64>> {
+    let b = std::fs::read(fixture(rel)).unwrap();
+    let int = |at: usize| i64::from_le_bytes(b[at..at + 8].try_into().unwrap());
+    let n = int(64) as usize;
+    let ids_at = 256 + 264 * n;
+    (0..n)
+        .map(|i| {
+            let (num_p, start) = (int(256 + 264 * i + 200), int(256 + 264 * i + 216));
+            (start..start + num_p)
+                .map(|k| int(ids_at + 8 * k as usize) as u64)
+                .collect()
+        })
+        .collect()
+}
+
+#[test]
+fn rockstar_haloes_are_its_own_member_lists_hosts_with_their_subhaloes() {
+    let snap = path("format1/snapshot_005");
+    let cat = path("rockstar/halos_005.0.bin");
+    let lists = rockstar_lists("rockstar/halos_005.0.bin");
+    assert_eq!(lists.len(), 113);
+    let owner: HashMap<u64, usize> = lists
+        .iter()
+        .enumerate()
+        .flat_map(|(h, ids)| ids.iter().map(move |&id| (id, h)))
+        .collect();
+    let mut args = vec!["haloes", snap.as_str(), "--catalogue", cat.as_str()];
+    args.extend(ALL_MEMBERS);
+    let hosts = member_sets(&ok_json(&args));
+    // Every Rockstar halo's list lies whole in one host, and the hosts hold nothing else.
+    let mut seen = vec![0usize; lists.len()];
+    for (g, ids) in hosts.iter().enumerate() {
+        let halos: BTreeSet<usize> = ids.iter().map(|id| owner[id]).collect();
+        for &h in &halos {
+            assert!(
+                lists[h].is_subset(ids),
+                "host {g} holds part of Rockstar halo {h}"
+            );
+            seen[h] += 1;
+        }
+        let total: usize = halos.iter().map(|&h| lists[h].len()).sum();
+        assert_eq!(total, ids.len(), "host {g}");
+    }
+    assert!(seen.iter().all(|&s| s == 1), "{seen:?}");
+    assert_eq!(hosts.len(), 106);
+    // The subhaloes are Rockstar's own lists, inside their hosts.
+    args.extend(["--objects", "subhaloes"]);
+    let subs = member_sets(&ok_json(&args));
+    assert_eq!(subs.len(), 7);
+    for ids in &subs {
+        assert!(lists.contains(ids));
+        assert!(hosts.iter().any(|h| ids.is_subset(h)));
+    }
+
+    // The analysis on them, end to end; a catalogue of another output is refused.
+    let dir = tempfile::tempdir().unwrap();
+    let spec = dir.path().join("spec.json");
+    std::fs::write(
+        &spec,
+        r#"{"haloes": {"source": "catalogue", "label": "rockstar", "softening": 0.011}}"#,
+    )
+    .unwrap();
+    let mut analyze: Vec<String> = ["analyze", "--spec", spec.to_str().unwrap(), "--tables"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    for (label, file) in [("z50", "snapshot_000"), ("z0", "snapshot_005")] {
+        analyze.push("--snapshot".into());
+        analyze.push(format!("{label}={}", path(&format!("format1/{file}"))));
+    }
+    analyze.push("--catalogue".into());
+    analyze.push(format!("rockstar={cat}"));
+    let args: Vec<&str> = analyze.iter().map(String::as_str).collect();
+    let out = ttt(&args);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let tables = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        tables.contains("Table 1: spin amplitude ratios (33 haloes)"),
+        "{tables}"
+    );
+    let early = path("format1/snapshot_004");
+    let msg = failure(&["haloes", &early, "--catalogue", &cat]);
+    assert!(msg.contains("same output"), "{msg}");
 }

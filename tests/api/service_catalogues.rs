@@ -230,3 +230,69 @@ fn a_catalogue_is_kept_to_its_role_and_its_own_output() {
     let error = job["error"].as_str().unwrap();
     assert!(error.contains("same output"), "{error}");
 }
+
+#[test]
+fn a_rockstar_catalogue_uploads_and_a_job_takes_its_hosts() {
+    let (dir, data) = data_dir();
+    let alice = token(&data, "alice", false);
+    let server = Server::start(&data);
+    let client = Client::with_timeout(&server, Duration::from_secs(60));
+    let sim = client.new_simulation(&alice, "gadget4");
+    upload(&client, &alice, sim, "z50", "format1/snapshot_000");
+    upload(&client, &alice, sim, "z0", "format1/snapshot_005");
+    let cat = upload(&client, &alice, sim, "rockstar", "rockstar/halos_005.0.bin");
+    assert_eq!(cat["kind"], "catalogue", "{cat}");
+    let header = &cat["header"];
+    assert_eq!(header["format"], "rockstar", "{cat}");
+    assert_eq!(
+        (
+            &header["n_groups"],
+            &header["n_subhaloes"],
+            &header["n_ids"]
+        ),
+        (&json!(106), &json!(7), &json!(12_367)),
+        "{cat}"
+    );
+    // The ASCII catalogue holds no members: refused as neither a snapshot nor a catalogue.
+    let ascii = client.put(
+        &format!("/v1/simulations/{sim}/snapshots/rockstar_ascii"),
+        &alice,
+        &fixture_bytes("rockstar/halos_005.0.ascii"),
+    );
+    ascii.problem(422);
+    let spec = r#"{"haloes": {"source": "catalogue", "label": "rockstar", "softening": 0.011}}"#;
+    let job = result_of(&client, &alice, sim, serde_json::from_str(spec).unwrap());
+    // The same document as `ttt analyze` on the same files.
+    let spec_path = dir.path().join("spec.json");
+    std::fs::write(&spec_path, spec).unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_ttt"))
+        .arg("analyze")
+        .arg("--spec")
+        .arg(&spec_path)
+        .arg("--snapshot")
+        .arg(format!(
+            "z50={}",
+            crate::common::fixture("format1/snapshot_000").display()
+        ))
+        .arg("--snapshot")
+        .arg(format!(
+            "z0={}",
+            crate::common::fixture("format1/snapshot_005").display()
+        ))
+        .arg("--catalogue")
+        .arg(format!(
+            "rockstar={}",
+            crate::common::fixture("rockstar/halos_005.0.bin").display()
+        ))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let reference: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(job["haloes"], reference["haloes"]);
+    assert_eq!(job["haloes"].as_array().unwrap().len(), 33);
+    server.terminate();
+}

@@ -18,6 +18,7 @@
 
 use crate::periodic::{separation, unwrap_around};
 use crate::snapshot::Snapshot;
+use crate::snapshot::ids::IdIndex;
 
 use super::HaloError;
 use super::fof::FofGroups;
@@ -52,6 +53,37 @@ pub struct GroupCatalogue {
     pub groups: Vec<CatalogueObject>,
     /// SUBFIND subhaloes, in the catalogue's order; empty without SUBFIND.
     pub subhaloes: Vec<CatalogueObject>,
+    /// For a finder that lists its objects' members by particle ID (Rockstar), those IDs;
+    /// `None` for GADGET-4, whose offsets index the group-ordered snapshot.
+    #[serde(default)]
+    pub member_ids: Option<MemberIds>,
+    /// The unit of the catalogue's lengths, Mpc/h, when the catalogue states its own
+    /// (Rockstar: 1); `None`: the snapshot's.
+    #[serde(default)]
+    pub length_unit_mpc_h: Option<f64>,
+}
+
+/// The members of a catalogue's objects by particle ID.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct MemberIds {
+    /// Every object's member IDs, each object's at its range.
+    pub ids: Vec<u64>,
+    /// Where each group's members are in `ids`, and its radius, in `groups`' order.
+    pub groups: Vec<ObjectMembers>,
+    /// The same for each subhalo.
+    pub subhaloes: Vec<ObjectMembers>,
+}
+
+/// Where one object's members are among [`MemberIds::ids`], and how far from its position
+/// they may lie.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ObjectMembers {
+    /// The first member's index.
+    pub start: usize,
+    /// One past the last member's index.
+    pub end: usize,
+    /// The object's radius (Rockstar: rvir) in the catalogue's length unit.
+    pub radius: f64,
 }
 
 impl GroupCatalogue {
@@ -121,6 +153,7 @@ pub fn member_groups(
             cat.scale_factor, cat.redshift, snap.redshift
         )));
     }
+    let length_unit_mpc_h = cat.length_unit_mpc_h.unwrap_or(length_unit_mpc_h);
     let l = snap.box_mpc_h;
     let cat_box = cat.box_size * length_unit_mpc_h;
     let same_box = (cat_box - l).abs() <= 1e-6 * l;
@@ -136,6 +169,21 @@ pub fn member_groups(
         CatalogueObjects::Subhaloes => &cat.subhaloes,
     };
     let kind = which.singular();
+    if let Some(m) = &cat.member_ids {
+        let ranges = match which {
+            CatalogueObjects::Groups => &m.groups,
+            CatalogueObjects::Subhaloes => &m.subhaloes,
+        };
+        return members_by_id(
+            snap,
+            objects,
+            ranges,
+            &m.ids,
+            length_unit_mpc_h,
+            kind,
+            min_group,
+        );
+    }
     // Objects of one kind never share particles: check the type-t ranges do not overlap.
     let mut ranges: Vec<(u64, u64, usize)> = Vec::with_capacity(objects.len());
     for (g, o) in objects.iter().enumerate() {
@@ -172,6 +220,88 @@ pub fn member_groups(
         }
         let mut idx: Vec<usize> = (start..start + len).collect();
         check_position(snap, &idx, o, length_unit_mpc_h, kind, g)?;
+        idx.sort_unstable_by_key(|&i| snap.ids[i]);
+        members.extend_from_slice(&idx);
+        offsets.push(members.len());
+        numbers.push(g);
+    }
+    Ok(CatalogueGroups {
+        groups: FofGroups { offsets, members },
+        numbers,
+    })
+}
+
+/// The members of objects listed by particle ID: each ID found among the snapshot's (its
+/// type's) particles, no particle in two objects of a kind, and the members' centre of mass
+/// within twice the object's radius of its position (a catalogue of another run, or of other
+/// particles, fails this).
+fn members_by_id(
+    snap: &Snapshot,
+    objects: &[CatalogueObject],
+    ranges: &[ObjectMembers],
+    ids: &[u64],
+    length_unit_mpc_h: f64,
+    kind: &str,
+    min_group: usize,
+) -> Result<CatalogueGroups, HaloError> {
+    if ranges.len() != objects.len() || ranges.iter().any(|r| r.start > r.end || r.end > ids.len())
+    {
+        return Err(mismatch(format!(
+            "the catalogue's {kind} member lists do not fit its {} {kind}s",
+            objects.len()
+        )));
+    }
+    let index = IdIndex::new(&snap.ids).map_err(|e| mismatch(e.to_string()))?;
+    let l = snap.box_mpc_h;
+    let t = snap.particle_type;
+    let mut owner: Vec<Option<usize>> = vec![None; snap.n_particles()];
+    let mut offsets = vec![0usize];
+    let mut members = Vec::new();
+    let mut numbers = Vec::new();
+    for (g, (o, r)) in objects.iter().zip(ranges).enumerate() {
+        let listed = &ids[r.start..r.end];
+        let mut idx = Vec::with_capacity(listed.len());
+        for &id in listed {
+            let i = index.get(id).ok_or_else(|| {
+                mismatch(format!(
+                    "{kind} {g}: member ID {id} is not a particle of type {t} of the snapshot"
+                ))
+            })?;
+            if let Some(other) = owner[i].replace(g) {
+                return Err(mismatch(format!(
+                    "{kind}s {other} and {g} both list particle ID {id}"
+                )));
+            }
+            idx.push(i);
+        }
+        if idx.is_empty() || idx.len() < min_group {
+            continue;
+        }
+        let raw: Vec<[f64; 3]> = idx.iter().map(|&i| snap.pos[i]).collect();
+        let unwrapped = unwrap_around(&raw, &raw[0], l);
+        let mut cm = [0.0; 3];
+        for p in &unwrapped {
+            for k in 0..3 {
+                cm[k] += p[k] / unwrapped.len() as f64;
+            }
+        }
+        let at = o.pos.map(|x| x * length_unit_mpc_h);
+        let d = separation(&cm, &at, l);
+        let off = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        let radius = r.radius * length_unit_mpc_h;
+        // A NaN distance (a radius or position not finite) fails too.
+        let near = off <= 2.0 * radius;
+        if !near {
+            return Err(mismatch(format!(
+                "{kind} {g}: the catalogue puts it at ({:.4}, {:.4}, {:.4}) Mpc/h with radius \
+                 {radius:.4} Mpc/h, but its {} members' centre of mass is {off:.4} Mpc/h away: \
+                 the snapshot is not the output this catalogue was made of",
+                at[0],
+                at[1],
+                at[2],
+                idx.len()
+            )));
+        }
         idx.sort_unstable_by_key(|&i| snap.ids[i]);
         members.extend_from_slice(&idx);
         offsets.push(members.len());
@@ -306,6 +436,8 @@ mod tests {
             box_size: L * 1000.0,
             groups,
             subhaloes: Vec::new(),
+            member_ids: None,
+            length_unit_mpc_h: None,
         };
         (snap, cat)
     }

@@ -75,6 +75,8 @@ impl CatalogueHeader {
                 box_size: self.box_size,
                 groups,
                 subhaloes,
+                member_ids: None,
+                length_unit_mpc_h: None,
             },
             layout,
             num_files: self.num_files,

@@ -13,6 +13,8 @@
 use std::io::Read;
 
 use super::SnapshotError;
+use crate::halo::catalogue::{CatalogueObject, GroupCatalogue, MemberIds, ObjectMembers};
+use crate::periodic::{separation, wrap};
 
 /// The first eight bytes of a Rockstar binary file (little-endian).
 pub const MAGIC: u64 = 0xfade_dace_c0c0_d0d0;
@@ -341,6 +343,184 @@ pub fn read_chunk(r: &mut impl Read, file_bytes: u64) -> Result<RockstarChunk, S
         })
         .collect::<Result<Vec<u64>, _>>()?;
     Ok(RockstarChunk { header, halos, ids })
+}
+
+/// Each halo's parent as Rockstar's `find_parents` gives it (the PID of `out_*.list`): haloes
+/// are taken by decreasing `vmax`, and each takes as its children the haloes of smaller radius
+/// whose centres lie within its radius (periodic, at most box/2.01), so that a halo's parent is
+/// the last, smallest such halo. `None` for a host.
+pub fn parents(halos: &[RockstarHalo], box_size: f64) -> Vec<Option<usize>> {
+    let n = halos.len();
+    let range = |h: &RockstarHalo| (h.radius_kpc * 1e-3).clamp(0.0, box_size / 2.01);
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&a, &b| halos[b].vmax.total_cmp(&halos[a].vmax).then(a.cmp(&b)));
+    // A grid of cells no smaller than the largest range: each search looks at the cells a
+    // range reaches.
+    let largest = halos.iter().map(range).fold(0.0, f64::max);
+    let cells = if largest > 0.0 {
+        ((box_size / largest).floor() as usize).clamp(1, 64)
+    } else {
+        1
+    };
+    let side = box_size / cells as f64;
+    let cell_of = |x: f64| ((wrap(x, box_size) / side) as usize).min(cells - 1);
+    let mut grid: Vec<Vec<usize>> = vec![Vec::new(); cells * cells * cells];
+    for (i, h) in halos.iter().enumerate() {
+        let [a, b, c] = h.pos.map(cell_of);
+        grid[(a * cells + b) * cells + c].push(i);
+    }
+    let mut parent = vec![None; n];
+    for &i in &order {
+        let h1 = &halos[i];
+        let r = range(h1);
+        let reach = (r / side).ceil() as usize;
+        // The cells within reach along one axis, each once.
+        let near = |c: usize| -> Vec<usize> {
+            if 2 * reach + 1 >= cells {
+                (0..cells).collect()
+            } else {
+                (0..=2 * reach)
+                    .map(|k| (c + cells + k - reach) % cells)
+                    .collect()
+            }
+        };
+        let [a, b, c] = h1.pos.map(cell_of);
+        for &x in &near(a) {
+            for &y in &near(b) {
+                for &z in &near(c) {
+                    for &j in &grid[(x * cells + y) * cells + z] {
+                        let h2 = &halos[j];
+                        if h2.radius_kpc < h1.radius_kpc {
+                            let d = separation(&h2.pos, &h1.pos, box_size);
+                            if d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < r * r {
+                                parent[j] = Some(i);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    parent
+}
+
+/// The catalogue of a snapshot's Rockstar chunks: the groups are the host haloes, each with
+/// its own members and those of every halo below it ([`parents`]), and the subhaloes are the
+/// haloes that have a parent, with their own members (Rockstar lists each particle under one
+/// halo at most). Lengths are Rockstar's Mpc/h; a group's radius is its host's `rvir`.
+///
+/// # Errors
+/// No chunk, chunks of different outputs (snapshot, time, box), a chunk twice.
+pub fn to_catalogue(chunks: &[RockstarChunk]) -> Result<GroupCatalogue, SnapshotError> {
+    let Some(first) = chunks.first() else {
+        return Err(bad("no chunk to read"));
+    };
+    let h0 = &first.header;
+    let mut seen = Vec::new();
+    for c in chunks {
+        let h = &c.header;
+        if h.snap != h0.snap || h.scale_factor != h0.scale_factor || h.box_size != h0.box_size {
+            return Err(SnapshotError::Inconsistent(format!(
+                "Rockstar chunk {} is of snapshot {} at a = {} in a {} Mpc/h box, chunk {} of \
+                 snapshot {} at a = {} in a {} Mpc/h box",
+                h.chunk,
+                h.snap,
+                h.scale_factor,
+                h.box_size,
+                h0.chunk,
+                h0.snap,
+                h0.scale_factor,
+                h0.box_size
+            )));
+        }
+        if seen.contains(&h.chunk) {
+            return Err(SnapshotError::Inconsistent(format!(
+                "Rockstar chunk {} is given twice",
+                h.chunk
+            )));
+        }
+        seen.push(h.chunk);
+    }
+    // Nothing in a header says how many chunks a snapshot has; those given must at least be
+    // 0 … n-1, so that a chunk alone, or a set with one missing inside, is not taken as whole.
+    seen.sort_unstable();
+    if let Some(missing) = (0..seen.len() as i64).find(|k| seen.binary_search(k).is_err()) {
+        return Err(SnapshotError::Inconsistent(format!(
+            "Rockstar chunks {seen:?} of snapshot {} were given, without chunk {missing}: give \
+             every chunk, halos_{}.0.bin … (one per Rockstar writer)",
+            h0.snap, h0.snap
+        )));
+    }
+    let halos: Vec<(&RockstarHalo, &[u64])> = chunks
+        .iter()
+        .flat_map(|c| (0..c.halos.len()).map(move |i| (&c.halos[i], c.members(i))))
+        .collect();
+    let plain: Vec<RockstarHalo> = halos.iter().map(|(h, _)| (*h).clone()).collect();
+    let parent = parents(&plain, h0.box_size);
+    let root = |mut i: usize| {
+        while let Some(p) = parent[i] {
+            i = p;
+        }
+        i
+    };
+    let object = |h: &RockstarHalo, n: usize, group: Option<u64>| CatalogueObject {
+        len_type: [0, n as u64, 0, 0, 0, 0],
+        offset_type: [0; 6],
+        pos: h.pos,
+        mass: h.mass,
+        group,
+    };
+    let hosts: Vec<usize> = (0..halos.len()).filter(|&i| parent[i].is_none()).collect();
+    let group_of: std::collections::HashMap<usize, usize> =
+        hosts.iter().enumerate().map(|(g, &i)| (i, g)).collect();
+    let mut below: Vec<Vec<usize>> = vec![Vec::new(); hosts.len()];
+    for i in 0..halos.len() {
+        below[group_of[&root(i)]].push(i);
+    }
+    let mut ids = Vec::new();
+    let mut groups = Vec::with_capacity(hosts.len());
+    let mut group_members = Vec::with_capacity(hosts.len());
+    for (g, &host) in hosts.iter().enumerate() {
+        let start = ids.len();
+        for &i in &below[g] {
+            ids.extend_from_slice(halos[i].1);
+        }
+        let h = halos[host].0;
+        groups.push(object(h, ids.len() - start, None));
+        group_members.push(ObjectMembers {
+            start,
+            end: ids.len(),
+            radius: h.radius_kpc * 1e-3,
+        });
+    }
+    let mut subhaloes = Vec::new();
+    let mut sub_members = Vec::new();
+    for (i, (h, members)) in halos.iter().enumerate() {
+        if parent[i].is_none() {
+            continue;
+        }
+        let start = ids.len();
+        ids.extend_from_slice(members);
+        subhaloes.push(object(h, members.len(), Some(group_of[&root(i)] as u64)));
+        sub_members.push(ObjectMembers {
+            start,
+            end: ids.len(),
+            radius: h.radius_kpc * 1e-3,
+        });
+    }
+    Ok(GroupCatalogue {
+        scale_factor: h0.scale_factor,
+        redshift: 1.0 / h0.scale_factor - 1.0,
+        box_size: h0.box_size,
+        groups,
+        subhaloes,
+        member_ids: Some(MemberIds {
+            ids,
+            groups: group_members,
+            subhaloes: sub_members,
+        }),
+        length_unit_mpc_h: Some(1.0),
+    })
 }
 
 #[cfg(test)]

@@ -3,6 +3,7 @@
 
 use std::collections::{HashMap, HashSet};
 
+use ttt_core::halo::catalogue::{CatalogueObjects, member_groups};
 use ttt_core::periodic::separation;
 use ttt_core::snapshot::rockstar::{self, RockstarChunk};
 
@@ -118,4 +119,79 @@ fn every_member_is_a_particle_of_the_snapshot_near_its_halo() {
             h.radius_kpc
         );
     }
+}
+
+#[test]
+fn hosts_take_their_subhaloes_members_and_subhaloes_their_own() {
+    let chunk = chunk();
+    let cat = rockstar::to_catalogue(std::slice::from_ref(&chunk)).unwrap();
+    let parents = rockstar::parents(&chunk.halos, chunk.header.box_size);
+    // The parents by brute force, as Rockstar's find_parents defines them.
+    let l = chunk.header.box_size;
+    let mut order: Vec<usize> = (0..chunk.halos.len()).collect();
+    order.sort_by(|&a, &b| chunk.halos[b].vmax.total_cmp(&chunk.halos[a].vmax));
+    let mut brute = vec![None; chunk.halos.len()];
+    for &i in &order {
+        let h1 = &chunk.halos[i];
+        let r = (h1.radius_kpc * 1e-3).min(l / 2.01);
+        for (j, h2) in chunk.halos.iter().enumerate() {
+            let d = separation(&h2.pos, &h1.pos, l);
+            if h2.radius_kpc < h1.radius_kpc && d.iter().map(|x| x * x).sum::<f64>() < r * r {
+                brute[j] = Some(i);
+            }
+        }
+    }
+    assert_eq!(parents, brute);
+    let n_subs = parents.iter().filter(|p| p.is_some()).count();
+    assert_eq!((cat.groups.len(), cat.subhaloes.len()), (106, 7));
+    assert_eq!(n_subs, 7);
+    let m = cat.member_ids.as_ref().unwrap();
+    // Every listed particle is in exactly one group, and in a subhalo only if it is one's.
+    let in_groups: usize = m.groups.iter().map(|r| r.end - r.start).sum();
+    assert_eq!(in_groups, chunk.ids.len());
+    let in_subs: usize = m.subhaloes.iter().map(|r| r.end - r.start).sum();
+    let subs_own: u64 = chunk
+        .halos
+        .iter()
+        .zip(&parents)
+        .filter(|(_, p)| p.is_some())
+        .map(|(h, _)| h.num_p)
+        .sum();
+    assert_eq!(in_subs as u64, subs_own);
+
+    // Through the analysis' own route: every member found in the snapshot, each group's
+    // centre of mass near its host.
+    let snap = snapshot("snapshot_005");
+    for which in [CatalogueObjects::Groups, CatalogueObjects::Subhaloes] {
+        let got = member_groups(&cat, which, &snap, 1e-3, 10).unwrap();
+        let expected = match which {
+            CatalogueObjects::Groups => &m.groups,
+            CatalogueObjects::Subhaloes => &m.subhaloes,
+        };
+        assert_eq!(got.numbers.len(), expected.len());
+        for (k, &g) in got.numbers.iter().enumerate() {
+            assert_eq!(
+                got.groups.group(k).len(),
+                expected[g].end - expected[g].start
+            );
+        }
+    }
+}
+
+#[test]
+fn a_rockstar_catalogue_of_another_output_is_refused() {
+    let cat = rockstar::to_catalogue(&[chunk()]).unwrap();
+    let early = snapshot("snapshot_004");
+    let e = member_groups(&cat, CatalogueObjects::Groups, &early, 1e-3, 10).unwrap_err();
+    assert!(e.to_string().contains("same output"), "{e}");
+    // The same time but particles that moved (the z = 0.2 positions with the z = 0 header):
+    // the members' centres are not where the catalogue puts the haloes.
+    let z0 = snapshot("snapshot_005");
+    let moved = ttt_core::snapshot::Snapshot {
+        scale_factor: z0.scale_factor,
+        redshift: z0.redshift,
+        ..early
+    };
+    let e = member_groups(&cat, CatalogueObjects::Groups, &moved, 1e-3, 10).unwrap_err();
+    assert!(e.to_string().contains("not the output"), "{e}");
 }
