@@ -210,25 +210,53 @@ pub fn member_groups(
             )));
         }
     }
-    let mut offsets = vec![0usize];
-    let mut members = Vec::new();
-    let mut numbers = Vec::new();
+    let mut kept = Kept::new();
     for (g, o) in objects.iter().enumerate() {
         let (start, len) = (o.offset_type[t] as usize, o.len_type[t] as usize);
         if len == 0 || len < min_group {
             continue;
         }
-        let mut idx: Vec<usize> = (start..start + len).collect();
+        let idx: Vec<usize> = (start..start + len).collect();
         check_position(snap, &idx, o, length_unit_mpc_h, kind, g)?;
-        idx.sort_unstable_by_key(|&i| snap.ids[i]);
-        members.extend_from_slice(&idx);
-        offsets.push(members.len());
-        numbers.push(g);
+        kept.push(snap, g, idx);
     }
-    Ok(CatalogueGroups {
-        groups: FofGroups { offsets, members },
-        numbers,
-    })
+    Ok(kept.into_groups())
+}
+
+/// The kept objects' members as they are collected.
+struct Kept {
+    offsets: Vec<usize>,
+    members: Vec<usize>,
+    numbers: Vec<usize>,
+}
+
+impl Kept {
+    fn new() -> Self {
+        Self {
+            offsets: vec![0],
+            members: Vec::new(),
+            numbers: Vec::new(),
+        }
+    }
+
+    /// Object `number`'s members (snapshot indices), sorted by particle ID as
+    /// friends-of-friends returns them.
+    fn push(&mut self, snap: &Snapshot, number: usize, mut idx: Vec<usize>) {
+        idx.sort_unstable_by_key(|&i| snap.ids[i]);
+        self.members.extend_from_slice(&idx);
+        self.offsets.push(self.members.len());
+        self.numbers.push(number);
+    }
+
+    fn into_groups(self) -> CatalogueGroups {
+        CatalogueGroups {
+            groups: FofGroups {
+                offsets: self.offsets,
+                members: self.members,
+            },
+            numbers: self.numbers,
+        }
+    }
 }
 
 /// The members of objects listed by particle ID: each ID found among the snapshot's (its
@@ -255,9 +283,7 @@ fn members_by_id(
     let l = snap.box_mpc_h;
     let t = snap.particle_type;
     let mut owner: Vec<Option<usize>> = vec![None; snap.n_particles()];
-    let mut offsets = vec![0usize];
-    let mut members = Vec::new();
-    let mut numbers = Vec::new();
+    let mut kept = Kept::new();
     for (g, (o, r)) in objects.iter().zip(ranges).enumerate() {
         let listed = &ids[r.start..r.end];
         let mut idx = Vec::with_capacity(listed.len());
@@ -302,15 +328,9 @@ fn members_by_id(
                 idx.len()
             )));
         }
-        idx.sort_unstable_by_key(|&i| snap.ids[i]);
-        members.extend_from_slice(&idx);
-        offsets.push(members.len());
-        numbers.push(g);
+        kept.push(snap, g, idx);
     }
-    Ok(CatalogueGroups {
-        groups: FofGroups { offsets, members },
-        numbers,
-    })
+    Ok(kept.into_groups())
 }
 
 /// Checks that `o`'s position is one of its members' or their centre of mass, to a part in
