@@ -135,15 +135,16 @@ impl NewSimulation {
     /// # Errors
     /// 422 naming the first invalid field.
     pub fn validate(self) -> Result<(String, SimulationMetadata), ApiError> {
-        let name = self.name.trim().to_string();
-        if name.is_empty() {
-            return Err(ApiError::invalid("name", "must not be empty"));
-        }
-        if name.chars().count() > MAX_NAME_CHARS {
+        // The limit is on the name as sent, as the API document states it (`maxLength`).
+        if self.name.chars().count() > MAX_NAME_CHARS {
             return Err(ApiError::invalid(
                 "name",
                 format!("longer than {MAX_NAME_CHARS} characters"),
             ));
+        }
+        let name = self.name.trim().to_string();
+        if name.is_empty() {
+            return Err(ApiError::invalid("name", "must not be empty"));
         }
         if name.chars().any(char::is_control) {
             return Err(ApiError::invalid("name", "contains control characters"));
@@ -343,4 +344,27 @@ pub async fn delete(
 
 fn not_found(id: i64) -> ApiError {
     ApiError::NotFound(format!("no simulation {id}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn named(name: &str) -> Result<(String, SimulationMetadata), ApiError> {
+        let body: NewSimulation =
+            serde_json::from_value(serde_json::json!({ "name": name })).unwrap();
+        body.validate()
+    }
+
+    #[test]
+    fn a_name_is_held_to_its_length_as_sent_then_trimmed() {
+        let longest = "å".repeat(MAX_NAME_CHARS);
+        assert_eq!(named(&longest).unwrap().0, longest);
+        // One more character, even a space that trimming would drop, is over the limit the
+        // API document states.
+        assert!(named(&format!(" {longest}")).is_err());
+        assert!(named(&format!("{longest}x")).is_err());
+        assert_eq!(named("  run 7 ").unwrap().0, "run 7");
+        assert!(named("   ").is_err());
+    }
 }
