@@ -16,6 +16,8 @@
 //! - [`inspect`]: the JSON summary of snapshot files printed by `ttt inspect`.
 //! - [`figures`]: the paper's figures drawn as SVG from result documents.
 //! - [`tables`]: Tables 1 and 2 laid out as the paper does, for the CLI and the dashboard.
+//! - [`tabular`]: tables and per-halo records as flat columns (CSV, HDF5), for the routes and
+//!   `ttt analyze`.
 
 pub mod catalogues;
 pub mod cli;
@@ -27,5 +29,6 @@ pub mod inspect;
 pub mod service;
 pub mod snapfiles;
 pub mod tables;
+pub mod tabular;
 #[cfg(test)]
 mod test_fixture;

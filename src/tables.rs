@@ -2,7 +2,7 @@
 //! `ttt analyze --tables` (text) and the dashboard (HTML), so both show the same rows.
 
 use ttt_core::analysis::AnalysisResult;
-use ttt_core::analysis::document::Row;
+use ttt_core::analysis::document::{Row, RowKey};
 
 /// One of the paper's two tables.
 #[derive(Debug, Clone, PartialEq)]
@@ -15,6 +15,8 @@ pub struct PaperTable {
     pub digits: usize,
     /// The rows, in the document's order.
     pub lines: Vec<TableLine>,
+    /// The document's notes on this table (rows left out, and why).
+    pub notes: Vec<String>,
 }
 
 /// One printed row.
@@ -29,7 +31,8 @@ pub struct TableLine {
     pub method: String,
     /// The redshift, or the redshift pair of an NB/NB row.
     pub z: String,
-    /// The stopping rule, `-` where growth does not apply.
+    /// The stopping rule (`none`: grown until the snapshot), `-` where no growth is involved
+    /// (the IC time, NB/NB, TTT/TTT).
     pub stop: String,
     /// The paper's figure showing the row's histogram, `-` if none.
     pub figure: String,
@@ -48,7 +51,9 @@ pub fn paper_tables(result: &AnalysisResult) -> [PaperTable; 2] {
         .iter()
         .find(|s| s.role == "ic")
         .map_or(f64::NAN, |s| s.z);
-    let build = |title, table, rows: &[Row], digits| {
+    let grows =
+        |key: &RowKey| matches!(key.comparison.as_str(), "TTT/NB" | "ZA/NB") && key.z != ic_z;
+    let build = |title, table, rows: &[Row], digits, notes: &[String]| {
         let mut last_group = String::new();
         let lines = rows
             .iter()
@@ -71,7 +76,11 @@ pub fn paper_tables(result: &AnalysisResult) -> [PaperTable; 2] {
                     },
                     method: key.method.clone(),
                     z: key.z_pair.clone().unwrap_or_else(|| key.z.to_string()),
-                    stop: key.stopping.clone().unwrap_or_else(|| "-".into()),
+                    stop: if grows(key) {
+                        key.stopping.clone()
+                    } else {
+                        "-".into()
+                    },
                     figure: figure(result, table, row),
                     values: [
                         sum.mean,
@@ -91,6 +100,7 @@ pub fn paper_tables(result: &AnalysisResult) -> [PaperTable; 2] {
             table,
             digits,
             lines,
+            notes: notes.to_vec(),
         }
     };
     [
@@ -99,12 +109,14 @@ pub fn paper_tables(result: &AnalysisResult) -> [PaperTable; 2] {
             "amplitude",
             &result.tables.amplitude,
             2,
+            &[],
         ),
         build(
             "Table 2: angles between spins (degrees)",
             "angle",
             &result.tables.angle,
             1,
+            &result.tables.notes,
         ),
     ]
 }

@@ -40,9 +40,16 @@ pub struct AnalyzeArgs {
     #[command(flatten)]
     pub units: UnitArgs,
     /// Where to write the result document (JSON); standard output without it, unless
-    /// `--tables` is given.
+    /// `--tables`, `--haloes-csv` or `--haloes-hdf5` is given.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Also write the per-halo records as CSV (`-`: standard output), columns named as the
+    /// service's `/haloes?format=csv` names them.
+    #[arg(long, value_name = "FILE")]
+    pub haloes_csv: Option<PathBuf>,
+    /// Also write the per-halo records as HDF5, as the service's `/haloes.hdf5`.
+    #[arg(long, value_name = "FILE")]
+    pub haloes_hdf5: Option<PathBuf>,
     /// Print Tables 1 and 2 in the paper's layout.
     #[arg(long)]
     pub tables: bool,
@@ -179,11 +186,35 @@ pub fn run_analyze(args: &AnalyzeArgs) -> anyhow::Result<()> {
     }
     let result = analyze(spec, args)?;
     let text = serde_json::to_string_pretty(&result)? + "\n";
+    let other_output = args.tables || args.haloes_csv.is_some() || args.haloes_hdf5.is_some();
     match &args.out {
         Some(path) => std::fs::write(path, &text)
             .with_context(|| format!("cannot write {}", path.display()))?,
-        None if !args.tables => super::print_text(&text)?,
+        None if !other_output => super::print_text(&text)?,
         None => {}
+    }
+    if args.haloes_csv.is_some() || args.haloes_hdf5.is_some() {
+        // The tables come from the document as the service stores it, so both name and
+        // format every column the same way.
+        let doc: serde_json::Value = serde_json::from_str(&text)?;
+        let records = doc["haloes"].as_array().map_or(&[][..], Vec::as_slice);
+        if let Some(path) = &args.haloes_csv {
+            let csv = crate::tabular::records_csv(records, &crate::tabular::halo_order());
+            if path.as_os_str() == "-" {
+                super::print_text(&csv)?;
+            } else {
+                std::fs::write(path, csv)
+                    .with_context(|| format!("cannot write {}", path.display()))?;
+            }
+        }
+        if let Some(path) = &args.haloes_hdf5 {
+            let bytes = crate::tabular::haloes_hdf5(
+                records,
+                &crate::tabular::document_attributes(&doc, None),
+            )?;
+            std::fs::write(path, bytes)
+                .with_context(|| format!("cannot write {}", path.display()))?;
+        }
     }
     if args.tables {
         super::print_text(&format_tables(&result))?;
@@ -219,6 +250,9 @@ pub fn format_tables(result: &AnalysisResult) -> String {
                 let _ = write!(out, " {:>8.*}", table.digits, v);
             }
             out.push('\n');
+        }
+        for note in &table.notes {
+            let _ = writeln!(out, "\nNote: {note}");
         }
     }
     if !result.stopping.is_empty() {

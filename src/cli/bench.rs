@@ -117,6 +117,8 @@ fn run_pipeline(p: &PipelineArgs) -> anyhow::Result<serde_json::Value> {
         particle_type: manifest.particle_type,
         units: UnitArgs::default(),
         out: None,
+        haloes_csv: None,
+        haloes_hdf5: None,
         tables: false,
         timings: false,
     };

@@ -72,6 +72,8 @@ pub fn run_demo(dir: PathBuf) -> anyhow::Result<()> {
         particle_type: 1,
         units: UnitArgs::default(),
         out: Some(out.clone()),
+        haloes_csv: None,
+        haloes_hdf5: None,
         tables: true,
         timings: false,
     };

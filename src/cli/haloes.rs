@@ -321,29 +321,34 @@ pub(crate) fn to_json(r: &SnapshotHaloes, members: bool) -> Value {
     })
 }
 
+/// One row per halo after a `snapshot` column, named as the JSON's fields are (and as the
+/// result document's records: `x`, `l_true`, …), through the same writer as the service's CSV.
 fn to_csv(results: &[SnapshotHaloes]) -> String {
-    let mut out = String::from(
-        "snapshot,id,n_fof,n_bound,mass,cm_x,cm_y,cm_z,vel_x,vel_y,vel_z,L_x,L_y,L_z,lambda_prime,removed_fraction\n",
-    );
-    for r in results {
-        let name = r.path.display().to_string().replace(',', "_");
-        for h in &r.catalogue.haloes {
-            let cols: Vec<String> = [h.mass]
-                .iter()
-                .chain(&h.cm)
-                .chain(&h.vel)
-                .chain(&h.angular_momentum)
-                .chain(&[h.lambda_prime, h.removed_fraction])
-                .map(|v| v.to_string())
-                .collect();
-            out.push_str(&format!(
-                "{name},{},{},{},{}\n",
-                h.id,
-                h.n_fof,
-                h.n_bound,
-                cols.join(",")
-            ));
-        }
-    }
-    out
+    let records: Vec<Value> = results
+        .iter()
+        .flat_map(|r| {
+            let snapshot = Value::from(r.path.display().to_string());
+            let haloes = to_json(r, false)["haloes"]
+                .as_array()
+                .cloned()
+                .unwrap_or_default();
+            crate::tabular::with_context(&[("snapshot", snapshot)], &haloes)
+        })
+        .collect();
+    crate::tabular::records_csv(
+        &records,
+        &[
+            "snapshot",
+            "id",
+            "n_fof",
+            "n_bound",
+            "mass",
+            "x",
+            "v",
+            "l_true",
+            "lambda_prime",
+            "removed_fraction",
+            "unbinding_converged",
+        ],
+    )
 }

@@ -121,8 +121,23 @@ fn panel_title(doc: &Doc<'_>, first: &Histogram<'_>) -> String {
         (None, Some(z)) => format!("z = {}", short(z)),
         (None, None) => String::new(),
     };
+    // Growth is involved only in the TTT and ZA spins of snapshots after the ICs.
+    let ic_z = doc
+        .root
+        .get("snapshots")
+        .and_then(Value::as_array)
+        .and_then(|s| s.iter().find(|s| text(s, "role") == Some("ic")))
+        .and_then(|s| num(s, "z"));
+    let grows = matches!(first.comparison, "TTT/NB" | "ZA/NB")
+        && text(first.raw, "z_pair").is_none()
+        && num(first.raw, "z") != ic_z;
     let stopping = match text(first.raw, "stopping") {
+        // Format 1 documents wrote null where growth is not involved.
         None => String::new(),
+        Some("none") if !grows => String::new(),
+        Some("none") if text(first.raw, "figure") == Some("10") => {
+            ", the same for every stopping rule".into()
+        }
         Some("none") => ", linear growth not stopped".into(),
         Some(rule) => {
             let fraction = (doc.count == 1)

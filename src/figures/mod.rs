@@ -81,7 +81,7 @@ pub const FIGURES: &[FigureInfo] = &[
     },
     FigureInfo {
         name: "angle-final",
-        title: "Angle between model and true spins at selection, by stopping rule",
+        title: "Angle between model and true spins at selection (the same for every stopping rule)",
         paper: "Fig. 10",
     },
     FigureInfo {

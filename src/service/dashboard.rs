@@ -518,6 +518,9 @@ fn tables_html(result: &AnalysisResult) -> String {
             out.push_str("</tr>\n");
         }
         out.push_str("</tbody></table>\n");
+        for note in &table.notes {
+            let _ = writeln!(out, "<p class=\"note\">{}</p>", esc(note));
+        }
     }
     out
 }

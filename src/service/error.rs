@@ -50,6 +50,9 @@ pub enum ApiError {
     /// The body is not JSON (415).
     #[error("{0}")]
     UnsupportedMediaType(String),
+    /// No representation the route has is one the request's `Accept` takes (406).
+    #[error("{0}")]
+    NotAcceptable(String),
     /// The caller has too much in progress already (429, with `Retry-After`).
     #[error("{detail}")]
     TooManyRequests {
@@ -84,6 +87,7 @@ impl ApiError {
             Self::Unprocessable { .. } => StatusCode::UNPROCESSABLE_ENTITY,
             Self::PayloadTooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
             Self::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            Self::NotAcceptable(_) => StatusCode::NOT_ACCEPTABLE,
             Self::TooManyRequests { .. } => StatusCode::TOO_MANY_REQUESTS,
             Self::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
             Self::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
@@ -107,6 +111,7 @@ fn problem_kind(status: StatusCode) -> (&'static str, &'static str) {
         403 => ("forbidden", "Forbidden"),
         404 => ("not-found", "Not found"),
         405 => ("method-not-allowed", "Method not allowed"),
+        406 => ("not-acceptable", "Not acceptable"),
         408 | 504 => ("timeout", "Request timed out"),
         409 => ("conflict", "Conflict"),
         413 => ("payload-too-large", "Payload too large"),

@@ -31,6 +31,7 @@ pub mod health;
 pub mod in_place;
 pub mod jobs;
 pub mod limits;
+pub mod negotiate;
 pub mod page;
 pub mod parts;
 pub mod results;
@@ -175,6 +176,7 @@ pub fn router(state: AppState) -> Router {
         .with_state(state)
         // Every request is traced, and any error response that is not yet problem+json
         // becomes one.
+        .layer(axum::middleware::from_fn(negotiate::enforce_accept))
         .layer(axum::middleware::from_fn(error::problem_for_plain_errors))
         .layer(
             TraceLayer::new_for_http()

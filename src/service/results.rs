@@ -3,12 +3,16 @@
 //! once, by [`result_parts`] when the result is written, so a read is one row of `job_parts`
 //! (only a filtered `/correlations` parses its part).
 //!
+//! Tables, histograms, the correlations and the per-halo records also come as CSV
+//! (`Accept: text/csv` or `?format=csv`, see [`super::negotiate`]), columns named as
+//! [`crate::tabular`] names them; the records also as HDF5 (`/haloes.hdf5`).
+//!
 //! A histogram is named by its index in the document's `histograms` array
 //! (`/histograms/0`, …), or by `{table}:{index}` of the table row it belongs to
 //! (`/histograms/amplitude:3`), matched on the row's key.
 
 use axum::extract::{Path, Query, State};
-use axum::http::header;
+use axum::http::{HeaderMap, header};
 use axum::response::{IntoResponse, Response};
 use serde::Deserialize;
 use serde_json::Value;
@@ -17,8 +21,12 @@ use super::AppState;
 use super::auth::Caller;
 use super::error::ApiError;
 use super::jobs::find_job_status;
+use super::negotiate::{CSV, Format, FormatQuery, choose};
 use super::page::PageQuery;
 use super::parts::{PARTS_VERSION, result_parts};
+use crate::tabular::{
+    CORRELATION_ORDER, EVOLUTION_ORDER, HISTOGRAM_ORDER, TABLE_ROW_ORDER, UNBINDING_ORDER,
+};
 
 /// 404 unless the scope may see the job, 409 unless it has succeeded.
 async fn check_succeeded(state: &AppState, caller: &Caller, id: i64) -> Result<(), ApiError> {
@@ -91,12 +99,40 @@ fn json_text(text: String) -> Response {
     ([(header::CONTENT_TYPE, "application/json")], text).into_response()
 }
 
+fn csv_text(text: String) -> Response {
+    ([(header::CONTENT_TYPE, CSV)], text).into_response()
+}
+
+/// A part as JSON, or as the CSV of the records `rows` draws from it.
+fn part_as(
+    format: Format,
+    text: String,
+    rows: fn(&Value) -> Vec<Value>,
+    order: &[&str],
+) -> Result<Response, ApiError> {
+    match format {
+        Format::Json => Ok(json_text(text)),
+        Format::Csv => {
+            let part: Value = serde_json::from_str(&text).map_err(anyhow::Error::from)?;
+            Ok(csv_text(crate::tabular::records_csv(&rows(&part), order)))
+        }
+    }
+}
+
+/// The elements of an array part.
+fn elements(v: &Value) -> Vec<Value> {
+    v.as_array().cloned().unwrap_or_default()
+}
+
 /// `GET /v1/jobs/{id}/result`: the document as stored.
 pub async fn result(
     caller: Caller,
     State(state): State<AppState>,
     Path(id): Path<i64>,
+    headers: HeaderMap,
+    Query(q): Query<FormatQuery>,
 ) -> Result<Response, ApiError> {
+    choose(&headers, q.format.as_deref(), false)?;
     let text = document_text(&state, &caller, id).await?;
     Ok(([(header::CONTENT_TYPE, "application/json")], text).into_response())
 }
@@ -111,6 +147,8 @@ pub struct HaloQuery {
     pub min_particles: Option<u64>,
     /// Only haloes with at most this many bound particles.
     pub max_particles: Option<u64>,
+    /// `json` or `csv` (see [`super::negotiate`]).
+    pub format: Option<String>,
 }
 
 /// Particle counts beyond i64 select as i64::MAX does.
@@ -125,9 +163,14 @@ pub async fn haloes(
     State(state): State<AppState>,
     Path(id): Path<i64>,
     Query(q): Query<HaloQuery>,
+    headers: HeaderMap,
 ) -> Result<Response, ApiError> {
+    let format = choose(&headers, q.format.as_deref(), true)?;
     // The pages come from job_haloes, their records passed on as stored.
     check_succeeded(&state, &caller, id).await?;
+    if format == Format::Csv {
+        return haloes_csv(&state, id, &q).await;
+    }
     // The cursor is the document position to continue from (0 for the first page).
     let (from, limit) = q.page.resolve()?;
     let rows = state
@@ -159,42 +202,115 @@ pub async fn haloes(
     Ok(json_text(body))
 }
 
+/// Every record of a job passing the query's cuts, in one CSV (no pages: its columns are
+/// those of every record).
+async fn haloes_csv(state: &AppState, id: i64, q: &HaloQuery) -> Result<Response, ApiError> {
+    let records = all_records(state, id, q).await?;
+    Ok(csv_text(crate::tabular::records_csv(
+        &records,
+        &crate::tabular::halo_order(),
+    )))
+}
+
+async fn all_records(state: &AppState, id: i64, q: &HaloQuery) -> Result<Vec<Value>, ApiError> {
+    let rows = state
+        .db
+        .halo_page(
+            id,
+            0,
+            q.min_particles.map(saturating_i64),
+            q.max_particles.map(saturating_i64),
+            i64::MAX,
+        )
+        .await?;
+    rows.iter()
+        .map(|r| serde_json::from_str(&r.record).map_err(|e| anyhow::anyhow!("{e}").into()))
+        .collect()
+}
+
+/// `GET /v1/jobs/{id}/haloes.hdf5?min_particles=&max_particles=`: the records passing the cuts
+/// as HDF5 ([`crate::tabular::haloes_hdf5`]).
+pub async fn haloes_hdf5(
+    caller: Caller,
+    State(state): State<AppState>,
+    Path(id): Path<i64>,
+    Query(q): Query<HaloQuery>,
+) -> Result<Response, ApiError> {
+    if q.format.is_some() {
+        return Err(ApiError::BadRequest(
+            "haloes.hdf5 is HDF5 only; format= belongs to /haloes".into(),
+        ));
+    }
+    let text = document_text(&state, &caller, id).await?;
+    let doc: Value = serde_json::from_str(&text)
+        .map_err(|e| anyhow::anyhow!("job {id}: stored result unreadable: {e}"))?;
+    let records = all_records(&state, id, &q).await?;
+    let bytes = tokio::task::spawn_blocking(move || {
+        crate::tabular::haloes_hdf5(
+            &records,
+            &crate::tabular::document_attributes(&doc, Some(id)),
+        )
+    })
+    .await
+    .map_err(|e| anyhow::anyhow!("writing HDF5 failed: {e}"))??;
+    Ok((
+        [
+            (header::CONTENT_TYPE, "application/x-hdf5".to_string()),
+            (
+                header::CONTENT_DISPOSITION,
+                format!("attachment; filename=\"job-{id}-haloes.hdf5\""),
+            ),
+        ],
+        bytes,
+    )
+        .into_response())
+}
+
 macro_rules! part_route {
-    ($(#[$doc:meta])* $name:ident, $part:literal) => {
+    ($(#[$doc:meta])* $name:ident, $part:literal, $rows:expr, $order:expr) => {
         $(#[$doc])*
         pub async fn $name(
             caller: Caller,
             State(state): State<AppState>,
             Path(id): Path<i64>,
+            headers: HeaderMap,
+            Query(q): Query<FormatQuery>,
         ) -> Result<Response, ApiError> {
-            Ok(json_text(required_part(&state, &caller, id, $part).await?))
+            let rows: Option<fn(&Value) -> Vec<Value>> = $rows;
+            let format = choose(&headers, q.format.as_deref(), rows.is_some())?;
+            let text = required_part(&state, &caller, id, $part).await?;
+            match rows {
+                Some(rows) => part_as(format, text, rows, $order),
+                None => Ok(json_text(text)),
+            }
         }
     };
 }
 
 part_route!(
-    /// `GET /v1/jobs/{id}/tables/amplitude`: Table 1's rows.
-    amplitude_table, "tables/amplitude"
+    /// `GET /v1/jobs/{id}/tables/amplitude`: Table 1's rows (CSV: one line a row).
+    amplitude_table, "tables/amplitude", Some(elements), TABLE_ROW_ORDER
 );
 part_route!(
-    /// `GET /v1/jobs/{id}/tables/angle`: Table 2's rows.
-    angle_table, "tables/angle"
+    /// `GET /v1/jobs/{id}/tables/angle`: Table 2's rows (CSV: one line a row).
+    angle_table, "tables/angle", Some(elements), TABLE_ROW_ORDER
 );
 part_route!(
-    /// `GET /v1/jobs/{id}/evolution`.
-    evolution, "evolution"
+    /// `GET /v1/jobs/{id}/evolution` (CSV: one line per snapshot of `points`).
+    evolution, "evolution", Some(|v| elements(&v["points"])), EVOLUTION_ORDER
 );
 part_route!(
-    /// `GET /v1/jobs/{id}/subsamples`.
-    subsamples, "subsamples"
+    /// `GET /v1/jobs/{id}/subsamples` (JSON only).
+    subsamples, "subsamples", None, &[]
 );
 part_route!(
-    /// `GET /v1/jobs/{id}/unbinding`.
-    unbinding, "unbinding"
+    /// `GET /v1/jobs/{id}/unbinding` (CSV: the removed fraction by size).
+    unbinding, "unbinding", Some(|v| elements(&v["removed_fraction_by_size"])), UNBINDING_ORDER
 );
 part_route!(
-    /// `GET /v1/jobs/{id}/models`: per correlation set, its selection and alignment-model fits.
-    models, "models"
+    /// `GET /v1/jobs/{id}/models`: per correlation set, its selection and alignment-model fits
+    /// (JSON only).
+    models, "models", None, &[]
 );
 
 /// `GET /v1/jobs/{id}/histograms/{name}`: by index, or `table:row` (see the module docs).
@@ -202,7 +318,10 @@ pub async fn histogram(
     caller: Caller,
     State(state): State<AppState>,
     Path((id, name)): Path<(i64, String)>,
+    headers: HeaderMap,
+    Query(q): Query<FormatQuery>,
 ) -> Result<Response, ApiError> {
+    let format = choose(&headers, q.format.as_deref(), true)?;
     let index = match name.split_once(':') {
         None => name.parse::<usize>().ok(),
         Some(_) => {
@@ -221,9 +340,14 @@ pub async fn histogram(
             None
         }
     };
-    found
-        .map(json_text)
-        .ok_or_else(|| ApiError::NotFound(format!("job {id} has no histogram {name:?}")))
+    let text =
+        found.ok_or_else(|| ApiError::NotFound(format!("job {id} has no histogram {name:?}")))?;
+    part_as(
+        format,
+        text,
+        crate::tabular::histogram_records,
+        HISTOGRAM_ORDER,
+    )
 }
 
 /// The query string of `/correlations`.
@@ -233,6 +357,8 @@ pub struct CorrelationQuery {
     pub variant: Option<String>,
     /// `eta` or `eta2`: keep only that statistic (and its error) in each bin.
     pub statistic: Option<String>,
+    /// `json` or `csv` (CSV: one line per bin, after its set's selection and its variant).
+    pub format: Option<String>,
 }
 
 /// `GET /v1/jobs/{id}/correlations?variant=&statistic=`: the document's `correlations`, its
@@ -242,7 +368,9 @@ pub async fn correlations(
     State(state): State<AppState>,
     Path(id): Path<i64>,
     Query(q): Query<CorrelationQuery>,
+    headers: HeaderMap,
 ) -> Result<Response, ApiError> {
+    let format = choose(&headers, q.format.as_deref(), true)?;
     let drop_keys: &[&str] = match q.statistic.as_deref() {
         None => &[],
         Some("eta") => &["eta2", "eta2_error"],
@@ -255,7 +383,12 @@ pub async fn correlations(
     };
     let text = required_part(&state, &caller, id, "correlations").await?;
     if q.variant.is_none() && q.statistic.is_none() {
-        return Ok(json_text(text));
+        return part_as(
+            format,
+            text,
+            crate::tabular::correlation_records,
+            CORRELATION_ORDER,
+        );
     }
     let mut correlations: Value = serde_json::from_str(&text).map_err(anyhow::Error::from)?;
     if let Some(sets) = correlations["sets"].as_array_mut() {
@@ -276,7 +409,13 @@ pub async fn correlations(
             }
         }
     }
-    Ok(axum::Json(correlations).into_response())
+    match format {
+        Format::Json => Ok(axum::Json(correlations).into_response()),
+        Format::Csv => Ok(csv_text(crate::tabular::records_csv(
+            &crate::tabular::correlation_records(&correlations),
+            CORRELATION_ORDER,
+        ))),
+    }
 }
 
 /// One entry of `GET /v1/jobs/{id}/figures`.

@@ -121,6 +121,12 @@ pub const ROUTES: &[Route] = &[
     },
     Route {
         method: "GET",
+        path: "/v1/jobs/{id}/haloes.hdf5",
+        auth: true,
+        handler: || get(results::haloes_hdf5),
+    },
+    Route {
+        method: "GET",
         path: "/v1/jobs/{id}/tables/amplitude",
         auth: true,
         handler: || get(results::amplitude_table),

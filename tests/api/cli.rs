@@ -253,9 +253,9 @@ fn haloes_writes_the_paper_catalogue_of_the_gadget4_run() {
             "n_fof",
             "n_bound",
             "mass",
-            "cm",
-            "vel",
-            "L",
+            "x",
+            "v",
+            "l_true",
             "lambda_prime",
             "members",
         ] {

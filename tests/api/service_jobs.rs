@@ -77,7 +77,11 @@ pub(crate) fn analyze_reference(dir: &Path, spec_text: &str) -> String {
         .arg("--spec")
         .arg(&spec)
         .arg("--out")
-        .arg(&out);
+        .arg(&out)
+        .arg("--haloes-csv")
+        .arg(dir.join("haloes.csv"))
+        .arg("--haloes-hdf5")
+        .arg(dir.join("haloes.hdf5"));
     for (i, label) in LABELS.iter().enumerate() {
         cmd.arg("--snapshot")
             .arg(format!("{label}={}", fixture(i).display()));
@@ -222,6 +226,7 @@ fn jobs_run_on_stored_snapshots_and_their_results_match_ttt_analyze() {
     };
     assert_eq!(part("tables/amplitude"), doc["tables"]["amplitude"]);
     assert_eq!(part("tables/angle"), doc["tables"]["angle"]);
+    crate::tabular::check_result_tables(&client, &server.url, &alice, id, dir.path());
     assert_eq!(part("evolution"), doc["evolution"]);
     assert_eq!(part("subsamples"), doc["subsamples"]);
     assert_eq!(part("unbinding"), doc["unbinding"]);

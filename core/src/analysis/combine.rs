@@ -180,15 +180,14 @@ fn halo_records(prep: &Prepared, records: &[PerHaloRecord], series: &[Series]) -
                     if angle.is_finite() {
                         angle_ic.insert(k.method.clone(), angle);
                     }
-                } else if let Some(rule) = &k.stopping
-                    && k.comparison == "TTT/NB"
-                    && rule != "none"
+                } else if k.comparison == "TTT/NB"
+                    && k.stopping != document::NO_STOPPING
                     && ratio.is_finite()
                 {
                     ratio_select
                         .entry(k.method.clone())
                         .or_default()
-                        .insert(rule.clone(), ratio);
+                        .insert(k.stopping.clone(), ratio);
                 }
             }
             HaloRecord {

@@ -16,7 +16,7 @@ use crate::stats::Summary;
 use super::spec::JobSpec;
 
 /// Version of the document layout; bumped on any incompatible change.
-pub const FORMAT_VERSION: u32 = 1;
+pub const FORMAT_VERSION: u32 = 2;
 
 /// Everything one job measures.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -149,6 +149,117 @@ pub struct HaloRecord {
     pub ratio_select: BTreeMap<String, BTreeMap<String, f64>>,
 }
 
+/// One field of a [`HaloRecord`] as the result document names it: the one vocabulary of the
+/// document, the halo routes, their CSV and HDF5 forms and `ttt haloes`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct HaloField {
+    /// The document's name.
+    pub name: &'static str,
+    /// Its unit (`""`: a pure number).
+    pub unit: &'static str,
+    /// What it is, with its frame and what it is keyed by.
+    pub description: &'static str,
+}
+
+/// Every field of a [`HaloRecord`], in its order. Spins are about the centre of mass of the
+/// bound particles, L = a Σ m (x − x̄) × (v − v̄), with x comoving and v peculiar.
+pub const HALO_FIELDS: &[HaloField] = &[
+    HaloField {
+        name: "id",
+        unit: "",
+        description: "The group's rank among the FoF groups at the selection snapshot (0 = \
+                      largest), or its number in the halo finder's catalogue.",
+    },
+    HaloField {
+        name: "n_fof",
+        unit: "",
+        description: "Members of the group before unbinding.",
+    },
+    HaloField {
+        name: "n_bound",
+        unit: "",
+        description: "Bound members: the proto-halo's particles.",
+    },
+    HaloField {
+        name: "mass",
+        unit: "M☉/h",
+        description: "Bound mass.",
+    },
+    HaloField {
+        name: "tophat_radius",
+        unit: "comoving Mpc/h",
+        description: "Radius R of the top-hat sphere with (4π/3) ρ̄ R³ = mass.",
+    },
+    HaloField {
+        name: "q_bar",
+        unit: "comoving Mpc/h",
+        description: "Lagrangian centre of mass of the bound particles, wrapped into the box.",
+    },
+    HaloField {
+        name: "x",
+        unit: "comoving Mpc/h",
+        description: "Centre of mass of the bound particles at each snapshot, by label, \
+                      wrapped into the box.",
+    },
+    HaloField {
+        name: "l_true",
+        unit: "M☉/h · Mpc/h · km/s",
+        description: "True spin at each snapshot, by label: a Σ m (x − x̄) × (v − v̄) about \
+                      the centre of mass, x comoving, v peculiar.",
+    },
+    HaloField {
+        name: "l_model",
+        unit: "M☉/h · Mpc/h · km/s",
+        description: "Second-order TTT spin at the IC time, by shear method.",
+    },
+    HaloField {
+        name: "l_third",
+        unit: "M☉/h · Mpc/h · km/s",
+        description: "The third-order top-hat term alone, at the IC time; null without \
+                      `third_order`.",
+    },
+    HaloField {
+        name: "delta0",
+        unit: "",
+        description: "Smoothed linear overdensity at the proto-halo (top-hat unless the \
+                      spec's `collapse` says otherwise), extrapolated to a = 1.",
+    },
+    HaloField {
+        name: "lambda1",
+        unit: "",
+        description: "Largest eigenvalue of the smoothed deformation tensor −∂S/∂q, \
+                      extrapolated to a = 1.",
+    },
+    HaloField {
+        name: "t_ta_over_t0",
+        unit: "",
+        description: "Turn-around time over the present age t0; null if the halo never turns \
+                      around.",
+    },
+    HaloField {
+        name: "t_1d_over_t0",
+        unit: "",
+        description: "First-axis collapse time over t0; null if λ1 ≤ 0.",
+    },
+    HaloField {
+        name: "ratio_ic",
+        unit: "",
+        description: "|L_model| / |L_true| at the IC time, by method (and `tophat+3rd`).",
+    },
+    HaloField {
+        name: "angle_ic_deg",
+        unit: "degrees",
+        description: "Angle between L_model and L_true at the IC time, by method (and \
+                      `tophat+3rd`).",
+    },
+    HaloField {
+        name: "ratio_select",
+        unit: "",
+        description: "|L_model(t_stop)| / |L_true| at the selection snapshot, by method, then \
+                      by stopping rule.",
+    },
+];
+
 /// The stopping fraction of one method and rule.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StoppingResult {
@@ -171,9 +282,19 @@ pub struct StoppingResult {
 pub struct Tables {
     /// Table 1: ratios of spin amplitudes.
     pub amplitude: Vec<Row>,
-    /// Table 2: angles between spins, degrees.
+    /// Table 2: angles between spins, degrees. Rows identical by construction to another are
+    /// given once (see `notes`).
     pub angle: Vec<Row>,
+    /// What a reader of the tables needs to know: which rows are left out and why.
+    #[serde(default)]
+    pub notes: Vec<String>,
 }
+
+/// The note of a job with stopping rules: why Table 2 and Fig. 10 have no row per rule.
+pub const ANGLE_STOPPING_NOTE: &str = "Angles do not depend on the stopping rule: a stopped TTT \
+(or ZA) spin is its IC-time spin times a positive growth factor, so its direction, and its angle to \
+the true spin, is that of the row grown until the selection snapshot (stopping \"none\"). Table 2 \
+and Fig. 10 give that row once; Table 1 and Fig. 6 give each rule's amplitudes.";
 
 /// One table row: a comparison and the summary of its distribution over haloes, serialised
 /// flat as `{comparison, method, z, z_pair, stopping, n, mean, p2_5, p15_9, p50, p84_1, p97_5,
@@ -199,9 +320,18 @@ pub struct RowKey {
     pub z: f64,
     /// For NB/NB: `numerator/denominator` redshifts.
     pub z_pair: Option<String>,
-    /// `none` (grown until the snapshot), `t_ta`, `t_1D`, `t0`; `null` where growth does not
-    /// apply.
-    pub stopping: Option<String>,
+    /// `none` (grown until the snapshot, or no growth involved: the IC time, NB/NB, TTT/TTT),
+    /// or the rule that stopped the growth: `t_ta`, `t_1D`, `t0`. Documents of format 1 wrote
+    /// `null` where growth does not apply; it reads as `none`.
+    #[serde(deserialize_with = "null_as_none")]
+    pub stopping: String,
+}
+
+/// The stopping of a row without a rule.
+pub const NO_STOPPING: &str = "none";
+
+fn null_as_none<'de, D: serde::Deserializer<'de>>(d: D) -> Result<String, D::Error> {
+    Ok(Option::<String>::deserialize(d)?.unwrap_or_else(|| NO_STOPPING.into()))
 }
 
 /// The histogram of one row's distribution.

@@ -65,6 +65,9 @@ pub(super) fn histograms(series: &[Series]) -> Vec<Histogram> {
             above,
             random: None,
         });
+        if s.angle_repeats {
+            continue;
+        }
         let n = s.angle.iter().filter(|v| v.is_finite()).count();
         let (counts, below, above) = bin(&s.angle, &ae);
         out.push(Histogram {

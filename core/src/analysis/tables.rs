@@ -3,7 +3,7 @@
 
 use crate::stats::{angle_deg, norm_ratio, summarize};
 
-use super::document::{Row, RowKey, StoppingResult, Tables};
+use super::document::{ANGLE_STOPPING_NOTE, NO_STOPPING, Row, RowKey, StoppingResult, Tables};
 use super::growth::{GrowthClock, stop_time};
 use super::inputs::LabelledMeta;
 use super::per_halo::PerHaloRecord;
@@ -88,21 +88,19 @@ pub(super) struct Series {
     pub angle: Vec<f64>,
     /// Whether this is one of the IC-time TTT/NB rows (the ones subsamples repeat).
     pub at_ic: bool,
+    /// Whether its angles are by construction those of another series (a stopping rule's: the
+    /// same spin directions as the series grown until the selection snapshot), so that Table 2
+    /// and the histograms leave them out.
+    pub angle_repeats: bool,
 }
 
-fn key(
-    comparison: &str,
-    method: &str,
-    z: f64,
-    z_pair: Option<String>,
-    stopping: Option<&str>,
-) -> RowKey {
+fn key(comparison: &str, method: &str, z: f64, z_pair: Option<String>, stopping: &str) -> RowKey {
     RowKey {
         comparison: comparison.into(),
         method: method.into(),
         z,
         z_pair,
-        stopping: stopping.map(Into::into),
+        stopping: stopping.into(),
     }
 }
 
@@ -131,6 +129,7 @@ pub(super) fn series(inp: &Inputs) -> Vec<Series> {
                     figs: (Option<&'static str>, Option<&'static str>),
                     (amplitude, angle): (Vec<f64>, Vec<f64>),
                     at_ic: bool| {
+        let angle_repeats = key.stopping != NO_STOPPING;
         out.push(Series {
             key,
             figure_amplitude: figs.0,
@@ -138,12 +137,13 @@ pub(super) fn series(inp: &Inputs) -> Vec<Series> {
             amplitude,
             angle,
             at_ic,
+            angle_repeats,
         });
     };
     // TTT/NB at the IC time (Figs 1 and 7).
     for m in inp.ic_predictions() {
         push(
-            key("TTT/NB", &m.name(), inp.z(ic), None, None),
+            key("TTT/NB", &m.name(), inp.z(ic), None, NO_STOPPING),
             (Some("1"), Some("7")),
             compare(n, |_| 1.0, |i| inp.model(m, i), l_true(ic)),
             true,
@@ -156,18 +156,21 @@ pub(super) fn series(inp: &Inputs) -> Vec<Series> {
         let g = inp.growth_to(s);
         let figs = if k == 0 && s != sel {
             (Some("3"), Some("8"))
+        } else if s == sel && !inp.spec.stopping.is_empty() {
+            // Fig. 10's angles at selection are these rows' (see `ANGLE_STOPPING_NOTE`).
+            (None, Some("10"))
         } else {
             (None, None)
         };
         push(
-            key("ZA/NB", "ZA", inp.z(s), None, None),
+            key("ZA/NB", "ZA", inp.z(s), None, NO_STOPPING),
             figs,
             compare(n, |_| g, l_true(ic), l_true(s)),
             false,
         );
         for &m in second_order {
             push(
-                key("TTT/NB", m.name(), inp.z(s), None, Some("none")),
+                key("TTT/NB", m.name(), inp.z(s), None, NO_STOPPING),
                 figs,
                 compare(n, |_| g, |i| inp.model(Prediction::Second(m), i), l_true(s)),
                 false,
@@ -200,8 +203,8 @@ pub(super) fn series(inp: &Inputs) -> Vec<Series> {
                 ))
             };
             push(
-                key("TTT/NB", m.name(), inp.z(sel), None, Some(name)),
-                (Some(fig), Some("10")),
+                key("TTT/NB", m.name(), inp.z(sel), None, name),
+                (Some(fig), None),
                 compare(
                     n,
                     grow,
@@ -221,8 +224,8 @@ pub(super) fn series(inp: &Inputs) -> Vec<Series> {
                 ))
             };
             push(
-                key("ZA/NB", "ZA", inp.z(sel), None, Some(name)),
-                (Some(fig), Some("10")),
+                key("ZA/NB", "ZA", inp.z(sel), None, name),
+                (Some(fig), None),
                 compare(n, grow, l_true(ic), l_true(sel)),
                 false,
             );
@@ -237,7 +240,7 @@ pub(super) fn series(inp: &Inputs) -> Vec<Series> {
                 "NB",
                 inp.z(s),
                 Some(format!("{}/{}", inp.z(s), inp.z(sel))),
-                None,
+                NO_STOPPING,
             ),
             (None, None),
             compare(n, |_| 1.0, l_true(s), l_true(sel)),
@@ -251,7 +254,7 @@ pub(super) fn series(inp: &Inputs) -> Vec<Series> {
                 "NB",
                 inp.z(sel),
                 Some(format!("{}/{}", inp.z(sel), inp.z(first))),
-                None,
+                NO_STOPPING,
             ),
             (Some("4"), None),
             compare(n, |_| 1.0, l_true(sel), l_true(first)),
@@ -269,7 +272,7 @@ pub(super) fn series(inp: &Inputs) -> Vec<Series> {
                 &format!("{}/{}", a.name(), b.name()),
                 inp.z(ic),
                 None,
-                None,
+                NO_STOPPING,
             ),
             compare(
                 n,
@@ -285,7 +288,7 @@ pub(super) fn series(inp: &Inputs) -> Vec<Series> {
     }
     if has(Tophat) && inp.spec.third_order {
         push(
-            key("TTT/TTT", "3rd/2nd", inp.z(ic), None, None),
+            key("TTT/TTT", "3rd/2nd", inp.z(ic), None, NO_STOPPING),
             (Some("2"), Some("2")),
             compare(
                 n,
@@ -305,9 +308,10 @@ pub(super) fn series(inp: &Inputs) -> Vec<Series> {
 
 /// The summaries of every series; rows without a finite value are left out.
 pub(super) fn tables(series: &[Series]) -> Tables {
-    let rows = |pick: fn(&Series) -> &[f64]| -> Vec<Row> {
+    let rows = |pick: fn(&Series) -> &[f64], leave_out: fn(&Series) -> bool| -> Vec<Row> {
         series
             .iter()
+            .filter(|s| !leave_out(s))
             .filter_map(|s| {
                 summarize(pick(s)).map(|summary| Row {
                     key: s.key.clone(),
@@ -316,9 +320,15 @@ pub(super) fn tables(series: &[Series]) -> Tables {
             })
             .collect()
     };
+    let notes = if series.iter().any(|s| s.angle_repeats) {
+        vec![ANGLE_STOPPING_NOTE.to_string()]
+    } else {
+        Vec::new()
+    };
     Tables {
-        amplitude: rows(|s| &s.amplitude),
-        angle: rows(|s| &s.angle),
+        amplitude: rows(|s| &s.amplitude, |_| false),
+        angle: rows(|s| &s.angle, |s| s.angle_repeats),
+        notes,
     }
 }
 

@@ -101,13 +101,16 @@ pub struct Halo {
     pub n_bound: usize,
     /// Bound mass, M☉/h.
     pub mass: f64,
-    /// Centre of mass of the bound particles, wrapped into the box.
+    /// Centre of mass of the bound particles, wrapped into the box, comoving Mpc/h (`x`, as
+    /// the result document names it).
+    #[serde(rename = "x")]
     pub cm: [f64; 3],
-    /// Mass-weighted mean peculiar velocity of the bound particles.
+    /// Mass-weighted mean peculiar velocity of the bound particles, km/s.
+    #[serde(rename = "v")]
     pub vel: [f64; 3],
     /// Angular momentum about the centre of mass, L = a Σ m (x − x_cm) × (v − v_cm), in
-    /// M☉/h · Mpc/h · km/s (x comoving, so a·x is physical).
-    #[serde(rename = "L")]
+    /// M☉/h · Mpc/h · km/s (x comoving, so a·x is physical; `l_true`, as the document).
+    #[serde(rename = "l_true")]
     pub angular_momentum: [f64; 3],
     /// Bullock et al. (2001) spin parameter λ' = |L| / (√2 M V R), with R the virial radius of
     /// the bound mass ([`virial_radius`]) and V² = GM/R; `NaN` when the halo has no mass.

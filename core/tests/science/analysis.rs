@@ -34,10 +34,19 @@ fn summary(selection: &str) -> Value {
     serde_json::from_str(&text).unwrap()
 }
 
-fn same_key(a: &Value, b: &Value) -> bool {
-    ["comparison", "method", "z", "z_pair", "stopping"]
-        .iter()
-        .all(|k| a[k] == b[k])
+/// Whether our row `a` is the reference's row `b`. The reference writes `null` where no
+/// growth is involved, and a row per stopping rule in the angle table too, where ours gives
+/// the rule-independent angle once: there a rule's row is the one grown until selection.
+fn same_key(a: &Value, b: &Value, table: &str) -> bool {
+    let stopping = match b["stopping"].as_str() {
+        None => "none",
+        Some(_) if table == "angle" => "none",
+        Some(rule) => rule,
+    };
+    a["stopping"] == stopping
+        && ["comparison", "method", "z", "z_pair"]
+            .iter()
+            .all(|k| a[k] == b[k])
 }
 
 /// Every row of the reference's `summary.json` for `selection`, and its calibrated stopping
@@ -55,7 +64,7 @@ fn assert_reference_rows(result: &AnalysisResult, selection: &str) {
         for want in reference[theirs].as_array().unwrap() {
             let got = rows
                 .iter()
-                .find(|r| same_key(r, want))
+                .find(|r| same_key(r, want, ours))
                 .unwrap_or_else(|| panic!("{selection} {ours}: no row like {want}"));
             assert_eq!(got["n"], want["n"], "{selection} {want}");
             for key in ["mean", "p2_5", "p15_9", "p50", "p84_1", "p97_5", "scatter"] {
@@ -1093,7 +1102,7 @@ fn the_collapse_window_and_mass_set_delta0_and_lambda1_and_nothing_else() {
             .iter()
             .find(|r| {
                 let k = &r.key;
-                k.method == "tophat" && k.z == 0.0 && k.stopping.as_deref() == Some(stopping)
+                k.method == "tophat" && k.z == 0.0 && k.stopping == stopping
             })
             .cloned()
             .unwrap()
