@@ -10,6 +10,7 @@ mod dashboard;
 mod figures;
 mod hdf5;
 mod in_place;
+mod python_client;
 mod remote;
 mod service;
 mod service_catalogues;

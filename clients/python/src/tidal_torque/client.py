@@ -578,10 +578,11 @@ class Client:
         if png:
             try:
                 import cairosvg  # type: ignore[import-untyped]
-            except ImportError as e:  # pragma: no cover - depends on the environment
+            except (ImportError, OSError) as e:  # pragma: no cover - depends on the machine
+                # cairosvg loads the Cairo library when imported: OSError without it.
                 raise ImportError(
-                    "saving a figure as PNG needs cairosvg: pip install "
-                    "'tidal-torque-client[png]', or save it as .svg"
+                    "saving a figure as PNG needs cairosvg and the Cairo library: pip install "
+                    f"'tidal-torque-client[png]' (and libcairo2), or save it as .svg ({e})"
                 ) from e
         elif out.suffix.lower() != ".svg":
             raise ValueError(f"{out}: a figure is saved as .svg or .png")
