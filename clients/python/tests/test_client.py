@@ -169,6 +169,30 @@ def test_an_interrupted_upload_resumes_and_skips_what_is_stored(
     assert list(third["outcome"]) == ["skipped", "skipped"]
 
 
+def test_an_upload_cut_off_mid_file_leaves_nothing_and_is_sent_again(
+    client: Client, run_dir: Path, name: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    sim = client.create_simulation(name, manifest=run_dir)
+    real_read = client_module._CountingReader.read
+
+    class Cut(Exception):
+        pass
+
+    def read_a_first_chunk(self, n=-1):
+        if self.sent > 0:
+            raise Cut("stopped after a first chunk")
+        return real_read(self, min(n, 4096) if n and n > 0 else 4096)
+
+    monkeypatch.setattr(client_module._CountingReader, "read", read_a_first_chunk)
+    with pytest.raises(Exception, match="stopped after a first chunk"):
+        client.upload(sim, run_dir / "snapshot_000", progress=False)
+    monkeypatch.undo()
+    assert client.snapshots(sim) == []
+    again = client.upload(sim, run_dir / "snapshot_000", progress=False)
+    assert list(again["outcome"]) == ["stored"]
+    assert client.snapshot(sim, "z50")["complete"] is True
+
+
 def test_an_upload_under_a_label_of_ones_own(client: Client, run_dir: Path, name: str) -> None:
     sim = client.create_simulation(name)
     one = client.upload(sim, run_dir / "snapshot_000", label="initial", progress=False)
