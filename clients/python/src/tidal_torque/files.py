@@ -171,10 +171,10 @@ def collect_parts(paths: Uploadable, label: str | None, note: Callable[[str], No
         out: list[Part] = []
         for lab, value in paths.items():
             if isinstance(value, (str, os.PathLike)):
-                files = _files_of(Path(value))
+                members = _files_of(Path(value))
             else:
-                files = [Path(v) for v in value]
-            out.extend(_labelled(files, str(lab)))
+                members = [Path(v) for v in value]
+            out.extend(_labelled(members, str(lab)))
         return _checked(out)
     if isinstance(paths, (str, os.PathLike)):
         paths = [paths]
