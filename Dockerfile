@@ -28,8 +28,10 @@ WORKDIR /data
 # The SQLite database and the uploaded snapshots.
 VOLUME ["/data"]
 EXPOSE 8080
+# Over plain HTTP, or over TLS when serve is given --tls-cert/--tls-key (-k: only liveness is
+# asked, of loopback, and the certificate is for the public name).
 HEALTHCHECK --interval=30s --timeout=5s --start-period=10s --retries=3 \
-    CMD curl -fsS http://127.0.0.1:8080/healthz || exit 1
+    CMD curl -fsS http://127.0.0.1:8080/healthz || curl -fsSk https://127.0.0.1:8080/healthz || exit 1
 # ttt serve drains requests and closes the database on SIGTERM (docker stop).
 STOPSIGNAL SIGTERM
 ENTRYPOINT ["/usr/local/bin/ttt"]

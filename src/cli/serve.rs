@@ -1,7 +1,7 @@
 //! `ttt serve`: the HTTP batch-analysis service.
 
 use std::io::Write;
-use std::net::SocketAddr;
+use std::net::{IpAddr, SocketAddr};
 use std::path::PathBuf;
 
 use anyhow::Context;
@@ -72,6 +72,18 @@ pub struct ServeArgs {
     /// filesystem the compute nodes share.
     #[arg(long, value_name = "DIR")]
     pub job_dir: Option<PathBuf>,
+    /// Serve HTTPS: the server's certificate, PEM, followed by its intermediates (with
+    /// --tls-key).
+    #[arg(long, value_name = "FILE", requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// The private key of --tls-cert, PEM (PKCS#8, RSA or EC).
+    #[arg(long, value_name = "FILE", requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
+    /// A reverse proxy in front of the server (repeatable): only from these peers are
+    /// `X-Forwarded-For` (the client's address) and `X-Forwarded-Proto` (whether it came
+    /// over HTTPS) believed. Never needed without a proxy.
+    #[arg(long, value_name = "IP")]
+    pub trusted_proxy: Vec<IpAddr>,
 }
 
 /// `--executor`.
@@ -92,7 +104,8 @@ fn parse_job_memory(text: &str) -> Result<JobMemory, String> {
 }
 
 /// Runs the service until SIGTERM or Ctrl-C. Logs go to stderr (level from `RUST_LOG`, default
-/// `info`); stdout gets exactly one line, `listening on http://ADDR`, once the socket is bound.
+/// `info`); stdout gets exactly one line, `listening on http://ADDR` (`https://` with
+/// `--tls-cert`), once the socket is bound.
 ///
 /// # Errors
 /// When the data directory or database cannot be opened, the address cannot be bound, or
@@ -135,6 +148,14 @@ pub fn run_serve(args: &ServeArgs) -> anyhow::Result<()> {
         executor,
         job_dir: args.job_dir.clone(),
         import_roots: args.import_root.clone(),
+        tls: match (&args.tls_cert, &args.tls_key) {
+            (Some(cert), Some(key)) => Some(service::tls::TlsFiles {
+                cert: cert.clone(),
+                key: key.clone(),
+            }),
+            _ => None,
+        },
+        trusted_proxies: args.trusted_proxy.clone(),
     };
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
@@ -143,8 +164,10 @@ pub fn run_serve(args: &ServeArgs) -> anyhow::Result<()> {
     runtime.block_on(async {
         let service = service::Service::build(config).await?;
         let addr = service.local_addr()?;
+        let url = service.url()?;
         tracing::info!(
             %addr,
+            tls = args.tls_cert.is_some(),
             data = %args.data_dir.display(),
             workers,
             job_memory = job_memory_bytes.map_or_else(|| "unlimited".into(), service::executor::format_bytes),
@@ -152,7 +175,7 @@ pub fn run_serve(args: &ServeArgs) -> anyhow::Result<()> {
             "listening"
         );
         let mut out = std::io::stdout().lock();
-        writeln!(out, "listening on http://{addr}")?;
+        writeln!(out, "listening on {url}")?;
         out.flush()?;
         drop(out);
         service.run_until_stopped(service::shutdown_signal()).await

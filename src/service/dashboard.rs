@@ -10,7 +10,9 @@
 //! Signing in trades the token for a random session secret in an HttpOnly, SameSite=Strict
 //! cookie (only its SHA-256 is stored, beside the token it stands for): the token never
 //! appears in a URL or in the page, and scripts cannot read the cookie. The cookie
-//! authenticates reads only (see [`Caller`]).
+//! authenticates reads only (see [`Caller`]). When the page came over HTTPS (`ttt serve`'s own
+//! TLS, or a trusted proxy's `X-Forwarded-Proto: https`) the cookie is also `Secure`, so the
+//! browser never sends it in clear.
 //!
 //! Signing in and out are the only writes without a token, so another site could post the
 //! form on a visitor's behalf (signing the browser in as the attacker's token, or out).
@@ -32,6 +34,7 @@ use ttt_core::analysis::AnalysisResult;
 
 use super::AppState;
 use super::auth::{self, Caller, SESSION_COOKIE, SESSION_SECONDS};
+use super::client::Client;
 use super::db;
 use super::error::ApiError;
 use super::jobs::{self, Job};
@@ -252,6 +255,7 @@ fn cross_site(why: &str) -> Response {
 /// sign-in page again with a 401, or a 403 when the post came from another site.
 pub async fn sign_in(
     State(state): State<AppState>,
+    client: Client,
     headers: HeaderMap,
     uri: Uri,
     form: Result<Form<SignIn>, FormRejection>,
@@ -285,7 +289,8 @@ pub async fn sign_in(
     match made.await {
         Ok(secret) => {
             let cookie = format!(
-                "{SESSION_COOKIE}={secret}; HttpOnly; SameSite=Strict; Path=/; Max-Age={SESSION_SECONDS}"
+                "{SESSION_COOKIE}={secret}; HttpOnly; SameSite=Strict; Path=/; Max-Age={SESSION_SECONDS}{}",
+                secure(client)
             );
             let mut response = redirect("/");
             if let Ok(v) = HeaderValue::from_str(&cookie) {
@@ -299,7 +304,12 @@ pub async fn sign_in(
 
 /// `POST /session/end`: forgets the session and clears the cookie (403, changing nothing,
 /// when the post came from another site).
-pub async fn sign_out(State(state): State<AppState>, headers: HeaderMap, uri: Uri) -> Response {
+pub async fn sign_out(
+    State(state): State<AppState>,
+    client: Client,
+    headers: HeaderMap,
+    uri: Uri,
+) -> Response {
     if let Err(why) = same_origin(&headers, &uri) {
         return cross_site(&why);
     }
@@ -309,11 +319,21 @@ pub async fn sign_out(State(state): State<AppState>, headers: HeaderMap, uri: Ur
         return ApiError::from(e).into_response();
     }
     let mut response = redirect("/");
-    response.headers_mut().insert(
-        header::SET_COOKIE,
-        HeaderValue::from_static("ttt_session=; HttpOnly; SameSite=Strict; Path=/; Max-Age=0"),
+    let cleared = format!(
+        "{SESSION_COOKIE}=; HttpOnly; SameSite=Strict; Path=/; Max-Age=0{}",
+        secure(client)
     );
+    if let Ok(v) = HeaderValue::from_str(&cleared) {
+        response.headers_mut().insert(header::SET_COOKIE, v);
+    }
     response
+}
+
+/// The cookie attribute that keeps the browser from ever sending the session over plain
+/// HTTP, for a page it got over HTTPS (ours or a trusted proxy's). A page served over plain
+/// HTTP cannot set it: the browser would drop the cookie, and signing in would not work.
+fn secure(client: Client) -> &'static str {
+    if client.https { "; Secure" } else { "" }
 }
 
 /// The signed-in caller, or the response that sends the browser to sign in.

@@ -9,8 +9,8 @@
 //! - One token has at most `--max-uploads-per-token` uploads in progress ([`UploadSlots`]);
 //!   more get 429 with `Retry-After`.
 //!
-//! The request headers have their own timeout, in the connection itself (see
-//! [`super::server`]).
+//! The request headers have their own timeout, in the connection itself, and so has a TLS
+//! handshake (see [`super::server`]).
 
 use std::collections::HashMap;
 use std::future::Future;
@@ -38,6 +38,10 @@ pub const BODY_READ_DEADLINE: Duration = Duration::from_secs(10);
 /// connection may sit idle before its next request): a few hundred bytes need no more, and a
 /// connection that sends them a byte at a time costs a socket for no longer than this.
 pub const HEADER_READ_TIMEOUT: Duration = Duration::from_secs(10);
+/// How long a TLS handshake may take, from the accept (`ttt serve --tls-cert`): two round
+/// trips and a few kilobytes, so as long as the request headers get; a client that stalls in
+/// it is dropped then rather than holding its socket and task.
+pub const TLS_HANDSHAKE_TIMEOUT: Duration = Duration::from_secs(10);
 /// The default of `--upload-idle-timeout`: a minute without a byte is a client that is gone,
 /// and a real transfer that stalls that long is better retried (`ttt remote upload` skips
 /// what is stored already).

@@ -16,13 +16,16 @@
 //! - [`store`]: the content-addressed files of uploaded snapshots; [`validate`]: the checks an
 //!   upload passes before it is stored.
 //! - [`limits`]: the concurrency limit of each class of route, body deadlines, upload slots.
-//! - [`server`]: the HTTP/1 connections (header read timeout, graceful shutdown).
+//! - [`server`]: the HTTP/1 connections (header read timeout, TLS handshakes, graceful
+//!   shutdown); [`tls`]: the certificate and key TLS is terminated with; [`client`]: who sent
+//!   a request and whether it came encrypted (a trusted proxy's forwarded headers).
 //!
 //! [`Service::build`] opens the store and binds the socket, [`Service::run_until_stopped`]
 //! serves until the shutdown future resolves, then drains in-flight requests and closes the
 //! database cleanly.
 
 pub mod auth;
+pub mod client;
 pub mod dashboard;
 pub mod db;
 pub mod error;
@@ -40,12 +43,13 @@ pub mod simulations;
 pub mod slurm;
 pub mod snapshots;
 pub mod store;
+pub mod tls;
 pub mod uploads;
 pub mod validate;
 pub mod worker;
 
 use std::convert::Infallible;
-use std::net::SocketAddr;
+use std::net::{IpAddr, SocketAddr};
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -55,7 +59,7 @@ use axum::http::StatusCode;
 use tower::limit::GlobalConcurrencyLimitLayer;
 use tower_http::limit::RequestBodyLimitLayer;
 use tower_http::timeout::TimeoutLayer;
-use tower_http::trace::{DefaultMakeSpan, DefaultOnResponse, TraceLayer};
+use tower_http::trace::{DefaultOnResponse, TraceLayer};
 
 use limits::{BodyTime, RouteClass};
 
@@ -93,6 +97,12 @@ pub struct Config {
     pub job_dir: Option<PathBuf>,
     /// Directories whose files may be registered in place (`--import-root`).
     pub import_roots: Vec<PathBuf>,
+    /// The certificate and key to terminate TLS with (`--tls-cert`, `--tls-key`); `None`:
+    /// plain HTTP.
+    pub tls: Option<tls::TlsFiles>,
+    /// The reverse proxies whose `X-Forwarded-For`/`X-Forwarded-Proto` are believed
+    /// (`--trusted-proxy`); see [`client`].
+    pub trusted_proxies: Vec<IpAddr>,
 }
 
 /// Where jobs run (`ttt serve --executor`).
@@ -178,24 +188,54 @@ pub fn router(state: AppState) -> Router {
         .layer(axum::middleware::from_fn(error::problem_for_plain_errors))
         .layer(
             TraceLayer::new_for_http()
-                .make_span_with(DefaultMakeSpan::new().level(tracing::Level::INFO))
+                .make_span_with(request_span)
                 .on_response(DefaultOnResponse::new().level(tracing::Level::INFO)),
         )
 }
 
+/// The span of a request in the log: tower-http's fields and the client's address.
+fn request_span<B>(request: &axum::http::Request<B>) -> tracing::Span {
+    let client = request
+        .extensions()
+        .get::<client::Client>()
+        .and_then(|c| c.addr)
+        .map_or_else(String::new, |a| a.to_string());
+    tracing::info_span!(
+        "request",
+        method = %request.method(),
+        uri = %request.uri(),
+        version = ?request.version(),
+        client,
+    )
+}
+
 /// A service with its store open and its socket bound.
-#[derive(Debug)]
 pub struct Service {
     listener: tokio::net::TcpListener,
     state: AppState,
+    tls: Option<tokio_rustls::TlsAcceptor>,
+}
+
+impl std::fmt::Debug for Service {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Service")
+            .field("listener", &self.listener)
+            .field("state", &self.state)
+            .field("tls", &self.tls.is_some())
+            .finish()
+    }
 }
 
 impl Service {
-    /// Opens (creating and migrating) the store and binds the socket.
+    /// Reads the TLS certificate and key (if any), opens (creating and migrating) the store
+    /// and binds the socket.
     ///
     /// # Errors
-    /// When the store cannot be opened or migrated, or the address cannot be bound.
+    /// When the certificate or key is unusable, the store cannot be opened or migrated, or
+    /// the address cannot be bound.
     pub async fn build(config: Config) -> anyhow::Result<Self> {
+        // First: a wrong file is the operator's typo, said before anything else is touched.
+        let tls = config.tls.as_ref().map(tls::acceptor).transpose()?;
         match server::raise_open_files_limit() {
             Ok(limit) => tracing::debug!(?limit, "open files"),
             Err(e) => tracing::warn!(error = %e, "cannot raise the open-files limit"),
@@ -276,6 +316,7 @@ impl Service {
                 executor,
                 import_roots,
             },
+            tls,
         })
     }
 
@@ -285,6 +326,15 @@ impl Service {
     /// When the socket cannot report it.
     pub fn local_addr(&self) -> anyhow::Result<SocketAddr> {
         Ok(self.listener.local_addr()?)
+    }
+
+    /// The service's base URL on the bound address: `https://` when it terminates TLS.
+    ///
+    /// # Errors
+    /// When the socket cannot report its address.
+    pub fn url(&self) -> anyhow::Result<String> {
+        let scheme = if self.tls.is_some() { "https" } else { "http" };
+        Ok(format!("{scheme}://{}", self.local_addr()?))
     }
 
     /// Serves until `shutdown` resolves, lets in-flight requests finish, then closes the store
@@ -305,7 +355,8 @@ impl Service {
             self.state.import_roots.clone(),
         )?;
         let app = router(self.state.clone());
-        server::serve(self.listener, app, shutdown).await;
+        let trusted = client::TrustedProxies::new(&self.state.config.trusted_proxies);
+        server::serve(self.listener, app, self.tls, trusted, shutdown).await;
         // A running job is interrupted and queued again before the database closes.
         self.state.workers.stop();
         let workers = self.state.workers.clone();
@@ -371,6 +422,8 @@ mod tests {
             executor: ExecutorKind::Local,
             job_dir: None,
             import_roots: Vec::new(),
+            tls: None,
+            trusted_proxies: Vec::new(),
         };
         let executor = executor::LocalProcess {
             program: std::path::PathBuf::from("ttt"),
