@@ -17,6 +17,7 @@ use serde_json::{Value, json};
 use ttt_core::analysis::document::AnalysisResult;
 use ttt_core::snapshot::gadget;
 use ureq::http::Response;
+use ureq::tls::{Certificate, PemItem, RootCerts, TlsConfig, TlsProvider};
 use ureq::{Agent, Body, SendBody};
 
 use crate::filekind::{FileKind, sniff};
@@ -25,10 +26,15 @@ use crate::snapfiles::part_of;
 /// Where the service is and who is calling.
 #[derive(Debug, Args)]
 pub struct RemoteArgs {
-    /// The service's base URL, e.g. http://127.0.0.1:8080 (plain HTTP only: no TLS in this
-    /// build; tunnel over SSH to reach a remote server).
+    /// The service's base URL, e.g. https://ttt.example.org or http://127.0.0.1:8080. An
+    /// https:// server's certificate is checked against the system's trusted CAs (or
+    /// --ca-cert's).
     #[arg(long, env = "TTT_URL")]
     pub url: String,
+    /// Trust the CA certificates in this PEM file, instead of the system's, for an https://
+    /// server whose certificate a site's own CA signed.
+    #[arg(long, value_name = "FILE", env = "TTT_CA_CERT")]
+    pub ca_cert: Option<PathBuf>,
     /// An API token (`ttt token create` prints it).
     #[arg(long, env = "TTT_TOKEN", hide_env_values = true)]
     pub token: String,
@@ -146,7 +152,7 @@ pub enum SimulationsCommand {
 /// A request that fails (the status and the problem's detail), an unreachable server, or a
 /// local file that cannot be read.
 pub fn run_remote(args: &RemoteArgs) -> Result<()> {
-    let remote = Remote::new(&args.url, &args.token)?;
+    let remote = Remote::new(&args.url, &args.token, args.ca_cert.as_deref())?;
     match &args.command {
         RemoteCommand::Simulations { command } => match command {
             SimulationsCommand::Create {
@@ -212,6 +218,82 @@ pub fn run_remote(args: &RemoteArgs) -> Result<()> {
     }
 }
 
+/// The certificates of a `--ca-cert` file, as the roots to trust.
+fn read_ca_certs(path: &Path) -> Result<RootCerts> {
+    let pem =
+        std::fs::read(path).with_context(|| format!("cannot read --ca-cert {}", path.display()))?;
+    let mut certs = Vec::new();
+    for item in ureq::tls::parse_pem(&pem) {
+        match item {
+            Ok(PemItem::Certificate(cert)) => certs.push(cert),
+            Ok(_) => {}
+            Err(e) => bail!("--ca-cert {}: not PEM ({e})", path.display()),
+        }
+    }
+    if certs.is_empty() {
+        bail!(
+            "--ca-cert {} holds no PEM certificate (-----BEGIN CERTIFICATE-----)",
+            path.display()
+        );
+    }
+    // Checked here, since the agent would skip a certificate it cannot use without a word.
+    let mut store = rustls::RootCertStore::empty();
+    for cert in &certs {
+        store
+            .add(rustls::pki_types::CertificateDer::from(cert.der()))
+            .map_err(|e| {
+                anyhow!(
+                    "--ca-cert {}: not a usable CA certificate ({e})",
+                    path.display()
+                )
+            })?;
+    }
+    Ok(RootCerts::new_with_certs(
+        &certs.iter().map(Certificate::to_owned).collect::<Vec<_>>(),
+    ))
+}
+
+/// The rustls error behind `err`: ureq gives one as it is, or inside the I/O error of the
+/// handshake.
+fn rustls_error(err: &ureq::Error) -> Option<&rustls::Error> {
+    match err {
+        ureq::Error::Rustls(e) => Some(e),
+        ureq::Error::Io(e) => e.get_ref()?.downcast_ref::<rustls::Error>(),
+        _ => None,
+    }
+}
+
+/// Why a TLS connection failed, in words that say what to do.
+fn tls_failure(err: &rustls::Error) -> String {
+    use rustls::CertificateError as C;
+    match err {
+        rustls::Error::InvalidCertificate(
+            C::UnknownIssuer | C::BadSignature | C::UnhandledCriticalExtension | C::Other(_),
+        ) => format!(
+            "the server's certificate is not signed by a CA this client trusts ({err}); if the \
+             site has its own CA, pass its certificate with --ca-cert FILE (or TTT_CA_CERT)"
+        ),
+        rustls::Error::InvalidCertificate(
+            C::NotValidForName | C::NotValidForNameContext { .. },
+        ) => {
+            format!(
+                "the server's certificate is not for this host name ({err}); use the name the \
+                 certificate was made for in --url"
+            )
+        }
+        rustls::Error::InvalidCertificate(C::Expired | C::ExpiredContext { .. }) => {
+            format!("the server's certificate has expired ({err})")
+        }
+        rustls::Error::InvalidMessage(_) => {
+            format!("no TLS answer ({err}); if the server speaks plain HTTP, use an http:// URL")
+        }
+        rustls::Error::General(_) => {
+            format!("TLS failed: {err} (--ca-cert FILE, or TTT_CA_CERT, gives the CA to trust)")
+        }
+        _ => format!("TLS failed: {err}"),
+    }
+}
+
 /// A connection to the service: the base URL and the bearer token.
 struct Remote {
     /// For JSON requests: a hung server is an error after a while.
@@ -223,23 +305,33 @@ struct Remote {
 }
 
 impl Remote {
-    fn new(url: &str, token: &str) -> Result<Self> {
+    /// A client of the service at `url` with `token`; an https:// server's certificate must
+    /// chain to a CA in `ca_cert` (PEM) if given, else to one the system trusts.
+    fn new(url: &str, token: &str, ca_cert: Option<&Path>) -> Result<Self> {
         let base = url.trim_end_matches('/').to_string();
-        if base.starts_with("https://") {
+        if !base.starts_with("http://") && !base.starts_with("https://") {
             bail!(
-                "{base}: https:// is not supported (this build has no TLS); use http://, e.g. \
-                 through an SSH tunnel (ssh -L 8080:127.0.0.1:8080 host)"
+                "--url {url:?} is not an http:// or https:// URL (e.g. https://ttt.example.org \
+                 or http://127.0.0.1:8080)"
             );
         }
-        if !base.starts_with("http://") {
-            bail!("--url {url:?} is not an http:// URL (e.g. http://127.0.0.1:8080)");
-        }
+        // Read even for an http:// URL, so that a wrong TTT_CA_CERT is found at once.
+        let roots = match ca_cert {
+            Some(path) => read_ca_certs(path)?,
+            None => RootCerts::PlatformVerifier,
+        };
+        let tls = TlsConfig::builder()
+            .provider(TlsProvider::Rustls)
+            .unversioned_rustls_crypto_provider(crate::service::tls::crypto_provider())
+            .root_certs(roots)
+            .build();
         let agent = |timeout: Option<Duration>| {
             Agent::new_with_config(
                 Agent::config_builder()
                     .http_status_as_error(false)
                     .timeout_connect(Some(Duration::from_secs(10)))
                     .timeout_global(timeout)
+                    .tls_config(tls.clone())
                     .build(),
             )
         };
@@ -266,6 +358,16 @@ impl Remote {
             )
         } else if matches!(&err, ureq::Error::HostNotFound) {
             anyhow!("cannot connect to {}: host not found", self.base)
+        } else if let Some(tls) = rustls_error(&err) {
+            anyhow!("cannot connect to {}: {}", self.base, tls_failure(tls))
+        } else if self.base.starts_with("http://")
+            && matches!(&err, ureq::Error::Io(e) if e.kind() == std::io::ErrorKind::ConnectionReset
+                || e.kind() == std::io::ErrorKind::UnexpectedEof)
+        {
+            anyhow!(
+                "{}: {err} (if the server speaks HTTPS, use an https:// URL)",
+                self.url(route)
+            )
         } else {
             anyhow!("{}: {err}", self.url(route))
         }
@@ -951,17 +1053,43 @@ mod tests {
     }
 
     #[test]
-    fn https_and_other_schemes_are_refused_clearly() {
-        let msg = Remote::new("https://example.org", "t")
+    fn other_schemes_and_unusable_ca_files_are_refused_clearly() {
+        Remote::new("https://example.org", "t", None).unwrap();
+        let msg = Remote::new("localhost:8080", "t", None)
             .err()
             .unwrap()
             .to_string();
-        assert!(msg.contains("https://") && msg.contains("TLS"), "{msg}");
-        let msg = Remote::new("localhost:8080", "t")
+        assert!(msg.contains("http://") && msg.contains("https://"), "{msg}");
+        let dir = tempfile::tempdir().unwrap();
+        let missing = dir.path().join("nope.pem");
+        let msg = format!(
+            "{:#}",
+            Remote::new("https://example.org", "t", Some(&missing))
+                .err()
+                .unwrap()
+        );
+        assert!(
+            msg.contains("cannot read --ca-cert") && msg.contains("nope.pem"),
+            "{msg}"
+        );
+        let junk = dir.path().join("junk.pem");
+        std::fs::write(&junk, "hello\n").unwrap();
+        let msg = Remote::new("https://example.org", "t", Some(&junk))
             .err()
             .unwrap()
             .to_string();
-        assert!(msg.contains("http://"), "{msg}");
+        assert!(msg.contains("holds no PEM certificate"), "{msg}");
+        let garbled = dir.path().join("garbled.pem");
+        std::fs::write(
+            &garbled,
+            "-----BEGIN CERTIFICATE-----\nAAAA\n-----END CERTIFICATE-----\n",
+        )
+        .unwrap();
+        let msg = Remote::new("https://example.org", "t", Some(&garbled))
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(msg.contains("not a usable CA certificate"), "{msg}");
     }
 
     #[test]

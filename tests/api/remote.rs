@@ -248,6 +248,7 @@ fn refusals_are_one_line_with_the_status_and_detail() {
     let msg = text(&out.stderr);
     assert!(!out.status.success());
     assert!(msg.contains(&url) && msg.contains("refused"), "{msg}");
+    // An https:// URL is tried like any other (tests/api/tls.rs has the TLS itself).
     let msg = fails(ttt().args([
         "remote",
         "--url",
@@ -257,7 +258,10 @@ fn refusals_are_one_line_with_the_status_and_detail() {
         "simulations",
         "list",
     ]));
-    assert!(msg.contains("https://") && msg.contains("TLS"), "{msg}");
+    assert!(
+        msg.contains("https://127.0.0.1:1") && msg.contains("refused"),
+        "{msg}"
+    );
 
     // A misspelt field in the spec: the 422's detail names it.
     let sim = simulation_with_fixture(&server, &alice, "gadget4-32");
