@@ -18,3 +18,4 @@ mod service_jobs;
 mod service_load;
 mod service_snapshots;
 mod slurm;
+mod tls;

@@ -82,7 +82,10 @@ impl Server {
             .strip_prefix("listening on ")
             .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
             .to_string();
-        assert!(url.starts_with("http://127.0.0.1:"), "{url}");
+        assert!(
+            url.starts_with("http://127.0.0.1:") || url.starts_with("https://127.0.0.1:"),
+            "{url}"
+        );
         Self {
             child,
             url,
@@ -317,11 +320,18 @@ impl Client {
     }
 }
 
+/// The `HOST:PORT` of a base URL, `http://` or `https://`.
+pub fn host_port(base: &str) -> &str {
+    base.strip_prefix("http://")
+        .or_else(|| base.strip_prefix("https://"))
+        .unwrap_or_else(|| panic!("{base} is not an http(s) URL"))
+}
+
 /// Writes `head` (and `body`, if any) on a fresh connection and reads the answer until the
 /// server closes it. Write errors are ignored: the server may answer and close before reading
 /// all, and the answer is what the caller checks.
 pub fn raw_request(base: &str, head: &str, body: Option<&[u8]>) -> String {
-    let addr = base.strip_prefix("http://").unwrap();
+    let addr = host_port(base);
     let mut stream = std::net::TcpStream::connect(addr).unwrap();
     stream
         .set_read_timeout(Some(Duration::from_secs(10)))
@@ -338,7 +348,7 @@ pub fn raw_request(base: &str, head: &str, body: Option<&[u8]>) -> String {
 /// A connection that has sent `head` and `body` (the start of a body, or none of it) and
 /// stays open, for a request the server is still waiting on.
 pub fn stalled(base: &str, head: &str, body: &[u8]) -> std::net::TcpStream {
-    let addr = base.strip_prefix("http://").unwrap();
+    let addr = host_port(base);
     let mut stream = std::net::TcpStream::connect(addr).unwrap();
     stream.write_all(head.as_bytes()).unwrap();
     stream.write_all(body).unwrap();
