@@ -5,9 +5,11 @@ Creates a simulation with the run's softening and spectrum (from its manifest.js
 each snapshot under its redshift's label, submits a job, polls it, prints Table 1's rows and
 plots eta_2(r) for every correlation variant.
 
-    python3 remote_flow.py RUN_DIR [--url URL] [--token TOKEN] [--spec SPEC.json] [--png OUT]
+    python3 remote_flow.py RUN_DIR [--url URL] [--token TOKEN] [--ca-cert FILE] [--spec SPEC.json]
+                           [--png OUT]
 
-URL and TOKEN default to the environment's TTT_URL and TTT_TOKEN.
+URL, TOKEN and the CA file default to the environment's TTT_URL, TTT_TOKEN and TTT_CA_CERT. An
+https:// server's certificate is checked against requests' trusted CAs, or the CA file's.
 """
 
 import argparse
@@ -45,6 +47,8 @@ def main():
     parser.add_argument("run", type=pathlib.Path, help="a `ttt synth` output directory")
     parser.add_argument("--url", default=os.environ.get("TTT_URL", "http://127.0.0.1:8080"))
     parser.add_argument("--token", default=os.environ.get("TTT_TOKEN"))
+    parser.add_argument("--ca-cert", default=os.environ.get("TTT_CA_CERT"),
+                        help="PEM file of the CA that signed an https:// server's certificate")
     parser.add_argument("--name", help="simulation name (default: the directory's)")
     parser.add_argument("--spec", type=pathlib.Path, help="job spec (default: {})")
     parser.add_argument("--png", default="eta2.png", help="where to save the plot")
@@ -54,6 +58,8 @@ def main():
 
     api = requests.Session()
     api.headers["Authorization"] = f"Bearer {args.token}"
+    if args.ca_cert:
+        api.verify = args.ca_cert
     base = args.url.rstrip("/")
 
     # 1. The simulation: what the Gadget headers do not carry. The cosmology is left out on
