@@ -205,7 +205,7 @@ fn request_span<B>(request: &axum::http::Request<B>) -> tracing::Span {
         method = %request.method(),
         uri = %request.uri(),
         version = ?request.version(),
-        client,
+        client = %client,
     )
 }
 
