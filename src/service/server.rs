@@ -6,8 +6,8 @@
 //! With `--tls-cert/--tls-key` every connection is TLS ([`super::tls`]). Each handshake runs in
 //! the connection's own task, so a slow one delays nobody else, and has
 //! [`TLS_HANDSHAKE_TIMEOUT`] to finish: a client that stalls (or never starts) is dropped then,
-//! as one that stalls in its request headers is. A failed handshake is logged at debug and
-//! dropped. A client that speaks plain HTTP to the TLS port gets a plain 400 saying to use
+//! as one that stalls in its request headers is, and the drain abandons handshakes still under
+//! way rather than wait for them. A failed handshake is logged at debug and dropped. A client that speaks plain HTTP to the TLS port gets a plain 400 saying to use
 //! `https://`, rather than a closed connection it cannot explain.
 //!
 //! Every request gets the [`Connection`] it came on and the [`Client`] worked out from it (and
@@ -61,6 +61,9 @@ pub async fn serve(
         trusted: Arc::new(trusted),
     };
     let graceful = GracefulShutdown::new();
+    // Handshakes still under way when the drain starts are abandoned: no request of theirs
+    // is in flight.
+    let (stopping, _) = tokio::sync::watch::channel(false);
     let mut shutdown = std::pin::pin!(shutdown);
     loop {
         let (stream, remote) = tokio::select! {
@@ -73,10 +76,10 @@ pub async fn serve(
             },
             () = &mut shutdown => break,
         };
-        // Watched from the accept on: the drain waits for a handshake in progress too (at
-        // most its timeout).
+        // Watched from the accept on, so that the drain waits for this task.
         let watcher = graceful.watcher();
         let serving = serving.clone();
+        let mut stop = stopping.subscribe();
         tokio::spawn(async move {
             let Some(tls) = serving.tls.clone() else {
                 let connection = Connection {
@@ -87,7 +90,12 @@ pub async fn serve(
                     .connection(TokioIo::new(stream), connection, watcher)
                     .await;
             };
-            match tokio::time::timeout(TLS_HANDSHAKE_TIMEOUT, handshake(&tls, stream)).await {
+            let handshake = tokio::time::timeout(TLS_HANDSHAKE_TIMEOUT, handshake(&tls, stream));
+            let handshake = tokio::select! {
+                done = handshake => done,
+                _ = stop.wait_for(|stopping| *stopping) => return,
+            };
+            match handshake {
                 Ok(Ok(Some(stream))) => {
                     let connection = Connection {
                         peer: remote,
@@ -104,6 +112,7 @@ pub async fn serve(
         });
     }
     drop(listener);
+    stopping.send_replace(true);
     graceful.shutdown().await;
 }
 

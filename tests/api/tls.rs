@@ -314,7 +314,16 @@ fn stalled_handshakes_block_nobody_and_are_dropped_after_the_timeout() {
         let left = answer(stream, Duration::from_secs(20));
         assert!(left.is_empty(), "{left:?}");
     }
+    // A stop does not wait for a handshake under way: no request of it is in flight.
+    let _still = std::net::TcpStream::connect(addr).unwrap();
+    std::thread::sleep(Duration::from_millis(200));
+    let stopping = Instant::now();
     server.terminate();
+    assert!(
+        stopping.elapsed() < Duration::from_secs(5),
+        "{:?}",
+        stopping.elapsed()
+    );
 }
 
 #[test]
@@ -324,7 +333,9 @@ fn the_session_cookie_is_secure_over_tls_and_behind_a_trusted_proxy_only() {
     let (crt, key) = ca.server(dir.path(), "server", &["127.0.0.1"]);
     let alice = token(&data, "alice", false);
     let server = tls_server(&data, &crt, &key, &[]);
-    let cookie = sign_in_cookie(&agent(Some(&ca)), &server.url, &alice, &[]);
+    // As a browser posts the sign-in form of the page it got over HTTPS.
+    let origin = [("Origin", server.url.as_str())];
+    let cookie = sign_in_cookie(&agent(Some(&ca)), &server.url, &alice, &origin);
     assert!(cookie.starts_with("ttt_session=ttt_"), "{cookie}");
     assert!(cookie.contains("; Secure"), "{cookie}");
     drop(server);
