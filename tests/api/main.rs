@@ -20,3 +20,4 @@ mod service_load;
 mod service_snapshots;
 mod slurm;
 mod tabular;
+mod tls;
