@@ -1,8 +1,10 @@
 //! Opening halo catalogues on disk — GADGET-4's FoF/SUBFIND (`fof_subhalo_tab_NNN`, binary
-//! format 1 or 2, or HDF5) and Rockstar's binary halo files (`halos_NNN.<chunk>.bin`) — told
-//! apart from snapshots and from each other by content, never by name: a single file, or a
-//! multi-file set `base.0`, `base.1`, … (`base.0.hdf5`, `base.0.bin`, …) named by its base path
-//! or by any of its parts.
+//! format 1 or 2, or HDF5), Rockstar's binary halo files (`halos_NNN.<chunk>.bin`) and AHF's
+//! pair `<prefix>.AHF_halos` + `<prefix>.AHF_particles` — told apart from snapshots and from
+//! each other by content, never by name: a single file, or a multi-file set `base.0`, `base.1`,
+//! … (`base.0.hdf5`, `base.0.bin`, …) named by its base path or by any of its parts, or either
+//! file of AHF's pair. Names only find a file's companions (the other parts, AHF's other file)
+//! and AHF's redshift, which its files do not hold.
 
 use std::fs::File;
 use std::io::BufReader;
@@ -12,7 +14,7 @@ use anyhow::{Context, Result, bail};
 use ttt_core::halo::catalogue::GroupCatalogue;
 use ttt_core::snapshot::Format;
 use ttt_core::snapshot::fof_tab::{self, CataloguePart};
-use ttt_core::snapshot::rockstar;
+use ttt_core::snapshot::{ahf, rockstar};
 
 use crate::filekind::{FileKind, sniff};
 use crate::hdf5;
@@ -21,9 +23,10 @@ use crate::snapfiles::PartNames;
 /// What a catalogue (or one part of it) holds, from its headers and tables.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct CatalogueInfo {
-    /// `"1"`, `"2"` (Gadget binary) or `"hdf5"`.
+    /// `"1"`, `"2"` (Gadget binary), `"hdf5"`, `"rockstar"` or `"ahf"`.
     pub format: String,
-    /// Files the catalogue is split into, as its header says.
+    /// Files the catalogue is split into, as its header says (Rockstar's do not: the chunks
+    /// given, or 1 for one chunk alone; AHF's pair: 2).
     pub num_files: u32,
     /// Groups read (all parts' for a whole catalogue, this file's for one part).
     pub n_groups: u64,
@@ -31,12 +34,13 @@ pub struct CatalogueInfo {
     pub n_subhaloes: u64,
     /// Member IDs of the groups read (likewise).
     pub n_ids: u64,
-    /// Scale factor of the output.
-    pub scale_factor: f64,
-    /// Redshift of the output.
-    pub redshift: f64,
-    /// Box side in file length units.
-    pub box_file_units: f64,
+    /// Scale factor of the output; `None` when the files do not state it (AHF's, unless their
+    /// names carry the redshift).
+    pub scale_factor: Option<f64>,
+    /// Redshift of the output, likewise.
+    pub redshift: Option<f64>,
+    /// Box side in file length units; `None` when the files do not state it (AHF's).
+    pub box_file_units: Option<f64>,
     /// Bytes of the files read.
     pub bytes: u64,
 }
@@ -93,8 +97,12 @@ pub fn load_catalogue_files(paths: &[PathBuf]) -> Result<(GroupCatalogue, Catalo
     if paths.is_empty() {
         bail!("a catalogue needs at least one part file");
     }
-    if sniff(&paths[0])? == FileKind::RockstarCatalogue {
+    let kind = sniff(&paths[0])?;
+    if kind == FileKind::RockstarCatalogue {
         return load_rockstar(paths);
+    }
+    if kind.is_ahf() {
+        return load_ahf(paths);
     }
     let mut parts = Vec::with_capacity(paths.len());
     let mut format0: Option<String> = None;
@@ -125,12 +133,26 @@ pub fn load_catalogue_files(paths: &[PathBuf]) -> Result<(GroupCatalogue, Catalo
 /// # Errors
 /// What is wrong with the file, naming it and the block or dataset.
 pub fn validate_catalogue_part(path: &Path) -> Result<CatalogueInfo> {
-    if sniff(path)? == FileKind::RockstarCatalogue {
+    let kind = sniff(path)?;
+    if kind == FileKind::RockstarCatalogue {
+        // One chunk of a set, checked by itself; whether the set is whole (chunks 0 … n-1) is
+        // for the set's check.
         let (chunk, bytes) = read_rockstar_chunk(path)?;
-        // A chunk alone must be chunk 0 of a one-writer run to be whole.
-        let cat = rockstar::to_catalogue(std::slice::from_ref(&chunk))
-            .with_context(|| format!("checking {}", path.display()))?;
-        return Ok(rockstar_info(&cat, &[chunk], bytes));
+        let h = &chunk.header;
+        return Ok(CatalogueInfo {
+            format: "rockstar".to_string(),
+            num_files: 1,
+            n_groups: h.num_halos,
+            n_subhaloes: 0,
+            n_ids: h.num_particles,
+            scale_factor: Some(h.scale_factor),
+            redshift: Some(1.0 / h.scale_factor - 1.0),
+            box_file_units: Some(h.box_size),
+            bytes,
+        });
+    }
+    if kind.is_ahf() {
+        return validate_ahf_file(path, kind);
     }
     let (part, format, bytes) = read_part(path)?;
     if part.num_files == 1 {
@@ -149,9 +171,9 @@ fn info_of(p: &CataloguePart, format: String, bytes: u64) -> CatalogueInfo {
         n_groups: c.groups.len() as u64,
         n_subhaloes: c.subhaloes.len() as u64,
         n_ids: p.n_ids,
-        scale_factor: c.scale_factor,
-        redshift: c.redshift,
-        box_file_units: c.box_size,
+        scale_factor: c.stated_scale_factor(),
+        redshift: c.stated_redshift(),
+        box_file_units: c.stated_box_size(),
         bytes,
     }
 }
@@ -199,11 +221,133 @@ fn rockstar_info(
         n_groups: cat.groups.len() as u64,
         n_subhaloes: cat.subhaloes.len() as u64,
         n_ids: chunks.iter().map(|c| c.ids.len() as u64).sum(),
-        scale_factor: cat.scale_factor,
-        redshift: cat.redshift,
-        box_file_units: cat.box_size,
+        scale_factor: cat.stated_scale_factor(),
+        redshift: cat.stated_redshift(),
+        box_file_units: cat.stated_box_size(),
         bytes,
     }
+}
+
+/// AHF's pair, in either order: the catalogue, with the redshift from their names when they
+/// carry it (`<prefix>.z0.000.AHF_halos`), else without a time.
+fn load_ahf(paths: &[PathBuf]) -> Result<(GroupCatalogue, CatalogueInfo)> {
+    let mut halos = None;
+    let mut particles = None;
+    let mut bytes = 0;
+    for p in paths {
+        let kind = sniff(p)?;
+        let slot = match kind {
+            FileKind::AhfHalos => &mut halos,
+            FileKind::AhfParticles => &mut particles,
+            _ => bail!(
+                "{} is not one of AHF's files, but {} is: an AHF catalogue is its .AHF_halos and                  .AHF_particles files",
+                p.display(),
+                paths[0].display()
+            ),
+        };
+        if slot.is_some() {
+            bail!(
+                "{} is AHF's {} file, and so is another part: an AHF catalogue is one                  .AHF_halos and one .AHF_particles file",
+                p.display(),
+                if kind == FileKind::AhfHalos {
+                    ".AHF_halos"
+                } else {
+                    ".AHF_particles"
+                }
+            );
+        }
+        bytes += std::fs::metadata(p)
+            .with_context(|| format!("reading {}", p.display()))?
+            .len();
+        *slot = Some(p.clone());
+    }
+    let (Some(halos_path), Some(particles_path)) = (halos, particles) else {
+        bail!(
+            "an AHF catalogue is its .AHF_halos and its .AHF_particles file; {} alone was given",
+            paths[0].display()
+        );
+    };
+    let halos = ahf::read_halos(open_reader(&halos_path)?)
+        .with_context(|| format!("reading {}", halos_path.display()))?;
+    let particles = ahf::read_particles(open_reader(&particles_path)?)
+        .with_context(|| format!("reading {}", particles_path.display()))?;
+    let redshift = ahf_redshift(&[&halos_path, &particles_path])?;
+    let cat = ahf::to_catalogue(&halos, &particles, redshift).with_context(|| {
+        format!(
+            "pairing {} with {}",
+            halos_path.display(),
+            particles_path.display()
+        )
+    })?;
+    let info = CatalogueInfo {
+        format: "ahf".to_string(),
+        num_files: 2,
+        n_groups: cat.groups.len() as u64,
+        n_subhaloes: cat.subhaloes.len() as u64,
+        n_ids: particles.ids.len() as u64,
+        scale_factor: cat.stated_scale_factor(),
+        redshift: cat.stated_redshift(),
+        box_file_units: None,
+        bytes,
+    };
+    Ok((cat, info))
+}
+
+/// The redshift AHF's file names carry, if any does; names that disagree are refused.
+fn ahf_redshift(paths: &[&Path]) -> Result<Option<f64>> {
+    let zs: Vec<(f64, &Path)> = paths
+        .iter()
+        .filter_map(|p| {
+            let name = p.file_name()?.to_string_lossy();
+            Some((ahf::redshift_from_name(&name)?, *p))
+        })
+        .collect();
+    if let [(z0, p0), rest @ ..] = zs.as_slice()
+        && let Some((z, p)) = rest.iter().find(|(z, _)| z != z0)
+    {
+        bail!(
+            "{} is named for z = {z0}, {} for z = {z}: they are not of one AHF output",
+            p0.display(),
+            p.display()
+        );
+    }
+    Ok(zs.first().map(|(z, _)| *z))
+}
+
+/// One of AHF's two files, read and checked by itself (the pair is checked together once both
+/// are in).
+fn validate_ahf_file(path: &Path, kind: FileKind) -> Result<CatalogueInfo> {
+    let bytes = std::fs::metadata(path)
+        .with_context(|| format!("reading {}", path.display()))?
+        .len();
+    let reader = open_reader(path)?;
+    let (n_groups, n_subhaloes, n_ids) = if kind == FileKind::AhfHalos {
+        let halos =
+            ahf::read_halos(reader).with_context(|| format!("reading {}", path.display()))?;
+        let ids: std::collections::HashSet<i64> = halos.iter().map(|h| h.id).collect();
+        let hosts = halos
+            .iter()
+            .filter(|h| h.host == h.id || !ids.contains(&h.host))
+            .count() as u64;
+        let listed = halos.iter().map(|h| h.npart).sum();
+        (hosts, halos.len() as u64 - hosts, listed)
+    } else {
+        let particles =
+            ahf::read_particles(reader).with_context(|| format!("reading {}", path.display()))?;
+        (0, 0, particles.ids.len() as u64)
+    };
+    let redshift = ahf_redshift(&[path])?;
+    Ok(CatalogueInfo {
+        format: "ahf".to_string(),
+        num_files: 2,
+        n_groups,
+        n_subhaloes,
+        n_ids,
+        scale_factor: redshift.map(|z| 1.0 / (1.0 + z)),
+        redshift,
+        box_file_units: None,
+        bytes,
+    })
 }
 
 /// One part, with its format name and size in bytes.
@@ -232,10 +376,6 @@ fn open_reader(path: &Path) -> Result<BufReader<File>> {
 /// The file count the catalogue at `path` says it has (its header only).
 fn num_files(path: &Path) -> Result<usize> {
     let kind = sniff(path)?;
-    if kind == FileKind::RockstarCatalogue {
-        // Rockstar's headers do not say: the chunks present, 0, 1, … in a row.
-        return Ok(crate::snapfiles::snapshot_parts(path).len().max(1));
-    }
     let n = if kind.is_hdf5() {
         hdf5::catalogue_num_files(path)?
     } else {
@@ -247,7 +387,94 @@ fn num_files(path: &Path) -> Result<usize> {
     Ok(usize::try_from(n.max(1)).unwrap_or(1))
 }
 
-/// The part files of the catalogue at `path`, in order, checked to exist.
+/// The part files of the catalogue at `path`, in order, checked to exist: a finder's set
+/// ([`finder_files`]), else as the header's file count says.
 fn locate(path: &Path) -> Result<Vec<PathBuf>> {
+    if let Some(files) = finder_files(path)? {
+        return Ok(files);
+    }
     crate::snapfiles::locate_parts(path, "catalogue", num_files)
+}
+
+/// The files of a halo finder's catalogue that `path` names, when it is one whose headers do
+/// not say how many files it has: Rockstar's chunks `<base>.<k>.bin` (every one beside it,
+/// which must be 0 … n-1: a missing one is named), or AHF's pair (`.AHF_halos` then
+/// `.AHF_particles`, the other found by name). `None` for any other file.
+///
+/// # Errors
+/// A file that cannot be read, a missing chunk or AHF file, named.
+pub fn finder_files(path: &Path) -> Result<Option<Vec<PathBuf>>> {
+    if !path.is_file() {
+        if let Some(names) = PartNames::for_base(path) {
+            return finder_files(&names.path(0));
+        }
+        return Ok(None);
+    }
+    let kind = sniff(path)?;
+    if kind == FileKind::RockstarCatalogue {
+        return rockstar_chunks(path).map(Some);
+    }
+    if !kind.is_ahf() {
+        return Ok(None);
+    }
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let (mine, other) = if kind == FileKind::AhfHalos {
+        (".AHF_halos", ".AHF_particles")
+    } else {
+        (".AHF_particles", ".AHF_halos")
+    };
+    let Some(prefix) = name.strip_suffix(mine) else {
+        bail!(
+            "{} is AHF's {mine} file by its content, but its name does not end in {mine}, so its              {other} file cannot be found beside it",
+            path.display()
+        );
+    };
+    let companion = path.with_file_name(format!("{prefix}{other}"));
+    if !companion.is_file() {
+        bail!(
+            "{} is AHF's {mine} file, but its {other} file {} is not there: an AHF catalogue is              both",
+            path.display(),
+            companion.display()
+        );
+    }
+    let mut files = vec![path.to_path_buf(), companion];
+    if kind == FileKind::AhfParticles {
+        files.reverse();
+    }
+    Ok(Some(files))
+}
+
+/// Every chunk of the Rockstar set `path` is one of, in chunk order, checked to be 0 … n-1.
+fn rockstar_chunks(path: &Path) -> Result<Vec<PathBuf>> {
+    let Some((names, own)) = crate::snapfiles::part_of(path) else {
+        return Ok(vec![path.to_path_buf()]);
+    };
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let mut found: Vec<(u64, PathBuf)> = std::fs::read_dir(&dir)
+        .with_context(|| format!("listing {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter_map(|p| {
+            let (n, k) = crate::snapfiles::part_of(&p)?;
+            (n == names && p.is_file()).then_some((k, p))
+        })
+        .collect();
+    found.sort();
+    if !found.iter().any(|(k, _)| *k == own) {
+        found.push((own, path.to_path_buf()));
+        found.sort();
+    }
+    if let Some(missing) = (0..found.len() as u64).find(|k| found[*k as usize].0 != *k) {
+        bail!(
+            "{} is chunk {own} of a Rockstar set of which chunk {missing} ({}) is missing:              Rockstar's headers do not say how many chunks there are, so every one from 0 on              must be there",
+            path.display(),
+            names.path(missing as usize).display()
+        );
+    }
+    Ok(found.into_iter().map(|(_, p)| p).collect())
 }

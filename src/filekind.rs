@@ -1,5 +1,5 @@
-//! What a file on disk is — a Gadget binary snapshot, an HDF5 snapshot, or a GADGET-4
-//! FoF/SUBFIND catalogue in either format — decided by content, never by name, in one place:
+//! What a file on disk is — a Gadget binary snapshot, an HDF5 snapshot, a GADGET-4
+//! FoF/SUBFIND catalogue in either format, or a halo finder's file (Rockstar, AHF) — decided by content, never by name, in one place:
 //! [`sniff`]. Every reader (snapshots, catalogues, `ttt inspect`, `ttt remote upload`, the
 //! service's validation of uploads) asks it, so they cannot disagree about a file.
 
@@ -9,7 +9,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use ttt_core::snapshot::SnapshotError;
-use ttt_core::snapshot::{fof_tab, rockstar};
+use ttt_core::snapshot::{ahf, fof_tab, rockstar};
 
 use crate::hdf5;
 
@@ -33,6 +33,10 @@ pub enum FileKind {
     Hdf5Other,
     /// A Rockstar binary halo file (`halos_<snap>.<chunk>.bin`), by its magic number.
     RockstarCatalogue,
+    /// AHF's halo properties (`<prefix>.AHF_halos`), by its `#ID(1)` header.
+    AhfHalos,
+    /// AHF's member lists (`<prefix>.AHF_particles`): a count line, then `npart [haloID]`.
+    AhfParticles,
 }
 
 impl FileKind {
@@ -49,8 +53,17 @@ impl FileKind {
     pub fn is_catalogue(self) -> bool {
         matches!(
             self,
-            FileKind::GadgetCatalogue | FileKind::Hdf5Catalogue | FileKind::RockstarCatalogue
+            FileKind::GadgetCatalogue
+                | FileKind::Hdf5Catalogue
+                | FileKind::RockstarCatalogue
+                | FileKind::AhfHalos
+                | FileKind::AhfParticles
         )
+    }
+
+    /// Whether the file is one of AHF's two.
+    pub fn is_ahf(self) -> bool {
+        matches!(self, FileKind::AhfHalos | FileKind::AhfParticles)
     }
 }
 
@@ -64,11 +77,25 @@ pub fn sniff(path: &Path) -> Result<FileKind> {
         return Ok(hdf5::kind_of(path));
     }
     let mut f = File::open(path).with_context(|| format!("opening {}", path.display()))?;
-    let mut head = [0u8; 8];
-    let read = std::io::Read::read(&mut f, &mut head)
-        .with_context(|| format!("reading {}", path.display()))?;
-    if rockstar::is_rockstar(&head[..read]) {
+    let mut head = [0u8; 256];
+    let mut read = 0;
+    while read < head.len() {
+        let k = std::io::Read::read(&mut f, &mut head[read..])
+            .with_context(|| format!("reading {}", path.display()))?;
+        if k == 0 {
+            break;
+        }
+        read += k;
+    }
+    let head = &head[..read];
+    if rockstar::is_rockstar(head) {
         return Ok(FileKind::RockstarCatalogue);
+    }
+    if ahf::is_ahf_halos(head) {
+        return Ok(FileKind::AhfHalos);
+    }
+    if ahf::is_ahf_particles(head) {
+        return Ok(FileKind::AhfParticles);
     }
     std::io::Seek::rewind(&mut f).with_context(|| format!("reading {}", path.display()))?;
     match fof_tab::starts_as_catalogue(&mut BufReader::new(f)) {

@@ -587,7 +587,11 @@ fn header_of(path: &Path, kind: FileKind) -> Result<Option<gadget::Header>> {
             let snap = crate::hdf5::Hdf5Snapshot::open(path, 1)?;
             return Ok(Some(snap.info().header.clone()));
         }
-        FileKind::Hdf5Catalogue | FileKind::Hdf5Other | FileKind::RockstarCatalogue => {
+        FileKind::Hdf5Catalogue
+        | FileKind::Hdf5Other
+        | FileKind::RockstarCatalogue
+        | FileKind::AhfHalos
+        | FileKind::AhfParticles => {
             return Ok(None);
         }
         FileKind::GadgetSnapshot | FileKind::GadgetCatalogue => {}
@@ -633,7 +637,9 @@ fn collect_parts(paths: &[PathBuf], label: Option<&str>) -> Result<Vec<Part>> {
         let kind = sniff(&path)?;
         let header = if kind.is_catalogue() {
             let info = crate::catalogues::validate_catalogue_part(&path)?;
-            Some((info.num_files, info.redshift, "fof_"))
+            // A catalogue that does not state its time (AHF's without a z in its names) is
+            // labelled by the NaN label "fof_NaN" unless --label names it.
+            Some((info.num_files, info.redshift.unwrap_or(f64::NAN), "fof_"))
         } else {
             header_of(&path, kind)?.map(|h| (h.num_files.max(1).unsigned_abs(), h.redshift, ""))
         };
@@ -650,8 +656,19 @@ fn collect_parts(paths: &[PathBuf], label: Option<&str>) -> Result<Vec<Part>> {
                 path.display()
             );
         };
-        let parts = u64::from(num_files.max(1));
-        let (part, owner) = if parts > 1 {
+        let mut parts = u64::from(num_files.max(1));
+        // A finder's set whose headers do not say how many files it has: the files beside it
+        // (Rockstar's chunks; AHF's pair, its .AHF_halos part 0).
+        let finder = if kind.is_ahf() || kind == FileKind::RockstarCatalogue {
+            crate::catalogues::finder_files(&path)?
+        } else {
+            None
+        };
+        let (part, owner) = if let Some(set) = finder {
+            parts = set.len() as u64;
+            let k = set.iter().position(|p| *p == path).unwrap_or(0) as u64;
+            (k, set[0].clone())
+        } else if parts > 1 {
             let (names, k) = part_of(&path).with_context(|| {
                 format!(
                     "{} says it is one of {parts} files, but its name does not end in .<part>",

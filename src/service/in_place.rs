@@ -177,6 +177,15 @@ fn find_parts(candidate: &Path) -> Result<Option<Vec<PathBuf>>, String> {
              set's base name"
         ));
     }
+    // A finder's set whose headers do not say how many files it has (Rockstar's chunks, AHF's
+    // pair) is found by its names; a chunk missing inside is named.
+    if candidate.is_file() || !candidate.exists() {
+        match crate::catalogues::finder_files(candidate) {
+            Ok(Some(files)) => return Ok(Some(files)),
+            Ok(None) => {}
+            Err(e) => return Err(format!("{name:?}: {e:#}")),
+        }
+    }
     let parts = snapshot_parts(candidate);
     if parts.len() > MAX_PARTS as usize {
         return Err(format!("{name:?} has more than {MAX_PARTS} parts"));
@@ -493,12 +502,13 @@ fn check_files(
                 name(0)
             ));
         }
-        if summary.num_files() as usize != n {
+        if let Some(stated) = summary.stated_num_files()
+            && stated as usize != n
+        {
             return Err(format!(
-                "{}'s header says the {kind} has num_files = {}, but {n} file(s) were found \
-                 ({} …)",
+                "{}'s header says the {kind} has num_files = {stated}, but {n} file(s) were \
+                 found ({} …)",
                 name(k),
-                summary.num_files(),
                 name(0)
             ));
         }

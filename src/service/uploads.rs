@@ -272,12 +272,13 @@ impl Uploads {
         {
             return Err(kind_conflict(label, &row.kind, kind));
         }
-        if part_header.num_files() != parts {
+        if let Some(n) = part_header.stated_num_files()
+            && n != parts
+        {
             return Err(ApiError::invalid(
                 "(body)",
                 format!(
-                    "the file's header says the {kind} has num_files = {}, but parts = {parts}",
-                    part_header.num_files()
+                    "the file's header says the {kind} has num_files = {n}, but parts = {parts}"
                 ),
             ));
         }

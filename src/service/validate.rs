@@ -90,6 +90,20 @@ impl PartSummary {
             PartSummary::Snapshot(s) => s.num_files,
         }
     }
+
+    /// Files the set is split into when one file's header says (what an upload's `parts` and
+    /// a registration's files found must be); `None` for Rockstar's chunks, whose headers do
+    /// not say (the set's check then requires chunks 0 … n-1 of the files given).
+    pub fn stated_num_files(&self) -> Option<u32> {
+        match self {
+            PartSummary::Catalogue(c)
+                if c.format == SummaryFormat::Rockstar(RockstarTag::Rockstar) =>
+            {
+                None
+            }
+            _ => Some(self.num_files()),
+        }
+    }
 }
 
 /// What a validated GADGET-4 `fof_subhalo_tab` file (or set of parts) holds, in its own units.
@@ -107,12 +121,12 @@ pub struct CatalogueSummary {
     pub n_subhaloes: u64,
     /// Particle IDs in groups, likewise.
     pub n_ids: u64,
-    /// Redshift z of the output.
-    pub redshift: f64,
-    /// Scale factor a of the output.
-    pub scale_factor: f64,
-    /// Box side (file length units).
-    pub box_file_units: f64,
+    /// Redshift z of the output; `null` when the files do not state it (AHF's).
+    pub redshift: Option<f64>,
+    /// Scale factor a of the output, likewise.
+    pub scale_factor: Option<f64>,
+    /// Box side (file length units); `null` when the files do not state it (AHF's).
+    pub box_file_units: Option<f64>,
     /// Size of the file (for a set of parts: of all of them), bytes.
     pub bytes: u64,
 }
@@ -132,6 +146,7 @@ impl CatalogueSummary {
             "2" => SummaryFormat::Gadget(2),
             "hdf5" => SummaryFormat::Hdf5(Hdf5Tag::Hdf5),
             "rockstar" => SummaryFormat::Rockstar(RockstarTag::Rockstar),
+            "ahf" => SummaryFormat::Rockstar(RockstarTag::Ahf),
             other => {
                 return Err(StoreError::Invalid(format!(
                     "unknown catalogue format {other:?}"
@@ -219,16 +234,18 @@ pub enum SummaryFormat {
     Gadget(u8),
     /// HDF5.
     Hdf5(Hdf5Tag),
-    /// Rockstar's binary halo files.
+    /// A halo finder's files that list members by particle ID.
     Rockstar(RockstarTag),
 }
 
-/// The one value `"rockstar"`.
+/// The finders whose catalogues list members by particle ID, by name.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum RockstarTag {
-    /// Rockstar.
+    /// Rockstar's binary `halos_<snap>.<chunk>.bin`.
     Rockstar,
+    /// AHF's `.AHF_halos` and `.AHF_particles`.
+    Ahf,
 }
 
 /// The one value `"hdf5"`.

@@ -61,6 +61,23 @@ pub struct GroupCatalogue {
     /// (Rockstar: 1); `None`: the snapshot's.
     #[serde(default)]
     pub length_unit_mpc_h: Option<f64>,
+    /// What the catalogue's files do not state of their output: AHF's hold neither the time
+    /// (only their names carry the redshift) nor the box. What is not stated is not checked
+    /// against the snapshot, and the pairing rests on the members (every ID a particle, the
+    /// centres where the finder puts them).
+    #[serde(default)]
+    pub unstated: Unstated,
+}
+
+/// What a catalogue's files leave unsaid of their output (see [`GroupCatalogue::unstated`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct Unstated {
+    /// The time: `scale_factor` and `redshift` are meaningless.
+    #[serde(default)]
+    pub time: bool,
+    /// The box: `box_size` is meaningless.
+    #[serde(default)]
+    pub box_size: bool,
 }
 
 /// The members of a catalogue's objects by particle ID.
@@ -86,11 +103,151 @@ pub struct ObjectMembers {
     pub radius: f64,
 }
 
+/// One object of a finder that lists its members by particle ID (AHF, VELOCIraptor, HBT+),
+/// for [`from_listed`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct ListedObject {
+    /// Position in the catalogue's length unit.
+    pub pos: [f64; 3],
+    /// Mass in the finder's mass unit.
+    pub mass: f64,
+    /// Radius in the catalogue's length unit (how far its members' centre may lie).
+    pub radius: f64,
+    /// The object it lies directly inside, by index; `None` for a host.
+    pub parent: Option<usize>,
+    /// Its member IDs, as the finder lists them.
+    pub members: Vec<u64>,
+}
+
+/// The groups and subhaloes of a finder's objects: the groups are the hosts (no parent), each
+/// with its own members and those of every object below it, each ID once (AHF lists a host's
+/// subhaloes' particles as its own too; VELOCIraptor and HBT+ list each particle once); the
+/// subhaloes are the objects with a parent, each with its own members less those of objects
+/// below it, so that no particle is in two subhaloes.
+///
+/// # Errors
+/// The index of an object whose parents form a loop or point outside the list.
+pub fn from_listed(objects: &[ListedObject]) -> Result<ListedCatalogue, usize> {
+    let n = objects.len();
+    // Each object's host, following parents (a chain longer than n is a loop).
+    let mut root = vec![0usize; n];
+    for (i, r) in root.iter_mut().enumerate() {
+        let mut at = i;
+        let mut steps = 0;
+        while let Some(p) = objects[at].parent {
+            at = p;
+            steps += 1;
+            if steps > n || p >= n {
+                return Err(i);
+            }
+        }
+        *r = at;
+    }
+    let mut children: Vec<Vec<usize>> = vec![Vec::new(); n];
+    for (i, o) in objects.iter().enumerate() {
+        if let Some(p) = o.parent {
+            children[p].push(i);
+        }
+    }
+    // The IDs of every object strictly below `i`.
+    let below = |i: usize| -> std::collections::HashSet<u64> {
+        let mut out = std::collections::HashSet::new();
+        let mut stack = children[i].clone();
+        while let Some(j) = stack.pop() {
+            out.extend(objects[j].members.iter().copied());
+            stack.extend_from_slice(&children[j]);
+        }
+        out
+    };
+    let object = |o: &ListedObject, len: usize, group: Option<u64>| CatalogueObject {
+        len_type: [0, len as u64, 0, 0, 0, 0],
+        offset_type: [0; 6],
+        pos: o.pos,
+        mass: o.mass,
+        group,
+    };
+    let hosts: Vec<usize> = (0..n).filter(|&i| objects[i].parent.is_none()).collect();
+    let mut group_of = vec![0usize; n];
+    for (g, &h) in hosts.iter().enumerate() {
+        group_of[h] = g;
+    }
+    let mut ids = Vec::new();
+    let mut all = Vec::with_capacity(n);
+    let mut groups = Vec::with_capacity(hosts.len());
+    for &h in &hosts {
+        let start = ids.len();
+        let mut seen = std::collections::HashSet::new();
+        let mut stack = vec![h];
+        while let Some(j) = stack.pop() {
+            ids.extend(objects[j].members.iter().filter(|&&id| seen.insert(id)));
+            stack.extend(children[j].iter().rev());
+        }
+        let o = &objects[h];
+        all.push(object(o, ids.len() - start, None));
+        groups.push(ObjectMembers {
+            start,
+            end: ids.len(),
+            radius: o.radius,
+        });
+    }
+    let mut subhaloes = Vec::new();
+    let mut sub_objects = Vec::new();
+    for (i, o) in objects.iter().enumerate() {
+        if o.parent.is_none() {
+            continue;
+        }
+        let inner = below(i);
+        let start = ids.len();
+        ids.extend(o.members.iter().filter(|id| !inner.contains(id)));
+        sub_objects.push(object(o, ids.len() - start, Some(group_of[root[i]] as u64)));
+        subhaloes.push(ObjectMembers {
+            start,
+            end: ids.len(),
+            radius: o.radius,
+        });
+    }
+    Ok(ListedCatalogue {
+        groups: all,
+        subhaloes: sub_objects,
+        members: MemberIds {
+            ids,
+            groups,
+            subhaloes,
+        },
+    })
+}
+
+/// What [`from_listed`] makes of a finder's objects.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ListedCatalogue {
+    /// The hosts.
+    pub groups: Vec<CatalogueObject>,
+    /// The objects inside another.
+    pub subhaloes: Vec<CatalogueObject>,
+    /// Their members.
+    pub members: MemberIds,
+}
+
 impl GroupCatalogue {
     /// Whether the catalogue is of the output at scale factor `a` (to a part in 10⁶; a NaN on
-    /// either side is a mismatch).
+    /// either side is a mismatch). A catalogue that does not state its time is of any output.
     pub fn is_of_output(&self, a: f64) -> bool {
-        (self.scale_factor - a).abs() <= 1e-6 * a.max(self.scale_factor)
+        self.unstated.time || (self.scale_factor - a).abs() <= 1e-6 * a.max(self.scale_factor)
+    }
+
+    /// The scale factor, when the files state it.
+    pub fn stated_scale_factor(&self) -> Option<f64> {
+        (!self.unstated.time).then_some(self.scale_factor)
+    }
+
+    /// The redshift, when the files state the time.
+    pub fn stated_redshift(&self) -> Option<f64> {
+        (!self.unstated.time).then_some(self.redshift)
+    }
+
+    /// The box side in the catalogue's length unit, when the files state it.
+    pub fn stated_box_size(&self) -> Option<f64> {
+        (!self.unstated.box_size).then_some(self.box_size)
     }
 }
 
@@ -156,7 +313,7 @@ pub fn member_groups(
     let length_unit_mpc_h = cat.length_unit_mpc_h.unwrap_or(length_unit_mpc_h);
     let l = snap.box_mpc_h;
     let cat_box = cat.box_size * length_unit_mpc_h;
-    let same_box = (cat_box - l).abs() <= 1e-6 * l;
+    let same_box = cat.unstated.box_size || (cat_box - l).abs() <= 1e-6 * l;
     if !same_box {
         return Err(mismatch(format!(
             "the catalogue's box is {cat_box} Mpc/h, the snapshot's {l} Mpc/h"
@@ -458,6 +615,7 @@ mod tests {
             subhaloes: Vec::new(),
             member_ids: None,
             length_unit_mpc_h: None,
+            unstated: Default::default(),
         };
         (snap, cat)
     }

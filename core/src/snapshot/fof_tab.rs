@@ -77,6 +77,7 @@ impl CatalogueHeader {
                 subhaloes,
                 member_ids: None,
                 length_unit_mpc_h: None,
+                unstated: Default::default(),
             },
             layout,
             num_files: self.num_files,

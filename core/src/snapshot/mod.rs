@@ -5,6 +5,7 @@
 //! the file's length and mass units are ([`SnapshotUnits`]), and [`Snapshot::from_gadget`]
 //! converts once, here, to Mpc/h, km/s (peculiar) and M☉/h.
 
+pub mod ahf;
 pub mod fof_tab;
 pub mod gadget;
 pub mod ids;
@@ -50,6 +51,15 @@ pub enum SnapshotError {
     /// The stream is not a Rockstar binary halo file, or one that lies about its contents.
     #[error("not a readable Rockstar halo file: {0}")]
     NotRockstar(String),
+    /// The file is not one of a halo finder's (AHF, VELOCIraptor, HBT+) that lists members by
+    /// particle ID, or one that lies about its contents.
+    #[error("not a readable {finder} file: {detail}")]
+    NotFinder {
+        /// The finder whose file it was taken for.
+        finder: &'static str,
+        /// What is wrong, naming the line, column or dataset.
+        detail: String,
+    },
     /// The stream is not a GADGET-4 FoF/SUBFIND catalogue (`fof_subhalo_tab`).
     #[error("not a GADGET-4 group catalogue: {0}")]
     NotCatalogue(String),

@@ -520,6 +520,7 @@ pub fn to_catalogue(chunks: &[RockstarChunk]) -> Result<GroupCatalogue, Snapshot
             subhaloes: sub_members,
         }),
         length_unit_mpc_h: Some(1.0),
+        unstated: Default::default(),
     })
 }
 

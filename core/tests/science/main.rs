@@ -3,6 +3,7 @@
 
 mod common;
 
+mod ahf;
 mod alignment;
 mod analysis;
 mod correlation;
