@@ -566,3 +566,132 @@ fn rockstar_haloes_are_its_own_member_lists_hosts_with_their_subhaloes() {
     let msg = failure(&["haloes", &early, "--catalogue", &cat]);
     assert!(msg.contains("same output"), "{msg}");
 }
+
+/// Writes AHF's pair for the membership Rockstar found on the fixture (as AHF 1.0's
+/// `WriteHalosLegacy` and `WriteParticlesLegacy` lay it out: hosts by Rockstar's parents, a
+/// halo's list its own members and those of every halo below it, kpc/h) into `dir`, named
+/// `<name>.AHF_halos` and `<name>.AHF_particles`; the two paths.
+pub(crate) fn write_ahf_of_rockstar(dir: &Path, name: &str) -> (PathBuf, PathBuf) {
+    use ttt_core::snapshot::rockstar;
+    let bytes = std::fs::read(fixture("rockstar/halos_005.0.bin")).unwrap();
+    let chunk = rockstar::read_chunk(&mut &bytes[..], bytes.len() as u64).unwrap();
+    let parent = rockstar::parents(&chunk.halos, chunk.header.box_size);
+    let n = chunk.halos.len();
+    let mut lists: Vec<Vec<u64>> = (0..n).map(|i| chunk.members(i).to_vec()).collect();
+    for i in 0..n {
+        let mut at = parent[i];
+        while let Some(p) = at {
+            lists[p].extend_from_slice(chunk.members(i));
+            at = parent[p];
+        }
+    }
+    let mut halos = String::from(
+        "#ID(1)\thostHalo(2)\tnumSubStruct(3)\tMhalo(4)\tnpart(5)\tXc(6)\tYc(7)\tZc(8)\tVXc(9)\t\
+         VYc(10)\tVZc(11)\tRhalo(12)\n",
+    );
+    let mut particles = format!("{n:15}\n");
+    for (i, h) in chunk.halos.iter().enumerate() {
+        let subs = parent.iter().filter(|p| **p == Some(i)).count();
+        let host = parent[i].map_or(-1, |p| p as i64);
+        let [x, y, z] = h.pos.map(|v| v * 1000.0);
+        halos.push_str(&format!(
+            "{i}\t{host}\t{subs}\t{:.6e}\t{}\t{x:.8}\t{y:.8}\t{z:.8}\t0.00\t0.00\t0.00\t{:.2}\n",
+            h.mass,
+            lists[i].len(),
+            h.radius_kpc
+        ));
+        particles.push_str(&format!("{} {i}\n", lists[i].len()));
+        for id in &lists[i] {
+            particles.push_str(&format!("{id}\t1\n"));
+        }
+    }
+    let h = dir.join(format!("{name}.AHF_halos"));
+    let p = dir.join(format!("{name}.AHF_particles"));
+    std::fs::write(&h, halos).unwrap();
+    std::fs::write(&p, particles).unwrap();
+    (h, p)
+}
+
+/// `ttt analyze` on the fixture's z50 and z0 snapshots with catalogue `label=path`; its
+/// document.
+fn analyze_with(label: &str, catalogue: &Path, spec_dir: &Path) -> Value {
+    let spec = spec_dir.join(format!("{label}.json"));
+    std::fs::write(
+        &spec,
+        format!(
+            r#"{{"haloes": {{"source": "catalogue", "label": "{label}", "softening": 0.011}}}}"#
+        ),
+    )
+    .unwrap();
+    let mut args: Vec<String> = vec![
+        "analyze".into(),
+        "--spec".into(),
+        spec.display().to_string(),
+    ];
+    for (l, file) in [("z50", "snapshot_000"), ("z0", "snapshot_005")] {
+        args.push("--snapshot".into());
+        args.push(format!("{l}={}", path(&format!("format1/{file}"))));
+    }
+    args.push("--catalogue".into());
+    args.push(format!("{label}={}", catalogue.display()));
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    ok_json(&args)
+}
+
+#[test]
+fn ahf_haloes_of_rockstars_membership_are_rockstars_end_to_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let (halos, particles) = write_ahf_of_rockstar(dir.path(), "snap_005.z0.000");
+    let snap = path("format1/snapshot_005");
+    let rockstar = path("rockstar/halos_005.0.bin");
+    for objects in ["groups", "subhaloes"] {
+        let sets = |cat: &str| {
+            let mut args = vec!["haloes", snap.as_str(), "--catalogue", cat];
+            args.extend(ALL_MEMBERS);
+            args.extend(["--objects", objects]);
+            member_sets(&ok_json(&args))
+        };
+        // Either file of the pair names the catalogue.
+        let by_halos = sets(halos.to_str().unwrap());
+        assert_eq!(by_halos, sets(&rockstar), "{objects}");
+        assert_eq!(by_halos, sets(particles.to_str().unwrap()), "{objects}");
+    }
+    // The analysis: the same haloes as through Rockstar's files.
+    let ahf = analyze_with("ahf", &halos, dir.path());
+    let reference = analyze_with("rockstar", Path::new(&rockstar), dir.path());
+    assert_eq!(ahf["haloes"], reference["haloes"]);
+    assert_eq!(ahf["haloes"].as_array().unwrap().len(), 33);
+
+    // ttt inspect describes the pair.
+    let v = ok_json(&["inspect", halos.to_str().unwrap()]);
+    assert_eq!(
+        (v["kind"].as_str(), v["format"].as_str()),
+        (Some("catalogue"), Some("ahf"))
+    );
+    assert_eq!(
+        (
+            &v["n_groups"],
+            &v["n_subhaloes"],
+            &v["num_files"],
+            &v["scale_factor"]
+        ),
+        (&json!(106), &json!(7), &json!(2), &json!(1.0)),
+        "{v}"
+    );
+    assert!(v["box_file_units"].is_null(), "{v}");
+
+    // Named for z = 0, paired with the z = 0.2 snapshot: refused by the time.
+    let early = path("format1/snapshot_004");
+    let msg = failure(&["haloes", &early, "--catalogue", halos.to_str().unwrap()]);
+    assert!(msg.contains("same output"), "{msg}");
+    // Without the name's redshift, by where the members are.
+    let bare = dir.path().join("bare");
+    std::fs::create_dir(&bare).unwrap();
+    let (unnamed, _) = write_ahf_of_rockstar(&bare, "snap");
+    let msg = failure(&["haloes", &early, "--catalogue", unnamed.to_str().unwrap()]);
+    assert!(msg.contains("not the output"), "{msg}");
+    // A pair without its particles file is refused, naming it.
+    std::fs::remove_file(&particles).unwrap();
+    let msg = failure(&["haloes", &snap, "--catalogue", halos.to_str().unwrap()]);
+    assert!(msg.contains("snap_005.z0.000.AHF_particles"), "{msg}");
+}

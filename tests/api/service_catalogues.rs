@@ -296,3 +296,56 @@ fn a_rockstar_catalogue_uploads_and_a_job_takes_its_hosts() {
     assert_eq!(job["haloes"].as_array().unwrap().len(), 33);
     server.terminate();
 }
+
+#[test]
+fn an_ahf_pair_uploads_as_two_parts_told_apart_by_content_and_a_job_takes_its_hosts() {
+    let (dir, data) = data_dir();
+    let alice = token(&data, "alice", false);
+    let server = Server::start(&data);
+    let client = Client::with_timeout(&server, Duration::from_secs(60));
+    let sim = client.new_simulation(&alice, "gadget4");
+    upload(&client, &alice, sim, "z50", "format1/snapshot_000");
+    upload(&client, &alice, sim, "z0", "format1/snapshot_005");
+    let (halos, particles) =
+        crate::catalogue_haloes::write_ahf_of_rockstar(dir.path(), "snap_005.z0.000");
+    let url = |k: usize| format!("/v1/simulations/{sim}/snapshots/ahf?part={k}&parts=2");
+    // The particles file first, as part 0: the parts are told apart by content, not order.
+    let first = client.put(&url(0), &alice, &std::fs::read(&particles).unwrap());
+    assert_eq!(first.status, 201, "{}", first.body);
+    // One file alone is no whole catalogue; a single-part AHF upload is refused.
+    let alone = client.put(
+        &format!("/v1/simulations/{sim}/snapshots/ahf_alone"),
+        &alice,
+        &std::fs::read(&halos).unwrap(),
+    );
+    alone.problem(422);
+    let cat = client
+        .put(&url(1), &alice, &std::fs::read(&halos).unwrap())
+        .ok(201);
+    let header = &cat["header"];
+    assert_eq!(header["format"], "ahf", "{cat}");
+    assert_eq!(
+        (
+            &header["n_groups"],
+            &header["n_subhaloes"],
+            &header["num_files"]
+        ),
+        (&json!(106), &json!(7), &json!(2)),
+        "{cat}"
+    );
+    // The files hold no time (the upload has no names), nor a box.
+    assert!(
+        header["scale_factor"].is_null() && header["box_file_units"].is_null(),
+        "{cat}"
+    );
+    let spec = r#"{"haloes": {"source": "catalogue", "label": "ahf", "softening": 0.011}}"#;
+    let job = result_of(&client, &alice, sim, serde_json::from_str(spec).unwrap());
+    // The same haloes as Rockstar's files give for the same membership.
+    let rockstar = upload(&client, &alice, sim, "rockstar", "rockstar/halos_005.0.bin");
+    assert_eq!(rockstar["kind"], "catalogue");
+    let spec = r#"{"haloes": {"source": "catalogue", "label": "rockstar", "softening": 0.011}}"#;
+    let reference = result_of(&client, &alice, sim, serde_json::from_str(spec).unwrap());
+    assert_eq!(job["haloes"], reference["haloes"]);
+    assert_eq!(job["haloes"].as_array().unwrap().len(), 33);
+    server.terminate();
+}
