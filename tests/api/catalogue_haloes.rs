@@ -695,3 +695,77 @@ fn ahf_haloes_of_rockstars_membership_are_rockstars_end_to_end() {
     let msg = failure(&["haloes", &snap, "--catalogue", halos.to_str().unwrap()]);
     assert!(msg.contains("snap_005.z0.000.AHF_particles"), "{msg}");
 }
+
+/// The fixture's Rockstar file split into chunks `halos_005.<k>.bin` in `dir`, `k` in `chunks`
+/// (the haloes dealt out in turn, each chunk's header, `p_start`s and IDs its own).
+fn write_rockstar_chunks(dir: &Path, n: usize, chunks: &[usize]) {
+    let b = std::fs::read(fixture("rockstar/halos_005.0.bin")).unwrap();
+    let int = |at: usize| i64::from_le_bytes(b[at..at + 8].try_into().unwrap());
+    let halos = int(64) as usize;
+    let ids_at = 256 + 264 * halos;
+    for &k in chunks {
+        let mut head = b[..256].to_vec();
+        let mut records = Vec::new();
+        let mut ids = Vec::new();
+        for i in (k..halos).step_by(n) {
+            let rec = &b[256 + 264 * i..256 + 264 * (i + 1)];
+            let (num_p, start) = (int(256 + 264 * i + 200), int(256 + 264 * i + 216));
+            let mut rec = rec.to_vec();
+            rec[216..224].copy_from_slice(&((ids.len() / 8) as i64).to_le_bytes());
+            records.extend_from_slice(&rec);
+            let from = ids_at + 8 * start as usize;
+            ids.extend_from_slice(&b[from..from + 8 * num_p as usize]);
+        }
+        head[16..24].copy_from_slice(&(k as i64).to_le_bytes());
+        head[64..72].copy_from_slice(&((records.len() / 264) as i64).to_le_bytes());
+        head[72..80].copy_from_slice(&((ids.len() / 8) as i64).to_le_bytes());
+        let out = [head, records, ids].concat();
+        std::fs::write(dir.join(format!("halos_005.{k}.bin")), out).unwrap();
+    }
+}
+
+#[test]
+fn a_rockstar_set_is_every_chunk_beside_the_one_named_and_a_missing_one_is_named() {
+    let dir = tempfile::tempdir().unwrap();
+    write_rockstar_chunks(dir.path(), 3, &[0, 1, 2]);
+    let chunk = |k: usize| dir.path().join(format!("halos_005.{k}.bin"));
+    // Named by any chunk, the set is all three: the fixture's haloes, found the same.
+    let v = ok_json(&["inspect", chunk(1).to_str().unwrap()]);
+    assert_eq!(
+        (
+            &v["format"],
+            &v["num_files"],
+            &v["n_groups"],
+            &v["n_subhaloes"],
+            &v["n_ids"]
+        ),
+        (
+            &json!("rockstar"),
+            &json!(3),
+            &json!(106),
+            &json!(7),
+            &json!(12_367)
+        ),
+        "{v}"
+    );
+    let snap = path("format1/snapshot_005");
+    let sets = |cat: &str| {
+        let mut args = vec!["haloes", snap.as_str(), "--catalogue", cat];
+        args.extend(ALL_MEMBERS);
+        // The chunks deal the haloes out in another order: compare the hosts as a set.
+        member_sets(&ok_json(&args))
+            .into_iter()
+            .collect::<BTreeSet<_>>()
+    };
+    assert_eq!(
+        sets(chunk(2).to_str().unwrap()),
+        sets(&path("rockstar/halos_005.0.bin"))
+    );
+    // A chunk missing inside the set is named.
+    std::fs::remove_file(chunk(1)).unwrap();
+    let msg = failure(&["inspect", chunk(2).to_str().unwrap()]);
+    assert!(
+        msg.contains("chunk 1") && msg.contains("halos_005.1.bin"),
+        "{msg}"
+    );
+}
