@@ -3,6 +3,7 @@ against the JSON routes they come from, and its failures."""
 
 from __future__ import annotations
 
+import io
 import json
 import shutil
 import struct
@@ -318,12 +319,19 @@ def test_haloes_walk_every_page_and_split_vectors(client: Client, finished_job: 
     assert labels == ["z0", "z50"]
     for label in labels:
         for axis in "xyz":
-            assert f"l_true.{label}_{axis}" in haloes.columns
-            assert f"x.{label}_{axis}" in haloes.columns
+            assert f"l_true/{label}_{axis}" in haloes.columns
+            assert f"x/{label}_{axis}" in haloes.columns
     first = items[0]
     assert haloes.loc[0, "q_bar_y"] == pytest.approx(first["q_bar"][1])
-    assert haloes.loc[0, "l_true.z0_z"] == pytest.approx(first["l_true"]["z0"][2])
+    assert haloes.loc[0, "l_true/z0_z"] == pytest.approx(first["l_true"]["z0"][2])
     assert haloes.loc[0, "mass"] == pytest.approx(first["mass"])
+    # The columns are the server's own CSV's, names and values: one vocabulary.
+    csv = client.session.get(client.url + f"/v1/jobs/{job}/haloes", params={"format": "csv"})
+    csv.raise_for_status()
+    served = pd.read_csv(io.StringIO(csv.text))
+    assert sorted(served.columns) == sorted(haloes.columns)
+    for column in served.columns:
+        assert served[column].tolist() == pytest.approx(haloes[column].tolist(), nan_ok=True)
     # The particle-count filter is the server's.
     least = int(haloes["n_bound"].max())
     big = client.haloes(job, min_particles=least)

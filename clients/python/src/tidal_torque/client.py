@@ -500,11 +500,11 @@ class Client:
     ) -> pd.DataFrame:
         """Every halo of the job's result, one row each, every page of ``/haloes`` read.
 
-        Columns are the record's fields, flattened: nested objects joined with ``.``
-        (``ratio_ic.tophat``, ``ratio_select.tophat.t0``) and 3-vectors split into ``_x``,
-        ``_y``, ``_z``: ``q_bar_x`` (the Lagrangian centre, comoving Mpc/h), ``x.z0_x`` (the
-        centre of mass at snapshot ``z0``, comoving Mpc/h), ``l_true.z0_x`` (the true angular
-        momentum at ``z0``), ``l_model.tophat_x`` (the TTT angular momentum at the initial time
+        Columns are the record's fields, flattened: nested objects joined with ``/``
+        (``ratio_ic/tophat``, ``ratio_select/tophat/t0``) and 3-vectors split into ``_x``,
+        ``_y``, ``_z``: ``q_bar_x`` (the Lagrangian centre, comoving Mpc/h), ``x/z0_x`` (the
+        centre of mass at snapshot ``z0``, comoving Mpc/h), ``l_true/z0_x`` (the true angular
+        momentum at ``z0``), ``l_model/tophat_x`` (the TTT angular momentum at the initial time
         by shear method). ``mass`` is the bound mass in M☉/h; ``n_fof`` and ``n_bound``
         particle counts.
 

@@ -53,15 +53,15 @@ def table_frame(tables: dict[str, list[dict[str, Any]]]) -> pd.DataFrame:
 
 
 def flatten_halo(record: dict[str, Any]) -> dict[str, Any]:
-    """One halo record as flat columns: nested objects joined with ``.`` (``l_true.z0``,
-    ``ratio_select.tophat.t0``), and every 3-vector split into ``_x``, ``_y``, ``_z``
-    (``q_bar_x``, ``l_true.z0_x``)."""
+    """One halo record as flat columns: nested objects joined with ``/`` (``l_true/z0``,
+    ``ratio_select/tophat/t0``), and every 3-vector split into ``_x``, ``_y``, ``_z``
+    (``q_bar_x``, ``l_true/z0_x``)."""
     flat: dict[str, Any] = {}
 
     def walk(prefix: str, value: Any) -> None:
         if isinstance(value, dict):
             for k, v in value.items():
-                walk(f"{prefix}.{k}" if prefix else str(k), v)
+                walk(f"{prefix}/{k}" if prefix else str(k), v)
         elif (
             isinstance(value, list)
             and len(value) == 3
