@@ -107,11 +107,13 @@ pub enum RemoteCommand {
         job: i64,
     },
     /// Print any part of a job as JSON: `result`, `tables/amplitude`,
-    /// `correlations?variant=true_ic`, `haloes?limit=10`, … (empty: the job itself).
+    /// `correlations?variant=true_ic`, `haloes?limit=10`, … (none: the job itself), or as CSV
+    /// with `?format=csv` (`tables/amplitude?format=csv`).
     Get {
         /// The job's id.
         job: i64,
-        /// The route under /v1/jobs/{job}/.
+        /// The route under /v1/jobs/{job}/ (default: the job itself).
+        #[arg(default_value = "")]
         path: String,
     },
     /// Save every figure the job's document can draw as DIR/{name}.svg.
@@ -206,8 +208,10 @@ pub fn run_remote(args: &RemoteArgs) -> Result<()> {
             };
             let text = remote.get_text(&route, true)?;
             // Verbatim, so `get 3 result` is byte for byte the document.
-            serde_json::from_str::<serde::de::IgnoredAny>(&text)
-                .with_context(|| format!("{route} did not answer JSON"))?;
+            if !route.contains("format=csv") {
+                serde_json::from_str::<serde::de::IgnoredAny>(&text)
+                    .with_context(|| format!("{route} did not answer JSON"))?;
+            }
             super::print_text(&if text.ends_with('\n') {
                 text
             } else {

@@ -11,6 +11,7 @@ mod figures;
 mod hdf5;
 mod in_place;
 mod python_client;
+mod readme;
 mod remote;
 mod service;
 mod service_catalogues;

@@ -187,7 +187,12 @@ fn the_whole_flow_gives_what_ttt_analyze_gives() {
     assert_eq!(text(&tables.stdout), text(&reference.stdout));
 
     // `get`: the server's answer, verbatim.
-    for path in ["tables/amplitude", "correlations?variant=true_ic", "result"] {
+    for path in [
+        "tables/amplitude",
+        "correlations?variant=true_ic",
+        "result",
+        "tables/angle?format=csv",
+    ] {
         let got = ok(env_remote().args(["get", &job_id, path]));
         let direct = client.get(&format!("/v1/jobs/{job_id}/{path}"), Some(&alice));
         assert_eq!(direct.status, 200, "{path}");
@@ -199,6 +204,10 @@ fn the_whole_flow_gives_what_ttt_analyze_gives() {
     }
     let got = json(&ok(env_remote().args(["get", &job_id, ""])));
     assert_eq!(got["status"], "succeeded");
+    // With no path at all: the job, as documented.
+    let got = json(&ok(env_remote().args(["get", &job_id])));
+    assert_eq!(got["status"], "succeeded");
+    assert_eq!(got["id"].to_string(), job_id);
 
     // Figures: every one the job lists is saved as the server serves it.
     let figures = dir.path().join("figures");
