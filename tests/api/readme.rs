@@ -54,7 +54,7 @@ fn ttt_invocations(block: &str) -> Vec<Vec<String>> {
             None if line.trim_start().starts_with('#') => "",
             None => line,
         };
-        for segment in code.split(|c| matches!(c, ';' | '|' | '&' | '(' | ')' | '`')) {
+        for segment in code.split([';', '|', '&', '(', ')', '`']) {
             let words: Vec<&str> = segment.split_whitespace().collect();
             if let Some(at) = words.iter().position(|w| *w == "ttt") {
                 out.push(words[at + 1..].iter().map(|w| (*w).to_string()).collect());
