@@ -2,7 +2,9 @@
 
 use serde_json::Value;
 
-use super::plot::{Axis, Chart, Datum, LegendEntry, Mark, Panel, Role, Scale, Series, Style};
+use super::plot::{
+    Axis, Chart, Datum, LegendEntry, Mark, Panel, Role, Scale, Series, Stands, Style,
+};
 use super::{Doc, FigureError, FigureInfo, Sample, Variants, num, short, text};
 
 /// Points of each drawn curve across 0 ≤ t/t_sel ≤ 1.
@@ -173,9 +175,24 @@ fn mean_legend(docs: &[Doc<'_>], references: Vec<LegendEntry>) -> Vec<LegendEntr
     )
 }
 
-fn legend_line(doc: &Doc<'_>, text: &str, dash: Option<&'static str>) -> LegendEntry {
+/// What the legend entry of `doc`'s reference curve `variant` stands for.
+fn stands_for(doc: &Doc<'_>, variant: &str) -> Stands {
+    Stands::Reference {
+        document: doc.label.to_string(),
+        variant: variant.into(),
+    }
+}
+
+/// The legend entry of a reference curve of `doc`.
+fn legend_line(
+    doc: &Doc<'_>,
+    text: &str,
+    dash: Option<&'static str>,
+    stands: Stands,
+) -> LegendEntry {
     LegendEntry {
         label: doc.prefixed(text),
+        stands,
         style: Style::reference(Style::document_colour(doc.index, doc.count), dash),
         line: true,
         marker: false,
@@ -204,7 +221,12 @@ pub(super) fn amplitude(info: &FigureInfo, docs: &[Doc<'_>]) -> Result<Chart, Fi
                 ));
             }
         }
-        references.push(legend_line(doc, "mean at t_sel", Some("1 3")));
+        references.push(legend_line(
+            doc,
+            "mean at t_sel",
+            Some("1 3"),
+            stands_for(doc, "mean-at-selection"),
+        ));
         if let Some(growth) = Growth::new(points) {
             let (stop, description) = stopping_epoch(doc);
             let t_start = growth.0[0].0;
@@ -217,7 +239,12 @@ pub(super) fn amplitude(info: &FigureInfo, docs: &[Doc<'_>]) -> Result<Chart, Fi
                 curve(t_start, |t| g(t) / g_sel),
             ));
             bottom.push(reference(doc, "linear-ttt", None, curve(t_start, g)));
-            references.push(legend_line(doc, &description, None));
+            references.push(legend_line(
+                doc,
+                &description,
+                None,
+                stands_for(doc, "linear-ttt"),
+            ));
         }
         top.push(mean_series(doc, to_select, docs.len()));
         bottom.push(mean_series(doc, to_ic, docs.len()));
@@ -282,6 +309,8 @@ pub(super) fn direction(info: &FigureInfo, docs: &[Doc<'_>]) -> Result<Chart, Fi
                 doc,
                 &format!("fit {}° (1 − t/t_sel)^{}", short(a), short(alpha)),
                 Some("6 4"),
+                // Each fit is drawn in one panel only, both under the variant `fit`.
+                Stands::Panel(0),
             ));
         }
         if let Some((a, beta)) = fit("angle_to_ic_fit") {
@@ -295,6 +324,7 @@ pub(super) fn direction(info: &FigureInfo, docs: &[Doc<'_>]) -> Result<Chart, Fi
                 doc,
                 &format!("fit {}° (t/t_sel)^{}", short(a), short(beta)),
                 Some("6 4"),
+                Stands::Panel(1),
             ));
         }
         top.push(mean_series(doc, to_select, docs.len()));

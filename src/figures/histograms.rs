@@ -4,7 +4,7 @@
 use serde_json::Value;
 use ttt_core::analysis::spec::ShearMethod;
 
-use super::plot::{Axis, LegendEntry, Mark, Panel, Role, Scale, Series, Style};
+use super::plot::{Axis, LegendEntry, Mark, Panel, Role, Scale, Series, Stands, Style};
 use super::{Doc, FigureError, FigureInfo, Sample, Variants, num, short, text};
 
 /// Points of the smooth random-orientation curve across 0–180°.
@@ -314,6 +314,10 @@ pub(super) fn chart(
     let references = if any_angle {
         vec![LegendEntry {
             label: "random orientations (∝ sin θ)".into(),
+            stands: Stands::Reference {
+                document: String::new(),
+                variant: "random".into(),
+            },
             style: Style::reference("#000000", Some("6 4")),
             line: true,
             marker: false,

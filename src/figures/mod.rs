@@ -19,7 +19,7 @@ pub use plot::escape;
 
 use serde_json::Value;
 
-use plot::{Chart, LegendEntry, Series, Style};
+use plot::{Chart, LegendEntry, Series, Stands, Style};
 
 /// One figure the module can draw.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -260,7 +260,8 @@ struct Sample {
 
 /// The legend: with several documents one colour entry per document, then one grey entry per
 /// variant for its pattern and marker; with one document one coloured entry per variant.
-/// Reference curves follow with their own styles.
+/// Reference curves follow with their own styles. Each panel's legend lists only the entries
+/// of what it draws.
 fn legend(
     docs: &[Doc<'_>],
     variants: &Variants,
@@ -272,6 +273,7 @@ fn legend(
         for doc in docs {
             entries.push(LegendEntry {
                 label: doc.label.to_string(),
+                stands: Stands::Document(doc.label.to_string()),
                 style: Style {
                     width: 4.0,
                     dash: None,
@@ -282,13 +284,14 @@ fn legend(
             });
         }
     }
-    for (i, (_, label)) in variants.0.iter().enumerate() {
+    for (i, (key, label)) in variants.0.iter().enumerate() {
         let mut style = Style::of(0, i, 1);
         if docs.len() > 1 {
             style.colour = "#555555";
         }
         entries.push(LegendEntry {
             label: label.clone(),
+            stands: Stands::Variant(key.clone()),
             style,
             line: sample.line,
             marker: sample.marker,

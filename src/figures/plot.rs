@@ -1,5 +1,10 @@
 //! A small SVG plotter: stacked panels with linear or logarithmic axes, step histograms,
-//! polylines, markers with error bars and a legend.
+//! polylines, markers with error bars and, beside each panel, a legend of what that panel
+//! draws.
+//!
+//! The fonts are sized for the figure shown at its natural width (the dashboard's one figure
+//! per row): no label is under 12 px there, so a page that shrinks a figure to 90 % still
+//! shows every label at 11 px or more.
 //!
 //! Hand-made rather than a plotting crate so that the output needs no font files (text is left
 //! to the viewer's `sans-serif`), is byte-for-byte deterministic, and carries the axis transform
@@ -9,7 +14,11 @@
 use std::fmt::Write as _;
 
 /// Width of the whole figure, px.
-const WIDTH: f64 = 1000.0;
+const WIDTH: f64 = 1060.0;
+/// Font size of tick labels, axis labels and the legend, px; the smallest text drawn.
+const FONT_SIZE: f64 = 13.0;
+/// Font size of the notes under the legend, px.
+const NOTE_SIZE: f64 = 12.0;
 /// Left edge and width of every panel's plot area, px.
 const PLOT_LEFT: f64 = 80.0;
 const PLOT_WIDTH: f64 = 500.0;
@@ -22,7 +31,7 @@ const FIRST_TOP: f64 = 75.0;
 /// Left edge of the legend column, px.
 const LEGEND_LEFT: f64 = 610.0;
 /// Height of one legend line, px.
-const LEGEND_LINE: f64 = 18.0;
+const LEGEND_LINE: f64 = 20.0;
 
 /// Colour-blind-safe colours (Okabe & Ito), dark enough on white.
 const PALETTE: [&str; 7] = [
@@ -392,6 +401,51 @@ impl Role {
     }
 }
 
+/// The series a legend entry stands for, so that a panel's legend lists only what the panel
+/// draws.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(crate) enum Stands {
+    /// Every series of this document (its colour, when several documents share a figure).
+    Document(String),
+    /// The data and model series of this variant, of any document.
+    Variant(String),
+    /// The reference curves of this document (empty for those of none) and variant.
+    Reference { document: String, variant: String },
+    /// Something drawn in the panel of this index only.
+    Panel(usize),
+}
+
+impl Stands {
+    /// Whether the entry belongs in the legend of panel `index`.
+    fn shown_in(&self, index: usize, panel: &Panel) -> bool {
+        let any = |f: &dyn Fn(&Series) -> bool| panel.series.iter().any(f);
+        match self {
+            Stands::Document(document) => any(&|s| &s.document == document),
+            Stands::Variant(variant) => {
+                any(&|s| s.role != Role::Reference && &s.variant == variant)
+            }
+            Stands::Reference { document, variant } => any(&|s| {
+                s.role == Role::Reference && &s.document == document && &s.variant == variant
+            }),
+            Stands::Panel(i) => *i == index,
+        }
+    }
+
+    /// The `data-` attribute that says so in the SVG.
+    fn attribute(&self) -> String {
+        match self {
+            Stands::Document(d) => format!(r#" data-document="{}""#, escape(d)),
+            Stands::Variant(v) => format!(r#" data-variant="{}""#, escape(v)),
+            Stands::Reference { document, variant } => format!(
+                r#" data-reference="{}" data-document="{}""#,
+                escape(variant),
+                escape(document)
+            ),
+            Stands::Panel(i) => format!(r#" data-panel="{i}""#),
+        }
+    }
+}
+
 /// One drawn series.
 #[derive(Debug, Clone)]
 pub(crate) struct Series {
@@ -419,6 +473,8 @@ pub(crate) struct Panel {
 #[derive(Debug, Clone)]
 pub(crate) struct LegendEntry {
     pub label: String,
+    /// What it stands for: the panels whose legend lists it.
+    pub stands: Stands,
     pub style: Style,
     pub line: bool,
     pub marker: bool,
@@ -430,8 +486,9 @@ pub(crate) struct Chart {
     pub name: String,
     pub title: String,
     pub panels: Vec<Panel>,
+    /// Every entry any panel's legend may list; each panel lists those its series stand for.
     pub legend: Vec<LegendEntry>,
-    /// Lines of explanation under the legend.
+    /// Lines of explanation under the first panel's legend, for the whole figure.
     pub notes: Vec<String>,
 }
 
@@ -482,15 +539,22 @@ impl Frame<'_> {
 impl Chart {
     /// The complete standalone SVG document.
     pub fn to_svg(&self) -> String {
-        let legend_bottom =
-            FIRST_TOP + LEGEND_LINE * (self.legend.len() + self.notes.len() + 1) as f64 + 10.0;
+        let legends = self.legends();
+        let legend_bottom = legends.last().map_or(FIRST_TOP, |(top, entries)| {
+            let notes = if legends.len() == 1 {
+                self.notes.len()
+            } else {
+                0
+            };
+            top + LEGEND_LINE * (entries.len() + notes + 1) as f64 + 10.0
+        });
         let panels_bottom = FIRST_TOP + PANEL_STRIDE * self.panels.len() as f64 - 20.0;
         let height = panels_bottom.max(legend_bottom).ceil();
         let mut s = String::new();
         let _ = write!(
             s,
             r#"<?xml version="1.0" encoding="UTF-8"?>
-<svg xmlns="http://www.w3.org/2000/svg" width="{WIDTH}" height="{height}" viewBox="0 0 {WIDTH} {height}" font-family="sans-serif" font-size="12" data-figure="{}">
+<svg xmlns="http://www.w3.org/2000/svg" width="{WIDTH}" height="{height}" viewBox="0 0 {WIDTH} {height}" font-family="sans-serif" font-size="{FONT_SIZE}" data-figure="{}">
 <title>{}</title>
 <defs>{MARKER_DEFS}"#,
             escape(&self.name),
@@ -507,59 +571,83 @@ impl Chart {
         let _ = writeln!(
             s,
             r#"<rect width="{WIDTH}" height="{height}" fill="white"/>
-<text class="title" x="{}" y="24" text-anchor="middle" font-size="15" font-weight="bold">{}</text>"#,
+<text class="title" x="{}" y="24" text-anchor="middle" font-size="17" font-weight="bold">{}</text>"#,
             WIDTH / 2.0,
             escape(&self.title)
         );
         for (i, panel) in self.panels.iter().enumerate() {
             panel_svg(&mut s, i, panel);
         }
-        self.legend_svg(&mut s);
+        for (i, (top, entries)) in legends.iter().enumerate() {
+            let notes: &[String] = if i == 0 { &self.notes } else { &[] };
+            legend_svg(&mut s, i, *top, entries, notes);
+        }
         s.push_str("</svg>\n");
         s
     }
 
-    fn legend_svg(&self, s: &mut String) {
-        s.push_str(r#"<g class="legend">"#);
-        s.push('\n');
-        for (i, entry) in self.legend.iter().enumerate() {
-            let y = FIRST_TOP + LEGEND_LINE * i as f64;
-            let (x0, x1) = (LEGEND_LEFT, LEGEND_LEFT + 34.0);
+    /// Each panel's legend: its top and the entries of what the panel draws. A legend starts
+    /// level with its panel, or below the one before (and the first one's notes) if that is
+    /// longer than its panel.
+    fn legends(&self) -> Vec<(f64, Vec<&LegendEntry>)> {
+        let mut out: Vec<(f64, Vec<&LegendEntry>)> = Vec::new();
+        for (i, panel) in self.panels.iter().enumerate() {
+            let entries: Vec<&LegendEntry> = self
+                .legend
+                .iter()
+                .filter(|e| e.stands.shown_in(i, panel))
+                .collect();
+            let below = out.last().map_or(FIRST_TOP, |(top, previous)| {
+                let notes = if i == 1 { self.notes.len() } else { 0 };
+                top + LEGEND_LINE * (previous.len() + notes + 1) as f64 + 10.0
+            });
+            out.push(((FIRST_TOP + PANEL_STRIDE * i as f64).max(below), entries));
+        }
+        out
+    }
+}
+
+/// One panel's legend from `top`, with `notes` under it.
+fn legend_svg(s: &mut String, panel: usize, top: f64, entries: &[&LegendEntry], notes: &[String]) {
+    let _ = writeln!(s, r#"<g class="legend" data-panel="{panel}">"#);
+    for (i, entry) in entries.iter().enumerate() {
+        let y = top + LEGEND_LINE * i as f64;
+        let (x0, x1) = (LEGEND_LEFT, LEGEND_LEFT + 34.0);
+        let _ = write!(
+            s,
+            r#"<g class="legend-entry" data-label="{}"{}>"#,
+            escape(&entry.label),
+            entry.stands.attribute()
+        );
+        if entry.line {
+            let _ = write!(s, r#"<path d="M{x0},{y}H{x1}" {}/>"#, entry.style.stroke());
+        }
+        if entry.marker {
             let _ = write!(
                 s,
-                r#"<g class="legend-entry" data-label="{}">"#,
-                escape(&entry.label)
-            );
-            if entry.line {
-                let _ = write!(s, r#"<path d="M{x0},{y}H{x1}" {}/>"#, entry.style.stroke());
-            }
-            if entry.marker {
-                let _ = write!(
-                    s,
-                    r##"<use href="#{}" x="{}" y="{y}" color="{}"/>"##,
-                    entry.style.marker.id(),
-                    (x0 + x1) / 2.0,
-                    entry.style.colour
-                );
-            }
-            let _ = writeln!(
-                s,
-                r#"<text x="{}" y="{}">{}</text></g>"#,
-                x1 + 8.0,
-                y + 4.0,
-                escape(&entry.label)
+                r##"<use href="#{}" x="{}" y="{y}" color="{}"/>"##,
+                entry.style.marker.id(),
+                (x0 + x1) / 2.0,
+                entry.style.colour
             );
         }
-        for (i, note) in self.notes.iter().enumerate() {
-            let y = FIRST_TOP + LEGEND_LINE * (self.legend.len() + i) as f64 + 12.0;
-            let _ = writeln!(
-                s,
-                r##"<text class="note" x="{LEGEND_LEFT}" y="{y}" font-size="11" fill="#444444">{}</text>"##,
-                escape(note)
-            );
-        }
-        s.push_str("</g>\n");
+        let _ = writeln!(
+            s,
+            r#"<text x="{}" y="{}">{}</text></g>"#,
+            x1 + 8.0,
+            y + 4.0,
+            escape(&entry.label)
+        );
     }
+    for (i, note) in notes.iter().enumerate() {
+        let y = top + LEGEND_LINE * (entries.len() + i) as f64 + 12.0;
+        let _ = writeln!(
+            s,
+            r##"<text class="note" x="{LEGEND_LEFT}" y="{y}" font-size="{NOTE_SIZE}" fill="#444444">{}</text>"##,
+            escape(note)
+        );
+    }
+    s.push_str("</g>\n");
 }
 
 fn panel_svg(s: &mut String, index: usize, panel: &Panel) {
@@ -584,7 +672,7 @@ fn panel_svg(s: &mut String, index: usize, panel: &Panel) {
     );
     let _ = writeln!(
         s,
-        r#"<text class="panel-title" x="{}" y="{}" text-anchor="middle" font-size="13">{}</text>"#,
+        r#"<text class="panel-title" x="{}" y="{}" text-anchor="middle" font-size="14">{}</text>"#,
         PLOT_LEFT + PLOT_WIDTH / 2.0,
         top - 10.0,
         escape(&panel.title)
@@ -746,6 +834,124 @@ mod tests {
         assert_eq!((axis.min, axis.max), (0.2, 20.0));
         let labels: Vec<String> = axis.ticks().into_iter().map(|t| t.1).collect();
         assert_eq!(labels, ["0.2", "0.5", "1", "2", "5", "10", "20"]);
+    }
+
+    fn series(role: Role, document: &str, variant: &str) -> Series {
+        Series {
+            role,
+            document: document.into(),
+            variant: variant.into(),
+            style: Style::of(0, 0, 1),
+            mark: Mark::Line(vec![(0.0, 0.0), (1.0, 1.0)]),
+        }
+    }
+
+    fn entry(label: &str, stands: Stands) -> LegendEntry {
+        LegendEntry {
+            label: label.into(),
+            stands,
+            style: Style::of(0, 0, 1),
+            line: true,
+            marker: false,
+        }
+    }
+
+    #[test]
+    fn each_panels_legend_lists_only_what_that_panel_draws() {
+        let panel = |series: Vec<Series>| Panel {
+            title: "p".into(),
+            x: Axis::fixed("x", Scale::Linear, 0.0, 1.0),
+            y: Axis::fixed("y", Scale::Linear, 0.0, 1.0),
+            series,
+            guides: Vec::new(),
+        };
+        let chart = Chart {
+            name: "test".into(),
+            title: "Test".into(),
+            panels: vec![
+                panel(vec![
+                    series(Role::Data, "job 1", "a"),
+                    series(Role::Data, "job 1", "b"),
+                ]),
+                panel(vec![
+                    series(Role::Data, "job 2", "b"),
+                    series(Role::Model, "job 2", "c"),
+                    series(Role::Reference, "", "random"),
+                ]),
+            ],
+            legend: vec![
+                entry("job 1", Stands::Document("job 1".into())),
+                entry("job 2", Stands::Document("job 2".into())),
+                entry("A", Stands::Variant("a".into())),
+                entry("B", Stands::Variant("b".into())),
+                entry("C", Stands::Variant("c".into())),
+                // A reference curve of that name, but of another document: not drawn.
+                entry(
+                    "job 1 random",
+                    Stands::Reference {
+                        document: "job 1".into(),
+                        variant: "random".into(),
+                    },
+                ),
+                entry(
+                    "random",
+                    Stands::Reference {
+                        document: String::new(),
+                        variant: "random".into(),
+                    },
+                ),
+                entry("fit below", Stands::Panel(1)),
+            ],
+            notes: vec!["a note".into()],
+        };
+        let labels: Vec<Vec<&str>> = chart
+            .legends()
+            .iter()
+            .map(|(_, entries)| entries.iter().map(|e| e.label.as_str()).collect())
+            .collect();
+        assert_eq!(
+            labels,
+            [
+                vec!["job 1", "A", "B"],
+                vec!["job 2", "B", "C", "random", "fit below"]
+            ]
+        );
+        let svg = chart.to_svg();
+        assert_eq!(svg.matches(r#"<g class="legend" data-panel="#).count(), 2);
+        assert_eq!(svg.matches(r#"class="note""#).count(), 1);
+        // The second legend starts level with its panel, below the first legend and its note.
+        let tops: Vec<f64> = chart.legends().iter().map(|(top, _)| *top).collect();
+        assert_eq!(tops, [FIRST_TOP, FIRST_TOP + PANEL_STRIDE]);
+    }
+
+    #[test]
+    fn a_long_legend_pushes_the_next_one_down_and_the_figure_grows() {
+        let panel = Panel {
+            title: "p".into(),
+            x: Axis::fixed("x", Scale::Linear, 0.0, 1.0),
+            y: Axis::fixed("y", Scale::Linear, 0.0, 1.0),
+            series: vec![series(Role::Data, "", "a")],
+            guides: Vec::new(),
+        };
+        let legend: Vec<LegendEntry> = (0..30)
+            .map(|i| entry(&format!("entry {i}"), Stands::Variant("a".into())))
+            .collect();
+        let chart = Chart {
+            name: "test".into(),
+            title: "Test".into(),
+            panels: vec![panel.clone(), panel],
+            legend,
+            notes: Vec::new(),
+        };
+        let legends = chart.legends();
+        let first_bottom = FIRST_TOP + LEGEND_LINE * 30.0;
+        assert!(legends[1].0 > first_bottom, "{}", legends[1].0);
+        let svg = chart.to_svg();
+        let height = legends[1].0 + LEGEND_LINE * 30.0;
+        assert!(svg.contains(&format!(
+            r#"height="{}""#,
+            (height + LEGEND_LINE + 10.0).ceil()
+        )));
     }
 
     #[test]

@@ -30,6 +30,7 @@ use axum::http::{HeaderMap, HeaderValue, StatusCode, Uri, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use serde::Deserialize;
+use serde_json::Value;
 use ttt_core::analysis::AnalysisResult;
 
 use super::AppState;
@@ -353,6 +354,71 @@ fn not_found(caller: &Caller, what: &str) -> Response {
     page(StatusCode::NOT_FOUND, "Not found", Some(caller), &body)
 }
 
+/// The most characters of a spec summary shown in a table; the whole spec is one click away.
+const SUMMARY_CHARS: usize = 140;
+
+/// A job's spec in one line: "paper defaults" for `{}`, else one phrase per section set, as
+/// `haloes: source=catalogue · stopping: rule=turnaround, rule=first_axis · shear_methods:
+/// tophat`, a nested section in parentheses.
+pub fn spec_summary(spec: &Value) -> String {
+    match spec {
+        Value::Object(sections) if sections.is_empty() => "paper defaults".into(),
+        Value::Object(sections) => sections
+            .iter()
+            .map(|(key, value)| format!("{key}: {}", phrase(value)))
+            .collect::<Vec<_>>()
+            .join(" · "),
+        other => phrase(other),
+    }
+}
+
+/// One value of a spec as short `key=value` phrases.
+fn phrase(value: &Value) -> String {
+    match value {
+        Value::Null => "none".into(),
+        Value::String(s) => s.clone(),
+        Value::Array(items) => items.iter().map(phrase).collect::<Vec<_>>().join(", "),
+        Value::Object(fields) if fields.is_empty() => "defaults".into(),
+        Value::Object(fields) => fields
+            .iter()
+            .map(|(key, v)| match v {
+                Value::Object(_) | Value::Array(_) => format!("{key}=({})", phrase(v)),
+                _ => format!("{key}={}", phrase(v)),
+            })
+            .collect::<Vec<_>>()
+            .join(" "),
+        other => other.to_string(),
+    }
+}
+
+/// The spec as its summary (cut to [`SUMMARY_CHARS`]) that opens to the whole JSON.
+fn spec_html(spec: &Value) -> String {
+    let summary = spec_summary(spec);
+    let shown: String = if summary.chars().count() > SUMMARY_CHARS {
+        summary
+            .chars()
+            .take(SUMMARY_CHARS - 1)
+            .chain(['…'])
+            .collect()
+    } else {
+        summary
+    };
+    let json = serde_json::to_string_pretty(spec).unwrap_or_else(|_| spec.to_string());
+    format!(
+        r#"<details class="spec"><summary>{}</summary><pre>{}</pre></details>"#,
+        esc(&shown),
+        esc(&json)
+    )
+}
+
+/// A simulation as its name and id, or its id alone when the name is not known here.
+fn simulation_html(id: i64, name: Option<&str>) -> String {
+    match name {
+        Some(name) => format!(r#"{} <span class="note">#{id}</span>"#, esc(name)),
+        None => format!("simulation {id}"),
+    }
+}
+
 fn progress_cell(job: &Job) -> String {
     let fraction = job
         .fraction
@@ -417,13 +483,19 @@ async fn overview(state: &AppState, caller: &Caller) -> Result<String, ApiError>
         };
         let _ = writeln!(
             body,
-            r#"<tr data-job="{id}" data-status="{status}"><td>{pick}</td><td><a href="/jobs/{id}">job {id}</a></td><td>{sim}</td><td class="status status-{status}">{status}</td>{progress}<td>{created}</td><td><code>{spec}</code></td></tr>"#,
+            r#"<tr data-job="{id}" data-status="{status}"><td>{pick}</td><td><a href="/jobs/{id}">job {id}</a></td><td>{sim}</td><td class="status status-{status}">{status}</td>{progress}<td>{created}</td><td class="spec">{spec}</td></tr>"#,
             id = job.id,
             status = esc(&job.status),
-            sim = job.simulation,
+            sim = simulation_html(
+                job.simulation,
+                simulations
+                    .iter()
+                    .find(|s| s.id == job.simulation)
+                    .map(|s| s.name.as_str()),
+            ),
             progress = progress_cell(job),
             created = esc(&job.created_at),
-            spec = esc(&job.spec.to_string()),
+            spec = spec_html(&job.spec),
         );
     }
     body.push_str(
@@ -456,6 +528,10 @@ pub async fn job_page(
 
 async fn job_body(state: &AppState, caller: &Caller, job: &Job) -> Result<String, ApiError> {
     let id = job.id;
+    let simulation = state
+        .db
+        .get_simulation(caller.scope(), job.simulation)
+        .await?;
     let mut body = format!(
         r#"<h1>Job {id} <span class="status status-{status}" id="job-status" data-job="{id}" data-status="{status}">{status}</span></h1>
 <table class="facts"><tbody>
@@ -463,15 +539,15 @@ async fn job_body(state: &AppState, caller: &Caller, job: &Job) -> Result<String
 <tr><th>UWS phase</th><td>{phase}</td></tr>
 <tr><th>progress</th>{progress}</tr>
 <tr><th>attempts</th><td>{attempts}</td></tr>
-<tr><th>spec</th><td><code>{spec}</code></td></tr>
+<tr><th>spec</th><td>{spec}</td></tr>
 <tr><th>created · started · finished</th><td>{created} · {started} · {finished}</td></tr>
 "#,
         status = esc(&job.status),
-        sim = job.simulation,
+        sim = simulation_html(job.simulation, simulation.as_ref().map(|s| s.name.as_str())),
         phase = esc(job.uws_phase),
         progress = progress_cell(job),
         attempts = job.attempts,
-        spec = esc(&job.spec.to_string()),
+        spec = spec_html(&job.spec),
         created = esc(&job.created_at),
         started = esc(job.started_at.as_deref().unwrap_or("-")),
         finished = esc(job.finished_at.as_deref().unwrap_or("-")),
@@ -634,6 +710,32 @@ mod tests {
             }
         }
         same_origin(&headers, &Uri::from_static("/session")).is_ok()
+    }
+
+    #[test]
+    fn a_spec_sums_up_in_one_line_of_key_value_phrases() {
+        assert_eq!(spec_summary(&serde_json::json!({})), "paper defaults");
+        let spec = serde_json::json!({
+            "haloes": {"source": "catalogue", "label": "fof"},
+            "stopping": [{"rule": "turnaround"}, {"rule": "first_axis", "fraction": 0.5}],
+            "shear_methods": ["tophat"],
+            "cosmology": null,
+            "correlations": {"selections": [{"snapshot": "z1.2"}]},
+            "tophat": {}
+        });
+        assert_eq!(
+            spec_summary(&spec),
+            "correlations: selections=(snapshot=z1.2) · cosmology: none · \
+             haloes: label=fof source=catalogue · shear_methods: tophat · \
+             stopping: rule=turnaround, fraction=0.5 rule=first_axis · tophat: defaults"
+        );
+        // User text is escaped, and a long summary is cut with the whole JSON kept.
+        let html = spec_html(&serde_json::json!({"haloes": {"label": "<b>&".repeat(60)}}));
+        assert!(!html.contains("<b>&"), "{html}");
+        assert!(html.contains("…</summary>"), "{html}");
+        let (summary, json) = html.split_once("</summary>").unwrap();
+        assert!(summary.chars().count() < 5 * SUMMARY_CHARS, "{summary}");
+        assert_eq!(json.matches("&lt;b&gt;&amp;").count(), 60);
     }
 
     #[test]

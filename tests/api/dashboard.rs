@@ -1,7 +1,9 @@
 //! The dashboard in a real browser: headless Chromium driven through chromedriver (W3C
 //! WebDriver over HTTP) against `ttt serve` on 127.0.0.1 with a finished job on the committed
-//! GADGET-4 fixture. It signs in, opens the job, checks that the tables and every figure
-//! rendered, saves screenshots, and checks that a wrong token is refused. `.ci/run` installs
+//! GADGET-4 fixture. It signs in, checks that the overview names the simulation and sums each
+//! spec up, opens the job, checks that the tables and every figure rendered with every label
+//! readable (at least [`MIN_LABEL_PX`] CSS px, measured on the job and compare pages), saves
+//! screenshots, and checks that a wrong token is refused. `.ci/run` installs
 //! the Debian packages `chromium` and `chromium-driver` this needs.
 
 use std::path::Path;
@@ -180,6 +182,67 @@ impl Session<'_> {
         self.call("POST", &format!("/element/{element}/click"), None);
     }
 
+    /// Runs `script` as an async WebDriver script: it ends by calling `done(value)`.
+    fn script_async(&self, script: &str) -> Value {
+        self.call(
+            "POST",
+            "/execute/async",
+            Some(json!({
+                "script": format!("const done = arguments[arguments.length - 1]; {script}"),
+                "args": []
+            })),
+        )
+    }
+
+    /// For every figure image on the page, the smallest font size of any of its labels as
+    /// the page shows it, in CSS px, and that label: the figure's SVG (same origin, the
+    /// session cookie goes along) is parsed and put, hidden, at the image's rendered size,
+    /// and each `<text>` measured as its computed font size times its scale on screen.
+    fn label_sizes(&self) -> Vec<(String, f64, String)> {
+        let found = self.script_async(
+            "(async () => {
+               const out = [];
+               for (const img of document.querySelectorAll('figure img')) {
+                 const svgText = await (await fetch(img.src)).text();
+                 const svg = new DOMParser()
+                   .parseFromString(svgText, 'image/svg+xml').documentElement;
+                 const box = img.getBoundingClientRect();
+                 const holder = document.createElement('div');
+                 holder.style.position = 'absolute';
+                 holder.style.left = '0';
+                 holder.style.top = '0';
+                 holder.style.visibility = 'hidden';
+                 svg.setAttribute('width', box.width);
+                 svg.setAttribute('height', box.height);
+                 holder.appendChild(document.importNode(svg, true));
+                 document.body.appendChild(holder);
+                 let min = Infinity, label = '';
+                 for (const t of holder.querySelectorAll('text')) {
+                   if (t.textContent.trim() === '') continue;
+                   const m = t.getScreenCTM();
+                   const px = parseFloat(getComputedStyle(t).fontSize) * Math.hypot(m.a, m.b);
+                   if (px < min) { min = px; label = t.textContent; }
+                 }
+                 holder.remove();
+                 out.push([img.dataset.figure, min, label]);
+               }
+               done(out);
+             })().catch(e => done([['error', 0, String(e)]]));",
+        );
+        found
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|f| {
+                (
+                    f[0].as_str().unwrap().to_string(),
+                    f[1].as_f64().unwrap_or(0.0),
+                    f[2].as_str().unwrap_or("").to_string(),
+                )
+            })
+            .collect()
+    }
+
     /// Waits until `script` returns true.
     fn wait_for(&self, script: &str, what: &str) {
         let deadline = Instant::now() + Duration::from_secs(30);
@@ -197,6 +260,28 @@ impl Session<'_> {
         std::fs::write(path, &png).unwrap();
         png.len()
     }
+}
+
+/// The smallest size a figure's label may show at, CSS px.
+const MIN_LABEL_PX: f64 = 11.0;
+
+/// Prints the smallest label of every figure on `page` and checks that none is too small to
+/// read.
+fn check_label_sizes(page: &str, sizes: &[(String, f64, String)], n_figures: usize) {
+    assert_eq!(
+        sizes.len(),
+        n_figures,
+        "{page}: every figure measured: {sizes:?}"
+    );
+    for (figure, px, label) in sizes {
+        eprintln!("{page}: {figure}: smallest label {px:.1} px ({label:?})");
+    }
+    let (figure, px, label) = sizes.iter().min_by(|a, b| a.1.total_cmp(&b.1)).unwrap();
+    eprintln!("{page}: smallest label of all {px:.1} px in {figure}");
+    assert!(
+        *px >= MIN_LABEL_PX,
+        "{page}: figure {figure} shows {label:?} at {px:.1} px, under {MIN_LABEL_PX} px"
+    );
 }
 
 /// Standard base64 (what WebDriver screenshots are), decoded.
@@ -260,7 +345,19 @@ fn the_dashboard_signs_in_and_shows_every_table_and_figure_in_chromium() {
         .ok(202)["id"]
         .as_i64()
         .unwrap();
+    // A second job of the same spec, to compare with.
+    let other = client
+        .post_json(
+            "/v1/jobs",
+            &alice,
+            &json!({"simulation": sim, "spec": spec}),
+        )
+        .ok(202)["id"]
+        .as_i64()
+        .unwrap();
     let done = wait_finished(&client, &alice, job);
+    assert_eq!(done["status"], "succeeded", "{done}");
+    let done = wait_finished(&client, &alice, other);
     assert_eq!(done["status"], "succeeded", "{done}");
     let figures = client
         .get(&format!("/v1/jobs/{job}/figures"), Some(&alice))
@@ -304,11 +401,37 @@ fn the_dashboard_signs_in_and_shows_every_table_and_figure_in_chromium() {
         )),
         "succeeded"
     );
+    // The overview names the simulation and sums the spec up in a line, with the JSON a
+    // click away.
+    let row = |css: &str| {
+        browser
+            .script(&format!(
+                "return document.querySelector('tr[data-job=\"{job}\"] {css}').textContent"
+            ))
+            .as_str()
+            .unwrap()
+            .to_string()
+    };
+    assert!(
+        row("td:nth-child(3)").contains("tcdm-32"),
+        "{}",
+        row("td:nth-child(3)")
+    );
+    let summary = row("details.spec summary");
+    for phrase in [
+        "haloes: softening=0.011",
+        "correlations: selections=(min_particles=10 snapshot=z1.2)",
+    ] {
+        assert!(summary.contains(phrase), "{phrase} in {summary}");
+    }
+    assert!(!summary.contains('{'), "{summary}");
+    assert!(row("details.spec pre").contains("\"min_particles\": 10"));
     let shots = dir.path().join("screenshots");
     std::fs::create_dir_all(&shots).unwrap();
     browser.screenshot(&shots.join("overview.png"));
 
-    // The job: Tables 1 and 2 with every row, and every figure loaded as a non-empty image.
+    // The job: Tables 1 and 2 with every row, and every figure loaded as a non-empty image
+    // with every label at least MIN_LABEL_PX high.
     browser.open(&format!("{}/jobs/{job}", server.url));
     browser.wait_for(
         "return [...document.images].length > 0 && \
@@ -340,11 +463,22 @@ fn the_dashboard_signs_in_and_shows_every_table_and_figure_in_chromium() {
             .unwrap()
             > 0
     );
+    check_label_sizes("job page", &browser.label_sizes(), figures.len());
     let size = browser.screenshot(&shots.join("job.png"));
     browser.script("document.querySelector('.figures').scrollIntoView(); return true");
     browser.screenshot(&shots.join("figures.png"));
     browser.script("document.getElementById('figure-eta').scrollIntoView(); return true");
     browser.screenshot(&shots.join("correlations.png"));
+
+    // The compare page: both jobs on the same axes, every label as readable.
+    browser.open(&format!("{}/compare?job={job}&job={other}", server.url));
+    browser.wait_for(
+        "return [...document.images].length > 0 && \
+         [...document.images].every(i => i.complete && i.naturalWidth > 0)",
+        "the compared figures to load",
+    );
+    check_label_sizes("compare page", &browser.label_sizes(), figures.len());
+    browser.screenshot(&shots.join("compare.png"));
     eprintln!("screenshots in {} (job page {size} bytes)", shots.display());
 
     // Sign out, then a wrong token is refused and shows nothing.
@@ -384,6 +518,7 @@ fn the_dashboard_signs_in_and_shows_every_table_and_figure_in_chromium() {
             "job.png",
             "figures.png",
             "correlations.png",
+            "compare.png",
             "refused.png",
         ] {
             std::fs::copy(shots.join(name), Path::new(&keep).join(name)).unwrap();

@@ -687,3 +687,64 @@ fn the_same_documents_give_the_same_bytes() {
         );
     }
 }
+
+/// A panel's legend lists exactly the variants and documents the panel draws, so a figure
+/// whose panels show different series (Fig. 11: the IC-time spins above, the selection-time
+/// ones below) has a different legend beside each.
+#[test]
+fn each_panels_legend_lists_what_that_panel_draws_and_nothing_else() {
+    use std::collections::BTreeSet;
+    for docs in [
+        vec![("job 1", document())],
+        vec![("job 1", document()), ("job 2", second_document())],
+    ] {
+        for info in FIGURES {
+            let text = svg(info.name, &docs);
+            let xml = Document::parse(&text).unwrap();
+            let root = xml.root_element();
+            let panels = all_of(root, "panel");
+            let legends = all_of(root, "legend");
+            assert_eq!(legends.len(), panels.len(), "{}", info.name);
+            for (i, (panel, legend)) in panels.iter().zip(&legends).enumerate() {
+                assert_eq!(legend.attribute("data-panel"), Some(i.to_string().as_str()));
+                let entries = all_of(*legend, "legend-entry");
+                let listed = |key: &str| -> BTreeSet<&str> {
+                    entries
+                        .iter()
+                        .filter(|e| e.attribute("data-reference").is_none())
+                        .filter_map(|e| e.attribute(key))
+                        .collect()
+                };
+                let drawn = |key: &str| -> BTreeSet<&str> {
+                    ["series", "model"]
+                        .iter()
+                        .flat_map(|class| all_of(*panel, class))
+                        .filter_map(|s| s.attribute(key))
+                        .collect()
+                };
+                let what = format!("{} panel {i} with {} documents", info.name, docs.len());
+                assert_eq!(listed("data-variant"), drawn("data-variant"), "{what}");
+                if docs.len() > 1 {
+                    assert_eq!(listed("data-document"), drawn("data-document"), "{what}");
+                }
+                for reference in entries.iter().filter_map(|e| e.attribute("data-reference")) {
+                    assert!(
+                        all_of(*panel, "reference")
+                            .iter()
+                            .any(|r| r.attribute("data-variant") == Some(reference)),
+                        "{what}: {reference}"
+                    );
+                }
+            }
+            if info.name == "eta" {
+                let labels = |legend: &Node<'_, '_>| -> Vec<String> {
+                    all_of(*legend, "legend-entry")
+                        .iter()
+                        .map(|e| e.attribute("data-label").unwrap().to_string())
+                        .collect()
+                };
+                assert_ne!(labels(&legends[0]), labels(&legends[1]));
+            }
+        }
+    }
+}
