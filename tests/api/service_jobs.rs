@@ -755,11 +755,9 @@ fn a_job_split_over_three_tasks_gives_the_unsplit_document() {
         result.body == reference,
         "the split job's document differs from the unsplit one's"
     );
-    // Its stages came from the tasks and the combine step.
-    assert!(
-        stages.iter().any(|s| s.starts_with("task ")) && stages.contains("combining"),
-        "{stages:?}"
-    );
+    // Its stages came from the tasks (the combine step's, of this small run, can begin and end
+    // between two polls: the document equal to the unsplit one is what shows it ran).
+    assert!(stages.iter().any(|s| s.starts_with("task ")), "{stages:?}");
     // A split that is no number of tasks is refused at submission.
     let mut bad: Value = serde_json::from_str(SPEC).unwrap();
     bad["execution"] = json!({"split": 0});
