@@ -25,7 +25,7 @@ fn remote(server: &Server, token: &str) -> Command {
 }
 
 /// Runs `cmd`, asserts it succeeded, returns its output.
-fn ok(cmd: &mut Command) -> Output {
+pub(crate) fn ok(cmd: &mut Command) -> Output {
     let out = cmd.output().expect("ttt runs");
     assert!(
         out.status.success(),
@@ -36,7 +36,7 @@ fn ok(cmd: &mut Command) -> Output {
 }
 
 /// Runs `cmd`, asserts it failed with a one-line message, returns the message.
-fn fails(cmd: &mut Command) -> String {
+pub(crate) fn fails(cmd: &mut Command) -> String {
     let out = cmd.output().expect("ttt runs");
     let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
     assert!(!out.status.success(), "{cmd:?} succeeded: {stderr}");
@@ -45,7 +45,7 @@ fn fails(cmd: &mut Command) -> String {
     stderr
 }
 
-fn json(out: &Output) -> Value {
+pub(crate) fn json(out: &Output) -> Value {
     serde_json::from_slice(&out.stdout)
         .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stdout)))
 }

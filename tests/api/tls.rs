@@ -6,14 +6,14 @@
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use rcgen::{BasicConstraints, CertificateParams, DnType, IsCa, Issuer, KeyPair, KeyUsagePurpose};
-use serde_json::Value;
 use ureq::tls::{Certificate, RootCerts, TlsConfig};
 
 use crate::common::{Server, answer, data_dir, host_port, raw_request, token, ttt};
+use crate::remote::{fails, json, ok};
 
 /// A CA of the test's own, and the PEM files it writes.
 struct Ca {
@@ -81,31 +81,6 @@ fn remote(url: &str, token: &str) -> Command {
         .env_remove("TTT_TOKEN")
         .env_remove("TTT_CA_CERT");
     cmd
-}
-
-fn ok(cmd: &mut Command) -> Output {
-    let out = cmd.output().expect("ttt runs");
-    assert!(
-        out.status.success(),
-        "{cmd:?} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
-
-/// The one-line error of a command that must fail.
-fn fails(cmd: &mut Command) -> String {
-    let out = cmd.output().expect("ttt runs");
-    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert!(!out.status.success(), "{cmd:?} succeeded: {stderr}");
-    assert!(!stderr.contains("panicked"), "{stderr}");
-    assert!(stderr.contains("error: "), "{stderr}");
-    stderr
-}
-
-fn json(out: &Output) -> Value {
-    serde_json::from_slice(&out.stdout)
-        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stdout)))
 }
 
 /// An agent that trusts `ca` only, follows no redirect and gives 4xx/5xx as replies.
