@@ -244,7 +244,17 @@ pub async fn haloes_hdf5(
     let text = document_text(&state, &caller, id).await?;
     let doc: Value = serde_json::from_str(&text)
         .map_err(|e| anyhow::anyhow!("job {id}: stored result unreadable: {e}"))?;
-    let records = all_records(&state, id, &q).await?;
+    // The records are the document's own (already parsed for the file's attributes), cut as
+    // the halo pages cut them.
+    let bound = |h: &Value| h["n_bound"].as_u64().unwrap_or(0);
+    let records: Vec<Value> = doc["haloes"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .filter(|h| q.min_particles.is_none_or(|m| bound(h) >= m))
+        .filter(|h| q.max_particles.is_none_or(|m| bound(h) <= m))
+        .cloned()
+        .collect();
     let bytes = tokio::task::spawn_blocking(move || {
         crate::tabular::haloes_hdf5(
             &records,
