@@ -104,6 +104,9 @@ pub fn load_catalogue_files(paths: &[PathBuf]) -> Result<(GroupCatalogue, Catalo
     if kind.is_ahf() {
         return load_ahf(paths);
     }
+    if kind.is_velociraptor() {
+        return load_velociraptor(paths);
+    }
     let mut parts = Vec::with_capacity(paths.len());
     let mut format0: Option<String> = None;
     let mut bytes = 0;
@@ -153,6 +156,9 @@ pub fn validate_catalogue_part(path: &Path) -> Result<CatalogueInfo> {
     }
     if kind.is_ahf() {
         return validate_ahf_file(path, kind);
+    }
+    if kind.is_velociraptor() {
+        return validate_velociraptor_file(path, kind);
     }
     let (part, format, bytes) = read_part(path)?;
     if part.num_files == 1 {
@@ -414,6 +420,9 @@ pub fn finder_files(path: &Path) -> Result<Option<Vec<PathBuf>>> {
     if kind == FileKind::RockstarCatalogue {
         return rockstar_chunks(path).map(Some);
     }
+    if kind.is_velociraptor() {
+        return velociraptor_files(path).map(Some);
+    }
     if !kind.is_ahf() {
         return Ok(None);
     }
@@ -477,4 +486,259 @@ fn rockstar_chunks(path: &Path) -> Result<Vec<PathBuf>> {
         );
     }
     Ok(found.into_iter().map(|(_, p)| p).collect())
+}
+
+/// VELOCIraptor's four files of one output, by the ends of their names (before any `.<k>`).
+const VR_SUFFIXES: [&str; 4] = [
+    ".catalog_groups",
+    ".catalog_particles",
+    ".catalog_particles.unbound",
+    ".properties",
+];
+
+/// A VELOCIraptor file's name split: the prefix, which of [`VR_SUFFIXES`], and the `.<k>` of
+/// a set written by several tasks.
+fn vr_name(path: &Path) -> Option<(String, usize, Option<u64>)> {
+    let name = path.file_name()?.to_string_lossy().into_owned();
+    let (stem, k) = match name.rsplit_once('.') {
+        Some((stem, k)) if !k.is_empty() && k.bytes().all(|b| b.is_ascii_digit()) => {
+            (stem.to_string(), k.parse().ok())
+        }
+        _ => (name.clone(), None),
+    };
+    // The longest suffix first: `.catalog_particles.unbound` ends no `.catalog_particles`.
+    [2, 0, 1, 3].into_iter().find_map(|i| {
+        stem.strip_suffix(VR_SUFFIXES[i])
+            .map(|prefix| (prefix.to_string(), i, k))
+    })
+}
+
+/// Every file of the VELOCIraptor set `path` is one of, by name: for each of its
+/// `Num_of_files` files (from its `catalog_groups`), the groups, bound, unbound and
+/// properties files, each checked to be there.
+fn velociraptor_files(path: &Path) -> Result<Vec<PathBuf>> {
+    let Some((prefix, _, k)) = vr_name(path) else {
+        bail!(
+            "{} is a VELOCIraptor file by its content, but its name does not end in one of {}, \
+             so the set's other files cannot be found beside it",
+            path.display(),
+            VR_SUFFIXES.join(", ")
+        );
+    };
+    let name_of = |i: usize, k: Option<u64>| {
+        let tail = k.map(|k| format!(".{k}")).unwrap_or_default();
+        path.with_file_name(format!("{prefix}{}{tail}", VR_SUFFIXES[i]))
+    };
+    let groups0 = name_of(0, k.map(|_| 0));
+    if !groups0.is_file() {
+        bail!(
+            "{} is a VELOCIraptor file, but the set's {} is not there",
+            path.display(),
+            groups0.display()
+        );
+    }
+    let n = hdf5::velociraptor::read_groups(&groups0)?.num_files;
+    if n > 1 && k.is_none() {
+        bail!(
+            "{} says the VELOCIraptor set has Num_of_files = {n}, but its name has no .<k>",
+            groups0.display()
+        );
+    }
+    let mut files = Vec::with_capacity(4 * n as usize);
+    for f in 0..u64::from(n) {
+        for i in 0..4 {
+            let p = name_of(i, k.map(|_| f));
+            if !p.is_file() {
+                bail!(
+                    "{} is of a VELOCIraptor set of {n} file(s), of which {} is missing",
+                    path.display(),
+                    p.display()
+                );
+            }
+            files.push(p);
+        }
+    }
+    Ok(files)
+}
+
+/// One VELOCIraptor file read by itself, with its kind; `bound` says which a particles file
+/// is (by its name, else `fallback`).
+enum VrRead {
+    Groups(ttt_core::snapshot::velociraptor::VrGroups),
+    Particles(ttt_core::snapshot::velociraptor::VrParticles, Option<bool>),
+    Properties(ttt_core::snapshot::velociraptor::VrProperties),
+}
+
+fn read_vr(path: &Path, kind: FileKind) -> Result<VrRead> {
+    let ctx = || format!("reading {}", path.display());
+    Ok(match kind {
+        FileKind::VrGroups => VrRead::Groups(hdf5::velociraptor::read_groups(path).with_context(ctx)?),
+        FileKind::VrParticles => {
+            let bound = vr_name(path).and_then(|(_, i, _)| match i {
+                1 => Some(true),
+                2 => Some(false),
+                _ => None,
+            });
+            VrRead::Particles(hdf5::velociraptor::read_particles(path).with_context(ctx)?, bound)
+        }
+        FileKind::VrProperties => {
+            VrRead::Properties(hdf5::velociraptor::read_properties(path).with_context(ctx)?)
+        }
+        _ => bail!("{} is not one of VELOCIraptor's files", path.display()),
+    })
+}
+
+/// VELOCIraptor's set, its files in any order: each file's place in the set by its `File_id`,
+/// a particles file bound or unbound by its name (`.catalog_particles.unbound`), else by order
+/// (bound first, as the set is listed).
+fn load_velociraptor(paths: &[PathBuf]) -> Result<(GroupCatalogue, CatalogueInfo)> {
+    use ttt_core::snapshot::velociraptor::{VrFile, to_catalogue};
+    type Slots = (
+        Option<ttt_core::snapshot::velociraptor::VrGroups>,
+        Option<ttt_core::snapshot::velociraptor::VrParticles>,
+        Option<ttt_core::snapshot::velociraptor::VrParticles>,
+        Option<ttt_core::snapshot::velociraptor::VrProperties>,
+    );
+    let mut slots: std::collections::BTreeMap<u32, Slots> = Default::default();
+    let mut bytes = 0;
+    let twice = |p: &Path, what: &str, k: u32| {
+        anyhow::anyhow!(
+            "{} is the {what} of file {k} of the VELOCIraptor set, and so is another part",
+            p.display()
+        )
+    };
+    for p in paths {
+        let kind = sniff(p)?;
+        bytes += std::fs::metadata(p)
+            .with_context(|| format!("reading {}", p.display()))?
+            .len();
+        match read_vr(p, kind)? {
+            VrRead::Groups(g) => {
+                let s = slots.entry(g.file_id).or_default();
+                if s.0.is_some() {
+                    return Err(twice(p, "catalog_groups", g.file_id));
+                }
+                s.0 = Some(g);
+            }
+            VrRead::Particles(l, bound) => {
+                let k = l.file_id;
+                let s = slots.entry(k).or_default();
+                let bound = bound.unwrap_or(s.1.is_none());
+                let slot = if bound { &mut s.1 } else { &mut s.2 };
+                if slot.is_some() {
+                    let what = if bound {
+                        "catalog_particles"
+                    } else {
+                        "catalog_particles.unbound"
+                    };
+                    return Err(twice(p, what, k));
+                }
+                *slot = Some(l);
+            }
+            VrRead::Properties(q) => {
+                let s = slots.entry(q.file_id).or_default();
+                if s.3.is_some() {
+                    return Err(twice(p, "properties", q.file_id));
+                }
+                s.3 = Some(q);
+            }
+        }
+    }
+    let mut files = Vec::with_capacity(slots.len());
+    for (k, s) in slots {
+        match s {
+            (Some(groups), Some(bound), Some(unbound), Some(properties)) => files.push(VrFile {
+                groups,
+                bound,
+                unbound,
+                properties,
+            }),
+            (g, b, u, q) => {
+                let missing: Vec<&str> = [
+                    (g.is_none(), "catalog_groups"),
+                    (b.is_none(), "catalog_particles"),
+                    (u.is_none(), "catalog_particles.unbound"),
+                    (q.is_none(), "properties"),
+                ]
+                .into_iter()
+                .filter_map(|(m, n)| m.then_some(n))
+                .collect();
+                bail!(
+                    "file {k} of the VELOCIraptor set of {} lacks its {}",
+                    paths[0].display(),
+                    missing.join(", ")
+                );
+            }
+        }
+    }
+    let cat = to_catalogue(&files)
+        .with_context(|| format!("joining the VELOCIraptor set of {}", paths[0].display()))?;
+    let info = CatalogueInfo {
+        format: "velociraptor".to_string(),
+        num_files: paths.len() as u32,
+        n_groups: cat.groups.len() as u64,
+        n_subhaloes: cat.subhaloes.len() as u64,
+        n_ids: files
+            .iter()
+            .map(|f| (f.bound.ids.len() + f.unbound.ids.len()) as u64)
+            .sum(),
+        scale_factor: cat.stated_scale_factor(),
+        redshift: cat.stated_redshift(),
+        box_file_units: cat.stated_box_size(),
+        bytes,
+    };
+    Ok((cat, info))
+}
+
+/// One of VELOCIraptor's files, read and checked by itself (the set is checked together once
+/// every file is in): its objects (hosts and subhaloes by `Parent_halo_ID` or `hostHaloID`),
+/// its IDs, and the properties' time and box.
+fn validate_velociraptor_file(path: &Path, kind: FileKind) -> Result<CatalogueInfo> {
+    let bytes = std::fs::metadata(path)
+        .with_context(|| format!("reading {}", path.display()))?
+        .len();
+    let mut info = CatalogueInfo {
+        format: "velociraptor".to_string(),
+        num_files: 4,
+        n_groups: 0,
+        n_subhaloes: 0,
+        n_ids: 0,
+        scale_factor: None,
+        redshift: None,
+        box_file_units: None,
+        bytes,
+    };
+    let hosts = |parents: &[i64]| parents.iter().filter(|&&p| p == -1).count() as u64;
+    match read_vr(path, kind)? {
+        VrRead::Groups(g) => {
+            info.num_files = 4 * g.num_files;
+            info.n_groups = hosts(&g.parent_halo_id);
+            info.n_subhaloes = g.parent_halo_id.len() as u64 - info.n_groups;
+        }
+        VrRead::Particles(l, _) => {
+            info.num_files = 4 * l.num_files;
+            if l.ids.len() as u64 != l.n_stated {
+                bail!(
+                    "{}: Num_of_particles_in_groups = {}, but Particle_IDs holds {} (a \
+                     truncated file)",
+                    path.display(),
+                    l.n_stated,
+                    l.ids.len()
+                );
+            }
+            info.n_ids = l.ids.len() as u64;
+        }
+        VrRead::Properties(q) => {
+            info.num_files = 4 * q.num_files;
+            q.units
+                .length_unit_mpc_h()
+                .with_context(|| format!("reading {}", path.display()))?;
+            info.n_groups = hosts(&q.host_halo_id);
+            info.n_subhaloes = q.host_halo_id.len() as u64 - info.n_groups;
+            info.scale_factor = Some(q.units.time);
+            info.redshift = Some(1.0 / q.units.time - 1.0);
+            info.box_file_units = Some(q.units.period);
+        }
+    }
+    Ok(info)
 }

@@ -1,5 +1,5 @@
 //! What a file on disk is — a Gadget binary snapshot, an HDF5 snapshot, a GADGET-4
-//! FoF/SUBFIND catalogue in either format, or a halo finder's file (Rockstar, AHF) — decided by content, never by name, in one place:
+//! FoF/SUBFIND catalogue in either format, or a halo finder's file (Rockstar, AHF, VELOCIraptor) — decided by content, never by name, in one place:
 //! [`sniff`]. Every reader (snapshots, catalogues, `ttt inspect`, `ttt remote upload`, the
 //! service's validation of uploads) asks it, so they cannot disagree about a file.
 
@@ -37,6 +37,14 @@ pub enum FileKind {
     AhfHalos,
     /// AHF's member lists (`<prefix>.AHF_particles`): a count line, then `npart [haloID]`.
     AhfParticles,
+    /// VELOCIraptor's `<prefix>.catalog_groups` in HDF5, by its `Group_Size` and
+    /// `Offset_unbound` datasets.
+    VrGroups,
+    /// VELOCIraptor's `<prefix>.catalog_particles` or `.catalog_particles.unbound` in HDF5, by
+    /// its `Particle_IDs` and `Num_of_particles_in_groups` (the two differ only by name).
+    VrParticles,
+    /// VELOCIraptor's `<prefix>.properties` in HDF5, by its `ID`, `hostHaloID` and `Xc`.
+    VrProperties,
 }
 
 impl FileKind {
@@ -58,6 +66,17 @@ impl FileKind {
                 | FileKind::RockstarCatalogue
                 | FileKind::AhfHalos
                 | FileKind::AhfParticles
+                | FileKind::VrGroups
+                | FileKind::VrParticles
+                | FileKind::VrProperties
+        )
+    }
+
+    /// Whether the file is one of VELOCIraptor's.
+    pub fn is_velociraptor(self) -> bool {
+        matches!(
+            self,
+            FileKind::VrGroups | FileKind::VrParticles | FileKind::VrProperties
         )
     }
 

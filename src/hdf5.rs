@@ -34,6 +34,7 @@ use ttt_core::snapshot::{Endian, SnapshotError, SnapshotUnits, VelocityConventio
 use crate::filekind::FileKind;
 
 mod catalogue;
+pub mod velociraptor;
 pub use catalogue::{catalogue_num_files, read_catalogue_part};
 
 /// The 8-byte signature an HDF5 superblock starts with.
@@ -189,6 +190,12 @@ pub(crate) fn kind_of(path: &Path) -> FileKind {
     let Ok(file) = File::open_streaming(path) else {
         return FileKind::Hdf5Other;
     };
+    match velociraptor::vr_kind(&file) {
+        Some(velociraptor::VrKind::Groups) => return FileKind::VrGroups,
+        Some(velociraptor::VrKind::Particles) => return FileKind::VrParticles,
+        Some(velociraptor::VrKind::Properties) => return FileKind::VrProperties,
+        None => {}
+    }
     let header = group_attrs(&file, "Header");
     let has = |key: &str| header.as_ref().is_some_and(|h| h.contains_key(key));
     if file.group("Group").is_ok() && has("Ngroups_Total") {

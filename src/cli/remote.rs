@@ -697,7 +697,10 @@ fn header_of(path: &Path, kind: FileKind) -> Result<Option<gadget::Header>> {
         | FileKind::Hdf5Other
         | FileKind::RockstarCatalogue
         | FileKind::AhfHalos
-        | FileKind::AhfParticles => {
+        | FileKind::AhfParticles
+        | FileKind::VrGroups
+        | FileKind::VrParticles
+        | FileKind::VrProperties => {
             return Ok(None);
         }
         FileKind::GadgetSnapshot | FileKind::GadgetCatalogue => {}
@@ -765,7 +768,7 @@ fn collect_parts(paths: &[PathBuf], label: Option<&str>) -> Result<Vec<Part>> {
         let mut parts = u64::from(num_files.max(1));
         // A finder's set whose headers do not say how many files it has: the files beside it
         // (Rockstar's chunks; AHF's pair, its .AHF_halos part 0).
-        let finder = if kind.is_ahf() || kind == FileKind::RockstarCatalogue {
+        let finder = if kind.is_ahf() || kind.is_velociraptor() || kind == FileKind::RockstarCatalogue {
             crate::catalogues::finder_files(&path)?
         } else {
             None

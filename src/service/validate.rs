@@ -147,6 +147,7 @@ impl CatalogueSummary {
             "hdf5" => SummaryFormat::Hdf5(Hdf5Tag::Hdf5),
             "rockstar" => SummaryFormat::Rockstar(RockstarTag::Rockstar),
             "ahf" => SummaryFormat::Rockstar(RockstarTag::Ahf),
+            "velociraptor" => SummaryFormat::Rockstar(RockstarTag::Velociraptor),
             other => {
                 return Err(StoreError::Invalid(format!(
                     "unknown catalogue format {other:?}"
@@ -246,6 +247,9 @@ pub enum RockstarTag {
     Rockstar,
     /// AHF's `.AHF_halos` and `.AHF_particles`.
     Ahf,
+    /// VELOCIraptor's `.catalog_groups`, `.catalog_particles`, `.catalog_particles.unbound`
+    /// and `.properties` (HDF5).
+    Velociraptor,
 }
 
 /// The one value `"hdf5"`.

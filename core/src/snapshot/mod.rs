@@ -13,6 +13,7 @@ pub mod lattice;
 mod records;
 pub mod rockstar;
 pub mod values;
+pub mod velociraptor;
 
 use rayon::prelude::*;
 use thiserror::Error;

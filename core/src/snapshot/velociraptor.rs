@@ -1,0 +1,336 @@
+//! VELOCIraptor's catalogues, as VELOCIraptor-STF 1.60 writes them (`src/io.cxx`,
+//! `WriteGroupCatalog`, `WriteHierarchy` and `WriteProperties`; the names and types in
+//! `src/allvars.h`, `DataGroupNames`, and `src/allvars.cxx`, `PropDataHeader`): per output, the
+//! files `<prefix>.catalog_groups`, `<prefix>.catalog_particles`,
+//! `<prefix>.catalog_particles.unbound` and `<prefix>.properties` (each with `.<task>` after
+//! it when written by several MPI tasks, `File_id` of `Num_of_files`). The shell reads them
+//! (HDF5: the shell's `hdf5` module) into the plain values here, and [`to_catalogue`] makes the
+//! catalogue.
+//!
+//! - `catalog_groups`: per object `Group_Size` (its bound and unbound particles), `Offset` into
+//!   the file's `catalog_particles` and `Offset_unbound` into its `catalog_particles.unbound`,
+//!   both counted within the file; `Number_of_substructures_in_halo` and `Parent_halo_ID`
+//!   (the `ID` of the object it lies directly inside, -1 for a field halo).
+//! - `catalog_particles` (`.unbound`): `Num_of_particles_in_groups` and `Particle_IDs`, the
+//!   objects' bound (unbound) member IDs in object order, so that object `i`'s bound members
+//!   run from `Offset[i]` to `Offset[i + 1]` (the last to the end), likewise the unbound.
+//! - `properties`: per object `ID`, `hostHaloID` (-1 for a field halo), `Xc`/`Yc`/`Zc`, a mass
+//!   (`Mass_tot`) and a radius (`R_200crit`, else `R_size`, else `Rmax`); at the root
+//!   `Cosmological_Sim`, `Comoving_or_Physical` (1: comoving, little-h units, `h/a` applied by
+//!   `ConverttoComove`; 0: physical, no h), `Time` (the scale factor), `Period` (the box, in
+//!   the same units) and `Length_unit_to_kpc`; `h` is in `SimulationInfo/h_val`.
+//!
+//! Each particle is listed once, under the object it is bound to (or unbound in), so a host's
+//! members are its own and its subhaloes' ([`from_listed`]).
+
+use super::SnapshotError;
+use crate::halo::catalogue::{GroupCatalogue, ListedObject, Unstated, from_listed};
+
+fn bad(detail: impl Into<String>) -> SnapshotError {
+    SnapshotError::NotFinder {
+        finder: "VELOCIraptor",
+        detail: detail.into(),
+    }
+}
+
+/// One file's `catalog_groups`.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct VrGroups {
+    /// `File_id`.
+    pub file_id: u32,
+    /// `Num_of_files`.
+    pub num_files: u32,
+    /// `Total_num_of_groups`.
+    pub total_groups: u64,
+    /// `Group_Size`.
+    pub group_size: Vec<u64>,
+    /// `Offset`.
+    pub offset: Vec<u64>,
+    /// `Offset_unbound`.
+    pub offset_unbound: Vec<u64>,
+    /// `Parent_halo_ID`.
+    pub parent_halo_id: Vec<i64>,
+}
+
+/// One file's `catalog_particles` or `catalog_particles.unbound`.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct VrParticles {
+    /// `File_id`.
+    pub file_id: u32,
+    /// `Num_of_files`.
+    pub num_files: u32,
+    /// `Num_of_particles_in_groups` as the file states it.
+    pub n_stated: u64,
+    /// `Particle_IDs`.
+    pub ids: Vec<u64>,
+}
+
+/// How a `properties` file states its lengths.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VrUnits {
+    /// `Cosmological_Sim` is 1: `Time` is a scale factor.
+    pub cosmological: bool,
+    /// `Comoving_or_Physical` is 1: comoving little-h lengths; 0: physical.
+    pub comoving: bool,
+    /// `Length_unit_to_kpc`.
+    pub length_unit_to_kpc: f64,
+    /// `SimulationInfo/h_val`, when stated.
+    pub h: Option<f64>,
+    /// `Time`: the scale factor.
+    pub time: f64,
+    /// `Period`: the box side, in the file's length unit.
+    pub period: f64,
+}
+
+/// One file's `properties`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VrProperties {
+    /// `File_id`.
+    pub file_id: u32,
+    /// `Num_of_files`.
+    pub num_files: u32,
+    /// The root attributes.
+    pub units: VrUnits,
+    /// `ID`.
+    pub id: Vec<u64>,
+    /// `hostHaloID`.
+    pub host_halo_id: Vec<i64>,
+    /// `Xc`, `Yc`, `Zc`.
+    pub pos: Vec<[f64; 3]>,
+    /// `Mass_tot`.
+    pub mass: Vec<f64>,
+    /// `R_200crit` (or `R_size`, `Rmax`).
+    pub radius: Vec<f64>,
+}
+
+/// One file of a VELOCIraptor set: its four files' contents.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VrFile {
+    /// `catalog_groups`.
+    pub groups: VrGroups,
+    /// `catalog_particles`.
+    pub bound: VrParticles,
+    /// `catalog_particles.unbound`.
+    pub unbound: VrParticles,
+    /// `properties`.
+    pub properties: VrProperties,
+}
+
+impl VrUnits {
+    /// The length unit in comoving Mpc/h: `Length_unit_to_kpc` / 1000, times `h / a` for
+    /// physical lengths.
+    ///
+    /// # Errors
+    /// When the units cannot be established: not a cosmological run, a unit or scale factor
+    /// that is not positive, physical lengths without `h`.
+    pub fn length_unit_mpc_h(&self) -> Result<f64, SnapshotError> {
+        if !self.cosmological {
+            return Err(bad(
+                "Cosmological_Sim = 0: Time is not a scale factor, so the output cannot be \
+                 paired with a cosmological snapshot",
+            ));
+        }
+        let u = self.length_unit_to_kpc;
+        if !(u.is_finite() && u > 0.0) {
+            return Err(bad(format!(
+                "Length_unit_to_kpc = {u} is not a length unit"
+            )));
+        }
+        let a = self.time;
+        if !(a.is_finite() && a > 0.0 && a <= 1.5) {
+            return Err(bad(format!("Time = {a} is not a scale factor")));
+        }
+        let kpc = u * 1e-3;
+        if self.comoving {
+            return Ok(kpc);
+        }
+        match self.h {
+            Some(h) if h.is_finite() && h > 0.0 => Ok(kpc * h / a),
+            Some(h) => Err(bad(format!("SimulationInfo/h_val = {h} is not a Hubble parameter"))),
+            None => Err(bad(
+                "Comoving_or_Physical = 0 (physical lengths) but no SimulationInfo/h_val: the \
+                 lengths cannot be put in comoving Mpc/h",
+            )),
+        }
+    }
+}
+
+/// The catalogue of a whole VELOCIraptor set, its files in `File_id` order.
+///
+/// # Errors
+/// A file missing from the set or twice, files of different sets or outputs, counts that
+/// disagree, offsets or sizes past the end of the member lists, IDs listed for two objects or
+/// none, parents that are no object's `ID`, units that cannot be established. Messages name
+/// the file, the object and the dataset.
+pub fn to_catalogue(files: &[VrFile]) -> Result<GroupCatalogue, SnapshotError> {
+    let Some(first) = files.first() else {
+        return Err(bad("no files"));
+    };
+    let n_files = first.groups.num_files;
+    if files.len() != n_files as usize {
+        return Err(bad(format!(
+            "Num_of_files = {n_files}, but {} file(s) were given",
+            files.len()
+        )));
+    }
+    let units = first.properties.units;
+    let unit = units.length_unit_mpc_h()?;
+    let inconsistent = SnapshotError::Inconsistent;
+    let mut objects: Vec<ListedObject> = Vec::new();
+    let mut ids: Vec<u64> = Vec::new();
+    let mut parents: Vec<i64> = Vec::new();
+    for (k, f) in files.iter().enumerate() {
+        let g = &f.groups;
+        let p = &f.properties;
+        for (what, id, num) in [
+            ("catalog_groups", g.file_id, g.num_files),
+            ("catalog_particles", f.bound.file_id, f.bound.num_files),
+            (
+                "catalog_particles.unbound",
+                f.unbound.file_id,
+                f.unbound.num_files,
+            ),
+            ("properties", p.file_id, p.num_files),
+        ] {
+            if id as usize != k || num != n_files {
+                return Err(bad(format!(
+                    "file {k} of the set: its {what} says File_id = {id} of Num_of_files = \
+                     {num} (a file of the set missing, or one of another set)"
+                )));
+            }
+        }
+        if p.units != units {
+            return Err(inconsistent(format!(
+                "file {k}'s properties state other units or another time than file 0's: \
+                 {:?} against {units:?}",
+                p.units
+            )));
+        }
+        let n = g.group_size.len();
+        for (what, len) in [
+            ("Offset", g.offset.len()),
+            ("Offset_unbound", g.offset_unbound.len()),
+            ("Parent_halo_ID", g.parent_halo_id.len()),
+            ("properties ID", p.id.len()),
+            ("properties hostHaloID", p.host_halo_id.len()),
+            ("properties Xc", p.pos.len()),
+            ("properties mass", p.mass.len()),
+            ("properties radius", p.radius.len()),
+        ] {
+            if len != n {
+                return Err(inconsistent(format!(
+                    "file {k}: catalog_groups has {n} objects (Group_Size), {what} {len}"
+                )));
+            }
+        }
+        for (what, list) in [
+            ("catalog_particles", &f.bound),
+            ("catalog_particles.unbound", &f.unbound),
+        ] {
+            if list.ids.len() as u64 != list.n_stated {
+                return Err(bad(format!(
+                    "file {k}: {what} says Num_of_particles_in_groups = {}, but Particle_IDs \
+                     holds {} (a truncated file)",
+                    list.n_stated,
+                    list.ids.len()
+                )));
+            }
+        }
+        let span = |offsets: &[u64], total: usize, i: usize, what: &str| {
+            let start = offsets[i];
+            let end = offsets.get(i + 1).copied().unwrap_or(total as u64);
+            if start > end || end > total as u64 {
+                return Err(bad(format!(
+                    "file {k}: object {i}'s {what} runs from {start} to {end}, past the {total} \
+                     IDs listed (offsets out of order or past the end)"
+                )));
+            }
+            Ok(start as usize..end as usize)
+        };
+        for i in 0..n {
+            let b = span(&g.offset, f.bound.ids.len(), i, "Offset")?;
+            let u = span(&g.offset_unbound, f.unbound.ids.len(), i, "Offset_unbound")?;
+            let listed = (b.len() + u.len()) as u64;
+            if listed != g.group_size[i] {
+                return Err(inconsistent(format!(
+                    "file {k}: object {i} (ID {}) has Group_Size = {}, but its offsets list {} \
+                     bound and {} unbound IDs",
+                    p.id[i],
+                    g.group_size[i],
+                    b.len(),
+                    u.len()
+                )));
+            }
+            if (g.parent_halo_id[i] == -1) != (p.host_halo_id[i] == -1) {
+                return Err(inconsistent(format!(
+                    "file {k}: object {i} (ID {}) has Parent_halo_ID = {} but hostHaloID = {}: \
+                     catalog_groups and properties are not of one run",
+                    p.id[i], g.parent_halo_id[i], p.host_halo_id[i]
+                )));
+            }
+            let mut members = f.bound.ids[b].to_vec();
+            members.extend_from_slice(&f.unbound.ids[u]);
+            objects.push(ListedObject {
+                pos: p.pos[i],
+                mass: p.mass[i],
+                radius: p.radius[i],
+                parent: None,
+                members,
+            });
+            ids.push(p.id[i]);
+            parents.push(g.parent_halo_id[i]);
+        }
+    }
+    if objects.len() as u64 != first.groups.total_groups {
+        return Err(bad(format!(
+            "Total_num_of_groups = {}, but the set's files hold {} objects",
+            first.groups.total_groups,
+            objects.len()
+        )));
+    }
+    let index: std::collections::HashMap<u64, usize> =
+        ids.iter().enumerate().map(|(i, &id)| (id, i)).collect();
+    if index.len() != ids.len() {
+        return Err(inconsistent("two objects have the same ID".to_string()));
+    }
+    for (i, &parent) in parents.iter().enumerate() {
+        if parent == -1 {
+            continue;
+        }
+        match u64::try_from(parent).ok().and_then(|p| index.get(&p)) {
+            Some(&p) if p != i => objects[i].parent = Some(p),
+            _ => {
+                return Err(inconsistent(format!(
+                    "object ID {} has Parent_halo_ID = {parent}, which is no other object's ID",
+                    ids[i]
+                )));
+            }
+        }
+    }
+    let mut seen = std::collections::HashSet::new();
+    for (o, id) in objects.iter().zip(&ids) {
+        if let Some(dup) = o.members.iter().find(|&&m| !seen.insert(m)) {
+            return Err(inconsistent(format!(
+                "particle ID {dup} is listed twice (the second time for object ID {id})"
+            )));
+        }
+    }
+    let listed = from_listed(&objects).map_err(|i| {
+        inconsistent(format!(
+            "the Parent_halo_ID chain of object ID {} does not end at a field halo (a loop)",
+            ids[i]
+        ))
+    })?;
+    let a = units.time;
+    Ok(GroupCatalogue {
+        scale_factor: a,
+        redshift: 1.0 / a - 1.0,
+        // `Period` is in the file's length unit, like the positions.
+        box_size: units.period,
+        groups: listed.groups,
+        subhaloes: listed.subhaloes,
+        member_ids: Some(listed.members),
+        length_unit_mpc_h: Some(unit),
+        unstated: Unstated::default(),
+    })
+}
