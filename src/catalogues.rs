@@ -572,14 +572,19 @@ enum VrRead {
 fn read_vr(path: &Path, kind: FileKind) -> Result<VrRead> {
     let ctx = || format!("reading {}", path.display());
     Ok(match kind {
-        FileKind::VrGroups => VrRead::Groups(hdf5::velociraptor::read_groups(path).with_context(ctx)?),
+        FileKind::VrGroups => {
+            VrRead::Groups(hdf5::velociraptor::read_groups(path).with_context(ctx)?)
+        }
         FileKind::VrParticles => {
             let bound = vr_name(path).and_then(|(_, i, _)| match i {
                 1 => Some(true),
                 2 => Some(false),
                 _ => None,
             });
-            VrRead::Particles(hdf5::velociraptor::read_particles(path).with_context(ctx)?, bound)
+            VrRead::Particles(
+                hdf5::velociraptor::read_particles(path).with_context(ctx)?,
+                bound,
+            )
         }
         FileKind::VrProperties => {
             VrRead::Properties(hdf5::velociraptor::read_properties(path).with_context(ctx)?)

@@ -119,10 +119,9 @@ impl Reader {
     fn scalar(&self, name: &str) -> Result<u64, Hdf5Error> {
         match self.u64s(name)?.as_slice() {
             [x] => Ok(*x),
-            other => Err(self.invalid(format!(
-                "{name} holds {} values, expected one",
-                other.len()
-            ))),
+            other => {
+                Err(self.invalid(format!("{name} holds {} values, expected one", other.len())))
+            }
         }
     }
 

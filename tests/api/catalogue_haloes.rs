@@ -769,3 +769,258 @@ fn a_rockstar_set_is_every_chunk_beside_the_one_named_and_a_missing_one_is_named
         "{msg}"
     );
 }
+
+/// VELOCIraptor's HDF5 set (VELOCIraptor-STF 1.60's `WriteGroupCatalog`, `WriteHierarchy`,
+/// `WriteProperties`: root datasets, the properties' units as root attributes, `h_val` a string
+/// in `SimulationInfo`) with the membership Rockstar found on the fixture: each halo's own
+/// members, the first half bound and the rest unbound; lengths physical Mpc (the reader puts
+/// them back in comoving Mpc/h by h/a). `Particle_IDs` of the bound file cut by `cut` IDs.
+/// Returns the four paths.
+pub(crate) fn write_velociraptor_of_rockstar(
+    dir: &Path,
+    prefix: &str,
+    scale_factor: Option<f64>,
+    cut: usize,
+) -> [PathBuf; 4] {
+    use hdf5_pure::{AttrValue, FileBuilder};
+    use ttt_core::snapshot::rockstar;
+    let bytes = std::fs::read(fixture("rockstar/halos_005.0.bin")).unwrap();
+    let chunk = rockstar::read_chunk(&mut &bytes[..], bytes.len() as u64).unwrap();
+    let parent = rockstar::parents(&chunk.halos, chunk.header.box_size);
+    let n = chunk.halos.len();
+    let (a, h) = (
+        scale_factor.unwrap_or(chunk.header.scale_factor),
+        chunk.header.h,
+    );
+    let phys = a / h;
+    let (mut size, mut off, mut off_u, mut bound, mut unbound) =
+        (vec![], vec![], vec![], vec![], vec![]);
+    for i in 0..n {
+        let own = chunk.members(i);
+        let half = own.len() / 2;
+        off.push(bound.len() as u64);
+        off_u.push(unbound.len() as u64);
+        size.push(own.len() as u64);
+        bound.extend(own[..half].iter().map(|&id| id as i64));
+        unbound.extend(own[half..].iter().map(|&id| id as i64));
+    }
+    bound.truncate(bound.len() - cut);
+    let root = |i: usize| {
+        let mut at = i;
+        while let Some(p) = parent[at] {
+            at = p;
+        }
+        at
+    };
+    let parent_id: Vec<i64> = parent
+        .iter()
+        .map(|p| p.map_or(-1, |p| p as i64 + 1))
+        .collect();
+    let host_id: Vec<i64> = (0..n)
+        .map(|i| {
+            if parent[i].is_none() {
+                -1
+            } else {
+                root(i) as i64 + 1
+            }
+        })
+        .collect();
+    let counts = |f: &mut FileBuilder, n_this: u64, this: &str, total: &str| {
+        f.create_dataset("File_id")
+            .with_i32_data(&[0])
+            .with_shape(&[1]);
+        f.create_dataset("Num_of_files")
+            .with_i32_data(&[1])
+            .with_shape(&[1]);
+        f.create_dataset(this)
+            .with_u64_data(&[n_this])
+            .with_shape(&[1]);
+        f.create_dataset(total)
+            .with_u64_data(&[n_this])
+            .with_shape(&[1]);
+    };
+    let paths = VR_SUFFIXES_TEST.map(|s| dir.join(format!("{prefix}{s}")));
+
+    let mut f = FileBuilder::new();
+    counts(&mut f, n as u64, "Num_of_groups", "Total_num_of_groups");
+    for (name, v) in [
+        ("Group_Size", &size),
+        ("Offset", &off),
+        ("Offset_unbound", &off_u),
+    ] {
+        f.create_dataset(name)
+            .with_u64_data(v)
+            .with_shape(&[n as u64]);
+    }
+    let nsub: Vec<u32> = (0..n)
+        .map(|i| parent.iter().filter(|p| **p == Some(i)).count() as u32)
+        .collect();
+    f.create_dataset("Number_of_substructures_in_halo")
+        .with_u32_data(&nsub)
+        .with_shape(&[n as u64]);
+    f.create_dataset("Parent_halo_ID")
+        .with_i64_data(&parent_id)
+        .with_shape(&[n as u64]);
+    f.write(&paths[0]).unwrap();
+
+    for (path, ids, stated) in [
+        (&paths[1], &bound, bound.len() + cut),
+        (&paths[2], &unbound, unbound.len()),
+    ] {
+        let mut f = FileBuilder::new();
+        counts(
+            &mut f,
+            stated as u64,
+            "Num_of_particles_in_groups",
+            "Total_num_of_particles_in_all_groups",
+        );
+        f.create_dataset("Particle_IDs")
+            .with_i64_data(ids)
+            .with_shape(&[ids.len() as u64]);
+        f.write(path).unwrap();
+    }
+
+    let mut f = FileBuilder::new();
+    counts(&mut f, n as u64, "Num_of_groups", "Total_num_of_groups");
+    f.set_attr("Cosmological_Sim", AttrValue::U32(1));
+    f.set_attr("Comoving_or_Physical", AttrValue::U32(0));
+    f.set_attr("Period", AttrValue::F64(chunk.header.box_size * phys));
+    f.set_attr("Time", AttrValue::F64(a));
+    f.set_attr("Length_unit_to_kpc", AttrValue::F64(1000.0));
+    f.set_attr("Velocity_to_kms", AttrValue::F64(1.0));
+    f.set_attr("Mass_unit_to_solarmass", AttrValue::F64(1e10));
+    let ids: Vec<u64> = (1..=n as u64).collect();
+    f.create_dataset("ID")
+        .with_u64_data(&ids)
+        .with_shape(&[n as u64]);
+    f.create_dataset("hostHaloID")
+        .with_i64_data(&host_id)
+        .with_shape(&[n as u64]);
+    for (d, name) in ["Xc", "Yc", "Zc"].into_iter().enumerate() {
+        let v: Vec<f64> = chunk.halos.iter().map(|h| h.pos[d] * phys).collect();
+        f.create_dataset(name)
+            .with_f64_data(&v)
+            .with_shape(&[n as u64]);
+    }
+    // Rockstar's masses are M☉/h; VELOCIraptor's physical ones 10¹⁰ M☉.
+    let mass: Vec<f64> = chunk.halos.iter().map(|m| m.mass / h * 1e-10).collect();
+    f.create_dataset("Mass_tot")
+        .with_f64_data(&mass)
+        .with_shape(&[n as u64]);
+    let r: Vec<f64> = chunk
+        .halos
+        .iter()
+        .map(|h| h.radius_kpc * 1e-3 * phys)
+        .collect();
+    f.create_dataset("R_200crit")
+        .with_f64_data(&r)
+        .with_shape(&[n as u64]);
+    let mut sim = f.create_group("SimulationInfo");
+    sim.set_attr("h_val", AttrValue::String(format!("{h:.6}")));
+    f.add_group(sim.finish());
+    f.write(&paths[3]).unwrap();
+    paths
+}
+
+const VR_SUFFIXES_TEST: [&str; 4] = [
+    ".catalog_groups",
+    ".catalog_particles",
+    ".catalog_particles.unbound",
+    ".properties",
+];
+
+#[test]
+fn velociraptor_haloes_of_rockstars_membership_are_rockstars_end_to_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let files = write_velociraptor_of_rockstar(dir.path(), "out_005", None, 0);
+    let snap = path("format1/snapshot_005");
+    let rockstar = path("rockstar/halos_005.0.bin");
+    for objects in ["groups", "subhaloes"] {
+        let sets = |cat: &str| {
+            let mut args = vec!["haloes", snap.as_str(), "--catalogue", cat];
+            args.extend(ALL_MEMBERS);
+            args.extend(["--objects", objects]);
+            member_sets(&ok_json(&args))
+        };
+        let reference = sets(&rockstar);
+        // Any file of the set names it.
+        for f in &files {
+            assert_eq!(sets(f.to_str().unwrap()), reference, "{objects} {f:?}");
+        }
+    }
+    let vr = analyze_with("vr", &files[3], dir.path());
+    let reference = analyze_with("rockstar", Path::new(&rockstar), dir.path());
+    assert_eq!(vr["haloes"], reference["haloes"]);
+
+    let v = ok_json(&["inspect", files[0].to_str().unwrap()]);
+    assert_eq!(
+        (v["kind"].as_str(), v["format"].as_str()),
+        (Some("catalogue"), Some("velociraptor"))
+    );
+    assert_eq!(
+        (&v["n_groups"], &v["n_subhaloes"], &v["num_files"]),
+        (&json!(106), &json!(7), &json!(4)),
+        "{v}"
+    );
+    assert!(
+        (v["scale_factor"].as_f64().unwrap() - 1.0).abs() < 1e-9,
+        "{v}"
+    );
+
+    // Paired with the z = 0.2 snapshot: refused by the time.
+    let early = path("format1/snapshot_004");
+    let msg = failure(&["haloes", &early, "--catalogue", files[0].to_str().unwrap()]);
+    assert!(msg.contains("same output"), "{msg}");
+    // One file of the set missing: named.
+    std::fs::remove_file(&files[2]).unwrap();
+    let msg = failure(&["haloes", &snap, "--catalogue", files[0].to_str().unwrap()]);
+    assert!(msg.contains("out_005.catalog_particles.unbound"), "{msg}");
+}
+
+#[test]
+fn a_velociraptor_set_that_lies_is_refused_naming_what_is_wrong() {
+    let snap = path("format1/snapshot_005");
+    let refused = |files: &[PathBuf; 4]| {
+        failure(&["haloes", &snap, "--catalogue", files[0].to_str().unwrap()])
+    };
+    // Particle_IDs cut short of Num_of_particles_in_groups.
+    let dir = tempfile::tempdir().unwrap();
+    let files = write_velociraptor_of_rockstar(dir.path(), "cut", None, 5);
+    let msg = refused(&files);
+    assert!(msg.contains("truncated"), "{msg}");
+    // Of another output by its scale factor.
+    let dir = tempfile::tempdir().unwrap();
+    let files = write_velociraptor_of_rockstar(dir.path(), "early", Some(0.8), 0);
+    let msg = refused(&files);
+    assert!(msg.contains("same output"), "{msg}");
+    // Offsets past the end: the last object's Offset beyond the IDs listed.
+    let dir = tempfile::tempdir().unwrap();
+    let files = write_velociraptor_of_rockstar(dir.path(), "past", None, 0);
+    {
+        use hdf5_pure::FileBuilder;
+        let n = 113u64;
+        let mut f = FileBuilder::new();
+        f.create_dataset("File_id")
+            .with_i32_data(&[0])
+            .with_shape(&[1]);
+        f.create_dataset("Num_of_files")
+            .with_i32_data(&[1])
+            .with_shape(&[1]);
+        f.create_dataset("Num_of_groups")
+            .with_u64_data(&[n])
+            .with_shape(&[1]);
+        f.create_dataset("Total_num_of_groups")
+            .with_u64_data(&[n])
+            .with_shape(&[1]);
+        let big: Vec<u64> = (0..n).map(|i| i * 1_000_000).collect();
+        for name in ["Group_Size", "Offset", "Offset_unbound"] {
+            f.create_dataset(name).with_u64_data(&big).with_shape(&[n]);
+        }
+        f.create_dataset("Parent_halo_ID")
+            .with_i64_data(&vec![-1; n as usize])
+            .with_shape(&[n]);
+        f.write(&files[0]).unwrap();
+    }
+    let msg = refused(&files);
+    assert!(msg.contains("past the"), "{msg}");
+}

@@ -146,7 +146,9 @@ impl VrUnits {
         }
         match self.h {
             Some(h) if h.is_finite() && h > 0.0 => Ok(kpc * h / a),
-            Some(h) => Err(bad(format!("SimulationInfo/h_val = {h} is not a Hubble parameter"))),
+            Some(h) => Err(bad(format!(
+                "SimulationInfo/h_val = {h} is not a Hubble parameter"
+            ))),
             None => Err(bad(
                 "Comoving_or_Physical = 0 (physical lengths) but no SimulationInfo/h_val: the \
                  lengths cannot be put in comoving Mpc/h",
