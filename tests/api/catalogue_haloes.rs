@@ -698,7 +698,7 @@ fn ahf_haloes_of_rockstars_membership_are_rockstars_end_to_end() {
 
 /// The fixture's Rockstar file split into chunks `halos_005.<k>.bin` in `dir`, `k` in `chunks`
 /// (the haloes dealt out in turn, each chunk's header, `p_start`s and IDs its own).
-fn write_rockstar_chunks(dir: &Path, n: usize, chunks: &[usize]) {
+pub(crate) fn write_rockstar_chunks(dir: &Path, n: usize, chunks: &[usize]) {
     let b = std::fs::read(fixture("rockstar/halos_005.0.bin")).unwrap();
     let int = |at: usize| i64::from_le_bytes(b[at..at + 8].try_into().unwrap());
     let halos = int(64) as usize;
