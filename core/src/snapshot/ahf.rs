@@ -12,6 +12,10 @@
 //!
 //! A halo's `hostHalo` is the ID of the halo it lies directly inside (-1 or, with AHF's new
 //! halo IDs, 0 for none). AHF lists a host's subhaloes' particles among the host's own.
+//!
+//! In a run with gas and stars, the type column says what each member is (AHF's own codes:
+//! 0 gas, 1 dark matter, 4 stars, 5 boundary dark matter, …). Only the dark matter (type 1)
+//! is kept: the haloes are analysed in their dark-matter particles, the snapshot's type 1.
 
 use std::io::BufRead;
 
@@ -42,15 +46,23 @@ pub struct AhfHalo {
     pub radius_kpc: f64,
 }
 
+/// AHF's type code for dark matter, the only members kept.
+pub const DARK_MATTER: i64 = 1;
+
 /// A whole `.AHF_particles` file.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct AhfParticles {
-    /// Each halo's member count and, when the file gives it, its halo ID.
+    /// Each halo's member count as listed (every type) and, when the file gives it, its ID.
     pub halos: Vec<(u64, Option<i64>)>,
-    /// Every halo's member IDs, in file order.
+    /// Every halo's dark-matter member IDs (those of type 1, or all when no type is listed),
+    /// in file order.
     pub ids: Vec<u64>,
+    /// Where each halo's members end in `ids`.
+    pub ends: Vec<usize>,
     /// The particle types listed (the second column), each once, sorted.
     pub types: Vec<i64>,
+    /// Members of other types than dark matter, left out of `ids`.
+    pub left_out: u64,
 }
 
 /// Whether `head` (a file's first bytes) starts as an `.AHF_halos` file.
@@ -264,7 +276,8 @@ pub fn read_particles(r: impl BufRead) -> Result<AhfParticles, SnapshotError> {
                 )));
             }
         };
-        out.ids.reserve(count as usize);
+        // A stated count is not trusted for the allocation: the lines must be there.
+        out.ids.reserve(count.min(1 << 16) as usize);
         for k in 0..count {
             let Some((m, line)) = next()? else {
                 return Err(bad(format!(
@@ -278,7 +291,11 @@ pub fn read_particles(r: impl BufRead) -> Result<AhfParticles, SnapshotError> {
             match (id, ty, words.next()) {
                 (Some(id), None, None) => out.ids.push(id),
                 (Some(id), Some(Ok(t)), None) => {
-                    out.ids.push(id);
+                    if t == DARK_MATTER {
+                        out.ids.push(id);
+                    } else {
+                        out.left_out += 1;
+                    }
                     types.insert(t);
                 }
                 _ => {
@@ -290,6 +307,7 @@ pub fn read_particles(r: impl BufRead) -> Result<AhfParticles, SnapshotError> {
             }
         }
         out.halos.push((count, id));
+        out.ends.push(out.ids.len());
     }
     if let Some((n, line)) = next()? {
         return Err(bad(format!(
@@ -324,9 +342,19 @@ pub fn to_catalogue(
     }
     let index: std::collections::HashMap<i64, usize> =
         halos.iter().enumerate().map(|(i, h)| (h.id, i)).collect();
+    if particles.ends.len() != particles.halos.len() {
+        return Err(SnapshotError::Inconsistent(
+            "the .AHF_particles file's member ranges do not match its haloes".into(),
+        ));
+    }
     let mut start = 0usize;
     let mut objects = Vec::with_capacity(halos.len());
-    for (i, (h, &(count, id))) in halos.iter().zip(&particles.halos).enumerate() {
+    for (i, ((h, &(count, id)), &end)) in halos
+        .iter()
+        .zip(&particles.halos)
+        .zip(&particles.ends)
+        .enumerate()
+    {
         if count != h.npart || id.is_some_and(|id| id != h.id && id != i as i64) {
             return Err(SnapshotError::Inconsistent(format!(
                 "halo {i} is ID {} with npart = {} in .AHF_halos, but {}with {count} particles \
@@ -346,7 +374,12 @@ pub fn to_catalogue(
                 )));
             }
         };
-        let end = start + count as usize;
+        if end < start || end > particles.ids.len() {
+            return Err(SnapshotError::Inconsistent(format!(
+                "halo {i}'s members end at {end}, outside the {} IDs read",
+                particles.ids.len()
+            )));
+        }
         objects.push(ListedObject {
             pos: h.pos,
             mass: h.mass,
@@ -415,6 +448,39 @@ mod tests {
         assert!(cat.unstated.box_size && !cat.unstated.time);
         let unnamed = to_catalogue(&halos, &particles, None).unwrap();
         assert!(unnamed.unstated.time && unnamed.is_of_output(0.5));
+    }
+
+    #[test]
+    fn only_the_dark_matter_of_a_hydro_run_is_kept() {
+        // Halo 0 has two gas and one star particle among its members (AHF codes 0 and 4), one
+        // of the gas particles also in its subhalo; halo 2 is all gas but one particle.
+        let hydro = "              3\n8 0\n10\t1\n90\t0\n11\t1\n12\t1\n91\t4\n13\t1\n92\t0\n14\t1\n\
+            3 1\n13\t1\n92\t0\n14\t1\n4 2\n93\t0\n20\t1\n94\t0\n95\t0\n";
+        let mut halos = read_halos(HALOS.as_bytes()).unwrap();
+        (halos[0].npart, halos[1].npart, halos[2].npart) = (8, 3, 4);
+        let particles = read_particles(hydro.as_bytes()).unwrap();
+        assert_eq!(particles.types, [0, 1, 4]);
+        assert_eq!(particles.left_out, 7);
+        assert_eq!(particles.halos, [(8, Some(0)), (3, Some(1)), (4, Some(2))]);
+        let cat = to_catalogue(&halos, &particles, Some(0.0)).unwrap();
+        let m = cat.member_ids.as_ref().unwrap();
+        let ids = |r: &crate::halo::catalogue::ObjectMembers| m.ids[r.start..r.end].to_vec();
+        assert_eq!(ids(&m.groups[0]), [10, 11, 12, 13, 14]);
+        assert_eq!(ids(&m.groups[1]), [20]);
+        assert_eq!(ids(&m.subhaloes[0]), [13, 14]);
+        // The halos file's npart counts every type: it must still match the listed count.
+        halos[2].npart = 1;
+        let e = to_catalogue(&halos, &particles, None)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("not of one AHF run"), "{e}");
+    }
+
+    #[test]
+    fn a_stated_count_past_the_file_is_refused_without_allocating_it() {
+        let huge = "1\n18446744073709551615 0\n10\t1\n";
+        let e = read_particles(huge.as_bytes()).unwrap_err().to_string();
+        assert!(e.contains("truncated"), "{e}");
     }
 
     #[test]
