@@ -14,7 +14,7 @@ use anyhow::{Context, Result, bail};
 use ttt_core::halo::catalogue::GroupCatalogue;
 use ttt_core::snapshot::Format;
 use ttt_core::snapshot::fof_tab::{self, CataloguePart};
-use ttt_core::snapshot::{ahf, rockstar};
+use ttt_core::snapshot::{ahf, rockstar, rockstar_ascii};
 
 use crate::filekind::{FileKind, sniff};
 use crate::hdf5;
@@ -101,6 +101,9 @@ pub fn load_catalogue_files(paths: &[PathBuf]) -> Result<(GroupCatalogue, Catalo
     if kind == FileKind::RockstarCatalogue {
         return load_rockstar(paths);
     }
+    if kind == FileKind::RockstarAscii {
+        return Err(rockstar_ascii_refusal(&paths[0]));
+    }
     if kind.is_ahf() {
         return load_ahf(paths);
     }
@@ -137,6 +140,9 @@ pub fn load_catalogue_files(paths: &[PathBuf]) -> Result<(GroupCatalogue, Catalo
 /// What is wrong with the file, naming it and the block or dataset.
 pub fn validate_catalogue_part(path: &Path) -> Result<CatalogueInfo> {
     let kind = sniff(path)?;
+    if kind == FileKind::RockstarAscii {
+        return Err(rockstar_ascii_refusal(path));
+    }
     if kind == FileKind::RockstarCatalogue {
         // One chunk of a set, checked by itself; whether the set is whole (chunks 0 … n-1) is
         // for the set's check.
@@ -167,6 +173,29 @@ pub fn validate_catalogue_part(path: &Path) -> Result<CatalogueInfo> {
             .with_context(|| format!("checking {}", path.display()))?;
     }
     Ok(info_of(&part, format, bytes))
+}
+
+/// Reads one of Rockstar's text catalogues (halos_*.ascii, out_*.list).
+///
+/// # Errors
+/// What is wrong with the file, named.
+pub fn read_rockstar_ascii(path: &Path) -> Result<rockstar_ascii::RockstarAscii> {
+    rockstar_ascii::read_ascii(open_reader(path)?)
+        .with_context(|| format!("reading {}", path.display()))
+}
+
+/// Why a Rockstar text catalogue cannot be a halo source, or what is wrong with the file.
+fn rockstar_ascii_refusal(path: &Path) -> anyhow::Error {
+    match read_rockstar_ascii(path) {
+        Ok(cat) => anyhow::anyhow!(
+            "{} is Rockstar's text catalogue of {} haloes at a = {}: {}",
+            path.display(),
+            cat.n_halos,
+            cat.scale_factor,
+            rockstar_ascii::MEMBERS_ARE_ELSEWHERE
+        ),
+        Err(e) => e,
+    }
 }
 
 fn info_of(p: &CataloguePart, format: String, bytes: u64) -> CatalogueInfo {
@@ -420,6 +449,10 @@ pub fn finder_files(path: &Path) -> Result<Option<Vec<PathBuf>>> {
     if kind == FileKind::RockstarCatalogue {
         return rockstar_chunks(path).map(Some);
     }
+    if kind == FileKind::RockstarAscii {
+        // One file, refused as a halo source when read; its chunks are not looked for.
+        return Ok(Some(vec![path.to_path_buf()]));
+    }
     if kind.is_velociraptor() {
         return velociraptor_files(path).map(Some);
     }
@@ -437,14 +470,14 @@ pub fn finder_files(path: &Path) -> Result<Option<Vec<PathBuf>>> {
     };
     let Some(prefix) = name.strip_suffix(mine) else {
         bail!(
-            "{} is AHF's {mine} file by its content, but its name does not end in {mine}, so its              {other} file cannot be found beside it",
+            "{} is AHF's {mine} file by its content, but its name does not end in {mine}, so its {other} file cannot be found beside it",
             path.display()
         );
     };
     let companion = path.with_file_name(format!("{prefix}{other}"));
     if !companion.is_file() {
         bail!(
-            "{} is AHF's {mine} file, but its {other} file {} is not there: an AHF catalogue is              both",
+            "{} is AHF's {mine} file, but its {other} file {} is not there: an AHF catalogue is both",
             path.display(),
             companion.display()
         );

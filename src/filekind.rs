@@ -9,7 +9,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use ttt_core::snapshot::SnapshotError;
-use ttt_core::snapshot::{ahf, fof_tab, rockstar};
+use ttt_core::snapshot::{ahf, fof_tab, rockstar, rockstar_ascii};
 
 use crate::hdf5;
 
@@ -33,6 +33,9 @@ pub enum FileKind {
     Hdf5Other,
     /// A Rockstar binary halo file (`halos_<snap>.<chunk>.bin`), by its magic number.
     RockstarCatalogue,
+    /// One of Rockstar's text catalogues (`halos_<snap>.<chunk>.ascii`, `out_<snap>.list`), by
+    /// its first line: properties only, described but refused as a halo source.
+    RockstarAscii,
     /// AHF's halo properties (`<prefix>.AHF_halos`), by its `#ID(1)` header.
     AhfHalos,
     /// AHF's member lists (`<prefix>.AHF_particles`): a count line, then `npart [haloID]`.
@@ -64,6 +67,7 @@ impl FileKind {
             FileKind::GadgetCatalogue
                 | FileKind::Hdf5Catalogue
                 | FileKind::RockstarCatalogue
+                | FileKind::RockstarAscii
                 | FileKind::AhfHalos
                 | FileKind::AhfParticles
                 | FileKind::VrGroups
@@ -110,6 +114,9 @@ pub fn sniff(path: &Path) -> Result<FileKind> {
     if rockstar::is_rockstar(head) {
         return Ok(FileKind::RockstarCatalogue);
     }
+    if rockstar_ascii::is_rockstar_ascii(head) {
+        return Ok(FileKind::RockstarAscii);
+    }
     if ahf::is_ahf_halos(head) {
         return Ok(FileKind::AhfHalos);
     }
@@ -148,6 +155,11 @@ mod tests {
         assert_eq!(
             kind("hdf5/fof_subhalo_tab_005.hdf5"),
             FileKind::Hdf5Catalogue
+        );
+        assert_eq!(kind("rockstar/halos_005.0.ascii"), FileKind::RockstarAscii);
+        assert_eq!(
+            kind("rockstar/halos_005.0.bin"),
+            FileKind::RockstarCatalogue
         );
         // Text is no Gadget file, but only the snapshot reader says so.
         assert_eq!(kind("parameters-usedvalues.txt"), FileKind::GadgetSnapshot);

@@ -158,6 +158,9 @@ const LARGEST_GROUPS: usize = 5;
 /// # Errors
 /// When the catalogue cannot be read; the message names the path.
 pub fn inspect_catalogue(path: &Path) -> Result<Value> {
+    if path.is_file() && crate::filekind::sniff(path)? == crate::filekind::FileKind::RockstarAscii {
+        return inspect_rockstar_ascii(path);
+    }
     let (cat, info) = crate::catalogues::open_catalogue(path)?;
     let mut lengths: Vec<u64> = cat.groups.iter().map(|g| g.len_type.iter().sum()).collect();
     lengths.sort_unstable_by(|a, b| b.cmp(a));
@@ -171,6 +174,39 @@ pub fn inspect_catalogue(path: &Path) -> Result<Value> {
         d.insert("largest_group_lengths".to_string(), json!(lengths));
     }
     Ok(doc)
+}
+
+/// The JSON description of one of Rockstar's text catalogues: what its header and rows say,
+/// `"members": false`, and where the members it lacks are.
+fn inspect_rockstar_ascii(path: &Path) -> Result<Value> {
+    let cat = crate::catalogues::read_rockstar_ascii(path)?;
+    let format = match cat.kind {
+        ttt_core::snapshot::rockstar_ascii::AsciiKind::HalosAscii => "rockstar-ascii",
+        ttt_core::snapshot::rockstar_ascii::AsciiKind::OutList => "rockstar-out-list",
+    };
+    Ok(json!({
+        "path": path.display().to_string(),
+        "kind": "catalogue",
+        "format": format,
+        "num_files": 1,
+        "n_groups": cat.n_halos,
+        "n_subhaloes": Value::Null,
+        "n_ids": 0,
+        "members": false,
+        "scale_factor": cat.scale_factor,
+        "redshift": 1.0 / cat.scale_factor - 1.0,
+        "box_file_units": cat.box_size,
+        "omega_m": cat.cosmology.map(|c| c[0]),
+        "omega_lambda": cat.cosmology.map(|c| c[1]),
+        "h": cat.cosmology.map(|c| c[2]),
+        "particle_mass_msun_h": cat.particle_mass,
+        "rockstar_version": cat.version,
+        "largest_group_lengths": cat.largest,
+        "note": format!(
+            "Rockstar's text catalogue: {}",
+            ttt_core::snapshot::rockstar_ascii::MEMBERS_ARE_ELSEWHERE
+        ),
+    }))
 }
 
 /// Adds the lattice check and the summary of one particle type to `doc`.

@@ -696,6 +696,7 @@ fn header_of(path: &Path, kind: FileKind) -> Result<Option<gadget::Header>> {
         FileKind::Hdf5Catalogue
         | FileKind::Hdf5Other
         | FileKind::RockstarCatalogue
+        | FileKind::RockstarAscii
         | FileKind::AhfHalos
         | FileKind::AhfParticles
         | FileKind::VrGroups

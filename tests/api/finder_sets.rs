@@ -303,3 +303,76 @@ fn finder_sets_registered_in_place_are_found_whole_by_one_name_and_analysed() {
     assert_eq!(crate::common::files_in(&data.join("objects")).len(), 1);
     server.terminate();
 }
+
+#[test]
+fn rockstars_text_catalogue_is_described_and_refused_as_a_halo_source_saying_where_members_are() {
+    let ascii = crate::common::fixture("rockstar/halos_005.0.ascii");
+    let out = crate::common::ttt()
+        .arg("inspect")
+        .arg(&ascii)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    // What Rockstar's header and its 113 rows say: the haloes of the binary file beside it,
+    // which has their members (106 hosts and 7 subhaloes).
+    assert_eq!(
+        (
+            &v["kind"],
+            &v["format"],
+            &v["n_groups"],
+            &v["members"],
+            &v["scale_factor"],
+            &v["rockstar_version"]
+        ),
+        (
+            &json!("catalogue"),
+            &json!("rockstar-ascii"),
+            &json!(113),
+            &json!(false),
+            &json!(1.0),
+            &json!("0.99.9-RC3")
+        ),
+        "{v}"
+    );
+    assert_eq!(v["largest_group_lengths"][0], 1219, "{v}");
+    let note = v["note"].as_str().unwrap();
+    assert!(note.contains("halos_<snap>.<chunk>.bin"), "{note}");
+
+    // As a halo source it is refused, saying that members are needed and where they are.
+    let out = crate::common::ttt()
+        .arg("haloes")
+        .arg(crate::common::fixture("format1/snapshot_005"))
+        .arg("--catalogue")
+        .arg(&ascii)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let msg = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        msg.contains("113 haloes") && msg.contains("not their member particles"),
+        "{msg}"
+    );
+    assert!(msg.contains("halos_<snap>.<chunk>.bin"), "{msg}");
+
+    // So is an upload of it, with the same words.
+    let (_dir, data) = data_dir();
+    let (server, alice) = start(&data, None);
+    let client = Client::new(&server);
+    let sim = client.new_simulation(&alice, "gadget4");
+    let reply = client.put(
+        &format!("/v1/simulations/{sim}/snapshots/rockstar_ascii"),
+        &alice,
+        &fixture_bytes("rockstar/halos_005.0.ascii"),
+    );
+    let detail = reply.problem(422)["detail"].as_str().unwrap().to_string();
+    assert!(
+        detail.contains("not their member particles") && detail.contains("OUTPUT_FORMAT"),
+        "{detail}"
+    );
+    server.terminate();
+}

@@ -12,6 +12,7 @@ pub mod ids;
 pub mod lattice;
 mod records;
 pub mod rockstar;
+pub mod rockstar_ascii;
 pub mod values;
 pub mod velociraptor;
 

@@ -6,6 +6,7 @@ use std::collections::{HashMap, HashSet};
 use ttt_core::halo::catalogue::{CatalogueObjects, member_groups};
 use ttt_core::periodic::separation;
 use ttt_core::snapshot::rockstar::{self, RockstarChunk};
+use ttt_core::snapshot::rockstar_ascii;
 
 use crate::common::{FIXTURE, snapshot};
 
@@ -194,4 +195,30 @@ fn a_rockstar_catalogue_of_another_output_is_refused() {
     };
     let e = member_groups(&cat, CatalogueObjects::Groups, &moved, 1e-3, 10).unwrap_err();
     assert!(e.to_string().contains("not the output"), "{e}");
+}
+
+#[test]
+fn the_text_catalogue_is_described_as_the_binary_header_and_its_own_rows_say() {
+    let text = std::fs::read(format!("{FIXTURE}rockstar/halos_005.0.ascii")).unwrap();
+    assert!(rockstar_ascii::is_rockstar_ascii(&text));
+    let cat = rockstar_ascii::read_ascii(&text[..]).unwrap();
+    let h = chunk().header;
+    assert_eq!(cat.kind, rockstar_ascii::AsciiKind::HalosAscii);
+    assert_eq!(cat.version.as_deref(), Some(h.version.as_str()));
+    assert_eq!(cat.scale_factor, h.scale_factor);
+    assert_eq!(cat.cosmology, Some([h.omega_m, h.omega_lambda, h.h]));
+    // The text prints six decimals of what the binary holds as a float.
+    assert!(close(cat.box_size, h.box_size, 0.0, 1e-6), "{cat:?}");
+    assert!(close(
+        cat.particle_mass.unwrap(),
+        h.particle_mass,
+        1e-5,
+        0.0
+    ));
+    let rows = ascii_rows();
+    let mut counts: Vec<u64> = rows.iter().map(|r| r[1] as u64).collect();
+    counts.sort_unstable_by(|a, b| b.cmp(a));
+    assert_eq!(cat.n_halos, rows.len() as u64);
+    assert_eq!(cat.n_halos, chunk().halos.len() as u64);
+    assert_eq!(cat.largest, counts[..5]);
 }
