@@ -8,6 +8,7 @@
 pub mod ahf;
 pub mod fof_tab;
 pub mod gadget;
+pub mod hbt;
 pub mod ids;
 pub mod lattice;
 mod records;
