@@ -107,6 +107,9 @@ pub fn load_catalogue_files(paths: &[PathBuf]) -> Result<(GroupCatalogue, Catalo
     if kind.is_velociraptor() {
         return load_velociraptor(paths);
     }
+    if kind == FileKind::HbtSubSnap {
+        return load_hbt(paths);
+    }
     let mut parts = Vec::with_capacity(paths.len());
     let mut format0: Option<String> = None;
     let mut bytes = 0;
@@ -159,6 +162,9 @@ pub fn validate_catalogue_part(path: &Path) -> Result<CatalogueInfo> {
     }
     if kind.is_velociraptor() {
         return validate_velociraptor_file(path, kind);
+    }
+    if kind == FileKind::HbtSubSnap {
+        return validate_hbt_file(path);
     }
     let (part, format, bytes) = read_part(path)?;
     if part.num_files == 1 {
@@ -422,6 +428,9 @@ pub fn finder_files(path: &Path) -> Result<Option<Vec<PathBuf>>> {
     }
     if kind.is_velociraptor() {
         return velociraptor_files(path).map(Some);
+    }
+    if kind == FileKind::HbtSubSnap {
+        return hbt_files(path).map(Some);
     }
     if !kind.is_ahf() {
         return Ok(None);
@@ -746,4 +755,123 @@ fn validate_velociraptor_file(path: &Path, kind: FileKind) -> Result<CatalogueIn
         }
     }
     Ok(info)
+}
+
+/// An HBT file's name split: the name before `.<k>.hdf5` and `k`, or `None` for a name with
+/// no `.<k>` (HBT+'s single `SubSnap_<snap>.hdf5`).
+fn hbt_name(path: &Path) -> Option<(String, u32)> {
+    let name = path.file_name()?.to_str()?;
+    let stem = name.strip_suffix(".hdf5")?;
+    let (prefix, k) = stem.rsplit_once('.')?;
+    if k.is_empty() || !k.bytes().all(|b| b.is_ascii_digit()) {
+        return None;
+    }
+    Some((prefix.to_string(), k.parse().ok()?))
+}
+
+/// Every file of the HBT set `path` is one of: `<prefix>.<k>.hdf5` for `k` in 0 …
+/// `NumberOfFiles` - 1 beside it, or `path` alone when its name has no `.<k>` (then
+/// `NumberOfFiles` must be 1).
+fn hbt_files(path: &Path) -> Result<Vec<PathBuf>> {
+    let index = hbt_name(path).map_or(0, |(_, k)| k);
+    let n = hdf5::hbt::read_subsnap(path, index)?.num_files;
+    let Some((prefix, _)) = hbt_name(path) else {
+        if n != 1 {
+            bail!(
+                "{} says the HBT set has NumberOfFiles = {n}, but its name has no .<k> before \
+                 .hdf5 to find the others by",
+                path.display()
+            );
+        }
+        return Ok(vec![path.to_path_buf()]);
+    };
+    let dir = path.parent().unwrap_or(Path::new(""));
+    (0..n)
+        .map(|k| {
+            let p = dir.join(format!("{prefix}.{k}.hdf5"));
+            if p.is_file() {
+                Ok(p)
+            } else {
+                bail!(
+                    "{} is of an HBT set of NumberOfFiles = {n}, of which {} is missing",
+                    path.display(),
+                    p.display()
+                )
+            }
+        })
+        .collect()
+}
+
+/// An HBT set, its files in any order, each's place in the set by its name.
+fn load_hbt(paths: &[PathBuf]) -> Result<(GroupCatalogue, CatalogueInfo)> {
+    let mut files = Vec::with_capacity(paths.len());
+    let mut bytes = 0;
+    for p in paths {
+        bytes += std::fs::metadata(p)
+            .with_context(|| format!("reading {}", p.display()))?
+            .len();
+        let k = hbt_name(p).map_or(0, |(_, k)| k);
+        files.push(hdf5::hbt::read_subsnap(p, k)?);
+    }
+    let cat = ttt_core::snapshot::hbt::to_catalogue(&files)
+        .with_context(|| format!("joining the HBT set of {}", paths[0].display()))?;
+    let info = CatalogueInfo {
+        format: "hbt".to_string(),
+        num_files: paths.len() as u32,
+        n_groups: cat.groups.len() as u64,
+        n_subhaloes: cat.subhaloes.len() as u64,
+        n_ids: cat.member_ids.as_ref().map_or(0, |m| m.ids.len() as u64),
+        scale_factor: cat.stated_scale_factor(),
+        redshift: cat.stated_redshift(),
+        box_file_units: cat.stated_box_size(),
+        bytes,
+    };
+    Ok((cat, info))
+}
+
+/// One HBT file, read and checked by itself (the set is joined once every file is in): its
+/// counts against each other, its time; the objects are its subhaloes (Nbound ≥ 2), the hosts
+/// among them those of Rank 0 or with no host.
+fn validate_hbt_file(path: &Path) -> Result<CatalogueInfo> {
+    let bytes = std::fs::metadata(path)
+        .with_context(|| format!("reading {}", path.display()))?
+        .len();
+    let k = hbt_name(path).map_or(0, |(_, k)| k);
+    let f = hdf5::hbt::read_subsnap(path, k)?;
+    if f.particles.len() != f.subhaloes.len() {
+        bail!(
+            "{}: Subhalos has {} rows, SubhaloParticles {}",
+            path.display(),
+            f.subhaloes.len(),
+            f.particles.len()
+        );
+    }
+    for (s, ids) in f.subhaloes.iter().zip(&f.particles) {
+        if s.nbound < 0 || s.nbound as u64 != ids.len() as u64 {
+            bail!(
+                "{}: subhalo TrackId {} has Nbound = {}, but SubhaloParticles lists {} IDs for it",
+                path.display(),
+                s.track_id,
+                s.nbound,
+                ids.len()
+            );
+        }
+    }
+    let resolved: Vec<_> = f.subhaloes.iter().filter(|s| s.nbound >= 2).collect();
+    let hosts = resolved
+        .iter()
+        .filter(|s| s.rank == 0 || s.host_halo_id == -1)
+        .count() as u64;
+    let a = f.scale_factor;
+    Ok(CatalogueInfo {
+        format: "hbt".to_string(),
+        num_files: f.num_files,
+        n_groups: hosts,
+        n_subhaloes: resolved.len() as u64 - hosts,
+        n_ids: f.particles.iter().map(|p| p.len() as u64).sum(),
+        scale_factor: Some(a),
+        redshift: Some(1.0 / a - 1.0),
+        box_file_units: None,
+        bytes,
+    })
 }

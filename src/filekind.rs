@@ -1,5 +1,5 @@
 //! What a file on disk is — a Gadget binary snapshot, an HDF5 snapshot, a GADGET-4
-//! FoF/SUBFIND catalogue in either format, or a halo finder's file (Rockstar, AHF, VELOCIraptor) — decided by content, never by name, in one place:
+//! FoF/SUBFIND catalogue in either format, or a halo finder's file (Rockstar, AHF, VELOCIraptor, HBT+) — decided by content, never by name, in one place:
 //! [`sniff`]. Every reader (snapshots, catalogues, `ttt inspect`, `ttt remote upload`, the
 //! service's validation of uploads) asks it, so they cannot disagree about a file.
 
@@ -45,6 +45,9 @@ pub enum FileKind {
     VrParticles,
     /// VELOCIraptor's `<prefix>.properties` in HDF5, by its `ID`, `hostHaloID` and `Xc`.
     VrProperties,
+    /// An HBT+ / HBT-HERONS `SubSnap_<snap>.hdf5` (or `.<k>.hdf5`), by its `Subhalos`,
+    /// `SubhaloParticles` and `NumberOfFiles` datasets.
+    HbtSubSnap,
 }
 
 impl FileKind {
@@ -69,6 +72,7 @@ impl FileKind {
                 | FileKind::VrGroups
                 | FileKind::VrParticles
                 | FileKind::VrProperties
+                | FileKind::HbtSubSnap
         )
     }
 

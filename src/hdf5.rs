@@ -34,6 +34,7 @@ use ttt_core::snapshot::{Endian, SnapshotError, SnapshotUnits, VelocityConventio
 use crate::filekind::FileKind;
 
 mod catalogue;
+pub mod hbt;
 pub mod velociraptor;
 pub use catalogue::{catalogue_num_files, read_catalogue_part};
 
@@ -195,6 +196,9 @@ pub(crate) fn kind_of(path: &Path) -> FileKind {
         Some(velociraptor::VrKind::Particles) => return FileKind::VrParticles,
         Some(velociraptor::VrKind::Properties) => return FileKind::VrProperties,
         None => {}
+    }
+    if hbt::is_hbt(&file) {
+        return FileKind::HbtSubSnap;
     }
     let header = group_attrs(&file, "Header");
     let has = |key: &str| header.as_ref().is_some_and(|h| h.contains_key(key));

@@ -700,7 +700,8 @@ fn header_of(path: &Path, kind: FileKind) -> Result<Option<gadget::Header>> {
         | FileKind::AhfParticles
         | FileKind::VrGroups
         | FileKind::VrParticles
-        | FileKind::VrProperties => {
+        | FileKind::VrProperties
+        | FileKind::HbtSubSnap => {
             return Ok(None);
         }
         FileKind::GadgetSnapshot | FileKind::GadgetCatalogue => {}
@@ -768,12 +769,15 @@ fn collect_parts(paths: &[PathBuf], label: Option<&str>) -> Result<Vec<Part>> {
         let mut parts = u64::from(num_files.max(1));
         // A finder's set whose headers do not say how many files it has: the files beside it
         // (Rockstar's chunks; AHF's pair, its .AHF_halos part 0).
-        let finder =
-            if kind.is_ahf() || kind.is_velociraptor() || kind == FileKind::RockstarCatalogue {
-                crate::catalogues::finder_files(&path)?
-            } else {
-                None
-            };
+        let finder = if kind.is_ahf()
+            || kind.is_velociraptor()
+            || kind == FileKind::HbtSubSnap
+            || kind == FileKind::RockstarCatalogue
+        {
+            crate::catalogues::finder_files(&path)?
+        } else {
+            None
+        };
         let (part, owner) = if let Some(set) = finder {
             parts = set.len() as u64;
             let k = set.iter().position(|p| *p == path).unwrap_or(0) as u64;

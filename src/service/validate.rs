@@ -148,6 +148,7 @@ impl CatalogueSummary {
             "rockstar" => SummaryFormat::Rockstar(RockstarTag::Rockstar),
             "ahf" => SummaryFormat::Rockstar(RockstarTag::Ahf),
             "velociraptor" => SummaryFormat::Rockstar(RockstarTag::Velociraptor),
+            "hbt" => SummaryFormat::Rockstar(RockstarTag::Hbt),
             other => {
                 return Err(StoreError::Invalid(format!(
                     "unknown catalogue format {other:?}"
@@ -250,6 +251,8 @@ pub enum RockstarTag {
     /// VELOCIraptor's `.catalog_groups`, `.catalog_particles`, `.catalog_particles.unbound`
     /// and `.properties` (HDF5).
     Velociraptor,
+    /// HBT+ / HBT-HERONS `SubSnap_<snap>.hdf5` (or `.<k>.hdf5` of a set).
+    Hbt,
 }
 
 /// The one value `"hdf5"`.
