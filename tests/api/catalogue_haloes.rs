@@ -19,7 +19,7 @@ fn ttt(args: &[&str]) -> Output {
         .expect("ttt runs")
 }
 
-fn ok_json(args: &[&str]) -> Value {
+pub(crate) fn ok_json(args: &[&str]) -> Value {
     let out = ttt(args);
     assert!(
         out.status.success(),
@@ -29,18 +29,18 @@ fn ok_json(args: &[&str]) -> Value {
     serde_json::from_slice(&out.stdout).expect("JSON")
 }
 
-fn failure(args: &[&str]) -> String {
+pub(crate) fn failure(args: &[&str]) -> String {
     let out = ttt(args);
     assert!(!out.status.success(), "ttt {args:?} succeeded");
     String::from_utf8_lossy(&out.stderr).into_owned()
 }
 
-fn path(rel: &str) -> String {
+pub(crate) fn path(rel: &str) -> String {
     fixture(rel).display().to_string()
 }
 
 /// Each halo's member IDs.
-fn member_sets(doc: &Value) -> Vec<BTreeSet<u64>> {
+pub(crate) fn member_sets(doc: &Value) -> Vec<BTreeSet<u64>> {
     doc["haloes"]
         .as_array()
         .unwrap()
@@ -56,7 +56,7 @@ fn member_sets(doc: &Value) -> Vec<BTreeSet<u64>> {
         .collect()
 }
 
-const ALL_MEMBERS: [&str; 6] = ["--no-unbind", "--min", "0", "--max", "0", "--members"];
+pub(crate) const ALL_MEMBERS: [&str; 6] = ["--no-unbind", "--min", "0", "--max", "0", "--members"];
 
 #[test]
 fn every_group_of_the_catalogue_is_a_fof_group_of_the_same_particles() {
@@ -614,7 +614,7 @@ pub(crate) fn write_ahf_of_rockstar(dir: &Path, name: &str) -> (PathBuf, PathBuf
 
 /// `ttt analyze` on the fixture's z50 and z0 snapshots with catalogue `label=path`; its
 /// document.
-fn analyze_with(label: &str, catalogue: &Path, spec_dir: &Path) -> Value {
+pub(crate) fn analyze_with(label: &str, catalogue: &Path, spec_dir: &Path) -> Value {
     let spec = spec_dir.join(format!("{label}.json"));
     std::fs::write(
         &spec,

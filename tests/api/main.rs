@@ -8,6 +8,7 @@ mod catalogues;
 mod cli;
 mod dashboard;
 mod figures;
+mod hbt_haloes;
 mod hdf5;
 mod in_place;
 mod python_client;

@@ -207,8 +207,9 @@ pub fn to_catalogue(files: &[HbtFile]) -> Result<GroupCatalogue, SnapshotError> 
         });
         hosts[h].push(r);
     }
-    let mut objects: Vec<ListedObject> = Vec::with_capacity(rows.len());
-    let mut track: Vec<i64> = Vec::with_capacity(rows.len());
+    // Each host's central; the hosts then in their centrals' order, the satellites in theirs,
+    // so that the catalogue keeps the files' order whichever subhalo of a host comes first.
+    let mut centrals = Vec::with_capacity(hosts.len());
     for members in &hosts {
         let (_, first_sub, _) = rows[members[0]];
         let central = if first_sub.host_halo_id == -1 {
@@ -237,6 +238,15 @@ pub fn to_catalogue(files: &[HbtFile]) -> Result<GroupCatalogue, SnapshotError> 
                 }
             }
         };
+        centrals.push(central);
+    }
+    let mut by_central: Vec<usize> = (0..hosts.len()).collect();
+    by_central.sort_by_key(|&h| centrals[h]);
+    let mut objects: Vec<ListedObject> = Vec::with_capacity(rows.len());
+    let mut track: Vec<i64> = Vec::with_capacity(rows.len());
+    let mut host_object = vec![0usize; rows.len()];
+    for &h in &by_central {
+        let (members, central) = (&hosts[h], centrals[h]);
         let c = rows[central].1;
         // How far the host's members may lie: its satellites reach their distance from the
         // central plus their own radius (no box is stated, so a host across the boundary gets a
@@ -252,7 +262,9 @@ pub fn to_catalogue(files: &[HbtFile]) -> Result<GroupCatalogue, SnapshotError> 
                 .sqrt();
             reach = reach.max(d + s.radius);
         }
-        let at = objects.len();
+        for &r in members {
+            host_object[r] = objects.len();
+        }
         objects.push(ListedObject {
             pos: c.pos,
             mass,
@@ -261,20 +273,20 @@ pub fn to_catalogue(files: &[HbtFile]) -> Result<GroupCatalogue, SnapshotError> 
             members: rows[central].2.to_vec(),
         });
         track.push(c.track_id);
-        for &r in members {
-            if r == central {
-                continue;
-            }
-            let s = rows[r].1;
-            objects.push(ListedObject {
-                pos: s.pos,
-                mass: s.mbound,
-                radius: s.radius,
-                parent: Some(at),
-                members: rows[r].2.to_vec(),
-            });
-            track.push(s.track_id);
+    }
+    let central_rows: std::collections::HashSet<usize> = centrals.iter().copied().collect();
+    for (r, (_, s, ids)) in rows.iter().enumerate() {
+        if central_rows.contains(&r) {
+            continue;
         }
+        objects.push(ListedObject {
+            pos: s.pos,
+            mass: s.mbound,
+            radius: s.radius,
+            parent: Some(host_object[r]),
+            members: ids.to_vec(),
+        });
+        track.push(s.track_id);
     }
     for (o, t) in objects.iter().zip(&track) {
         let bad_value = o
