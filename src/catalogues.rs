@@ -802,15 +802,20 @@ fn hbt_files(path: &Path) -> Result<Vec<PathBuf>> {
         .collect()
 }
 
-/// An HBT set, its files in any order, each's place in the set by its name.
+/// An HBT set, each file's place in the set by its name (`.<k>`) when every name has one, else
+/// by its place in the list (an upload's stored parts are named by content, in part order).
 fn load_hbt(paths: &[PathBuf]) -> Result<(GroupCatalogue, CatalogueInfo)> {
     let mut files = Vec::with_capacity(paths.len());
     let mut bytes = 0;
-    for p in paths {
+    let named = paths.iter().all(|p| hbt_name(p).is_some());
+    for (i, p) in paths.iter().enumerate() {
         bytes += std::fs::metadata(p)
             .with_context(|| format!("reading {}", p.display()))?
             .len();
-        let k = hbt_name(p).map_or(0, |(_, k)| k);
+        let k = match hbt_name(p) {
+            Some((_, k)) if named => k,
+            _ => i as u32,
+        };
         files.push(hdf5::hbt::read_subsnap(p, k)?);
     }
     let cat = ttt_core::snapshot::hbt::to_catalogue(&files)

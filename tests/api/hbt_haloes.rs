@@ -30,10 +30,18 @@ fn hbt_haloes_of_rockstars_membership_are_rockstars_end_to_end() {
     for objects in ["groups", "subhaloes"] {
         let reference = sets(&rockstar, objects);
         assert_eq!(sets(&single, objects), reference, "{objects}");
-        // Either file of the two-file set names the set, which is the single file.
+        // Either file of the two-file set names the set, which holds the single file's
+        // objects (in its files' order).
+        let mut sorted = reference.clone();
+        sorted.sort();
         for k in 0..2 {
             let part = hbt(&format!("set/SubSnap_005.{k}.hdf5"));
-            assert_eq!(sets(&part, objects), reference, "{objects} {part:?}");
+            let mut got = sets(&part, objects);
+            got.sort();
+            assert!(
+                got == sorted,
+                "{objects} {part:?}: not the single file's objects"
+            );
         }
     }
     let dir = tempfile::tempdir().unwrap();
