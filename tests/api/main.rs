@@ -9,6 +9,7 @@ mod cli;
 mod dashboard;
 mod figures;
 mod finder_sets;
+mod hbt_haloes;
 mod hdf5;
 mod in_place;
 mod python_client;
