@@ -336,3 +336,290 @@ pub fn to_catalogue(files: &[VrFile]) -> Result<GroupCatalogue, SnapshotError> {
         unstated: Unstated::default(),
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// One object: its `ID`, `Parent_halo_ID`, bound and unbound member IDs.
+    type Obj<'a> = (u64, i64, &'a [u64], &'a [u64]);
+
+    const COMOVING: VrUnits = VrUnits {
+        cosmological: true,
+        comoving: true,
+        length_unit_to_kpc: 1000.0,
+        h: Some(0.7),
+        time: 0.5,
+        period: 100.0,
+    };
+
+    /// File `file_id` of `num_files` holding `objects`, laid out as `WriteGroupCatalog` does:
+    /// the bound IDs of every object in order, likewise the unbound, each offset counted
+    /// within this file; `hostHaloID` -1 exactly where `Parent_halo_ID` is.
+    fn file(file_id: u32, num_files: u32, total: u64, objects: &[Obj]) -> VrFile {
+        let mut g = VrGroups {
+            file_id,
+            num_files,
+            total_groups: total,
+            ..VrGroups::default()
+        };
+        let mut bound = VrParticles {
+            file_id,
+            num_files,
+            ..VrParticles::default()
+        };
+        let mut unbound = bound.clone();
+        let mut p = VrProperties {
+            file_id,
+            num_files,
+            units: COMOVING,
+            id: vec![],
+            host_halo_id: vec![],
+            pos: vec![],
+            mass: vec![],
+            radius: vec![],
+        };
+        for &(id, parent, b, u) in objects {
+            g.group_size.push((b.len() + u.len()) as u64);
+            g.offset.push(bound.ids.len() as u64);
+            g.offset_unbound.push(unbound.ids.len() as u64);
+            g.parent_halo_id.push(parent);
+            bound.ids.extend_from_slice(b);
+            unbound.ids.extend_from_slice(u);
+            p.id.push(id);
+            p.host_halo_id.push(if parent == -1 { -1 } else { 1 });
+            p.pos.push([id as f64, 0.0, 0.0]);
+            p.mass.push(1.0);
+            p.radius.push(0.5);
+        }
+        bound.n_stated = bound.ids.len() as u64;
+        unbound.n_stated = unbound.ids.len() as u64;
+        VrFile {
+            groups: g,
+            bound,
+            unbound,
+            properties: p,
+        }
+    }
+
+    fn members(c: &GroupCatalogue) -> (Vec<Vec<u64>>, Vec<Vec<u64>>) {
+        let m = c.member_ids.as_ref().expect("listed by ID");
+        let of = |o: &[crate::halo::catalogue::ObjectMembers]| {
+            o.iter().map(|r| m.ids[r.start..r.end].to_vec()).collect()
+        };
+        (of(&m.groups), of(&m.subhaloes))
+    }
+
+    fn refused(files: &[VrFile]) -> String {
+        to_catalogue(files).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn velociraptor_members_are_bound_then_unbound_at_each_objects_offsets() {
+        let f = file(
+            0,
+            1,
+            2,
+            &[(1, -1, &[10, 11], &[12]), (2, -1, &[20], &[21, 22, 23])],
+        );
+        // The flat lists as the files hold them: [10 11 20] and [12 21 22 23].
+        assert_eq!(f.bound.ids, [10, 11, 20]);
+        assert_eq!(f.groups.offset, [0, 2]);
+        assert_eq!(f.groups.offset_unbound, [0, 1]);
+        let c = to_catalogue(&[f]).unwrap();
+        let (groups, subs) = members(&c);
+        assert_eq!(groups, vec![vec![10, 11, 12], vec![20, 21, 22, 23]]);
+        assert!(subs.is_empty());
+        assert_eq!(c.groups[1].len_type[1], 4);
+        assert_eq!((c.scale_factor, c.redshift, c.box_size), (0.5, 1.0, 100.0));
+    }
+
+    #[test]
+    fn velociraptor_hosts_hold_their_subhaloes_members_once_and_subhaloes_their_own() {
+        // 1 is a field halo; 2 lies in 1 and 3 in 2 (a sub-subhalo); 4 is a field halo.
+        let f = file(
+            0,
+            1,
+            4,
+            &[
+                (1, -1, &[1, 2], &[3]),
+                (2, 1, &[4], &[5]),
+                (3, 2, &[6, 7], &[]),
+                (4, -1, &[8], &[9]),
+            ],
+        );
+        let c = to_catalogue(&[f]).unwrap();
+        let (groups, subs) = members(&c);
+        assert_eq!(groups, vec![vec![1, 2, 3, 4, 5, 6, 7], vec![8, 9]]);
+        assert_eq!(subs, vec![vec![4, 5], vec![6, 7]]);
+        // Each subhalo belongs to group 0, the host at the end of its chain.
+        assert_eq!(
+            c.subhaloes.iter().map(|s| s.group).collect::<Vec<_>>(),
+            [Some(0), Some(0)]
+        );
+    }
+
+    #[test]
+    fn velociraptor_lengths_become_comoving_mpc_per_h() {
+        // Comoving output: ConverttoComove has already applied h/a, so the values are
+        // comoving little-h in units of Length_unit_to_kpc kpc: 1000 kpc → 1 Mpc/h.
+        assert_eq!(COMOVING.length_unit_mpc_h().unwrap(), 1.0);
+        let kpc = VrUnits {
+            length_unit_to_kpc: 1.0,
+            ..COMOVING
+        };
+        assert_eq!(kpc.length_unit_mpc_h().unwrap(), 1e-3);
+        // Physical Mpc at a = 0.5 with h = 0.7: 1 Mpc physical is 2 Mpc comoving, 1.4 Mpc/h.
+        let physical = VrUnits {
+            comoving: false,
+            ..COMOVING
+        };
+        assert!((physical.length_unit_mpc_h().unwrap() - 1.4).abs() < 1e-12);
+        // Physical kpc at a = 0.25, h = 0.5: 0.5 / 0.25 / 1000 = 0.002.
+        let physical_kpc = VrUnits {
+            comoving: false,
+            length_unit_to_kpc: 1.0,
+            h: Some(0.5),
+            time: 0.25,
+            ..COMOVING
+        };
+        assert!((physical_kpc.length_unit_mpc_h().unwrap() - 0.002).abs() < 1e-15);
+        // And the catalogue carries it.
+        let mut f = file(0, 1, 1, &[(1, -1, &[1], &[])]);
+        f.properties.units = physical;
+        let c = to_catalogue(&[f]).unwrap();
+        assert!((c.length_unit_mpc_h.unwrap() - 1.4).abs() < 1e-12);
+        // Units that cannot be established are refused.
+        for (units, says) in [
+            (
+                VrUnits {
+                    h: None,
+                    ..physical
+                },
+                "h_val",
+            ),
+            (
+                VrUnits {
+                    cosmological: false,
+                    ..COMOVING
+                },
+                "Cosmological_Sim = 0",
+            ),
+            (
+                VrUnits {
+                    length_unit_to_kpc: 0.0,
+                    ..COMOVING
+                },
+                "Length_unit_to_kpc",
+            ),
+        ] {
+            let msg = units.length_unit_mpc_h().unwrap_err().to_string();
+            assert!(msg.contains(says), "{msg}");
+        }
+    }
+
+    #[test]
+    fn velociraptor_files_of_a_set_join_in_file_order_with_offsets_per_file() {
+        // Each file's offsets start at 0; the host of file 1 has its subhalo in file 0 (as a
+        // task's halo may be another's host only through IDs).
+        let a = file(0, 2, 3, &[(1, -1, &[1], &[2]), (3, 2, &[5], &[6])]);
+        let b = file(1, 2, 3, &[(2, -1, &[3, 4], &[7])]);
+        assert_eq!(b.groups.offset, [0]);
+        let c = to_catalogue(&[a.clone(), b.clone()]).unwrap();
+        let (groups, subs) = members(&c);
+        assert_eq!(groups, vec![vec![1, 2], vec![3, 4, 7, 5, 6]]);
+        assert_eq!(subs, vec![vec![5, 6]]);
+        // A file of the set missing, or given in the wrong place.
+        let msg = refused(std::slice::from_ref(&a));
+        assert!(msg.contains("Num_of_files = 2, but 1 file(s)"), "{msg}");
+        let msg = refused(&[b, a]);
+        assert!(msg.contains("File_id = 1 of Num_of_files = 2"), "{msg}");
+    }
+
+    #[test]
+    fn velociraptor_sets_that_lie_are_refused() {
+        let good = || file(0, 1, 2, &[(1, -1, &[1, 2], &[3]), (2, -1, &[4], &[5])]);
+        // Offsets past the end of the IDs listed (object 0 runs to the next's offset), or out
+        // of order.
+        let mut f = good();
+        f.groups.offset[1] = 7;
+        let msg = refused(&[f]);
+        assert!(
+            msg.contains("object 0's Offset runs from 0 to 7, past the 3"),
+            "{msg}"
+        );
+        let mut f = good();
+        f.groups.offset = vec![2, 0];
+        let msg = refused(&[f]);
+        assert!(msg.contains("object 0's Offset runs from 2 to 0"), "{msg}");
+        let mut f = good();
+        f.groups.offset_unbound = vec![0, 5];
+        let msg = refused(&[f]);
+        assert!(
+            msg.contains("object 0's Offset_unbound runs from 0 to 5, past the 2"),
+            "{msg}"
+        );
+        // Group_Size against what the offsets list.
+        let mut f = good();
+        f.groups.group_size[0] = 4;
+        let msg = refused(&[f]);
+        assert!(
+            msg.contains("object 0 (ID 1) has Group_Size = 4, but its offsets list 2 bound and 1"),
+            "{msg}"
+        );
+        // Num_of_particles_in_groups against Particle_IDs.
+        let mut f = good();
+        f.bound.n_stated = 9;
+        let msg = refused(&[f]);
+        assert!(msg.contains("Num_of_particles_in_groups = 9"), "{msg}");
+        // Tables of different lengths.
+        let mut f = good();
+        f.properties.radius.pop();
+        let msg = refused(&[f]);
+        assert!(msg.contains("properties radius 1"), "{msg}");
+        // Total_num_of_groups.
+        let mut f = good();
+        f.groups.total_groups = 3;
+        let msg = refused(&[f]);
+        assert!(msg.contains("Total_num_of_groups = 3"), "{msg}");
+        // A File_id out of range of Num_of_files.
+        let mut f = good();
+        f.unbound.file_id = 1;
+        let msg = refused(&[f]);
+        assert!(
+            msg.contains("catalog_particles.unbound says File_id = 1 of Num_of_files = 1"),
+            "{msg}"
+        );
+        // A parent loop: 1 in 2 and 2 in 1.
+        let mut f = good();
+        f.groups.parent_halo_id = vec![2, 1];
+        f.properties.host_halo_id = vec![2, 1];
+        let msg = refused(&[f]);
+        assert!(msg.contains("a loop"), "{msg}");
+        // A parent that is no object, and a halo inside itself.
+        let mut f = good();
+        f.groups.parent_halo_id[1] = 9;
+        f.properties.host_halo_id[1] = 9;
+        let msg = refused(&[f.clone()]);
+        assert!(
+            msg.contains("Parent_halo_ID = 9, which is no other"),
+            "{msg}"
+        );
+        f.groups.parent_halo_id[1] = 2;
+        let msg = refused(&[f]);
+        assert!(
+            msg.contains("Parent_halo_ID = 2, which is no other"),
+            "{msg}"
+        );
+        // catalog_groups and properties disagreeing about who is a field halo.
+        let mut f = good();
+        f.properties.host_halo_id[0] = 2;
+        let msg = refused(&[f]);
+        assert!(msg.contains("hostHaloID = 2"), "{msg}");
+        // A particle listed twice.
+        let mut f = good();
+        f.unbound.ids[1] = 1;
+        let msg = refused(&[f]);
+        assert!(msg.contains("particle ID 1 is listed twice"), "{msg}");
+    }
+}
