@@ -782,144 +782,249 @@ pub(crate) fn write_velociraptor_of_rockstar(
     scale_factor: Option<f64>,
     cut: usize,
 ) -> [PathBuf; 4] {
-    use hdf5_pure::{AttrValue, FileBuilder};
-    use ttt_core::snapshot::rockstar;
-    let bytes = std::fs::read(fixture("rockstar/halos_005.0.bin")).unwrap();
-    let chunk = rockstar::read_chunk(&mut &bytes[..], bytes.len() as u64).unwrap();
-    let parent = rockstar::parents(&chunk.halos, chunk.header.box_size);
-    let n = chunk.halos.len();
-    let (a, h) = (
-        scale_factor.unwrap_or(chunk.header.scale_factor),
-        chunk.header.h,
-    );
-    let phys = a / h;
-    let (mut size, mut off, mut off_u, mut bound, mut unbound) =
-        (vec![], vec![], vec![], vec![], vec![]);
-    for i in 0..n {
-        let own = chunk.members(i);
-        let half = own.len() / 2;
-        off.push(bound.len() as u64);
-        off_u.push(unbound.len() as u64);
-        size.push(own.len() as u64);
-        bound.extend(own[..half].iter().map(|&id| id as i64));
-        unbound.extend(own[half..].iter().map(|&id| id as i64));
-    }
-    bound.truncate(bound.len() - cut);
-    let root = |i: usize| {
-        let mut at = i;
-        while let Some(p) = parent[at] {
-            at = p;
-        }
-        at
-    };
-    let parent_id: Vec<i64> = parent
-        .iter()
-        .map(|p| p.map_or(-1, |p| p as i64 + 1))
-        .collect();
-    let host_id: Vec<i64> = (0..n)
-        .map(|i| {
-            if parent[i].is_none() {
-                -1
-            } else {
-                root(i) as i64 + 1
-            }
-        })
-        .collect();
-    let counts = |f: &mut FileBuilder, n_this: u64, this: &str, total: &str| {
-        f.create_dataset("File_id")
-            .with_i32_data(&[0])
-            .with_shape(&[1]);
-        f.create_dataset("Num_of_files")
-            .with_i32_data(&[1])
-            .with_shape(&[1]);
-        f.create_dataset(this)
-            .with_u64_data(&[n_this])
-            .with_shape(&[1]);
-        f.create_dataset(total)
-            .with_u64_data(&[n_this])
-            .with_shape(&[1]);
-    };
-    let paths = VR_SUFFIXES_TEST.map(|s| dir.join(format!("{prefix}{s}")));
+    let set = VrSet::of_rockstar(scale_factor);
+    let files = set.write_hdf5(dir, prefix, 1, cut);
+    files.try_into().unwrap()
+}
 
-    let mut f = FileBuilder::new();
-    counts(&mut f, n as u64, "Num_of_groups", "Total_num_of_groups");
-    for (name, v) in [
-        ("Group_Size", &size),
-        ("Offset", &off),
-        ("Offset_unbound", &off_u),
-    ] {
-        f.create_dataset(name)
-            .with_u64_data(v)
-            .with_shape(&[n as u64]);
-    }
-    let nsub: Vec<u32> = (0..n)
-        .map(|i| parent.iter().filter(|p| **p == Some(i)).count() as u32)
-        .collect();
-    f.create_dataset("Number_of_substructures_in_halo")
-        .with_u32_data(&nsub)
-        .with_shape(&[n as u64]);
-    f.create_dataset("Parent_halo_ID")
-        .with_i64_data(&parent_id)
-        .with_shape(&[n as u64]);
-    f.write(&paths[0]).unwrap();
+/// The fixture's Rockstar membership as VELOCIraptor's tables: object `i` has `ID` i + 1.
+pub(crate) struct VrSet {
+    a: f64,
+    h: f64,
+    /// Physical Mpc.
+    period: f64,
+    bound: Vec<Vec<i64>>,
+    unbound: Vec<Vec<i64>>,
+    parent_id: Vec<i64>,
+    host_id: Vec<i64>,
+    nsub: Vec<u32>,
+    /// Physical Mpc.
+    pos: Vec<[f64; 3]>,
+    /// 10¹⁰ M☉ (Rockstar's are M☉/h).
+    mass: Vec<f64>,
+    /// Physical Mpc.
+    radius: Vec<f64>,
+}
 
-    for (path, ids, stated) in [
-        (&paths[1], &bound, bound.len() + cut),
-        (&paths[2], &unbound, unbound.len()),
-    ] {
-        let mut f = FileBuilder::new();
-        counts(
-            &mut f,
-            stated as u64,
-            "Num_of_particles_in_groups",
-            "Total_num_of_particles_in_all_groups",
+impl VrSet {
+    pub(crate) fn of_rockstar(scale_factor: Option<f64>) -> VrSet {
+        use ttt_core::snapshot::rockstar;
+        let bytes = std::fs::read(fixture("rockstar/halos_005.0.bin")).unwrap();
+        let chunk = rockstar::read_chunk(&mut &bytes[..], bytes.len() as u64).unwrap();
+        let parent = rockstar::parents(&chunk.halos, chunk.header.box_size);
+        let n = chunk.halos.len();
+        let (a, h) = (
+            scale_factor.unwrap_or(chunk.header.scale_factor),
+            chunk.header.h,
         );
-        f.create_dataset("Particle_IDs")
-            .with_i64_data(ids)
-            .with_shape(&[ids.len() as u64]);
-        f.write(path).unwrap();
+        let phys = a / h;
+        let root = |i: usize| {
+            let mut at = i;
+            while let Some(p) = parent[at] {
+                at = p;
+            }
+            at
+        };
+        let own = |i: usize| {
+            chunk
+                .members(i)
+                .iter()
+                .map(|&id| id as i64)
+                .collect::<Vec<_>>()
+        };
+        VrSet {
+            a,
+            h,
+            period: chunk.header.box_size * phys,
+            bound: (0..n)
+                .map(|i| own(i)[..own(i).len() / 2].to_vec())
+                .collect(),
+            unbound: (0..n)
+                .map(|i| own(i)[own(i).len() / 2..].to_vec())
+                .collect(),
+            parent_id: parent
+                .iter()
+                .map(|p| p.map_or(-1, |p| p as i64 + 1))
+                .collect(),
+            host_id: (0..n)
+                .map(|i| {
+                    if parent[i].is_none() {
+                        -1
+                    } else {
+                        root(i) as i64 + 1
+                    }
+                })
+                .collect(),
+            nsub: (0..n)
+                .map(|i| parent.iter().filter(|p| **p == Some(i)).count() as u32)
+                .collect(),
+            pos: chunk
+                .halos
+                .iter()
+                .map(|h| h.pos.map(|v| v * phys))
+                .collect(),
+            mass: chunk.halos.iter().map(|m| m.mass / h * 1e-10).collect(),
+            radius: chunk
+                .halos
+                .iter()
+                .map(|h| h.radius_kpc * 1e-3 * phys)
+                .collect(),
+        }
     }
 
-    let mut f = FileBuilder::new();
-    counts(&mut f, n as u64, "Num_of_groups", "Total_num_of_groups");
-    f.set_attr("Cosmological_Sim", AttrValue::U32(1));
-    f.set_attr("Comoving_or_Physical", AttrValue::U32(0));
-    f.set_attr("Period", AttrValue::F64(chunk.header.box_size * phys));
-    f.set_attr("Time", AttrValue::F64(a));
-    f.set_attr("Length_unit_to_kpc", AttrValue::F64(1000.0));
-    f.set_attr("Velocity_to_kms", AttrValue::F64(1.0));
-    f.set_attr("Mass_unit_to_solarmass", AttrValue::F64(1e10));
-    let ids: Vec<u64> = (1..=n as u64).collect();
-    f.create_dataset("ID")
-        .with_u64_data(&ids)
-        .with_shape(&[n as u64]);
-    f.create_dataset("hostHaloID")
-        .with_i64_data(&host_id)
-        .with_shape(&[n as u64]);
-    for (d, name) in ["Xc", "Yc", "Zc"].into_iter().enumerate() {
-        let v: Vec<f64> = chunk.halos.iter().map(|h| h.pos[d] * phys).collect();
-        f.create_dataset(name)
-            .with_f64_data(&v)
-            .with_shape(&[n as u64]);
+    /// The objects of each of `tasks` files: contiguous runs, so that the set lists them in
+    /// the single file's order.
+    pub(crate) fn ranges(&self, tasks: usize) -> Vec<std::ops::Range<usize>> {
+        let n = self.bound.len();
+        (0..tasks)
+            .map(|k| k * n / tasks..(k + 1) * n / tasks)
+            .collect()
     }
-    // Rockstar's masses are M☉/h; VELOCIraptor's physical ones 10¹⁰ M☉.
-    let mass: Vec<f64> = chunk.halos.iter().map(|m| m.mass / h * 1e-10).collect();
-    f.create_dataset("Mass_tot")
-        .with_f64_data(&mass)
-        .with_shape(&[n as u64]);
-    let r: Vec<f64> = chunk
-        .halos
-        .iter()
-        .map(|h| h.radius_kpc * 1e-3 * phys)
-        .collect();
-    f.create_dataset("R_200crit")
-        .with_f64_data(&r)
-        .with_shape(&[n as u64]);
-    let mut sim = f.create_group("SimulationInfo");
-    sim.set_attr("h_val", AttrValue::String(format!("{h:.6}")));
-    f.add_group(sim.finish());
-    f.write(&paths[3]).unwrap();
-    paths
+
+    /// The four file names of task `k` of `tasks` (`.<k>` after each when several).
+    pub(crate) fn paths(dir: &Path, prefix: &str, tasks: usize, k: usize) -> [PathBuf; 4] {
+        let tail = if tasks > 1 {
+            format!(".{k}")
+        } else {
+            String::new()
+        };
+        VR_SUFFIXES_TEST.map(|s| dir.join(format!("{prefix}{s}{tail}")))
+    }
+
+    /// Each file's `Offset` and `Offset_unbound`, counted within it, and its flat ID lists.
+    fn flat(&self, r: std::ops::Range<usize>) -> (Vec<u64>, Vec<u64>, Vec<i64>, Vec<i64>) {
+        let (mut off, mut off_u, mut b, mut u) = (vec![], vec![], vec![], vec![]);
+        for i in r {
+            off.push(b.len() as u64);
+            off_u.push(u.len() as u64);
+            b.extend_from_slice(&self.bound[i]);
+            u.extend_from_slice(&self.unbound[i]);
+        }
+        (off, off_u, b, u)
+    }
+
+    /// Writes the set as `tasks` HDF5 files of each kind; the last file's bound IDs cut by
+    /// `cut`. Every path, task by task.
+    pub(crate) fn write_hdf5(
+        &self,
+        dir: &Path,
+        prefix: &str,
+        tasks: usize,
+        cut: usize,
+    ) -> Vec<PathBuf> {
+        use hdf5_pure::{AttrValue, FileBuilder};
+        let total = self.bound.len() as u64;
+        let mut out = Vec::new();
+        for (k, r) in self.ranges(tasks).into_iter().enumerate() {
+            let paths = Self::paths(dir, prefix, tasks, k);
+            let n = r.len();
+            let (off, off_u, mut bound, unbound) = self.flat(r.clone());
+            let cut = if k + 1 == tasks { cut } else { 0 };
+            bound.truncate(bound.len() - cut);
+            let counts = |f: &mut FileBuilder, n_this: u64, n_all: u64, this: &str, all: &str| {
+                f.create_dataset("File_id")
+                    .with_i32_data(&[k as i32])
+                    .with_shape(&[1]);
+                f.create_dataset("Num_of_files")
+                    .with_i32_data(&[tasks as i32])
+                    .with_shape(&[1]);
+                f.create_dataset(this)
+                    .with_u64_data(&[n_this])
+                    .with_shape(&[1]);
+                f.create_dataset(all)
+                    .with_u64_data(&[n_all])
+                    .with_shape(&[1]);
+            };
+
+            let mut f = FileBuilder::new();
+            counts(
+                &mut f,
+                n as u64,
+                total,
+                "Num_of_groups",
+                "Total_num_of_groups",
+            );
+            let size: Vec<u64> = r
+                .clone()
+                .map(|i| (self.bound[i].len() + self.unbound[i].len()) as u64)
+                .collect();
+            for (name, v) in [
+                ("Group_Size", &size),
+                ("Offset", &off),
+                ("Offset_unbound", &off_u),
+            ] {
+                f.create_dataset(name)
+                    .with_u64_data(v)
+                    .with_shape(&[n as u64]);
+            }
+            f.create_dataset("Number_of_substructures_in_halo")
+                .with_u32_data(&self.nsub[r.clone()])
+                .with_shape(&[n as u64]);
+            f.create_dataset("Parent_halo_ID")
+                .with_i64_data(&self.parent_id[r.clone()])
+                .with_shape(&[n as u64]);
+            f.write(&paths[0]).unwrap();
+
+            for (path, ids, stated) in [
+                (&paths[1], &bound, bound.len() + cut),
+                (&paths[2], &unbound, unbound.len()),
+            ] {
+                let mut f = FileBuilder::new();
+                counts(
+                    &mut f,
+                    stated as u64,
+                    stated as u64,
+                    "Num_of_particles_in_groups",
+                    "Total_num_of_particles_in_all_groups",
+                );
+                f.create_dataset("Particle_IDs")
+                    .with_i64_data(ids)
+                    .with_shape(&[ids.len() as u64]);
+                f.write(path).unwrap();
+            }
+
+            let mut f = FileBuilder::new();
+            counts(
+                &mut f,
+                n as u64,
+                total,
+                "Num_of_groups",
+                "Total_num_of_groups",
+            );
+            f.set_attr("Cosmological_Sim", AttrValue::U32(1));
+            f.set_attr("Comoving_or_Physical", AttrValue::U32(0));
+            f.set_attr("Period", AttrValue::F64(self.period));
+            f.set_attr("Time", AttrValue::F64(self.a));
+            f.set_attr("Length_unit_to_kpc", AttrValue::F64(1000.0));
+            f.set_attr("Velocity_to_kms", AttrValue::F64(1.0));
+            f.set_attr("Mass_unit_to_solarmass", AttrValue::F64(1e10));
+            let ids: Vec<u64> = r.clone().map(|i| i as u64 + 1).collect();
+            f.create_dataset("ID")
+                .with_u64_data(&ids)
+                .with_shape(&[n as u64]);
+            f.create_dataset("hostHaloID")
+                .with_i64_data(&self.host_id[r.clone()])
+                .with_shape(&[n as u64]);
+            for (d, name) in ["Xc", "Yc", "Zc"].into_iter().enumerate() {
+                let v: Vec<f64> = r.clone().map(|i| self.pos[i][d]).collect();
+                f.create_dataset(name)
+                    .with_f64_data(&v)
+                    .with_shape(&[n as u64]);
+            }
+            f.create_dataset("Mass_tot")
+                .with_f64_data(&self.mass[r.clone()])
+                .with_shape(&[n as u64]);
+            f.create_dataset("R_200crit")
+                .with_f64_data(&self.radius[r.clone()])
+                .with_shape(&[n as u64]);
+            let mut sim = f.create_group("SimulationInfo");
+            sim.set_attr("h_val", AttrValue::String(format!("{:.6}", self.h)));
+            f.add_group(sim.finish());
+            f.write(&paths[3]).unwrap();
+            out.extend(paths);
+        }
+        out
+    }
 }
 
 const VR_SUFFIXES_TEST: [&str; 4] = [
@@ -1023,4 +1128,138 @@ fn a_velociraptor_set_that_lies_is_refused_naming_what_is_wrong() {
     }
     let msg = refused(&files);
     assert!(msg.contains("past the"), "{msg}");
+}
+
+#[test]
+fn a_velociraptor_set_of_several_tasks_is_the_single_files_catalogue() {
+    let dir = tempfile::tempdir().unwrap();
+    let set = VrSet::of_rockstar(None);
+    let single = set.write_hdf5(dir.path(), "one", 1, 0);
+    let multi = set.write_hdf5(dir.path(), "out_005", 3, 0);
+    assert!(multi[4].ends_with("out_005.catalog_groups.1"), "{multi:?}");
+    let snap = path("format1/snapshot_005");
+    let sets = |cat: &Path, objects: &str| {
+        let mut args = vec![
+            "haloes",
+            snap.as_str(),
+            "--catalogue",
+            cat.to_str().unwrap(),
+        ];
+        args.extend(ALL_MEMBERS);
+        args.extend(["--objects", objects]);
+        member_sets(&ok_json(&args))
+    };
+    for objects in ["groups", "subhaloes"] {
+        assert_eq!(
+            sets(&multi[5], objects),
+            sets(&single[0], objects),
+            "{objects}"
+        );
+    }
+    // Any one of the twelve files names the set.
+    let reference = sets(&single[0], "groups");
+    for f in &multi {
+        assert_eq!(sets(f, "groups"), reference, "{f:?}");
+    }
+    let v = ok_json(&["inspect", multi[11].to_str().unwrap()]);
+    assert_eq!(
+        (
+            &v["format"],
+            &v["num_files"],
+            &v["n_groups"],
+            &v["n_subhaloes"]
+        ),
+        (&json!("velociraptor"), &json!(12), &json!(106), &json!(7)),
+        "{v}"
+    );
+    // The analysis is the single file's, and so Rockstar's.
+    let three = analyze_with("vr3", &multi[2], dir.path());
+    let one = analyze_with("vr1", &single[0], dir.path());
+    assert_eq!(three["haloes"], one["haloes"]);
+    assert_eq!(three["haloes"].as_array().unwrap().len(), 33);
+    // A task's file missing is named, whichever file names the set.
+    std::fs::remove_file(&multi[7]).unwrap();
+    for named in [&multi[0], &multi[9]] {
+        let msg = failure(&["haloes", &snap, "--catalogue", named.to_str().unwrap()]);
+        assert!(msg.contains("out_005.properties.1"), "{msg}");
+    }
+}
+
+/// A job's result document through the service, the job submitted on simulation `sim`.
+fn service_result(client: &crate::common::Client, token: &str, sim: i64, label: &str) -> Value {
+    let spec = json!({"haloes": {"source": "catalogue", "label": label, "softening": 0.011}});
+    let reply = client.post_json("/v1/jobs", token, &json!({"simulation": sim, "spec": spec}));
+    assert_eq!(reply.status, 202, "{}", reply.body);
+    let id = reply.json()["id"].as_i64().unwrap();
+    let job = crate::common::wait_finished(client, token, id);
+    assert_eq!(job["status"], "succeeded", "{job}");
+    client
+        .get(&format!("/v1/jobs/{id}/result"), Some(token))
+        .ok(200)
+}
+
+#[test]
+fn a_velociraptor_set_uploads_as_parts_and_registers_in_place_and_gives_rockstars_haloes() {
+    use crate::common::{Client, Server, data_dir, fixture_bytes, token};
+    let (dir, data) = data_dir();
+    let root = dir.path().join("runs");
+    std::fs::create_dir_all(root.join("vr")).unwrap();
+    let set = VrSet::of_rockstar(None);
+    let single = set.write_hdf5(dir.path(), "out_005", 1, 0);
+    let multi = set.write_hdf5(&root.join("vr"), "out_005", 2, 0);
+    assert!(multi[7].ends_with("vr/out_005.properties.1"), "{multi:?}");
+    let alice = token(&data, "alice", false);
+    let root_arg = root.display().to_string();
+    let server = Server::start_with(&data, &["--import-root", &root_arg]);
+    let client = Client::with_timeout(&server, std::time::Duration::from_secs(60));
+    let sim = client.new_simulation(&alice, "gadget4");
+    for (label, file) in [
+        ("z50", "format1/snapshot_000"),
+        ("z0", "format1/snapshot_005"),
+        ("rockstar", "rockstar/halos_005.0.bin"),
+    ] {
+        client
+            .put(
+                &format!("/v1/simulations/{sim}/snapshots/{label}"),
+                &alice,
+                &fixture_bytes(file),
+            )
+            .ok(201);
+    }
+    // An upload carries no file names: the four files are the parts of one label, the bound
+    // particles (catalog_particles) before the unbound, the others in any order.
+    let url = |k: usize| format!("/v1/simulations/{sim}/snapshots/vr?part={k}&parts=4");
+    for (k, i) in [3, 1, 0, 2].into_iter().enumerate() {
+        let reply = client.put(&url(k), &alice, &std::fs::read(&single[i]).unwrap());
+        assert_eq!(reply.status, 201, "part {k}: {}", reply.body);
+        if k == 3 {
+            let header = &reply.json()["header"];
+            assert_eq!(header["format"], "velociraptor", "{header}");
+            assert_eq!(
+                (
+                    &header["n_groups"],
+                    &header["n_subhaloes"],
+                    &header["num_files"]
+                ),
+                (&json!(106), &json!(7), &json!(4)),
+                "{header}"
+            );
+        }
+    }
+    // Registered in place by one file of a two-task set: the set is its eight files.
+    let answer = client
+        .post_json(
+            &format!("/v1/simulations/{sim}/snapshots/vr_here"),
+            &alice,
+            &json!({"path": "vr/out_005.properties.1"}),
+        )
+        .ok(202);
+    assert_eq!(answer["files"].as_array().unwrap().len(), 8, "{answer}");
+    let reference = service_result(&client, &alice, sim, "rockstar");
+    assert_eq!(reference["haloes"].as_array().unwrap().len(), 33);
+    for label in ["vr", "vr_here"] {
+        let doc = service_result(&client, &alice, sim, label);
+        assert_eq!(doc["haloes"], reference["haloes"], "{label}");
+    }
+    server.terminate();
 }
