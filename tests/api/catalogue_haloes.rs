@@ -3,6 +3,9 @@
 //! subhaloes lie inside the groups, the fixture tiled 2³ times gives every group once per tile
 //! by either route, and a catalogue paired with a snapshot it does not index is refused.
 //! Rockstar's haloes are its own member lists, hosts with their subhaloes'.
+//! AHF's and VELOCIraptor's files written with Rockstar's membership give Rockstar's haloes and
+//! analysis: from the command line, a VELOCIraptor set of several tasks, and through the service
+//! (uploaded as parts, registered in place).
 
 use std::collections::{BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
