@@ -337,6 +337,99 @@ pub fn to_catalogue(files: &[VrFile]) -> Result<GroupCatalogue, SnapshotError> {
     })
 }
 
+/// The numbers of one of VELOCIraptor's ASCII files (`WriteGroupCatalog` with `OUTASCII`):
+/// `ThisTask NProcs`, then `n ntot`, then one value a line. Returns `(task, tasks, n, ntot)`
+/// and the values after the header.
+fn ascii_numbers(text: &str, name: &str) -> Result<([u64; 4], Vec<i64>), SnapshotError> {
+    let mut words = text.split_ascii_whitespace();
+    let mut head = [0u64; 4];
+    for (i, h) in head.iter_mut().enumerate() {
+        let w = words.next().ok_or_else(|| {
+            bad(format!(
+                "{name}: the header ends after {i} of its 4 numbers"
+            ))
+        })?;
+        *h = w
+            .parse()
+            .map_err(|_| bad(format!("{name}: header number {i} is {w:?}")))?;
+    }
+    let values = words
+        .enumerate()
+        .map(|(i, w)| {
+            w.parse::<i64>()
+                .map_err(|_| bad(format!("{name}: value {i} after the header is {w:?}")))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok((head, values))
+}
+
+fn file_numbers(task: u64, tasks: u64, name: &str) -> Result<(u32, u32), SnapshotError> {
+    match (u32::try_from(task), u32::try_from(tasks)) {
+        (Ok(t), Ok(n)) if t < n => Ok((t, n)),
+        _ => Err(bad(format!(
+            "{name}: File_id = {task} of Num_of_files = {tasks}: not a file of the set"
+        ))),
+    }
+}
+
+/// An ASCII `catalog_groups`: the header, then `Group_Size`, `Offset`, `Offset_unbound`,
+/// and the hierarchy `WriteHierarchy` appends (`Number_of_substructures_in_halo`, then
+/// `Parent_halo_ID`), each one value a line per object.
+///
+/// # Errors
+/// A header or value that is no integer, or a count of values other than five per object.
+pub fn parse_ascii_groups(text: &str, name: &str) -> Result<VrGroups, SnapshotError> {
+    let ([task, tasks, n, total], v) = ascii_numbers(text, name)?;
+    let (file_id, num_files) = file_numbers(task, tasks, name)?;
+    if v.len() as u64 != n.saturating_mul(5) {
+        return Err(bad(format!(
+            "{name}: {n} objects need 5 × {n} values (sizes, offsets, unbound offsets,              substructure counts, parents), the file holds {} (a truncated file?)",
+            v.len()
+        )));
+    }
+    let n = n as usize;
+    let column = |k: usize, what: &str| -> Result<Vec<u64>, SnapshotError> {
+        v[k * n..(k + 1) * n]
+            .iter()
+            .enumerate()
+            .map(|(i, &x)| {
+                u64::try_from(x).map_err(|_| bad(format!("{name}: object {i}'s {what} is {x}")))
+            })
+            .collect()
+    };
+    Ok(VrGroups {
+        file_id,
+        num_files,
+        total_groups: total,
+        group_size: column(0, "Group_Size")?,
+        offset: column(1, "Offset")?,
+        offset_unbound: column(2, "Offset_unbound")?,
+        parent_halo_id: v[4 * n..5 * n].to_vec(),
+    })
+}
+
+/// An ASCII `catalog_particles` (or `.unbound`): the header, then one ID a line.
+///
+/// # Errors
+/// A header or ID that is no integer, a negative ID.
+pub fn parse_ascii_particles(text: &str, name: &str) -> Result<VrParticles, SnapshotError> {
+    let ([task, tasks, n, _], v) = ascii_numbers(text, name)?;
+    let (file_id, num_files) = file_numbers(task, tasks, name)?;
+    let ids = v
+        .iter()
+        .enumerate()
+        .map(|(i, &x)| {
+            u64::try_from(x).map_err(|_| bad(format!("{name}: Particle_IDs entry {i} is {x}")))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(VrParticles {
+        file_id,
+        num_files,
+        n_stated: n,
+        ids,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -621,5 +714,40 @@ mod tests {
         f.unbound.ids[1] = 1;
         let msg = refused(&[f]);
         assert!(msg.contains("particle ID 1 is listed twice"), "{msg}");
+    }
+
+    #[test]
+    fn velociraptor_ascii_groups_and_particles_parse_as_written() {
+        // Two objects, the second inside the first: sizes 3 and 2, offsets 0 2, unbound 0 1.
+        let g = "0 1\n2 2\n3\n2\n0\n2\n0\n1\n1\n0\n-1\n1\n";
+        let groups = parse_ascii_groups(g, "x.catalog_groups").unwrap();
+        assert_eq!(groups.group_size, [3, 2]);
+        assert_eq!(groups.offset, [0, 2]);
+        assert_eq!(groups.offset_unbound, [0, 1]);
+        assert_eq!(groups.parent_halo_id, [-1, 1]);
+        assert_eq!(
+            (groups.file_id, groups.num_files, groups.total_groups),
+            (0, 1, 2)
+        );
+        let p = parse_ascii_particles("0 1\n3 3\n7\n8\n9\n", "x.catalog_particles").unwrap();
+        assert_eq!((p.ids, p.n_stated), (vec![7, 8, 9], 3));
+        // Truncated: a value short; a task out of range; a word that is no number.
+        let msg = parse_ascii_groups(&g[..g.len() - 2], "x.catalog_groups")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.contains("x.catalog_groups: 2 objects need 5 × 2 values"),
+            "{msg}"
+        );
+        let msg = parse_ascii_particles("2 2\n0 0\n", "p")
+            .unwrap_err()
+            .to_string();
+        assert!(msg.contains("File_id = 2 of Num_of_files = 2"), "{msg}");
+        let msg = parse_ascii_particles("0 1\n1 1\n7x\n", "p")
+            .unwrap_err()
+            .to_string();
+        assert!(msg.contains("value 0 after the header is \"7x\""), "{msg}");
+        let msg = parse_ascii_particles("0 1\n", "p").unwrap_err().to_string();
+        assert!(msg.contains("the header ends after 2"), "{msg}");
     }
 }
