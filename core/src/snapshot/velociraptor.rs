@@ -430,6 +430,172 @@ pub fn parse_ascii_particles(text: &str, name: &str) -> Result<VrParticles, Snap
     })
 }
 
+/// The `name : value # type` lines of VELOCIraptor's `<prefix>.siminfo` or `<prefix>.units`
+/// (`WriteSimulationInfo`, `WriteUnitInfo`), which the ASCII and binary variants need: their
+/// `.properties` hold neither units nor time.
+pub fn parse_info(text: &str) -> std::collections::HashMap<String, String> {
+    text.lines()
+        .filter_map(|l| {
+            let (key, rest) = l.split_once(':')?;
+            let value = rest.split('#').next().unwrap_or("").trim();
+            Some((key.trim().to_string(), value.to_string()))
+        })
+        .collect()
+}
+
+/// The units of an ASCII or binary set from its `.siminfo` and `.units`. `Period` there is the
+/// physical box VELOCIraptor held before `WriteProperties` multiplied it by h/a for comoving
+/// output, so it is put in the properties' units the same way.
+///
+/// # Errors
+/// A value missing or not a number, named with its file.
+pub fn units_from_info(
+    siminfo: &std::collections::HashMap<String, String>,
+    units: &std::collections::HashMap<String, String>,
+) -> Result<VrUnits, SnapshotError> {
+    let number = |m: &std::collections::HashMap<String, String>, file: &str, key: &str| {
+        let v = m
+            .get(key)
+            .ok_or_else(|| bad(format!("{file} states no {key}")))?;
+        v.parse::<f64>()
+            .map_err(|_| bad(format!("{file}: {key} is {v:?}, not a number")))
+    };
+    let flag = |m: &std::collections::HashMap<String, String>, file: &str, key: &str| {
+        let x = number(m, file, key)?;
+        if x == 0.0 || x == 1.0 {
+            Ok(x == 1.0)
+        } else {
+            Err(bad(format!("{file}: {key} is {x}, expected 0 or 1")))
+        }
+    };
+    let cosmological = flag(units, ".units", "Cosmological_Sim")?;
+    let comoving = flag(units, ".units", "Comoving_or_Physical")?;
+    let (time, h) = if cosmological {
+        (
+            number(siminfo, ".siminfo", "ScaleFactor")?,
+            Some(number(siminfo, ".siminfo", "h_val")?),
+        )
+    } else {
+        (f64::NAN, None)
+    };
+    let period = number(siminfo, ".siminfo", "Period")?;
+    let period = match h {
+        Some(h) if comoving => period * h / time,
+        _ => period,
+    };
+    Ok(VrUnits {
+        cosmological,
+        comoving,
+        length_unit_to_kpc: number(units, ".units", "Length_unit_to_kpc")?,
+        h,
+        time,
+        period,
+    })
+}
+
+/// An ASCII `.properties` (`WriteProperties` with `OUTASCII`): `ThisTask NProcs`, `n ntot`,
+/// a line of column names `ID(1) ID_mbp(2) hostHaloID(3) …`, then a row per object; the
+/// columns are found by name.
+///
+/// # Errors
+/// A missing column, a row of the wrong width, a value that is no number, a row count other
+/// than the header's.
+pub fn parse_ascii_properties(
+    text: &str,
+    name: &str,
+    units: VrUnits,
+) -> Result<VrProperties, SnapshotError> {
+    let mut lines = text.lines();
+    let mut header = |what: &str| {
+        let l = lines
+            .next()
+            .ok_or_else(|| bad(format!("{name}: no {what} line")))?;
+        let w: Vec<u64> = l
+            .split_ascii_whitespace()
+            .map(str::parse)
+            .collect::<Result<_, _>>()
+            .map_err(|_| bad(format!("{name}: the {what} line is {l:?}")))?;
+        match w.as_slice() {
+            [a, b] => Ok((*a, *b)),
+            _ => Err(bad(format!("{name}: the {what} line is {l:?}"))),
+        }
+    };
+    let (task, tasks) = header("ThisTask NProcs")?;
+    let (n, _) = header("count")?;
+    let (file_id, num_files) = file_numbers(task, tasks, name)?;
+    let names: Vec<&str> = lines
+        .next()
+        .ok_or_else(|| bad(format!("{name}: no line of column names")))?
+        .split_ascii_whitespace()
+        .map(|c| c.split_once('(').map_or(c, |(n, _)| n))
+        .collect();
+    let col = |want: &str| names.iter().position(|c| *c == want);
+    let need = |want: &str| {
+        col(want).ok_or_else(|| bad(format!("{name}: no column {want} in its header")))
+    };
+    let (id, host, x, y, z) = (
+        need("ID")?,
+        need("hostHaloID")?,
+        need("Xc")?,
+        need("Yc")?,
+        need("Zc")?,
+    );
+    let radius = ["R_200crit", "R_size", "Rmax"]
+        .into_iter()
+        .find_map(col)
+        .ok_or_else(|| {
+            bad(format!(
+                "{name}: no radius column (R_200crit, R_size, Rmax)"
+            ))
+        })?;
+    let mass = col("Mass_tot");
+    let mut p = VrProperties {
+        file_id,
+        num_files,
+        units,
+        id: vec![],
+        host_halo_id: vec![],
+        pos: vec![],
+        mass: vec![],
+        radius: vec![],
+    };
+    for (row, l) in lines.filter(|l| !l.trim().is_empty()).enumerate() {
+        let w: Vec<&str> = l.split_ascii_whitespace().collect();
+        if w.len() != names.len() {
+            return Err(bad(format!(
+                "{name}: row {row} has {} values, the header names {} columns",
+                w.len(),
+                names.len()
+            )));
+        }
+        let f = |c: usize| {
+            w[c].parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| bad(format!("{name}: row {row}, {}: {:?}", names[c], w[c])))
+        };
+        let int = |c: usize| {
+            w[c].parse::<i64>()
+                .map_err(|_| bad(format!("{name}: row {row}, {}: {:?}", names[c], w[c])))
+        };
+        p.id.push(
+            u64::try_from(int(id)?)
+                .map_err(|_| bad(format!("{name}: row {row}: a negative ID")))?,
+        );
+        p.host_halo_id.push(int(host)?);
+        p.pos.push([f(x)?, f(y)?, f(z)?]);
+        p.mass.push(mass.map(f).transpose()?.unwrap_or(0.0));
+        p.radius.push(f(radius)?);
+    }
+    if p.id.len() as u64 != n {
+        return Err(bad(format!(
+            "{name}: the header says {n} objects, the file has {} rows (a truncated file?)",
+            p.id.len()
+        )));
+    }
+    Ok(p)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -749,5 +915,50 @@ mod tests {
         assert!(msg.contains("value 0 after the header is \"7x\""), "{msg}");
         let msg = parse_ascii_particles("0 1\n", "p").unwrap_err().to_string();
         assert!(msg.contains("the header ends after 2"), "{msg}");
+    }
+
+    #[test]
+    fn velociraptor_ascii_properties_and_info_files_parse_as_written() {
+        let siminfo = parse_info(
+            "Cosmological_Sim : 1 # int \nScaleFactor : 0.500000 # float \nh_val : 0.700000 # \
+             float \nPeriod : 50.000000 # float \n",
+        );
+        let unit_lines = parse_info(
+            "Cosmological_Sim : 1 # int \nComoving_or_Physical : 1 # int \n\
+             Length_unit_to_kpc : 1000.000000 # float \n",
+        );
+        let units = units_from_info(&siminfo, &unit_lines).unwrap();
+        // Comoving output: the physical 50 Mpc box × h/a = 70 Mpc/h.
+        assert!((units.period - 70.0).abs() < 1e-12, "{units:?}");
+        assert_eq!(
+            (units.time, units.h, units.comoving),
+            (0.5, Some(0.7), true)
+        );
+        let text = "0 1\n2 2\nID(1) ID_mbp(2) hostHaloID(3) Xc(4) Yc(5) Zc(6) Mass_tot(7) \
+                    R_200crit(8) \n1 5 -1 1.5 2.5 3.5 10.0 0.25\n2 6 1 1.0 2.0 3.0 1.0 0.1\n";
+        let p = parse_ascii_properties(text, "x.properties", units).unwrap();
+        assert_eq!((p.id, p.host_halo_id), (vec![1, 2], vec![-1, 1]));
+        assert_eq!(p.pos[0], [1.5, 2.5, 3.5]);
+        assert_eq!((p.mass[0], p.radius[1]), (10.0, 0.1));
+        // A row lost, a column missing, a value that is no number.
+        let msg = parse_ascii_properties(&text[..text.len() - 26], "x.properties", units)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.contains("header says 2 objects, the file has 1 rows"),
+            "{msg}"
+        );
+        let msg = parse_ascii_properties(&text.replace("Xc(4)", "Q(4)"), "x.properties", units)
+            .unwrap_err()
+            .to_string();
+        assert!(msg.contains("no column Xc"), "{msg}");
+        let msg = parse_ascii_properties(&text.replace("0.25", "nan"), "x.properties", units)
+            .unwrap_err()
+            .to_string();
+        assert!(msg.contains("row 0, R_200crit"), "{msg}");
+        let mut no_h = siminfo.clone();
+        no_h.remove("h_val");
+        let msg = units_from_info(&no_h, &unit_lines).unwrap_err().to_string();
+        assert!(msg.contains(".siminfo states no h_val"), "{msg}");
     }
 }
