@@ -4,12 +4,13 @@
 
 use std::collections::BTreeSet;
 use std::path::Path;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use serde_json::{Value, json};
 
 use crate::catalogue_haloes::{write_ahf_of_rockstar, write_rockstar_chunks};
 use crate::common::{Client, Server, data_dir, fixture_bytes, token, wait_finished};
+use crate::in_place::{register, wait_registered};
 
 const SPEC: &str = r#"{"haloes": {"source": "catalogue", "label": "LABEL", "softening": 0.011}}"#;
 
@@ -147,41 +148,6 @@ fn a_rockstar_chunk_set_uploads_as_the_parts_of_one_label_and_gives_the_single_f
         "{problem}"
     );
     server.terminate();
-}
-
-/// Polls snapshot `label` until its registration has ended, for at most 60 s.
-fn wait_registered(client: &Client, token: &str, sim: i64, label: &str) -> Value {
-    let deadline = Instant::now() + Duration::from_secs(60);
-    loop {
-        let snapshot = client
-            .get(
-                &format!("/v1/simulations/{sim}/snapshots/{label}"),
-                Some(token),
-            )
-            .ok(200);
-        let state = snapshot["registration"]["state"]
-            .as_str()
-            .unwrap_or_default();
-        if state == "ready" || state == "failed" {
-            return snapshot;
-        }
-        assert!(Instant::now() < deadline, "{snapshot}");
-        std::thread::sleep(Duration::from_millis(100));
-    }
-}
-
-fn register(
-    client: &Client,
-    token: &str,
-    sim: i64,
-    label: &str,
-    path: &str,
-) -> crate::common::Reply {
-    client.post_json(
-        &format!("/v1/simulations/{sim}/snapshots/{label}"),
-        token,
-        &json!({ "path": path }),
-    )
 }
 
 fn paths_of(snapshot: &Value) -> Vec<String> {

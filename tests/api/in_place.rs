@@ -25,7 +25,7 @@ fn fixture(name: &str) -> PathBuf {
     crate::common::fixture(&format!("format1/{name}"))
 }
 
-fn register(
+pub(crate) fn register(
     client: &Client,
     token: &str,
     sim: i64,
@@ -40,7 +40,7 @@ fn register(
 }
 
 /// Polls snapshot `label` until its registration has ended, for at most 60 s.
-fn wait_registered(client: &Client, token: &str, sim: i64, label: &str) -> Value {
+pub(crate) fn wait_registered(client: &Client, token: &str, sim: i64, label: &str) -> Value {
     let deadline = Instant::now() + Duration::from_secs(60);
     loop {
         let snapshot = client
