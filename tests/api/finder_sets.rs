@@ -1,6 +1,7 @@
-//! Halo finders' multi-file sets through `ttt serve`: Rockstar's chunks uploaded as the parts of
-//! one label, and Rockstar's chunks and AHF's pair registered in place by naming one file, each
-//! giving the haloes the fixture's single Rockstar file gives.
+//! Halo finders' multi-file sets through `ttt serve`: Rockstar's chunks and HBT+'s `SubSnap`
+//! files uploaded as the parts of one label, and Rockstar's chunks, AHF's pair and HBT+'s set
+//! registered in place by naming one file, each giving the haloes the fixture's single Rockstar
+//! file gives; Rockstar's text catalogue described, and refused as a halo source.
 
 use std::collections::BTreeSet;
 use std::path::Path;
@@ -340,5 +341,81 @@ fn rockstars_text_catalogue_is_described_and_refused_as_a_halo_source_saying_whe
         detail.contains("not their member particles") && detail.contains("OUTPUT_FORMAT"),
         "{detail}"
     );
+    server.terminate();
+}
+
+#[test]
+fn an_hbt_set_uploads_as_its_parts_and_registers_in_place_and_gives_rockstars_haloes() {
+    let hbt = |rel: &str| {
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/fixtures/hbt")
+            .join(rel)
+    };
+    let (dir, data) = data_dir();
+    let root = dir.path().join("runs");
+    std::fs::create_dir_all(root.join("hbt")).unwrap();
+    for k in 0..2 {
+        let name = format!("SubSnap_005.{k}.hdf5");
+        std::fs::copy(hbt(&format!("set/{name}")), root.join("hbt").join(&name)).unwrap();
+    }
+    let (server, alice) = start(&data, Some(&root));
+    let client = Client::with_timeout(&server, Duration::from_secs(60));
+    let sim = client.new_simulation(&alice, "gadget4");
+    for (label, file) in [
+        ("z50", "format1/snapshot_000"),
+        ("z0", "format1/snapshot_005"),
+        ("rockstar", "rockstar/halos_005.0.bin"),
+    ] {
+        client
+            .put(
+                &format!("/v1/simulations/{sim}/snapshots/{label}"),
+                &alice,
+                &fixture_bytes(file),
+            )
+            .ok(201);
+    }
+    let single = client
+        .put(
+            &format!("/v1/simulations/{sim}/snapshots/hbt1"),
+            &alice,
+            &std::fs::read(hbt("SubSnap_005.hdf5")).unwrap(),
+        )
+        .ok(201);
+    assert_eq!(single["header"]["format"], "hbt", "{single}");
+    let url = |k: usize| format!("/v1/simulations/{sim}/snapshots/hbt2?part={k}&parts=2");
+    for k in 0..2 {
+        let bytes = std::fs::read(hbt(&format!("set/SubSnap_005.{k}.hdf5"))).unwrap();
+        let reply = client.put(&url(k), &alice, &bytes).ok(201);
+        if k == 1 {
+            assert_eq!(
+                (
+                    &reply["header"]["format"],
+                    &reply["header"]["num_files"],
+                    &reply["header"]["n_groups"],
+                    &reply["header"]["n_subhaloes"]
+                ),
+                (&json!("hbt"), &json!(2), &json!(106), &json!(7)),
+                "{reply}"
+            );
+        }
+    }
+    // Registered in place by its second file: both are found.
+    let answer = register(&client, &alice, sim, "hbt3", "hbt/SubSnap_005.1.hdf5").ok(202);
+    assert_eq!(
+        paths_of(&answer),
+        ["hbt/SubSnap_005.0.hdf5", "hbt/SubSnap_005.1.hdf5"],
+        "{answer}"
+    );
+    let registered = wait_registered(&client, &alice, sim, "hbt3");
+    assert_eq!(registered["registration"]["state"], "ready", "{registered}");
+
+    let rockstar = haloes_of(&client, &alice, sim, "rockstar");
+    assert_eq!(rockstar.len(), 33);
+    assert_eq!(haloes_of(&client, &alice, sim, "hbt1"), rockstar);
+    // The set's files hold the hosts in another order, which renumbers them.
+    for label in ["hbt2", "hbt3"] {
+        let haloes = haloes_of(&client, &alice, sim, label);
+        assert_eq!(unnumbered(&haloes), unnumbered(&rockstar), "{label}");
+    }
     server.terminate();
 }
