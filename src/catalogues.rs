@@ -555,17 +555,67 @@ fn vr_name(path: &Path) -> Option<(String, usize, Option<u64>)> {
     })
 }
 
+/// The prefix of VELOCIraptor's `<prefix>.siminfo` or `<prefix>.units`, which task 0 writes
+/// once for the whole set (no `.<k>`).
+fn vr_info_prefix(path: &Path) -> Option<String> {
+    let name = path.file_name()?.to_string_lossy().into_owned();
+    VR_INFO_SUFFIXES
+        .into_iter()
+        .find_map(|s| name.strip_suffix(s).map(str::to_string))
+}
+
+/// The ASCII variant's files written once, beside the set's per-task files.
+const VR_INFO_SUFFIXES: [&str; 2] = [".siminfo", ".units"];
+
+/// `NProcs` of an ASCII VELOCIraptor file: its first line, `ThisTask NProcs` (the first line
+/// only is read, at most 4 KiB of it).
+fn vr_ascii_num_files(path: &Path) -> Result<u32> {
+    use std::io::BufRead;
+    let mut line = String::new();
+    std::io::Read::take(open_reader(path)?, 4096)
+        .read_line(&mut line)
+        .with_context(|| format!("reading {}", path.display()))?;
+    let words: Vec<u64> = line
+        .split_ascii_whitespace()
+        .map(str::parse)
+        .collect::<Result<_, _>>()
+        .map_err(|_| {
+            anyhow::anyhow!(
+                "{}: its first line {line:?} is not ThisTask NProcs",
+                path.display()
+            )
+        })?;
+    match words.as_slice() {
+        [task, tasks] if task < tasks => u32::try_from(*tasks)
+            .map_err(|_| anyhow::anyhow!("{}: NProcs = {tasks} is no file count", path.display())),
+        _ => bail!(
+            "{}: its first line {line:?} is not ThisTask NProcs with ThisTask < NProcs",
+            path.display()
+        ),
+    }
+}
+
 /// Every file of the VELOCIraptor set `path` is one of, by name: for each of its
-/// `Num_of_files` files (from its `catalog_groups`), the groups, bound, unbound and
-/// properties files, each checked to be there.
+/// `Num_of_files` files (from its `catalog_groups`: the HDF5 dataset, or the ASCII header's
+/// `NProcs`), the groups, bound, unbound and properties files, each checked to be there; for
+/// the ASCII variant then `<prefix>.siminfo` and `<prefix>.units`. Nothing is sized by the
+/// stated count: the first file it names that is missing stops the listing.
 fn velociraptor_files(path: &Path) -> Result<Vec<PathBuf>> {
-    let Some((prefix, _, k)) = vr_name(path) else {
-        bail!(
+    let (prefix, k) = match (vr_name(path), vr_info_prefix(path)) {
+        (Some((prefix, _, k)), _) => (prefix, k),
+        (None, Some(prefix)) => {
+            // Written once: the per-task files are `.<k>` ones unless the single one is there.
+            let single = path.with_file_name(format!("{prefix}{}", VR_SUFFIXES[0]));
+            let k = (!single.is_file()).then_some(0);
+            (prefix, k)
+        }
+        (None, None) => bail!(
             "{} is a VELOCIraptor file by its content, but its name does not end in one of {}, \
-             so the set's other files cannot be found beside it",
+             {}, so the set's other files cannot be found beside it",
             path.display(),
-            VR_SUFFIXES.join(", ")
-        );
+            VR_SUFFIXES.join(", "),
+            VR_INFO_SUFFIXES.join(", ")
+        ),
     };
     let name_of = |i: usize, k: Option<u64>| {
         let tail = k.map(|k| format!(".{k}")).unwrap_or_default();
@@ -579,20 +629,45 @@ fn velociraptor_files(path: &Path) -> Result<Vec<PathBuf>> {
             groups0.display()
         );
     }
-    let n = hdf5::velociraptor::read_groups(&groups0)?.num_files;
+    let kind0 = sniff(&groups0)?;
+    let n = match kind0 {
+        FileKind::VrGroups => hdf5::velociraptor::read_groups(&groups0)?.num_files,
+        FileKind::VrAsciiGroups => vr_ascii_num_files(&groups0)?,
+        _ => bail!(
+            "{} is named as the catalog_groups of {}'s VELOCIraptor set, but it is none by \
+             its content (an ASCII one cut short to as many values as objects reads as a \
+             particles file)",
+            groups0.display(),
+            path.display()
+        ),
+    };
     if n > 1 && k.is_none() {
         bail!(
             "{} says the VELOCIraptor set has Num_of_files = {n}, but its name has no .<k>",
             groups0.display()
         );
     }
-    let mut files = Vec::with_capacity(4 * n as usize);
+    let mut files = Vec::new();
     for f in 0..u64::from(n) {
         for i in 0..4 {
             let p = name_of(i, k.map(|_| f));
             if !p.is_file() {
                 bail!(
                     "{} is of a VELOCIraptor set of {n} file(s), of which {} is missing",
+                    path.display(),
+                    p.display()
+                );
+            }
+            files.push(p);
+        }
+    }
+    if kind0 == FileKind::VrAsciiGroups {
+        for s in VR_INFO_SUFFIXES {
+            let p = path.with_file_name(format!("{prefix}{s}"));
+            if !p.is_file() {
+                bail!(
+                    "{} is of VELOCIraptor's ASCII set, whose {} (written once, by task 0) is \
+                     missing: the set's time, h and units are there",
                     path.display(),
                     p.display()
                 );
@@ -611,33 +686,117 @@ enum VrRead {
     Properties(ttt_core::snapshot::velociraptor::VrProperties),
 }
 
-fn read_vr(path: &Path, kind: FileKind) -> Result<VrRead> {
+/// The text of one of VELOCIraptor's ASCII files.
+fn read_text(path: &Path) -> Result<String> {
+    std::fs::read_to_string(path).with_context(|| format!("reading {} as text", path.display()))
+}
+
+/// One VELOCIraptor file; an ASCII `.properties` needs `units` (from the set's `.siminfo` and
+/// `.units`), which it does not state itself.
+fn read_vr(
+    path: &Path,
+    kind: FileKind,
+    units: Option<ttt_core::snapshot::velociraptor::VrUnits>,
+) -> Result<VrRead> {
+    use ttt_core::snapshot::velociraptor as vr;
     let ctx = || format!("reading {}", path.display());
+    // The core's messages name the file by its name; the context adds its whole path.
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let bound = || {
+        vr_name(path).and_then(|(_, i, _)| match i {
+            1 => Some(true),
+            2 => Some(false),
+            _ => None,
+        })
+    };
     Ok(match kind {
         FileKind::VrGroups => {
             VrRead::Groups(hdf5::velociraptor::read_groups(path).with_context(ctx)?)
         }
-        FileKind::VrParticles => {
-            let bound = vr_name(path).and_then(|(_, i, _)| match i {
-                1 => Some(true),
-                2 => Some(false),
-                _ => None,
-            });
-            VrRead::Particles(
-                hdf5::velociraptor::read_particles(path).with_context(ctx)?,
-                bound,
-            )
-        }
+        FileKind::VrParticles => VrRead::Particles(
+            hdf5::velociraptor::read_particles(path).with_context(ctx)?,
+            bound(),
+        ),
         FileKind::VrProperties => {
             VrRead::Properties(hdf5::velociraptor::read_properties(path).with_context(ctx)?)
+        }
+        FileKind::VrAsciiGroups => {
+            VrRead::Groups(vr::parse_ascii_groups(&read_text(path)?, &name).with_context(ctx)?)
+        }
+        FileKind::VrAsciiParticles => VrRead::Particles(
+            vr::parse_ascii_particles(&read_text(path)?, &name).with_context(ctx)?,
+            bound(),
+        ),
+        FileKind::VrAsciiProperties => {
+            let Some(units) = units else {
+                bail!(
+                    "{} is VELOCIraptor's ASCII .properties, which states no time, h or units: \
+                     they are in the set's .siminfo and .units, which are not among its files",
+                    path.display()
+                );
+            };
+            VrRead::Properties(
+                vr::parse_ascii_properties(&read_text(path)?, &name, units).with_context(ctx)?,
+            )
         }
         _ => bail!("{} is not one of VELOCIraptor's files", path.display()),
     })
 }
 
+/// The units of an ASCII set from its `.siminfo` and `.units` among `paths` (told apart by
+/// what they state, as an upload has no names): `None` when neither is there.
+fn vr_info_units(
+    paths: &[(PathBuf, FileKind)],
+) -> Result<Option<ttt_core::snapshot::velociraptor::VrUnits>> {
+    use ttt_core::snapshot::velociraptor as vr;
+    let (mut siminfo, mut units) = (None, None);
+    for (p, kind) in paths {
+        if *kind != FileKind::VrInfo {
+            continue;
+        }
+        let map = vr::parse_info(&read_text(p)?);
+        let (slot, what) = if map.contains_key("Length_unit_to_kpc") {
+            (&mut units, ".units")
+        } else if map.contains_key("Period") || map.contains_key("ScaleFactor") {
+            (&mut siminfo, ".siminfo")
+        } else {
+            bail!(
+                "{} has name : value lines, but neither a .siminfo's (Period, ScaleFactor) \
+                 nor a .units' (Length_unit_to_kpc)",
+                p.display()
+            );
+        };
+        if slot.is_some() {
+            bail!(
+                "{} is the VELOCIraptor set's {what}, and so is another of its files",
+                p.display()
+            );
+        }
+        *slot = Some((p.clone(), map));
+    }
+    match (siminfo, units) {
+        (None, None) => Ok(None),
+        (Some((s, si)), Some((u, un))) => vr::units_from_info(&si, &un)
+            .map(Some)
+            .with_context(|| format!("reading {} and {}", s.display(), u.display())),
+        (Some((p, _)), None) => bail!(
+            "{} is the VELOCIraptor set's .siminfo, but its .units is not among its files",
+            p.display()
+        ),
+        (None, Some((p, _))) => bail!(
+            "{} is the VELOCIraptor set's .units, but its .siminfo is not among its files",
+            p.display()
+        ),
+    }
+}
+
 /// VELOCIraptor's set, its files in any order: each file's place in the set by its `File_id`,
 /// a particles file bound or unbound by its name (`.catalog_particles.unbound`), else by order
-/// (bound first, as the set is listed).
+/// (bound first, as the set is listed); an ASCII set's `.siminfo` and `.units` by what they
+/// state.
 fn load_velociraptor(paths: &[PathBuf]) -> Result<(GroupCatalogue, CatalogueInfo)> {
     use ttt_core::snapshot::velociraptor::{VrFile, to_catalogue};
     type Slots = (
@@ -654,12 +813,19 @@ fn load_velociraptor(paths: &[PathBuf]) -> Result<(GroupCatalogue, CatalogueInfo
             p.display()
         )
     };
-    for p in paths {
-        let kind = sniff(p)?;
+    let kinds = paths
+        .iter()
+        .map(|p| Ok((p.clone(), sniff(p)?)))
+        .collect::<Result<Vec<_>>>()?;
+    let units = vr_info_units(&kinds)?;
+    for (p, kind) in &kinds {
         bytes += std::fs::metadata(p)
             .with_context(|| format!("reading {}", p.display()))?
             .len();
-        match read_vr(p, kind)? {
+        if *kind == FileKind::VrInfo {
+            continue;
+        }
+        match read_vr(p, *kind, units)? {
             VrRead::Groups(g) => {
                 let s = slots.entry(g.file_id).or_default();
                 if s.0.is_some() {
@@ -740,7 +906,19 @@ fn load_velociraptor(paths: &[PathBuf]) -> Result<(GroupCatalogue, CatalogueInfo
 /// One of VELOCIraptor's files, read and checked by itself (the set is checked together once
 /// every file is in): its objects (hosts and subhaloes by `Parent_halo_ID` or `hostHaloID`),
 /// its IDs, and the properties' time and box.
+///
+/// The ASCII variant is refused: its `.properties` cannot be read without the set's `.siminfo`
+/// and `.units`, so a file of it is no checkable part by itself; read in place, it is whole.
 fn validate_velociraptor_file(path: &Path, kind: FileKind) -> Result<CatalogueInfo> {
+    if kind.is_velociraptor_ascii() {
+        bail!(
+            "{} is a file of VELOCIraptor's ASCII variant, which cannot be uploaded: its \
+             .properties are read only with the set's .siminfo and .units, so no file of it \
+             can be checked by itself. Register the set in place by the path of any of its \
+             files, or upload its HDF5 variant",
+            path.display()
+        );
+    }
     let bytes = std::fs::metadata(path)
         .with_context(|| format!("reading {}", path.display()))?
         .len();
@@ -756,14 +934,14 @@ fn validate_velociraptor_file(path: &Path, kind: FileKind) -> Result<CatalogueIn
         bytes,
     };
     let hosts = |parents: &[i64]| parents.iter().filter(|&&p| p == -1).count() as u64;
-    match read_vr(path, kind)? {
+    match read_vr(path, kind, None)? {
         VrRead::Groups(g) => {
-            info.num_files = 4 * g.num_files;
+            info.num_files = g.num_files.saturating_mul(4);
             info.n_groups = hosts(&g.parent_halo_id);
             info.n_subhaloes = g.parent_halo_id.len() as u64 - info.n_groups;
         }
         VrRead::Particles(l, _) => {
-            info.num_files = 4 * l.num_files;
+            info.num_files = l.num_files.saturating_mul(4);
             if l.ids.len() as u64 != l.n_stated {
                 bail!(
                     "{}: Num_of_particles_in_groups = {}, but Particle_IDs holds {} (a \
@@ -776,7 +954,7 @@ fn validate_velociraptor_file(path: &Path, kind: FileKind) -> Result<CatalogueIn
             info.n_ids = l.ids.len() as u64;
         }
         VrRead::Properties(q) => {
-            info.num_files = 4 * q.num_files;
+            info.num_files = q.num_files.saturating_mul(4);
             q.units
                 .length_unit_mpc_h()
                 .with_context(|| format!("reading {}", path.display()))?;

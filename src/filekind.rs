@@ -48,6 +48,18 @@ pub enum FileKind {
     VrParticles,
     /// VELOCIraptor's `<prefix>.properties` in HDF5, by its `ID`, `hostHaloID` and `Xc`.
     VrProperties,
+    /// VELOCIraptor's ASCII `catalog_groups`: two lines of two integers (`ThisTask NProcs`,
+    /// `n ntot`), then five values an object (see [`sniff`] for how it is told from particles).
+    VrAsciiGroups,
+    /// VELOCIraptor's ASCII `catalog_particles` (or `.unbound`): the same header, then an ID a
+    /// line.
+    VrAsciiParticles,
+    /// VELOCIraptor's ASCII `properties`: the same header, then a line of column names from
+    /// `ID(1)`.
+    VrAsciiProperties,
+    /// VELOCIraptor's `<prefix>.siminfo` or `<prefix>.units`: `name : value # type` lines,
+    /// which an ASCII set needs for its time, h and units.
+    VrInfo,
     /// An HBT+ / HBT-HERONS `SubSnap_<snap>.hdf5` (or `.<k>.hdf5`), by its `Subhalos`,
     /// `SubhaloParticles` and `NumberOfFiles` datasets.
     HbtSubSnap,
@@ -76,6 +88,10 @@ impl FileKind {
                 | FileKind::VrGroups
                 | FileKind::VrParticles
                 | FileKind::VrProperties
+                | FileKind::VrAsciiGroups
+                | FileKind::VrAsciiParticles
+                | FileKind::VrAsciiProperties
+                | FileKind::VrInfo
                 | FileKind::HbtSubSnap
         )
     }
@@ -84,7 +100,24 @@ impl FileKind {
     pub fn is_velociraptor(self) -> bool {
         matches!(
             self,
-            FileKind::VrGroups | FileKind::VrParticles | FileKind::VrProperties
+            FileKind::VrGroups
+                | FileKind::VrParticles
+                | FileKind::VrProperties
+                | FileKind::VrAsciiGroups
+                | FileKind::VrAsciiParticles
+                | FileKind::VrAsciiProperties
+                | FileKind::VrInfo
+        )
+    }
+
+    /// Whether the file is one of VELOCIraptor's ASCII variant (its `.siminfo`/`.units` too).
+    pub fn is_velociraptor_ascii(self) -> bool {
+        matches!(
+            self,
+            FileKind::VrAsciiGroups
+                | FileKind::VrAsciiParticles
+                | FileKind::VrAsciiProperties
+                | FileKind::VrInfo
         )
     }
 
@@ -127,6 +160,9 @@ pub fn sniff(path: &Path) -> Result<FileKind> {
     if ahf::is_ahf_particles(head) {
         return Ok(FileKind::AhfParticles);
     }
+    if let Some(kind) = vr_ascii_kind(path, head)? {
+        return Ok(kind);
+    }
     std::io::Seek::rewind(&mut f).with_context(|| format!("reading {}", path.display()))?;
     match fof_tab::starts_as_catalogue(&mut BufReader::new(f)) {
         Ok(true) => Ok(FileKind::GadgetCatalogue),
@@ -134,6 +170,84 @@ pub fn sniff(path: &Path) -> Result<FileKind> {
         Err(SnapshotError::Io { offset, source }) => Err(anyhow::Error::new(source)
             .context(format!("reading byte {offset} of {}", path.display()))),
         Err(e) => Err(anyhow::Error::new(e).context(format!("reading {}", path.display()))),
+    }
+}
+
+/// Whether `line` is exactly two non-negative integers, and their values.
+fn two_ints(line: &str) -> Option<(u64, u64)> {
+    let mut w = line.split_ascii_whitespace();
+    let pair = (w.next()?.parse().ok()?, w.next()?.parse().ok()?);
+    w.next().is_none().then_some(pair)
+}
+
+/// VELOCIraptor's ASCII files by their first lines (`WriteGroupCatalog`, `WriteProperties`,
+/// `WriteSimulationInfo`, `WriteUnitInfo` in `src/io.cxx`).
+///
+/// `catalog_groups` and `catalog_particles` share their header (`ThisTask NProcs`, then
+/// `n ntot`) and both go on one integer a line, so they are told apart by how many values
+/// follow the header, counted streaming (the file is read once, never held): `5·n` for groups,
+/// `n` for particles. Only when both fit (`n = 0`) or neither does (a cut or corrupt file) does
+/// the name decide (`.catalog_groups` vs `.catalog_particles`); with no such name the file is
+/// taken for particles, whose reader states the count it lacks.
+fn vr_ascii_kind(path: &Path, head: &[u8]) -> Result<Option<FileKind>> {
+    // A cut inside a multi-byte character is no VELOCIraptor file either (it writes ASCII).
+    let Ok(text) = std::str::from_utf8(head) else {
+        return Ok(None);
+    };
+    let mut lines = text.split('\n');
+    let first = lines.next().unwrap_or("");
+    if let Some((key, rest)) = first.split_once(" : ") {
+        let info = !key.is_empty()
+            && key.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_')
+            && rest.contains(" # ");
+        return Ok(info.then_some(FileKind::VrInfo));
+    }
+    let (Some(_), Some(second)) = (two_ints(first), lines.next()) else {
+        return Ok(None);
+    };
+    let Some((n, _)) = two_ints(second) else {
+        return Ok(None);
+    };
+    let third = lines.next().unwrap_or("");
+    if third.starts_with("ID(") {
+        return Ok(Some(FileKind::VrAsciiProperties));
+    }
+    if !third.trim().is_empty() && third.trim().parse::<i64>().is_err() {
+        return Ok(None);
+    }
+    let values = count_words(path)?.saturating_sub(4);
+    let groups_fit = values == n.saturating_mul(5);
+    let particles_fit = values == n;
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    Ok(Some(match (groups_fit, particles_fit) {
+        (true, false) => FileKind::VrAsciiGroups,
+        (false, true) => FileKind::VrAsciiParticles,
+        _ if name.contains(".catalog_groups") => FileKind::VrAsciiGroups,
+        _ => FileKind::VrAsciiParticles,
+    }))
+}
+
+/// The number of whitespace-separated words of the file at `path`, read in blocks.
+fn count_words(path: &Path) -> Result<u64> {
+    let mut f = File::open(path).with_context(|| format!("opening {}", path.display()))?;
+    let mut buf = vec![0u8; 1 << 16];
+    let (mut words, mut in_word) = (0u64, false);
+    loop {
+        let k = std::io::Read::read(&mut f, &mut buf)
+            .with_context(|| format!("reading {}", path.display()))?;
+        if k == 0 {
+            return Ok(words);
+        }
+        for &b in &buf[..k] {
+            let space = b.is_ascii_whitespace();
+            if !space && !in_word {
+                words += 1;
+            }
+            in_word = !space;
+        }
     }
 }
 
@@ -167,6 +281,49 @@ mod tests {
         );
         // Text is no Gadget file, but only the snapshot reader says so.
         assert_eq!(kind("parameters-usedvalues.txt"), FileKind::GadgetSnapshot);
+    }
+
+    #[test]
+    fn velociraptor_ascii_files_are_told_apart_by_content_and_count() {
+        let dir = tempfile::tempdir().unwrap();
+        let write = |name: &str, text: &str| {
+            let p = dir.path().join(name);
+            std::fs::write(&p, text).unwrap();
+            p
+        };
+        let sniffed = |name: &str, text: &str| sniff(&write(name, text)).unwrap();
+        // Two objects: ten values for groups; two IDs for particles, whatever the names say.
+        let groups = "0 1\n2 2\n3\n4\n0\n3\n0\n2\n0\n0\n-1\n1\n";
+        assert_eq!(sniffed("a.catalog_groups", groups), FileKind::VrAsciiGroups);
+        assert_eq!(sniffed("x", groups), FileKind::VrAsciiGroups);
+        assert_eq!(sniffed("y", "0 1\n2 2\n7\n8\n"), FileKind::VrAsciiParticles);
+        // Empty files fit both: the name decides.
+        assert_eq!(
+            sniffed("e.catalog_groups", "0 1\n0 0\n"),
+            FileKind::VrAsciiGroups
+        );
+        assert_eq!(
+            sniffed("e.catalog_particles.unbound", "0 1\n0 0\n"),
+            FileKind::VrAsciiParticles
+        );
+        // A cut groups file fits neither: its name still says groups, so its reader says why.
+        assert_eq!(
+            sniffed("c.catalog_groups", "0 1\n2 2\n3\n4\n0\n"),
+            FileKind::VrAsciiGroups
+        );
+        assert_eq!(
+            sniffed("p.properties", "0 1\n2 2\nID(1) ID_mbp(2) hostHaloID(3)\n"),
+            FileKind::VrAsciiProperties
+        );
+        assert_eq!(
+            sniffed(
+                "s.siminfo",
+                "Cosmological_Sim : 1 # int \nPeriod : 50 # float \n"
+            ),
+            FileKind::VrInfo
+        );
+        // Two integers and then words are nothing of VELOCIraptor's.
+        assert_eq!(sniffed("t", "0 1\n2 2\nhello\n"), FileKind::GadgetSnapshot);
     }
 
     #[test]

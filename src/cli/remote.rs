@@ -702,6 +702,10 @@ fn header_of(path: &Path, kind: FileKind) -> Result<Option<gadget::Header>> {
         | FileKind::VrGroups
         | FileKind::VrParticles
         | FileKind::VrProperties
+        | FileKind::VrAsciiGroups
+        | FileKind::VrAsciiParticles
+        | FileKind::VrAsciiProperties
+        | FileKind::VrInfo
         | FileKind::HbtSubSnap => {
             return Ok(None);
         }
