@@ -1028,6 +1028,104 @@ impl VrSet {
         }
         out
     }
+
+    /// Writes the set in VELOCIraptor's ASCII variant as `tasks` files of each kind, as
+    /// `src/io.cxx` writes it with `OUTASCII`: every file begins `ThisTask NProcs` and then
+    /// `n ntot`; `catalog_groups` goes on with one value a line, `Group_Size`, `Offset`,
+    /// `Offset_unbound` and then what `WriteHierarchy` appends (`Number_of_substructures_in_halo`,
+    /// `Parent_halo_ID`); `catalog_particles` (`.unbound`) with one ID a line; `.properties`
+    /// with a line of `name(column)` headers and a row per object; task 0 writes
+    /// `<prefix>.siminfo` and `<prefix>.units` once, `name : value # type` lines. The last
+    /// file's bound IDs cut by `cut` (the count still stating them). Every path, task by task,
+    /// then the two info files.
+    pub(crate) fn write_ascii(
+        &self,
+        dir: &Path,
+        prefix: &str,
+        tasks: usize,
+        cut: usize,
+    ) -> Vec<PathBuf> {
+        use std::fmt::Write as _;
+        let total = self.bound.len();
+        let mut out = Vec::new();
+        for (k, r) in self.ranges(tasks).into_iter().enumerate() {
+            let paths = Self::paths(dir, prefix, tasks, k);
+            let n = r.len();
+            let (off, off_u, mut bound, unbound) = self.flat(r.clone());
+            let cut = if k + 1 == tasks { cut } else { 0 };
+            bound.truncate(bound.len() - cut);
+            let head = |n_this: usize, n_all: usize| format!("{k} {tasks}\n{n_this} {n_all}\n");
+
+            let mut t = head(n, total);
+            let size = r
+                .clone()
+                .map(|i| (self.bound[i].len() + self.unbound[i].len()) as u64);
+            let nsub = r.clone().map(|i| u64::from(self.nsub[i]));
+            for v in size.chain(off).chain(off_u).chain(nsub) {
+                writeln!(t, "{v}").unwrap();
+            }
+            for i in r.clone() {
+                writeln!(t, "{}", self.parent_id[i]).unwrap();
+            }
+            std::fs::write(&paths[0], t).unwrap();
+
+            for (path, ids, stated) in [
+                (&paths[1], &bound, bound.len() + cut),
+                (&paths[2], &unbound, unbound.len()),
+            ] {
+                let mut t = head(stated, stated);
+                for id in ids {
+                    writeln!(t, "{id}").unwrap();
+                }
+                std::fs::write(path, t).unwrap();
+            }
+
+            let mut t = head(n, total);
+            t.push_str(
+                "ID(1) ID_mbp(2) hostHaloID(3) numSubStruct(4) npart(5) Mvir(6) Xc(7) Yc(8) \
+                 Zc(9) Mass_tot(10) R_size(11) R_200crit(12) \n",
+            );
+            for i in r {
+                let [x, y, z] = self.pos[i];
+                let npart = self.bound[i].len() + self.unbound[i].len();
+                writeln!(
+                    t,
+                    "{} {} {} {} {npart} {} {x} {y} {z} {} {} {} ",
+                    i + 1,
+                    self.bound[i].first().copied().unwrap_or(0),
+                    self.host_id[i],
+                    self.nsub[i],
+                    self.mass[i],
+                    self.mass[i],
+                    self.radius[i],
+                    self.radius[i]
+                )
+                .unwrap();
+            }
+            std::fs::write(&paths[3], t).unwrap();
+            out.extend(paths);
+        }
+        let siminfo = dir.join(format!("{prefix}.siminfo"));
+        std::fs::write(
+            &siminfo,
+            format!(
+                "Cosmological_Sim : 1 # int \nPeriod : {} # float \nScaleFactor : {} # float \n\
+                 h_val : {:.6} # float \n",
+                self.period, self.a, self.h
+            ),
+        )
+        .unwrap();
+        let units = dir.join(format!("{prefix}.units"));
+        std::fs::write(
+            &units,
+            "Cosmological_Sim : 1 # int \nComoving_or_Physical : 0 # int \n\
+             Length_unit_to_kpc : 1000 # float \nVelocity_unit_to_kms : 1 # float \n\
+             Mass_unit_to_solarmass : 10000000000 # float \n",
+        )
+        .unwrap();
+        out.extend([siminfo, units]);
+        out
+    }
 }
 
 const VR_SUFFIXES_TEST: [&str; 4] = [
@@ -1186,6 +1284,152 @@ fn a_velociraptor_set_of_several_tasks_is_the_single_files_catalogue() {
         let msg = failure(&["haloes", &snap, "--catalogue", named.to_str().unwrap()]);
         assert!(msg.contains("out_005.properties.1"), "{msg}");
     }
+}
+
+#[test]
+fn velociraptor_ascii_set_is_the_hdf5_sets_catalogue_end_to_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let set = VrSet::of_rockstar(None);
+    let hdf5 = set.write_hdf5(dir.path(), "h5", 1, 0);
+    let ascii = set.write_ascii(dir.path(), "out_005", 1, 0);
+    assert!(ascii[5].ends_with("out_005.units"), "{ascii:?}");
+    let snap = path("format1/snapshot_005");
+    let rockstar = path("rockstar/halos_005.0.bin");
+    for objects in ["groups", "subhaloes"] {
+        let sets = |cat: &str| {
+            let mut args = vec!["haloes", snap.as_str(), "--catalogue", cat];
+            args.extend(ALL_MEMBERS);
+            args.extend(["--objects", objects]);
+            member_sets(&ok_json(&args))
+        };
+        let reference = sets(&rockstar);
+        assert_eq!(sets(hdf5[0].to_str().unwrap()), reference, "{objects}");
+        // Any of the six files names the set, .siminfo and .units too.
+        for f in &ascii {
+            assert_eq!(sets(f.to_str().unwrap()), reference, "{objects} {f:?}");
+        }
+    }
+    let from_ascii = analyze_with("vra", &ascii[4], dir.path());
+    let from_hdf5 = analyze_with("vrh", &hdf5[0], dir.path());
+    assert_eq!(from_ascii["haloes"], from_hdf5["haloes"]);
+    assert_eq!(from_ascii["haloes"].as_array().unwrap().len(), 33);
+
+    let v = ok_json(&["inspect", ascii[1].to_str().unwrap()]);
+    assert_eq!(
+        (v["kind"].as_str(), v["format"].as_str()),
+        (Some("catalogue"), Some("velociraptor"))
+    );
+    assert_eq!(
+        (&v["n_groups"], &v["n_subhaloes"], &v["num_files"]),
+        (&json!(106), &json!(7), &json!(6)),
+        "{v}"
+    );
+    assert!(
+        (v["scale_factor"].as_f64().unwrap() - 1.0).abs() < 1e-9,
+        "{v}"
+    );
+}
+
+#[test]
+fn velociraptor_ascii_set_of_several_tasks_is_the_single_files_catalogue() {
+    let dir = tempfile::tempdir().unwrap();
+    let set = VrSet::of_rockstar(None);
+    let single = set.write_ascii(dir.path(), "one", 1, 0);
+    let multi = set.write_ascii(dir.path(), "out_005", 3, 0);
+    assert!(multi[4].ends_with("out_005.catalog_groups.1"), "{multi:?}");
+    assert!(multi[12].ends_with("out_005.siminfo"), "{multi:?}");
+    let snap = path("format1/snapshot_005");
+    let sets = |cat: &Path| {
+        let mut args = vec![
+            "haloes",
+            snap.as_str(),
+            "--catalogue",
+            cat.to_str().unwrap(),
+        ];
+        args.extend(ALL_MEMBERS);
+        args.extend(["--objects", "subhaloes"]);
+        member_sets(&ok_json(&args))
+    };
+    let reference = sets(&single[0]);
+    for f in [&multi[0], &multi[6], &multi[12], &multi[13]] {
+        assert_eq!(sets(f), reference, "{f:?}");
+    }
+    let v = ok_json(&["inspect", multi[13].to_str().unwrap()]);
+    assert_eq!(
+        (&v["num_files"], &v["n_groups"], &v["n_subhaloes"]),
+        (&json!(14), &json!(106), &json!(7)),
+        "{v}"
+    );
+}
+
+#[test]
+fn a_velociraptor_ascii_set_missing_a_file_or_cut_short_is_refused_naming_it() {
+    let snap = path("format1/snapshot_005");
+    let set = VrSet::of_rockstar(None);
+    let refused =
+        |named: &Path| failure(&["haloes", &snap, "--catalogue", named.to_str().unwrap()]);
+    // No .siminfo: named, whichever file names the set.
+    let dir = tempfile::tempdir().unwrap();
+    let files = set.write_ascii(dir.path(), "nosim", 1, 0);
+    std::fs::remove_file(&files[4]).unwrap();
+    for named in [&files[0], &files[3], &files[5]] {
+        let msg = refused(named);
+        assert!(
+            msg.contains("nosim.siminfo") && msg.contains("missing"),
+            "{msg}"
+        );
+    }
+    // A task's part missing: named.
+    let dir = tempfile::tempdir().unwrap();
+    let files = set.write_ascii(dir.path(), "two", 2, 0);
+    std::fs::remove_file(&files[6]).unwrap();
+    let msg = refused(&files[8]);
+    assert!(msg.contains("two.catalog_particles.unbound.1"), "{msg}");
+    // Particle IDs cut short of the stated count: refused as truncated.
+    let dir = tempfile::tempdir().unwrap();
+    let files = set.write_ascii(dir.path(), "cut", 1, 5);
+    let msg = refused(&files[0]);
+    assert!(msg.contains("truncated"), "{msg}");
+    // A groups file cut short, and one stating a file count it does not have.
+    let dir = tempfile::tempdir().unwrap();
+    let files = set.write_ascii(dir.path(), "short", 1, 0);
+    let text = std::fs::read_to_string(&files[0]).unwrap();
+    std::fs::write(&files[0], &text[..text.len() / 2]).unwrap();
+    let msg = refused(&files[3]);
+    assert!(msg.contains("short.catalog_groups"), "{msg}");
+    let dir = tempfile::tempdir().unwrap();
+    let files = set.write_ascii(dir.path(), "lies", 1, 0);
+    let text = std::fs::read_to_string(&files[0]).unwrap();
+    std::fs::write(&files[0], text.replacen("0 1\n", "0 4000000000\n", 1)).unwrap();
+    let msg = refused(&files[0]);
+    assert!(msg.contains("Num_of_files = 4000000000"), "{msg}");
+}
+
+#[test]
+fn an_upload_of_velociraptor_ascii_files_is_refused_saying_why() {
+    use crate::common::{Client, Server, data_dir, token};
+    let (dir, data) = data_dir();
+    let files = VrSet::of_rockstar(None).write_ascii(dir.path(), "out_005", 1, 0);
+    let alice = token(&data, "alice", false);
+    let server = Server::start(&data);
+    let client = Client::new(&server);
+    let sim = client.new_simulation(&alice, "gadget4");
+    for f in [&files[0], &files[3], &files[4]] {
+        let reply = client.put(
+            &format!("/v1/simulations/{sim}/snapshots/vr?part=0&parts=6"),
+            &alice,
+            &std::fs::read(f).unwrap(),
+        );
+        assert!(reply.status >= 400 && reply.status < 500, "{}", reply.body);
+        assert!(
+            reply
+                .body
+                .contains("ASCII variant, which cannot be uploaded"),
+            "{}",
+            reply.body
+        );
+    }
+    server.terminate();
 }
 
 /// A job's result document through the service, the job submitted on simulation `sim`.
