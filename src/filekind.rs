@@ -1,5 +1,5 @@
 //! What a file on disk is — a Gadget binary snapshot, an HDF5 snapshot, a GADGET-4
-//! FoF/SUBFIND catalogue in either format, or a halo finder's file (Rockstar, AHF, VELOCIraptor, HBT+) — decided by content, never by name, in one place:
+//! FoF/SUBFIND catalogue in either format, or a halo finder's file (Rockstar, AHF, VELOCIraptor, HBT+) — decided by content (a file's name only breaks a tie between VELOCIraptor's ASCII groups and particles), in one place:
 //! [`sniff`]. Every reader (snapshots, catalogues, `ttt inspect`, `ttt remote upload`, the
 //! service's validation of uploads) asks it, so they cannot disagree about a file.
 

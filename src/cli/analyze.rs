@@ -23,8 +23,10 @@ pub struct AnalyzeArgs {
     /// Labels of the form `z<number>` give the tables their nominal redshifts.
     #[arg(long = "snapshot", value_name = "LABEL=PATH", required = true, value_parser = parse_labelled)]
     pub snapshots: Vec<(String, PathBuf)>,
-    /// A labelled halo catalogue, `LABEL=PATH` (a GADGET-4 `fof_subhalo_tab`, format 1, 2 or
-    /// HDF5, or Rockstar's binary `halos_<snap>.<chunk>.bin`), for a spec with
+    /// A labelled halo catalogue, `LABEL=PATH` (a GADGET-4 FoF/SUBFIND `fof_subhalo_tab`,
+    /// format 1, 2 or HDF5; Rockstar's binary `halos_<snap>.<chunk>.bin`; AHF's
+    /// `.AHF_halos`/`.AHF_particles` pair; VELOCIraptor's HDF5 or ASCII set, named by any of
+    /// its files; an HBT+ or HBT-HERONS `SubSnap`), for a spec with
     /// `haloes.source = "catalogue"`.
     #[arg(long = "catalogue", value_name = "LABEL=PATH", value_parser = parse_labelled)]
     pub catalogues: Vec<(String, PathBuf)>,

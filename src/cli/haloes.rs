@@ -22,9 +22,11 @@ pub struct HaloArgs {
     /// Snapshot files (or multi-file base names); each gets its own catalogue.
     #[arg(required = true)]
     pub snapshots: Vec<PathBuf>,
-    /// Take the groups from this halo catalogue of the simulation code (a GADGET-4
-    /// `fof_subhalo_tab`, format 1, 2 or HDF5) instead of running friends-of-friends; the one
-    /// snapshot given must be the group-ordered one it indexes.
+    /// Take the groups from this halo catalogue (a GADGET-4 FoF/SUBFIND `fof_subhalo_tab`,
+    /// format 1, 2 or HDF5; Rockstar's binary `halos_<snap>.<chunk>.bin`; AHF's
+    /// `.AHF_halos`/`.AHF_particles` pair; VELOCIraptor's HDF5 or ASCII set, named by any of
+    /// its files; an HBT+ or HBT-HERONS `SubSnap`) instead of running friends-of-friends; the
+    /// one snapshot given must be the group-ordered one it indexes.
     #[arg(long, conflicts_with_all = ["b", "linking_length"])]
     pub catalogue: Option<PathBuf>,
     /// With --catalogue, which of its objects are the haloes.
