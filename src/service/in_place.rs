@@ -493,6 +493,14 @@ fn check_files(
             .unwrap_or_default()
     };
     for (k, (path, _, _)) in files.iter().enumerate() {
+        // A file of VELOCIraptor's ASCII variant cannot be checked by itself (its .properties
+        // are read with the set's .siminfo and .units): the set's check below reads them all.
+        if kind == "catalogue"
+            && crate::filekind::sniff(path).is_ok_and(|f| f.is_velociraptor_ascii())
+        {
+            let _ = progress.send(("checking", (k + 1) as f64 / n as f64));
+            continue;
+        }
         let summary = validate_upload(path).map_err(|e| format!("{}: {e}", name(k)))?;
         if summary.kind() != kind {
             return Err(format!(

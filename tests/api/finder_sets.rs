@@ -419,3 +419,51 @@ fn an_hbt_set_uploads_as_its_parts_and_registers_in_place_and_gives_rockstars_ha
     }
     server.terminate();
 }
+
+#[test]
+fn a_velociraptor_ascii_set_registered_in_place_gives_rockstars_haloes() {
+    let (dir, data) = data_dir();
+    let root = dir.path().join("runs");
+    let vr = root.join("vr");
+    std::fs::create_dir_all(&vr).unwrap();
+    let files = crate::catalogue_haloes::VrSet::of_rockstar(None).write_ascii(&vr, "out_005", 2, 0);
+    let (server, alice) = start(&data, Some(&root));
+    let client = Client::with_timeout(&server, Duration::from_secs(60));
+    let sim = client.new_simulation(&alice, "gadget4");
+    for (label, file) in [
+        ("z50", "format1/snapshot_000"),
+        ("z0", "format1/snapshot_005"),
+        ("rockstar", "rockstar/halos_005.0.bin"),
+    ] {
+        client
+            .put(
+                &format!("/v1/simulations/{sim}/snapshots/{label}"),
+                &alice,
+                &fixture_bytes(file),
+            )
+            .ok(201);
+    }
+    // Named by its .siminfo, the set is every file of both tasks and the two info files.
+    let answer = register(&client, &alice, sim, "vr", "vr/out_005.siminfo").ok(202);
+    let mut listed = paths_of(&answer);
+    listed.sort();
+    let mut written: Vec<String> = files
+        .iter()
+        .map(|f| format!("vr/{}", f.file_name().unwrap().to_string_lossy()))
+        .collect();
+    written.sort();
+    assert_eq!(listed, written, "{answer}");
+    let registered = wait_registered(&client, &alice, sim, "vr");
+    assert_eq!(registered["registration"]["state"], "ready", "{registered}");
+    assert_eq!(
+        registered["header"]["format"], "velociraptor",
+        "{registered}"
+    );
+    let rockstar = haloes_of(&client, &alice, sim, "rockstar");
+    assert_eq!(rockstar.len(), 33);
+    assert_eq!(
+        unnumbered(&haloes_of(&client, &alice, sim, "vr")),
+        unnumbered(&rockstar)
+    );
+    server.terminate();
+}
