@@ -1447,7 +1447,7 @@ fn service_result(client: &crate::common::Client, token: &str, sim: i64, label: 
 
 #[test]
 fn a_velociraptor_set_uploads_as_parts_and_registers_in_place_and_gives_rockstars_haloes() {
-    use crate::common::{Client, Server, data_dir, fixture_bytes, token};
+    use crate::common::{Client, Server, data_dir, token};
     let (dir, data) = data_dir();
     let root = dir.path().join("runs");
     std::fs::create_dir_all(root.join("vr")).unwrap();
@@ -1460,19 +1460,7 @@ fn a_velociraptor_set_uploads_as_parts_and_registers_in_place_and_gives_rockstar
     let server = Server::start_with(&data, &["--import-root", &root_arg]);
     let client = Client::with_timeout(&server, std::time::Duration::from_secs(60));
     let sim = client.new_simulation(&alice, "gadget4");
-    for (label, file) in [
-        ("z50", "format1/snapshot_000"),
-        ("z0", "format1/snapshot_005"),
-        ("rockstar", "rockstar/halos_005.0.bin"),
-    ] {
-        client
-            .put(
-                &format!("/v1/simulations/{sim}/snapshots/{label}"),
-                &alice,
-                &fixture_bytes(file),
-            )
-            .ok(201);
-    }
+    crate::finder_sets::upload_rockstar_run(&client, &alice, sim);
     // An upload carries no file names: the four files are the parts of one label, the bound
     // particles (catalog_particles) before the unbound, the others in any order.
     let url = |k: usize| format!("/v1/simulations/{sim}/snapshots/vr?part={k}&parts=4");

@@ -41,6 +41,24 @@ fn unnumbered(haloes: &[Value]) -> BTreeSet<String> {
         .collect()
 }
 
+/// Uploads the fixture's z = 50 and z = 0 snapshots and Rockstar's file of z = 0, labelled
+/// `z50`, `z0` and `rockstar`.
+pub(crate) fn upload_rockstar_run(client: &Client, token: &str, sim: i64) {
+    for (label, file) in [
+        ("z50", "format1/snapshot_000"),
+        ("z0", "format1/snapshot_005"),
+        ("rockstar", "rockstar/halos_005.0.bin"),
+    ] {
+        client
+            .put(
+                &format!("/v1/simulations/{sim}/snapshots/{label}"),
+                token,
+                &fixture_bytes(file),
+            )
+            .ok(201);
+    }
+}
+
 /// The counts of a catalogue's header: files, groups, subhaloes, member IDs.
 fn counts(header: &Value) -> (Value, Value, Value, Value) {
     (
@@ -81,19 +99,7 @@ fn a_rockstar_chunk_set_uploads_as_the_parts_of_one_label_and_gives_the_single_f
     let (server, alice) = start(&data, None);
     let client = Client::with_timeout(&server, Duration::from_secs(60));
     let sim = client.new_simulation(&alice, "gadget4");
-    for (label, file) in [
-        ("z50", "format1/snapshot_000"),
-        ("z0", "format1/snapshot_005"),
-        ("rockstar", "rockstar/halos_005.0.bin"),
-    ] {
-        client
-            .put(
-                &format!("/v1/simulations/{sim}/snapshots/{label}"),
-                &alice,
-                &fixture_bytes(file),
-            )
-            .ok(201);
-    }
+    upload_rockstar_run(&client, &alice, sim);
     let url =
         |label: &str, k: usize| format!("/v1/simulations/{sim}/snapshots/{label}?part={k}&parts=3");
 
@@ -361,19 +367,7 @@ fn an_hbt_set_uploads_as_its_parts_and_registers_in_place_and_gives_rockstars_ha
     let (server, alice) = start(&data, Some(&root));
     let client = Client::with_timeout(&server, Duration::from_secs(60));
     let sim = client.new_simulation(&alice, "gadget4");
-    for (label, file) in [
-        ("z50", "format1/snapshot_000"),
-        ("z0", "format1/snapshot_005"),
-        ("rockstar", "rockstar/halos_005.0.bin"),
-    ] {
-        client
-            .put(
-                &format!("/v1/simulations/{sim}/snapshots/{label}"),
-                &alice,
-                &fixture_bytes(file),
-            )
-            .ok(201);
-    }
+    upload_rockstar_run(&client, &alice, sim);
     let single = client
         .put(
             &format!("/v1/simulations/{sim}/snapshots/hbt1"),
@@ -430,19 +424,7 @@ fn a_velociraptor_ascii_set_registered_in_place_gives_rockstars_haloes() {
     let (server, alice) = start(&data, Some(&root));
     let client = Client::with_timeout(&server, Duration::from_secs(60));
     let sim = client.new_simulation(&alice, "gadget4");
-    for (label, file) in [
-        ("z50", "format1/snapshot_000"),
-        ("z0", "format1/snapshot_005"),
-        ("rockstar", "rockstar/halos_005.0.bin"),
-    ] {
-        client
-            .put(
-                &format!("/v1/simulations/{sim}/snapshots/{label}"),
-                &alice,
-                &fixture_bytes(file),
-            )
-            .ok(201);
-    }
+    upload_rockstar_run(&client, &alice, sim);
     // Named by its .siminfo, the set is every file of both tasks and the two info files.
     let answer = register(&client, &alice, sim, "vr", "vr/out_005.siminfo").ok(202);
     let mut listed = paths_of(&answer);
