@@ -247,21 +247,27 @@ fn load_rockstar(paths: &[PathBuf]) -> Result<(GroupCatalogue, CatalogueInfo)> {
     }
     let cat = rockstar::to_catalogue(&chunks)
         .with_context(|| format!("combining the chunks of {}", paths[0].display()))?;
-    let info = rockstar_info(&cat, &chunks, bytes);
+    let n_ids = chunks.iter().map(|c| c.ids.len() as u64).sum();
+    let info = finder_info(&cat, "rockstar", chunks.len(), n_ids, bytes);
     Ok((cat, info))
 }
 
-fn rockstar_info(
+/// What a finder's whole catalogue holds: its objects' counts and what its files state of
+/// their output (a time or box they leave unsaid is `None`), with the member IDs the files
+/// list, counted as each format counts them.
+fn finder_info(
     cat: &GroupCatalogue,
-    chunks: &[rockstar::RockstarChunk],
+    format: &str,
+    num_files: usize,
+    n_ids: u64,
     bytes: u64,
 ) -> CatalogueInfo {
     CatalogueInfo {
-        format: "rockstar".to_string(),
-        num_files: u32::try_from(chunks.len()).unwrap_or(u32::MAX),
+        format: format.to_string(),
+        num_files: u32::try_from(num_files).unwrap_or(u32::MAX),
         n_groups: cat.groups.len() as u64,
         n_subhaloes: cat.subhaloes.len() as u64,
-        n_ids: chunks.iter().map(|c| c.ids.len() as u64).sum(),
+        n_ids,
         scale_factor: cat.stated_scale_factor(),
         redshift: cat.stated_redshift(),
         box_file_units: cat.stated_box_size(),
@@ -320,17 +326,8 @@ fn load_ahf(paths: &[PathBuf]) -> Result<(GroupCatalogue, CatalogueInfo)> {
             particles_path.display()
         )
     })?;
-    let info = CatalogueInfo {
-        format: "ahf".to_string(),
-        num_files: 2,
-        n_groups: cat.groups.len() as u64,
-        n_subhaloes: cat.subhaloes.len() as u64,
-        n_ids: particles.ids.len() as u64,
-        scale_factor: cat.stated_scale_factor(),
-        redshift: cat.stated_redshift(),
-        box_file_units: None,
-        bytes,
-    };
+    // AHF's files state no box: `stated_box_size` is `None`.
+    let info = finder_info(&cat, "ahf", 2, particles.ids.len() as u64, bytes);
     Ok((cat, info))
 }
 
@@ -886,20 +883,11 @@ fn load_velociraptor(paths: &[PathBuf]) -> Result<(GroupCatalogue, CatalogueInfo
     }
     let cat = to_catalogue(&files)
         .with_context(|| format!("joining the VELOCIraptor set of {}", paths[0].display()))?;
-    let info = CatalogueInfo {
-        format: "velociraptor".to_string(),
-        num_files: paths.len() as u32,
-        n_groups: cat.groups.len() as u64,
-        n_subhaloes: cat.subhaloes.len() as u64,
-        n_ids: files
-            .iter()
-            .map(|f| (f.bound.ids.len() + f.unbound.ids.len()) as u64)
-            .sum(),
-        scale_factor: cat.stated_scale_factor(),
-        redshift: cat.stated_redshift(),
-        box_file_units: cat.stated_box_size(),
-        bytes,
-    };
+    let n_ids = files
+        .iter()
+        .map(|f| (f.bound.ids.len() + f.unbound.ids.len()) as u64)
+        .sum();
+    let info = finder_info(&cat, "velociraptor", paths.len(), n_ids, bytes);
     Ok((cat, info))
 }
 
@@ -1031,17 +1019,8 @@ fn load_hbt(paths: &[PathBuf]) -> Result<(GroupCatalogue, CatalogueInfo)> {
     }
     let cat = ttt_core::snapshot::hbt::to_catalogue(&files)
         .with_context(|| format!("joining the HBT set of {}", paths[0].display()))?;
-    let info = CatalogueInfo {
-        format: "hbt".to_string(),
-        num_files: paths.len() as u32,
-        n_groups: cat.groups.len() as u64,
-        n_subhaloes: cat.subhaloes.len() as u64,
-        n_ids: cat.member_ids.as_ref().map_or(0, |m| m.ids.len() as u64),
-        scale_factor: cat.stated_scale_factor(),
-        redshift: cat.stated_redshift(),
-        box_file_units: cat.stated_box_size(),
-        bytes,
-    };
+    let n_ids = cat.member_ids.as_ref().map_or(0, |m| m.ids.len() as u64);
+    let info = finder_info(&cat, "hbt", paths.len(), n_ids, bytes);
     Ok((cat, info))
 }
 

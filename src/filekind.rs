@@ -96,18 +96,12 @@ impl FileKind {
         )
     }
 
-    /// Whether the file is one of VELOCIraptor's.
+    /// Whether the file is one of VELOCIraptor's, HDF5 or ASCII.
     pub fn is_velociraptor(self) -> bool {
         matches!(
             self,
-            FileKind::VrGroups
-                | FileKind::VrParticles
-                | FileKind::VrProperties
-                | FileKind::VrAsciiGroups
-                | FileKind::VrAsciiParticles
-                | FileKind::VrAsciiProperties
-                | FileKind::VrInfo
-        )
+            FileKind::VrGroups | FileKind::VrParticles | FileKind::VrProperties
+        ) || self.is_velociraptor_ascii()
     }
 
     /// Whether the file is one of VELOCIraptor's ASCII variant (its `.siminfo`/`.units` too).
